@@ -1,0 +1,140 @@
+//! Thin-lens optics (thesis §1.2, DESIGN.md §2 step 9). SI units throughout: metres for
+//! lengths, dioptres (1/m) for inverse distances; `f_number` is the dimensionless N.
+//!
+//! - thin lens: 1/f = 1/u + 1/v (u object distance, v image distance);
+//! - blur-circle diameter on the sensor for an object at z with the lens focused at s:
+//!   c = (f² / N) · |1/z − 1/s| (the small-magnification form used by the simulator);
+//! - hyperfocal distance H = f² / (N · CoC).
+
+/// Circle of confusion of an APS-C body such as the Canon 600D, metres.
+pub const COC_APS_C_M: f64 = 0.019e-3;
+
+/// Image distance v for an object at `u_m` (thin lens); infinite when u ≤ f.
+pub fn image_distance_m(focal_length_m: f64, u_m: f64) -> f64 {
+    if u_m <= focal_length_m {
+        return f64::INFINITY;
+    }
+    1.0 / (1.0 / focal_length_m - 1.0 / u_m)
+}
+
+/// Blur-circle diameter on the sensor, metres: (f²/N)·|1/z − 1/s|.
+pub fn blur_diameter_m(focal_length_m: f64, f_number: f64, z_m: f64, focus_m: f64) -> f64 {
+    focal_length_m * focal_length_m / f_number * (1.0 / z_m - 1.0 / focus_m).abs()
+}
+
+/// Blur-circle diameter in pixels for a sensor `sensor_width_m` wide imaged on `width_px` pixels.
+pub fn blur_diameter_px(
+    focal_length_m: f64,
+    f_number: f64,
+    z_m: f64,
+    focus_m: f64,
+    sensor_width_m: f64,
+    width_px: usize,
+) -> f64 {
+    blur_diameter_m(focal_length_m, f_number, z_m, focus_m) * width_px as f64 / sensor_width_m
+}
+
+/// Hyperfocal distance H = f² / (N · CoC), metres.
+pub fn hyperfocal_m(focal_length_m: f64, f_number: f64, coc_m: f64) -> f64 {
+    focal_length_m * focal_length_m / (f_number * coc_m)
+}
+
+/// `n` focus distances from `near_m` to `far_m`, evenly spaced in dioptres (as a focus motor
+/// with a constant step moves the image distance almost linearly in 1/s).
+pub fn focus_distances_m(near_m: f64, far_m: f64, n: usize) -> Vec<f64> {
+    if n == 1 {
+        return vec![near_m];
+    }
+    let (dn, df) = (1.0 / near_m, 1.0 / far_m);
+    (0..n)
+        .map(|k| 1.0 / (dn + (df - dn) * k as f64 / (n - 1) as f64))
+        .collect()
+}
+
+/// Continuous focus index → distance (metres), interpolating linearly in dioptres between
+/// the known focus distances of the steps (`distances_m[k]` for step k). Outside the range
+/// it extrapolates linearly in dioptres; a non-positive dioptre value (beyond infinity)
+/// gives `f64::INFINITY`.
+pub fn index_to_distance_m(index: f64, distances_m: &[f64]) -> f64 {
+    let n = distances_m.len();
+    if n == 0 || !index.is_finite() {
+        return f64::NAN;
+    }
+    if n == 1 {
+        return distances_m[0];
+    }
+    let k0 = (index.floor().max(0.0) as usize).min(n - 2);
+    let t = index - k0 as f64;
+    let d0 = 1.0 / distances_m[k0];
+    let d1 = 1.0 / distances_m[k0 + 1];
+    let d = d0 + (d1 - d0) * t;
+    if d <= 0.0 {
+        f64::INFINITY
+    } else {
+        1.0 / d
+    }
+}
+
+/// Distance (metres) → continuous focus index: the inverse of [`index_to_distance_m`] for
+/// monotone focus distances (near → far), linear in dioptres, extrapolated at the ends.
+pub fn distance_to_index(distance_m: f64, distances_m: &[f64]) -> f64 {
+    let n = distances_m.len();
+    if n < 2 {
+        return 0.0;
+    }
+    let d = 1.0 / distance_m;
+    let dio: Vec<f64> = distances_m.iter().map(|&s| 1.0 / s).collect();
+    // Dioptres decrease with the index (near → far).
+    let mut k0 = n - 2;
+    for k in 0..n - 1 {
+        if d >= dio[k + 1] {
+            k0 = k;
+            break;
+        }
+    }
+    let (a, b) = (dio[k0], dio[k0 + 1]);
+    if (b - a).abs() < 1e-15 {
+        return k0 as f64;
+    }
+    k0 as f64 + (d - a) / (b - a)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thin_lens_and_blur() {
+        let f = 0.018;
+        let v = image_distance_m(f, 1.0);
+        assert!((1.0 / f - 1.0 / 1.0 - 1.0 / v).abs() < 1e-9);
+        assert_eq!(blur_diameter_m(f, 3.5, 0.5, 0.5), 0.0);
+        let c = blur_diameter_m(f, 3.5, 0.25, 1.0);
+        assert!((c - f * f / 3.5 * 3.0).abs() < 1e-15);
+        // 600D at 720 px: 22.3 mm / 720 px → 31 µm pixels.
+        let px = blur_diameter_px(f, 3.5, 0.25, 1.0, 0.0223, 720);
+        assert!((px - c * 720.0 / 0.0223).abs() < 1e-9);
+    }
+
+    #[test]
+    fn hyperfocal_of_600d_18mm() {
+        let h = hyperfocal_m(0.018, 3.5, COC_APS_C_M);
+        assert!((h - 4.872).abs() < 0.01, "{h}");
+    }
+
+    #[test]
+    fn index_distance_round_trip() {
+        let s = focus_distances_m(0.25, 4.87, 34);
+        assert!((s[0] - 0.25).abs() < 1e-12 && (s[33] - 4.87).abs() < 1e-9);
+        for k in 0..34 {
+            assert!((index_to_distance_m(k as f64, &s) - s[k]).abs() < 1e-9);
+        }
+        for &i in &[0.0, 0.3, 5.5, 17.25, 32.9, 33.0] {
+            let z = index_to_distance_m(i, &s);
+            assert!((distance_to_index(z, &s) - i).abs() < 1e-9, "{i}");
+        }
+        // Interpolation is linear in dioptres, not metres.
+        let mid = index_to_distance_m(0.5, &s);
+        assert!((1.0 / mid - 0.5 * (1.0 / s[0] + 1.0 / s[1])).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,164 @@
+//! Writers for every output format, all atomic: data goes to a temporary file in the
+//! destination folder, is flushed, then renamed over the final name, so an interrupted run
+//! never leaves a half-written file under a final name.
+
+use std::fs;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use dualbracket_core::image::{Plane, RgbImage};
+
+use crate::error::IoError;
+
+/// Writes `path` atomically: `fill` writes into a temporary file beside it, which is then
+/// renamed to `path`. On error the temporary file is removed and `path` is untouched.
+pub fn atomic_write<F>(path: &Path, fill: F) -> Result<(), IoError>
+where
+    F: FnOnce(&mut dyn Write) -> Result<(), IoError>,
+{
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let ctx = |e: std::io::Error| IoError::io(path, e);
+    let tmp = tempfile::Builder::new()
+        .prefix(".dualbracket-")
+        .suffix(".tmp")
+        .tempfile_in(&dir)
+        .map_err(ctx)?;
+    {
+        let mut w = BufWriter::new(tmp.as_file());
+        fill(&mut w)?;
+        w.flush().map_err(ctx)?;
+    }
+    tmp.as_file().sync_all().map_err(ctx)?;
+    tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
+    Ok(())
+}
+
+/// Writes bytes atomically.
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    atomic_write(path, |w| {
+        w.write_all(bytes).map_err(|e| IoError::io(path, e))
+    })
+}
+
+/// 32-bit float single-channel TIFF (uncompressed).
+pub fn write_tiff_f32(path: &Path, plane: &Plane) -> Result<(), IoError> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    {
+        let mut enc = tiff::encoder::TiffEncoder::new(&mut buf)
+            .map_err(|e| IoError::encode(path, e.to_string()))?;
+        enc.write_image::<tiff::encoder::colortype::Gray32Float>(
+            plane.width as u32,
+            plane.height as u32,
+            &plane.data,
+        )
+        .map_err(|e| IoError::encode(path, e.to_string()))?;
+    }
+    write_bytes(path, buf.get_ref())
+}
+
+fn png_bytes(
+    path: &Path,
+    width: usize,
+    height: usize,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<Vec<u8>, IoError> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, width as u32, height as u32);
+        enc.set_color(color);
+        enc.set_depth(depth);
+        enc.set_compression(png::Compression::Fast);
+        let mut w = enc
+            .write_header()
+            .map_err(|e| IoError::encode(path, e.to_string()))?;
+        w.write_image_data(data)
+            .map_err(|e| IoError::encode(path, e.to_string()))?;
+    }
+    Ok(out)
+}
+
+/// 16-bit greyscale PNG (big-endian samples as PNG requires).
+pub fn write_png_gray16(
+    path: &Path,
+    width: usize,
+    height: usize,
+    data: &[u16],
+) -> Result<(), IoError> {
+    assert_eq!(data.len(), width * height);
+    let mut bytes = Vec::with_capacity(data.len() * 2);
+    for &v in data {
+        bytes.extend_from_slice(&v.to_be_bytes());
+    }
+    let png = png_bytes(
+        path,
+        width,
+        height,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &bytes,
+    )?;
+    write_bytes(path, &png)
+}
+
+/// 8-bit greyscale PNG.
+pub fn write_png_gray8(
+    path: &Path,
+    width: usize,
+    height: usize,
+    data: &[u8],
+) -> Result<(), IoError> {
+    assert_eq!(data.len(), width * height);
+    let png = png_bytes(
+        path,
+        width,
+        height,
+        png::ColorType::Grayscale,
+        png::BitDepth::Eight,
+        data,
+    )?;
+    write_bytes(path, &png)
+}
+
+/// 8-bit RGB PNG.
+pub fn write_png_rgb8(path: &Path, image: &RgbImage) -> Result<(), IoError> {
+    let png = png_bytes(
+        path,
+        image.width,
+        image.height,
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+        &image.data,
+    )?;
+    write_bytes(path, &png)
+}
+
+/// Baseline JPEG, 4:2:0, `quality` 1..=100.
+pub fn write_jpeg_rgb8(path: &Path, image: &RgbImage, quality: u8) -> Result<(), IoError> {
+    let mut out = Vec::new();
+    let enc = jpeg_encoder::Encoder::new(&mut out, quality.clamp(1, 100));
+    enc.encode(
+        &image.data,
+        image.width as u16,
+        image.height as u16,
+        jpeg_encoder::ColorType::Rgb,
+    )
+    .map_err(|e| IoError::encode(path, e.to_string()))?;
+    write_bytes(path, &out)
+}
+
+/// Pretty JSON, atomically.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), IoError> {
+    let text =
+        serde_json::to_string_pretty(value).map_err(|e| IoError::encode(path, e.to_string()))?;
+    write_bytes(path, text.as_bytes())
+}
+
+/// Creates `dir` (and parents) if it does not exist.
+pub fn ensure_dir(dir: &Path) -> Result<(), IoError> {
+    fs::create_dir_all(dir).map_err(|e| IoError::io(dir, e))
+}
