@@ -2,6 +2,13 @@
 //!
 //! Each stage of DESIGN.md §2 is a module named after it.
 
+pub mod credibility;
+pub mod focus_measure;
+pub mod fusion;
 pub mod image;
+pub mod inpaint;
+pub mod luminance;
 pub mod optics;
+pub mod peak;
 pub mod source;
+pub mod tv;

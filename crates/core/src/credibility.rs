@@ -1,0 +1,56 @@
+//! Credibility (thesis eq. 37; DESIGN.md §2 step 5): the sample standard deviation (N − 1)
+//! of the per-aperture peaks {μ_a}; a pixel is unreliable where it exceeds T focus steps.
+//! Lower is more reliable; units are focus steps. With one aperture there is no spread and
+//! the credibility is 0 everywhere.
+
+use crate::image::Plane;
+
+/// Sample standard deviation of the per-aperture peak maps, per pixel.
+pub fn aperture_spread(mus: &[Plane]) -> Plane {
+    assert!(!mus.is_empty());
+    let (w, h) = (mus[0].width, mus[0].height);
+    let m = mus.len();
+    if m < 2 {
+        return Plane::new(w, h, 0.0);
+    }
+    let data = (0..w * h)
+        .map(|i| {
+            let mean = mus.iter().map(|p| p.data[i] as f64).sum::<f64>() / m as f64;
+            let ss: f64 = mus.iter().map(|p| (p.data[i] as f64 - mean).powi(2)).sum();
+            (ss / (m - 1) as f64).sqrt() as f32
+        })
+        .collect();
+    Plane::from_vec(w, h, data)
+}
+
+/// Unreliable mask: credibility > threshold (or not finite).
+pub fn unreliable_mask(credibility: &Plane, threshold: f32) -> Vec<bool> {
+    credibility
+        .data
+        .iter()
+        .map(|&c| !(c <= threshold))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_std_of_known_values() {
+        // {2, 4, 4, 4, 5, 5, 7, 9}: sample std = sqrt(32/7).
+        let mus: Vec<Plane> = [2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]
+            .iter()
+            .map(|&v| Plane::new(1, 1, v))
+            .collect();
+        let c = aperture_spread(&mus);
+        assert!((c.data[0] as f64 - (32.0f64 / 7.0).sqrt()).abs() < 1e-5);
+        assert_eq!(unreliable_mask(&c, 1.0), vec![true]);
+        assert_eq!(unreliable_mask(&Plane::new(1, 1, 0.5), 1.0), vec![false]);
+        assert_eq!(
+            unreliable_mask(&Plane::new(1, 1, f32::NAN), 1.0),
+            vec![true]
+        );
+        assert_eq!(aperture_spread(&mus[..1]).data, vec![0.0]);
+    }
+}

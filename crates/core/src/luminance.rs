@@ -1,0 +1,64 @@
+//! Luminance and its normalisation across the sequence (thesis §3.2.2, eq. 17; DESIGN.md §2
+//! step 1). Luma uses BT.601 weights with no offset, Y = 0.299 R + 0.587 G + 0.114 B on
+//! channels scaled to [0, 1]; each frame is then scaled so that its mean equals the mean of
+//! the reference frame (focus step 0, widest aperture), undoing Av-mode exposure jitter.
+
+/// BT.601 luma of one 8-bit RGB pixel, in [0, 1].
+#[inline]
+pub fn luma_rgb8(r: u8, g: u8, b: u8) -> f32 {
+    (0.299 * r as f32 + 0.587 * g as f32 + 0.114 * b as f32) / 255.0
+}
+
+/// BT.601 luma of interleaved 8-bit RGB data, in [0, 1].
+pub fn luma_from_rgb8(rgb: &[u8]) -> Vec<f32> {
+    rgb.chunks_exact(3)
+        .map(|p| luma_rgb8(p[0], p[1], p[2]))
+        .collect()
+}
+
+/// Mean of a luma plane, accumulated in f64.
+pub fn mean_luma(y: &[f32]) -> f64 {
+    if y.is_empty() {
+        return 0.0;
+    }
+    y.iter().map(|&v| v as f64).sum::<f64>() / y.len() as f64
+}
+
+/// The factor X = mean(Y_ref) / mean(Y_i) of eq. 17; 1 when the frame is black.
+pub fn normalisation_factor(reference_mean: f64, frame_mean: f64) -> f32 {
+    if frame_mean > 0.0 && reference_mean > 0.0 {
+        (reference_mean / frame_mean) as f32
+    } else {
+        1.0
+    }
+}
+
+/// Y_i ← Y_i · factor.
+pub fn scale_in_place(y: &mut [f32], factor: f32) {
+    if factor != 1.0 {
+        y.iter_mut().for_each(|v| *v *= factor);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bt601_weights() {
+        assert!((luma_rgb8(255, 255, 255) - 1.0).abs() < 1e-6);
+        assert!((luma_rgb8(255, 0, 0) - 0.299).abs() < 1e-6);
+        assert!((luma_rgb8(0, 255, 0) - 0.587).abs() < 1e-6);
+        assert!((luma_rgb8(0, 0, 255) - 0.114).abs() < 1e-6);
+    }
+
+    #[test]
+    fn normalisation_equalises_means() {
+        let reference = vec![0.5f32, 0.3, 0.1, 0.7];
+        let mut frame: Vec<f32> = reference.iter().map(|v| v * 0.8).collect();
+        let x = normalisation_factor(mean_luma(&reference), mean_luma(&frame));
+        scale_in_place(&mut frame, x);
+        assert!((mean_luma(&frame) - mean_luma(&reference)).abs() < 1e-6);
+        assert_eq!(normalisation_factor(0.5, 0.0), 1.0);
+    }
+}

@@ -1,0 +1,266 @@
+//! Total-variation regularisation (thesis §3.2.5, eq. 28–35; DESIGN.md §2 step 7): the ROF
+//! model min_d TV(d) + (1/2λ)∫(u − d)², λ = 1/(2 β Σ_a W_a), solved with Chambolle's (2004)
+//! dual projection p ← (p + τ∇(div p − u/λ)) / (1 + τ|∇(div p − u/λ)|), d = u − λ div p.
+//! Forward differences for ∇ (zero across the last row/column) and the adjoint backward
+//! differences for div, as in Chambolle's paper. Units: those of `u` (focus steps).
+
+use crate::image::Plane;
+
+/// Solver controls.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RofParams {
+    /// Fidelity weight λ (larger smooths more).
+    pub lambda: f32,
+    /// Dual step τ (thesis 1/4; convergence is proven for τ ≤ 1/8).
+    pub tau: f32,
+    /// Stop when max |d_{n+1} − d_n| < tolerance (checked every iteration).
+    pub tolerance: f32,
+    pub max_iterations: usize,
+}
+
+impl RofParams {
+    /// The thesis parameters: λ = 1/(2β Σ W_a), τ = 1/4.
+    pub fn thesis(beta: f32, weights: &[f32]) -> Self {
+        let sum: f32 = weights.iter().sum();
+        RofParams {
+            lambda: 1.0 / (2.0 * beta * sum),
+            tau: 0.25,
+            tolerance: 1e-4,
+            max_iterations: 2000,
+        }
+    }
+}
+
+/// What the solver did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RofReport {
+    pub iterations: usize,
+    pub last_change: f32,
+    pub converged: bool,
+}
+
+fn divergence(px: &[f32], py: &[f32], w: usize, h: usize, out: &mut [f32]) {
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let dx = if w == 1 {
+                0.0
+            } else if x == 0 {
+                px[i]
+            } else if x + 1 == w {
+                -px[i - 1]
+            } else {
+                px[i] - px[i - 1]
+            };
+            let dy = if h == 1 {
+                0.0
+            } else if y == 0 {
+                py[i]
+            } else if y + 1 == h {
+                -py[i - w]
+            } else {
+                py[i] - py[i - w]
+            };
+            out[i] = dx + dy;
+        }
+    }
+}
+
+/// Discrete isotropic total variation Σ |∇d| (forward differences).
+pub fn total_variation(d: &Plane) -> f64 {
+    let (w, h) = (d.width, d.height);
+    let mut tv = 0f64;
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let gx = if x + 1 < w {
+                d.data[i + 1] - d.data[i]
+            } else {
+                0.0
+            } as f64;
+            let gy = if y + 1 < h {
+                d.data[i + w] - d.data[i]
+            } else {
+                0.0
+            } as f64;
+            tv += (gx * gx + gy * gy).sqrt();
+        }
+    }
+    tv
+}
+
+/// The ROF energy TV(d) + (1/2λ) Σ (u − d)².
+pub fn rof_energy(d: &Plane, u: &Plane, lambda: f32) -> f64 {
+    let fid: f64 = d
+        .data
+        .iter()
+        .zip(&u.data)
+        .map(|(&a, &b)| ((a - b) as f64).powi(2))
+        .sum();
+    total_variation(d) + fid / (2.0 * lambda as f64)
+}
+
+/// Chambolle's projection algorithm. `observer` sees each iterate (for tests and progress).
+pub fn rof_chambolle_with(
+    u: &Plane,
+    params: &RofParams,
+    mut observer: impl FnMut(usize, &Plane),
+) -> (Plane, RofReport) {
+    let (w, h) = (u.width, u.height);
+    let n = w * h;
+    let lambda = params.lambda;
+    let tau = params.tau;
+    let mut px = vec![0f32; n];
+    let mut py = vec![0f32; n];
+    let mut div = vec![0f32; n];
+    let mut g = vec![0f32; n]; // div p − u/λ
+    let mut d = u.clone();
+    let mut report = RofReport {
+        iterations: 0,
+        last_change: 0.0,
+        converged: false,
+    };
+    if lambda <= 0.0 || n == 0 {
+        report.converged = true;
+        return (d, report);
+    }
+    for it in 1..=params.max_iterations {
+        for i in 0..n {
+            g[i] = div[i] - u.data[i] / lambda;
+        }
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                let gx = if x + 1 < w { g[i + 1] - g[i] } else { 0.0 };
+                let gy = if y + 1 < h { g[i + w] - g[i] } else { 0.0 };
+                let norm = (gx * gx + gy * gy).sqrt();
+                let denom = 1.0 + tau * norm;
+                px[i] = (px[i] + tau * gx) / denom;
+                py[i] = (py[i] + tau * gy) / denom;
+            }
+        }
+        divergence(&px, &py, w, h, &mut div);
+        let mut change = 0f32;
+        for i in 0..n {
+            let v = u.data[i] - lambda * div[i];
+            change = change.max((v - d.data[i]).abs());
+            d.data[i] = v;
+        }
+        observer(it, &d);
+        report.iterations = it;
+        report.last_change = change;
+        if change < params.tolerance {
+            report.converged = true;
+            break;
+        }
+    }
+    (d, report)
+}
+
+/// Chambolle's projection algorithm for ROF.
+pub fn rof_chambolle(u: &Plane, params: &RofParams) -> (Plane, RofReport) {
+    rof_chambolle_with(u, params, |_, _| {})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn noisy_steps(w: usize, h: usize) -> Plane {
+        let mut s = 12345u64;
+        Plane::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let noise = ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0;
+                    let base = if (i % w) < w / 2 { 3.0 } else { 8.0 };
+                    base + noise
+                })
+                .collect(),
+        )
+    }
+
+    #[test]
+    fn energy_never_increases() {
+        let u = noisy_steps(48, 32);
+        for &(lambda, tau) in &[(0.171f32, 0.25f32), (1.0, 0.25), (3.0, 0.125)] {
+            let params = RofParams {
+                lambda,
+                tau,
+                tolerance: 0.0,
+                max_iterations: 300,
+            };
+            let mut prev = rof_energy(&u, &u, lambda);
+            rof_chambolle_with(&u, &params, |it, d| {
+                let e = rof_energy(d, &u, lambda);
+                assert!(
+                    e <= prev * (1.0 + 1e-6) + 1e-6,
+                    "λ {lambda} τ {tau}: iteration {it}: {e} > {prev}"
+                );
+                prev = e;
+            });
+            assert!(
+                prev < rof_energy(&u, &u, lambda),
+                "energy must drop below the data's"
+            );
+        }
+    }
+
+    #[test]
+    fn a_constant_image_stays_constant() {
+        let u = Plane::new(20, 10, 7.25);
+        let (d, rep) = rof_chambolle(
+            &u,
+            &RofParams {
+                lambda: 2.0,
+                tau: 0.25,
+                tolerance: 1e-6,
+                max_iterations: 100,
+            },
+        );
+        assert!(rep.converged);
+        assert!(d.data.iter().all(|&v| v == 7.25));
+    }
+
+    #[test]
+    fn thesis_lambda() {
+        let w: Vec<f32> = (1..=10).map(|a| 1.0 / a as f32).collect();
+        let p = RofParams::thesis(1.0, &w);
+        assert!((p.lambda - 1.0 / (2.0 * 2.928_968)).abs() < 1e-5);
+        assert_eq!(p.tau, 0.25);
+    }
+
+    #[test]
+    fn denoising_reduces_error_and_keeps_the_edge() {
+        let u = noisy_steps(64, 32);
+        let (d, rep) = rof_chambolle(
+            &u,
+            &RofParams {
+                lambda: 2.0,
+                tau: 0.25,
+                tolerance: 1e-4,
+                max_iterations: 5000,
+            },
+        );
+        assert!(rep.converged, "{rep:?}");
+        let err = |p: &Plane| -> f64 {
+            p.data
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| {
+                    let t = if (i % 64) < 32 { 3.0 } else { 8.0 };
+                    ((v - t) as f64).powi(2)
+                })
+                .sum::<f64>()
+        };
+        assert!(err(&d) < 0.3 * err(&u), "{} vs {}", err(&d), err(&u));
+        // The step between columns 31 and 32 survives (ROF loses 2λ/width-ish contrast only).
+        let left: f32 = (0..32).map(|y| d.at(30, y)).sum::<f32>() / 32.0;
+        let right: f32 = (0..32).map(|y| d.at(33, y)).sum::<f32>() / 32.0;
+        assert!(right - left > 4.0, "{left} {right}");
+    }
+}
