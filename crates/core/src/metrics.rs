@@ -1,0 +1,234 @@
+//! Accuracy metrics (DESIGN.md §6) of an estimated focus-index map against ground truth.
+//!
+//! - focus-step errors: |d − d*| where both are continuous focus indices, which are linear in
+//!   dioptres between the steps, so an error of 1 is one focus step measured in dioptres;
+//! - metric errors: absrel = mean |z − z*| / z*, rmse_m = sqrt(mean (z − z*)²);
+//! - all-in-focus PSNR (dB) against the sharp render, peak 255;
+//! - light-field disparity errors (HCI benchmark, Honauer et al. 2016): MSE and RMSE in px,
+//!   badpix(0.07) = share of |e| > 0.07 px, bumpiness = 100 · mean min(0.05, ‖∇²e‖_F)
+//!   (Frobenius norm of the finite-difference Hessian of the error e).
+//!
+//! Pixels closer than `border` to the image edge, and pixels whose ground truth is not
+//! finite, are excluded.
+
+use serde::Serialize;
+
+use crate::image::{Plane, RgbImage};
+
+/// Errors in focus steps.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct StepMetrics {
+    pub pixels: usize,
+    pub mae_steps: f64,
+    pub rmse_steps: f64,
+    pub median_steps: f64,
+    pub within_1_step: f64,
+    pub low_texture_pixels: usize,
+    pub mae_steps_low_texture: Option<f64>,
+    pub nan_pixels: usize,
+}
+
+fn inside(i: usize, w: usize, h: usize, border: usize) -> bool {
+    let (x, y) = (i % w, i / w);
+    x >= border && y >= border && x + border < w && y + border < h
+}
+
+/// Focus-step errors of `estimate` against `truth` (both continuous focus indices).
+pub fn step_metrics(
+    estimate: &Plane,
+    truth: &Plane,
+    low_texture: Option<&[bool]>,
+    border: usize,
+) -> StepMetrics {
+    assert_eq!(
+        (estimate.width, estimate.height),
+        (truth.width, truth.height)
+    );
+    let (w, h) = (truth.width, truth.height);
+    let mut errs = Vec::with_capacity(truth.len());
+    let (mut lt_sum, mut lt_n, mut nan) = (0f64, 0usize, 0usize);
+    for i in 0..truth.len() {
+        let t = truth.data[i];
+        if !t.is_finite() || !inside(i, w, h, border) {
+            continue;
+        }
+        let e = estimate.data[i];
+        if !e.is_finite() {
+            nan += 1;
+            continue;
+        }
+        let err = (e - t).abs() as f64;
+        errs.push(err);
+        if low_texture.is_some_and(|m| m[i]) {
+            lt_sum += err;
+            lt_n += 1;
+        }
+    }
+    let n = errs.len();
+    if n == 0 {
+        return StepMetrics {
+            nan_pixels: nan,
+            ..Default::default()
+        };
+    }
+    let mae = errs.iter().sum::<f64>() / n as f64;
+    let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
+    let within = errs.iter().filter(|&&e| e <= 1.0).count() as f64 / n as f64;
+    let mut sorted = errs;
+    sorted.sort_by(f64::total_cmp);
+    StepMetrics {
+        pixels: n,
+        mae_steps: mae,
+        rmse_steps: rmse,
+        median_steps: sorted[n / 2],
+        within_1_step: within,
+        low_texture_pixels: lt_n,
+        mae_steps_low_texture: (lt_n > 0).then(|| lt_sum / lt_n as f64),
+        nan_pixels: nan,
+    }
+}
+
+/// Metric-depth errors: (absrel, rmse_m).
+pub fn metric_depth_errors(estimate_m: &Plane, truth_m: &Plane, border: usize) -> (f64, f64) {
+    let (w, h) = (truth_m.width, truth_m.height);
+    let (mut rel, mut sq, mut n) = (0f64, 0f64, 0usize);
+    for i in 0..truth_m.len() {
+        let (e, t) = (estimate_m.data[i] as f64, truth_m.data[i] as f64);
+        if !(t.is_finite() && t > 0.0 && e.is_finite()) || !inside(i, w, h, border) {
+            continue;
+        }
+        rel += (e - t).abs() / t;
+        sq += (e - t) * (e - t);
+        n += 1;
+    }
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    (rel / n as f64, (sq / n as f64).sqrt())
+}
+
+/// PSNR in dB of two RGB images (peak 255); infinite when identical.
+pub fn psnr_rgb(a: &RgbImage, b: &RgbImage) -> f64 {
+    assert_eq!(a.data.len(), b.data.len());
+    let mse = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .map(|(&x, &y)| ((x as f64) - (y as f64)).powi(2))
+        .sum::<f64>()
+        / a.data.len().max(1) as f64;
+    if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (255.0f64 * 255.0 / mse).log10()
+    }
+}
+
+/// Linear interpolation of a per-step table at a continuous index, extrapolating at the ends.
+pub fn interpolate_table(index: f64, table: &[f64]) -> f64 {
+    let n = table.len();
+    if n == 1 {
+        return table[0];
+    }
+    let k0 = (index.floor().max(0.0) as usize).min(n - 2);
+    let t = index - k0 as f64;
+    table[k0] + (table[k0 + 1] - table[k0]) * t
+}
+
+/// Disparity errors (HCI benchmark metrics).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct DisparityMetrics {
+    pub pixels: usize,
+    pub mse: f64,
+    pub rmse: f64,
+    pub badpix_007: f64,
+    pub bumpiness: f64,
+}
+
+/// Disparity metrics of `estimate` against `truth` (px).
+pub fn disparity_metrics(estimate: &Plane, truth: &Plane, border: usize) -> DisparityMetrics {
+    let (w, h) = (truth.width, truth.height);
+    let err: Vec<f64> = (0..truth.len())
+        .map(|i| (estimate.data[i] - truth.data[i]) as f64)
+        .collect();
+    let (mut sq, mut bad, mut n) = (0f64, 0usize, 0usize);
+    let (mut bump, mut nb) = (0f64, 0usize);
+    for i in 0..truth.len() {
+        if !err[i].is_finite() || !inside(i, w, h, border) {
+            continue;
+        }
+        sq += err[i] * err[i];
+        bad += (err[i].abs() > 0.07) as usize;
+        n += 1;
+        let (x, y) = (i % w, i / w);
+        if x >= 1 && y >= 1 && x + 1 < w && y + 1 < h {
+            let e = |dx: isize, dy: isize| {
+                err[((y as isize + dy) as usize) * w + (x as isize + dx) as usize]
+            };
+            let hxx = e(1, 0) - 2.0 * e(0, 0) + e(-1, 0);
+            let hyy = e(0, 1) - 2.0 * e(0, 0) + e(0, -1);
+            let hxy = (e(1, 1) - e(1, -1) - e(-1, 1) + e(-1, -1)) / 4.0;
+            let fro = (hxx * hxx + hyy * hyy + 2.0 * hxy * hxy).sqrt();
+            if fro.is_finite() {
+                bump += fro.min(0.05);
+                nb += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return DisparityMetrics::default();
+    }
+    let mse = sq / n as f64;
+    DisparityMetrics {
+        pixels: n,
+        mse,
+        rmse: mse.sqrt(),
+        badpix_007: bad as f64 / n as f64,
+        bumpiness: if nb > 0 {
+            100.0 * bump / nb as f64
+        } else {
+            0.0
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_metrics_of_known_errors() {
+        let truth = Plane::from_vec(4, 1, vec![1.0, 2.0, 3.0, f32::NAN]);
+        let est = Plane::from_vec(4, 1, vec![1.5, 4.0, 3.0, 0.0]);
+        let m = step_metrics(&est, &truth, Some(&[false, true, true, false]), 0);
+        assert_eq!(m.pixels, 3);
+        assert!((m.mae_steps - 2.5 / 3.0).abs() < 1e-9);
+        assert!((m.within_1_step - 2.0 / 3.0).abs() < 1e-9);
+        assert_eq!(m.mae_steps_low_texture, Some(1.0));
+    }
+
+    #[test]
+    fn metric_and_psnr() {
+        let t = Plane::from_vec(2, 1, vec![1.0, 2.0]);
+        let e = Plane::from_vec(2, 1, vec![1.1, 1.8]);
+        let (absrel, rmse) = metric_depth_errors(&e, &t, 0);
+        assert!((absrel - 0.1).abs() < 1e-6);
+        assert!((rmse - (0.025f64).sqrt()).abs() < 1e-6);
+        let a = RgbImage::from_vec(1, 1, vec![10, 20, 30]);
+        let b = RgbImage::from_vec(1, 1, vec![11, 20, 30]);
+        assert!((psnr_rgb(&a, &b) - 10.0 * (255.0f64.powi(2) * 3.0).log10()).abs() < 1e-9);
+        assert!(psnr_rgb(&a, &a).is_infinite());
+    }
+
+    #[test]
+    fn disparity_metrics_of_a_constant_offset() {
+        let t = Plane::new(8, 8, 0.5);
+        let e = Plane::new(8, 8, 0.6);
+        let m = disparity_metrics(&e, &t, 0);
+        assert!((m.mse - 0.01).abs() < 1e-6);
+        assert_eq!(m.badpix_007, 1.0);
+        assert!(m.bumpiness < 1e-4, "a constant error is not bumpy");
+        assert!((interpolate_table(1.5, &[0.0, 1.0, 3.0]) - 2.0).abs() < 1e-12);
+        assert!((interpolate_table(-1.0, &[0.0, 1.0, 3.0]) + 1.0).abs() < 1e-12);
+    }
+}
