@@ -1,1 +1,442 @@
-fn main() {}
+//! `dualbracket`: depth maps from a camera's focus × aperture bracketing.
+//!
+//! A thin binary over the library crates: arguments → a validated configuration → calls.
+//! `main` prints the error chain once and returns a non-zero exit code.
+
+mod eval;
+mod outputs;
+mod progress;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use dualbracket_core::fusion::ApertureWeights;
+use dualbracket_core::image::RgbImage;
+use dualbracket_core::{estimate_depth, DepthParams, DepthResult, Method};
+use dualbracket_io::Stack;
+use dualbracket_report::{contact_sheet, SheetInput};
+
+use progress::Bars;
+
+#[derive(Parser)]
+#[command(name = "dualbracket", version, about = "Depth maps from a focus x aperture bracketing (dual bracketing)")]
+struct Cli {
+    /// No progress bars.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Compute depth from a folder of frames (with or without bracket.json).
+    Depth {
+        /// Folder of frames.
+        stack: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        params: ParamArgs,
+        /// Replace results already in the output folder (input frames are never touched).
+        #[arg(long)]
+        force: bool,
+    },
+    /// Simulate a desk scene, compute its depth, and write everything with a contact sheet.
+    Demo {
+        /// Output folder (holds stack/ and depth/).
+        #[arg(long, default_value = "dualbracket-demo")]
+        out: PathBuf,
+        /// Scene: desk, plane or steps.
+        #[arg(long, default_value = "desk")]
+        scene: String,
+        #[command(flatten)]
+        sim: SimArgs,
+        #[command(flatten)]
+        params: ParamArgs,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Render a synthetic dual bracketing with ground truth.
+    Simulate {
+        /// Scene: desk, plane or steps.
+        scene: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        sim: SimArgs,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Print DESIGN.md §6 metrics of OUT's maps against STACK's ground truth, as JSON.
+    Eval {
+        stack: PathBuf,
+        out: PathBuf,
+        /// Ignore pixels closer than this to the image border.
+        #[arg(long, default_value_t = 0)]
+        border: usize,
+    },
+    /// Make a focus x aperture stack from a 4D light field (HCI layout) by shift-and-add.
+    Lightfield {
+        /// Light-field folder (input_Cam000.png .. input_Cam080.png, optional gt_disp_lowres.pfm).
+        lf_dir: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of focus slices.
+        #[arg(long, default_value_t = 10)]
+        slices: usize,
+        /// Aperture radii in views, widest first; "all" = every view.
+        #[arg(long, default_value = "all,3,2,1", value_delimiter = ',')]
+        radii: Vec<String>,
+        /// Disparity range of the slices (default: the ground truth's range).
+        #[arg(long, allow_hyphen_values = true)]
+        d_min: Option<f64>,
+        #[arg(long, allow_hyphen_values = true)]
+        d_max: Option<f64>,
+        #[arg(long)]
+        force: bool,
+    },
+}
+
+/// Method parameters (DESIGN.md §2 defaults).
+#[derive(Args, Clone)]
+struct ParamArgs {
+    /// Depth method: thesis (the default, for now).
+    #[arg(long, default_value = "thesis")]
+    method: String,
+    /// Gray-level-variance window (odd).
+    #[arg(long, default_value_t = 3)]
+    window: usize,
+    /// Mean filter over the focus measure (odd; 1 = off).
+    #[arg(long, default_value_t = 3)]
+    mean_window: usize,
+    /// Credibility threshold T, focus steps.
+    #[arg(long, default_value_t = 1.0)]
+    threshold: f32,
+    /// Fidelity trade-off beta (lambda = 1/(2 beta sum W_a)).
+    #[arg(long, default_value_t = 1.0)]
+    beta: f32,
+    /// Override lambda directly.
+    #[arg(long)]
+    lambda: Option<f32>,
+    /// Aperture weights: thesis (1/a), uniform, or a comma list widest first.
+    #[arg(long, default_value = "thesis")]
+    weights: String,
+    /// Chambolle time step tau.
+    #[arg(long, default_value_t = 0.25)]
+    tau: f32,
+    /// TV stopping tolerance (max change per iteration, focus steps).
+    #[arg(long, default_value_t = 1e-4)]
+    tv_tolerance: f32,
+    #[arg(long, default_value_t = 2000)]
+    tv_max_iterations: usize,
+    /// Skip the luminance normalisation.
+    #[arg(long)]
+    no_normalise: bool,
+}
+
+impl ParamArgs {
+    fn to_params(&self) -> Result<DepthParams> {
+        let method = Method::from_name(&self.method).with_context(|| format!("unknown --method {:?} (known: thesis)", self.method))?;
+        if self.window % 2 == 0 || self.window == 0 || self.mean_window % 2 == 0 || self.mean_window == 0 {
+            bail!("--window and --mean-window must be odd and positive");
+        }
+        if !(self.threshold > 0.0) || !(self.beta > 0.0) || !(self.tau > 0.0) {
+            bail!("--threshold, --beta and --tau must be positive");
+        }
+        let weights = match self.weights.as_str() {
+            "thesis" => ApertureWeights::Thesis,
+            "uniform" => ApertureWeights::Uniform,
+            list => ApertureWeights::Custom(
+                list.split(',')
+                    .map(|s| s.trim().parse::<f32>().with_context(|| format!("--weights: {s:?} is not a number")))
+                    .collect::<Result<Vec<_>>>()?,
+            ),
+        };
+        Ok(DepthParams {
+            method,
+            normalise_luminance: !self.no_normalise,
+            focus: dualbracket_core::focus_measure::FocusMeasureParams { window: self.window, mean_window: self.mean_window },
+            weights,
+            credibility_threshold: self.threshold,
+            beta: self.beta,
+            tv_tau: self.tau,
+            tv_tolerance: self.tv_tolerance,
+            tv_max_iterations: self.tv_max_iterations,
+            lambda: self.lambda,
+            ..DepthParams::default()
+        })
+    }
+}
+
+/// Simulator settings (defaults: Canon 600D, 18 mm, 720x480, 34 focus steps from 0.25 m, 10 f-numbers f/3.5..f/22).
+#[derive(Args, Clone)]
+struct SimArgs {
+    #[arg(long, default_value_t = 720)]
+    width: usize,
+    #[arg(long, default_value_t = 480)]
+    height: usize,
+    #[arg(long, default_value_t = 34)]
+    focus_steps: usize,
+    /// Number of f-numbers from f/3.5 to f/22 (Canon 1/3 stops).
+    #[arg(long, default_value_t = 10)]
+    apertures: usize,
+    /// Explicit f-numbers, widest first (overrides --apertures).
+    #[arg(long, value_delimiter = ',')]
+    f_numbers: Option<Vec<f64>>,
+    /// Focus-breathing factor (0 = none, 1 = thin lens).
+    #[arg(long, default_value_t = 1.0)]
+    breathing: f64,
+    /// Write lossless PNG frames instead of JPEG.
+    #[arg(long)]
+    lossless: bool,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+impl SimArgs {
+    fn to_config(&self, scene: &str) -> Result<dualbracket_sim::SimConfig> {
+        let kind = dualbracket_sim::SceneKind::from_name(scene)
+            .with_context(|| format!("unknown scene {scene:?} (known: desk, plane, steps)"))?;
+        let mut c = dualbracket_sim::SimConfig::default();
+        c.scene = kind;
+        c.camera.width = self.width;
+        c.camera.height = self.height;
+        c.bracket.n_focus = self.focus_steps;
+        c.bracket.f_numbers = match &self.f_numbers {
+            Some(list) => list.clone(),
+            None => dualbracket_sim::canon_f_numbers(self.apertures),
+        };
+        c.effects.breathing_factor = self.breathing;
+        c.effects.lossless = self.lossless;
+        c.seed = self.seed;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if e.chain().any(|c| c.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)) {
+                return ExitCode::SUCCESS;
+            }
+            eprintln!("dualbracket: error: {e}");
+            for cause in e.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let bars = Bars::new(cli.quiet);
+    match cli.command {
+        Command::Depth { stack, out, params, force } => {
+            let params = params.to_params()?;
+            let summary = depth_command(&stack, &out, &params, force, &bars, cli.quiet)?;
+            if !cli.quiet {
+                for l in summary {
+                    eprintln!("{l}");
+                }
+            }
+            Ok(())
+        }
+        Command::Simulate { scene, out, sim, force } => {
+            let config = sim.to_config(&scene)?;
+            simulate(&out, &config, force, &bars)?;
+            if !cli.quiet {
+                eprintln!("wrote {} frames and ground truth to {}", config.bracket.n_focus * config.bracket.f_numbers.len(), out.display());
+            }
+            Ok(())
+        }
+        Command::Eval { stack, out, border } => {
+            let e = eval::evaluate(&stack, &out, border)?;
+            println!("{}", serde_json::to_string_pretty(&e)?);
+            Ok(())
+        }
+        Command::Demo { out, scene, sim, params, force } => demo(&out, &scene, &sim, &params.to_params()?, force, &bars, cli.quiet),
+        Command::Lightfield { lf_dir, out, slices, radii, d_min, d_max, force } => {
+            let radii = radii
+                .iter()
+                .map(|r| {
+                    if r.eq_ignore_ascii_case("all") {
+                        Ok(f64::INFINITY)
+                    } else {
+                        r.parse::<f64>().with_context(|| format!("--radii: {r:?} is neither a number nor \"all\""))
+                    }
+                })
+                .collect::<Result<Vec<f64>>>()?;
+            refuse_existing_stack(&out, force)?;
+            let opts = dualbracket_io::lightfield::LightFieldOptions { n_slices: slices, radii, d_min, d_max, ..Default::default() };
+            dualbracket_io::lightfield::lightfield_to_stack(&lf_dir, &out, &opts)?;
+            if !cli.quiet {
+                eprintln!("wrote a {slices}-slice light-field stack to {}", out.display());
+            }
+            Ok(())
+        }
+    }
+}
+
+/// A stack folder is only written into when it has no manifest yet, or with --force.
+fn refuse_existing_stack(out: &Path, force: bool) -> Result<()> {
+    if out.join("bracket.json").exists() && !force {
+        bail!("{}: already holds a stack (bracket.json); pass --force to replace it", out.display());
+    }
+    Ok(())
+}
+
+fn simulate(out: &Path, config: &dualbracket_sim::SimConfig, force: bool, bars: &Bars) -> Result<()> {
+    refuse_existing_stack(out, force)?;
+    let total = (config.bracket.n_focus * config.bracket.f_numbers.len()) as u64;
+    let bar = bars.simple("simulating", total);
+    let tick = |done: usize, _total: usize| {
+        if let Some(b) = &bar {
+            b.set_position(done as u64);
+        }
+    };
+    dualbracket_sim::write_stack(out, config, Some(&tick))?;
+    if let Some(b) = bar {
+        b.finish();
+    }
+    Ok(())
+}
+
+/// Runs the pipeline on a stack folder and writes every output; returns summary lines.
+fn depth_command(stack_dir: &Path, out: &Path, params: &DepthParams, force: bool, bars: &Bars, quiet: bool) -> Result<Vec<String>> {
+    let t0 = Instant::now();
+    let stack = Stack::open(stack_dir)?;
+    if !quiet {
+        eprintln!(
+            "{}: {} focus steps x {} apertures, {}x{}",
+            stack_dir.display(),
+            stack.n_focus,
+            stack.n_apertures,
+            stack.width,
+            stack.height
+        );
+        for a in &stack.assumptions {
+            eprintln!("  assumed: {a}");
+        }
+    }
+    let inputs: Vec<PathBuf> = stack.frames.iter().map(|f| f.path.clone()).collect();
+    outputs::prepare_out_dir(out, force, &inputs)?;
+    let result = estimate_depth(&stack, params, bars)?;
+    outputs::write_depth_outputs(out, &result)?;
+    let sheet = sheet_for(&stack, &result, params)?;
+    let mut summary = summarise(&result, t0.elapsed().as_secs_f64());
+    summary.insert(0, format!("stack: {}", stack_dir.display()));
+    outputs::write_sheet_and_report(out, &sheet, &format!("dualbracket: {}", stack_dir.display()), &summary)?;
+    summary.push(format!("outputs in {}", out.display()));
+    Ok(summary)
+}
+
+fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
+    let share = r.unreliable.iter().filter(|&&u| u).count() as f64 / r.unreliable.len().max(1) as f64;
+    let mut l = vec![
+        format!("{} focus steps x {} apertures, {}x{} px", r.n_focus, r.n_apertures, r.width, r.height),
+        format!("unreliable (inpainted): {:.1}% of pixels", 100.0 * share),
+        format!(
+            "inpainting: {} unknowns, {} CG iterations, residual {:.1e}",
+            r.inpaint_report.unknowns, r.inpaint_report.iterations, r.inpaint_report.relative_residual
+        ),
+        format!(
+            "TV (ROF, Chambolle): lambda {:.4}, tau {}, {} iterations, last change {:.1e}{}",
+            r.rof_params.lambda,
+            r.rof_params.tau,
+            r.rof_report.iterations,
+            r.rof_report.last_change,
+            if r.rof_report.converged { "" } else { " (iteration cap reached)" }
+        ),
+    ];
+    for (stage, s) in &r.timings {
+        l.push(format!("  {stage}: {s:.2} s"));
+    }
+    l.push(format!("wall time: {wall_s:.2} s"));
+    l
+}
+
+fn sheet_for(stack: &Stack, r: &DepthResult, params: &DepthParams) -> Result<RgbImage> {
+    let picks: Vec<(usize, usize)> = {
+        let (n, m) = (stack.n_focus, stack.n_apertures);
+        let mut v = vec![(0, 0), (n / 2, 0), (n - 1, 0), (n / 2, m - 1)];
+        v.dedup();
+        v
+    };
+    let mut frames = Vec::new();
+    for &(k, a) in &picks {
+        let fr = stack.load_frame(k, a, true)?;
+        let rgb = fr.rgb.unwrap_or_else(|| dualbracket_core::all_in_focus::grey_to_rgb(&fr.luma));
+        let f = stack.f_numbers.as_ref().and_then(|f| f.get(a)).map(|n| format!(" F/{n:.1}")).unwrap_or_default();
+        frames.push((format!("FOCUS {k} AP {a}{f}"), rgb));
+    }
+    let gt = match stack.ground_truth.as_ref().and_then(|g| g.focus_index.as_ref()) {
+        Some(name) => dualbracket_io::decode::read_tiff_f32(&stack.dir.join(name)).ok(),
+        None => None,
+    };
+    Ok(contact_sheet(&SheetInput {
+        title: format!("DUALBRACKET  {} X {}  METHOD {:?}", r.n_focus, r.n_apertures, params.method),
+        frames: frames.iter().map(|(l, f)| (l.clone(), f)).collect(),
+        initial: &r.initial,
+        inpainted: &r.inpainted,
+        final_index: &r.focus_index,
+        credibility: &r.credibility,
+        credibility_threshold: params.credibility_threshold,
+        unreliable: &r.unreliable,
+        all_in_focus: &r.all_in_focus,
+        n_focus: r.n_focus,
+        focus_distances_m: stack.focus_distances_m.as_deref(),
+        ground_truth: gt.as_ref().filter(|g| (g.width, g.height) == (r.width, r.height)),
+    }))
+}
+
+fn demo(out: &Path, scene: &str, sim: &SimArgs, params: &DepthParams, force: bool, bars: &Bars, quiet: bool) -> Result<()> {
+    let t0 = Instant::now();
+    let config = sim.to_config(scene)?;
+    let stack_dir = out.join("stack");
+    let depth_dir = out.join("depth");
+    if !quiet {
+        eprintln!(
+            "demo: simulating the {scene} scene: {} focus steps x {} f-numbers at {}x{} ...",
+            config.bracket.n_focus,
+            config.bracket.f_numbers.len(),
+            config.camera.width,
+            config.camera.height
+        );
+    }
+    simulate(&stack_dir, &config, force, bars)?;
+    let t_sim = t0.elapsed().as_secs_f64();
+    let mut summary = depth_command(&stack_dir, &depth_dir, params, force, bars, quiet)?;
+    let evaluation = eval::evaluate(&stack_dir, &depth_dir, 0)?;
+    let json = serde_json::to_string_pretty(&evaluation)?;
+    dualbracket_io::write::write_bytes(&depth_dir.join("metrics.json"), json.as_bytes())?;
+    if !quiet {
+        eprintln!("simulation: {t_sim:.1} s");
+        for l in &summary {
+            eprintln!("{l}");
+        }
+        for s in &evaluation.stages {
+            eprintln!(
+                "  {:<9} mae {:.2} steps, within 1 step {:.1}%, low-texture mae {}, absrel {}",
+                s.stage,
+                s.steps.mae_steps,
+                100.0 * s.steps.within_1_step,
+                s.steps.mae_steps_low_texture.map(|v| format!("{v:.2}")).unwrap_or("-".into()),
+                s.absrel.map(|v| format!("{v:.3}")).unwrap_or("-".into()),
+            );
+        }
+        if let Some(p) = evaluation.all_in_focus_psnr_db {
+            eprintln!("  all-in-focus PSNR {p:.2} dB");
+        }
+        eprintln!("contact sheet: {}", depth_dir.join(outputs::CONTACT_SHEET).display());
+    }
+    summary.clear();
+    Ok(())
+}
