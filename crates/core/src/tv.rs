@@ -4,6 +4,8 @@
 //! Forward differences for ∇ (zero across the last row/column) and the adjoint backward
 //! differences for div, as in Chambolle's paper. Units: those of `u` (focus steps).
 
+use rayon::prelude::*;
+
 use crate::image::Plane;
 
 /// Solver controls.
@@ -39,8 +41,9 @@ pub struct RofReport {
     pub converged: bool,
 }
 
+/// Backward-difference divergence, the negative adjoint of the forward-difference gradient.
 fn divergence(px: &[f32], py: &[f32], w: usize, h: usize, out: &mut [f32]) {
-    for y in 0..h {
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for x in 0..w {
             let i = y * w + x;
             let dx = if w == 1 {
@@ -61,9 +64,9 @@ fn divergence(px: &[f32], py: &[f32], w: usize, h: usize, out: &mut [f32]) {
             } else {
                 py[i] - py[i - w]
             };
-            out[i] = dx + dy;
+            row[x] = dx + dy;
         }
-    }
+    });
 }
 
 /// Discrete isotropic total variation Σ |∇d| (forward differences).
@@ -101,6 +104,9 @@ pub fn rof_energy(d: &Plane, u: &Plane, lambda: f32) -> f64 {
 }
 
 /// Chambolle's projection algorithm. `observer` sees each iterate (for tests and progress).
+///
+/// Each iteration is three row-parallel sweeps: the dual update from g = div p − u/λ, the
+/// divergence of the new p, then d = u − λ div p with its change and the next g.
 pub fn rof_chambolle_with(
     u: &Plane,
     params: &RofParams,
@@ -113,7 +119,6 @@ pub fn rof_chambolle_with(
     let mut px = vec![0f32; n];
     let mut py = vec![0f32; n];
     let mut div = vec![0f32; n];
-    let mut g = vec![0f32; n]; // div p − u/λ
     let mut d = u.clone();
     let mut report = RofReport {
         iterations: 0,
@@ -124,28 +129,51 @@ pub fn rof_chambolle_with(
         report.converged = true;
         return (d, report);
     }
+    let inv_lambda = 1.0 / lambda;
+    // g = div p − u/λ, with p = 0 initially.
+    let mut g: Vec<f32> = u.data.iter().map(|&v| -v * inv_lambda).collect();
     for it in 1..=params.max_iterations {
-        for i in 0..n {
-            g[i] = div[i] - u.data[i] / lambda;
-        }
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                let gx = if x + 1 < w { g[i + 1] - g[i] } else { 0.0 };
-                let gy = if y + 1 < h { g[i + w] - g[i] } else { 0.0 };
-                let norm = (gx * gx + gy * gy).sqrt();
-                let denom = 1.0 + tau * norm;
-                px[i] = (px[i] + tau * gx) / denom;
-                py[i] = (py[i] + tau * gy) / denom;
-            }
-        }
+        // Dual update, row by row (reads g rows y and y + 1).
+        px.par_chunks_mut(w)
+            .zip(py.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, (pxr, pyr))| {
+                let gr = &g[y * w..(y + 1) * w];
+                let below = if y + 1 < h {
+                    Some(&g[(y + 1) * w..(y + 2) * w])
+                } else {
+                    None
+                };
+                for x in 0..w {
+                    let gx = if x + 1 < w { gr[x + 1] - gr[x] } else { 0.0 };
+                    let gy = match below {
+                        Some(b) => b[x] - gr[x],
+                        None => 0.0,
+                    };
+                    let denom = 1.0 + tau * (gx * gx + gy * gy).sqrt();
+                    pxr[x] = (pxr[x] + tau * gx) / denom;
+                    pyr[x] = (pyr[x] + tau * gy) / denom;
+                }
+            });
         divergence(&px, &py, w, h, &mut div);
-        let mut change = 0f32;
-        for i in 0..n {
-            let v = u.data[i] - lambda * div[i];
-            change = change.max((v - d.data[i]).abs());
-            d.data[i] = v;
-        }
+        // Primal iterate, its change, and the next g.
+        let change = d
+            .data
+            .par_chunks_mut(w)
+            .zip(g.par_chunks_mut(w))
+            .enumerate()
+            .map(|(y, (dr, gr))| {
+                let mut change = 0f32;
+                for x in 0..w {
+                    let i = y * w + x;
+                    let v = u.data[i] - lambda * div[i];
+                    change = change.max((v - dr[x]).abs());
+                    dr[x] = v;
+                    gr[x] = div[i] - u.data[i] * inv_lambda;
+                }
+                change
+            })
+            .reduce(|| 0f32, f32::max);
         observer(it, &d);
         report.iterations = it;
         report.last_change = change;
