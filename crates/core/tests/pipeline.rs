@@ -1,0 +1,202 @@
+//! The whole pipeline on an in-memory synthetic dual bracketing whose in-focus step is known
+//! per region (a Gaussian-blurred noise texture, blur growing with |k − k₀| and with the
+//! aperture), independent of the simulator crate.
+
+use dualbracket_core::image::{Frame, Plane, RgbImage};
+use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Synthetic {
+    w: usize,
+    h: usize,
+    n: usize,
+    m: usize,
+    texture: Vec<f32>,
+    loads: AtomicUsize,
+}
+
+const K_LEFT: f32 = 2.3;
+const K_RIGHT: f32 = 6.6;
+
+fn blur(src: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    if sigma < 0.05 {
+        return src.to_vec();
+    }
+    let r = (3.0 * sigma).ceil() as isize;
+    let k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let ks: f32 = k.iter().sum();
+    let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let mut tmp = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            tmp[y * w + x] = (-r..=r)
+                .map(|d| k[(d + r) as usize] * src[y * w + clamp(x as isize + d, w)])
+                .sum::<f32>()
+                / ks;
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            out[y * w + x] = (-r..=r)
+                .map(|d| k[(d + r) as usize] * tmp[clamp(y as isize + d, h) * w + x])
+                .sum::<f32>()
+                / ks;
+        }
+    }
+    out
+}
+
+impl FrameSource for Synthetic {
+    fn size(&self) -> (usize, usize) {
+        (self.w, self.h)
+    }
+    fn n_focus(&self) -> usize {
+        self.n
+    }
+    fn n_apertures(&self) -> usize {
+        self.m
+    }
+    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        self.loads.fetch_add(1, Ordering::Relaxed);
+        let scale = 0.9 / (1.0 + a as f32);
+        let left = blur(
+            &self.texture,
+            self.w,
+            self.h,
+            scale * (k as f32 - K_LEFT).abs(),
+        );
+        let right = blur(
+            &self.texture,
+            self.w,
+            self.h,
+            scale * (k as f32 - K_RIGHT).abs(),
+        );
+        // Exposure differs per frame: the normalisation must undo it.
+        let gain = 1.0 + 0.05 * ((k * 7 + a * 3) % 5) as f32 / 4.0;
+        let data: Vec<f32> = (0..self.w * self.h)
+            .map(|i| {
+                gain * if i % self.w < self.w / 2 {
+                    left[i]
+                } else {
+                    right[i]
+                }
+            })
+            .collect();
+        let rgb = want_rgb.then(|| {
+            let mut img = RgbImage::new(self.w, self.h);
+            for (i, &v) in data.iter().enumerate() {
+                let b = (v.clamp(0.0, 1.0) * 255.0) as u8;
+                img.data[3 * i..3 * i + 3].copy_from_slice(&[b, b, b]);
+            }
+            img
+        });
+        Ok(Frame {
+            luma: Plane::from_vec(self.w, self.h, data),
+            rgb,
+        })
+    }
+}
+
+fn source(n: usize, m: usize) -> Synthetic {
+    let (w, h) = (64, 40);
+    let mut s = 99u64;
+    let texture = (0..w * h)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            0.2 + 0.6 * ((s >> 40) as f32 / (1u64 << 24) as f32)
+        })
+        .collect();
+    Synthetic {
+        w,
+        h,
+        n,
+        m,
+        texture,
+        loads: AtomicUsize::new(0),
+    }
+}
+
+#[test]
+fn recovers_the_in_focus_step_of_each_region() {
+    let src = source(10, 3);
+    let r = estimate_depth(&src, &DepthParams::default(), &NoProgress).unwrap();
+    for (name, map) in [
+        ("initial", &r.initial),
+        ("inpainted", &r.inpainted),
+        ("final", &r.focus_index),
+    ] {
+        assert!(map.data.iter().all(|v| v.is_finite()), "{name}: NaN");
+        // Region interiors, away from the blur's spill across the middle edge.
+        for y in 6..34 {
+            for x in (4..20).chain(44..60) {
+                let truth = if x < 32 { K_LEFT } else { K_RIGHT };
+                let e = (map.at(x, y) - truth).abs();
+                assert!(e < 0.6, "{name} at ({x},{y}): {} vs {truth}", map.at(x, y));
+            }
+        }
+    }
+    // Each frame is read once for depth, plus the colour of the needed focus steps only.
+    let loads = src.loads.load(Ordering::Relaxed);
+    let mut needed: Vec<usize> = r
+        .focus_index
+        .data
+        .iter()
+        .map(|&d| dualbracket_core::all_in_focus::source_step(d, 10))
+        .collect();
+    needed.sort();
+    needed.dedup();
+    assert!(needed.len() < 10);
+    assert_eq!(loads, 30 + 3 * needed.len(), "{loads} loads");
+    assert_eq!(r.depth_m, None);
+    assert!(r.rof_report.converged);
+}
+
+#[test]
+fn a_plain_focus_stack_works() {
+    let src = source(10, 1);
+    let r = estimate_depth(&src, &DepthParams::default(), &NoProgress).unwrap();
+    assert!(r.credibility.data.iter().all(|&c| c == 0.0));
+    assert!(r.unreliable.iter().all(|&u| !u));
+    let e = (r.focus_index.at(10, 20) - K_LEFT).abs();
+    assert!(e < 0.6, "{}", r.focus_index.at(10, 20));
+}
+
+#[test]
+fn peak_state_does_not_grow_with_the_number_of_frames() {
+    // The memory design: per-aperture state is a fixed number of bytes per pixel.
+    use dualbracket_core::peak::PeakTracker;
+    let t = PeakTracker::new(64, 40);
+    let bytes = t.best.len() * 4
+        + t.best_k.len() * 4
+        + t.before.len() * 4
+        + t.after.len() * 4
+        + t.last.len() * 4;
+    assert_eq!(bytes, PeakTracker::BYTES_PER_PIXEL * 64 * 40);
+    let mut a = PeakTracker::new(8, 8);
+    let cap0 = a.best.capacity()
+        + a.before.capacity()
+        + a.after.capacity()
+        + a.last.capacity()
+        + a.best_k.capacity();
+    for k in 0..200 {
+        a.update(&Plane::new(8, 8, k as f32), |_| {});
+    }
+    let cap1 = a.best.capacity()
+        + a.before.capacity()
+        + a.after.capacity()
+        + a.last.capacity()
+        + a.best_k.capacity();
+    assert_eq!(cap0, cap1);
+}
+
+#[test]
+fn rejects_a_single_focus_step() {
+    let src = source(1, 2);
+    assert!(estimate_depth(&src, &DepthParams::default(), &NoProgress).is_err());
+}
