@@ -1,0 +1,664 @@
+//! Frame decoding: JPEG (zune-jpeg), PNG 8/16-bit (png) and TIFF 8/16-bit integer or
+//! 32-bit float (tiff) into a [`Frame`] whose luma is Y = 0.299 R + 0.587 G + 0.114 B with
+//! channels scaled to [0, 1] (8-bit ÷ 255, 16-bit ÷ 65535; grey frames as they are, float
+//! grey unscaled), plus the 8-bit RGB when asked (16-bit → 8-bit by rounding v/257). The
+//! format is found from the magic bytes, never the extension; declared dimensions are
+//! capped ([`MAX_SIDE`], [`MAX_PIXELS`]) before anything is allocated, and every failure is
+//! an [`IoError`] naming the file (third-party decoders run under `catch_unwind`, so even
+//! a decoder bug on hostile input becomes an error, not a crash). A luma-only JPEG uses
+//! the decoder's own Y channel (JPEG's Y is BT.601 luma already), which skips colour
+//! conversion; it can differ from the RGB path's luma by a rounding step.
+//!
+//! Also the readers for the project's own auxiliary maps: [`read_tiff_f32`] (maps written
+//! by `write_tiff_f32`), [`read_png_gray8`] (masks) and [`read_pfm`] (light-field ground truth).
+
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::Path;
+
+use dualbracket_core::image::{Frame, Plane, RgbImage};
+
+use crate::error::IoError;
+
+/// Largest accepted width or height, pixels.
+pub const MAX_SIDE: usize = 65_535;
+/// Largest accepted pixel count (100 megapixels).
+pub const MAX_PIXELS: usize = 100_000_000;
+/// Largest file read into memory whole (JPEG, PFM), bytes.
+const MAX_FILE_BYTES: u64 = 1 << 30;
+
+const W_R: f32 = 0.299;
+const W_G: f32 = 0.587;
+const W_B: f32 = 0.114;
+
+/// Image container recognised from the first bytes of a file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ImageFormat {
+    Jpeg,
+    Png,
+    Tiff,
+}
+
+/// Recognises JPEG, PNG and TIFF (classic and BigTIFF) by their signatures.
+pub fn sniff_format(head: &[u8]) -> Option<ImageFormat> {
+    if head.len() >= 3 && head[..3] == [0xFF, 0xD8, 0xFF] {
+        Some(ImageFormat::Jpeg)
+    } else if head.len() >= 8 && head[..8] == [0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A] {
+        Some(ImageFormat::Png)
+    } else if head.len() >= 4
+        && (head[..4] == [b'I', b'I', 42, 0]
+            || head[..4] == [b'M', b'M', 0, 42]
+            || head[..4] == [b'I', b'I', 43, 0]
+            || head[..4] == [b'M', b'M', 0, 43])
+    {
+        Some(ImageFormat::Tiff)
+    } else {
+        None
+    }
+}
+
+/// Names a few formats we recognise but do not read, for a clearer message.
+fn describe_unknown(head: &[u8]) -> String {
+    let known: &[(&[u8], &str)] = &[
+        (b"GIF8", "GIF"),
+        (b"BM", "BMP"),
+        (b"RIFF", "RIFF/WebP"),
+        (b"P5", "PGM"),
+        (b"P6", "PPM"),
+        (b"Pf", "PFM"),
+        (b"PF", "PFM"),
+        (b"FUJIFILM", "Fujifilm RAF"),
+    ];
+    for (magic, name) in known {
+        if head.starts_with(magic) {
+            return format!("{name} files are not supported (use JPEG, PNG or TIFF)");
+        }
+    }
+    if head.len() >= 12 && &head[4..8] == b"ftyp" {
+        return "HEIF/ISO-BMFF files are not supported (use JPEG, PNG or TIFF)".into();
+    }
+    if head.is_empty() {
+        return "empty file".into();
+    }
+    let shown: Vec<String> = head.iter().take(8).map(|b| format!("{b:02x}")).collect();
+    format!(
+        "not a JPEG, PNG or TIFF file (starts with {})",
+        shown.join(" ")
+    )
+}
+
+fn read_head(path: &Path, n: usize) -> Result<Vec<u8>, IoError> {
+    let mut f = File::open(path).map_err(|e| IoError::io(path, e))?;
+    let mut head = Vec::with_capacity(n);
+    (&mut f)
+        .take(n as u64)
+        .read_to_end(&mut head)
+        .map_err(|e| IoError::io(path, e))?;
+    Ok(head)
+}
+
+/// Finds the format of `path` from its first bytes; an unknown signature is a decode error.
+pub fn detect_format(path: &Path) -> Result<ImageFormat, IoError> {
+    let head = read_head(path, 16)?;
+    match sniff_format(&head) {
+        Some(f) => Ok(f),
+        None => {
+            let msg = describe_unknown(&head);
+            if msg.contains("not supported") {
+                Err(IoError::unsupported(path, msg))
+            } else {
+                Err(IoError::decode(path, msg))
+            }
+        }
+    }
+}
+
+fn check_dims(path: &Path, width: usize, height: usize) -> Result<(), IoError> {
+    if width == 0 || height == 0 {
+        return Err(IoError::decode(
+            path,
+            format!("image has zero size ({width}×{height})"),
+        ));
+    }
+    if width > MAX_SIDE || height > MAX_SIDE {
+        return Err(IoError::limits(
+            path,
+            format!("{width}×{height} pixels: each side must be at most {MAX_SIDE}"),
+        ));
+    }
+    if width.saturating_mul(height) > MAX_PIXELS {
+        return Err(IoError::limits(
+            path,
+            format!(
+                "{width}×{height} = {} pixels is more than {MAX_PIXELS}",
+                width.saturating_mul(height)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn read_capped(path: &Path) -> Result<Vec<u8>, IoError> {
+    let f = File::open(path).map_err(|e| IoError::io(path, e))?;
+    let len = f.metadata().map_err(|e| IoError::io(path, e))?.len();
+    if len > MAX_FILE_BYTES {
+        return Err(IoError::limits(
+            path,
+            format!("file is {len} bytes, more than {MAX_FILE_BYTES}"),
+        ));
+    }
+    let mut buf = Vec::with_capacity(len as usize);
+    f.take(MAX_FILE_BYTES)
+        .read_to_end(&mut buf)
+        .map_err(|e| IoError::io(path, e))?;
+    Ok(buf)
+}
+
+/// Runs a third-party decoder so that a panic inside it becomes a decode error.
+fn guarded<T>(path: &Path, f: impl FnOnce() -> Result<T, IoError>) -> Result<T, IoError> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(_) => Err(IoError::decode(path, "decoder failed on malformed data")),
+    }
+}
+
+/// Width and height from the file header only (cheap: no pixel data is decoded).
+pub fn read_dimensions(path: &Path) -> Result<(usize, usize), IoError> {
+    let (w, h) = match detect_format(path)? {
+        ImageFormat::Jpeg => jpeg_dimensions(path)?,
+        ImageFormat::Png => guarded(path, || {
+            let f = File::open(path).map_err(|e| IoError::io(path, e))?;
+            let mut dec = png::Decoder::new(BufReader::new(f));
+            dec.set_limits(png::Limits { bytes: 1 << 20 });
+            let info = dec.read_header_info().map_err(|e| png_error(path, e))?;
+            Ok((info.width as usize, info.height as usize))
+        })?,
+        ImageFormat::Tiff => guarded(path, || {
+            let f = File::open(path).map_err(|e| IoError::io(path, e))?;
+            let mut dec =
+                tiff::decoder::Decoder::new(BufReader::new(f)).map_err(|e| tiff_error(path, e))?;
+            let (w, h) = dec.dimensions().map_err(|e| tiff_error(path, e))?;
+            Ok((w as usize, h as usize))
+        })?,
+    };
+    check_dims(path, w, h)?;
+    Ok((w, h))
+}
+
+/// Walks the JPEG marker segments up to the first start-of-frame and reads its size.
+fn jpeg_dimensions(path: &Path) -> Result<(usize, usize), IoError> {
+    let f = File::open(path).map_err(|e| IoError::io(path, e))?;
+    let mut r = BufReader::new(f);
+    let truncated = || IoError::decode(path, "truncated JPEG header (no frame header found)");
+    let mut byte = [0u8; 1];
+    let mut read1 = |r: &mut BufReader<File>| -> Result<u8, IoError> {
+        r.read_exact(&mut byte).map_err(|_| truncated())?;
+        Ok(byte[0])
+    };
+    // SOI
+    if read1(&mut r)? != 0xFF || read1(&mut r)? != 0xD8 {
+        return Err(IoError::decode(path, "not a JPEG file"));
+    }
+    for _ in 0..10_000 {
+        let mut b = read1(&mut r)?;
+        if b != 0xFF {
+            return Err(IoError::decode(
+                path,
+                "corrupt JPEG: expected a marker before the frame header",
+            ));
+        }
+        while b == 0xFF {
+            b = read1(&mut r)?;
+        }
+        let marker = b;
+        match marker {
+            0x01 | 0xD0..=0xD7 => continue,
+            0xD9 | 0xDA => return Err(truncated()),
+            _ => {}
+        }
+        let mut len = [0u8; 2];
+        r.read_exact(&mut len).map_err(|_| truncated())?;
+        let len = u16::from_be_bytes(len) as i64;
+        if len < 2 {
+            return Err(IoError::decode(path, "corrupt JPEG: bad segment length"));
+        }
+        let is_sof = matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC);
+        if is_sof {
+            let mut sof = [0u8; 5];
+            r.read_exact(&mut sof).map_err(|_| truncated())?;
+            let h = u16::from_be_bytes([sof[1], sof[2]]) as usize;
+            let w = u16::from_be_bytes([sof[3], sof[4]]) as usize;
+            return Ok((w, h));
+        }
+        r.seek(SeekFrom::Current(len - 2))
+            .map_err(|e| IoError::io(path, e))?;
+    }
+    Err(IoError::decode(path, "corrupt JPEG: too many segments"))
+}
+
+fn png_error(path: &Path, e: png::DecodingError) -> IoError {
+    match e {
+        png::DecodingError::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            IoError::decode(path, "truncated PNG (unexpected end of file)")
+        }
+        png::DecodingError::IoError(io) => IoError::decode(path, format!("PNG: {io}")),
+        png::DecodingError::LimitsExceeded => {
+            IoError::limits(path, "PNG needs more memory than allowed")
+        }
+        other => IoError::decode(path, format!("PNG: {other}")),
+    }
+}
+
+fn tiff_error(path: &Path, e: tiff::TiffError) -> IoError {
+    match e {
+        tiff::TiffError::UnsupportedError(u) => IoError::unsupported(path, format!("TIFF: {u}")),
+        tiff::TiffError::LimitsExceeded => {
+            IoError::limits(path, "TIFF needs more memory than allowed")
+        }
+        tiff::TiffError::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            IoError::decode(path, "truncated TIFF (unexpected end of file)")
+        }
+        other => IoError::decode(path, format!("TIFF: {other}")),
+    }
+}
+
+/// Decodes one frame: luma in [0, 1] and, when `want_rgb`, the 8-bit RGB.
+pub fn decode_frame(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
+    match detect_format(path)? {
+        ImageFormat::Jpeg => decode_jpeg(path, want_rgb),
+        ImageFormat::Png => decode_png(path, want_rgb),
+        ImageFormat::Tiff => decode_tiff(path, want_rgb),
+    }
+}
+
+/// Samples of a decoded image before conversion to a [`Frame`].
+enum Samples {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+    F32(Vec<f32>),
+}
+
+/// Converts interleaved samples with `channels` per pixel (1 grey, 2 grey+alpha, 3 RGB,
+/// 4 RGBA; alpha ignored) to a frame.
+fn to_frame(
+    path: &Path,
+    width: usize,
+    height: usize,
+    channels: usize,
+    samples: Samples,
+    want_rgb: bool,
+) -> Result<Frame, IoError> {
+    let n = width * height;
+    let len = match &samples {
+        Samples::U8(v) => v.len(),
+        Samples::U16(v) => v.len(),
+        Samples::F32(v) => v.len(),
+    };
+    if !(1..=4).contains(&channels) || len < n * channels {
+        return Err(IoError::decode(
+            path,
+            format!("decoder returned {len} samples for {width}×{height}×{channels}"),
+        ));
+    }
+    let colour = channels >= 3;
+    let mut luma = Vec::with_capacity(n);
+    let mut rgb = if want_rgb {
+        Vec::with_capacity(3 * n)
+    } else {
+        Vec::new()
+    };
+    match samples {
+        Samples::U8(v) => {
+            for px in v.chunks_exact(channels).take(n) {
+                if colour {
+                    let (r, g, b) = (px[0] as f32, px[1] as f32, px[2] as f32);
+                    luma.push((W_R * r + W_G * g + W_B * b) / 255.0);
+                    if want_rgb {
+                        rgb.extend_from_slice(&px[..3]);
+                    }
+                } else {
+                    luma.push(px[0] as f32 / 255.0);
+                    if want_rgb {
+                        rgb.extend_from_slice(&[px[0]; 3]);
+                    }
+                }
+            }
+        }
+        Samples::U16(v) => {
+            let to8 = |s: u16| ((s as u32 + 128) / 257) as u8;
+            for px in v.chunks_exact(channels).take(n) {
+                if colour {
+                    let (r, g, b) = (px[0] as f32, px[1] as f32, px[2] as f32);
+                    luma.push((W_R * r + W_G * g + W_B * b) / 65535.0);
+                    if want_rgb {
+                        rgb.extend_from_slice(&[to8(px[0]), to8(px[1]), to8(px[2])]);
+                    }
+                } else {
+                    luma.push(px[0] as f32 / 65535.0);
+                    if want_rgb {
+                        rgb.extend_from_slice(&[to8(px[0]); 3]);
+                    }
+                }
+            }
+        }
+        Samples::F32(v) => {
+            let to8 = |s: f32| {
+                if s.is_finite() {
+                    (s.clamp(0.0, 1.0) * 255.0).round() as u8
+                } else {
+                    0
+                }
+            };
+            for px in v.chunks_exact(channels).take(n) {
+                if colour {
+                    luma.push(W_R * px[0] + W_G * px[1] + W_B * px[2]);
+                    if want_rgb {
+                        rgb.extend_from_slice(&[to8(px[0]), to8(px[1]), to8(px[2])]);
+                    }
+                } else {
+                    luma.push(px[0]);
+                    if want_rgb {
+                        rgb.extend_from_slice(&[to8(px[0]); 3]);
+                    }
+                }
+            }
+        }
+    }
+    Ok(Frame {
+        luma: Plane::from_vec(width, height, luma),
+        rgb: want_rgb.then(|| RgbImage::from_vec(width, height, rgb)),
+    })
+}
+
+fn decode_jpeg(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+    let data = read_capped(path)?;
+    guarded(path, || {
+        let opts = DecoderOptions::default()
+            .set_max_width(MAX_SIDE)
+            .set_max_height(MAX_SIDE)
+            .set_strict_mode(true);
+        let mut dec = zune_jpeg::JpegDecoder::new_with_options(data.as_slice(), opts);
+        dec.decode_headers()
+            .map_err(|e| IoError::decode(path, format!("JPEG: {e:?}")))?;
+        let (w, h) = dec
+            .dimensions()
+            .ok_or_else(|| IoError::decode(path, "JPEG: no frame header"))?;
+        check_dims(path, w, h)?;
+        let input = dec.get_input_colorspace();
+        // The Y channel is luma only for YCbCr and grey input; CMYK/YCCK go through RGB.
+        let luma_only = !want_rgb && matches!(input, Some(ColorSpace::YCbCr | ColorSpace::Luma));
+        let out = if luma_only {
+            ColorSpace::Luma
+        } else {
+            ColorSpace::RGB
+        };
+        dec.set_options(opts.jpeg_set_out_colorspace(out));
+        let pixels = dec
+            .decode()
+            .map_err(|e| IoError::decode(path, format!("JPEG: {e:?}")))?;
+        let channels = if luma_only { 1 } else { 3 };
+        to_frame(path, w, h, channels, Samples::U8(pixels), want_rgb)
+    })
+}
+
+/// Reads a PNG into interleaved samples, palette and low bit depths expanded.
+fn png_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> {
+    guarded(path, || {
+        let f = File::open(path).map_err(|e| IoError::io(path, e))?;
+        let mut dec = png::Decoder::new(BufReader::new(f));
+        // Enough for the largest accepted image at 16-bit RGBA.
+        dec.set_limits(png::Limits {
+            bytes: MAX_PIXELS.saturating_mul(8).saturating_add(1 << 20),
+        });
+        let (w, h) = {
+            let info = dec.read_header_info().map_err(|e| png_error(path, e))?;
+            (info.width as usize, info.height as usize)
+        };
+        check_dims(path, w, h)?;
+        dec.set_transformations(png::Transformations::EXPAND);
+        let mut reader = dec.read_info().map_err(|e| png_error(path, e))?;
+        let (ct, depth) = reader.output_color_type();
+        let channels = match ct {
+            png::ColorType::Grayscale => 1,
+            png::ColorType::GrayscaleAlpha => 2,
+            png::ColorType::Rgb => 3,
+            png::ColorType::Rgba => 4,
+            png::ColorType::Indexed => {
+                return Err(IoError::unsupported(path, "PNG palette was not expanded"))
+            }
+        };
+        let size = reader.output_buffer_size();
+        let mut buf = vec![0u8; size];
+        let info = reader
+            .next_frame(&mut buf)
+            .map_err(|e| png_error(path, e))?;
+        buf.truncate(info.buffer_size());
+        let samples = match depth {
+            png::BitDepth::Eight => Samples::U8(buf),
+            png::BitDepth::Sixteen => Samples::U16(
+                buf.chunks_exact(2)
+                    .map(|b| u16::from_be_bytes([b[0], b[1]]))
+                    .collect(),
+            ),
+            other => {
+                return Err(IoError::unsupported(
+                    path,
+                    format!("PNG bit depth {other:?} after expansion"),
+                ))
+            }
+        };
+        Ok((w, h, channels, samples))
+    })
+}
+
+fn decode_png(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
+    let (w, h, channels, samples) = png_samples(path)?;
+    to_frame(path, w, h, channels, samples, want_rgb)
+}
+
+/// Reads the first image of a TIFF into interleaved samples.
+fn tiff_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> {
+    use tiff::decoder::DecodingResult;
+    use tiff::ColorType;
+    guarded(path, || {
+        let f = File::open(path).map_err(|e| IoError::io(path, e))?;
+        let mut limits = tiff::decoder::Limits::default();
+        limits.decoding_buffer_size = MAX_PIXELS.saturating_mul(16);
+        limits.intermediate_buffer_size = MAX_PIXELS.saturating_mul(16);
+        let mut dec = tiff::decoder::Decoder::new(BufReader::new(f))
+            .map_err(|e| tiff_error(path, e))?
+            .with_limits(limits);
+        let (w, h) = dec.dimensions().map_err(|e| tiff_error(path, e))?;
+        let (w, h) = (w as usize, h as usize);
+        check_dims(path, w, h)?;
+        let ct = dec.colortype().map_err(|e| tiff_error(path, e))?;
+        let (channels, bits) = match ct {
+            ColorType::Gray(b) => (1, b),
+            ColorType::GrayA(b) => (2, b),
+            ColorType::RGB(b) => (3, b),
+            ColorType::RGBA(b) => (4, b),
+            other => {
+                return Err(IoError::unsupported(
+                    path,
+                    format!("TIFF colour type {other:?} (use grey or RGB)"),
+                ))
+            }
+        };
+        let img = dec.read_image().map_err(|e| tiff_error(path, e))?;
+        let samples = match (img, bits) {
+            (DecodingResult::U8(v), 8) => Samples::U8(v),
+            (DecodingResult::U16(v), 16) => Samples::U16(v),
+            (DecodingResult::F32(v), 32) => Samples::F32(v),
+            (DecodingResult::F64(v), 64) => Samples::F32(v.into_iter().map(|x| x as f32).collect()),
+            (_, b) => {
+                return Err(IoError::unsupported(
+                    path,
+                    format!(
+                        "TIFF sample format of {b} bits (use 8/16-bit integer or 32-bit float)"
+                    ),
+                ))
+            }
+        };
+        Ok((w, h, channels, samples))
+    })
+}
+
+fn decode_tiff(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
+    let (w, h, channels, samples) = tiff_samples(path)?;
+    to_frame(path, w, h, channels, samples, want_rgb)
+}
+
+/// Reads a single-channel floating-point TIFF (as written by `write_tiff_f32`).
+pub fn read_tiff_f32(path: &Path) -> Result<Plane, IoError> {
+    if detect_format(path)? != ImageFormat::Tiff {
+        return Err(IoError::decode(path, "not a TIFF file"));
+    }
+    let (w, h, channels, samples) = tiff_samples(path)?;
+    match (channels, samples) {
+        (1, Samples::F32(v)) if v.len() >= w * h => {
+            let mut v = v;
+            v.truncate(w * h);
+            Ok(Plane::from_vec(w, h, v))
+        }
+        _ => Err(IoError::unsupported(
+            path,
+            "expected a single-channel 32-bit float TIFF",
+        )),
+    }
+}
+
+/// Reads an 8-bit greyscale PNG (a mask): (width, height, row-major bytes).
+pub fn read_png_gray8(path: &Path) -> Result<(usize, usize, Vec<u8>), IoError> {
+    if detect_format(path)? != ImageFormat::Png {
+        return Err(IoError::decode(path, "not a PNG file"));
+    }
+    let (w, h, channels, samples) = png_samples(path)?;
+    match (channels, samples) {
+        (1 | 2, Samples::U8(v)) if v.len() >= w * h * channels => {
+            let data = v.chunks_exact(channels).take(w * h).map(|p| p[0]).collect();
+            Ok((w, h, data))
+        }
+        _ => Err(IoError::unsupported(
+            path,
+            "expected an 8-bit greyscale PNG",
+        )),
+    }
+}
+
+/// Reads a greyscale PFM ("Pf"): the sign of the scale gives the byte order (negative =
+/// little-endian); rows are stored bottom-to-top and are returned top-to-bottom.
+pub fn read_pfm(path: &Path) -> Result<Plane, IoError> {
+    let data = read_capped(path)?;
+    // Header: three whitespace-separated tokens after the magic, then one whitespace byte.
+    let mut pos = 0usize;
+    let mut tokens: Vec<String> = Vec::with_capacity(4);
+    while tokens.len() < 4 {
+        while pos < data.len() && data[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        let start = pos;
+        while pos < data.len() && !data[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        if start == pos || pos - start > 32 {
+            return Err(IoError::decode(path, "PFM: truncated or malformed header"));
+        }
+        tokens.push(String::from_utf8_lossy(&data[start..pos]).into_owned());
+    }
+    pos += 1; // the single whitespace byte before the raster
+    match tokens[0].as_str() {
+        "Pf" => {}
+        "PF" => {
+            return Err(IoError::unsupported(
+                path,
+                "colour PFM (\"PF\"); only greyscale \"Pf\" is read",
+            ))
+        }
+        _ => return Err(IoError::decode(path, "not a PFM file (no \"Pf\" header)")),
+    }
+    let parse_dim = |s: &str| {
+        s.parse::<usize>()
+            .map_err(|_| IoError::decode(path, format!("PFM: bad dimension {s:?}")))
+    };
+    let w = parse_dim(&tokens[1])?;
+    let h = parse_dim(&tokens[2])?;
+    let scale: f64 = tokens[3]
+        .parse()
+        .map_err(|_| IoError::decode(path, format!("PFM: bad scale {:?}", tokens[3])))?;
+    if !scale.is_finite() || scale == 0.0 {
+        return Err(IoError::decode(
+            path,
+            "PFM: scale must be finite and non-zero",
+        ));
+    }
+    check_dims(path, w, h)?;
+    let need = w * h * 4;
+    let raster = data.get(pos..).unwrap_or(&[]);
+    if raster.len() < need {
+        return Err(IoError::decode(
+            path,
+            format!(
+                "truncated PFM: {} bytes of raster, {need} needed",
+                raster.len()
+            ),
+        ));
+    }
+    let little = scale < 0.0;
+    let mut out = vec![0f32; w * h];
+    for (row_file, chunk) in raster[..need].chunks_exact(4 * w).enumerate() {
+        let row = h - 1 - row_file;
+        for (x, b) in chunk.chunks_exact(4).enumerate() {
+            let b = [b[0], b[1], b[2], b[3]];
+            out[row * w + x] = if little {
+                f32::from_le_bytes(b)
+            } else {
+                f32::from_be_bytes(b)
+            };
+        }
+    }
+    Ok(Plane::from_vec(w, h, out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sniffs_signatures() {
+        assert_eq!(
+            sniff_format(&[0xFF, 0xD8, 0xFF, 0xE0]),
+            Some(ImageFormat::Jpeg)
+        );
+        assert_eq!(
+            sniff_format(b"\x89PNG\r\n\x1a\n...."),
+            Some(ImageFormat::Png)
+        );
+        assert_eq!(sniff_format(b"II*\0...."), Some(ImageFormat::Tiff));
+        assert_eq!(sniff_format(b"MM\0*...."), Some(ImageFormat::Tiff));
+        assert_eq!(sniff_format(b"hello"), None);
+        assert_eq!(sniff_format(b""), None);
+    }
+
+    #[test]
+    fn luma_weights_and_16_bit_rounding() {
+        let p = Path::new("x");
+        let f = to_frame(p, 1, 1, 3, Samples::U8(vec![255, 0, 0]), true).unwrap();
+        assert!((f.luma.data[0] - 0.299).abs() < 1e-6);
+        let f = to_frame(
+            p,
+            2,
+            1,
+            3,
+            Samples::U16(vec![65535, 0, 128, 257, 258, 385]),
+            true,
+        )
+        .unwrap();
+        let rgb = f.rgb.unwrap().data;
+        assert_eq!(rgb, vec![255, 0, 0, 1, 1, 1]);
+        let want = (0.299 * 65535.0 + 0.114 * 128.0) / 65535.0;
+        assert!((f.luma.data[0] - want).abs() < 1e-6);
+    }
+}
