@@ -1,0 +1,716 @@
+//! Rendering one frame (k, a) of the bracketing from a [`Scene`]: thin-lens defocus with a
+//! disc (pillbox) PSF, layered occlusion compositing, focus breathing, exposure gain,
+//! sensor noise and 8-bit quantisation.
+//!
+//! Defocus: a pixel at depth z, lens focused at s_k, f-number N_a, has the blur-circle
+//! diameter `optics::blur_diameter_px` (pixels of the output frame; it is divided by the
+//! breathing magnification m_k because the blur is rendered in the reference geometry and
+//! then magnified). The PSF is a disc of that diameter, anti-aliased: each kernel row is the
+//! strip of the disc between y − ½ and y + ½, represented by one horizontal run of equal
+//! area with fractional end weights, so a row costs O(1) with prefix sums and a 0.3 px disc
+//! is a near-delta while a 12.7 px one is a disc. Weights sum to 1.
+//!
+//! Occlusion: depth is quantised into layers uniform in dioptres, fine enough that the blur
+//! diameter at the widest aperture changes by ≤ 0.1 px between neighbours. Layers are
+//! composited far → near with "over": layer j's alpha is the blur of the CUMULATIVE mask
+//! M_j (pixels at layer j or nearer), so adjacent layers of one surface leave no seam, and
+//! its colour is the normalised blur of the sharp image over W_j (pixels from layer j to
+//! [`CONTINUITY_PX`] px of blur nearer), so a much nearer occluder does not bleed into the
+//! blurred background behind it: res ← α·ĉ + (1 − α)·res with α = K_j∗M_j,
+//! ĉ = (K_j∗(C·W_j) + ε K_j∗(C·M_j)) / (K_j∗W_j + ε α). Where W_j = M_j over the disc this is
+//! exactly res ← K_j∗(C·M_j) + (1 − K_j∗M_j)·res.
+//!
+//! The fast path works in 32×32 tiles and composites only the layers present in the tile
+//! dilated by the largest kernel reach; [`render_region_reference`] is the plain full-region
+//! version with dense 2D kernels that the tests hold it to.
+//!
+//! Units: pixels for sizes and blur, metres for depth, [0, 1] for intensities.
+
+use dualbracket_core::image::RgbImage;
+use dualbracket_core::optics;
+
+use crate::camera::SimConfig;
+use crate::error::SimError;
+use crate::rng::{hash, Rng};
+use crate::scene::{to_u8, Geometry, Sample, Scene};
+
+/// Largest change of blur diameter (px, widest aperture) between adjacent depth layers.
+pub const LAYER_STEP_PX: f64 = 0.1;
+/// Depth window (in px of blur at the widest aperture) treated as one continuous surface
+/// when estimating a layer's colour behind nearer pixels.
+pub const CONTINUITY_PX: f64 = 1.0;
+/// Output tile size of the fast renderer.
+pub const TILE: usize = 32;
+const EPS: f32 = 1e-3;
+
+/// One row of a disc kernel: weight `wc` on the run [−n, n], plus `we` on ±`ne`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KernelRow {
+    pub dy: isize,
+    pub wc: f32,
+    pub n: isize,
+    pub we: f32,
+    pub ne: isize,
+}
+
+/// An anti-aliased disc PSF as horizontal runs, normalised to sum 1.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DiscKernel {
+    pub diameter_px: f64,
+    pub rows: Vec<KernelRow>,
+    /// Largest horizontal offset with a non-zero weight.
+    pub reach_x: isize,
+    /// Largest vertical offset with a non-zero weight.
+    pub reach_y: isize,
+}
+
+impl DiscKernel {
+    pub fn new(diameter_px: f64) -> DiscKernel {
+        let r = 0.5 * diameter_px.max(0.0);
+        if r < 1e-4 {
+            return DiscKernel {
+                diameter_px,
+                rows: vec![KernelRow {
+                    dy: 0,
+                    wc: 1.0,
+                    n: 0,
+                    we: 0.0,
+                    ne: 0,
+                }],
+                reach_x: 0,
+                reach_y: 0,
+            };
+        }
+        let area = std::f64::consts::PI * r * r;
+        // ∫ 2√(r² − t²) dt
+        let g = |y: f64| {
+            let y = y.clamp(-r, r);
+            y * (r * r - y * y).max(0.0).sqrt() + r * r * (y / r).clamp(-1.0, 1.0).asin()
+        };
+        let k = ((r + 0.5).ceil() as isize - 1).max(0);
+        let mut rows = Vec::new();
+        let (mut rx, mut ry) = (0, 0);
+        for dy in -k..=k {
+            let (a, b) = ((dy as f64 - 0.5).max(-r), (dy as f64 + 0.5).min(r));
+            if b <= a {
+                continue;
+            }
+            let h = b - a;
+            let strip = g(b) - g(a);
+            if strip <= 0.0 {
+                continue;
+            }
+            let w = strip / (2.0 * h);
+            let row = if w < 0.5 {
+                KernelRow {
+                    dy,
+                    wc: (strip / area) as f32,
+                    n: 0,
+                    we: 0.0,
+                    ne: 0,
+                }
+            } else {
+                let n = (w - 0.5).floor();
+                let e = w - 0.5 - n;
+                KernelRow {
+                    dy,
+                    wc: (h / area) as f32,
+                    n: n as isize,
+                    we: (h * e / area) as f32,
+                    ne: n as isize + 1,
+                }
+            };
+            rx = rx.max(if row.we > 0.0 { row.ne } else { row.n });
+            ry = ry.max(dy.abs());
+            rows.push(row);
+        }
+        DiscKernel {
+            diameter_px,
+            rows,
+            reach_x: rx,
+            reach_y: ry,
+        }
+    }
+
+    /// The kernel as a dense (2·reach_y + 1) × (2·reach_x + 1) array, row-major.
+    pub fn dense(&self) -> (usize, usize, Vec<f32>) {
+        let (w, h) = (2 * self.reach_x as usize + 1, 2 * self.reach_y as usize + 1);
+        let mut out = vec![0.0f32; w * h];
+        for r in &self.rows {
+            let y = (r.dy + self.reach_y) as usize;
+            for dx in -r.n..=r.n {
+                out[y * w + (dx + self.reach_x) as usize] += r.wc;
+            }
+            if r.we > 0.0 {
+                for dx in [-r.ne, r.ne] {
+                    out[y * w + (dx + self.reach_x) as usize] += r.we;
+                }
+            }
+        }
+        (w, h, out)
+    }
+}
+
+/// A rectangle of the extended grid: [x0, x0 + w) × [y0, y0 + h).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rect {
+    pub x0: isize,
+    pub y0: isize,
+    pub w: usize,
+    pub h: usize,
+}
+
+/// Depth layers: layer j covers dioptres [d_lo + j·step, d_lo + (j+1)·step); higher j is nearer.
+#[derive(Clone, Debug)]
+pub struct Layers {
+    pub d_lo: f64,
+    pub step: f64,
+    pub count: usize,
+    /// Layer of every pixel of the extended grid.
+    pub index: Vec<u16>,
+    /// Layers spanning [`CONTINUITY_PX`] of blur.
+    pub continuity: usize,
+}
+
+impl Layers {
+    /// Dioptres at the centre of layer j.
+    pub fn centre_dioptre(&self, j: usize) -> f64 {
+        self.d_lo + (j as f64 + 0.5) * self.step
+    }
+}
+
+/// Source maps of the compositor, borrowed from a prepared scene (or built by tests).
+pub struct Source<'a> {
+    pub ext_width: usize,
+    pub ext_height: usize,
+    pub rgb: &'a [[f32; 3]],
+    pub layer: &'a [u16],
+    pub n_layers: usize,
+    pub continuity: usize,
+}
+
+impl Source<'_> {
+    #[inline]
+    fn idx(&self, x: isize, y: isize) -> usize {
+        let x = x.clamp(0, self.ext_width as isize - 1) as usize;
+        let y = y.clamp(0, self.ext_height as isize - 1) as usize;
+        y * self.ext_width + x
+    }
+}
+
+fn max_reach(kernels: &[DiscKernel]) -> (isize, isize) {
+    kernels
+        .iter()
+        .fold((0, 0), |(a, b), k| (a.max(k.reach_x), b.max(k.reach_y)))
+}
+
+fn present_layers(src: &Source, r: Rect, rx: isize, ry: isize) -> Vec<usize> {
+    let mut seen = vec![false; src.n_layers];
+    for y in r.y0 - ry..r.y0 + r.h as isize + ry {
+        for x in r.x0 - rx..r.x0 + r.w as isize + rx {
+            seen[src.layer[src.idx(x, y)] as usize] = true;
+        }
+    }
+    (0..src.n_layers).filter(|&j| seen[j]).collect()
+}
+
+/// Reusable buffers of the tile blur.
+#[derive(Default)]
+struct Scratch<const N: usize> {
+    val: Vec<[f32; N]>,
+    pre: Vec<[f32; N]>,
+    out: Vec<[f32; N]>,
+}
+
+/// Blurs an N-channel tile with `k`: `fetch(x, y)` gives the source at extended-grid
+/// coordinates. Per kernel row, one run sum from the row's prefix sums plus two ends.
+fn blur_tile<const N: usize, F>(k: &DiscKernel, t: Rect, fetch: F, s: &mut Scratch<N>)
+where
+    F: Fn(isize, isize) -> [f32; N],
+{
+    let (kx, ky) = (k.reach_x, k.reach_y);
+    let sw = t.w + 2 * kx as usize;
+    let sh = t.h + 2 * ky as usize;
+    s.val.clear();
+    s.pre.clear();
+    for y in 0..sh {
+        let mut acc = [0.0f32; N];
+        s.pre.push(acc);
+        for x in 0..sw {
+            let v = fetch(t.x0 - kx + x as isize, t.y0 - ky + y as isize);
+            for c in 0..N {
+                acc[c] += v[c];
+            }
+            s.val.push(v);
+            s.pre.push(acc);
+        }
+    }
+    s.out.clear();
+    s.out.resize(t.w * t.h, [0.0; N]);
+    let pw = sw + 1;
+    for r in &k.rows {
+        for oy in 0..t.h {
+            let sy = (oy as isize + ky + r.dy) as usize;
+            let pre = &s.pre[sy * pw..(sy + 1) * pw];
+            let val = &s.val[sy * sw..(sy + 1) * sw];
+            let out = &mut s.out[oy * t.w..(oy + 1) * t.w];
+            for (ox, o) in out.iter_mut().enumerate() {
+                let cx = ox as isize + kx;
+                let hi = &pre[(cx + r.n + 1) as usize];
+                let lo = &pre[(cx - r.n) as usize];
+                for c in 0..N {
+                    o[c] += r.wc * (hi[c] - lo[c]);
+                }
+            }
+            if r.we > 0.0 {
+                for (ox, o) in out.iter_mut().enumerate() {
+                    let cx = ox as isize + kx;
+                    let a = &val[(cx - r.ne) as usize];
+                    let b = &val[(cx + r.ne) as usize];
+                    for c in 0..N {
+                        o[c] += r.we * (a[c] + b[c]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Fast tiled compositor over `region` of the extended grid; `kernels[j]` is layer j's PSF.
+/// Returns RGB per pixel of the region, row-major.
+pub fn render_region(
+    src: &Source,
+    kernels: &[DiscKernel],
+    region: Rect,
+    tile: usize,
+) -> Vec<[f32; 3]> {
+    let (rx, ry) = max_reach(kernels);
+    let mut out = vec![[0.0f32; 3]; region.w * region.h];
+    let mut s4 = Scratch::<4>::default();
+    let mut s8 = Scratch::<8>::default();
+    let mut res: Vec<[f32; 3]> = Vec::new();
+    for ty in (0..region.h).step_by(tile) {
+        for tx in (0..region.w).step_by(tile) {
+            let t = Rect {
+                x0: region.x0 + tx as isize,
+                y0: region.y0 + ty as isize,
+                w: tile.min(region.w - tx),
+                h: tile.min(region.h - ty),
+            };
+            let layers = present_layers(src, t, rx, ry);
+            let jmax = *layers.last().expect("a tile has a layer");
+            res.clear();
+            res.resize(t.w * t.h, [0.0; 3]);
+            for &j in &layers {
+                let jw = (j + src.continuity) as u16;
+                let k = &kernels[j];
+                if j + src.continuity >= jmax {
+                    blur_tile::<4, _>(
+                        k,
+                        t,
+                        |x, y| {
+                            let i = src.idx(x, y);
+                            if src.layer[i] as usize >= j {
+                                let c = src.rgb[i];
+                                [c[0], c[1], c[2], 1.0]
+                            } else {
+                                [0.0; 4]
+                            }
+                        },
+                        &mut s4,
+                    );
+                    for (r, b) in res.iter_mut().zip(&s4.out) {
+                        let keep = 1.0 - b[3];
+                        for c in 0..3 {
+                            r[c] = b[c] + keep * r[c];
+                        }
+                    }
+                } else {
+                    blur_tile::<8, _>(
+                        k,
+                        t,
+                        |x, y| {
+                            let i = src.idx(x, y);
+                            let l = src.layer[i];
+                            if l as usize >= j {
+                                let c = src.rgb[i];
+                                let w = if l <= jw { 1.0 } else { 0.0 };
+                                [c[0] * w, c[1] * w, c[2] * w, w, c[0], c[1], c[2], 1.0]
+                            } else {
+                                [0.0; 8]
+                            }
+                        },
+                        &mut s8,
+                    );
+                    for (r, b) in res.iter_mut().zip(&s8.out) {
+                        composite_normalised(r, b);
+                    }
+                }
+            }
+            for y in 0..t.h {
+                let o = (ty + y) * region.w + tx;
+                out[o..o + t.w].copy_from_slice(&res[y * t.w..(y + 1) * t.w]);
+            }
+        }
+    }
+    out
+}
+
+/// res ← α ĉ + (1 − α) res from the blurred (C·W, W, C·M, M).
+#[inline]
+fn composite_normalised(r: &mut [f32; 3], b: &[f32; 8]) {
+    let alpha = b[7];
+    if alpha <= 1e-9 {
+        return;
+    }
+    let den = b[3] + EPS * alpha;
+    for c in 0..3 {
+        let chat = (b[c] + EPS * b[4 + c]) / den;
+        r[c] = alpha * chat + (1.0 - alpha) * r[c];
+    }
+}
+
+/// Plain reference: every layer present in the region (dilated by the largest reach) is
+/// blurred over the whole region with its dense 2D kernel, then composited with the
+/// normalised formula. O(pixels × diameter²) per layer.
+pub fn render_region_reference(
+    src: &Source,
+    kernels: &[DiscKernel],
+    region: Rect,
+) -> Vec<[f32; 3]> {
+    let (rx, ry) = max_reach(kernels);
+    let layers = present_layers(src, region, rx, ry);
+    let mut res = vec![[0.0f32; 3]; region.w * region.h];
+    for &j in &layers {
+        let (kw, kh, dense) = kernels[j].dense();
+        let (kx, ky) = (kernels[j].reach_x, kernels[j].reach_y);
+        for oy in 0..region.h {
+            for ox in 0..region.w {
+                let mut b = [0.0f64; 8];
+                for v in 0..kh {
+                    for u in 0..kw {
+                        let wgt = dense[v * kw + u] as f64;
+                        if wgt == 0.0 {
+                            continue;
+                        }
+                        let x = region.x0 + ox as isize + u as isize - kx;
+                        let y = region.y0 + oy as isize + v as isize - ky;
+                        let i = src.idx(x, y);
+                        let l = src.layer[i] as usize;
+                        if l >= j {
+                            let c = src.rgb[i];
+                            let w = if l <= j + src.continuity { 1.0 } else { 0.0 };
+                            for ch in 0..3 {
+                                b[ch] += wgt * w * c[ch] as f64;
+                                b[4 + ch] += wgt * c[ch] as f64;
+                            }
+                            b[3] += wgt * w;
+                            b[7] += wgt;
+                        }
+                    }
+                }
+                let b32 = b.map(|v| v as f32);
+                composite_normalised(&mut res[oy * region.w + ox], &b32);
+            }
+        }
+    }
+    res
+}
+
+/// A linear RGB frame, [0, 1] per channel (before gain, noise and quantisation).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinearImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<[f32; 3]>,
+}
+
+impl LinearImage {
+    /// BT.601 luma of pixel (x, y).
+    pub fn luma(&self, x: usize, y: usize) -> f32 {
+        let c = self.data[y * self.width + x];
+        0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2]
+    }
+}
+
+/// A scene ready to render: ground truth on the extended grid, its depth layers, and the
+/// per-frame camera state (focus distances, f-numbers, magnifications, exposure gains).
+#[derive(Clone, Debug)]
+pub struct PreparedScene {
+    pub config: SimConfig,
+    pub scene: Scene,
+    pub layers: Layers,
+    pub focus_distances_m: Vec<f64>,
+    pub f_numbers: Vec<f64>,
+    /// Breathing magnification of each focus step relative to step 0.
+    pub magnification: Vec<f64>,
+    /// Exposure gain of frame (k, a) at `k * n_apertures + a`.
+    pub gains: Vec<f64>,
+}
+
+impl PreparedScene {
+    /// Builds `config.scene`.
+    pub fn new(config: &SimConfig) -> Result<PreparedScene, SimError> {
+        let g = config.scene.geometry(config.seed);
+        PreparedScene::with_geometry(config, &g)
+    }
+
+    /// Traces an arbitrary geometry (config.scene is ignored).
+    pub fn with_geometry(
+        config: &SimConfig,
+        geometry: &Geometry,
+    ) -> Result<PreparedScene, SimError> {
+        config.validate()?;
+        let cam = &config.camera;
+        let k = cam.pixel_pitch_m() / cam.focal_length_m();
+        // A coarse depth pass bounds the blur, hence the margin to trace.
+        let probe = |m: usize| {
+            let mut dio = (f64::INFINITY, f64::NEG_INFINITY);
+            let (w, h) = (cam.width as isize, cam.height as isize);
+            let m = m as isize;
+            for y in (-m..h + m).step_by(4).chain([h + m - 1]) {
+                for x in (-m..w + m).step_by(4).chain([w + m - 1]) {
+                    let dx = (x as f64 + 0.5 - w as f64 / 2.0) * k;
+                    let dy = (y as f64 + 0.5 - h as f64 / 2.0) * k;
+                    let z = geometry
+                        .trace(dx, dy)
+                        .map_or(crate::scene::BACKGROUND_DEPTH_M, |(_, z)| z);
+                    dio = (dio.0.min(1.0 / z), dio.1.max(1.0 / z));
+                }
+            }
+            dio
+        };
+        let m0 = margin_for(config, probe(0));
+        let margin = margin_for(config, probe(m0)).max(m0);
+        let scene = Scene::from_geometry(cam, margin, geometry);
+        PreparedScene::from_scene(config, scene)
+    }
+
+    /// Builds the scene pixel by pixel: `f(x, y)` in reference-frame pixels (x, y may lie
+    /// outside the frame, in the margin). For tests: point sources, exact edges.
+    pub fn with_pixels<F>(config: &SimConfig, f: F) -> Result<PreparedScene, SimError>
+    where
+        F: Fn(isize, isize) -> Sample,
+    {
+        config.validate()?;
+        let (w, h) = (config.camera.width as isize, config.camera.height as isize);
+        let mut dio = (f64::INFINITY, f64::NEG_INFINITY);
+        for y in 0..h {
+            for x in 0..w {
+                let z = f(x, y).depth_m;
+                dio = (dio.0.min(1.0 / z), dio.1.max(1.0 / z));
+            }
+        }
+        let margin = margin_for(config, dio);
+        let scene = Scene::from_pixels(config.camera.width, config.camera.height, margin, f);
+        PreparedScene::from_scene(config, scene)
+    }
+
+    /// Wraps maps already built on an extended grid whose margin covers blur and breathing
+    /// (see [`margin_for`]); depth must be positive.
+    pub fn from_scene(config: &SimConfig, scene: Scene) -> Result<PreparedScene, SimError> {
+        config.validate()?;
+        if scene.width != config.camera.width || scene.height != config.camera.height {
+            return Err(SimError::Config(
+                "scene size differs from camera size".into(),
+            ));
+        }
+        if scene.depth_m.iter().any(|&z| !(z > 0.0 && z.is_finite())) {
+            return Err(SimError::Config(
+                "scene depth must be positive and finite".into(),
+            ));
+        }
+        let focus = config.focus_distances_m();
+        let mag = config.magnifications();
+        let kappa = px_per_dioptre(config) / mag.iter().cloned().fold(f64::INFINITY, f64::min);
+        let dio: Vec<f64> = scene.depth_m.iter().map(|&z| 1.0 / z as f64).collect();
+        let d_lo = dio.iter().cloned().fold(f64::INFINITY, f64::min);
+        let d_hi = dio.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let mut step = LAYER_STEP_PX / kappa;
+        if (d_hi - d_lo) / step > 60000.0 {
+            step = (d_hi - d_lo) / 60000.0;
+        }
+        let count = ((d_hi - d_lo) / step).floor() as usize + 1;
+        let index = dio
+            .iter()
+            .map(|&d| (((d - d_lo) / step).floor() as usize).min(count - 1) as u16)
+            .collect();
+        let layers = Layers {
+            d_lo,
+            step,
+            count,
+            index,
+            continuity: (CONTINUITY_PX / LAYER_STEP_PX).round() as usize,
+        };
+        let n_a = config.bracket.f_numbers.len();
+        let mut gains = Vec::with_capacity(focus.len() * n_a);
+        for kk in 0..focus.len() {
+            for a in 0..n_a {
+                let mut rng = Rng::new(hash(&[config.seed, 0x6A1, kk as u64, a as u64]));
+                let g = 1.0 + config.effects.exposure_jitter * rng.gaussian();
+                gains.push(g.max(0.1));
+            }
+        }
+        Ok(PreparedScene {
+            f_numbers: config.bracket.f_numbers.clone(),
+            config: config.clone(),
+            scene,
+            layers,
+            focus_distances_m: focus,
+            magnification: mag,
+            gains,
+        })
+    }
+
+    pub fn n_focus(&self) -> usize {
+        self.focus_distances_m.len()
+    }
+    pub fn n_apertures(&self) -> usize {
+        self.f_numbers.len()
+    }
+
+    /// Blur diameter (px of the reference grid) of layer j in frame (k, a).
+    pub fn layer_kernels(&self, k: usize, a: usize) -> Vec<DiscKernel> {
+        let cam = &self.config.camera;
+        (0..self.layers.count)
+            .map(|j| {
+                let z = 1.0 / self.layers.centre_dioptre(j);
+                let d = optics::blur_diameter_px(
+                    cam.focal_length_m(),
+                    self.f_numbers[a],
+                    z,
+                    self.focus_distances_m[k],
+                    cam.sensor_width_m(),
+                    cam.width,
+                ) / self.magnification[k];
+                DiscKernel::new(d)
+            })
+            .collect()
+    }
+
+    fn source(&self) -> Source<'_> {
+        Source {
+            ext_width: self.scene.ext_width(),
+            ext_height: self.scene.ext_height(),
+            rgb: &self.scene.rgb,
+            layer: &self.layers.index,
+            n_layers: self.layers.count,
+            continuity: self.layers.continuity,
+        }
+    }
+
+    /// Frame (k, a) through the optics and breathing only: linear RGB, no gain or noise.
+    pub fn render_frame_linear(&self, k: usize, a: usize) -> LinearImage {
+        assert!(
+            k < self.n_focus() && a < self.n_apertures(),
+            "frame ({k}, {a}) out of range"
+        );
+        let (w, h) = (self.scene.width, self.scene.height);
+        let m = self.magnification[k];
+        let margin = self.scene.margin as f64;
+        // Source position (extended-grid pixel-centre index) of output pixel x.
+        let src_x =
+            |x: usize| (x as f64 + 0.5 - w as f64 / 2.0) / m + w as f64 / 2.0 - 0.5 + margin;
+        let src_y =
+            |y: usize| (y as f64 + 0.5 - h as f64 / 2.0) / m + h as f64 / 2.0 - 0.5 + margin;
+        let (x0, x1) = (src_x(0).floor() as isize, src_x(w - 1).floor() as isize + 2);
+        let (y0, y1) = (src_y(0).floor() as isize, src_y(h - 1).floor() as isize + 2);
+        let region = Rect {
+            x0,
+            y0,
+            w: (x1 - x0) as usize,
+            h: (y1 - y0) as usize,
+        };
+        let kernels = self.layer_kernels(k, a);
+        let optical = render_region(&self.source(), &kernels, region, TILE);
+        let at = |x: isize, y: isize| {
+            let x = (x - x0).clamp(0, region.w as isize - 1) as usize;
+            let y = (y - y0).clamp(0, region.h as isize - 1) as usize;
+            optical[y * region.w + x]
+        };
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            let sy = src_y(y);
+            let (iy, fy) = (sy.floor() as isize, (sy - sy.floor()) as f32);
+            for x in 0..w {
+                let sx = src_x(x);
+                let (ix, fx) = (sx.floor() as isize, (sx - sx.floor()) as f32);
+                let (p00, p10, p01, p11) = (
+                    at(ix, iy),
+                    at(ix + 1, iy),
+                    at(ix, iy + 1),
+                    at(ix + 1, iy + 1),
+                );
+                let mut c = [0.0f32; 3];
+                for ch in 0..3 {
+                    let top = p00[ch] + fx * (p10[ch] - p00[ch]);
+                    let bot = p01[ch] + fx * (p11[ch] - p01[ch]);
+                    c[ch] = top + fy * (bot - top);
+                }
+                data.push(c);
+            }
+        }
+        LinearImage {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    /// Frame (k, a) as the camera writes it: optics, breathing, exposure gain, read and shot
+    /// noise, clamped and quantised to 8 bits (v·255 rounded). Deterministic in the seed.
+    pub fn render_frame(&self, k: usize, a: usize) -> RgbImage {
+        let lin = self.render_frame_linear(k, a);
+        let e = &self.config.effects;
+        let g = self.gains[k * self.n_apertures() + a] as f32;
+        let (read, shot) = (e.read_noise as f32, e.shot_noise as f32);
+        let noisy = read > 0.0 || shot > 0.0;
+        let mut rng = Rng::new(hash(&[self.config.seed, 0x9015E, k as u64, a as u64]));
+        let mut data = Vec::with_capacity(lin.data.len() * 3);
+        for c in &lin.data {
+            for &v in c {
+                let mut v = v * g;
+                if noisy {
+                    let sigma = (read * read + shot * shot * v.max(0.0)).sqrt();
+                    v += sigma * rng.gaussian() as f32;
+                }
+                data.push(to_u8(v));
+            }
+        }
+        RgbImage::from_vec(lin.width, lin.height, data)
+    }
+}
+
+/// Blur diameter in output pixels per dioptre of defocus at the widest aperture.
+pub fn px_per_dioptre(config: &SimConfig) -> f64 {
+    let cam = &config.camera;
+    optics::blur_diameter_px(
+        cam.focal_length_m(),
+        config.widest_f_number(),
+        1.0,
+        f64::INFINITY,
+        cam.sensor_width_m(),
+        cam.width,
+    )
+}
+
+/// Margin (px) the extended grid needs for scene dioptres in [d.0, d.1]: the breathing
+/// field-of-view growth plus the largest blur radius, with slack.
+pub fn margin_for(config: &SimConfig, dioptres: (f64, f64)) -> usize {
+    let mag = config.magnifications();
+    let m_min = mag.iter().cloned().fold(f64::INFINITY, f64::min).max(1e-3);
+    let cam = &config.camera;
+    let half = cam.width.max(cam.height) as f64 / 2.0;
+    let breathing = (half * (1.0 / m_min - 1.0)).max(0.0);
+    let focus = config.focus_distances_m();
+    let kappa = px_per_dioptre(config) / m_min;
+    let mut dmax: f64 = 0.0;
+    for s in &focus {
+        let ds = 1.0 / s;
+        dmax = dmax
+            .max((dioptres.0 - ds).abs())
+            .max((dioptres.1 - ds).abs());
+    }
+    let radius = 0.5 * kappa * dmax;
+    (breathing + 1.1 * radius).ceil() as usize + 3
+}

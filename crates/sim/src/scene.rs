@@ -1,0 +1,698 @@
+//! Scenes as ground truth in the reference (pinhole, focus step 0, magnification 1) image:
+//! a sharp colour image (linear-ish RGB, `f32` in [0, 1]), the axial depth z in metres of
+//! every pixel, and a mask of low-texture pixels.
+//!
+//! Geometry is traced exactly: camera coordinates are x right, y down, z forward (metres),
+//! the pinhole sits at the origin with the lens focal length as its image distance, and
+//! pixel (x, y) looks along (X/f, Y/f, 1) with X, Y its centre on the sensor. Surfaces
+//! (planes, boxes, vertical cylinders) carry solid textures: multi-octave 3D value noise
+//! with seeded lattice hashes and offsets (so nothing repeats), hard-edged colour patches
+//! and fine detail, band-limited by the pixel footprint at the hit so far surfaces do not
+//! alias. Colour is supersampled 2×2; depth and the mask come from the pixel centre.
+//!
+//! The maps extend `margin` pixels beyond the frame on every side, because a blurred or
+//! breathing-magnified frame sees a little more of the scene than the reference frame.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use dualbracket_core::image::{Plane, RgbImage};
+
+use crate::camera::CameraConfig;
+use crate::error::SimError;
+use crate::rng::{hash, mix, Rng};
+
+/// Depth given to rays that hit nothing, metres.
+pub const BACKGROUND_DEPTH_M: f64 = 1000.0;
+
+/// The built-in scenes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SceneKind {
+    /// A tabletop receding from 0.3 m to ~2.5 m, a back wall at 2.6–2.85 m, textured boxes
+    /// and a cylinder at 0.35–1.8 m, and one low-texture box at 1.0 m (flagged in the mask).
+    #[default]
+    Desk,
+    /// One textured slanted plane, inverse depth linear in the image row: 0.3 m at the
+    /// bottom edge to 3 m at the top edge.
+    Plane,
+    /// Five fronto-parallel textured vertical bands at 0.35, 0.55, 0.9, 1.5 and 2.6 m.
+    Steps,
+    /// One fronto-parallel textured plane at `depth_m` (for tests).
+    Fronto { depth_m: f64 },
+}
+
+impl SceneKind {
+    /// "desk", "plane" or "steps" (case-insensitive).
+    pub fn from_name(name: &str) -> Result<SceneKind, SimError> {
+        match name.to_ascii_lowercase().as_str() {
+            "desk" => Ok(SceneKind::Desk),
+            "plane" => Ok(SceneKind::Plane),
+            "steps" => Ok(SceneKind::Steps),
+            other => Err(SimError::Config(format!(
+                "unknown scene {other:?} (expected desk, plane or steps)"
+            ))),
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            SceneKind::Desk => "desk",
+            SceneKind::Plane => "plane",
+            SceneKind::Steps => "steps",
+            SceneKind::Fronto { .. } => "fronto",
+        }
+    }
+
+    /// The scene's surfaces; `seed` picks textures and colours.
+    pub fn geometry(&self, seed: u64) -> Geometry {
+        let mut rng = Rng::new(hash(&[seed, 0x5CE9E]));
+        let mut tex = |feature_m: f64| Material::random_texture(&mut rng, feature_m);
+        let mut g = Geometry::default();
+        match self {
+            SceneKind::Desk => {
+                // Table: 1/z = 0.717 + 6.33·(Y/f): 0.3 m at the bottom of a 3:2 frame,
+                // meeting the wall at about the image centre.
+                g.push(Shape::plane([0.0, 6.33, 0.717], 1.0), tex(0.08));
+                // Back wall, slightly slanted: 1/z = 1/2.7 + 0.03·(X/f).
+                g.push(Shape::plane([0.03, 0.0, 1.0 / 2.7], 1.0), tex(0.25));
+                let table_y = |z: f64| (1.0 - 0.717 * z) / 6.33;
+                // Near small box, tall box, far box, a cylinder.
+                g.push(
+                    Shape::cuboid([0.0, 0.05, 0.35], [0.08, table_y(0.42) + 0.01, 0.42]),
+                    tex(0.02),
+                );
+                g.push(
+                    Shape::cuboid([-0.26, -0.06, 0.55], [-0.1, table_y(0.7) + 0.01, 0.7]),
+                    tex(0.04),
+                );
+                g.push(
+                    Shape::cuboid([-0.55, -0.12, 1.5], [-0.22, table_y(1.8) + 0.01, 1.8]),
+                    tex(0.08),
+                );
+                g.push(
+                    Shape::Cylinder {
+                        centre_x: 0.13,
+                        centre_z: 0.5,
+                        radius: 0.045,
+                        y_min: -0.07,
+                        y_max: table_y(0.55) + 0.01,
+                    },
+                    tex(0.03),
+                );
+                // The low-texture box.
+                let c = hsv(rng.range(0.0, 1.0), 0.35, 0.7);
+                g.push(
+                    Shape::cuboid([0.16, -0.14, 1.0], [0.42, table_y(1.25) + 0.01, 1.25]),
+                    Material::LowTexture {
+                        colour: c,
+                        amplitude: 0.004,
+                        seed: rng.next_u64(),
+                    },
+                );
+            }
+            SceneKind::Plane => {
+                g.push(Shape::plane([0.0, 3.632, 1.833], 1.0), tex(0.06));
+            }
+            SceneKind::Steps => {
+                let depths = [0.35, 0.55, 0.9, 1.5, 2.6];
+                // Bands split the horizontal field (X/f in ±0.62 for a 22.3 mm sensor
+                // behind 18 mm) into fifths; the outer ones run far past the frame.
+                for (i, &z) in depths.iter().enumerate() {
+                    let lo = if i == 0 {
+                        -100.0
+                    } else {
+                        -0.62 + 0.248 * i as f64
+                    };
+                    let hi = if i == 4 {
+                        100.0
+                    } else {
+                        -0.62 + 0.248 * (i + 1) as f64
+                    };
+                    g.push(
+                        Shape::cuboid([lo * z, -100.0, z], [hi * z, 100.0, z + 1e-3]),
+                        tex(0.05 * z.sqrt()),
+                    );
+                }
+            }
+            SceneKind::Fronto { depth_m } => {
+                g.push(
+                    Shape::plane([0.0, 0.0, 1.0], *depth_m),
+                    tex(0.05 * depth_m.sqrt()),
+                );
+            }
+        }
+        g
+    }
+}
+
+/// A surface's shape, in camera coordinates (metres; x right, y down, z forward).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Shape {
+    /// Points P with normal·P = offset.
+    Plane { normal: [f64; 3], offset: f64 },
+    /// Axis-aligned box.
+    Cuboid { min: [f64; 3], max: [f64; 3] },
+    /// Vertical (y-axis) cylinder, closed by no caps (its top is never seen from above).
+    Cylinder {
+        centre_x: f64,
+        centre_z: f64,
+        radius: f64,
+        y_min: f64,
+        y_max: f64,
+    },
+}
+
+impl Shape {
+    pub fn plane(normal: [f64; 3], offset: f64) -> Shape {
+        Shape::Plane { normal, offset }
+    }
+    pub fn cuboid(min: [f64; 3], max: [f64; 3]) -> Shape {
+        Shape::Cuboid { min, max }
+    }
+
+    /// Ray parameter t (= axial depth z, since the ray is (dx, dy, 1)) of the first hit.
+    pub fn intersect(&self, d: [f64; 3]) -> Option<f64> {
+        match *self {
+            Shape::Plane { normal, offset } => {
+                let nd = normal[0] * d[0] + normal[1] * d[1] + normal[2] * d[2];
+                if nd.abs() < 1e-15 {
+                    return None;
+                }
+                let t = offset / nd;
+                (t > 1e-6).then_some(t)
+            }
+            Shape::Cuboid { min, max } => {
+                let (mut t0, mut t1) = (1e-6f64, f64::INFINITY);
+                for i in 0..3 {
+                    if d[i].abs() < 1e-15 {
+                        if 0.0 < min[i] || 0.0 > max[i] {
+                            return None;
+                        }
+                    } else {
+                        let (a, b) = (min[i] / d[i], max[i] / d[i]);
+                        t0 = t0.max(a.min(b));
+                        t1 = t1.min(a.max(b));
+                    }
+                }
+                (t0 <= t1 && t0 > 1e-6).then_some(t0)
+            }
+            Shape::Cylinder {
+                centre_x,
+                centre_z,
+                radius,
+                y_min,
+                y_max,
+            } => {
+                // (t dx − cx)² + (t − cz)² = r²
+                let a = d[0] * d[0] + 1.0;
+                let b = -2.0 * (d[0] * centre_x + centre_z);
+                let c = centre_x * centre_x + centre_z * centre_z - radius * radius;
+                let disc = b * b - 4.0 * a * c;
+                if disc < 0.0 {
+                    return None;
+                }
+                let sq = disc.sqrt();
+                for t in [(-b - sq) / (2.0 * a), (-b + sq) / (2.0 * a)] {
+                    let y = t * d[1];
+                    if t > 1e-6 && y >= y_min && y <= y_max {
+                        return Some(t);
+                    }
+                }
+                None
+            }
+        }
+    }
+}
+
+/// How a surface looks.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Material {
+    /// Aperiodic solid texture: noise mixing `colours[0]`/`colours[1]`, hard-edged patches of
+    /// `colours[2]`, fine brightness detail; `feature_m` is the largest feature size.
+    Texture {
+        colours: [[f32; 3]; 3],
+        feature_m: f64,
+        seed: u64,
+    },
+    /// One colour everywhere.
+    Constant([f32; 3]),
+    /// Nearly uniform colour with noise of the given (tiny) amplitude; flagged in the mask.
+    LowTexture {
+        colour: [f32; 3],
+        amplitude: f32,
+        seed: u64,
+    },
+}
+
+impl Material {
+    /// A texture with random, varied colours.
+    pub fn random_texture(rng: &mut Rng, feature_m: f64) -> Material {
+        let h = rng.uniform();
+        let colours = [
+            hsv(h, rng.range(0.3, 0.8), rng.range(0.55, 0.9)),
+            hsv(
+                h + rng.range(0.1, 0.4),
+                rng.range(0.2, 0.7),
+                rng.range(0.15, 0.45),
+            ),
+            hsv(
+                h + rng.range(0.4, 0.6),
+                rng.range(0.4, 0.9),
+                rng.range(0.4, 0.95),
+            ),
+        ];
+        Material::Texture {
+            colours,
+            feature_m,
+            seed: rng.next_u64(),
+        }
+    }
+
+    /// Colour at point `p` (metres) seen with a pixel footprint of `footprint_m`.
+    pub fn colour(&self, p: [f64; 3], footprint_m: f64) -> [f32; 3] {
+        match *self {
+            Material::Constant(c) => c,
+            Material::LowTexture {
+                colour,
+                amplitude,
+                seed,
+            } => {
+                let s = 0.01;
+                let n =
+                    (fbm([p[0] / s, p[1] / s, p[2] / s], seed, footprint_m / s, 4) - 0.5) as f32;
+                colour.map(|c| (c + 2.0 * amplitude * n).clamp(0.0, 1.0))
+            }
+            Material::Texture {
+                colours,
+                feature_m,
+                seed,
+            } => {
+                let s = feature_m;
+                let q = [p[0] / s, p[1] / s, p[2] / s];
+                let fp = footprint_m / s;
+                let n1 = fbm(q, seed, fp, 7);
+                let t = smoothstep(0.3, 0.7, n1);
+                let mut c = lerp3(colours[0], colours[1], t);
+                // Hard-edged patches (their edges are anti-aliased by supersampling).
+                let q2 = [q[0] * 1.7 + 11.3, q[1] * 1.7 - 5.1, q[2] * 1.7 + 2.9];
+                let n2 = fbm(q2, mix(seed ^ 1), fp * 1.7, 5);
+                if n2 > 0.6 {
+                    c = colours[2];
+                } else if n2 < 0.33 {
+                    c = c.map(|v| v * 0.55);
+                }
+                // Fine detail: brightness ±30 % from features 1/12 of the largest.
+                let q3 = [q[0] * 12.0 - 3.7, q[1] * 12.0 + 8.2, q[2] * 12.0 + 1.1];
+                let n3 = fbm(q3, mix(seed ^ 2), fp * 12.0, 3);
+                let b = 0.7 + 0.6 * n3 as f32;
+                c.map(|v| (v * b).clamp(0.02, 0.98))
+            }
+        }
+    }
+}
+
+/// A shape with a material.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Surface {
+    pub shape: Shape,
+    pub material: Material,
+}
+
+/// A set of surfaces; the nearest hit along a ray wins.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Geometry {
+    pub surfaces: Vec<Surface>,
+}
+
+/// What one ray sees.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    pub rgb: [f32; 3],
+    pub depth_m: f64,
+    pub low_texture: bool,
+}
+
+impl Geometry {
+    pub fn push(&mut self, shape: Shape, material: Material) {
+        self.surfaces.push(Surface { shape, material });
+    }
+
+    /// The nearest surface along (dx, dy, 1): (index, z).
+    pub fn trace(&self, dx: f64, dy: f64) -> Option<(usize, f64)> {
+        let d = [dx, dy, 1.0];
+        let mut best: Option<(usize, f64)> = None;
+        for (i, s) in self.surfaces.iter().enumerate() {
+            if let Some(t) = s.shape.intersect(d) {
+                if best.map_or(true, |(_, bt)| t < bt) {
+                    best = Some((i, t));
+                }
+            }
+        }
+        best
+    }
+
+    /// What the ray (dx, dy, 1) sees; `footprint_per_m` is the pixel footprint per metre of
+    /// depth (pixel pitch / focal length).
+    pub fn sample(&self, dx: f64, dy: f64, footprint_per_m: f64) -> Sample {
+        match self.trace(dx, dy) {
+            Some((i, z)) => {
+                let s = &self.surfaces[i];
+                Sample {
+                    rgb: s.material.colour([dx * z, dy * z, z], z * footprint_per_m),
+                    depth_m: z,
+                    low_texture: matches!(s.material, Material::LowTexture { .. }),
+                }
+            }
+            None => Sample {
+                rgb: [0.5; 3],
+                depth_m: BACKGROUND_DEPTH_M,
+                low_texture: false,
+            },
+        }
+    }
+}
+
+/// Ground-truth maps on the extended grid: `(width + 2·margin) × (height + 2·margin)`,
+/// where the reference frame is the centre `width × height` block.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub width: usize,
+    pub height: usize,
+    pub margin: usize,
+    /// Sharp colour, RGB per pixel, [0, 1].
+    pub rgb: Vec<[f32; 3]>,
+    /// Axial depth, metres (> 0).
+    pub depth_m: Vec<f32>,
+    pub low_texture: Vec<bool>,
+}
+
+impl Scene {
+    pub fn ext_width(&self) -> usize {
+        self.width + 2 * self.margin
+    }
+    pub fn ext_height(&self) -> usize {
+        self.height + 2 * self.margin
+    }
+
+    /// Builds the maps from a per-ray function `f(dx, dy, footprint_per_m)` (ray (dx, dy, 1)),
+    /// colour supersampled 2×2 inside each pixel.
+    pub fn from_rays<F>(camera: &CameraConfig, margin: usize, f: F) -> Scene
+    where
+        F: Fn(f64, f64, f64) -> Sample + Sync,
+    {
+        let (w, h) = (camera.width, camera.height);
+        let (ew, eh) = (w + 2 * margin, h + 2 * margin);
+        let k = camera.pixel_pitch_m() / camera.focal_length_m();
+        let fp = k; // pixel footprint per metre of depth
+        let rows: Vec<Vec<Sample>> = (0..eh)
+            .into_par_iter()
+            .map(|j| {
+                (0..ew)
+                    .map(|i| {
+                        let cx = i as f64 - margin as f64 + 0.5 - w as f64 / 2.0;
+                        let cy = j as f64 - margin as f64 + 0.5 - h as f64 / 2.0;
+                        let centre = f(cx * k, cy * k, fp);
+                        let mut acc = [0.0f32; 3];
+                        for (ox, oy) in [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)]
+                        {
+                            let s = f((cx + ox) * k, (cy + oy) * k, fp * 0.5);
+                            for c in 0..3 {
+                                acc[c] += 0.25 * s.rgb[c];
+                            }
+                        }
+                        Sample { rgb: acc, ..centre }
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut scene = Scene {
+            width: w,
+            height: h,
+            margin,
+            rgb: Vec::with_capacity(ew * eh),
+            depth_m: Vec::with_capacity(ew * eh),
+            low_texture: Vec::with_capacity(ew * eh),
+        };
+        for s in rows.into_iter().flatten() {
+            scene.rgb.push(s.rgb);
+            scene.depth_m.push(s.depth_m as f32);
+            scene.low_texture.push(s.low_texture);
+        }
+        scene
+    }
+
+    /// Traces `geometry`.
+    pub fn from_geometry(camera: &CameraConfig, margin: usize, geometry: &Geometry) -> Scene {
+        Scene::from_rays(camera, margin, |dx, dy, fp| geometry.sample(dx, dy, fp))
+    }
+
+    /// Builds the maps pixel by pixel from `f(x, y)` in reference-frame pixel coordinates
+    /// (x, y may be negative or beyond the frame inside the margin). No supersampling.
+    pub fn from_pixels<F>(width: usize, height: usize, margin: usize, f: F) -> Scene
+    where
+        F: Fn(isize, isize) -> Sample,
+    {
+        let (ew, eh) = (width + 2 * margin, height + 2 * margin);
+        let mut scene = Scene {
+            width,
+            height,
+            margin,
+            rgb: Vec::with_capacity(ew * eh),
+            depth_m: Vec::with_capacity(ew * eh),
+            low_texture: Vec::with_capacity(ew * eh),
+        };
+        for j in 0..eh {
+            for i in 0..ew {
+                let s = f(i as isize - margin as isize, j as isize - margin as isize);
+                scene.rgb.push(s.rgb);
+                scene.depth_m.push(s.depth_m as f32);
+                scene.low_texture.push(s.low_texture);
+            }
+        }
+        scene
+    }
+
+    fn crop<T: Copy>(&self, v: &[T]) -> Vec<T> {
+        let ew = self.ext_width();
+        let m = self.margin;
+        (0..self.height)
+            .flat_map(|y| {
+                v[(y + m) * ew + m..(y + m) * ew + m + self.width]
+                    .iter()
+                    .copied()
+            })
+            .collect()
+    }
+
+    /// Ground-truth depth of the reference frame, metres.
+    pub fn reference_depth_m(&self) -> Plane {
+        Plane::from_vec(self.width, self.height, self.crop(&self.depth_m))
+    }
+
+    /// The sharp pinhole image of the reference frame, 8-bit (v·255 rounded).
+    pub fn reference_sharp(&self) -> RgbImage {
+        let data = self
+            .crop(&self.rgb)
+            .into_iter()
+            .flat_map(|c| c.map(to_u8))
+            .collect();
+        RgbImage::from_vec(self.width, self.height, data)
+    }
+
+    /// The low-texture mask of the reference frame, 255 / 0.
+    pub fn reference_low_texture(&self) -> Vec<u8> {
+        self.crop(&self.low_texture)
+            .into_iter()
+            .map(|b| if b { 255 } else { 0 })
+            .collect()
+    }
+}
+
+/// [0, 1] → 0..=255, v·255 rounded.
+#[inline]
+pub fn to_u8(v: f32) -> u8 {
+    (v * 255.0).round().clamp(0.0, 255.0) as u8
+}
+
+fn smoothstep(a: f64, b: f64, x: f64) -> f32 {
+    let t = ((x - a) / (b - a)).clamp(0.0, 1.0);
+    (t * t * (3.0 - 2.0 * t)) as f32
+}
+
+fn lerp3(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
+    [
+        a[0] + (b[0] - a[0]) * t,
+        a[1] + (b[1] - a[1]) * t,
+        a[2] + (b[2] - a[2]) * t,
+    ]
+}
+
+/// HSV (all in [0, 1], hue wraps) → RGB.
+pub fn hsv(h: f64, s: f64, v: f64) -> [f32; 3] {
+    let h = (h.rem_euclid(1.0)) * 6.0;
+    let i = h.floor();
+    let f = h - i;
+    let (p, q, t) = (v * (1.0 - s), v * (1.0 - s * f), v * (1.0 - s * (1.0 - f)));
+    let (r, g, b) = match i as i32 {
+        0 => (v, t, p),
+        1 => (q, v, p),
+        2 => (p, v, t),
+        3 => (p, q, v),
+        4 => (t, p, v),
+        _ => (v, p, q),
+    };
+    [r as f32, g as f32, b as f32]
+}
+
+#[inline]
+fn lattice(ix: i64, iy: i64, iz: i64, seed: u64) -> f64 {
+    let h = mix(seed
+        ^ (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ (iz as u64).wrapping_mul(0x1656_67B1_9E37_79F9));
+    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// 3D value noise in [0, 1], quintic interpolation between hashed lattice values.
+fn value_noise(p: [f64; 3], seed: u64) -> f64 {
+    let fl = p.map(f64::floor);
+    let i = fl.map(|v| v as i64);
+    let f = [p[0] - fl[0], p[1] - fl[1], p[2] - fl[2]];
+    let u = f.map(|t| t * t * t * (t * (t * 6.0 - 15.0) + 10.0));
+    let mut acc = 0.0;
+    for corner in 0..8 {
+        let (bx, by, bz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
+        let w = (if bx == 1 { u[0] } else { 1.0 - u[0] })
+            * (if by == 1 { u[1] } else { 1.0 - u[1] })
+            * (if bz == 1 { u[2] } else { 1.0 - u[2] });
+        acc += w * lattice(i[0] + bx, i[1] + by, i[2] + bz, seed);
+    }
+    acc
+}
+
+/// Fractal sum of `octaves` value-noise octaves (lacunarity 2.03, gain 0.55, a random
+/// offset per octave), in [0, 1]. Octaves finer than ~3 footprints fade to their mean so
+/// that a far surface does not alias; `footprint` is in the same units as `p`.
+fn fbm(p: [f64; 3], seed: u64, footprint: f64, octaves: usize) -> f64 {
+    let (mut sum, mut norm) = (0.0, 0.0);
+    let (mut freq, mut amp) = (1.0, 1.0);
+    for o in 0..octaves {
+        let os = mix(seed.wrapping_add(o as u64));
+        let off = [
+            (os & 0xFFFF) as f64 * 0.013,
+            ((os >> 16) & 0xFFFF) as f64 * 0.017,
+            ((os >> 32) & 0xFFFF) as f64 * 0.011,
+        ];
+        let wavelength_px = 1.0 / (freq * footprint.max(1e-12));
+        let fade = smoothstep(1.5, 3.0, wavelength_px) as f64;
+        let n = if fade > 0.0 {
+            value_noise(
+                [
+                    p[0] * freq + off[0],
+                    p[1] * freq + off[1],
+                    p[2] * freq + off[2],
+                ],
+                os,
+            )
+        } else {
+            0.5
+        };
+        sum += amp * (fade * n + (1.0 - fade) * 0.5);
+        norm += amp;
+        freq *= 2.03;
+        amp *= 0.55;
+    }
+    sum / norm
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plane_depth_is_geometric_and_continuous() {
+        let cam = CameraConfig::default();
+        let scene = Scene::from_geometry(&cam, 0, &SceneKind::Plane.geometry(3));
+        let d = scene.reference_depth_m();
+        let k = cam.pixel_pitch_m() / cam.focal_length_m();
+        for y in [0usize, 100, 239, 479] {
+            let dy = (y as f64 + 0.5 - 240.0) * k;
+            let want = 1.0 / (1.833 + 3.632 * dy);
+            assert!((d.at(300, y) as f64 - want).abs() < 1e-5 * want);
+        }
+        assert!(
+            d.at(0, 479) > 0.29 && d.at(0, 479) < 0.31,
+            "{}",
+            d.at(0, 479)
+        );
+        assert!(d.at(0, 0) > 2.8 && d.at(0, 0) < 3.2, "{}", d.at(0, 0));
+    }
+
+    #[test]
+    fn desk_depth_stays_in_the_bracket_and_has_low_texture() {
+        let cam = CameraConfig {
+            width: 360,
+            height: 240,
+            ..CameraConfig::default()
+        };
+        let scene = Scene::from_geometry(&cam, 0, &SceneKind::Desk.geometry(1));
+        let d = scene.reference_depth_m();
+        let inside = d
+            .data
+            .iter()
+            .filter(|&&z| (0.25..=4.87).contains(&z))
+            .count();
+        assert!(inside as f64 > 0.99 * d.len() as f64);
+        let low = scene.reference_low_texture();
+        let n_low = low.iter().filter(|&&v| v == 255).count();
+        assert!(n_low > 500 && n_low < d.len() / 4, "{n_low}");
+        // Low-texture pixels really are nearly uniform; the rest is textured.
+        let sharp = scene.reference_sharp();
+        // Interior pixels only: supersampled colour at the box's rim mixes in its neighbours.
+        let w = d.width;
+        let interior = |i: usize| {
+            let (x, y) = (i % w, i / w);
+            x > 0
+                && y > 0
+                && x + 1 < w
+                && y + 1 < d.height
+                && [i - 1, i + 1, i - w, i + w]
+                    .iter()
+                    .all(|&j| low[j] == low[i])
+        };
+        let spread = |sel: bool| {
+            let v: Vec<f64> = (0..d.len())
+                .filter(|&i| (low[i] == 255) == sel && interior(i))
+                .map(|i| sharp.data[3 * i + 1] as f64)
+                .collect();
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+        };
+        assert!(spread(true) < 3.0, "{}", spread(true));
+        assert!(spread(false) > 20.0, "{}", spread(false));
+    }
+
+    #[test]
+    fn textures_are_not_periodic() {
+        // Correlation of a texture row with itself shifted never returns near 1.
+        let m = Material::random_texture(&mut Rng::new(9), 0.05);
+        let row: Vec<f64> = (0..2048)
+            .map(|i| m.colour([i as f64 * 1e-3, 0.0, 1.0], 1e-4)[1] as f64)
+            .collect();
+        let mean = row.iter().sum::<f64>() / row.len() as f64;
+        let c: Vec<f64> = row.iter().map(|v| v - mean).collect();
+        let var: f64 = c[..1024].iter().map(|v| v * v).sum();
+        for shift in 50..1024 {
+            let cov: f64 = (0..1024).map(|i| c[i] * c[i + shift]).sum();
+            assert!(cov / var < 0.8, "shift {shift}: {}", cov / var);
+        }
+    }
+
+    #[test]
+    fn names_parse() {
+        assert_eq!(SceneKind::from_name("Desk").unwrap(), SceneKind::Desk);
+        assert_eq!(SceneKind::from_name("steps").unwrap(), SceneKind::Steps);
+        assert!(SceneKind::from_name("moon").is_err());
+    }
+}

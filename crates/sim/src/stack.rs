@@ -1,0 +1,166 @@
+//! Writing a simulated dual bracketing to disk: every frame `f{k:02}_a{a:02}.jpg` (or
+//! `.png` when lossless), the ground truth in the reference geometry (focus step 0,
+//! magnification 1) — `gt_depth_m.tiff` (f32 metres), `gt_focus_index.tiff` (f32
+//! continuous focus index), `gt_sharp.png` (8-bit RGB pinhole image), `gt_low_texture.png`
+//! (8-bit mask, 255 = low texture) — and `bracket.json` (DESIGN.md §4), written last and
+//! atomically so that a partial stack never has a manifest naming a missing frame.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rayon::prelude::*;
+
+use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::optics;
+use dualbracket_io::write::{
+    ensure_dir, write_jpeg_rgb8, write_json, write_png_gray8, write_png_rgb8, write_tiff_f32,
+};
+use dualbracket_io::{FrameEntry, GroundTruth, Manifest};
+
+use crate::camera::SimConfig;
+use crate::error::SimError;
+use crate::render::PreparedScene;
+
+pub const MANIFEST: &str = "bracket.json";
+pub const GT_DEPTH: &str = "gt_depth_m.tiff";
+pub const GT_FOCUS_INDEX: &str = "gt_focus_index.tiff";
+pub const GT_SHARP: &str = "gt_sharp.png";
+pub const GT_LOW_TEXTURE: &str = "gt_low_texture.png";
+
+/// What was written.
+#[derive(Clone, Debug)]
+pub struct SimSummary {
+    pub width: usize,
+    pub height: usize,
+    pub n_focus: usize,
+    pub n_apertures: usize,
+    /// Frame files, in manifest order (focus-major).
+    pub frames: Vec<String>,
+    pub manifest: Manifest,
+    /// Wall time of the whole call, seconds.
+    pub seconds: f64,
+}
+
+/// File name of frame (k, a).
+pub fn frame_file_name(k: usize, a: usize, lossless: bool) -> String {
+    format!("f{k:02}_a{a:02}.{}", if lossless { "png" } else { "jpg" })
+}
+
+/// Ground-truth continuous focus index of every reference pixel.
+pub fn focus_index_map(prepared: &PreparedScene) -> Plane {
+    let depth = prepared.scene.reference_depth_m();
+    let data = depth
+        .data
+        .iter()
+        .map(|&z| optics::distance_to_index(z as f64, &prepared.focus_distances_m) as f32)
+        .collect();
+    Plane::from_vec(depth.width, depth.height, data)
+}
+
+/// The manifest of a prepared stack (frames focus-major, then aperture).
+pub fn manifest(prepared: &PreparedScene) -> Manifest {
+    let c = &prepared.config;
+    let times = c.exposure_times_s();
+    let mut frames = Vec::new();
+    for k in 0..prepared.n_focus() {
+        for a in 0..prepared.n_apertures() {
+            frames.push(FrameEntry {
+                file: frame_file_name(k, a, c.effects.lossless),
+                focus_index: k,
+                aperture_index: a,
+                focus_distance_m: Some(prepared.focus_distances_m[k]),
+                f_number: Some(prepared.f_numbers[a]),
+                focal_length_mm: Some(c.camera.focal_length_mm),
+                exposure_time_s: Some(times[a]),
+                iso: Some(100.0),
+            });
+        }
+    }
+    Manifest {
+        focal_length_mm: Some(c.camera.focal_length_mm),
+        sensor_width_mm: Some(c.camera.sensor_width_mm),
+        frames,
+        ground_truth: Some(GroundTruth {
+            depth_m: Some(GT_DEPTH.into()),
+            focus_index: Some(GT_FOCUS_INDEX.into()),
+            sharp: Some(GT_SHARP.into()),
+            low_texture: Some(GT_LOW_TEXTURE.into()),
+            magnification: Some(prepared.magnification.clone()),
+            ..GroundTruth::default()
+        }),
+    }
+}
+
+/// Renders every frame in memory (focus-major: index `k * n_apertures + a`), in parallel.
+pub fn render_stack_in_memory(prepared: &PreparedScene) -> Vec<RgbImage> {
+    let n_a = prepared.n_apertures();
+    (0..prepared.n_focus() * n_a)
+        .into_par_iter()
+        .map(|i| prepared.render_frame(i / n_a, i % n_a))
+        .collect()
+}
+
+/// Simulates `config` into `dir` (created if missing). `progress(done, total)` is called
+/// after each frame from worker threads.
+pub fn write_stack(
+    dir: &Path,
+    config: &SimConfig,
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Result<SimSummary, SimError> {
+    let start = std::time::Instant::now();
+    let prepared = PreparedScene::new(config)?;
+    write_prepared(dir, &prepared, progress).map(|mut s| {
+        s.seconds = start.elapsed().as_secs_f64();
+        s
+    })
+}
+
+/// [`write_stack`] for a scene already prepared (custom geometry or pixels).
+pub fn write_prepared(
+    dir: &Path,
+    prepared: &PreparedScene,
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Result<SimSummary, SimError> {
+    let start = std::time::Instant::now();
+    ensure_dir(dir)?;
+    let c = &prepared.config;
+    let scene = &prepared.scene;
+    write_tiff_f32(&dir.join(GT_DEPTH), &scene.reference_depth_m())?;
+    write_tiff_f32(&dir.join(GT_FOCUS_INDEX), &focus_index_map(prepared))?;
+    write_png_rgb8(&dir.join(GT_SHARP), &scene.reference_sharp())?;
+    write_png_gray8(
+        &dir.join(GT_LOW_TEXTURE),
+        scene.width,
+        scene.height,
+        &scene.reference_low_texture(),
+    )?;
+    let man = manifest(prepared);
+    let total = man.frames.len();
+    let done = AtomicUsize::new(0);
+    man.frames
+        .par_iter()
+        .try_for_each(|f| -> Result<(), SimError> {
+            let img = prepared.render_frame(f.focus_index, f.aperture_index);
+            let path = dir.join(&f.file);
+            if c.effects.lossless {
+                write_png_rgb8(&path, &img)?;
+            } else {
+                write_jpeg_rgb8(&path, &img, c.effects.jpeg_quality)?;
+            }
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if let Some(p) = progress {
+                p(n, total);
+            }
+            Ok(())
+        })?;
+    write_json(&dir.join(MANIFEST), &man)?;
+    Ok(SimSummary {
+        width: scene.width,
+        height: scene.height,
+        n_focus: prepared.n_focus(),
+        n_apertures: prepared.n_apertures(),
+        frames: man.frames.iter().map(|f| f.file.clone()).collect(),
+        manifest: man,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
