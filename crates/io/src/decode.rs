@@ -237,6 +237,41 @@ fn jpeg_dimensions(path: &Path) -> Result<(usize, usize), IoError> {
     Err(IoError::decode(path, "corrupt JPEG: too many segments"))
 }
 
+/// True when an end-of-image marker follows the first start-of-scan. Entropy-coded data
+/// cannot contain FF D9 (0xFF is byte-stuffed), and header segments (an EXIF thumbnail
+/// with its own EOI) are skipped by their lengths, so this detects truncation; data
+/// appended after the EOI (phone "motion photos", MPF) is allowed.
+fn jpeg_is_complete(data: &[u8]) -> bool {
+    let mut pos = 2usize;
+    while pos + 4 <= data.len() {
+        if data[pos] != 0xFF {
+            return false;
+        }
+        let marker = data[pos + 1];
+        match marker {
+            0xFF => {
+                pos += 1;
+                continue;
+            }
+            0x01 | 0xD0..=0xD7 => {
+                pos += 2;
+                continue;
+            }
+            0xD9 => return false,
+            _ => {}
+        }
+        let len = u16::from_be_bytes([data[pos + 2], data[pos + 3]]) as usize;
+        if marker == 0xDA {
+            let scan = pos.saturating_add(2 + len);
+            return data
+                .get(scan..)
+                .is_some_and(|rest| rest.windows(2).any(|w| w == [0xFF, 0xD9]));
+        }
+        pos = pos.saturating_add(2 + len);
+    }
+    false
+}
+
 fn png_error(path: &Path, e: png::DecodingError) -> IoError {
     match e {
         png::DecodingError::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
@@ -399,6 +434,13 @@ fn decode_jpeg(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
         let pixels = dec
             .decode()
             .map_err(|e| IoError::decode(path, format!("JPEG: {e:?}")))?;
+        // zune-jpeg pads a truncated scan with grey instead of failing: require the EOI.
+        if !jpeg_is_complete(&data) {
+            return Err(IoError::decode(
+                path,
+                "truncated JPEG (no end-of-image marker after the scan data)",
+            ));
+        }
         let channels = if luma_only { 1 } else { 3 };
         to_frame(path, w, h, channels, Samples::U8(pixels), want_rgb)
     })

@@ -466,6 +466,9 @@ fn mean_if_agree(v: &[f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
+    if v.iter().all(|&x| x == v[0]) {
+        return Some(v[0]); // exact, not a rounded mean
+    }
     let mean = v.iter().sum::<f64>() / v.len() as f64;
     let (lo, hi) = v
         .iter()
