@@ -88,7 +88,7 @@ pub fn read_exif_raw(tiff: Vec<u8>) -> Option<ExifInfo> {
     catch_unwind(AssertUnwindSafe(|| info_from_exif(&parsed))).ok()
 }
 
-fn field<'a>(e: &'a ::exif::Exif, tag: Tag) -> Option<&'a Value> {
+fn field(e: &::exif::Exif, tag: Tag) -> Option<&Value> {
     e.get_field(tag, In::PRIMARY).map(|f| &f.value)
 }
 

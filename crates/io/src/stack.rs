@@ -671,7 +671,7 @@ fn list_images(dir: &Path, notes: &mut Vec<String>) -> Result<Vec<String>, IoErr
     }
     if groups.len() > 1 {
         let mut sizes: Vec<(usize, &String)> = groups.iter().map(|(p, v)| (v.len(), p)).collect();
-        sizes.sort_by(|a, b| b.0.cmp(&a.0));
+        sizes.sort_by_key(|s| std::cmp::Reverse(s.0));
         if sizes[0].0 >= 2 && sizes[0].0 > sizes[1].0 {
             let keep = sizes[0].1.clone();
             let mut ignored: Vec<String> = groups

@@ -328,7 +328,7 @@ fn canon_exif(f_number_x10: u32, cm: u16) -> Vec<u8> {
     let exif_ifd = ifd0 + 2 + 12 * n0 + 4;
     let data0 = exif_ifd + 2 + 12 * n1 + 4;
     let mut blobs: Vec<u8> = Vec::new();
-    let mut place = |b: &[u8], blobs: &mut Vec<u8>| -> u32 {
+    let place = |b: &[u8], blobs: &mut Vec<u8>| -> u32 {
         let at = data0 + blobs.len();
         blobs.extend_from_slice(b);
         if blobs.len() % 2 == 1 {
