@@ -277,8 +277,9 @@ impl SimConfig {
             .collect()
     }
 
-    /// A small, fast configuration for tests: `width`×`height`, `n_focus` steps, the first
-    /// `n_apertures` of the default 10-value list spread (via [`canon_f_numbers`]).
+    /// A small, fast configuration: `width`×`height` over the full 600D field of view
+    /// (a downscaled photo, so blur in pixels shrinks with the width), `n_focus` steps and
+    /// [`canon_f_numbers`]`(n_apertures)`.
     pub fn small(width: usize, height: usize, n_focus: usize, n_apertures: usize) -> Self {
         SimConfig {
             camera: CameraConfig {
@@ -293,6 +294,17 @@ impl SimConfig {
             },
             ..SimConfig::default()
         }
+    }
+}
+
+impl SimConfig {
+    /// Like [`SimConfig::small`] but a centre crop of the 600D sensor at its 720-px pitch
+    /// (31 µm): blur in pixels is as large as in the full-size stack, the field of view is
+    /// `width / 720` of it. For tests that need realistic defocus on few pixels.
+    pub fn cropped(width: usize, height: usize, n_focus: usize, n_apertures: usize) -> Self {
+        let mut c = SimConfig::small(width, height, n_focus, n_apertures);
+        c.camera.sensor_width_mm = 22.3 * width as f64 / 720.0;
+        c
     }
 }
 

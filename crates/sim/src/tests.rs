@@ -13,10 +13,11 @@ use crate::rng::Rng;
 use crate::scene::{Geometry, Material, Sample, SceneKind, Shape};
 use crate::stack::{write_stack, MANIFEST};
 
+/// A sensor crop at the 600D's pixel pitch, optics only.
 fn ideal(width: usize, height: usize, n_focus: usize, n_apertures: usize) -> SimConfig {
     SimConfig {
         effects: EffectsConfig::ideal(),
-        ..SimConfig::small(width, height, n_focus, n_apertures)
+        ..SimConfig::cropped(width, height, n_focus, n_apertures)
     }
 }
 
@@ -37,4 +38,511 @@ fn default_stack_timing() {
         s.seconds
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn point_scene(config: &SimConfig, z: f64, px: isize, py: isize) -> PreparedScene {
+    PreparedScene::with_pixels(config, |x, y| Sample {
+        rgb: if (x, y) == (px, py) {
+            [1.0; 3]
+        } else {
+            [0.0; 3]
+        },
+        depth_m: z,
+        low_texture: false,
+    })
+    .unwrap()
+}
+
+/// Radial second moment of the luma of `img` about its centroid, and the total.
+fn second_moment(img: &crate::render::LinearImage) -> (f64, f64) {
+    let (mut s, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let v = img.luma(x, y) as f64;
+            s += v;
+            sx += v * x as f64;
+            sy += v * y as f64;
+        }
+    }
+    let (cx, cy) = (sx / s, sy / s);
+    let mut m2 = 0.0;
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let v = img.luma(x, y) as f64;
+            m2 += v * ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2));
+        }
+    }
+    (m2 / s, s)
+}
+
+#[test]
+fn point_spread_matches_thin_lens_diameter() {
+    // A single bright pixel on a fronto-parallel plane at 0.3 m; the focus sweeps past it.
+    let config = ideal(64, 64, 8, 2);
+    let z = 0.3;
+    let p = point_scene(&config, z, 32, 32);
+    let mut checked = 0;
+    for k in 0..8 {
+        for a in 0..2 {
+            let d = optics::blur_diameter_px(
+                0.018,
+                p.f_numbers[a],
+                z,
+                p.focus_distances_m[k],
+                config.camera.sensor_width_m(),
+                64,
+            );
+            let img = p.render_frame_linear(k, a);
+            let (m2, total) = second_moment(&img);
+            assert!((total - 1.0).abs() < 1e-3, "energy {total}");
+            if d >= 2.5 {
+                // A uniform disc of diameter D has E[r²] = D²/8; pixel integration adds 2·1/12.
+                let want = d * d / 8.0 + 1.0 / 6.0;
+                // (The equal-area run per row narrows the rim slightly: 6 % at D = 3.)
+                let tol = if d >= 5.0 { 0.03 } else { 0.06 };
+                assert!(
+                    (m2 - want).abs() < tol * want,
+                    "k {k} a {a}: D {d:.3}: E[r²] {m2:.4} want {want:.4}"
+                );
+                checked += 1;
+            } else if d < 0.5 {
+                assert!(img.luma(32, 32) > 0.7, "D {d:.3} is not a near-delta");
+            }
+            // Support: the lit pixels of the centre row span about D.
+            let lit = (0..64).filter(|&x| img.luma(x, 32) > 1e-6).count() as f64;
+            assert!(
+                lit >= d - 1.0 && lit <= d + 2.0,
+                "k {k} a {a}: {lit} px lit for D {d:.2}"
+            );
+        }
+    }
+    assert!(checked >= 4, "only {checked} frames with D ≥ 2.5");
+}
+
+#[test]
+fn disc_kernel_limits() {
+    let small = DiscKernel::new(0.3);
+    let (w, h, dense) = small.dense();
+    assert_eq!((w, h), (1, 1));
+    assert!((dense[0] - 1.0).abs() < 1e-6);
+    let big = DiscKernel::new(12.7);
+    let (w, h, dense) = big.dense();
+    assert_eq!((w, h), (13, 13));
+    assert!((dense.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+    // Interior weights are equal (a pillbox), the rim is fractional.
+    let centre = dense[6 * w + 6];
+    assert!((dense[6 * w + 3] - centre).abs() < 1e-7);
+    assert!(dense[6 * w] > 0.0 && dense[6 * w] < centre);
+    assert_eq!(dense[0], 0.0);
+}
+
+fn random_source(
+    rng: &mut Rng,
+    w: usize,
+    h: usize,
+    layer_of: impl Fn(usize, usize, &mut Rng) -> u16,
+) -> (Vec<[f32; 3]>, Vec<u16>) {
+    let mut rgb = Vec::new();
+    let mut layer = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            rgb.push([
+                rng.uniform() as f32,
+                rng.uniform() as f32,
+                rng.uniform() as f32,
+            ]);
+            layer.push(layer_of(x, y, rng));
+        }
+    }
+    (rgb, layer)
+}
+
+#[test]
+fn tiled_compositor_matches_reference() {
+    let mut rng = Rng::new(42);
+    for case in 0..6 {
+        let (w, h) = (47, 39);
+        let (rgb, layer) = if case % 2 == 0 {
+            // Scattered layers, including ones far apart (normalised path) and adjacent.
+            random_source(&mut rng, w, h, |_, _, r| {
+                [0u16, 3, 4, 25][(r.uniform() * 4.0) as usize]
+            })
+        } else {
+            // Two depths split by a slanted edge, and a near blob.
+            random_source(&mut rng, w, h, |x, y, _| {
+                if (x as f64 - 20.0).powi(2) + (y as f64 - 20.0).powi(2) < 30.0 {
+                    25
+                } else if x + y / 3 < 22 {
+                    0
+                } else {
+                    4
+                }
+            })
+        };
+        let n_layers = 26;
+        let kernels: Vec<DiscKernel> = (0..n_layers)
+            .map(|_| DiscKernel::new(rng.range(0.0, 9.0)))
+            .collect();
+        let src = Source {
+            ext_width: w,
+            ext_height: h,
+            rgb: &rgb,
+            layer: &layer,
+            n_layers,
+            continuity: 10,
+        };
+        let region = Rect {
+            x0: 3,
+            y0: 2,
+            w: 40,
+            h: 35,
+        };
+        let fast = render_region(&src, &kernels, region, 8);
+        let slow = render_region_reference(&src, &kernels, region);
+        let err = fast
+            .iter()
+            .zip(&slow)
+            .flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs()))
+            .fold(0.0f32, f32::max);
+        assert!(err < 2e-4, "case {case}: max |fast − reference| = {err}");
+        // And one tile covering everything gives the same picture.
+        let whole = render_region(&src, &kernels, region, 64);
+        let err2 = fast
+            .iter()
+            .zip(&whole)
+            .flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs()))
+            .fold(0.0f32, f32::max);
+        assert!(err2 < 2e-4, "case {case}: tiles vs one tile {err2}");
+    }
+}
+
+/// Gradient energy of the luma, borders excluded.
+fn gradient_energy(img: &crate::render::LinearImage) -> f64 {
+    let mut e = 0.0;
+    for y in 4..img.height - 4 {
+        for x in 4..img.width - 4 {
+            let gx = img.luma(x + 1, y) - img.luma(x, y);
+            let gy = img.luma(x, y + 1) - img.luma(x, y);
+            e += (gx * gx + gy * gy) as f64;
+        }
+    }
+    e
+}
+
+#[test]
+fn sharpest_frame_is_the_nearest_focus_step() {
+    // 8 steps of 0.54 D (1.6 px of blur at f/3.5) and the plane at most 0.3 steps from one:
+    // the coverage PSF is a delta below ~1.1 px, so finer steps can tie.
+    let base = ideal(96, 64, 8, 1);
+    let s = base.focus_distances_m();
+    for &t in &[0.0, 1.3, 2.8, 4.2, 6.7, 7.0] {
+        let z = optics::index_to_distance_m(t, &s);
+        let config = SimConfig {
+            scene: SceneKind::Fronto { depth_m: z },
+            ..base.clone()
+        };
+        let p = PreparedScene::new(&config).unwrap();
+        let energies: Vec<f64> = (0..8)
+            .map(|k| gradient_energy(&p.render_frame_linear(k, 0)))
+            .collect();
+        let best = (0..8)
+            .max_by(|&a, &b| energies[a].total_cmp(&energies[b]))
+            .unwrap();
+        let nearest = (0..8)
+            .min_by(|&a, &b| {
+                let da = (1.0 / p.focus_distances_m[a] - 1.0 / z).abs();
+                let db = (1.0 / p.focus_distances_m[b] - 1.0 / z).abs();
+                da.total_cmp(&db)
+            })
+            .unwrap();
+        assert_eq!(best, nearest, "z = {z}: energies {energies:?}");
+        // And the measure really falls off away from focus.
+        let far_k = if nearest < 4 { 7 } else { 0 };
+        assert!(energies[far_k] < 0.5 * energies[nearest]);
+    }
+}
+
+#[test]
+fn constant_slanted_plane_has_no_seams() {
+    let colour = [0.6f32, 0.3, 0.8];
+    let mut g = Geometry::default();
+    // Inverse depth linear in the row: 0.3 m to 3 m, so hundreds of layer boundaries.
+    // (Steep, because the crop sees Y/f within ±0.055.)
+    g.push(
+        Shape::plane([0.0, 27.0, 1.833], 1.0),
+        Material::Constant(colour),
+    );
+    let config = SimConfig {
+        effects: EffectsConfig {
+            breathing_factor: 1.0,
+            ..EffectsConfig::ideal()
+        },
+        ..SimConfig::cropped(96, 64, 6, 3)
+    };
+    let p = PreparedScene::with_geometry(&config, &g).unwrap();
+    assert!(p.layers.count > 50, "{} layers", p.layers.count);
+    for k in 0..6 {
+        for a in 0..3 {
+            let img = p.render_frame_linear(k, a);
+            for c in &img.data {
+                for ch in 0..3 {
+                    assert!(
+                        (c[ch] - colour[ch]).abs() < 1e-4,
+                        "frame ({k}, {a}): {c:?} != {colour:?}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn occluding_square_in_focus_has_a_sharp_edge() {
+    let config = ideal(96, 64, 6, 1);
+    let focus = config.focus_distances_m();
+    let z_near = focus[1];
+    let (fg, bg) = (0.9f32, 0.2f32);
+    let p = PreparedScene::with_pixels(&config, |x, y| {
+        let inside = (32..64).contains(&x) && (16..48).contains(&y);
+        Sample {
+            rgb: [if inside { fg } else { bg }; 3],
+            depth_m: if inside { z_near } else { 3.0 },
+            low_texture: false,
+        }
+    })
+    .unwrap();
+    let row = |img: &crate::render::LinearImage| -> Vec<f32> {
+        (0..96).map(|x| img.luma(x, 32)).collect()
+    };
+    // Focused on the square: the edge between x = 31 and 32 is a step, and the square does
+    // not bleed into the (blurred, uniform) background.
+    let near = row(&p.render_frame_linear(1, 0));
+    assert!(
+        (near[32] - fg).abs() < 0.02 && (near[31] - bg).abs() < 0.02,
+        "{:?}",
+        &near[26..38]
+    );
+    for x in 0..31 {
+        assert!((near[x] - bg).abs() < 0.01, "halo at x = {x}: {}", near[x]);
+    }
+    // Focused behind it: the same edge is spread over about the blur diameter.
+    let d = optics::blur_diameter_px(
+        0.018,
+        3.5,
+        z_near,
+        focus[5],
+        config.camera.sensor_width_m(),
+        96,
+    );
+    assert!(d > 4.0, "{d}");
+    let far = row(&p.render_frame_linear(5, 0));
+    let r = (d / 2.0).floor() as usize;
+    // The blurred square spreads over the background up to its blur radius.
+    assert!(far[32 - r + 1] > bg + 0.05, "{:?}", &far[20..40]);
+    assert!((far[32 - r - 2] - bg).abs() < 0.01, "{:?}", &far[20..40]);
+    let near_step = (near[32] - near[31]).abs();
+    assert!(near_step > 0.95 * (fg - bg));
+}
+
+#[test]
+fn breathing_magnification_is_thin_lens() {
+    let c = SimConfig::default();
+    let s = c.focus_distances_m();
+    let m = c.magnifications();
+    let v = |u: f64| 1.0 / (1.0 / 0.018 - 1.0 / u);
+    for k in 0..s.len() {
+        assert!((m[k] - v(s[k]) / v(s[0])).abs() < 1e-12);
+    }
+    assert_eq!(m[0], 1.0);
+    assert!(m[33] < 0.94 && m[33] > 0.92, "{}", m[33]);
+    let off = SimConfig {
+        effects: EffectsConfig {
+            breathing_factor: 0.0,
+            ..EffectsConfig::default()
+        },
+        ..SimConfig::default()
+    };
+    assert!(off.magnifications().iter().all(|&x| x == 1.0));
+    // Half the factor: half the deviation.
+    let half = SimConfig {
+        effects: EffectsConfig {
+            breathing_factor: 0.5,
+            ..EffectsConfig::default()
+        },
+        ..SimConfig::default()
+    };
+    let mh = half.magnifications();
+    assert!((mh[20] - 1.0 - 0.5 * (m[20] - 1.0)).abs() < 1e-12);
+}
+
+#[test]
+fn breathing_shrinks_the_picture_about_the_centre() {
+    // A bright pixel off centre moves towards the centre by the magnification.
+    let mut config = SimConfig {
+        effects: EffectsConfig::ideal(),
+        ..SimConfig::small(96, 64, 1, 1)
+    };
+    config.effects.breathing_factor = 1.0;
+    config.bracket.near_focus_m = 0.2;
+    config.bracket.far_focus_m = Some(0.2); // every step focused alike
+    config.bracket.n_focus = 1;
+    let p = point_scene(&config, 0.2, 80, 10);
+    let img = p.render_frame_linear(0, 0);
+    assert!(img.luma(80, 10) > 0.99);
+    // Now a bracket whose last step breathes: focus 0.2 → 3 m, point at 3 m.
+    config.bracket.far_focus_m = Some(3.0);
+    config.bracket.n_focus = 2;
+    let p = point_scene(&config, 3.0, 80, 10);
+    let m = p.magnification[1];
+    let img = p.render_frame_linear(1, 0);
+    let (mut s, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for y in 0..64 {
+        for x in 0..96 {
+            let v = img.luma(x, y) as f64;
+            s += v;
+            sx += v * (x as f64 + 0.5);
+            sy += v * (y as f64 + 0.5);
+        }
+    }
+    let (cx, cy) = (sx / s, sy / s);
+    let (wx, wy) = (48.0 + (80.5 - 48.0) * m, 32.0 + (10.5 - 32.0) * m);
+    // Bilinear resampling of one pixel leaves a sub-pixel phase error in the centroid.
+    assert!(
+        (cx - wx).abs() < 0.15 && (cy - wy).abs() < 0.15,
+        "({cx}, {cy}) vs ({wx}, {wy})"
+    );
+    assert!(
+        (cx - 80.5).abs() > 1.5 && (cy - 10.5).abs() > 1.0,
+        "the point did not move"
+    );
+}
+
+#[test]
+fn same_seed_same_bytes() {
+    let config = SimConfig::small(64, 48, 3, 2);
+    let a = PreparedScene::new(&config).unwrap();
+    let b = PreparedScene::new(&config).unwrap();
+    assert_eq!(a.render_frame(1, 1), b.render_frame(1, 1));
+    assert_eq!(a.scene.reference_sharp(), b.scene.reference_sharp());
+    let c = PreparedScene::new(&SimConfig { seed: 2, ..config }).unwrap();
+    assert_ne!(a.render_frame(1, 1), c.render_frame(1, 1));
+    assert_ne!(a.scene.reference_sharp(), c.scene.reference_sharp());
+}
+
+#[test]
+fn noise_and_gain_have_the_configured_size() {
+    let mut config = SimConfig::small(96, 64, 2, 1);
+    config.effects.breathing_factor = 0.0;
+    config.effects.exposure_jitter = 0.0;
+    let p = PreparedScene::new(&config).unwrap();
+    let lin = p.render_frame_linear(0, 0);
+    let img = p.render_frame(0, 0);
+    let (mut s2, mut n) = (0.0, 0.0);
+    for (i, c) in lin.data.iter().enumerate() {
+        for ch in 0..3 {
+            let v = c[ch] as f64;
+            if v > 0.05 && v < 0.95 {
+                let e = img.data[3 * i + ch] as f64 / 255.0 - v;
+                // Expected variance: read² + shot²·v + quantisation 1/(12·255²).
+                s2 += e * e / (0.005f64.powi(2) + 1e-4 * v + 1.0 / (12.0 * 65025.0));
+                n += 1.0;
+            }
+        }
+    }
+    let ratio = s2 / n;
+    assert!(
+        (ratio - 1.0).abs() < 0.1,
+        "normalised noise variance {ratio}"
+    );
+}
+
+fn png_size(bytes: &[u8]) -> (u32, u32) {
+    assert_eq!(&bytes[1..4], b"PNG");
+    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    (be(16), be(20))
+}
+
+#[test]
+fn written_stack_is_complete_and_consistent() {
+    for lossless in [false, true] {
+        let dir = temp_dir(if lossless { "png" } else { "jpg" });
+        let mut config = SimConfig::small(96, 64, 5, 3);
+        config.effects.lossless = lossless;
+        let calls = std::sync::atomic::AtomicUsize::new(0);
+        let progress = |_: usize, total: usize| {
+            assert_eq!(total, 15);
+            calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        };
+        let summary = write_stack(&dir, &config, Some(&progress)).unwrap();
+        assert_eq!(calls.into_inner(), 15);
+        let text = std::fs::read_to_string(dir.join(MANIFEST)).unwrap();
+        let m = dualbracket_io::Manifest::from_json(&text).unwrap();
+        let files: Vec<&String> = m.frames.iter().map(|f| &f.file).collect();
+        assert_eq!(files, summary.frames.iter().collect::<Vec<_>>());
+        assert_eq!(m.frames.len(), 15);
+        assert_eq!(m.focal_length_mm, Some(18.0));
+        assert_eq!(m.sensor_width_mm, Some(22.3));
+        let focus = config.focus_distances_m();
+        for f in &m.frames {
+            let bytes = std::fs::read(dir.join(&f.file)).unwrap();
+            if lossless {
+                assert!(f.file.ends_with(".png"));
+                assert_eq!(png_size(&bytes), (96, 64));
+            } else {
+                assert!(f.file.ends_with(".jpg"));
+                assert_eq!(&bytes[..2], &[0xFF, 0xD8]);
+            }
+            assert_eq!(
+                f.file,
+                format!(
+                    "f{:02}_a{:02}.{}",
+                    f.focus_index,
+                    f.aperture_index,
+                    if lossless { "png" } else { "jpg" }
+                )
+            );
+            assert!((f.focus_distance_m.unwrap() - focus[f.focus_index]).abs() < 1e-12);
+            assert_eq!(f.f_number, Some(config.bracket.f_numbers[f.aperture_index]));
+            let t = f.exposure_time_s.unwrap();
+            assert!((t - (1.0 / 80.0) * (f.f_number.unwrap() / 3.5).powi(2)).abs() < 1e-12);
+            assert_eq!(f.iso, Some(100.0));
+        }
+        let gt = m.ground_truth.as_ref().unwrap();
+        let mags = gt.magnification.as_ref().unwrap();
+        assert_eq!(mags.len(), 5);
+        for (a, b) in mags.iter().zip(config.magnifications()) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        for name in [gt.sharp.as_ref().unwrap(), gt.low_texture.as_ref().unwrap()] {
+            assert_eq!(png_size(&std::fs::read(dir.join(name)).unwrap()), (96, 64));
+        }
+        for name in [
+            gt.depth_m.as_ref().unwrap(),
+            gt.focus_index.as_ref().unwrap(),
+        ] {
+            let len = std::fs::metadata(dir.join(name)).unwrap().len();
+            assert!(
+                len >= 96 * 64 * 4 && len < 96 * 64 * 4 + 4096,
+                "{name}: {len} bytes"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn focus_index_ground_truth_follows_depth() {
+    let config = SimConfig {
+        scene: SceneKind::Plane,
+        ..SimConfig::small(96, 64, 9, 1)
+    };
+    let p = PreparedScene::new(&config).unwrap();
+    let depth = p.scene.reference_depth_m();
+    let index = crate::stack::focus_index_map(&p);
+    for i in (0..depth.len()).step_by(97) {
+        let want = optics::distance_to_index(depth.data[i] as f64, &p.focus_distances_m);
+        assert!((index.data[i] as f64 - want).abs() < 1e-5);
+        let back = optics::index_to_distance_m(index.data[i] as f64, &p.focus_distances_m);
+        assert!((back - depth.data[i] as f64).abs() < 1e-4 * back);
+    }
 }
