@@ -6,7 +6,8 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use dualbracket_core::image::Plane;
 use dualbracket_core::metrics::{
-    disparity_metrics, interpolate_table, metric_depth_errors, psnr_rgb, step_metrics, DisparityMetrics, StepMetrics,
+    disparity_metrics, interpolate_table, metric_depth_errors, psnr_rgb, step_metrics,
+    DisparityMetrics, StepMetrics,
 };
 use dualbracket_core::optics::index_to_distance_m;
 use dualbracket_io::decode::{decode_frame, read_png_gray8, read_tiff_f32};
@@ -43,36 +44,67 @@ pub struct Evaluation {
 
 fn check_size(p: &Plane, gt: &Plane, path: &Path) -> Result<()> {
     if (p.width, p.height) != (gt.width, gt.height) {
-        bail!("{}: {}x{} does not match the ground truth's {}x{}", path.display(), p.width, p.height, gt.width, gt.height);
+        bail!(
+            "{}: {}x{} does not match the ground truth's {}x{}",
+            path.display(),
+            p.width,
+            p.height,
+            gt.width,
+            gt.height
+        );
     }
     Ok(())
 }
 
 pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
     let manifest_path = stack.join("bracket.json");
-    let text = std::fs::read_to_string(&manifest_path).with_context(|| format!("{}", manifest_path.display()))?;
-    let manifest = Manifest::from_json(&text).with_context(|| format!("{}: not a valid manifest", manifest_path.display()))?;
+    let text = std::fs::read_to_string(&manifest_path)
+        .with_context(|| format!("{}", manifest_path.display()))?;
+    let manifest = Manifest::from_json(&text)
+        .with_context(|| format!("{}: not a valid manifest", manifest_path.display()))?;
     let Some(gt) = manifest.ground_truth.clone() else {
-        bail!("{}: has no ground truth (only simulated and light-field stacks do)", manifest_path.display());
+        bail!(
+            "{}: has no ground truth (only simulated and light-field stacks do)",
+            manifest_path.display()
+        );
     };
     let Some(gt_index_name) = gt.focus_index.as_ref() else {
-        bail!("{}: ground truth names no focus_index map", manifest_path.display());
+        bail!(
+            "{}: ground truth names no focus_index map",
+            manifest_path.display()
+        );
     };
     let gt_index = read_tiff_f32(&stack.join(gt_index_name))?;
-    let gt_depth = gt.depth_m.as_ref().map(|n| read_tiff_f32(&stack.join(n))).transpose()?;
-    let gt_disp = gt.disparity.as_ref().map(|n| read_tiff_f32(&stack.join(n))).transpose()?;
+    let gt_depth = gt
+        .depth_m
+        .as_ref()
+        .map(|n| read_tiff_f32(&stack.join(n)))
+        .transpose()?;
+    let gt_disp = gt
+        .disparity
+        .as_ref()
+        .map(|n| read_tiff_f32(&stack.join(n)))
+        .transpose()?;
     let low_texture: Option<Vec<bool>> = match gt.low_texture.as_ref() {
         Some(n) => {
             let (w, h, m) = read_png_gray8(&stack.join(n))?;
             if (w, h) != (gt_index.width, gt_index.height) {
-                bail!("{}: size differs from the ground truth", stack.join(n).display());
+                bail!(
+                    "{}: size differs from the ground truth",
+                    stack.join(n).display()
+                );
             }
             Some(m.iter().map(|&v| v > 127).collect())
         }
         None => None,
     };
     // Focus distance per step, from the manifest.
-    let n_focus = manifest.frames.iter().map(|f| f.focus_index + 1).max().unwrap_or(0);
+    let n_focus = manifest
+        .frames
+        .iter()
+        .map(|f| f.focus_index + 1)
+        .max()
+        .unwrap_or(0);
     let mut distances = vec![None; n_focus];
     for f in &manifest.frames {
         if let Some(d) = f.focus_distance_m {
@@ -82,7 +114,11 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
     let distances: Option<Vec<f64>> = distances.into_iter().collect();
 
     let mut stages = Vec::new();
-    for (stage, name) in [("initial", outputs::INITIAL_INDEX), ("inpainted", outputs::INPAINTED_INDEX), ("final", outputs::FOCUS_INDEX)] {
+    for (stage, name) in [
+        ("initial", outputs::INITIAL_INDEX),
+        ("inpainted", outputs::INPAINTED_INDEX),
+        ("final", outputs::FOCUS_INDEX),
+    ] {
         let path = out.join(name);
         let est = read_tiff_f32(&path)?;
         check_size(&est, &gt_index, &path)?;
@@ -92,7 +128,10 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
                 let est_m = Plane::from_vec(
                     est.width,
                     est.height,
-                    est.data.iter().map(|&i| index_to_distance_m(i as f64, d) as f32).collect(),
+                    est.data
+                        .iter()
+                        .map(|&i| index_to_distance_m(i as f64, d) as f32)
+                        .collect(),
                 );
                 let (a, r) = metric_depth_errors(&est_m, z, border);
                 (Some(a), Some(r))
@@ -101,13 +140,25 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
         };
         let disparity = match (&gt_disp, &gt.slice_disparity) {
             (Some(g), Some(table)) => {
-                let est_d =
-                    Plane::from_vec(est.width, est.height, est.data.iter().map(|&i| interpolate_table(i as f64, table) as f32).collect());
+                let est_d = Plane::from_vec(
+                    est.width,
+                    est.height,
+                    est.data
+                        .iter()
+                        .map(|&i| interpolate_table(i as f64, table) as f32)
+                        .collect(),
+                );
                 Some(disparity_metrics(&est_d, g, border))
             }
             _ => None,
         };
-        stages.push(StageMetrics { stage: stage.to_string(), steps, absrel, rmse_m, disparity });
+        stages.push(StageMetrics {
+            stage: stage.to_string(),
+            steps,
+            absrel,
+            rmse_m,
+            disparity,
+        });
     }
     let aif_psnr = match gt.sharp.as_ref() {
         Some(n) => {

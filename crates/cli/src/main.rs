@@ -22,7 +22,11 @@ use dualbracket_report::{contact_sheet, SheetInput};
 use progress::Bars;
 
 #[derive(Parser)]
-#[command(name = "dualbracket", version, about = "Depth maps from a focus x aperture bracketing (dual bracketing)")]
+#[command(
+    name = "dualbracket",
+    version,
+    about = "Depth maps from a focus x aperture bracketing (dual bracketing)"
+)]
 struct Cli {
     /// No progress bars.
     #[arg(long, short, global = true)]
@@ -141,8 +145,13 @@ struct ParamArgs {
 
 impl ParamArgs {
     fn to_params(&self) -> Result<DepthParams> {
-        let method = Method::from_name(&self.method).with_context(|| format!("unknown --method {:?} (known: thesis)", self.method))?;
-        if self.window % 2 == 0 || self.window == 0 || self.mean_window % 2 == 0 || self.mean_window == 0 {
+        let method = Method::from_name(&self.method)
+            .with_context(|| format!("unknown --method {:?} (known: thesis)", self.method))?;
+        if self.window % 2 == 0
+            || self.window == 0
+            || self.mean_window % 2 == 0
+            || self.mean_window == 0
+        {
             bail!("--window and --mean-window must be odd and positive");
         }
         if !(self.threshold > 0.0) || !(self.beta > 0.0) || !(self.tau > 0.0) {
@@ -153,14 +162,21 @@ impl ParamArgs {
             "uniform" => ApertureWeights::Uniform,
             list => ApertureWeights::Custom(
                 list.split(',')
-                    .map(|s| s.trim().parse::<f32>().with_context(|| format!("--weights: {s:?} is not a number")))
+                    .map(|s| {
+                        s.trim()
+                            .parse::<f32>()
+                            .with_context(|| format!("--weights: {s:?} is not a number"))
+                    })
                     .collect::<Result<Vec<_>>>()?,
             ),
         };
         Ok(DepthParams {
             method,
             normalise_luminance: !self.no_normalise,
-            focus: dualbracket_core::focus_measure::FocusMeasureParams { window: self.window, mean_window: self.mean_window },
+            focus: dualbracket_core::focus_measure::FocusMeasureParams {
+                window: self.window,
+                mean_window: self.mean_window,
+            },
             weights,
             credibility_threshold: self.threshold,
             beta: self.beta,
@@ -224,7 +240,10 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            if e.chain().any(|c| c.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)) {
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) {
                 return ExitCode::SUCCESS;
             }
             eprintln!("dualbracket: error: {e}");
@@ -239,7 +258,12 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     let bars = Bars::new(cli.quiet);
     match cli.command {
-        Command::Depth { stack, out, params, force } => {
+        Command::Depth {
+            stack,
+            out,
+            params,
+            force,
+        } => {
             let params = params.to_params()?;
             let summary = depth_command(&stack, &out, &params, force, &bars, cli.quiet)?;
             if !cli.quiet {
@@ -249,11 +273,20 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Simulate { scene, out, sim, force } => {
+        Command::Simulate {
+            scene,
+            out,
+            sim,
+            force,
+        } => {
             let config = sim.to_config(&scene)?;
             simulate(&out, &config, force, &bars)?;
             if !cli.quiet {
-                eprintln!("wrote {} frames and ground truth to {}", config.bracket.n_focus * config.bracket.f_numbers.len(), out.display());
+                eprintln!(
+                    "wrote {} frames and ground truth to {}",
+                    config.bracket.n_focus * config.bracket.f_numbers.len(),
+                    out.display()
+                );
             }
             Ok(())
         }
@@ -262,23 +295,60 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", serde_json::to_string_pretty(&e)?);
             Ok(())
         }
-        Command::Demo { out, scene, sim, params, force } => demo(&out, &scene, &sim, &params.to_params()?, force, &bars, cli.quiet),
-        Command::Lightfield { lf_dir, out, slices, radii, d_min, d_max, force } => {
+        Command::Demo {
+            out,
+            scene,
+            sim,
+            params,
+            force,
+        } => demo(
+            &out,
+            &scene,
+            &sim,
+            &params.to_params()?,
+            force,
+            &bars,
+            cli.quiet,
+        ),
+        Command::Lightfield {
+            lf_dir,
+            out,
+            slices,
+            radii,
+            d_min,
+            d_max,
+            force,
+        } => {
             let radii = radii
                 .iter()
                 .map(|r| {
                     if r.eq_ignore_ascii_case("all") {
                         Ok(f64::INFINITY)
                     } else {
-                        r.parse::<f64>().with_context(|| format!("--radii: {r:?} is neither a number nor \"all\""))
+                        r.parse::<f64>().with_context(|| {
+                            format!("--radii: {r:?} is neither a number nor \"all\"")
+                        })
                     }
                 })
                 .collect::<Result<Vec<f64>>>()?;
             refuse_existing_stack(&out, force)?;
-            let opts = dualbracket_io::lightfield::LightFieldOptions { n_slices: slices, radii, d_min, d_max, ..Default::default() };
+            let disparity_range = match (d_min, d_max) {
+                (Some(lo), Some(hi)) => Some((lo, hi)),
+                (None, None) => None,
+                _ => bail!("give both --d-min and --d-max, or neither"),
+            };
+            let opts = dualbracket_io::lightfield::LightFieldOptions {
+                n_slices: slices,
+                disparity_range,
+                aperture_radii: radii,
+                ..Default::default()
+            };
             dualbracket_io::lightfield::lightfield_to_stack(&lf_dir, &out, &opts)?;
             if !cli.quiet {
-                eprintln!("wrote a {slices}-slice light-field stack to {}", out.display());
+                eprintln!(
+                    "wrote a {slices}-slice light-field stack to {}",
+                    out.display()
+                );
             }
             Ok(())
         }
@@ -288,12 +358,20 @@ fn run(cli: Cli) -> Result<()> {
 /// A stack folder is only written into when it has no manifest yet, or with --force.
 fn refuse_existing_stack(out: &Path, force: bool) -> Result<()> {
     if out.join("bracket.json").exists() && !force {
-        bail!("{}: already holds a stack (bracket.json); pass --force to replace it", out.display());
+        bail!(
+            "{}: already holds a stack (bracket.json); pass --force to replace it",
+            out.display()
+        );
     }
     Ok(())
 }
 
-fn simulate(out: &Path, config: &dualbracket_sim::SimConfig, force: bool, bars: &Bars) -> Result<()> {
+fn simulate(
+    out: &Path,
+    config: &dualbracket_sim::SimConfig,
+    force: bool,
+    bars: &Bars,
+) -> Result<()> {
     refuse_existing_stack(out, force)?;
     let total = (config.bracket.n_focus * config.bracket.f_numbers.len()) as u64;
     let bar = bars.simple("simulating", total);
@@ -310,7 +388,14 @@ fn simulate(out: &Path, config: &dualbracket_sim::SimConfig, force: bool, bars: 
 }
 
 /// Runs the pipeline on a stack folder and writes every output; returns summary lines.
-fn depth_command(stack_dir: &Path, out: &Path, params: &DepthParams, force: bool, bars: &Bars, quiet: bool) -> Result<Vec<String>> {
+fn depth_command(
+    stack_dir: &Path,
+    out: &Path,
+    params: &DepthParams,
+    force: bool,
+    bars: &Bars,
+    quiet: bool,
+) -> Result<Vec<String>> {
     let t0 = Instant::now();
     let stack = Stack::open(stack_dir)?;
     if !quiet {
@@ -333,19 +418,30 @@ fn depth_command(stack_dir: &Path, out: &Path, params: &DepthParams, force: bool
     let sheet = sheet_for(&stack, &result, params)?;
     let mut summary = summarise(&result, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack_dir.display()));
-    outputs::write_sheet_and_report(out, &sheet, &format!("dualbracket: {}", stack_dir.display()), &summary)?;
+    outputs::write_sheet_and_report(
+        out,
+        &sheet,
+        &format!("dualbracket: {}", stack_dir.display()),
+        &summary,
+    )?;
     summary.push(format!("outputs in {}", out.display()));
     Ok(summary)
 }
 
 fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
-    let share = r.unreliable.iter().filter(|&&u| u).count() as f64 / r.unreliable.len().max(1) as f64;
+    let share =
+        r.unreliable.iter().filter(|&&u| u).count() as f64 / r.unreliable.len().max(1) as f64;
     let mut l = vec![
-        format!("{} focus steps x {} apertures, {}x{} px", r.n_focus, r.n_apertures, r.width, r.height),
+        format!(
+            "{} focus steps x {} apertures, {}x{} px",
+            r.n_focus, r.n_apertures, r.width, r.height
+        ),
         format!("unreliable (inpainted): {:.1}% of pixels", 100.0 * share),
         format!(
             "inpainting: {} unknowns, {} CG iterations, residual {:.1e}",
-            r.inpaint_report.unknowns, r.inpaint_report.iterations, r.inpaint_report.relative_residual
+            r.inpaint_report.unknowns,
+            r.inpaint_report.iterations,
+            r.inpaint_report.relative_residual
         ),
         format!(
             "TV (ROF, Chambolle): lambda {:.4}, tau {}, {} iterations, last change {:.1e}{}",
@@ -353,7 +449,11 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
             r.rof_params.tau,
             r.rof_report.iterations,
             r.rof_report.last_change,
-            if r.rof_report.converged { "" } else { " (iteration cap reached)" }
+            if r.rof_report.converged {
+                ""
+            } else {
+                " (iteration cap reached)"
+            }
         ),
     ];
     for (stage, s) in &r.timings {
@@ -373,16 +473,30 @@ fn sheet_for(stack: &Stack, r: &DepthResult, params: &DepthParams) -> Result<Rgb
     let mut frames = Vec::new();
     for &(k, a) in &picks {
         let fr = stack.load_frame(k, a, true)?;
-        let rgb = fr.rgb.unwrap_or_else(|| dualbracket_core::all_in_focus::grey_to_rgb(&fr.luma));
-        let f = stack.f_numbers.as_ref().and_then(|f| f.get(a)).map(|n| format!(" F/{n:.1}")).unwrap_or_default();
+        let rgb = fr
+            .rgb
+            .unwrap_or_else(|| dualbracket_core::all_in_focus::grey_to_rgb(&fr.luma));
+        let f = stack
+            .f_numbers
+            .as_ref()
+            .and_then(|f| f.get(a))
+            .map(|n| format!(" F/{n:.1}"))
+            .unwrap_or_default();
         frames.push((format!("FOCUS {k} AP {a}{f}"), rgb));
     }
-    let gt = match stack.ground_truth.as_ref().and_then(|g| g.focus_index.as_ref()) {
+    let gt = match stack
+        .ground_truth
+        .as_ref()
+        .and_then(|g| g.focus_index.as_ref())
+    {
         Some(name) => dualbracket_io::decode::read_tiff_f32(&stack.dir.join(name)).ok(),
         None => None,
     };
     Ok(contact_sheet(&SheetInput {
-        title: format!("DUALBRACKET  {} X {}  METHOD {:?}", r.n_focus, r.n_apertures, params.method),
+        title: format!(
+            "DUALBRACKET  {} X {}  METHOD {:?}",
+            r.n_focus, r.n_apertures, params.method
+        ),
         frames: frames.iter().map(|(l, f)| (l.clone(), f)).collect(),
         initial: &r.initial,
         inpainted: &r.inpainted,
@@ -393,11 +507,21 @@ fn sheet_for(stack: &Stack, r: &DepthResult, params: &DepthParams) -> Result<Rgb
         all_in_focus: &r.all_in_focus,
         n_focus: r.n_focus,
         focus_distances_m: stack.focus_distances_m.as_deref(),
-        ground_truth: gt.as_ref().filter(|g| (g.width, g.height) == (r.width, r.height)),
+        ground_truth: gt
+            .as_ref()
+            .filter(|g| (g.width, g.height) == (r.width, r.height)),
     }))
 }
 
-fn demo(out: &Path, scene: &str, sim: &SimArgs, params: &DepthParams, force: bool, bars: &Bars, quiet: bool) -> Result<()> {
+fn demo(
+    out: &Path,
+    scene: &str,
+    sim: &SimArgs,
+    params: &DepthParams,
+    force: bool,
+    bars: &Bars,
+    quiet: bool,
+) -> Result<()> {
     let t0 = Instant::now();
     let config = sim.to_config(scene)?;
     let stack_dir = out.join("stack");
@@ -428,14 +552,20 @@ fn demo(out: &Path, scene: &str, sim: &SimArgs, params: &DepthParams, force: boo
                 s.stage,
                 s.steps.mae_steps,
                 100.0 * s.steps.within_1_step,
-                s.steps.mae_steps_low_texture.map(|v| format!("{v:.2}")).unwrap_or("-".into()),
+                s.steps
+                    .mae_steps_low_texture
+                    .map(|v| format!("{v:.2}"))
+                    .unwrap_or("-".into()),
                 s.absrel.map(|v| format!("{v:.3}")).unwrap_or("-".into()),
             );
         }
         if let Some(p) = evaluation.all_in_focus_psnr_db {
             eprintln!("  all-in-focus PSNR {p:.2} dB");
         }
-        eprintln!("contact sheet: {}", depth_dir.join(outputs::CONTACT_SHEET).display());
+        eprintln!(
+            "contact sheet: {}",
+            depth_dir.join(outputs::CONTACT_SHEET).display()
+        );
     }
     summary.clear();
     Ok(())

@@ -21,8 +21,18 @@ pub const INPAINTED_INDEX: &str = "inpainted_index.tiff";
 pub const ALL_IN_FOCUS: &str = "all_in_focus.png";
 pub const REPORT: &str = "report.html";
 pub const CONTACT_SHEET: &str = "contact_sheet.png";
-pub const ALL: [&str; 10] =
-    [FOCUS_INDEX, DEPTH_M, DEPTH_MM, CONFIDENCE, UNRELIABLE, INITIAL_INDEX, INPAINTED_INDEX, ALL_IN_FOCUS, REPORT, CONTACT_SHEET];
+pub const ALL: [&str; 10] = [
+    FOCUS_INDEX,
+    DEPTH_M,
+    DEPTH_MM,
+    CONFIDENCE,
+    UNRELIABLE,
+    INITIAL_INDEX,
+    INPAINTED_INDEX,
+    ALL_IN_FOCUS,
+    REPORT,
+    CONTACT_SHEET,
+];
 
 /// Checks that `out` may be written: refuses an existing folder that already holds outputs
 /// unless `force`, and always refuses to overwrite any of `inputs`.
@@ -31,7 +41,11 @@ pub fn prepare_out_dir(out: &Path, force: bool, inputs: &[PathBuf]) -> Result<()
         bail!("{}: exists and is not a folder", out.display());
     }
     if out.is_dir() && !force {
-        let existing: Vec<&str> = ALL.iter().copied().filter(|n| out.join(n).exists()).collect();
+        let existing: Vec<&str> = ALL
+            .iter()
+            .copied()
+            .filter(|n| out.join(n).exists())
+            .collect();
         if !existing.is_empty() {
             bail!(
                 "{}: already holds results ({}); pass --force to replace them",
@@ -41,13 +55,18 @@ pub fn prepare_out_dir(out: &Path, force: bool, inputs: &[PathBuf]) -> Result<()
         }
     }
     write::ensure_dir(out)?;
-    let canon_out = out.canonicalize().with_context(|| format!("{}", out.display()))?;
+    let canon_out = out
+        .canonicalize()
+        .with_context(|| format!("{}", out.display()))?;
     for input in inputs {
         if let (Some(dir), Some(name)) = (input.parent(), input.file_name()) {
             if dir.canonicalize().ok().as_deref() == Some(canon_out.as_path())
                 && ALL.iter().any(|n| std::ffi::OsStr::new(n) == name)
             {
-                bail!("{}: an output would overwrite this input frame; choose another --out", input.display());
+                bail!(
+                    "{}: an output would overwrite this input frame; choose another --out",
+                    input.display()
+                );
             }
         }
     }
@@ -82,7 +101,11 @@ pub fn write_depth_outputs(out: &Path, r: &DepthResult) -> Result<Vec<PathBuf>> 
     write::write_tiff_f32(&put(INITIAL_INDEX), &r.initial)?;
     write::write_tiff_f32(&put(INPAINTED_INDEX), &r.inpainted)?;
     write::write_tiff_f32(&put(CONFIDENCE), &r.credibility)?;
-    let mask: Vec<u8> = r.unreliable.iter().map(|&u| if u { 255 } else { 0 }).collect();
+    let mask: Vec<u8> = r
+        .unreliable
+        .iter()
+        .map(|&u| if u { 255 } else { 0 })
+        .collect();
     write::write_png_gray8(&put(UNRELIABLE), r.width, r.height, &mask)?;
     write::write_png_rgb8(&put(ALL_IN_FOCUS), &r.all_in_focus)?;
     if let Some(d) = &r.depth_m {
@@ -120,7 +143,9 @@ pub fn write_sheet_and_report(
 }
 
 fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 fn base64(data: &[u8]) -> String {
@@ -131,8 +156,16 @@ fn base64(data: &[u8]) -> String {
         let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
         s.push(T[(n >> 18) as usize & 63] as char);
         s.push(T[(n >> 12) as usize & 63] as char);
-        s.push(if c.len() > 1 { T[(n >> 6) as usize & 63] as char } else { '=' });
-        s.push(if c.len() > 2 { T[n as usize & 63] as char } else { '=' });
+        s.push(if c.len() > 1 {
+            T[(n >> 6) as usize & 63] as char
+        } else {
+            '='
+        });
+        s.push(if c.len() > 2 {
+            T[n as usize & 63] as char
+        } else {
+            '='
+        });
     }
     s
 }

@@ -81,7 +81,16 @@ fn thesis_initial_map_matches_an_independent_implementation() {
     let tmp = tempfile::tempdir().unwrap();
     let stack = tmp.path().join("stack");
     let out = tmp.path().join("out");
-    run_ok(&["lightfield", s(&lf), "--out", s(&stack), "--slices", "10", "--radii", "all,3,2,1"]);
+    run_ok(&[
+        "lightfield",
+        s(&lf),
+        "--out",
+        s(&stack),
+        "--slices",
+        "10",
+        "--radii",
+        "all,3,2,1",
+    ]);
     run_ok(&["depth", s(&stack), "--out", s(&out), "--method", "thesis"]);
     let (w, h, ours) = read_f32_tiff(&out.join("initial_index.tiff"));
 
@@ -121,7 +130,11 @@ fn thesis_initial_map_matches_an_independent_implementation() {
                 }
                 let mut mu = ks as f64;
                 if ks > 0 && ks < n - 1 {
-                    let (lm, l0, lp) = ((f[ks - 1] + 1e-12).ln(), (f[ks] + 1e-12).ln(), (f[ks + 1] + 1e-12).ln());
+                    let (lm, l0, lp) = (
+                        (f[ks - 1] + 1e-12).ln(),
+                        (f[ks] + 1e-12).ln(),
+                        (f[ks + 1] + 1e-12).ln(),
+                    );
                     let den = lm - 2.0 * l0 + lp;
                     if den.abs() >= 1e-9 {
                         mu += (lm - lp) / (2.0 * den);
@@ -137,6 +150,9 @@ fn thesis_initial_map_matches_an_independent_implementation() {
         }
     }
     let share = agree as f64 / total as f64;
-    eprintln!("thesis reference: {:.4}% of {total} interior pixels within 0.05 steps (worst {worst:.3})", 100.0 * share);
+    eprintln!(
+        "thesis reference: {:.4}% of {total} interior pixels within 0.05 steps (worst {worst:.3})",
+        100.0 * share
+    );
     assert!(share >= 0.99, "only {:.3}% agree", 100.0 * share);
 }

@@ -11,7 +11,11 @@ pub fn bin() -> PathBuf {
 
 /// Runs `dualbracket ARGS` and returns its output.
 pub fn run(args: &[&str]) -> Output {
-    Command::new(bin()).args(args).arg("--quiet").output().expect("the binary runs")
+    Command::new(bin())
+        .args(args)
+        .arg("--quiet")
+        .output()
+        .expect("the binary runs")
 }
 
 /// Runs and asserts success, printing stderr on failure.
