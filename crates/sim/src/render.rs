@@ -214,6 +214,28 @@ fn present_layers(src: &Source, r: Rect, rx: isize, ry: isize) -> Vec<usize> {
     (0..src.n_layers).filter(|&j| seen[j]).collect()
 }
 
+/// Per output row of tile `t`: the lowest and highest layer within the largest kernel reach.
+fn row_layer_ranges(src: &Source, t: Rect, rx: isize, ry: isize) -> (Vec<u16>, Vec<u16>) {
+    let sh = t.h + 2 * ry as usize;
+    let mut lo = vec![u16::MAX; sh];
+    let mut hi = vec![0u16; sh];
+    for (r, y) in (t.y0 - ry..t.y0 + t.h as isize + ry).enumerate() {
+        for x in t.x0 - rx..t.x0 + t.w as isize + rx {
+            let l = src.layer[src.idx(x, y)];
+            lo[r] = lo[r].min(l);
+            hi[r] = hi[r].max(l);
+        }
+    }
+    let win = 2 * ry as usize + 1;
+    let row_lo = (0..t.h)
+        .map(|oy| *lo[oy..oy + win].iter().min().unwrap())
+        .collect();
+    let row_hi = (0..t.h)
+        .map(|oy| *hi[oy..oy + win].iter().max().unwrap())
+        .collect();
+    (row_lo, row_hi)
+}
+
 /// Reusable buffers of the tile blur.
 #[derive(Default)]
 struct Scratch<const N: usize> {
@@ -298,16 +320,32 @@ pub fn render_region(
                 h: tile.min(region.h - ty),
             };
             let layers = present_layers(src, t, rx, ry);
-            let jmax = *layers.last().expect("a tile has a layer");
+            let (row_lo, row_hi) = row_layer_ranges(src, t, rx, ry);
             res.clear();
             res.resize(t.w * t.h, [0.0; 3]);
             for &j in &layers {
+                // Rows whose neighbourhood holds only layers ≥ j' > j are overwritten by j'
+                // (its cumulative alpha is 1 there); rows with only layers < j see none of j.
+                let rows: Vec<usize> = (0..t.h)
+                    .filter(|&oy| row_lo[oy] as usize <= j && j <= row_hi[oy] as usize)
+                    .collect();
+                let (Some(&oy0), Some(&oy1)) = (rows.first(), rows.last()) else {
+                    continue;
+                };
+                let sub = Rect {
+                    x0: t.x0,
+                    y0: t.y0 + oy0 as isize,
+                    w: t.w,
+                    h: oy1 + 1 - oy0,
+                };
+                let res_sub = &mut res[oy0 * t.w..(oy1 + 1) * t.w];
+                let jmax_sub = (oy0..=oy1).map(|oy| row_hi[oy] as usize).max().unwrap_or(j);
                 let jw = (j + src.continuity) as u16;
                 let k = &kernels[j];
-                if j + src.continuity >= jmax {
+                if j + src.continuity >= jmax_sub {
                     blur_tile::<4, _>(
                         k,
-                        t,
+                        sub,
                         |x, y| {
                             let i = src.idx(x, y);
                             if src.layer[i] as usize >= j {
@@ -319,7 +357,7 @@ pub fn render_region(
                         },
                         &mut s4,
                     );
-                    for (r, b) in res.iter_mut().zip(&s4.out) {
+                    for (r, b) in res_sub.iter_mut().zip(&s4.out) {
                         let keep = 1.0 - b[3];
                         for c in 0..3 {
                             r[c] = b[c] + keep * r[c];
@@ -328,7 +366,7 @@ pub fn render_region(
                 } else {
                     blur_tile::<8, _>(
                         k,
-                        t,
+                        sub,
                         |x, y| {
                             let i = src.idx(x, y);
                             let l = src.layer[i];
@@ -342,7 +380,7 @@ pub fn render_region(
                         },
                         &mut s8,
                     );
-                    for (r, b) in res.iter_mut().zip(&s8.out) {
+                    for (r, b) in res_sub.iter_mut().zip(&s8.out) {
                         composite_normalised(r, b);
                     }
                 }

@@ -546,3 +546,38 @@ fn focus_index_ground_truth_follows_depth() {
         assert!((back - depth.data[i] as f64).abs() < 1e-4 * back);
     }
 }
+
+#[test]
+#[ignore]
+fn default_frame_timing_breakdown() {
+    let t = std::time::Instant::now();
+    let p = PreparedScene::new(&SimConfig::default()).unwrap();
+    eprintln!(
+        "prepare {:.2} s, {} layers, margin {}",
+        t.elapsed().as_secs_f64(),
+        p.layers.count,
+        p.scene.margin
+    );
+    let frames = [(0, 0), (10, 0), (20, 0), (33, 0), (5, 5), (33, 9)];
+    let t = std::time::Instant::now();
+    for &(k, a) in &frames {
+        let _ = p.render_frame_linear(k, a);
+    }
+    let lin = t.elapsed().as_secs_f64() / frames.len() as f64;
+    let t = std::time::Instant::now();
+    let mut img = None;
+    for &(k, a) in &frames {
+        img = Some(p.render_frame(k, a));
+    }
+    let full = t.elapsed().as_secs_f64() / frames.len() as f64;
+    let dir = temp_dir("enc");
+    std::fs::create_dir_all(&dir).unwrap();
+    let t = std::time::Instant::now();
+    for _ in 0..6 {
+        dualbracket_io::write::write_jpeg_rgb8(&dir.join("x.jpg"), img.as_ref().unwrap(), 95)
+            .unwrap();
+    }
+    let enc = t.elapsed().as_secs_f64() / 6.0;
+    eprintln!("per frame: optics {lin:.3} s, with noise {full:.3} s, jpeg write {enc:.3} s");
+    let _ = std::fs::remove_dir_all(&dir);
+}
