@@ -133,10 +133,10 @@ struct ParamArgs {
     /// Chambolle time step tau.
     #[arg(long, default_value_t = 0.25)]
     tau: f32,
-    /// TV stopping tolerance (max change per iteration, focus steps).
-    #[arg(long, default_value_t = 1e-4)]
+    /// TV stopping tolerance: normalised duality gap, focus steps per pixel.
+    #[arg(long, default_value_t = 1e-3)]
     tv_tolerance: f32,
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 1000)]
     tv_max_iterations: usize,
     /// Skip the luminance normalisation.
     #[arg(long)]
@@ -444,11 +444,11 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
             r.inpaint_report.relative_residual
         ),
         format!(
-            "TV (ROF, Chambolle): lambda {:.4}, tau {}, {} iterations, last change {:.1e}{}",
+            "TV (ROF, Chambolle): lambda {:.4}, tau {}, {} iterations, duality gap {:.1e} per pixel{}",
             r.rof_params.lambda,
             r.rof_params.tau,
             r.rof_report.iterations,
-            r.rof_report.last_change,
+            r.rof_report.gap,
             if r.rof_report.converged {
                 ""
             } else {

@@ -15,7 +15,7 @@ pub struct RofParams {
     pub lambda: f32,
     /// Dual step τ (thesis 1/4; convergence is proven for τ ≤ 1/8).
     pub tau: f32,
-    /// Stop when max |d_{n+1} − d_n| < tolerance (checked every iteration).
+    /// Stop when the normalised duality gap falls below this (focus steps per pixel).
     pub tolerance: f32,
     pub max_iterations: usize,
 }
@@ -37,36 +37,11 @@ impl RofParams {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RofReport {
     pub iterations: usize,
+    /// max |d_n − d_{n−1}| of the last iteration.
     pub last_change: f32,
+    /// Normalised duality gap at the last check.
+    pub gap: f64,
     pub converged: bool,
-}
-
-/// Backward-difference divergence, the negative adjoint of the forward-difference gradient.
-fn divergence(px: &[f32], py: &[f32], w: usize, h: usize, out: &mut [f32]) {
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for x in 0..w {
-            let i = y * w + x;
-            let dx = if w == 1 {
-                0.0
-            } else if x == 0 {
-                px[i]
-            } else if x + 1 == w {
-                -px[i - 1]
-            } else {
-                px[i] - px[i - 1]
-            };
-            let dy = if h == 1 {
-                0.0
-            } else if y == 0 {
-                py[i]
-            } else if y + 1 == h {
-                -py[i - w]
-            } else {
-                py[i] - py[i - w]
-            };
-            row[x] = dx + dy;
-        }
-    });
 }
 
 /// Discrete isotropic total variation Σ |∇d| (forward differences).
@@ -103,10 +78,35 @@ pub fn rof_energy(d: &Plane, u: &Plane, lambda: f32) -> f64 {
     total_variation(d) + fid / (2.0 * lambda as f64)
 }
 
+/// Normalised primal–dual gap of an iterate: (TV(d) − ⟨d, div p⟩) / pixels ≥ 0, zero exactly
+/// at the ROF minimiser (d = u − λ div p with |p| ≤ 1). Units: focus steps per pixel.
+pub fn duality_gap(d: &Plane, px: &[f32], py: &[f32]) -> f64 {
+    let (w, h) = (d.width, d.height);
+    let gap: f64 = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let r = &d.data[y * w..(y + 1) * w];
+            let below = (y + 1 < h).then(|| &d.data[(y + 1) * w..(y + 2) * w]);
+            let mut acc = 0f64;
+            for x in 0..w {
+                let gx = if x + 1 < w { r[x + 1] - r[x] } else { 0.0 };
+                let gy = below.map_or(0.0, |b| b[x] - r[x]);
+                let i = y * w + x;
+                // −⟨d, div p⟩ = ⟨∇d, p⟩.
+                acc += ((gx * gx + gy * gy).sqrt() + gx * px[i] + gy * py[i]) as f64;
+            }
+            acc
+        })
+        .sum();
+    gap / (w * h).max(1) as f64
+}
+
 /// Chambolle's projection algorithm. `observer` sees each iterate (for tests and progress).
 ///
-/// Each iteration is three row-parallel sweeps: the dual update from g = div p − u/λ, the
-/// divergence of the new p, then d = u − λ div p with its change and the next g.
+/// Each iteration is two row-parallel sweeps: the dual update from g = div p − u/λ, then the
+/// divergence of the new p with d = u − λ div p and the next g. It stops when the
+/// normalised duality gap ([`duality_gap`], checked every 10 iterations) falls below
+/// `tolerance`, or at `max_iterations`.
 pub fn rof_chambolle_with(
     u: &Plane,
     params: &RofParams,
@@ -118,11 +118,11 @@ pub fn rof_chambolle_with(
     let tau = params.tau;
     let mut px = vec![0f32; n];
     let mut py = vec![0f32; n];
-    let mut div = vec![0f32; n];
     let mut d = u.clone();
     let mut report = RofReport {
         iterations: 0,
         last_change: 0.0,
+        gap: 0.0,
         converged: false,
     };
     if lambda <= 0.0 || n == 0 {
@@ -139,37 +139,60 @@ pub fn rof_chambolle_with(
             .enumerate()
             .for_each(|(y, (pxr, pyr))| {
                 let gr = &g[y * w..(y + 1) * w];
-                let below = if y + 1 < h {
-                    Some(&g[(y + 1) * w..(y + 2) * w])
-                } else {
-                    None
-                };
-                for x in 0..w {
-                    let gx = if x + 1 < w { gr[x + 1] - gr[x] } else { 0.0 };
-                    let gy = match below {
-                        Some(b) => b[x] - gr[x],
-                        None => 0.0,
-                    };
+                let step = |p1: &mut f32, p2: &mut f32, gx: f32, gy: f32| {
                     let denom = 1.0 + tau * (gx * gx + gy * gy).sqrt();
-                    pxr[x] = (pxr[x] + tau * gx) / denom;
-                    pyr[x] = (pyr[x] + tau * gy) / denom;
+                    *p1 = (*p1 + tau * gx) / denom;
+                    *p2 = (*p2 + tau * gy) / denom;
+                };
+                if y + 1 < h {
+                    let gb = &g[(y + 1) * w..(y + 2) * w];
+                    for x in 0..w - 1 {
+                        step(&mut pxr[x], &mut pyr[x], gr[x + 1] - gr[x], gb[x] - gr[x]);
+                    }
+                    step(&mut pxr[w - 1], &mut pyr[w - 1], 0.0, gb[w - 1] - gr[w - 1]);
+                } else {
+                    for x in 0..w - 1 {
+                        step(&mut pxr[x], &mut pyr[x], gr[x + 1] - gr[x], 0.0);
+                    }
+                    step(&mut pxr[w - 1], &mut pyr[w - 1], 0.0, 0.0);
                 }
             });
-        divergence(&px, &py, w, h, &mut div);
-        // Primal iterate, its change, and the next g.
+        // Divergence (backward differences, the negative adjoint of ∇), primal iterate, next g.
         let change = d
             .data
             .par_chunks_mut(w)
             .zip(g.par_chunks_mut(w))
             .enumerate()
             .map(|(y, (dr, gr))| {
+                let pxr = &px[y * w..(y + 1) * w];
+                let pyr = &py[y * w..(y + 1) * w];
+                let pya = (y > 0).then(|| &py[(y - 1) * w..y * w]);
+                let ur = &u.data[y * w..(y + 1) * w];
                 let mut change = 0f32;
                 for x in 0..w {
-                    let i = y * w + x;
-                    let v = u.data[i] - lambda * div[i];
+                    let dx = if w == 1 {
+                        0.0
+                    } else if x == 0 {
+                        pxr[0]
+                    } else if x + 1 == w {
+                        -pxr[x - 1]
+                    } else {
+                        pxr[x] - pxr[x - 1]
+                    };
+                    let dy = if h == 1 {
+                        0.0
+                    } else {
+                        match pya {
+                            None => pyr[x],
+                            Some(a) if y + 1 == h => -a[x],
+                            Some(a) => pyr[x] - a[x],
+                        }
+                    };
+                    let div = dx + dy;
+                    let v = ur[x] - lambda * div;
                     change = change.max((v - dr[x]).abs());
                     dr[x] = v;
-                    gr[x] = div[i] - u.data[i] * inv_lambda;
+                    gr[x] = div - ur[x] * inv_lambda;
                 }
                 change
             })
@@ -177,9 +200,13 @@ pub fn rof_chambolle_with(
         observer(it, &d);
         report.iterations = it;
         report.last_change = change;
-        if change < params.tolerance {
-            report.converged = true;
-            break;
+        if it % 10 == 0 || change == 0.0 {
+            let gap = duality_gap(&d, &px, &py);
+            report.gap = gap;
+            if gap < params.tolerance as f64 {
+                report.converged = true;
+                break;
+            }
         }
     }
     (d, report)
@@ -236,6 +263,45 @@ mod tests {
                 "energy must drop below the data's"
             );
         }
+    }
+
+    #[test]
+    fn the_duality_gap_certifies_convergence() {
+        let u = noisy_steps(48, 32);
+        let lambda = 0.5;
+        let (reference, _) = rof_chambolle(
+            &u,
+            &RofParams {
+                lambda,
+                tau: 0.25,
+                tolerance: 0.0,
+                max_iterations: 20_000,
+            },
+        );
+        let (d, rep) = rof_chambolle(
+            &u,
+            &RofParams {
+                lambda,
+                tau: 0.25,
+                tolerance: 1e-3,
+                max_iterations: 20_000,
+            },
+        );
+        assert!(rep.converged && rep.gap >= 0.0 && rep.gap < 1e-3, "{rep:?}");
+        let worst = d
+            .data
+            .iter()
+            .zip(&reference.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            worst < 0.05,
+            "stopped {worst} steps from the minimiser after {} iterations",
+            rep.iterations
+        );
+        let e = rof_energy(&d, &u, lambda);
+        let e_ref = rof_energy(&reference, &u, lambda);
+        assert!(e - e_ref <= 1e-3 * (48.0 * 32.0), "{e} vs {e_ref}");
     }
 
     #[test]
