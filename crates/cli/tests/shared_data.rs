@@ -1,0 +1,74 @@
+//! `dualbracket depth` runs without error on every stack in ../shared/data that has frames,
+//! and on a light-field stack made from the HCI light field; every output is finite.
+
+mod common;
+
+use common::*;
+
+fn depth_ok(stack: &std::path::Path, out: &std::path::Path) {
+    run_ok(&["depth", s(stack), "--out", s(out)]);
+    for name in [
+        "focus_index.tiff",
+        "initial_index.tiff",
+        "inpainted_index.tiff",
+        "confidence.tiff",
+    ] {
+        let (_, _, v) = read_f32_tiff(&out.join(name));
+        assert!(
+            v.iter().all(|x| x.is_finite()),
+            "{}: {name} has a non-finite value",
+            stack.display()
+        );
+    }
+    assert!(out.join("all_in_focus.png").is_file() && out.join("contact_sheet.png").is_file());
+}
+
+#[test]
+fn depth_runs_on_every_real_stack() {
+    let Some(data) = shared_data() else {
+        eprintln!("skipped: ../shared/data is absent");
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    for name in [
+        "focus-stack-pcb",
+        "phone-balls-unaligned",
+        "pixel5-metric",
+        "vdff-sim256",
+    ] {
+        let out = tmp.path().join(name);
+        depth_ok(&data.join(name), &out);
+        eprintln!("{name}: ok");
+    }
+    // The Pixel's file names carry focus distances: metric outputs appear.
+    assert!(tmp.path().join("pixel5-metric/depth_m.tiff").is_file());
+    assert!(tmp.path().join("pixel5-metric/depth_mm.png").is_file());
+}
+
+#[test]
+fn depth_runs_on_a_light_field_stack_and_eval_scores_disparity() {
+    let Some(data) = shared_data() else {
+        eprintln!("skipped: ../shared/data is absent");
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let stack = tmp.path().join("lf");
+    let out = tmp.path().join("out");
+    run_ok(&[
+        "lightfield",
+        s(&data.join("hci-antinous-lightfield")),
+        "--out",
+        s(&stack),
+    ]);
+    depth_ok(&stack, &out);
+    let e: serde_json::Value =
+        serde_json::from_slice(&run_ok(&["eval", s(&stack), s(&out)]).stdout).unwrap();
+    let fin = &e["stages"][2];
+    let mse = fin["disparity"]["mse"].as_f64().unwrap();
+    eprintln!(
+        "light field, thesis method: disparity MSE {mse:.3} px², mae {:.3} steps",
+        fin["mae_steps"]
+    );
+    // The thesis baseline on this 10 × 4 stack (measured 0.4–0.6 px²; far below a random map's).
+    assert!(mse < 1.0, "disparity MSE {mse}");
+}
