@@ -160,6 +160,75 @@ mod tests {
     }
 
     #[test]
+    fn box_mean_matches_the_plain_window_mean() {
+        let f = pseudo_random_plane(23, 17, 11);
+        for radius in [1usize, 2, 4] {
+            let fast = box_mean(&f, radius);
+            let r = radius as isize;
+            for yy in 0..17 {
+                for x in 0..23 {
+                    let mut s = 0f64;
+                    for dy in -r..=r {
+                        for dx in -r..=r {
+                            s += f.at(mirror(x as isize + dx, 23), mirror(yy as isize + dy, 17))
+                                as f64;
+                        }
+                    }
+                    let plain = s / ((2 * r + 1) * (2 * r + 1)) as f64;
+                    assert!(
+                        (fast.at(x, yy) as f64 - plain).abs() < 1e-5,
+                        "r {radius} ({x},{yy})"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn operators_respond_to_detail_and_not_to_flat_or_linear_images() {
+        let flat = Plane::new(16, 12, 0.4);
+        let ramp = Plane::from_vec(
+            16,
+            12,
+            (0..16 * 12).map(|i| 0.01 * (i % 16) as f32).collect(),
+        );
+        let noise = pseudo_random_plane(16, 12, 5);
+        for op in [
+            Operator::GrayLevelVariance,
+            Operator::ModifiedLaplacian,
+            Operator::Tenengrad,
+            Operator::SumModifiedLaplacian,
+        ] {
+            assert_eq!(Operator::from_name(op.name()), Some(op));
+            assert!(
+                focus_measure(&flat, op, 2)
+                    .data
+                    .iter()
+                    .all(|&v| v.abs() < 1e-6),
+                "{op:?} on flat"
+            );
+            let textured = focus_measure(&noise, op, 2).mean();
+            assert!(textured > 1e-3, "{op:?}: {textured}");
+            if op == Operator::ModifiedLaplacian || op == Operator::SumModifiedLaplacian {
+                // The Laplacian ignores a linear ramp away from the mirrored borders.
+                assert!(
+                    focus_measure(&ramp, op, 1).at(8, 6).abs() < 1e-6,
+                    "{op:?} on ramp"
+                );
+            }
+        }
+        // GLV through box sums equals the direct definition divided by the window area.
+        let direct = gray_level_variance(&noise, 5);
+        let fast = focus_measure(&noise, Operator::GrayLevelVariance, 2);
+        for (a, b) in fast.data.iter().zip(&direct.data) {
+            assert!((a * 25.0 - b).abs() < 1e-4, "{a} {b}");
+        }
+        assert_eq!(auto_radius(720, 480), 3);
+        assert_eq!(auto_radius(96, 64), 2);
+        assert_eq!(auto_radius(4080, 3072), 19);
+    }
+
+    #[test]
     fn mirror_reflects_symmetrically() {
         assert_eq!(mirror(-1, 5), 0);
         assert_eq!(mirror(-2, 5), 1);
@@ -211,5 +280,146 @@ mod tests {
             .data
             .iter()
             .all(|&v| (v - 2.5).abs() < 1e-6));
+    }
+}
+
+/// Mean over a (2·radius+1)² window with mirrored borders, by running sums (O(1) per pixel,
+/// independent of the radius). Accumulates in f64 so long rows do not drift.
+pub fn box_mean(f: &Plane, radius: usize) -> Plane {
+    if radius == 0 {
+        return f.clone();
+    }
+    let (w, h) = (f.width, f.height);
+    let r = radius as isize;
+    let inv = 1.0 / (2 * radius + 1) as f64;
+    let mut tmp = vec![0f32; w * h];
+    let mut line = vec![0f64; w.max(h)];
+    for y in 0..h {
+        let row = &f.data[y * w..(y + 1) * w];
+        let mut s: f64 = (-r..=r).map(|d| row[mirror(d, w)] as f64).sum();
+        for x in 0..w {
+            line[x] = s * inv;
+            s += row[mirror(x as isize + r + 1, w)] as f64 - row[mirror(x as isize - r, w)] as f64;
+        }
+        for x in 0..w {
+            tmp[y * w + x] = line[x] as f32;
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    let mut acc: Vec<f64> = vec![0.0; w];
+    for d in -r..=r {
+        let src = &tmp[mirror(d, h) * w..(mirror(d, h) + 1) * w];
+        for x in 0..w {
+            acc[x] += src[x] as f64;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            out[y * w + x] = (acc[x] * inv) as f32;
+        }
+        let add = mirror(y as isize + r + 1, h) * w;
+        let sub = mirror(y as isize - r, h) * w;
+        for x in 0..w {
+            acc[x] += tmp[add + x] as f64 - tmp[sub + x] as f64;
+        }
+    }
+    Plane::from_vec(w, h, out)
+}
+
+/// Focus-measure operators (Pertuz et al. 2013 names), each aggregated by a box mean.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Operator {
+    /// GLVA: local variance of Y over the window.
+    GrayLevelVariance,
+    /// LAPM energy: mean of ML² where ML = |2Y − Y₋ₓ − Y₊ₓ| + |2Y − Y₋ᵧ − Y₊ᵧ|.
+    ModifiedLaplacian,
+    /// TENG: mean of Sobel Gx² + Gy².
+    Tenengrad,
+    /// SML (Nayar): mean of ML (not squared).
+    SumModifiedLaplacian,
+}
+
+impl Operator {
+    pub fn from_name(name: &str) -> Option<Operator> {
+        match name {
+            "glv" | "gray-level-variance" => Some(Operator::GrayLevelVariance),
+            "lapm" | "modified-laplacian" => Some(Operator::ModifiedLaplacian),
+            "teng" | "tenengrad" => Some(Operator::Tenengrad),
+            "sml" | "sum-modified-laplacian" => Some(Operator::SumModifiedLaplacian),
+            _ => None,
+        }
+    }
+    pub fn name(&self) -> &'static str {
+        match self {
+            Operator::GrayLevelVariance => "glv",
+            Operator::ModifiedLaplacian => "lapm",
+            Operator::Tenengrad => "teng",
+            Operator::SumModifiedLaplacian => "sml",
+        }
+    }
+}
+
+/// Window radius that scales with resolution: about 1/160 of the shorter side, at least 2
+/// (a 5×5 window), so that the window covers a similar share of the blur at any size.
+pub fn auto_radius(width: usize, height: usize) -> usize {
+    (width.min(height) as f64 / 160.0).round().max(2.0) as usize
+}
+
+/// Per-pixel response of `op` before aggregation.
+pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
+    let (w, h) = (y.width, y.height);
+    let at = |x: isize, yy: isize| y.data[mirror(yy, h) * w + mirror(x, w)];
+    let mut out = vec![0f32; w * h];
+    match op {
+        Operator::GrayLevelVariance => return y.clone(),
+        Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
+            for yy in 0..h as isize {
+                for x in 0..w as isize {
+                    let c = 2.0 * at(x, yy);
+                    let ml = (c - at(x - 1, yy) - at(x + 1, yy)).abs()
+                        + (c - at(x, yy - 1) - at(x, yy + 1)).abs();
+                    out[yy as usize * w + x as usize] = if op == Operator::ModifiedLaplacian {
+                        ml * ml
+                    } else {
+                        ml
+                    };
+                }
+            }
+        }
+        Operator::Tenengrad => {
+            for yy in 0..h as isize {
+                for x in 0..w as isize {
+                    let gx = at(x + 1, yy - 1) + 2.0 * at(x + 1, yy) + at(x + 1, yy + 1)
+                        - at(x - 1, yy - 1)
+                        - 2.0 * at(x - 1, yy)
+                        - at(x - 1, yy + 1);
+                    let gy = at(x - 1, yy + 1) + 2.0 * at(x, yy + 1) + at(x + 1, yy + 1)
+                        - at(x - 1, yy - 1)
+                        - 2.0 * at(x, yy - 1)
+                        - at(x + 1, yy - 1);
+                    out[yy as usize * w + x as usize] = gx * gx + gy * gy;
+                }
+            }
+        }
+    }
+    Plane::from_vec(w, h, out)
+}
+
+/// A focus measure: `op` aggregated by a box mean of the given radius.
+pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
+    match op {
+        Operator::GrayLevelVariance => {
+            let mean = box_mean(y, radius);
+            let sq = Plane::from_vec(y.width, y.height, y.data.iter().map(|v| v * v).collect());
+            let mean_sq = box_mean(&sq, radius);
+            let data = mean_sq
+                .data
+                .iter()
+                .zip(&mean.data)
+                .map(|(s, m)| (s - m * m).max(0.0))
+                .collect();
+            Plane::from_vec(y.width, y.height, data)
+        }
+        _ => box_mean(&pointwise_response(y, op), radius),
     }
 }

@@ -192,3 +192,264 @@ mod tests {
         assert_eq!(t.after[0], 0.5);
     }
 }
+
+/// Result of the windowed Gaussian fit at one pixel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GaussianFit {
+    /// Peak position, focus steps.
+    pub mean: f32,
+    /// Width, focus steps (NaN when the curve is not concave there).
+    pub sigma: f32,
+    /// Peak height of the fitted Gaussian (units of F).
+    pub amplitude: f32,
+    /// Weighted RMS residual of ln F about the fit.
+    pub residual: f32,
+}
+
+/// Weighted least-squares Gaussian through samples `(t, F)` around the argmax at offset 0:
+/// a parabola a + b·t + c·t² fitted to ln F with weights F² (Guo 2011's weighting, which
+/// trusts the peak over the noisy tails). Falls back to the 3-point rule when fewer than
+/// three samples exist and to t = 0 when the parabola is not concave. The mean is clamped to
+/// [−1, 1] around the argmax.
+pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
+    let mut s = [0f64; 5];
+    let mut r = [0f64; 3];
+    let peak = samples.iter().map(|p| p.1).fold(0f32, f32::max).max(1e-30) as f64;
+    for &(t, f) in samples {
+        let (t, f) = (t as f64, f as f64);
+        let wgt = (f / peak).powi(2);
+        let l = (f + LN_EPSILON).ln();
+        let mut tp = 1.0;
+        for q in s.iter_mut() {
+            *q += wgt * tp;
+            tp *= t;
+        }
+        r[0] += wgt * l;
+        r[1] += wgt * l * t;
+        r[2] += wgt * l * t * t;
+    }
+    if samples.len() < 3 {
+        return (0.0, f32::NAN, peak as f32, 0.0);
+    }
+    // Solve [s0 s1 s2; s1 s2 s3; s2 s3 s4] [a b c]ᵀ = r by Cramer's rule.
+    let m = [[s[0], s[1], s[2]], [s[1], s[2], s[3]], [s[2], s[3], s[4]]];
+    let det3 = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let det = det3(m);
+    if det.abs() < 1e-18 {
+        return (0.0, f32::NAN, peak as f32, 0.0);
+    }
+    let col = |j: usize| {
+        let mut mm = m;
+        for i in 0..3 {
+            mm[i][j] = r[i];
+        }
+        det3(mm) / det
+    };
+    let (a, b, c) = (col(0), col(1), col(2));
+    let residual = {
+        let (mut num, mut den) = (0f64, 0f64);
+        for &(t, f) in samples {
+            let (t, f) = (t as f64, f as f64);
+            let wgt = (f / peak).powi(2);
+            let e = (f + LN_EPSILON).ln() - (a + b * t + c * t * t);
+            num += wgt * e * e;
+            den += wgt;
+        }
+        (num / den.max(1e-300)).sqrt()
+    };
+    if c >= -MIN_CURVATURE {
+        return (0.0, f32::NAN, peak as f32, residual as f32);
+    }
+    let mean = (-b / (2.0 * c)).clamp(-1.0, 1.0);
+    let sigma = (-1.0 / (2.0 * c)).sqrt();
+    let amplitude = (a - b * b / (4.0 * c)).exp();
+    (mean as f32, sigma as f32, amplitude as f32, residual as f32)
+}
+
+/// Running per-pixel state for a windowed Gaussian fit of one focus curve: the argmax, the
+/// `HALF` samples before and after it, and the curve's sum (for its mean level). Memory is
+/// (2 + 3·HALF + 1) values per pixel, independent of the number of focus steps.
+#[derive(Clone, Debug)]
+pub struct CurveTracker<const HALF: usize> {
+    pub width: usize,
+    pub height: usize,
+    pub steps_seen: usize,
+    pub best: Vec<f32>,
+    pub best_k: Vec<u32>,
+    /// before[i][j] = F at k* − 1 − j (NaN when outside the range).
+    pub before: Vec<[f32; HALF]>,
+    /// after[i][j] = F at k* + 1 + j (NaN until seen).
+    pub after: Vec<[f32; HALF]>,
+    /// The last HALF values, most recent first.
+    pub recent: Vec<[f32; HALF]>,
+    pub sum: Vec<f32>,
+}
+
+impl<const HALF: usize> CurveTracker<HALF> {
+    pub fn new(width: usize, height: usize) -> Self {
+        let n = width * height;
+        CurveTracker {
+            width,
+            height,
+            steps_seen: 0,
+            best: vec![f32::NEG_INFINITY; n],
+            best_k: vec![0; n],
+            before: vec![[f32::NAN; HALF]; n],
+            after: vec![[f32::NAN; HALF]; n],
+            recent: vec![[f32::NAN; HALF]; n],
+            sum: vec![0.0; n],
+        }
+    }
+
+    /// Feeds the next focus step's measure; `on_new_max(i)` is called where it is the new peak.
+    pub fn update(&mut self, f: &Plane, mut on_new_max: impl FnMut(usize)) {
+        assert_eq!(
+            (f.width, f.height),
+            (self.width, self.height),
+            "focus measure size"
+        );
+        let k = self.steps_seen as u32;
+        for i in 0..f.data.len() {
+            let v = f.data[i];
+            self.sum[i] += v;
+            if v > self.best[i] {
+                self.best[i] = v;
+                self.best_k[i] = k;
+                self.before[i] = self.recent[i];
+                self.after[i] = [f32::NAN; HALF];
+                on_new_max(i);
+            } else {
+                let d = (k - self.best_k[i]) as usize;
+                if d >= 1 && d <= HALF {
+                    self.after[i][d - 1] = v;
+                }
+            }
+            let rec = &mut self.recent[i];
+            for j in (1..HALF).rev() {
+                rec[j] = rec[j - 1];
+            }
+            if HALF > 0 {
+                rec[0] = v;
+            }
+        }
+        self.steps_seen += 1;
+    }
+
+    /// The fit at pixel i.
+    pub fn fit(&self, i: usize) -> GaussianFit {
+        let mut samples = [(0f32, 0f32); 16];
+        let mut n = 0;
+        samples[n] = (0.0, self.best[i]);
+        n += 1;
+        for j in 0..HALF {
+            if !self.before[i][j].is_nan() {
+                samples[n] = (-(j as f32) - 1.0, self.before[i][j]);
+                n += 1;
+            }
+            if !self.after[i][j].is_nan() {
+                samples[n] = (j as f32 + 1.0, self.after[i][j]);
+                n += 1;
+            }
+        }
+        let (t, sigma, amplitude, residual) = gaussian_fit_window(&samples[..n]);
+        GaussianFit {
+            mean: self.best_k[i] as f32 + t,
+            sigma,
+            amplitude,
+            residual,
+        }
+    }
+
+    /// Peak-to-mean ratio of the curve at pixel i (≥ 1; ≈ 1 for a flat, textureless curve).
+    pub fn peak_ratio(&self, i: usize) -> f32 {
+        let mean = self.sum[i] / self.steps_seen.max(1) as f32;
+        if mean > 0.0 {
+            self.best[i] / mean
+        } else {
+            1.0
+        }
+    }
+}
+
+#[cfg(test)]
+mod window_tests {
+    use super::*;
+
+    fn gaussian(k: f64, mu: f64, sigma: f64, amp: f64) -> f32 {
+        (amp * (-(k - mu) * (k - mu) / (2.0 * sigma * sigma)).exp()) as f32
+    }
+
+    #[test]
+    fn windowed_fit_recovers_mean_sigma_and_amplitude_of_a_sampled_gaussian() {
+        for &(mu, sigma, amp) in &[(5.3f64, 1.7f64, 0.02f64), (5.0, 0.9, 1.0), (3.6, 3.0, 0.5)] {
+            let mut t = CurveTracker::<2>::new(1, 1);
+            for k in 0..12 {
+                t.update(
+                    &Plane::from_vec(1, 1, vec![gaussian(k as f64, mu, sigma, amp)]),
+                    |_| {},
+                );
+            }
+            let fit = t.fit(0);
+            assert!((fit.mean as f64 - mu).abs() < 1e-3, "{mu}: {fit:?}");
+            assert!(
+                (fit.sigma as f64 - sigma).abs() < 1e-2 * sigma,
+                "{sigma}: {fit:?}"
+            );
+            assert!(
+                (fit.amplitude as f64 - amp).abs() < 1e-2 * amp,
+                "{amp}: {fit:?}"
+            );
+            assert!(fit.residual < 1e-4);
+            assert!(t.peak_ratio(0) > 1.0);
+        }
+    }
+
+    #[test]
+    fn windowed_tracker_matches_a_whole_curve_fit_on_noisy_curves() {
+        // A plain fit over the full stored curve (the reference) vs the streaming tracker.
+        let mut s = 7u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for _ in 0..50 {
+            let mu = 2.0 + 8.0 * rnd() as f64;
+            let curve: Vec<f32> = (0..13)
+                .map(|k| gaussian(k as f64, mu, 1.8, 1.0) * (0.95 + 0.1 * rnd()) + 0.01)
+                .collect();
+            let mut t = CurveTracker::<2>::new(1, 1);
+            for &v in &curve {
+                t.update(&Plane::from_vec(1, 1, vec![v]), |_| {});
+            }
+            let ks = (0..13).fold(0, |b, k| if curve[k] > curve[b] { k } else { b });
+            let samples: Vec<(f32, f32)> = (ks.saturating_sub(2)..(ks + 3).min(13))
+                .map(|k| (k as f32 - ks as f32, curve[k]))
+                .collect();
+            let (off, ..) = gaussian_fit_window(&samples);
+            assert_eq!(t.best_k[0] as usize, ks);
+            assert!((t.fit(0).mean - (ks as f32 + off)).abs() < 1e-5);
+            assert!(
+                (t.fit(0).mean as f64 - mu).abs() < 0.35,
+                "{mu} {:?}",
+                t.fit(0)
+            );
+        }
+    }
+
+    #[test]
+    fn a_flat_curve_has_ratio_one_and_no_concave_fit() {
+        let mut t = CurveTracker::<2>::new(1, 1);
+        for _ in 0..8 {
+            t.update(&Plane::new(1, 1, 0.3), |_| {});
+        }
+        assert!((t.peak_ratio(0) - 1.0).abs() < 1e-6);
+        assert!(t.fit(0).sigma.is_nan());
+        assert_eq!(t.fit(0).mean, 0.0);
+    }
+}
