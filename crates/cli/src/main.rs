@@ -109,9 +109,15 @@ enum Command {
 /// Method parameters (DESIGN.md §2 defaults).
 #[derive(Args, Clone)]
 struct ParamArgs {
-    /// Depth method: thesis (the default, for now).
-    #[arg(long, default_value = "thesis")]
+    /// Depth method: dual (the default: beyond the thesis) or thesis (DESIGN.md §2 exactly).
+    #[arg(long, default_value = "dual")]
     method: String,
+    /// Dual method: focus operator (lapm, glv, teng, sml).
+    #[arg(long, default_value = "lapm")]
+    operator: String,
+    /// Dual method: focus-measure window radius in px (default: scales with the frame size).
+    #[arg(long)]
+    radius: Option<usize>,
     /// Gray-level-variance window (odd).
     #[arg(long, default_value_t = 3)]
     window: usize,
@@ -146,7 +152,14 @@ struct ParamArgs {
 impl ParamArgs {
     fn to_params(&self) -> Result<DepthParams> {
         let method = Method::from_name(&self.method)
-            .with_context(|| format!("unknown --method {:?} (known: thesis)", self.method))?;
+            .with_context(|| format!("unknown --method {:?} (known: dual, thesis)", self.method))?;
+        let operator = dualbracket_core::focus_measure::Operator::from_name(&self.operator)
+            .with_context(|| {
+                format!(
+                    "unknown --operator {:?} (known: lapm, glv, teng, sml)",
+                    self.operator
+                )
+            })?;
         if self.window % 2 == 0
             || self.window == 0
             || self.mean_window % 2 == 0
@@ -184,6 +197,8 @@ impl ParamArgs {
             tv_tolerance: self.tv_tolerance,
             tv_max_iterations: self.tv_max_iterations,
             lambda: self.lambda,
+            operator,
+            radius: self.radius,
             ..DepthParams::default()
         })
     }

@@ -10,28 +10,35 @@ use rayon::prelude::*;
 
 use crate::all_in_focus::{grey_to_rgb, AllInFocus};
 use crate::credibility::{aperture_spread, unreliable_mask};
-use crate::focus_measure::{thesis_focus_measure, FocusMeasureParams};
+use crate::focus_measure::{
+    auto_radius, focus_measure, thesis_focus_measure, FocusMeasureParams, Operator,
+};
 use crate::fusion::{fuse, ApertureWeights};
 use crate::image::{Frame, Plane, RgbImage};
 use crate::inpaint::{laplace_inpaint, InpaintParams, InpaintReport};
 use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
 use crate::optics::index_to_distance_m;
-use crate::peak::PeakTracker;
+use crate::peak::{CurveTracker, PeakTracker};
 use crate::source::{FrameSource, SourceError};
 use crate::tv::{rof_chambolle, RofParams, RofReport};
 
 /// Which depth method to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Method {
-    /// The thesis method exactly (DESIGN.md §2). Currently also the default.
-    #[default]
+    /// The thesis method exactly (DESIGN.md §2).
     Thesis,
+    /// Beyond the thesis (DESIGN.md §3): one focus curve per pixel combining all apertures,
+    /// a scalable focus operator and window, a windowed weighted Gaussian fit, a credibility
+    /// from the fit's sharpness, and the all-in-focus colour gathered in the same pass.
+    #[default]
+    Dual,
 }
 
 impl Method {
     pub fn from_name(name: &str) -> Option<Method> {
         match name {
-            "thesis" | "default" => Some(Method::Thesis),
+            "thesis" => Some(Method::Thesis),
+            "dual" | "default" => Some(Method::Dual),
             _ => None,
         }
     }
@@ -60,12 +67,15 @@ pub struct DepthParams {
     pub inpaint: InpaintParams,
     /// Frames measured concurrently (bounded memory: this many focus-measure planes in flight).
     pub frames_in_flight: usize,
+    /// Dual method: focus operator and window radius (`None` = [`auto_radius`]).
+    pub operator: Operator,
+    pub radius: Option<usize>,
 }
 
 impl Default for DepthParams {
     fn default() -> Self {
         DepthParams {
-            method: Method::Thesis,
+            method: Method::Dual,
             normalise_luminance: true,
             focus: FocusMeasureParams::default(),
             weights: ApertureWeights::Thesis,
@@ -77,11 +87,21 @@ impl Default for DepthParams {
             lambda: None,
             inpaint: InpaintParams::default(),
             frames_in_flight: 2 * rayon::current_num_threads().max(1),
+            operator: Operator::ModifiedLaplacian,
+            radius: None,
         }
     }
 }
 
 impl DepthParams {
+    /// The thesis method with all of its own defaults (DESIGN.md §2).
+    pub fn thesis() -> Self {
+        DepthParams {
+            method: Method::Thesis,
+            ..DepthParams::default()
+        }
+    }
+
     /// The ROF parameters for `n_apertures`.
     pub fn rof(&self, n_apertures: usize) -> RofParams {
         let w = self.weights.weights(n_apertures);
@@ -146,34 +166,20 @@ pub enum PipelineError {
     Invalid(String),
 }
 
-struct Measured {
-    f: Plane,
-    factor: f32,
-}
-
-fn measure(frame: Frame, reference_mean: Option<f64>, params: &DepthParams) -> (Measured, f64) {
-    let mut y = frame.luma;
-    let mean = mean_luma(&y.data);
-    let factor = match (params.normalise_luminance, reference_mean) {
-        (true, Some(r)) => normalisation_factor(r, mean),
-        _ => 1.0,
-    };
-    scale_in_place(&mut y.data, factor);
-    (
-        Measured {
-            f: thesis_focus_measure(&y, &params.focus),
-            factor,
-        },
-        mean,
-    )
-}
-
 /// Runs the pipeline on `source`.
 pub fn estimate_depth(
     source: &dyn FrameSource,
     params: &DepthParams,
     progress: &dyn Progress,
 ) -> Result<DepthResult, PipelineError> {
+    validate(source, params)?;
+    match params.method {
+        Method::Thesis => thesis_pipeline(source, params, progress),
+        Method::Dual => dual_pipeline(source, params, progress),
+    }
+}
+
+fn validate(source: &dyn FrameSource, params: &DepthParams) -> Result<(), PipelineError> {
     let (w, h) = source.size();
     let (n, m) = (source.n_focus(), source.n_apertures());
     if n < 2 {
@@ -189,48 +195,147 @@ pub fn estimate_depth(
             "focus-measure windows must be odd".into(),
         ));
     }
-    let check_size = |fr: &Frame, k: usize, a: usize| -> Result<(), PipelineError> {
-        if (fr.luma.width, fr.luma.height) != (w, h) {
-            return Err(PipelineError::Invalid(format!(
-                "frame (focus {k}, aperture {a}) is {}x{}, expected {w}x{h}",
-                fr.luma.width, fr.luma.height
-            )));
-        }
-        Ok(())
-    };
-    let mut timings = Vec::new();
-    let t0 = Instant::now();
+    Ok(())
+}
 
-    // Steps 1–3, streaming. The reference frame (0, 0) goes first: its mean normalises the rest.
-    progress.stage("focus measure", (n * m) as u64);
-    let mut trackers: Vec<PeakTracker> = (0..m).map(|_| PeakTracker::new(w, h)).collect();
+fn check_size(fr: &Frame, k: usize, a: usize, (w, h): (usize, usize)) -> Result<(), PipelineError> {
+    if (fr.luma.width, fr.luma.height) != (w, h) {
+        return Err(PipelineError::Invalid(format!(
+            "frame (focus {k}, aperture {a}) is {}x{}, expected {w}x{h}",
+            fr.luma.width, fr.luma.height
+        )));
+    }
+    Ok(())
+}
+
+/// Streams every frame once in focus-major order: the reference frame (0, 0) first (its mean
+/// luma normalises the others), then bounded batches measured in parallel by `map` and
+/// handed to `consume` strictly in order. Returns the per-frame normalisation factors.
+fn stream_frames<T: Send>(
+    source: &dyn FrameSource,
+    params: &DepthParams,
+    want_rgb: bool,
+    progress: &dyn Progress,
+    map: impl Fn(usize, usize, Frame) -> T + Sync,
+    mut consume: impl FnMut(usize, usize, T),
+) -> Result<Vec<f32>, PipelineError> {
+    let size = source.size();
+    let (n, m) = (source.n_focus(), source.n_apertures());
     let mut factors = vec![1f32; n * m];
-    let first = source.load(0, 0, false).map_err(PipelineError::Source)?;
-    check_size(&first, 0, 0)?;
-    let (meas, reference_mean) = measure(first, None, params);
-    trackers[0].update(&meas.f, |_| {});
+    let normalise = |mut fr: Frame, reference_mean: Option<f64>| -> (Frame, f32, f64) {
+        let mean = mean_luma(&fr.luma.data);
+        let factor = match (params.normalise_luminance, reference_mean) {
+            (true, Some(r)) => normalisation_factor(r, mean),
+            _ => 1.0,
+        };
+        scale_in_place(&mut fr.luma.data, factor);
+        (fr, factor, mean)
+    };
+    let first = source.load(0, 0, want_rgb).map_err(PipelineError::Source)?;
+    check_size(&first, 0, 0, size)?;
+    let (first, _, reference_mean) = normalise(first, None);
+    consume(0, 0, map(0, 0, first));
     progress.advance(1);
     let order: Vec<(usize, usize)> = (0..n)
         .flat_map(|k| (0..m).map(move |a| (k, a)))
         .skip(1)
         .collect();
-    let batch = params.frames_in_flight.max(1);
-    for chunk in order.chunks(batch) {
-        let measured: Vec<Result<Measured, PipelineError>> = chunk
+    for chunk in order.chunks(params.frames_in_flight.max(1)) {
+        let measured: Vec<Result<(T, f32), PipelineError>> = chunk
             .par_iter()
             .map(|&(k, a)| {
-                let fr = source.load(k, a, false).map_err(PipelineError::Source)?;
-                check_size(&fr, k, a)?;
-                Ok(measure(fr, Some(reference_mean), params).0)
+                let fr = source.load(k, a, want_rgb).map_err(PipelineError::Source)?;
+                check_size(&fr, k, a, size)?;
+                let (fr, factor, _) = normalise(fr, Some(reference_mean));
+                Ok((map(k, a, fr), factor))
             })
             .collect();
         for (&(k, a), res) in chunk.iter().zip(measured) {
-            let meas = res?;
-            factors[k * m + a] = meas.factor;
-            trackers[a].update(&meas.f, |_| {});
+            let (value, factor) = res?;
+            factors[k * m + a] = factor;
+            consume(k, a, value);
             progress.advance(1);
         }
     }
+    Ok(factors)
+}
+
+/// Steps 5–7 and 9, shared by the methods: unreliable mask → Laplace inpainting → ROF → metres.
+struct Regularised {
+    inpainted: Plane,
+    focus_index: Plane,
+    inpaint_report: InpaintReport,
+    rof_report: RofReport,
+    rof_params: RofParams,
+}
+
+fn regularise(
+    initial: &Plane,
+    unreliable: &[bool],
+    rof_params: RofParams,
+    params: &DepthParams,
+    progress: &dyn Progress,
+    timings: &mut Vec<(String, f64)>,
+) -> Regularised {
+    let t = Instant::now();
+    progress.stage("inpainting", 1);
+    let (inpainted, inpaint_report) = laplace_inpaint(initial, unreliable, &params.inpaint);
+    progress.finish_stage();
+    timings.push(("inpainting".to_string(), t.elapsed().as_secs_f64()));
+    let t = Instant::now();
+    progress.stage("TV regularisation", 1);
+    let (focus_index, rof_report) = rof_chambolle(&inpainted, &rof_params);
+    progress.finish_stage();
+    timings.push(("TV (ROF)".to_string(), t.elapsed().as_secs_f64()));
+    Regularised {
+        inpainted,
+        focus_index,
+        inpaint_report,
+        rof_report,
+        rof_params,
+    }
+}
+
+fn metres(source: &dyn FrameSource, focus_index: &Plane) -> Option<Plane> {
+    let n = source.n_focus();
+    source
+        .focus_distances_m()
+        .filter(|d| d.len() == n)
+        .map(|dist| {
+            Plane::from_vec(
+                focus_index.width,
+                focus_index.height,
+                focus_index
+                    .data
+                    .iter()
+                    .map(|&d| index_to_distance_m(d as f64, &dist) as f32)
+                    .collect(),
+            )
+        })
+}
+
+/// The thesis method, exactly (DESIGN.md §2).
+fn thesis_pipeline(
+    source: &dyn FrameSource,
+    params: &DepthParams,
+    progress: &dyn Progress,
+) -> Result<DepthResult, PipelineError> {
+    let (w, h) = source.size();
+    let (n, m) = (source.n_focus(), source.n_apertures());
+    let mut timings = Vec::new();
+    let t0 = Instant::now();
+
+    // Steps 1–3, streaming.
+    progress.stage("focus measure", (n * m) as u64);
+    let mut trackers: Vec<PeakTracker> = (0..m).map(|_| PeakTracker::new(w, h)).collect();
+    let factors = stream_frames(
+        source,
+        params,
+        false,
+        progress,
+        |_, _, fr| thesis_focus_measure(&fr.luma, &params.focus),
+        |_, a, f| trackers[a].update(&f, |_| {}),
+    )?;
     progress.finish_stage();
     timings.push((
         "focus measure + peaks".to_string(),
@@ -250,24 +355,19 @@ pub fn estimate_depth(
         t.elapsed().as_secs_f64(),
     ));
 
-    // Step 6.
-    let t = Instant::now();
-    progress.stage("inpainting", 1);
-    let (inpainted, inpaint_report) = laplace_inpaint(&initial, &unreliable, &params.inpaint);
-    progress.finish_stage();
-    timings.push(("inpainting".to_string(), t.elapsed().as_secs_f64()));
-
-    // Step 7.
-    let t = Instant::now();
-    progress.stage("TV regularisation", 1);
-    let rof_params = params.rof(m);
-    let (focus_index, rof_report) = rof_chambolle(&inpainted, &rof_params);
-    progress.finish_stage();
-    timings.push(("TV (ROF)".to_string(), t.elapsed().as_secs_f64()));
+    // Steps 6–7.
+    let reg = regularise(
+        &initial,
+        &unreliable,
+        params.rof(m),
+        params,
+        progress,
+        &mut timings,
+    );
 
     // Step 8: read the colour of the needed focus steps only.
     let t = Instant::now();
-    let mut aif = AllInFocus::new(&focus_index, n);
+    let mut aif = AllInFocus::new(&reg.focus_index, n);
     let steps = aif.needed_steps(n);
     progress.stage("all-in-focus", (steps.len() * m) as u64);
     for &k in &steps {
@@ -275,7 +375,7 @@ pub fn estimate_depth(
             .into_par_iter()
             .map(|a| {
                 let fr = source.load(k, a, true).map_err(PipelineError::Source)?;
-                check_size(&fr, k, a)?;
+                check_size(&fr, k, a, (w, h))?;
                 let rgb = fr.rgb.clone().unwrap_or_else(|| grey_to_rgb(&fr.luma));
                 let mut y = fr.luma;
                 scale_in_place(&mut y.data, factors[k * m + a]);
@@ -291,22 +391,7 @@ pub fn estimate_depth(
     progress.finish_stage();
     timings.push(("all-in-focus".to_string(), t.elapsed().as_secs_f64()));
 
-    // Step 9.
-    let depth_m = source
-        .focus_distances_m()
-        .filter(|d| d.len() == n)
-        .map(|dist| {
-            Plane::from_vec(
-                w,
-                h,
-                focus_index
-                    .data
-                    .iter()
-                    .map(|&d| index_to_distance_m(d as f64, &dist) as f32)
-                    .collect(),
-            )
-        });
-
+    let depth_m = metres(source, &reg.focus_index);
     Ok(DepthResult {
         width: w,
         height: h,
@@ -316,13 +401,121 @@ pub fn estimate_depth(
         initial,
         credibility,
         unreliable,
-        inpainted,
-        focus_index,
+        inpainted: reg.inpainted,
+        focus_index: reg.focus_index,
         depth_m,
         all_in_focus: aif.image,
-        inpaint_report,
-        rof_report,
-        rof_params,
+        inpaint_report: reg.inpaint_report,
+        rof_report: reg.rof_report,
+        rof_params: reg.rof_params,
+        timings,
+    })
+}
+
+/// Half-width of the dual method's Gaussian-fit window (5 samples).
+const FIT_HALF: usize = 2;
+
+/// The method beyond the thesis; see [`Method::Dual`].
+fn dual_pipeline(
+    source: &dyn FrameSource,
+    params: &DepthParams,
+    progress: &dyn Progress,
+) -> Result<DepthResult, PipelineError> {
+    let (w, h) = source.size();
+    let (n, m) = (source.n_focus(), source.n_apertures());
+    let npx = w * h;
+    let radius = params.radius.unwrap_or_else(|| auto_radius(w, h));
+    let weights = params.weights.weights(m);
+    let mut timings = Vec::new();
+    let t0 = Instant::now();
+
+    // One pass: per focus step, the aperture-weighted curve and, per pixel, the colour of the
+    // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
+    progress.stage("focus measure", (n * m) as u64);
+    let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
+    let mut combined = vec![0f32; npx];
+    let mut step_best = vec![f32::NEG_INFINITY; npx];
+    let mut step_rgb = vec![[0u8; 3]; npx];
+    let mut aif = RgbImage::new(w, h);
+    stream_frames(
+        source,
+        params,
+        true,
+        progress,
+        |_, _, fr| {
+            let f = focus_measure(&fr.luma, params.operator, radius);
+            let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
+            (f, rgb)
+        },
+        |_, a, (f, rgb)| {
+            let wa = weights[a];
+            for i in 0..npx {
+                let v = f.data[i];
+                combined[i] += wa * v;
+                if v > step_best[i] {
+                    step_best[i] = v;
+                    step_rgb[i] = [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]];
+                }
+            }
+            if a + 1 == m {
+                let curve =
+                    Plane::from_vec(w, h, std::mem::replace(&mut combined, vec![0f32; npx]));
+                tracker.update(&curve, |i| {
+                    aif.data[3 * i..3 * i + 3].copy_from_slice(&step_rgb[i])
+                });
+                step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
+            }
+        },
+    )?;
+    progress.finish_stage();
+    timings.push((
+        "focus measure + peaks".to_string(),
+        t0.elapsed().as_secs_f64(),
+    ));
+
+    // Fit, credibility: the fit's width over its contrast, in focus steps.
+    let t = Instant::now();
+    let fits: Vec<(f32, f32)> = (0..npx)
+        .into_par_iter()
+        .map(|i| {
+            let fit = tracker.fit(i);
+            let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
+            let sigma = if fit.sigma.is_finite() {
+                fit.sigma
+            } else {
+                n as f32
+            };
+            (fit.mean, sigma / contrast)
+        })
+        .collect();
+    drop(tracker);
+    let initial = Plane::from_vec(w, h, fits.iter().map(|f| f.0).collect());
+    let credibility = Plane::from_vec(w, h, fits.iter().map(|f| f.1).collect());
+    let unreliable = unreliable_mask(&credibility, params.credibility_threshold);
+    timings.push(("fit + credibility".to_string(), t.elapsed().as_secs_f64()));
+
+    let mut rof = params.rof(m);
+    if params.lambda.is_none() {
+        rof.lambda = 1.0 / (2.0 * params.beta);
+    }
+    let reg = regularise(&initial, &unreliable, rof, params, progress, &mut timings);
+    let depth_m = metres(source, &reg.focus_index);
+    Ok(DepthResult {
+        width: w,
+        height: h,
+        n_focus: n,
+        n_apertures: m,
+        aperture_peaks: Vec::new(),
+        initial,
+        credibility,
+        unreliable,
+        inpainted: reg.inpainted,
+        focus_index: reg.focus_index,
+        depth_m,
+        all_in_focus: aif,
+        inpaint_report: reg.inpaint_report,
+        rof_report: reg.rof_report,
+        rof_params: reg.rof_params,
         timings,
     })
 }
