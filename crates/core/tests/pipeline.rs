@@ -124,8 +124,14 @@ fn source(n: usize, m: usize) -> Synthetic {
 
 #[test]
 fn recovers_the_in_focus_step_of_each_region() {
+    for params in [DepthParams::thesis(), DepthParams::default()] {
+        recovers_regions(&params);
+    }
+}
+
+fn recovers_regions(params: &DepthParams) {
     let src = source(10, 3);
-    let r = estimate_depth(&src, &DepthParams::default(), &NoProgress).unwrap();
+    let r = estimate_depth(&src, params, &NoProgress).unwrap();
     for (name, map) in [
         ("initial", &r.initial),
         ("inpainted", &r.inpainted),
@@ -137,12 +143,23 @@ fn recovers_the_in_focus_step_of_each_region() {
             for x in (4..20).chain(44..60) {
                 let truth = if x < 32 { K_LEFT } else { K_RIGHT };
                 let e = (map.at(x, y) - truth).abs();
-                assert!(e < 0.6, "{name} at ({x},{y}): {} vs {truth}", map.at(x, y));
+                assert!(
+                    e < 0.6,
+                    "{:?} {name} at ({x},{y}): {} vs {truth}",
+                    params.method,
+                    map.at(x, y)
+                );
             }
         }
     }
-    // Each frame is read once for depth, plus the colour of the needed focus steps only.
+    // Each frame is read once for depth; the thesis reads the colour of the needed focus
+    // steps again for its all-in-focus image, the dual method gathers it in the same pass.
     let loads = src.loads.load(Ordering::Relaxed);
+    if params.method == dualbracket_core::Method::Dual {
+        assert_eq!(loads, 30);
+        assert!(r.rof_report.converged);
+        return;
+    }
     let mut needed: Vec<usize> = r
         .focus_index
         .data
@@ -160,11 +177,20 @@ fn recovers_the_in_focus_step_of_each_region() {
 #[test]
 fn a_plain_focus_stack_works() {
     let src = source(10, 1);
-    let r = estimate_depth(&src, &DepthParams::default(), &NoProgress).unwrap();
+    // The thesis has no aperture spread to measure with one aperture: everything is credible.
+    let r = estimate_depth(&src, &DepthParams::thesis(), &NoProgress).unwrap();
     assert!(r.credibility.data.iter().all(|&c| c == 0.0));
     assert!(r.unreliable.iter().all(|&u| !u));
     let e = (r.focus_index.at(10, 20) - K_LEFT).abs();
     assert!(e < 0.6, "{}", r.focus_index.at(10, 20));
+    // The dual method's credibility needs no spread: the textured regions are credible.
+    let r = estimate_depth(&src, &DepthParams::default(), &NoProgress).unwrap();
+    let credible = r.unreliable.iter().filter(|&&u| !u).count() as f64 / r.unreliable.len() as f64;
+    assert!(credible > 0.8, "{credible}");
+    assert!(
+        (r.focus_index.at(10, 20) - K_LEFT).abs() < 0.6
+            && (r.focus_index.at(50, 20) - K_RIGHT).abs() < 0.6
+    );
 }
 
 #[test]
