@@ -5,10 +5,15 @@
 //! Defocus: a pixel at depth z, lens focused at s_k, f-number N_a, has the blur-circle
 //! diameter `optics::blur_diameter_px` (pixels of the output frame; it is divided by the
 //! breathing magnification m_k because the blur is rendered in the reference geometry and
-//! then magnified). The PSF is a disc of that diameter, anti-aliased: each kernel row is the
-//! strip of the disc between y − ½ and y + ½, represented by one horizontal run of equal
-//! area with fractional end weights, so a row costs O(1) with prefix sums and a 0.3 px disc
-//! is a near-delta while a 12.7 px one is a disc. Weights sum to 1.
+//! then magnified). The sharp image is taken as the continuous, bilinearly interpolated
+//! function of its pixels, so the discrete PSF is disc(D) ⊛ tent sampled at the pixel
+//! offsets, tent(x, y) = max(0, 1 − |x|)·max(0, 1 − |y|): w(i, j) = ∫ disc_D(p) tent(i − p_x)
+//! tent(j − p_y) dp / area ([`DiscKernel`], exact to quadrature precision). It is the delta
+//! at D = 0 and varies continuously and monotonically with D (the (±1, 0) weights grow as
+//! D/(3π) for small D), so a pixel's focus curve has no flat top; its second moment is
+//! D²/8 + 2·E[φ(p_x)] with φ(t) = frac(t)(1 − frac(t)), → D²/8 + 1/3 once D ≳ 2 px. Each row
+//! is a flat interior (one prefix-sum run) plus a few edge taps on each side, so a row
+//! costs O(1 + edge taps) per pixel, not O(D). Weights sum to 1.
 //!
 //! Occlusion: depth is quantised into layers uniform in dioptres, fine enough that the blur
 //! diameter at the widest aperture changes by ≤ 0.1 px between neighbours. Layers are
@@ -43,90 +48,196 @@ pub const CONTINUITY_PX: f64 = 1.0;
 pub const TILE: usize = 32;
 const EPS: f32 = 1e-3;
 
-/// One row of a disc kernel: weight `wc` on the run [−n, n], plus `we` on ±`ne`.
+/// Rows ±`dy` (dy ≥ 0) of a PSF: weight `wc` on the run [−n, n] (one prefix-sum
+/// difference), plus the symmetric edge taps `taps[t0..t1]` of the kernel, each (dx, w)
+/// weighing ±dx by w.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct KernelRow {
     pub dy: isize,
     pub wc: f32,
     pub n: isize,
-    pub we: f32,
-    pub ne: isize,
+    pub t0: usize,
+    pub t1: usize,
 }
 
-/// An anti-aliased disc PSF as horizontal runs, normalised to sum 1.
+/// The defocus PSF of a disc of diameter D over the bilinearly interpolated sharp image:
+/// the discrete weights w(i, j) = ∫ disc_D(p) tent(i − p_x) tent(j − p_y) dp / area, i.e.
+/// disc ⊛ tent sampled at the pixel offsets, normalised to sum 1. Stored as horizontal
+/// runs (the flat interior of each row) plus explicit edge taps.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DiscKernel {
     pub diameter_px: f64,
+    /// Rows dy = 0, 1, …, reach_y; each row dy > 0 also stands for −dy (the PSF is
+    /// symmetric).
     pub rows: Vec<KernelRow>,
+    /// Edge taps (dx > 0, weight) of all rows; row r owns `taps[r.t0..r.t1]`.
+    pub taps: Vec<(isize, f32)>,
     /// Largest horizontal offset with a non-zero weight.
     pub reach_x: isize,
     /// Largest vertical offset with a non-zero weight.
     pub reach_y: isize,
 }
 
+/// Gauss–Legendre nodes and weights on [−1, 1], 8 points.
+const GL8: [(f64, f64); 8] = [
+    (-0.960_289_856_497_536_3, 0.101_228_536_290_376_3),
+    (-0.796_666_477_413_626_7, 0.222_381_034_453_374_5),
+    (-0.525_532_409_916_329_0, 0.313_706_645_877_887_3),
+    (-0.183_434_642_495_649_8, 0.362_683_783_378_362_0),
+    (0.183_434_642_495_649_8, 0.362_683_783_378_362_0),
+    (0.525_532_409_916_329_0, 0.313_706_645_877_887_3),
+    (0.796_666_477_413_626_7, 0.222_381_034_453_374_5),
+    (0.960_289_856_497_536_3, 0.101_228_536_290_376_3),
+];
+
+/// ∫_{−∞}^{x} tent.
+#[inline]
+fn tent_cdf(x: f64) -> f64 {
+    if x <= -1.0 {
+        0.0
+    } else if x <= 0.0 {
+        0.5 * (1.0 + x) * (1.0 + x)
+    } else if x < 1.0 {
+        1.0 - 0.5 * (1.0 - x) * (1.0 - x)
+    } else {
+        1.0
+    }
+}
+
 impl DiscKernel {
+    /// The delta (D = 0).
+    fn delta(diameter_px: f64) -> DiscKernel {
+        DiscKernel {
+            diameter_px,
+            rows: vec![KernelRow {
+                dy: 0,
+                wc: 1.0,
+                n: 0,
+                t0: 0,
+                t1: 0,
+            }],
+            taps: Vec::new(),
+            reach_x: 0,
+            reach_y: 0,
+        }
+    }
+
+    /// Exact weights (to quadrature precision, ~1e-9): with y = r sin θ the chord half-width
+    /// is c = r cos θ and w(i, j) = ∫ tent(j − y) [T(i + c) − T(i − c)] dy / area, T the
+    /// tent's integral. The integrand is a low-degree trigonometric polynomial in θ between
+    /// its kinks (y integer, c integer), so 8-point Gauss–Legendre per piece is exact for
+    /// practical purposes. Cost O(D²) once per kernel.
     pub fn new(diameter_px: f64) -> DiscKernel {
         let r = 0.5 * diameter_px.max(0.0);
-        if r < 1e-4 {
-            return DiscKernel {
-                diameter_px,
-                rows: vec![KernelRow {
-                    dy: 0,
-                    wc: 1.0,
-                    n: 0,
-                    we: 0.0,
-                    ne: 0,
-                }],
-                reach_x: 0,
-                reach_y: 0,
-            };
+        if !(r >= 1e-7) || !r.is_finite() {
+            return DiscKernel::delta(diameter_px);
         }
-        let area = std::f64::consts::PI * r * r;
-        // ∫ 2√(r² − t²) dt
-        let g = |y: f64| {
-            let y = y.clamp(-r, r);
-            y * (r * r - y * y).max(0.0).sqrt() + r * r * (y / r).clamp(-1.0, 1.0).asin()
-        };
-        let k = ((r + 0.5).ceil() as isize - 1).max(0);
+        // Offsets with a non-zero weight: |i|, |j| < r + 1.
+        let reach = ((r + 1.0).ceil() as isize - 1).max(0);
+        let nc = reach as usize + 1;
+        let nr = 2 * reach as usize + 1;
+        let mut w = vec![0.0f64; nr * nc];
+        // Kinks of the integrand in θ.
+        let mut th = vec![-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2];
+        let ri = r.ceil() as i64;
+        for k in -ri..=ri {
+            let y = k as f64;
+            if y.abs() < r {
+                th.push((y / r).asin());
+            }
+            if k > 0 && y < r {
+                let s = ((r * r - y * y).sqrt() / r).min(1.0).asin();
+                th.push(s);
+                th.push(-s);
+            }
+        }
+        th.sort_by(f64::total_cmp);
+        th.dedup();
+        for seg in th.windows(2) {
+            let (mid, half) = (0.5 * (seg[0] + seg[1]), 0.5 * (seg[1] - seg[0]));
+            if half <= 0.0 {
+                continue;
+            }
+            for &(x, gw) in &GL8 {
+                let (s, co) = (mid + half * x).sin_cos();
+                let (y, c) = (r * s, r * co.max(0.0));
+                let q = half * gw * c; // dy = r cos θ dθ
+                let j0 = y.floor() as isize;
+                for j in [j0, j0 + 1] {
+                    let ty = 1.0 - (j as f64 - y).abs();
+                    if ty <= 0.0 || j.abs() > reach {
+                        continue;
+                    }
+                    let row = &mut w[(j + reach) as usize * nc..][..nc];
+                    let imax = ((c + 1.0).ceil() as usize).min(nc);
+                    for (i, v) in row.iter_mut().enumerate().take(imax) {
+                        let i = i as f64;
+                        *v += q * ty * (tent_cdf(i + c) - tent_cdf(i - c));
+                    }
+                }
+            }
+        }
+        // The kernel is symmetric in y: rows dy > 0 stand for ±dy (average out rounding).
+        for d in 1..=reach as usize {
+            for i in 0..nc {
+                let (a, b) = ((reach as usize - d) * nc + i, (reach as usize + d) * nc + i);
+                let m = 0.5 * (w[a] + w[b]);
+                w[a] = m;
+                w[b] = m;
+            }
+        }
+        // Taps below 1e-6 of the total are dropped (a 1e-6 step in D is invisible) and the
+        // rest renormalised.
+        let raw: f64 = w
+            .chunks(nc)
+            .map(|row| row[0] + 2.0 * row[1..].iter().sum::<f64>())
+            .sum();
+        for v in w.iter_mut() {
+            if *v < 1e-6 * raw {
+                *v = 0.0;
+            }
+        }
+        let total: f64 = w
+            .chunks(nc)
+            .map(|row| row[0] + 2.0 * row[1..].iter().sum::<f64>())
+            .sum();
         let mut rows = Vec::new();
+        let mut taps = Vec::new();
         let (mut rx, mut ry) = (0, 0);
-        for dy in -k..=k {
-            let (a, b) = ((dy as f64 - 0.5).max(-r), (dy as f64 + 0.5).min(r));
-            if b <= a {
+        for (jj, row) in w.chunks(nc).enumerate().skip(reach as usize) {
+            let dy = jj as isize - reach;
+            if row.iter().all(|&v| v <= 0.0) {
                 continue;
             }
-            let h = b - a;
-            let strip = g(b) - g(a);
-            if strip <= 0.0 {
-                continue;
-            }
-            let w = strip / (2.0 * h);
-            let row = if w < 0.5 {
-                KernelRow {
-                    dy,
-                    wc: (strip / area) as f32,
-                    n: 0,
-                    we: 0.0,
-                    ne: 0,
-                }
+            // Flat interior: |i| ≤ c_min − 1 sees the whole chord over the row's support.
+            let ymax = (dy.abs() + 1) as f64;
+            let cmin = (r * r - ymax * ymax).max(0.0).sqrt();
+            let n = if cmin >= 1.0 {
+                ((cmin - 1.0).floor() as usize).min(nc - 1)
             } else {
-                let n = (w - 0.5).floor();
-                let e = w - 0.5 - n;
-                KernelRow {
-                    dy,
-                    wc: (h / area) as f32,
-                    n: n as isize,
-                    we: (h * e / area) as f32,
-                    ne: n as isize + 1,
-                }
+                0
             };
-            rx = rx.max(if row.we > 0.0 { row.ne } else { row.n });
+            let t0 = taps.len();
+            for (i, &v) in row.iter().enumerate().skip(n + 1) {
+                if v > 0.0 {
+                    taps.push((i as isize, (v / total) as f32));
+                    rx = rx.max(i as isize);
+                }
+            }
+            rx = rx.max(n as isize);
             ry = ry.max(dy.abs());
-            rows.push(row);
+            rows.push(KernelRow {
+                dy,
+                wc: (row[0] / total) as f32,
+                n: n as isize,
+                t0,
+                t1: taps.len(),
+            });
         }
         DiscKernel {
             diameter_px,
             rows,
+            taps,
             reach_x: rx,
             reach_y: ry,
         }
@@ -138,16 +249,32 @@ impl DiscKernel {
         let mut out = vec![0.0f32; w * h];
         for r in &self.rows {
             let y = (r.dy + self.reach_y) as usize;
-            for dx in -r.n..=r.n {
-                out[y * w + (dx + self.reach_x) as usize] += r.wc;
-            }
-            if r.we > 0.0 {
-                for dx in [-r.ne, r.ne] {
-                    out[y * w + (dx + self.reach_x) as usize] += r.we;
+            let ys = if r.dy == 0 {
+                vec![y]
+            } else {
+                vec![y, (self.reach_y - r.dy) as usize]
+            };
+            for y in ys {
+                for dx in -r.n..=r.n {
+                    out[y * w + (dx + self.reach_x) as usize] += r.wc;
+                }
+                for &(dx, v) in &self.taps[r.t0..r.t1] {
+                    for dx in [-dx, dx] {
+                        out[y * w + (dx + self.reach_x) as usize] += v;
+                    }
                 }
             }
         }
         (w, h, out)
+    }
+
+    /// Weight at offset (dx, dy).
+    pub fn weight(&self, dx: isize, dy: isize) -> f32 {
+        if dx.abs() > self.reach_x || dy.abs() > self.reach_y {
+            return 0.0;
+        }
+        let (w, _, d) = self.dense();
+        d[(dy + self.reach_y) as usize * w + (dx + self.reach_x) as usize]
     }
 }
 
@@ -164,6 +291,8 @@ pub struct Rect {
 #[derive(Clone, Debug)]
 pub struct Layers {
     pub d_lo: f64,
+    /// Highest dioptre of the scene (the last layer ends here).
+    pub d_hi: f64,
     pub step: f64,
     pub count: usize,
     /// Layer of every pixel of the extended grid.
@@ -173,9 +302,12 @@ pub struct Layers {
 }
 
 impl Layers {
-    /// Dioptres at the centre of layer j.
+    /// Dioptres at the centre of layer j, its range clipped to the scene's [d_lo, d_hi]
+    /// (so a single-depth scene is rendered at its exact depth).
     pub fn centre_dioptre(&self, j: usize) -> f64 {
-        self.d_lo + (j as f64 + 0.5) * self.step
+        let lo = self.d_lo + j as f64 * self.step;
+        let hi = (lo + self.step).min(self.d_hi.max(lo));
+        0.5 * (lo + hi)
     }
 }
 
@@ -242,6 +374,8 @@ struct Scratch<const N: usize> {
     val: Vec<[f32; N]>,
     pre: Vec<[f32; N]>,
     out: Vec<[f32; N]>,
+    /// Sum of the source rows +dy and −dy.
+    comb: Vec<[f32; N]>,
 }
 
 /// Blurs an N-channel tile with `k`: `fetch(x, y)` gives the source at extended-grid
@@ -253,44 +387,96 @@ where
     let (kx, ky) = (k.reach_x, k.reach_y);
     let sw = t.w + 2 * kx as usize;
     let sh = t.h + 2 * ky as usize;
-    s.val.clear();
-    s.pre.clear();
+    let Scratch {
+        val,
+        pre,
+        out,
+        comb,
+    } = s;
+    val.clear();
+    pre.clear();
     for y in 0..sh {
         let mut acc = [0.0f32; N];
-        s.pre.push(acc);
+        pre.push(acc);
         for x in 0..sw {
             let v = fetch(t.x0 - kx + x as isize, t.y0 - ky + y as isize);
             for c in 0..N {
                 acc[c] += v[c];
             }
-            s.val.push(v);
-            s.pre.push(acc);
+            val.push(v);
+            pre.push(acc);
         }
     }
-    s.out.clear();
-    s.out.resize(t.w * t.h, [0.0; N]);
+    out.clear();
+    out.resize(t.w * t.h, [0.0; N]);
+    comb.resize(sw, [0.0; N]);
     let pw = sw + 1;
     for r in &k.rows {
+        let taps = &k.taps[r.t0..r.t1];
+        let (hi0, lo0) = ((kx + r.n + 1) as usize, (kx - r.n) as usize);
         for oy in 0..t.h {
-            let sy = (oy as isize + ky + r.dy) as usize;
-            let pre = &s.pre[sy * pw..(sy + 1) * pw];
-            let val = &s.val[sy * sw..(sy + 1) * sw];
-            let out = &mut s.out[oy * t.w..(oy + 1) * t.w];
-            for (ox, o) in out.iter_mut().enumerate() {
-                let cx = ox as isize + kx;
-                let hi = &pre[(cx + r.n + 1) as usize];
-                let lo = &pre[(cx - r.n) as usize];
+            let o_row = &mut out[oy * t.w..(oy + 1) * t.w];
+            let sa = (oy as isize + ky + r.dy) as usize;
+            let pa = &pre[sa * pw..(sa + 1) * pw];
+            let va = &val[sa * sw..(sa + 1) * sw];
+            if r.dy == 0 {
+                for ((o, hi), lo) in o_row.iter_mut().zip(&pa[hi0..]).zip(&pa[lo0..]) {
+                    for c in 0..N {
+                        o[c] += r.wc * (hi[c] - lo[c]);
+                    }
+                }
+                for &(dx, w) in taps {
+                    let (a, b) = (&va[(kx - dx) as usize..], &va[(kx + dx) as usize..]);
+                    for ((o, a), b) in o_row.iter_mut().zip(a).zip(b) {
+                        for c in 0..N {
+                            o[c] += w * (a[c] + b[c]);
+                        }
+                    }
+                }
+                continue;
+            }
+            // Rows ±dy share their weights: one pass serves both.
+            let sb = (oy as isize + ky - r.dy) as usize;
+            let pb = &pre[sb * pw..(sb + 1) * pw];
+            let vb = &val[sb * sw..(sb + 1) * sw];
+            for ((((o, ha), la), hb), lb) in o_row
+                .iter_mut()
+                .zip(&pa[hi0..])
+                .zip(&pa[lo0..])
+                .zip(&pb[hi0..])
+                .zip(&pb[lo0..])
+            {
                 for c in 0..N {
-                    o[c] += r.wc * (hi[c] - lo[c]);
+                    o[c] += r.wc * ((ha[c] - la[c]) + (hb[c] - lb[c]));
                 }
             }
-            if r.we > 0.0 {
-                for (ox, o) in out.iter_mut().enumerate() {
-                    let cx = ox as isize + kx;
-                    let a = &val[(cx - r.ne) as usize];
-                    let b = &val[(cx + r.ne) as usize];
+            if taps.len() >= 2 {
+                for ((m, a), b) in comb.iter_mut().zip(va).zip(vb) {
                     for c in 0..N {
-                        o[c] += r.we * (a[c] + b[c]);
+                        m[c] = a[c] + b[c];
+                    }
+                }
+                for &(dx, w) in taps {
+                    let (a, b) = (&comb[(kx - dx) as usize..], &comb[(kx + dx) as usize..]);
+                    for ((o, a), b) in o_row.iter_mut().zip(a).zip(b) {
+                        for c in 0..N {
+                            o[c] += w * (a[c] + b[c]);
+                        }
+                    }
+                }
+            } else {
+                for &(dx, w) in taps {
+                    let (l, h) = ((kx - dx) as usize, (kx + dx) as usize);
+                    for ((((o, a), b), c2), d) in o_row
+                        .iter_mut()
+                        .zip(&va[l..])
+                        .zip(&va[h..])
+                        .zip(&vb[l..])
+                        .zip(&vb[h..])
+                    {
+                        for c in 0..N {
+                            o[c] += w * ((a[c] + b[c]) + (c2[c] + d[c]));
+                        }
                     }
                 }
             }
@@ -575,6 +761,7 @@ impl PreparedScene {
             .collect();
         let layers = Layers {
             d_lo,
+            d_hi,
             step,
             count,
             index,

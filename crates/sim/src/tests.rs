@@ -75,6 +75,157 @@ fn second_moment(img: &crate::render::LinearImage) -> (f64, f64) {
     (m2 / s, s)
 }
 
+/// Second moment of the discrete disc ⊛ tent kernel, computed independently of
+/// [`DiscKernel`]: Σ_i i² tent(i − p) = p² + φ(p) with φ(t) = frac(t)(1 − frac(t)), so
+/// E[r²] = D²/8 + 2·E_disc[φ(p_x)] (midpoint rule over θ with p_x = r sin θ).
+fn exact_kernel_moment(d: f64) -> f64 {
+    let r = 0.5 * d;
+    let n = 200_000;
+    let mut e = 0.0;
+    for k in 0..n {
+        let t = -std::f64::consts::FRAC_PI_2 + (k as f64 + 0.5) * std::f64::consts::PI / n as f64;
+        let x = r * t.sin();
+        let f = x - x.floor();
+        // Marginal density of p_x: 2√(r² − x²)/(π r²) dx = (2/π) cos² θ dθ.
+        e += f * (1.0 - f) * t.cos().powi(2);
+    }
+    d * d / 8.0 + 2.0 * e * (2.0 / std::f64::consts::PI) * std::f64::consts::PI / n as f64
+}
+
+fn kernel_moment(k: &DiscKernel) -> (f64, f64) {
+    let (w, h, dense) = k.dense();
+    let (mut s, mut m2) = (0.0, 0.0);
+    for y in 0..h {
+        for x in 0..w {
+            let v = dense[y * w + x] as f64;
+            let (dx, dy) = (x as f64 - k.reach_x as f64, y as f64 - k.reach_y as f64);
+            s += v;
+            m2 += v * (dx * dx + dy * dy);
+        }
+    }
+    (m2 / s, s)
+}
+
+#[test]
+fn kernel_second_moment_is_disc_plus_tent() {
+    let mut table = Vec::new();
+    for step in 0..=60 {
+        let d = step as f64 * 0.25;
+        let k = DiscKernel::new(d);
+        let (m2, total) = kernel_moment(&k);
+        assert!((total - 1.0).abs() < 1e-5, "D {d}: sum {total}");
+        let exact = exact_kernel_moment(d);
+        assert!(
+            (m2 - exact).abs() < 1e-4 * exact.max(0.1),
+            "D {d}: E[r²] {m2:.6} but disc ⊛ tent has {exact:.6}"
+        );
+        if d <= 2.0 {
+            // Every p_x lies in (−1, 1): E[r²] = 4D/(3π) exactly, linear from the delta.
+            let lin = 4.0 * d / (3.0 * std::f64::consts::PI);
+            assert!(
+                (m2 - lin).abs() < 1e-4 * lin.max(0.1),
+                "D {d}: {m2} vs {lin}"
+            );
+        } else {
+            // Disc variance D²/16 and tent 1/6 per axis (φ averages 1/6 once D ≳ 2).
+            let want = d * d / 8.0 + 1.0 / 3.0;
+            assert!(
+                (m2 - want).abs() < 0.02 * want,
+                "D {d}: E[r²] {m2:.4} want {want:.4}"
+            );
+        }
+        if step % 4 == 0 || step == 5 || step == 9 {
+            table.push(format!(
+                "D {d:>5.2}: {m2:.4} (D²/8 + 1/3 = {:.4})",
+                d * d / 8.0 + 1.0 / 3.0
+            ));
+        }
+    }
+    eprintln!("{}", table.join("\n"));
+}
+
+#[test]
+fn kernel_weights_match_brute_force_integration() {
+    // w(i, j) = ∫ disc(p) tent(i − p_x) tent(j − p_y) dp / area on a fine sub-sample grid.
+    for &d in &[0.4, 1.0, 1.7, 2.9, 4.3, 7.5] {
+        let k = DiscKernel::new(d);
+        let r = 0.5 * d;
+        let n = 1200;
+        let reach = (r + 1.0).ceil() as isize;
+        let side = (2 * reach + 1) as usize;
+        let mut w = vec![0.0f64; side * side];
+        let mut inside = 0.0;
+        for a in 0..n {
+            for b in 0..n {
+                let px = -r + (a as f64 + 0.5) * d / n as f64;
+                let py = -r + (b as f64 + 0.5) * d / n as f64;
+                if px * px + py * py > r * r {
+                    continue;
+                }
+                inside += 1.0;
+                for j in -reach..=reach {
+                    let ty = (1.0 - (j as f64 - py).abs()).max(0.0);
+                    if ty == 0.0 {
+                        continue;
+                    }
+                    for i in -reach..=reach {
+                        let tx = (1.0 - (i as f64 - px).abs()).max(0.0);
+                        w[((j + reach) as usize) * side + (i + reach) as usize] += tx * ty;
+                    }
+                }
+            }
+        }
+        let mut worst = 0.0f64;
+        for j in -reach..=reach {
+            for i in -reach..=reach {
+                let want = w[((j + reach) as usize) * side + (i + reach) as usize] / inside;
+                worst = worst.max((k.weight(i, j) as f64 - want).abs());
+            }
+        }
+        assert!(worst < 2e-4, "D {d}: max weight error {worst}");
+    }
+}
+
+#[test]
+fn kernel_is_continuous_and_monotone_in_the_diameter() {
+    // From the delta the weights move smoothly: no jumps as rows or taps appear, the
+    // centre falls and the (1, 0) neighbour rises monotonically, ∝ D at first.
+    let dd = 0.01;
+    let mut prev = DiscKernel::new(0.0);
+    let mut steepest = 0.0f64;
+    for step in 1..=1500 {
+        let d = step as f64 * dd;
+        let k = DiscKernel::new(d);
+        let reach = k.reach_x.max(k.reach_y);
+        let mut change = 0.0f32;
+        for j in -reach..=reach {
+            for i in -reach..=reach {
+                change = change.max((k.weight(i, j) - prev.weight(i, j)).abs());
+            }
+        }
+        // The steepest weight is the centre's at D = 0: 1 − 4D/(3π) + O(D²).
+        assert!(
+            change as f64 <= 0.43 * dd,
+            "D {d}: weights jumped by {change}"
+        );
+        steepest = steepest.max(change as f64 / dd);
+        if d <= 3.0 {
+            assert!(k.weight(0, 0) < prev.weight(0, 0), "D {d}: centre rose");
+        }
+        if d <= 1.5 {
+            assert!(k.weight(1, 0) > prev.weight(1, 0), "D {d}: neighbour fell");
+        }
+        prev = k;
+    }
+    let w10 = DiscKernel::new(0.02).weight(1, 0) as f64;
+    let want = 0.02 / (3.0 * std::f64::consts::PI);
+    assert!(
+        (w10 - want).abs() < 0.02 * want,
+        "w(1, 0) = {w10}, want ≈ D/(3π) = {want}"
+    );
+    eprintln!("steepest weight change {steepest:.3} per px of D");
+}
+
 #[test]
 fn point_spread_matches_thin_lens_diameter() {
     // A single bright pixel on a fronto-parallel plane at 0.3 m; the focus sweeps past it.
@@ -95,45 +246,62 @@ fn point_spread_matches_thin_lens_diameter() {
             let img = p.render_frame_linear(k, a);
             let (m2, total) = second_moment(&img);
             assert!((total - 1.0).abs() < 1e-3, "energy {total}");
-            if d >= 2.5 {
-                // A uniform disc of diameter D has E[r²] = D²/8; pixel integration adds 2·1/12.
-                let want = d * d / 8.0 + 1.0 / 6.0;
-                // (The equal-area run per row narrows the rim slightly: 6 % at D = 3.)
-                let tol = if d >= 5.0 { 0.03 } else { 0.06 };
+            // The layer's diameter differs from the plane's by at most LAYER_STEP_PX / 2.
+            let want = exact_kernel_moment(d);
+            let slope = if d < 2.0 { 0.43 } else { d / 4.0 };
+            assert!(
+                (m2 - want).abs() < 0.05 * slope + 1e-3 * want,
+                "k {k} a {a}: D {d:.3}: E[r²] {m2:.4} want {want:.4}"
+            );
+            if d >= 2.0 {
+                let want = d * d / 8.0 + 1.0 / 3.0;
                 assert!(
-                    (m2 - want).abs() < tol * want,
+                    (m2 - want).abs() < 0.03 * want,
                     "k {k} a {a}: D {d:.3}: E[r²] {m2:.4} want {want:.4}"
                 );
                 checked += 1;
             } else if d < 0.5 {
-                assert!(img.luma(32, 32) > 0.7, "D {d:.3} is not a near-delta");
+                assert!(img.luma(32, 32) > 0.75, "D {d:.3} is not a near-delta");
             }
-            // Support: the lit pixels of the centre row span about D.
+            // Support: the lit pixels of the centre row span about D + 2 (the tent).
             let lit = (0..64).filter(|&x| img.luma(x, 32) > 1e-6).count() as f64;
             assert!(
-                lit >= d - 1.0 && lit <= d + 2.0,
+                lit >= d && lit <= d + 3.0,
                 "k {k} a {a}: {lit} px lit for D {d:.2}"
             );
         }
     }
-    assert!(checked >= 4, "only {checked} frames with D ≥ 2.5");
+    assert!(checked >= 4, "only {checked} frames with D ≥ 2");
 }
 
 #[test]
 fn disc_kernel_limits() {
+    let zero = DiscKernel::new(0.0);
+    assert_eq!(zero.dense(), (1, 1, vec![1.0]));
     let small = DiscKernel::new(0.3);
     let (w, h, dense) = small.dense();
-    assert_eq!((w, h), (1, 1));
-    assert!((dense[0] - 1.0).abs() < 1e-6);
+    assert_eq!((w, h), (3, 3));
+    assert!((dense.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+    assert!(dense[4] > 0.85 && dense[4] < 0.9, "{}", dense[4]);
     let big = DiscKernel::new(12.7);
     let (w, h, dense) = big.dense();
-    assert_eq!((w, h), (13, 13));
+    assert_eq!((w, h), (15, 15));
     assert!((dense.iter().sum::<f32>() - 1.0).abs() < 1e-5);
-    // Interior weights are equal (a pillbox), the rim is fractional.
-    let centre = dense[6 * w + 6];
-    assert!((dense[6 * w + 3] - centre).abs() < 1e-7);
-    assert!(dense[6 * w] > 0.0 && dense[6 * w] < centre);
+    // The interior is flat (a pillbox), the rim tapers over about two pixels.
+    let c = 7;
+    let centre = dense[c * w + c];
+    assert!((dense[c * w + c - 4] - centre).abs() < 1e-7);
+    assert!(dense[c * w] > 0.0 && dense[c * w] < 0.5 * centre);
+    assert!(dense[c * w + 1] > dense[c * w] && dense[c * w + 1] < centre);
     assert_eq!(dense[0], 0.0);
+    // Per row: a run and a few edge taps, not O(D) taps.
+    let taps_per_row = big.taps.len() as f64 / big.rows.len() as f64;
+    assert!(taps_per_row <= 4.0, "{taps_per_row} taps per row");
+    for r in &big.rows {
+        for &(dx, _) in &big.taps[r.t0..r.t1] {
+            assert!(dx > r.n);
+        }
+    }
 }
 
 fn random_source(
@@ -216,49 +384,81 @@ fn tiled_compositor_matches_reference() {
     }
 }
 
-/// Gradient energy of the luma, borders excluded.
-fn gradient_energy(img: &crate::render::LinearImage) -> f64 {
-    let mut e = 0.0;
-    for y in 4..img.height - 4 {
-        for x in 4..img.width - 4 {
-            let gx = img.luma(x + 1, y) - img.luma(x, y);
-            let gy = img.luma(x, y + 1) - img.luma(x, y);
-            e += (gx * gx + gy * gy) as f64;
+/// The thesis focus measure summed over the frame: gray-level variance in a 3×3 window,
+/// then a 3×3 mean (interior pixels only, so no border rule is needed).
+fn gray_level_variance(img: &crate::render::LinearImage) -> f64 {
+    let (w, h) = (img.width, img.height);
+    let mut f = vec![0.0f64; w * h];
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let v: Vec<f64> = (0..9)
+                .map(|i| img.luma(x + i % 3 - 1, y + i / 3 - 1) as f64)
+                .collect();
+            let m = v.iter().sum::<f64>() / 9.0;
+            f[y * w + x] = v.iter().map(|a| (a - m).powi(2)).sum();
         }
     }
-    e
+    let mut total = 0.0;
+    for y in 4..h - 4 {
+        for x in 4..w - 4 {
+            for i in 0..9 {
+                total += f[(y + i / 3 - 1) * w + x + i % 3 - 1] / 9.0;
+            }
+        }
+    }
+    total
 }
 
 #[test]
 fn sharpest_frame_is_the_nearest_focus_step() {
-    // 8 steps of 0.54 D (1.6 px of blur at f/3.5) and the plane at most 0.3 steps from one:
-    // the coverage PSF is a delta below ~1.1 px, so finer steps can tie.
-    let base = ideal(96, 64, 8, 1);
+    // The default fine bracket: 34 steps, ~0.34 px of blur each at f/3.5. With the
+    // disc ⊛ tent PSF the measure has no flat top, so even a plane 0.3 steps from a focus
+    // step picks that step, and the curve falls on both sides of it.
+    let base = ideal(96, 64, 34, 1);
+    let n = base.bracket.n_focus;
     let s = base.focus_distances_m();
-    for &t in &[0.0, 1.3, 2.8, 4.2, 6.7, 7.0] {
+    for &t in &[0.0, 5.3, 12.8, 17.2, 20.0, 26.7, 30.35, 33.0] {
         let z = optics::index_to_distance_m(t, &s);
         let config = SimConfig {
             scene: SceneKind::Fronto { depth_m: z },
             ..base.clone()
         };
         let p = PreparedScene::new(&config).unwrap();
-        let energies: Vec<f64> = (0..8)
-            .map(|k| gradient_energy(&p.render_frame_linear(k, 0)))
-            .collect();
-        let best = (0..8)
-            .max_by(|&a, &b| energies[a].total_cmp(&energies[b]))
-            .unwrap();
-        let nearest = (0..8)
+        let nearest = (0..n)
             .min_by(|&a, &b| {
                 let da = (1.0 / p.focus_distances_m[a] - 1.0 / z).abs();
                 let db = (1.0 / p.focus_distances_m[b] - 1.0 / z).abs();
                 da.total_cmp(&db)
             })
             .unwrap();
-        assert_eq!(best, nearest, "z = {z}: energies {energies:?}");
+        let ks: Vec<usize> = (nearest.saturating_sub(3)..(nearest + 4).min(n)).collect();
+        let f: Vec<f64> = ks
+            .iter()
+            .map(|&k| gray_level_variance(&p.render_frame_linear(k, 0)))
+            .collect();
+        let best = ks[(0..ks.len())
+            .max_by(|&a, &b| f[a].total_cmp(&f[b]))
+            .unwrap()];
+        assert_eq!(best, nearest, "t = {t}: steps {ks:?} measures {f:?}");
+        // Strictly unimodal around the peak: no ties, no plateau.
+        for w in 0..ks.len() - 1 {
+            let (a, b) = (f[w], f[w + 1]);
+            if ks[w + 1] <= nearest {
+                assert!(
+                    b > a * 1.001,
+                    "t = {t}: flat or falling before the peak {f:?}"
+                );
+            } else {
+                assert!(
+                    a > b * 1.001,
+                    "t = {t}: flat or rising after the peak {f:?}"
+                );
+            }
+        }
         // And the measure really falls off away from focus.
-        let far_k = if nearest < 4 { 7 } else { 0 };
-        assert!(energies[far_k] < 0.5 * energies[nearest]);
+        let far_k = if nearest < n / 2 { n - 1 } else { 0 };
+        let far = gray_level_variance(&p.render_frame_linear(far_k, 0));
+        assert!(far < 0.5 * f[ks.iter().position(|&k| k == nearest).unwrap()]);
     }
 }
 
@@ -580,4 +780,22 @@ fn default_frame_timing_breakdown() {
     let enc = t.elapsed().as_secs_f64() / 6.0;
     eprintln!("per frame: optics {lin:.3} s, with noise {full:.3} s, jpeg write {enc:.3} s");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+#[ignore]
+fn print_kernel_rows() {
+    for d in [3.0, 12.7, 25.0] {
+        let k = DiscKernel::new(d);
+        eprintln!("D {d}: {} rows, {} taps", k.rows.len(), k.taps.len());
+        for r in &k.rows {
+            eprintln!(
+                "  dy {:>3} n {:>2} wc {:.5} taps {:?}",
+                r.dy,
+                r.n,
+                r.wc,
+                &k.taps[r.t0..r.t1]
+            );
+        }
+    }
 }
