@@ -147,6 +147,9 @@ struct ParamArgs {
     /// Skip the luminance normalisation.
     #[arg(long)]
     no_normalise: bool,
+    /// Dual method: skip the registration against focus breathing.
+    #[arg(long)]
+    no_align: bool,
 }
 
 impl ParamArgs {
@@ -199,6 +202,7 @@ impl ParamArgs {
             lambda: self.lambda,
             operator,
             radius: self.radius,
+            align: !self.no_align,
             ..DepthParams::default()
         })
     }
@@ -471,6 +475,16 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
             }
         ),
     ];
+    if let Some(a) = &r.alignment {
+        let last = a
+            .last()
+            .copied()
+            .unwrap_or(dualbracket_core::align::Similarity::IDENTITY);
+        l.push(format!(
+            "alignment: last focus step scaled {:.5} and shifted ({:.2}, {:.2}) px relative to the first",
+            last.scale, last.tx, last.ty
+        ));
+    }
     for (stage, s) in &r.timings {
         l.push(format!("  {stage}: {s:.2} s"));
     }

@@ -3,6 +3,7 @@
 //! Each stage of DESIGN.md §2 is a module named after it; [`pipeline::estimate_depth`]
 //! runs them all over any [`source::FrameSource`].
 
+pub mod align;
 pub mod all_in_focus;
 pub mod credibility;
 pub mod focus_measure;

@@ -8,6 +8,10 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
+use crate::align::{
+    downscale, lens_model_scales, levels_for, register_focus_steps, warp, warp_rgb, AlignParams,
+    Similarity,
+};
 use crate::all_in_focus::{grey_to_rgb, AllInFocus};
 use crate::credibility::{aperture_spread, unreliable_mask};
 use crate::focus_measure::{
@@ -70,6 +74,8 @@ pub struct DepthParams {
     /// Dual method: focus operator and window radius (`None` = [`auto_radius`]).
     pub operator: Operator,
     pub radius: Option<usize>,
+    /// Dual method: register the focus steps against focus breathing.
+    pub align: bool,
 }
 
 impl Default for DepthParams {
@@ -89,6 +95,7 @@ impl Default for DepthParams {
             frames_in_flight: 2 * rayon::current_num_threads().max(1),
             operator: Operator::ModifiedLaplacian,
             radius: None,
+            align: true,
         }
     }
 }
@@ -153,6 +160,8 @@ pub struct DepthResult {
     pub inpaint_report: InpaintReport,
     pub rof_report: RofReport,
     pub rof_params: RofParams,
+    /// Per focus step, the similarity registering it to step 0 (when alignment ran).
+    pub alignment: Option<Vec<Similarity>>,
     /// (stage, seconds).
     pub timings: Vec<(String, f64)>,
 }
@@ -408,8 +417,50 @@ fn thesis_pipeline(
         inpaint_report: reg.inpaint_report,
         rof_report: reg.rof_report,
         rof_params: reg.rof_params,
+        alignment: None,
         timings,
     })
+}
+
+/// Estimates the per-focus-step similarities from the narrowest aperture's frames, at a
+/// resolution of at most 1024 px wide, seeded by the lens model when it is known.
+fn estimate_alignment(
+    source: &dyn FrameSource,
+    progress: &dyn Progress,
+) -> Result<Vec<Similarity>, PipelineError> {
+    let (w, h) = source.size();
+    let (n, m) = (source.n_focus(), source.n_apertures());
+    let levels = levels_for(w, 1024);
+    progress.stage("alignment", n as u64);
+    let small: Vec<Result<Plane, PipelineError>> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let fr = source
+                .load(k, m - 1, false)
+                .map_err(PipelineError::Source)?;
+            check_size(&fr, k, m - 1, (w, h))?;
+            progress.advance(1);
+            Ok(downscale(&fr.luma, levels))
+        })
+        .collect();
+    let small = small.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let seed = match (source.focal_length_m(), source.focus_distances_m()) {
+        (Some(f), Some(d)) if d.len() == n && d.iter().all(|&s| s > f) => {
+            Some(lens_model_scales(f, &d))
+        }
+        _ => None,
+    };
+    let f = (1usize << levels) as f64;
+    let out = register_focus_steps(&small, seed.as_deref(), &AlignParams::default())
+        .into_iter()
+        .map(|s| Similarity {
+            scale: s.scale,
+            tx: s.tx * f,
+            ty: s.ty * f,
+        })
+        .collect();
+    progress.finish_stage();
+    Ok(out)
 }
 
 /// Half-width of the dual method's Gaussian-fit window (5 samples).
@@ -428,6 +479,13 @@ fn dual_pipeline(
     let weights = params.weights.weights(m);
     let mut timings = Vec::new();
     let t0 = Instant::now();
+    let alignment = if params.align {
+        Some(estimate_alignment(source, progress)?)
+    } else {
+        None
+    };
+    timings.push(("alignment".to_string(), t0.elapsed().as_secs_f64()));
+    let t0 = Instant::now();
 
     // One pass: per focus step, the aperture-weighted curve and, per pixel, the colour of the
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
@@ -442,10 +500,18 @@ fn dual_pipeline(
         params,
         true,
         progress,
-        |_, _, fr| {
-            let f = focus_measure(&fr.luma, params.operator, radius);
-            let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
-            (f, rgb)
+        |k, _, fr| {
+            let mut luma = fr.luma;
+            let mut rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&luma));
+            if let Some(s) = alignment
+                .as_ref()
+                .map(|a| a[k])
+                .filter(|s| *s != Similarity::IDENTITY)
+            {
+                luma = warp(&luma, &s);
+                rgb = warp_rgb(&rgb, &s);
+            }
+            (focus_measure(&luma, params.operator, radius), rgb)
         },
         |_, a, (f, rgb)| {
             let wa = weights[a];
@@ -516,6 +582,7 @@ fn dual_pipeline(
         inpaint_report: reg.inpaint_report,
         rof_report: reg.rof_report,
         rof_params: reg.rof_params,
+        alignment,
         timings,
     })
 }

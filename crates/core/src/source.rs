@@ -24,6 +24,10 @@ pub trait FrameSource: Sync {
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         None
     }
+    /// Lens focal length in metres, when known.
+    fn focal_length_m(&self) -> Option<f64> {
+        None
+    }
     /// f-number of each aperture, when known.
     fn f_numbers(&self) -> Option<Vec<f64>> {
         None

@@ -171,6 +171,9 @@ impl FrameSource for Stack {
     fn f_numbers(&self) -> Option<Vec<f64>> {
         self.f_numbers.clone()
     }
+    fn focal_length_m(&self) -> Option<f64> {
+        self.focal_length_mm.map(|f| f * 1e-3)
+    }
 }
 
 // ---------------------------------------------------------------------------------------

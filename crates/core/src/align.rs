@@ -1,0 +1,453 @@
+//! Alignment for focus breathing (DESIGN.md §3): per focus step a similarity without rotation,
+//! a scale s about the image centre c plus a shift t, mapping reference coordinates (focus
+//! step 0) to the frame's own: x_k = c + s_k (x₀ − c) + t_k. Units: pixels; s is unitless.
+//!
+//! Estimated by Gauss–Newton Lucas–Kanade (forward additive) on luma, coarse to fine over a
+//! box-filtered pyramid, with both images lightly smoothed at every level so that the small
+//! blur difference between neighbouring focus steps does not bias it. Neighbouring steps are
+//! registered (at the narrowest aperture, whose depth of field makes them most alike), seeded
+//! by the lens model's breathing when focal length and focus distances are known, and the
+//! pairwise transforms are chained to the reference.
+
+use rayon::prelude::*;
+
+use crate::image::{Plane, RgbImage};
+
+/// x_frame = c + scale · (x_ref − c) + (tx, ty).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Similarity {
+    pub scale: f64,
+    pub tx: f64,
+    pub ty: f64,
+}
+
+impl Similarity {
+    pub const IDENTITY: Similarity = Similarity {
+        scale: 1.0,
+        tx: 0.0,
+        ty: 0.0,
+    };
+
+    /// `self` after `first`: x → self(first(x)) (both about the same centre).
+    pub fn after(&self, first: &Similarity) -> Similarity {
+        Similarity {
+            scale: self.scale * first.scale,
+            tx: self.scale * first.tx + self.tx,
+            ty: self.scale * first.ty + self.ty,
+        }
+    }
+
+    /// The same transform for an image `factor` times smaller (pyramid level).
+    fn scaled(&self, factor: f64) -> Similarity {
+        Similarity {
+            scale: self.scale,
+            tx: self.tx / factor,
+            ty: self.ty / factor,
+        }
+    }
+
+    #[inline]
+    pub fn apply(&self, x: f64, y: f64, cx: f64, cy: f64) -> (f64, f64) {
+        (
+            cx + self.scale * (x - cx) + self.tx,
+            cy + self.scale * (y - cy) + self.ty,
+        )
+    }
+}
+
+/// Image centre in pixel coordinates (pixel i is centred at i).
+pub fn centre(width: usize, height: usize) -> (f64, f64) {
+    ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0)
+}
+
+#[inline]
+fn bilinear(p: &Plane, x: f64, y: f64) -> f32 {
+    let (w, h) = (p.width, p.height);
+    let x = x.clamp(0.0, (w - 1) as f64);
+    let y = y.clamp(0.0, (h - 1) as f64);
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+    let a = p.data[y0 * w + x0] * (1.0 - fx) + p.data[y0 * w + x1] * fx;
+    let b = p.data[y1 * w + x0] * (1.0 - fx) + p.data[y1 * w + x1] * fx;
+    a * (1.0 - fy) + b * fy
+}
+
+/// out(x) = frame(S(x)), bilinear, borders clamped.
+pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
+    let (w, h) = (frame.width, frame.height);
+    let (cx, cy) = centre(w, h);
+    let mut out = vec![0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, o) in row.iter_mut().enumerate() {
+            let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
+            *o = bilinear(frame, sx, sy);
+        }
+    });
+    Plane::from_vec(w, h, out)
+}
+
+/// RGB version of [`warp`].
+pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
+    let (w, h) = (frame.width, frame.height);
+    let (cx, cy) = centre(w, h);
+    let mut out = vec![0u8; w * h * 3];
+    out.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
+        for x in 0..w {
+            let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
+            let sx = sx.clamp(0.0, (w - 1) as f64);
+            let sy = sy.clamp(0.0, (h - 1) as f64);
+            let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = (sx - x0 as f64, sy - y0 as f64);
+            for c in 0..3 {
+                let p = |xx: usize, yy: usize| frame.data[3 * (yy * w + xx) + c] as f64;
+                let v = (p(x0, y0) * (1.0 - fx) + p(x1, y0) * fx) * (1.0 - fy)
+                    + (p(x0, y1) * (1.0 - fx) + p(x1, y1) * fx) * fy;
+                row[3 * x + c] = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    });
+    RgbImage::from_vec(w, h, out)
+}
+
+/// Halves an image by 2×2 box averaging (odd last row/column dropped).
+pub fn half(p: &Plane) -> Plane {
+    let (w, h) = (p.width / 2, p.height / 2);
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = 2 * y * p.width + 2 * x;
+            out[y * w + x] =
+                0.25 * (p.data[i] + p.data[i + 1] + p.data[i + p.width] + p.data[i + p.width + 1]);
+        }
+    }
+    Plane::from_vec(w, h, out)
+}
+
+/// Downscales by 2^levels.
+pub fn downscale(p: &Plane, levels: usize) -> Plane {
+    (0..levels).fold(p.clone(), |acc, _| half(&acc))
+}
+
+/// Pyramid levels that bring `width` to at most `max_width`.
+pub fn levels_for(width: usize, max_width: usize) -> usize {
+    let mut l = 0;
+    while (width >> l) > max_width {
+        l += 1;
+    }
+    l
+}
+
+fn smooth(p: &Plane) -> Plane {
+    // [1 2 1]/4 separable, clamped borders.
+    let (w, h) = (p.width, p.height);
+    let mut tmp = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let l = p.data[y * w + x.saturating_sub(1)];
+            let r = p.data[y * w + (x + 1).min(w - 1)];
+            tmp[y * w + x] = 0.25 * l + 0.5 * p.data[y * w + x] + 0.25 * r;
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let u = tmp[y.saturating_sub(1) * w + x];
+            let d = tmp[(y + 1).min(h - 1) * w + x];
+            out[y * w + x] = 0.25 * u + 0.5 * tmp[y * w + x] + 0.25 * d;
+        }
+    }
+    Plane::from_vec(w, h, out)
+}
+
+/// Controls of the estimator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlignParams {
+    /// Smallest pyramid level width.
+    pub min_width: usize,
+    pub max_iterations: usize,
+    /// Stop a level when the update moves the image corners by less than this (px).
+    pub tolerance_px: f64,
+}
+
+impl Default for AlignParams {
+    fn default() -> Self {
+        AlignParams {
+            min_width: 48,
+            max_iterations: 15,
+            tolerance_px: 2e-3,
+        }
+    }
+}
+
+/// Estimates S such that `moving`(S(x)) ≈ `reference`(x), starting from `init`.
+pub fn estimate_similarity(
+    reference: &Plane,
+    moving: &Plane,
+    init: Similarity,
+    params: &AlignParams,
+) -> Similarity {
+    assert_eq!(
+        (reference.width, reference.height),
+        (moving.width, moving.height)
+    );
+    let mut pyr = vec![(smooth(reference), smooth(moving))];
+    while pyr
+        .last()
+        .is_some_and(|(r, _)| r.width / 2 >= params.min_width && r.height / 2 >= 16)
+    {
+        let (r, m) = pyr.last().unwrap();
+        pyr.push((smooth(&half(r)), smooth(&half(m))));
+    }
+    let mut s = init;
+    for (level, (r, m)) in pyr.iter().enumerate().rev() {
+        let f = (1usize << level) as f64;
+        let mut sl = s.scaled(f);
+        let (w, h) = (r.width, r.height);
+        let (mgx, mgy) = gradients(m);
+        let (cx, cy) = centre(w, h);
+        let margin = 2.0;
+        for _ in 0..params.max_iterations {
+            // Normal equations of the 3 parameters (scale, tx, ty), accumulated per row.
+            let acc = (1..h - 1)
+                .into_par_iter()
+                .map(|y| {
+                    let mut hm = [0f64; 6];
+                    let mut b = [0f64; 3];
+                    for x in 1..w - 1 {
+                        let (sx, sy) = sl.apply(x as f64, y as f64, cx, cy);
+                        if sx < margin
+                            || sy < margin
+                            || sx > (w - 1) as f64 - margin
+                            || sy > (h - 1) as f64 - margin
+                        {
+                            continue;
+                        }
+                        let v = bilinear(m, sx, sy) as f64;
+                        let gx = bilinear(&mgx, sx, sy) as f64;
+                        let gy = bilinear(&mgy, sx, sy) as f64;
+                        let e = v - r.data[y * w + x] as f64;
+                        let j = [gx * (x as f64 - cx) + gy * (y as f64 - cy), gx, gy];
+                        hm[0] += j[0] * j[0];
+                        hm[1] += j[0] * j[1];
+                        hm[2] += j[0] * j[2];
+                        hm[3] += j[1] * j[1];
+                        hm[4] += j[1] * j[2];
+                        hm[5] += j[2] * j[2];
+                        for q in 0..3 {
+                            b[q] += j[q] * e;
+                        }
+                    }
+                    (hm, b)
+                })
+                .reduce(
+                    || ([0f64; 6], [0f64; 3]),
+                    |(mut a, mut b), (c, d)| {
+                        for i in 0..6 {
+                            a[i] += c[i];
+                        }
+                        for i in 0..3 {
+                            b[i] += d[i];
+                        }
+                        (a, b)
+                    },
+                );
+            let (hm, b) = acc;
+            let m3 = [
+                [hm[0], hm[1], hm[2]],
+                [hm[1], hm[3], hm[4]],
+                [hm[2], hm[4], hm[5]],
+            ];
+            let Some(delta) = solve3(m3, [-b[0], -b[1], -b[2]]) else {
+                break;
+            };
+            sl.scale += delta[0];
+            sl.tx += delta[1];
+            sl.ty += delta[2];
+            let corner_move =
+                delta[0].abs() * (cx.abs() + cy.abs()) + delta[1].abs() + delta[2].abs();
+            if !sl.scale.is_finite() || !(0.5..2.0).contains(&sl.scale) {
+                sl = s.scaled(f);
+                break;
+            }
+            if corner_move < params.tolerance_px {
+                break;
+            }
+        }
+        s = sl.scaled(1.0 / f);
+    }
+    s
+}
+
+/// Central-difference gradients (one-sided at the borders).
+fn gradients(p: &Plane) -> (Plane, Plane) {
+    let (w, h) = (p.width, p.height);
+    let mut gx = vec![0f32; w * h];
+    let mut gy = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let (u, d) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            gx[y * w + x] = (p.data[y * w + r] - p.data[y * w + l]) / (r - l).max(1) as f32;
+            gy[y * w + x] = (p.data[d * w + x] - p.data[u * w + x]) / (d - u).max(1) as f32;
+        }
+    }
+    (Plane::from_vec(w, h, gx), Plane::from_vec(w, h, gy))
+}
+
+fn solve3(m: [[f64; 3]; 3], r: [f64; 3]) -> Option<[f64; 3]> {
+    let det = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(m);
+    if !(d.abs() > 1e-30) {
+        return None;
+    }
+    let mut out = [0f64; 3];
+    for (j, o) in out.iter_mut().enumerate() {
+        let mut mm = m;
+        for i in 0..3 {
+            mm[i][j] = r[i];
+        }
+        *o = det(mm) / d;
+    }
+    Some(out)
+}
+
+/// Lens-model breathing: the magnification of focus step k relative to step 0 is the ratio of
+/// image distances v_k / v_0 (thin lens), so frame k is scaled by that about the centre.
+pub fn lens_model_scales(focal_length_m: f64, focus_distances_m: &[f64]) -> Vec<f64> {
+    let v = |s: f64| crate::optics::image_distance_m(focal_length_m, s);
+    let v0 = v(focus_distances_m[0]);
+    focus_distances_m.iter().map(|&s| v(s) / v0).collect()
+}
+
+/// Registers the focus steps to step 0 from one luma frame per step (`frames[k]`, ideally the
+/// narrowest aperture), chaining neighbour-to-neighbour estimates seeded by `seed_scales`.
+pub fn register_focus_steps(
+    frames: &[Plane],
+    seed_scales: Option<&[f64]>,
+    params: &AlignParams,
+) -> Vec<Similarity> {
+    let n = frames.len();
+    let pair: Vec<Similarity> = (1..n)
+        .into_par_iter()
+        .map(|k| {
+            let init = match seed_scales {
+                Some(s) => Similarity {
+                    scale: s[k] / s[k - 1],
+                    tx: 0.0,
+                    ty: 0.0,
+                },
+                None => Similarity::IDENTITY,
+            };
+            estimate_similarity(&frames[k - 1], &frames[k], init, params)
+        })
+        .collect();
+    let mut out = vec![Similarity::IDENTITY; n];
+    for k in 1..n {
+        // x_k = P_k(x_{k−1}) and x_{k−1} = S_{k−1}(x_0).
+        out[k] = pair[k - 1].after(&out[k - 1]);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn texture(w: usize, h: usize) -> Plane {
+        // Smooth random blobs plus fine detail, not periodic.
+        let mut s = 3u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let coarse: Vec<f32> = (0..(w / 8 + 2) * (h / 8 + 2)).map(|_| rnd()).collect();
+        let cw = w / 8 + 2;
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32 / 8.0, (i / w) as f32 / 8.0);
+                let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+                let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+                let c = |a: usize, b: usize| coarse[b * cw + a];
+                let v = (c(x0, y0) * (1.0 - fx) + c(x0 + 1, y0) * fx) * (1.0 - fy)
+                    + (c(x0, y0 + 1) * (1.0 - fx) + c(x0 + 1, y0 + 1) * fx) * fy;
+                0.7 * v + 0.3 * rnd()
+            })
+            .collect();
+        Plane::from_vec(w, h, data)
+    }
+
+    #[test]
+    fn recovers_a_known_scale_and_shift() {
+        let reference = texture(240, 160);
+        let truth = Similarity {
+            scale: 0.9931,
+            tx: 0.8,
+            ty: -0.45,
+        };
+        // moving(S(x)) = reference(x) ⇔ moving(y) = reference(S⁻¹(y)).
+        let inv = Similarity {
+            scale: 1.0 / truth.scale,
+            tx: -truth.tx / truth.scale,
+            ty: -truth.ty / truth.scale,
+        };
+        let moving = warp(&reference, &inv);
+        let est = estimate_similarity(
+            &reference,
+            &moving,
+            Similarity::IDENTITY,
+            &AlignParams::default(),
+        );
+        assert!((est.scale - truth.scale).abs() < 2e-4, "{est:?}");
+        assert!(
+            (est.tx - truth.tx).abs() < 0.05 && (est.ty - truth.ty).abs() < 0.05,
+            "{est:?}"
+        );
+    }
+
+    #[test]
+    fn identity_on_identical_frames_and_composition() {
+        let reference = texture(128, 96);
+        let est = estimate_similarity(
+            &reference,
+            &reference,
+            Similarity::IDENTITY,
+            &AlignParams::default(),
+        );
+        assert!(
+            (est.scale - 1.0).abs() < 1e-6 && est.tx.abs() < 1e-4 && est.ty.abs() < 1e-4,
+            "{est:?}"
+        );
+        let a = Similarity {
+            scale: 1.01,
+            tx: 1.0,
+            ty: 2.0,
+        };
+        let b = Similarity {
+            scale: 0.98,
+            tx: -0.5,
+            ty: 0.25,
+        };
+        let (cx, cy) = (10.0, 7.0);
+        let (x1, y1) = a.apply(3.0, 4.0, cx, cy);
+        let (x2, y2) = b.apply(x1, y1, cx, cy);
+        let (x3, y3) = b.after(&a).apply(3.0, 4.0, cx, cy);
+        assert!((x2 - x3).abs() < 1e-12 && (y2 - y3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn lens_model_scales_follow_the_image_distance() {
+        let s = lens_model_scales(0.018, &[0.25, 0.5, 4.87]);
+        assert_eq!(s[0], 1.0);
+        assert!(s[1] < 1.0 && s[2] < s[1]);
+        let v = |u: f64| 1.0 / (1.0 / 0.018 - 1.0 / u);
+        assert!((s[2] - v(4.87) / v(0.25)).abs() < 1e-12);
+    }
+}
