@@ -153,10 +153,13 @@ fn recovers_regions(params: &DepthParams) {
         }
     }
     // Each frame is read once for depth; the thesis reads the colour of the needed focus
-    // steps again for its all-in-focus image, the dual method gathers it in the same pass.
+    // steps again for its all-in-focus image, the dual method gathers it in the same pass
+    // (its alignment reads the narrowest aperture of each focus step first).
     let loads = src.loads.load(Ordering::Relaxed);
     if params.method == dualbracket_core::Method::Dual {
-        assert_eq!(loads, 30);
+        assert_eq!(loads, 30 + 10);
+        let a = r.alignment.as_ref().unwrap();
+        assert!(a.iter().all(|s| (s.scale - 1.0).abs() < 1e-3 && s.tx.abs() < 0.05 && s.ty.abs() < 0.05), "{a:?}");
         assert!(r.rof_report.converged);
         return;
     }
