@@ -6,9 +6,12 @@
 //! the pinhole sits at the origin with the lens focal length as its image distance, and
 //! pixel (x, y) looks along (X/f, Y/f, 1) with X, Y its centre on the sensor. Surfaces
 //! (planes, boxes, vertical cylinders) carry solid textures: multi-octave 3D value noise
-//! with seeded lattice hashes and offsets (so nothing repeats), hard-edged colour patches
-//! and fine detail, band-limited by the pixel footprint at the hit so far surfaces do not
-//! alias. Colour is supersampled 2×2; depth and the mask come from the pixel centre.
+//! with seeded lattice hashes and offsets (so nothing repeats), hard-edged colour patches,
+//! and micro-structure down to 1–2 px wavelength in the reference image — equal-amplitude
+//! gradient-noise grain, oriented fibres and sparse speckles, giving a 3×3 local contrast of
+//! roughly 10–20 % of the mean at every distance — all band-limited by the pixel footprint
+//! at the hit so far surfaces do not alias. The low-texture material stays nearly uniform.
+//! Colour is supersampled 2×2; depth and the mask come from the pixel centre.
 //!
 //! The maps extend `margin` pixels beyond the frame on every side, because a blurred or
 //! breathing-magnified frame sees a little more of the scene than the reference frame.
@@ -229,7 +232,9 @@ impl Shape {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Material {
     /// Aperiodic solid texture: noise mixing `colours[0]`/`colours[1]`, hard-edged patches of
-    /// `colours[2]`, fine brightness detail; `feature_m` is the largest feature size.
+    /// `colours[2]`, fine brightness detail, and micro-structure (grain, fibres, speckles;
+    /// its style drawn from `seed`) down to the pixel scale; `feature_m` is the largest
+    /// feature size.
     Texture {
         colours: [[f32; 3]; 3],
         feature_m: f64,
@@ -306,10 +311,168 @@ impl Material {
                 let q3 = [q[0] * 12.0 - 3.7, q[1] * 12.0 + 8.2, q[2] * 12.0 + 1.1];
                 let n3 = fbm(q3, mix(seed ^ 2), fp * 12.0, 3);
                 let b = 0.7 + 0.6 * n3 as f32;
-                c.map(|v| (v * b).clamp(0.02, 0.98))
+                // Micro-structure down to the pixel scale, on patches too.
+                let m = micro_detail(p, feature_m, footprint_m, seed);
+                c.map(|v| (v * b * m).clamp(0.02, 0.98))
             }
         }
     }
+}
+
+/// How a texture's micro-structure looks, drawn from its seed: the mix of isotropic grain
+/// and oriented fibres, the fibre direction, the density and contrast of speckles.
+struct MicroStyle {
+    fibre: f64,
+    direction: [f64; 3],
+    speckle_density: f64,
+    speckle_contrast: f64,
+}
+
+impl MicroStyle {
+    fn from_seed(seed: u64) -> MicroStyle {
+        let mut rng = Rng::new(mix(seed ^ 0x51C0));
+        let fibre = rng.range(0.0, 0.8);
+        let (a, z) = (rng.range(0.0, std::f64::consts::TAU), rng.range(-1.0, 1.0));
+        let s = (1.0 - z * z).sqrt();
+        MicroStyle {
+            fibre,
+            direction: [s * a.cos(), s * a.sin(), z],
+            speckle_density: rng.range(0.15, 0.6),
+            speckle_contrast: rng.range(0.25, 0.6),
+        }
+    }
+}
+
+/// Standard deviation of the log-brightness of the micro-structure (grain + fibres).
+const MICRO_SIGMA: f64 = 0.3;
+/// Coarsest micro-structure wavelength as a fraction of the texture's feature size.
+const MICRO_START: f64 = 1.0 / 6.0;
+
+/// Multiplicative brightness detail at `p` (metres): equal-amplitude gradient-noise
+/// octaves from `feature_m`/6 down to the pixel scale (each fades out between 3.5 and 2
+/// footprints `footprint_m`, i.e. 1–2 px with the 2×2 supersampling, so the local
+/// contrast is about the same at every distance), blended with oriented fibres, times
+/// sparse speckles (small dark or bright flecks, blurred by the footprint). Median ≈ 1.
+fn micro_detail(p: [f64; 3], feature_m: f64, footprint_m: f64, seed: u64) -> f32 {
+    let style = MicroStyle::from_seed(seed);
+    let f0 = 1.0 / (feature_m * MICRO_START);
+    let fp = footprint_m.max(1e-12);
+    // Isotropic grain.
+    let grain = octave_sum(p, f0, fp, mix(seed ^ 0x6A41), 1.0, None);
+    // Fibres: the same octaves squeezed 8× along a direction (streaks along it).
+    let fibres = if style.fibre > 0.0 {
+        octave_sum(
+            p,
+            f0 * 0.7,
+            fp,
+            mix(seed ^ 0xF1B),
+            1.0,
+            Some((style.direction, 1.0 / 8.0)),
+        )
+    } else {
+        0.0
+    };
+    let s = (1.0 - style.fibre) * grain + style.fibre * fibres;
+    // Blending two unit-variance fields lowers the variance; restore it.
+    let norm = ((1.0 - style.fibre).powi(2) + style.fibre.powi(2)).sqrt();
+    let mut m = (MICRO_SIGMA * s / norm).exp();
+    m *= speckles(p, feature_m / 10.0, fp, seed, &style);
+    m as f32
+}
+
+/// Sum of gradient-noise octaves with lacunarity 1.93 starting at frequency `f0` (cycles
+/// per metre), normalised to unit variance over all of them; octaves whose wavelength is
+/// under 2–3.5 footprints fade to zero (their mean). `aniso`: (direction, squeeze) scales
+/// the frequency along the direction by the squeeze.
+fn octave_sum(
+    p: [f64; 3],
+    f0: f64,
+    footprint: f64,
+    seed: u64,
+    gain: f64,
+    aniso: Option<([f64; 3], f64)>,
+) -> f64 {
+    const OCTAVES: usize = 8;
+    // Gradient noise has a standard deviation of about 0.19.
+    const NOISE_SD: f64 = 0.19;
+    let q = match aniso {
+        Some((u, squeeze)) => {
+            let along = p[0] * u[0] + p[1] * u[1] + p[2] * u[2];
+            let k = along * (squeeze - 1.0);
+            [p[0] + k * u[0], p[1] + k * u[1], p[2] + k * u[2]]
+        }
+        None => p,
+    };
+    let (mut sum, mut norm) = (0.0, 0.0);
+    let (mut freq, mut amp) = (f0, 1.0);
+    for o in 0..OCTAVES {
+        norm += amp * amp;
+        let wavelength_px = 1.0 / (freq * footprint);
+        let fade = smoothstep(2.0, 3.5, wavelength_px) as f64;
+        if fade > 0.0 {
+            let os = mix(seed.wrapping_add(o as u64));
+            let off = [
+                (os & 0xFFFF) as f64 * 0.013,
+                ((os >> 16) & 0xFFFF) as f64 * 0.017,
+                ((os >> 32) & 0xFFFF) as f64 * 0.011,
+            ];
+            let n = gradient_noise(
+                [
+                    q[0] * freq + off[0],
+                    q[1] * freq + off[1],
+                    q[2] * freq + off[2],
+                ],
+                os,
+            );
+            sum += amp * fade * n;
+        } else if wavelength_px < 2.0 {
+            // Every finer octave is faded too.
+            for _ in o + 1..OCTAVES {
+                amp *= gain;
+                norm += amp * amp;
+            }
+            break;
+        }
+        freq *= 1.93;
+        amp *= gain;
+    }
+    sum / (NOISE_SD * norm.sqrt())
+}
+
+/// Sparse flecks: in each cell of a 3D lattice of spacing `cell` (metres), with the style's
+/// probability, a ball of random radius (0.1–0.3 cells) and random sign; its profile is a
+/// Gaussian widened by the footprint with its integral kept, and the whole field fades out
+/// once the footprint reaches the cell size. Returns a brightness factor around 1.
+fn speckles(p: [f64; 3], cell: f64, footprint: f64, seed: u64, style: &MicroStyle) -> f64 {
+    let fade = 1.0 - smoothstep(0.5, 1.0, footprint / cell) as f64;
+    if fade <= 0.0 {
+        return 1.0;
+    }
+    let q = [p[0] / cell, p[1] / cell, p[2] / cell];
+    let base = q.map(|v| v.floor() as i64);
+    let blur = 0.5 * footprint / cell;
+    let mut acc = 0.0;
+    for dz in -1..=1 {
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let (ix, iy, iz) = (base[0] + dx, base[1] + dy, base[2] + dz);
+                let h = mix(lattice_hash(ix, iy, iz, seed ^ 0x5BEC));
+                let u = |k: u32| ((h >> (k * 10)) & 0x3FF) as f64 / 1024.0;
+                if u(0) >= style.speckle_density {
+                    continue;
+                }
+                let centre = [ix as f64 + u(1), iy as f64 + u(2), iz as f64 + u(3)];
+                let d2 = (q[0] - centre[0]).powi(2)
+                    + (q[1] - centre[1]).powi(2)
+                    + (q[2] - centre[2]).powi(2);
+                let sigma = 0.05 + 0.1 * u(4);
+                let s2 = sigma * sigma + blur * blur;
+                let amp = if u(5) < 0.5 { -1.0 } else { 0.8 };
+                acc += amp * (sigma * sigma / s2) * (-0.5 * d2 / s2).exp();
+            }
+        }
+    }
+    (1.0 + fade * style.speckle_contrast * acc.clamp(-1.0, 1.0)).max(0.05)
 }
 
 /// A shape with a material.
@@ -546,12 +709,37 @@ pub fn hsv(h: f64, s: f64, v: f64) -> [f32; 3] {
 }
 
 #[inline]
-fn lattice(ix: i64, iy: i64, iz: i64, seed: u64) -> f64 {
-    let h = mix(seed
+fn lattice_hash(ix: i64, iy: i64, iz: i64, seed: u64) -> u64 {
+    mix(seed
         ^ (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
         ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ (iz as u64).wrapping_mul(0x1656_67B1_9E37_79F9));
-    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        ^ (iz as u64).wrapping_mul(0x1656_67B1_9E37_79F9))
+}
+
+#[inline]
+fn lattice(ix: i64, iy: i64, iz: i64, seed: u64) -> f64 {
+    (lattice_hash(ix, iy, iz, seed) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// 3D gradient (Perlin) noise, zero mean, standard deviation ≈ 0.19: hashed gradients with
+/// components uniform in [−1, 1] at the lattice corners, quintic interpolation.
+fn gradient_noise(p: [f64; 3], seed: u64) -> f64 {
+    let fl = p.map(f64::floor);
+    let i = fl.map(|v| v as i64);
+    let f = [p[0] - fl[0], p[1] - fl[1], p[2] - fl[2]];
+    let u = f.map(|t| t * t * t * (t * (t * 6.0 - 15.0) + 10.0));
+    let mut acc = 0.0;
+    for corner in 0..8 {
+        let (bx, by, bz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
+        let w = (if bx == 1 { u[0] } else { 1.0 - u[0] })
+            * (if by == 1 { u[1] } else { 1.0 - u[1] })
+            * (if bz == 1 { u[2] } else { 1.0 - u[2] });
+        let h = lattice_hash(i[0] + bx, i[1] + by, i[2] + bz, seed);
+        let g = |k: u32| ((h >> (k * 21)) & 0x1F_FFFF) as f64 / (0x10_0000 as f64) - 1.0;
+        acc +=
+            w * (g(0) * (f[0] - bx as f64) + g(1) * (f[1] - by as f64) + g(2) * (f[2] - bz as f64));
+    }
+    acc
 }
 
 /// 3D value noise in [0, 1], quintic interpolation between hashed lattice values.
@@ -694,5 +882,31 @@ mod tests {
         assert_eq!(SceneKind::from_name("Desk").unwrap(), SceneKind::Desk);
         assert_eq!(SceneKind::from_name("steps").unwrap(), SceneKind::Steps);
         assert!(SceneKind::from_name("moon").is_err());
+    }
+}
+
+#[cfg(test)]
+mod detail_tests {
+    use super::*;
+
+    #[test]
+    fn gradient_noise_has_the_stated_spread() {
+        let mut r = Rng::new(3);
+        let n = 200_000;
+        let (mut s, mut s2) = (0.0, 0.0);
+        for _ in 0..n {
+            let p = [
+                r.range(-50.0, 50.0),
+                r.range(-50.0, 50.0),
+                r.range(-50.0, 50.0),
+            ];
+            let v = gradient_noise(p, 77);
+            s += v;
+            s2 += v * v;
+        }
+        let m = s / n as f64;
+        let sd = (s2 / n as f64 - m * m).sqrt();
+        eprintln!("gradient noise mean {m:.4} sd {sd:.4}");
+        assert!(m.abs() < 0.01 && (sd - 0.19).abs() < 0.02, "{m} {sd}");
     }
 }

@@ -731,6 +731,52 @@ fn written_stack_is_complete_and_consistent() {
 }
 
 #[test]
+fn written_jpeg_decodes_back_to_the_render() {
+    let dir = temp_dir("decode");
+    let config = SimConfig::small(96, 64, 4, 2);
+    assert!(!config.effects.lossless);
+    write_stack(&dir, &config, None).unwrap();
+    let p = PreparedScene::new(&config).unwrap();
+    for (k, a) in [(0, 0), (2, 1), (3, 0)] {
+        let path = dir.join(crate::stack::frame_file_name(k, a, false));
+        let frame = dualbracket_io::decode::decode_frame(&path, true).unwrap();
+        let want = p.render_frame(k, a);
+        let rgb = frame.rgb.as_ref().expect("asked for RGB");
+        assert_eq!((rgb.width, rgb.height), (96, 64));
+        assert_eq!((frame.luma.width, frame.luma.height), (96, 64));
+        let n = want.data.len() as f64;
+        let mae = rgb
+            .data
+            .iter()
+            .zip(&want.data)
+            .map(|(&x, &y)| (x as f64 - y as f64).abs())
+            .sum::<f64>()
+            / n;
+        assert!(
+            mae < 3.0,
+            "frame ({k}, {a}): RGB mean abs error {mae:.2}/255"
+        );
+        let luma_mae = (0..96 * 64)
+            .map(|i| {
+                let c = &want.data[3 * i..3 * i + 3];
+                let y = (0.299 * c[0] as f64 + 0.587 * c[1] as f64 + 0.114 * c[2] as f64) / 255.0;
+                (frame.luma.data[i] as f64 - y).abs()
+            })
+            .sum::<f64>()
+            / (96.0 * 64.0);
+        assert!(
+            luma_mae < 3.0 / 255.0,
+            "frame ({k}, {a}): luma error {luma_mae}"
+        );
+        eprintln!(
+            "frame ({k}, {a}): JPEG error RGB {mae:.2}/255, luma {:.2}/255",
+            luma_mae * 255.0
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn focus_index_ground_truth_follows_depth() {
     let config = SimConfig {
         scene: SceneKind::Plane,
@@ -796,6 +842,119 @@ fn print_kernel_rows() {
                 r.wc,
                 &k.taps[r.t0..r.t1]
             );
+        }
+    }
+}
+
+/// Writes the default desk's sharp image and a few frames to $TMPDIR/dualbracket-sim-view.
+#[test]
+#[ignore]
+fn dump_scene_images() {
+    let dir = std::env::temp_dir().join("dualbracket-sim-view");
+    std::fs::create_dir_all(&dir).unwrap();
+    for kind in ["desk", "plane", "steps"] {
+        let config = SimConfig {
+            scene: SceneKind::from_name(kind).unwrap(),
+            ..SimConfig::default()
+        };
+        let p = PreparedScene::new(&config).unwrap();
+        dualbracket_io::write::write_png_rgb8(
+            &dir.join(format!("{kind}_sharp.png")),
+            &p.scene.reference_sharp(),
+        )
+        .unwrap();
+        if kind == "desk" {
+            for k in [0, 12, 33] {
+                dualbracket_io::write::write_png_rgb8(
+                    &dir.join(format!("{kind}_f{k:02}.png")),
+                    &p.render_frame(k, 0),
+                )
+                .unwrap();
+            }
+        }
+    }
+}
+
+/// Per pixel of `scene`'s sharp reference image away from depth edges: 3×3 luma standard
+/// deviation over the 3×3 mean, with the pixel's depth and low-texture flag.
+fn local_contrast(scene: &crate::scene::Scene) -> Vec<(f64, f64, bool)> {
+    let sharp = scene.reference_sharp();
+    let depth = scene.reference_depth_m();
+    let low = scene.reference_low_texture();
+    let (w, h) = (sharp.width, sharp.height);
+    let luma = |x: usize, y: usize| {
+        let i = 3 * (y * w + x);
+        let d = &sharp.data;
+        0.299 * d[i] as f64 + 0.587 * d[i + 1] as f64 + 0.114 * d[i + 2] as f64
+    };
+    let mut out = Vec::new();
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let nb: Vec<(usize, usize)> = (0..9).map(|i| (x + i % 3 - 1, y + i / 3 - 1)).collect();
+            let z: Vec<f32> = nb.iter().map(|&(a, b)| depth.at(a, b)).collect();
+            let (zmin, zmax) = z
+                .iter()
+                .fold((f32::MAX, 0.0f32), |(a, b), &v| (a.min(v), b.max(v)));
+            if zmax > 1.03 * zmin || nb.iter().any(|&(a, b)| low[b * w + a] != low[y * w + x]) {
+                continue;
+            }
+            let v: Vec<f64> = nb.iter().map(|&(a, b)| luma(a, b)).collect();
+            let m = v.iter().sum::<f64>() / 9.0;
+            let sd = (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / 9.0).sqrt();
+            out.push((
+                sd / m.max(1.0),
+                depth.at(x, y) as f64,
+                low[y * w + x] == 255,
+            ));
+        }
+    }
+    out
+}
+
+fn quantiles(mut v: Vec<f64>) -> [f64; 3] {
+    v.sort_by(f64::total_cmp);
+    let q = |f: f64| v[((v.len() - 1) as f64 * f) as usize];
+    [q(0.1), q(0.5), q(0.9)]
+}
+
+#[test]
+fn textures_have_fine_detail_at_every_depth() {
+    for kind in ["desk", "plane", "steps"] {
+        let config = SimConfig {
+            scene: SceneKind::from_name(kind).unwrap(),
+            ..SimConfig::default()
+        };
+        let g = config.scene.geometry(config.seed);
+        let scene = crate::scene::Scene::from_geometry(&config.camera, 0, &g);
+        let lc = local_contrast(&scene);
+        for (lo, hi) in [(0.0, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, 10.0)] {
+            let v: Vec<f64> = lc
+                .iter()
+                .filter(|(_, z, l)| !l && *z >= lo && *z < hi)
+                .map(|t| t.0)
+                .collect();
+            if v.len() < 500 {
+                continue;
+            }
+            let q = quantiles(v);
+            eprintln!("{kind} z in [{lo}, {hi}): local contrast 10/50/90 % {q:.3?}");
+            // 3×3 contrast of 10–20 % of the mean typically, and hardly anywhere flat.
+            assert!(
+                q[1] > 0.09 && q[1] < 0.22,
+                "{kind} z in [{lo}, {hi}): median local contrast {:.3}",
+                q[1]
+            );
+            assert!(
+                q[0] > 0.05,
+                "{kind} z in [{lo}, {hi}): 10th percentile {:.3}",
+                q[0]
+            );
+        }
+        let lowv: Vec<f64> = lc.iter().filter(|t| t.2).map(|t| t.0).collect();
+        if kind == "desk" {
+            let q = quantiles(lowv);
+            eprintln!("{kind} low-texture: {q:.4?}");
+            assert!(q[2] < 0.005, "the low-texture box has contrast {q:?}");
         }
     }
 }
