@@ -106,6 +106,9 @@ enum Command {
     },
 }
 
+/// The dual method's credibility threshold (its credibility is the fit width over contrast).
+const DUAL_THRESHOLD: f32 = 3.0;
+
 /// Method parameters (DESIGN.md §2 defaults).
 #[derive(Args, Clone)]
 struct ParamArgs {
@@ -124,9 +127,9 @@ struct ParamArgs {
     /// Mean filter over the focus measure (odd; 1 = off).
     #[arg(long, default_value_t = 3)]
     mean_window: usize,
-    /// Credibility threshold T, focus steps.
-    #[arg(long, default_value_t = 1.0)]
-    threshold: f32,
+    /// Credibility threshold T, focus steps (default: 1 for thesis, 3 for dual).
+    #[arg(long)]
+    threshold: Option<f32>,
     /// Fidelity trade-off beta (lambda = 1/(2 beta sum W_a)).
     #[arg(long, default_value_t = 1.0)]
     beta: f32,
@@ -170,7 +173,11 @@ impl ParamArgs {
         {
             bail!("--window and --mean-window must be odd and positive");
         }
-        if !(self.threshold > 0.0) || !(self.beta > 0.0) || !(self.tau > 0.0) {
+        let threshold = self.threshold.unwrap_or(match method {
+            Method::Thesis => 1.0,
+            Method::Dual => DUAL_THRESHOLD,
+        });
+        if !(threshold > 0.0) || !(self.beta > 0.0) || !(self.tau > 0.0) {
             bail!("--threshold, --beta and --tau must be positive");
         }
         let weights = match self.weights.as_str() {
@@ -194,7 +201,7 @@ impl ParamArgs {
                 mean_window: self.mean_window,
             },
             weights,
-            credibility_threshold: self.threshold,
+            credibility_threshold: threshold,
             beta: self.beta,
             tv_tau: self.tau,
             tv_tolerance: self.tv_tolerance,

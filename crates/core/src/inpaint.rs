@@ -236,3 +236,222 @@ mod tests {
         assert_eq!(u, f);
     }
 }
+
+/// Controls of [`edge_aware_fill`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeAwareParams {
+    /// Smoothness weight α relative to the data term.
+    pub smoothness: f64,
+    /// Colour difference (0..255 units, per channel RMS) at which a neighbour link weakens by e.
+    pub edge_sigma: f64,
+    pub tolerance: f64,
+    pub max_iterations: usize,
+}
+
+impl Default for EdgeAwareParams {
+    fn default() -> Self {
+        EdgeAwareParams {
+            smoothness: 1.0,
+            edge_sigma: 12.0,
+            tolerance: 1e-6,
+            max_iterations: 3000,
+        }
+    }
+}
+
+/// Confidence-weighted, edge-aware fill: minimises
+/// Σ_i c_i (u_i − f_i)² + α Σ_{i~j} w_ij (u_i − u_j)², w_ij = exp(−‖I_i − I_j‖² / (3σ²)),
+/// with the guide image I (the all-in-focus colour), so that values spread along surfaces and
+/// stop at image edges, where depth edges are. c_i = 0 marks a pixel to fill. The normal
+/// equations (diag(c) + α L_w) u = c f are solved by Jacobi-preconditioned CG; a connected
+/// region with no confident pixel keeps the mean of the confident values.
+pub fn edge_aware_fill(
+    f: &Plane,
+    confidence: &[f32],
+    guide: &crate::image::RgbImage,
+    params: &EdgeAwareParams,
+) -> (Plane, InpaintReport) {
+    let (w, h) = (f.width, f.height);
+    let n = w * h;
+    assert_eq!(confidence.len(), n);
+    assert_eq!((guide.width, guide.height), (w, h));
+    let csum: f64 = confidence.iter().map(|&c| c as f64).sum();
+    if csum <= 0.0 {
+        return (
+            f.clone(),
+            InpaintReport {
+                unknowns: n,
+                iterations: 0,
+                relative_residual: 0.0,
+            },
+        );
+    }
+    let mean = confidence
+        .iter()
+        .zip(&f.data)
+        .map(|(&c, &v)| c as f64 * v as f64)
+        .sum::<f64>()
+        / csum;
+    let inv = 1.0 / (3.0 * params.edge_sigma * params.edge_sigma);
+    let link = |i: usize, j: usize| -> f64 {
+        let d: f64 = (0..3)
+            .map(|c| (guide.data[3 * i + c] as f64 - guide.data[3 * j + c] as f64).powi(2))
+            .sum();
+        params.smoothness * (-d * inv).exp()
+    };
+    // Right and down link weights.
+    let wr: Vec<f64> = (0..n)
+        .map(|i| if i % w + 1 < w { link(i, i + 1) } else { 0.0 })
+        .collect();
+    let wd: Vec<f64> = (0..n)
+        .map(|i| if i + w < n { link(i, i + w) } else { 0.0 })
+        .collect();
+    let mut diag: Vec<f64> = (0..n).map(|i| confidence[i] as f64).collect();
+    for i in 0..n {
+        diag[i] += wr[i] + wd[i];
+        if i % w > 0 {
+            diag[i] += wr[i - 1];
+        }
+        if i >= w {
+            diag[i] += wd[i - w];
+        }
+    }
+    let apply = |x: &[f64], y: &mut [f64]| {
+        for i in 0..n {
+            let mut s = diag[i] * x[i];
+            if i % w + 1 < w {
+                s -= wr[i] * x[i + 1];
+            }
+            if i % w > 0 {
+                s -= wr[i - 1] * x[i - 1];
+            }
+            if i + w < n {
+                s -= wd[i] * x[i + w];
+            }
+            if i >= w {
+                s -= wd[i - w] * x[i - w];
+            }
+            y[i] = s;
+        }
+    };
+    let b: Vec<f64> = (0..n)
+        .map(|i| confidence[i] as f64 * f.data[i] as f64)
+        .collect();
+    let mut x: Vec<f64> = (0..n)
+        .map(|i| {
+            if confidence[i] > 0.0 {
+                f.data[i] as f64
+            } else {
+                mean
+            }
+        })
+        .collect();
+    let mut r = vec![0f64; n];
+    apply(&x, &mut r);
+    for i in 0..n {
+        r[i] = b[i] - r[i];
+    }
+    let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
+    let precond = |r: &[f64], z: &mut [f64]| {
+        for i in 0..n {
+            z[i] = if diag[i] > 0.0 { r[i] / diag[i] } else { r[i] };
+        }
+    };
+    let mut z = vec![0f64; n];
+    precond(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+    let mut ap = vec![0f64; n];
+    let mut iterations = 0;
+    let mut rel = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
+    while rel > params.tolerance && iterations < params.max_iterations {
+        apply(&p, &mut ap);
+        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
+        if pap <= 0.0 {
+            break;
+        }
+        let alpha = rz / pap;
+        for i in 0..n {
+            x[i] += alpha * p[i];
+            r[i] -= alpha * ap[i];
+        }
+        iterations += 1;
+        rel = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
+        precond(&r, &mut z);
+        let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..n {
+            p[i] = z[i] + beta * p[i];
+        }
+    }
+    let unknowns = confidence.iter().filter(|&&c| c <= 0.0).count();
+    (
+        Plane::from_vec(w, h, x.iter().map(|&v| v as f32).collect()),
+        InpaintReport {
+            unknowns,
+            iterations,
+            relative_residual: rel,
+        },
+    )
+}
+
+#[cfg(test)]
+mod edge_aware_tests {
+    use super::*;
+    use crate::image::RgbImage;
+
+    #[test]
+    fn fills_each_side_of_an_image_edge_from_its_own_side() {
+        // Left half depth 2 (dark surface), right half depth 8 (bright surface); a hole that
+        // straddles the edge is filled from the matching side, not blended across it.
+        let (w, h) = (40, 20);
+        let f = Plane::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| if i % w < 20 { 2.0 } else { 8.0 })
+                .collect(),
+        );
+        let mut guide = RgbImage::new(w, h);
+        for i in 0..w * h {
+            let v = if i % w < 20 { 40 } else { 200 };
+            guide.data[3 * i..3 * i + 3].copy_from_slice(&[v, v, v]);
+        }
+        let conf: Vec<f32> = (0..w * h)
+            .map(|i| {
+                if (10..30).contains(&(i % w)) {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let (u, rep) = edge_aware_fill(
+            &f,
+            &conf,
+            &guide,
+            &EdgeAwareParams {
+                tolerance: 1e-10,
+                ..Default::default()
+            },
+        );
+        assert_eq!(rep.unknowns, 20 * h);
+        for y in 0..h {
+            assert!((u.at(19, y) - 2.0).abs() < 0.05, "{}", u.at(19, y));
+            assert!((u.at(20, y) - 8.0).abs() < 0.05, "{}", u.at(20, y));
+        }
+        // With a uniform guide the same hole blends linearly (the plain harmonic fill).
+        let flat = RgbImage::from_vec(w, h, vec![128; w * h * 3]);
+        let (u, _) = edge_aware_fill(
+            &f,
+            &conf,
+            &flat,
+            &EdgeAwareParams {
+                tolerance: 1e-10,
+                ..Default::default()
+            },
+        );
+        assert!((u.at(19, 5) - 2.0).abs() > 1.0);
+    }
+}

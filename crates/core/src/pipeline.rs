@@ -19,7 +19,9 @@ use crate::focus_measure::{
 };
 use crate::fusion::{fuse, ApertureWeights};
 use crate::image::{Frame, Plane, RgbImage};
-use crate::inpaint::{laplace_inpaint, InpaintParams, InpaintReport};
+use crate::inpaint::{
+    edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
+};
 use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
 use crate::optics::index_to_distance_m;
 use crate::peak::{CurveTracker, PeakTracker};
@@ -76,6 +78,9 @@ pub struct DepthParams {
     pub radius: Option<usize>,
     /// Dual method: register the focus steps against focus breathing.
     pub align: bool,
+    /// Dual method: edge-aware fill, and the data confidence per unit of credibility.
+    pub edge_aware: EdgeAwareParams,
+    pub confidence_gain: f32,
 }
 
 impl Default for DepthParams {
@@ -96,6 +101,8 @@ impl Default for DepthParams {
             operator: Operator::ModifiedLaplacian,
             radius: None,
             align: true,
+            edge_aware: EdgeAwareParams::default(),
+            confidence_gain: 1.0,
         }
     }
 }
@@ -162,6 +169,9 @@ pub struct DepthResult {
     pub rof_params: RofParams,
     /// Per focus step, the similarity registering it to step 0 (when alignment ran).
     pub alignment: Option<Vec<Similarity>>,
+    /// Largest displacement of an image corner by the registration, px; frames are only
+    /// warped when it reaches [`MIN_ALIGN_PX`].
+    pub alignment_px: Option<f64>,
     /// (stage, seconds).
     pub timings: Vec<(String, f64)>,
 }
@@ -278,9 +288,21 @@ struct Regularised {
     rof_params: RofParams,
 }
 
+/// How the unreliable pixels are filled.
+enum Fill<'a> {
+    /// Thesis: harmonic (Laplace) fill of the unreliable set.
+    Laplace,
+    /// Confidence-weighted and edge-aware, guided by the all-in-focus image.
+    EdgeAware {
+        confidence: Vec<f32>,
+        guide: &'a RgbImage,
+    },
+}
+
 fn regularise(
     initial: &Plane,
     unreliable: &[bool],
+    fill: Fill,
     rof_params: RofParams,
     params: &DepthParams,
     progress: &dyn Progress,
@@ -288,7 +310,12 @@ fn regularise(
 ) -> Regularised {
     let t = Instant::now();
     progress.stage("inpainting", 1);
-    let (inpainted, inpaint_report) = laplace_inpaint(initial, unreliable, &params.inpaint);
+    let (inpainted, inpaint_report) = match fill {
+        Fill::Laplace => laplace_inpaint(initial, unreliable, &params.inpaint),
+        Fill::EdgeAware { confidence, guide } => {
+            edge_aware_fill(initial, &confidence, guide, &params.edge_aware)
+        }
+    };
     progress.finish_stage();
     timings.push(("inpainting".to_string(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
@@ -368,6 +395,7 @@ fn thesis_pipeline(
     let reg = regularise(
         &initial,
         &unreliable,
+        Fill::Laplace,
         params.rof(m),
         params,
         progress,
@@ -418,16 +446,20 @@ fn thesis_pipeline(
         rof_report: reg.rof_report,
         rof_params: reg.rof_params,
         alignment: None,
+        alignment_px: None,
         timings,
     })
 }
+
+/// Below this corner displacement (px) the frames are left as they are.
+pub const MIN_ALIGN_PX: f64 = 0.5;
 
 /// Estimates the per-focus-step similarities from the narrowest aperture's frames, at a
 /// resolution of at most 1024 px wide, seeded by the lens model when it is known.
 fn estimate_alignment(
     source: &dyn FrameSource,
     progress: &dyn Progress,
-) -> Result<Vec<Similarity>, PipelineError> {
+) -> Result<(Vec<Similarity>, f64), PipelineError> {
     let (w, h) = source.size();
     let (n, m) = (source.n_focus(), source.n_apertures());
     let levels = levels_for(w, 1024);
@@ -451,16 +483,25 @@ fn estimate_alignment(
         _ => None,
     };
     let f = (1usize << levels) as f64;
-    let out = register_focus_steps(&small, seed.as_deref(), &AlignParams::default())
-        .into_iter()
-        .map(|s| Similarity {
-            scale: s.scale,
-            tx: s.tx * f,
-            ty: s.ty * f,
-        })
-        .collect();
+    let out: Vec<Similarity> =
+        register_focus_steps(&small, seed.as_deref(), &AlignParams::default())
+            .into_iter()
+            .map(|s| Similarity {
+                scale: s.scale,
+                tx: s.tx * f,
+                ty: s.ty * f,
+            })
+            .collect();
+    // Resampling low-passes a frame, which itself biases focus measures: the caller only
+    // warps when some step moves the image corners by at least MIN_ALIGN_PX.
+    let (cx, cy) = crate::align::centre(w, h);
+    let corner = cx.hypot(cy);
+    let worst = out
+        .iter()
+        .map(|s| (s.scale - 1.0).abs() * corner + s.tx.hypot(s.ty))
+        .fold(0f64, f64::max);
     progress.finish_stage();
-    Ok(out)
+    Ok((out, worst))
 }
 
 /// Half-width of the dual method's Gaussian-fit window (5 samples).
@@ -479,11 +520,16 @@ fn dual_pipeline(
     let weights = params.weights.weights(m);
     let mut timings = Vec::new();
     let t0 = Instant::now();
-    let alignment = if params.align {
+    let estimate = if params.align {
         Some(estimate_alignment(source, progress)?)
     } else {
         None
     };
+    let alignment_px = estimate.as_ref().map(|a| a.1);
+    let alignment = estimate.map(|a| a.0);
+    let warps = alignment
+        .as_ref()
+        .filter(|_| alignment_px.is_some_and(|px| px >= MIN_ALIGN_PX));
     timings.push(("alignment".to_string(), t0.elapsed().as_secs_f64()));
     let t0 = Instant::now();
 
@@ -503,11 +549,7 @@ fn dual_pipeline(
         |k, _, fr| {
             let mut luma = fr.luma;
             let mut rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&luma));
-            if let Some(s) = alignment
-                .as_ref()
-                .map(|a| a[k])
-                .filter(|s| *s != Similarity::IDENTITY)
-            {
+            if let Some(s) = warps.map(|a| a[k]).filter(|s| *s != Similarity::IDENTITY) {
                 luma = warp(&luma, &s);
                 rgb = warp_rgb(&rgb, &s);
             }
@@ -564,7 +606,32 @@ fn dual_pipeline(
     if params.lambda.is_none() {
         rof.lambda = 1.0 / (2.0 * params.beta);
     }
-    let reg = regularise(&initial, &unreliable, rof, params, progress, &mut timings);
+    // Data confidence: none where unreliable, else growing as the credibility improves.
+    let confidence: Vec<f32> = credibility
+        .data
+        .iter()
+        .zip(&unreliable)
+        .map(|(&c, &u)| {
+            if u {
+                0.0
+            } else {
+                (params.confidence_gain / (c + 0.05)).min(1e3)
+            }
+        })
+        .collect();
+    let fill = Fill::EdgeAware {
+        confidence,
+        guide: &aif,
+    };
+    let reg = regularise(
+        &initial,
+        &unreliable,
+        fill,
+        rof,
+        params,
+        progress,
+        &mut timings,
+    );
     let depth_m = metres(source, &reg.focus_index);
     Ok(DepthResult {
         width: w,
@@ -583,6 +650,7 @@ fn dual_pipeline(
         rof_report: reg.rof_report,
         rof_params: reg.rof_params,
         alignment,
+        alignment_px,
         timings,
     })
 }

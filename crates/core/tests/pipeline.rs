@@ -161,7 +161,11 @@ fn recovers_regions(params: &DepthParams) {
         let a = r.alignment.as_ref().unwrap();
         // Nothing moved: the registration's displacement at the image corners stays tiny
         // (region-dependent blur changes bias it by a fraction of a pixel).
-        assert!(a.iter().all(|s| (s.scale - 1.0).abs() * 38.0 + s.tx.abs() + s.ty.abs() < 0.2), "{a:?}");
+        assert!(
+            a.iter()
+                .all(|s| (s.scale - 1.0).abs() * 38.0 + s.tx.abs() + s.ty.abs() < 0.2),
+            "{a:?}"
+        );
         assert!(r.rof_report.converged);
         return;
     }
