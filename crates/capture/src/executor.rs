@@ -458,8 +458,8 @@ pub fn execute(
             .collect();
         skipped += todo.len() - pending.len();
         let known = state.steps.iter().position(|s| s.focus_index == k);
-        let record_index = if pending.is_empty() && known.is_some() {
-            known.expect("checked")
+        let record_index = if let (true, Some(i)) = (pending.is_empty(), known) {
+            i
         } else {
             let calls = step.motor_position - position;
             if calls > 0 {

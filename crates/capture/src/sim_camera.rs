@@ -223,7 +223,7 @@ impl SimCamera {
                 lens.motor_units
             )));
         }
-        if !(lens.far_focus_m > lens.near_focus_m) {
+        if lens.far_focus_m.partial_cmp(&lens.near_focus_m) != Some(std::cmp::Ordering::Greater) {
             return Err(CaptureError::Plan(
                 "sim lens far focus must lie beyond its near focus".into(),
             ));
