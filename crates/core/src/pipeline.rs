@@ -541,25 +541,37 @@ fn dual_pipeline(
     let mut step_best = vec![f32::NEG_INFINITY; npx];
     let mut step_rgb = vec![[0u8; 3]; npx];
     let mut aif = RgbImage::new(w, h);
+    // Per aperture, the running argmax only (6 bytes a pixel): its spread across apertures is
+    // the thesis's dual-bracketing credibility, cheap enough to keep.
+    let mut aperture_best = vec![vec![f32::NEG_INFINITY; npx]; m];
+    let mut aperture_k = vec![vec![0u16; npx]; m];
     stream_frames(
         source,
         params,
         true,
         progress,
         |k, _, fr| {
-            let mut luma = fr.luma;
-            let mut rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&luma));
+            // Measure in the frame's own geometry, then resample the (smooth, box-filtered)
+            // measure into the reference geometry: resampling the image itself would low-pass
+            // it by an amount that varies across the frame and bias the measure.
+            let mut f = focus_measure(&fr.luma, params.operator, radius);
+            let mut rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
             if let Some(s) = warps.map(|a| a[k]).filter(|s| *s != Similarity::IDENTITY) {
-                luma = warp(&luma, &s);
+                f = warp(&f, &s);
                 rgb = warp_rgb(&rgb, &s);
             }
-            (focus_measure(&luma, params.operator, radius), rgb)
+            (f, rgb)
         },
-        |_, a, (f, rgb)| {
+        |k, a, (f, rgb)| {
             let wa = weights[a];
+            let (ap_best, ap_k) = (&mut aperture_best[a], &mut aperture_k[a]);
             for i in 0..npx {
                 let v = f.data[i];
                 combined[i] += wa * v;
+                if v > ap_best[i] {
+                    ap_best[i] = v;
+                    ap_k[i] = k as u16;
+                }
                 if v > step_best[i] {
                     step_best[i] = v;
                     step_rgb[i] = [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]];
@@ -581,19 +593,28 @@ fn dual_pipeline(
         t0.elapsed().as_secs_f64(),
     ));
 
-    // Fit, credibility: the fit's width over its contrast, in focus steps.
+    // Fit and credibility (focus steps): with three or more apertures the spread of the
+    // per-aperture peaks (as the thesis, on argmax), else the fit's width over its contrast.
     let t = Instant::now();
+    drop(aperture_best);
     let fits: Vec<(f32, f32)> = (0..npx)
         .into_par_iter()
         .map(|i| {
             let fit = tracker.fit(i);
-            let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
-            let sigma = if fit.sigma.is_finite() {
-                fit.sigma
+            let credibility = if m >= 3 {
+                let ks: Vec<f32> = aperture_k.iter().map(|k| k[i] as f32).collect();
+                let mean = ks.iter().sum::<f32>() / m as f32;
+                (ks.iter().map(|k| (k - mean).powi(2)).sum::<f32>() / (m - 1) as f32).sqrt()
             } else {
-                n as f32
+                let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
+                let sigma = if fit.sigma.is_finite() {
+                    fit.sigma
+                } else {
+                    n as f32
+                };
+                sigma / contrast
             };
-            (fit.mean, sigma / contrast)
+            (fit.mean, credibility)
         })
         .collect();
     drop(tracker);
