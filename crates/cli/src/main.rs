@@ -84,6 +84,8 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         border: usize,
     },
+    /// Plan and shoot a dual bracketing (simulated camera; --dry-run prints the plan).
+    Capture(CaptureFlags),
     /// Make a focus x aperture stack from a 4D light field (HCI layout) by shift-and-add.
     Lightfield {
         /// Light-field folder (input_Cam000.png .. input_Cam080.png, optional gt_disp_lowres.pfm).
@@ -106,8 +108,101 @@ enum Command {
     },
 }
 
+/// `dualbracket capture` flags, one-to-one onto [`dualbracket_capture::CaptureArgs`].
+#[derive(Args, Clone)]
+struct CaptureFlags {
+    /// Camera: sim (the simulated camera) or gphoto2 (tethered; not built yet).
+    #[arg(long, default_value = "sim")]
+    camera: String,
+    /// Output stack folder (required unless --dry-run); rerun on it to resume.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the plan (shots, f-numbers, focus steps, duration) and shoot nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// Focus step size 1..3 (thesis module).
+    #[arg(long, default_value_t = 2)]
+    step_size: u8,
+    /// Motor calls per focus step.
+    #[arg(long, default_value_t = 1)]
+    steps_per_shot: u32,
+    /// Exactly N focus steps (default: until the hyperfocal distance).
+    #[arg(long)]
+    focus_steps: Option<usize>,
+    /// Run to the far end stop instead of the hyperfocal distance.
+    #[arg(long)]
+    until_end_stop: bool,
+    #[arg(long, default_value_t = 200)]
+    max_focus_steps: usize,
+    /// complete (10 f-numbers), half (5) or an explicit list such as 3.5,5.6,8.
+    #[arg(long, default_value = "complete")]
+    apertures: String,
+    #[arg(long)]
+    f_from: Option<f64>,
+    #[arg(long)]
+    f_to: Option<f64>,
+    /// In stops (default 1/3).
+    #[arg(long)]
+    f_increment: Option<f64>,
+    /// Seconds to settle after each focus move.
+    #[arg(long, default_value_t = 1.0)]
+    settle: f64,
+    /// Seconds between frames.
+    #[arg(long, default_value_t = 0.0)]
+    between: f64,
+    /// Leave focus where the bracket ended.
+    #[arg(long)]
+    no_return: bool,
+    #[arg(long, default_value_t = 0)]
+    resume_from: usize,
+    /// Alternate the aperture order per focus step.
+    #[arg(long)]
+    serpentine: bool,
+    /// Simulated scene: desk, plane or steps.
+    #[arg(long, default_value = "desk")]
+    scene: String,
+    #[arg(long, default_value_t = 360)]
+    width: usize,
+    #[arg(long, default_value_t = 240)]
+    height: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Simulated lens focus-distance reports: exact, coarse or missing.
+    #[arg(long, default_value = "exact")]
+    focus_report: String,
+}
+
+impl CaptureFlags {
+    fn to_args(&self) -> Result<dualbracket_capture::CaptureArgs> {
+        Ok(dualbracket_capture::CaptureArgs {
+            camera: dualbracket_capture::CameraKind::from_name(&self.camera)?,
+            out: self.out.clone(),
+            dry_run: self.dry_run,
+            step_size: self.step_size,
+            steps_per_shot: self.steps_per_shot,
+            focus_steps: self.focus_steps,
+            until_end_stop: self.until_end_stop,
+            max_focus_steps: self.max_focus_steps,
+            apertures: self.apertures.clone(),
+            f_from: self.f_from,
+            f_to: self.f_to,
+            f_increment: self.f_increment,
+            settle_s: self.settle,
+            between_frames_s: self.between,
+            no_return: self.no_return,
+            resume_from: self.resume_from,
+            serpentine: self.serpentine,
+            scene: self.scene.clone(),
+            width: self.width,
+            height: self.height,
+            seed: self.seed,
+            focus_report: self.focus_report.clone(),
+        })
+    }
+}
+
 /// The dual method's credibility threshold (its credibility is the fit width over contrast).
-const DUAL_THRESHOLD: f32 = 3.0;
+const DUAL_THRESHOLD: f32 = 2.0;
 
 /// Method parameters (DESIGN.md §2 defaults).
 #[derive(Args, Clone)]
@@ -127,7 +222,7 @@ struct ParamArgs {
     /// Mean filter over the focus measure (odd; 1 = off).
     #[arg(long, default_value_t = 3)]
     mean_window: usize,
-    /// Credibility threshold T, focus steps (default: 1 for thesis, 3 for dual).
+    /// Credibility threshold T, focus steps (default: 1 for thesis, 2 for dual).
     #[arg(long)]
     threshold: Option<f32>,
     /// Fidelity trade-off beta (lambda = 1/(2 beta sum W_a)).
@@ -314,6 +409,11 @@ fn run(cli: Cli) -> Result<()> {
                     out.display()
                 );
             }
+            Ok(())
+        }
+        Command::Capture(flags) => {
+            let outcome = dualbracket_capture::run_capture_command(&flags.to_args()?)?;
+            print!("{}", outcome.text);
             Ok(())
         }
         Command::Eval { stack, out, border } => {
