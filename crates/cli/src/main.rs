@@ -3,6 +3,7 @@
 //! A thin binary over the library crates: arguments → a validated configuration → calls.
 //! `main` prints the error chain once and returns a non-zero exit code.
 
+mod bench;
 mod eval;
 mod outputs;
 mod progress;
@@ -49,6 +50,27 @@ enum Command {
         /// Replace results already in the output folder (input frames are never touched).
         #[arg(long)]
         force: bool,
+        /// Skip the contact sheet and report.
+        #[arg(long)]
+        no_sheet: bool,
+        /// Write this process's wall time, CPU time and peak memory as JSON (for benchmarks).
+        #[arg(long, hide = true)]
+        stats_json: Option<PathBuf>,
+    },
+    /// Benchmark the whole process on simulated stacks: the scaling table and the decode floor.
+    Bench {
+        /// Where stacks are rendered once and reused.
+        #[arg(long, default_value = "dualbracket-bench")]
+        dir: PathBuf,
+        /// Runs per case (min/median/max are printed).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Add the 24-megapixel case (slow to render the first time).
+        #[arg(long)]
+        full: bool,
+        /// Extra arguments passed to every `depth` run (e.g. --method thesis).
+        #[arg(last = true)]
+        depth_args: Vec<String>,
     },
     /// Simulate a desk scene, compute its depth, and write everything with a contact sheet.
     Demo {
@@ -384,9 +406,21 @@ fn run(cli: Cli) -> Result<()> {
             out,
             params,
             force,
+            no_sheet,
+            stats_json,
         } => {
+            let t0 = Instant::now();
             let params = params.to_params()?;
-            let summary = depth_command(&stack, &out, &params, force, &bars, cli.quiet)?;
+            let summary = depth_command(&stack, &out, &params, force, !no_sheet, &bars, cli.quiet)?;
+            if let Some(path) = stats_json {
+                let (cpu_s, peak_rss_kb) = bench::self_stats();
+                let v = serde_json::json!({
+                    "wall_s": t0.elapsed().as_secs_f64(),
+                    "cpu_s": cpu_s,
+                    "peak_rss_kb": peak_rss_kb
+                });
+                dualbracket_io::write::write_bytes(&path, v.to_string().as_bytes())?;
+            }
             if !cli.quiet {
                 for l in summary {
                     eprintln!("{l}");
@@ -411,6 +445,17 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Bench {
+            dir,
+            repeats,
+            full,
+            depth_args,
+        } => bench::bench(
+            &dir,
+            &bench::default_cases(full),
+            repeats.max(1),
+            &depth_args,
+        ),
         Command::Capture(flags) => {
             let outcome = dualbracket_capture::run_capture_command(&flags.to_args()?)?;
             print!("{}", outcome.text);
@@ -519,6 +564,7 @@ fn depth_command(
     out: &Path,
     params: &DepthParams,
     force: bool,
+    sheet: bool,
     bars: &Bars,
     quiet: bool,
 ) -> Result<Vec<String>> {
@@ -541,15 +587,13 @@ fn depth_command(
     outputs::prepare_out_dir(out, force, &inputs)?;
     let result = estimate_depth(&stack, params, bars)?;
     outputs::write_depth_outputs(out, &result)?;
-    let sheet = sheet_for(&stack, &result, params)?;
     let mut summary = summarise(&result, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack_dir.display()));
-    outputs::write_sheet_and_report(
-        out,
-        &sheet,
-        &format!("dualbracket: {}", stack_dir.display()),
-        &summary,
-    )?;
+    if sheet {
+        let image = sheet_for(&stack, &result, params)?;
+        let title = format!("dualbracket: {}", stack_dir.display());
+        outputs::write_sheet_and_report(out, &image, &title, &summary)?;
+    }
     summary.push(format!("outputs in {}", out.display()));
     Ok(summary)
 }
@@ -602,8 +646,12 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
 fn sheet_for(stack: &Stack, r: &DepthResult, params: &DepthParams) -> Result<RgbImage> {
     let picks: Vec<(usize, usize)> = {
         let (n, m) = (stack.n_focus, stack.n_apertures);
-        let mut v = vec![(0, 0), (n / 2, 0), (n - 1, 0), (n / 2, m - 1)];
-        v.dedup();
+        let mut v: Vec<(usize, usize)> = Vec::new();
+        for p in [(0, 0), (n / 2, 0), (n - 1, 0), (n / 2, m - 1)] {
+            if !v.contains(&p) {
+                v.push(p);
+            }
+        }
         v
     };
     let mut frames = Vec::new();
@@ -673,7 +721,7 @@ fn demo(
     }
     simulate(&stack_dir, &config, force, bars)?;
     let t_sim = t0.elapsed().as_secs_f64();
-    let mut summary = depth_command(&stack_dir, &depth_dir, params, force, bars, quiet)?;
+    let summary = depth_command(&stack_dir, &depth_dir, params, force, true, bars, quiet)?;
     let evaluation = eval::evaluate(&stack_dir, &depth_dir, 0)?;
     let json = serde_json::to_string_pretty(&evaluation)?;
     dualbracket_io::write::write_bytes(&depth_dir.join("metrics.json"), json.as_bytes())?;
@@ -703,6 +751,5 @@ fn demo(
             depth_dir.join(outputs::CONTACT_SHEET).display()
         );
     }
-    summary.clear();
     Ok(())
 }

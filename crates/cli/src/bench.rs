@@ -1,0 +1,215 @@
+//! `dualbracket bench`: the whole-process benchmark of issue 4. It renders (or reuses)
+//! simulated stacks, measures the decode floor on the same files (every frame decoded to
+//! luma, frames in parallel), then runs `dualbracket depth` as a child process several times
+//! and prints wall time (min/median/max), CPU time, peak resident memory and time per
+//! megapixel-frame, plus the ratio to the decode floor.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use rayon::prelude::*;
+
+/// One benchmark configuration.
+#[derive(Clone, Debug)]
+pub struct Case {
+    pub width: usize,
+    pub height: usize,
+    pub n_focus: usize,
+    pub n_apertures: usize,
+}
+
+impl Case {
+    fn name(&self) -> String {
+        format!(
+            "{}x{}_{}x{}",
+            self.width, self.height, self.n_focus, self.n_apertures
+        )
+    }
+    fn frames(&self) -> usize {
+        self.n_focus * self.n_apertures
+    }
+    fn megapixels(&self) -> f64 {
+        (self.width * self.height) as f64 / 1e6
+    }
+}
+
+/// Resource use of the current process (Linux /proc), for `depth --stats-json`.
+pub fn self_stats() -> (f64, u64) {
+    let cpu = std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = s.rsplit_once(')')?.1.split_whitespace().collect::<Vec<_>>();
+            // Fields after the command: state is index 0; utime 11, stime 12 (clock ticks).
+            let ut: f64 = rest.get(11)?.parse().ok()?;
+            let st: f64 = rest.get(12)?.parse().ok()?;
+            Some((ut + st) / 100.0)
+        })
+        .unwrap_or(f64::NAN);
+    let rss = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))?
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()
+        })
+        .unwrap_or(0);
+    (cpu, rss)
+}
+
+fn decode_floor(stack: &Path) -> Result<f64> {
+    let st = dualbracket_io::Stack::open(stack)?;
+    let paths: Vec<PathBuf> = st.frames.iter().map(|f| f.path.clone()).collect();
+    let t = Instant::now();
+    paths
+        .par_iter()
+        .try_for_each(|p| dualbracket_io::decode::decode_frame(p, false).map(|_| ()))?;
+    Ok(t.elapsed().as_secs_f64())
+}
+
+struct Run {
+    wall: f64,
+    cpu: f64,
+    rss_mb: f64,
+}
+
+fn run_depth(exe: &Path, stack: &Path, out: &Path, extra: &[String]) -> Result<Run> {
+    let stats = out.with_extension("stats.json");
+    let t = Instant::now();
+    let status = Command::new(exe)
+        .arg("depth")
+        .arg(stack)
+        .arg("--out")
+        .arg(out)
+        .arg("--force")
+        .arg("--quiet")
+        .arg("--no-sheet")
+        .arg("--stats-json")
+        .arg(&stats)
+        .args(extra)
+        .status()
+        .context("running dualbracket depth")?;
+    let wall = t.elapsed().as_secs_f64();
+    if !status.success() {
+        bail!("dualbracket depth {} failed", stack.display());
+    }
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats)?)?;
+    Ok(Run {
+        wall,
+        cpu: v["cpu_s"].as_f64().unwrap_or(f64::NAN),
+        rss_mb: v["peak_rss_kb"].as_f64().unwrap_or(0.0) / 1024.0,
+    })
+}
+
+fn stats3(v: &mut [f64]) -> (f64, f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (v[0], v[v.len() / 2], v[v.len() - 1])
+}
+
+/// Runs the benchmark over `cases`, `repeats` times each, with extra `depth` arguments.
+pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Result<()> {
+    let exe = std::env::current_exe().context("locating the dualbracket binary")?;
+    dualbracket_io::write::ensure_dir(dir)?;
+    println!(
+        "{:<22} {:>6} {:>6} {:>9} {:>24} {:>8} {:>9} {:>10} {:>7}",
+        "case",
+        "frames",
+        "MP",
+        "decode s",
+        "depth wall s min/med/max",
+        "CPU s",
+        "peak MB",
+        "ms/MP-frame",
+        "x floor"
+    );
+    for case in cases {
+        let stack = dir.join(case.name());
+        if !stack.join("bracket.json").exists() {
+            let mut c = dualbracket_sim::SimConfig::default();
+            c.camera.width = case.width;
+            c.camera.height = case.height;
+            c.bracket.n_focus = case.n_focus;
+            c.bracket.f_numbers = dualbracket_sim::canon_f_numbers(case.n_apertures);
+            eprintln!("bench: rendering {} ...", case.name());
+            dualbracket_sim::write_stack(&stack, &c, None)?;
+        }
+        let mut floors: Vec<f64> = (0..repeats)
+            .map(|_| decode_floor(&stack))
+            .collect::<Result<_>>()?;
+        let (_, floor, _) = stats3(&mut floors);
+        let out = dir.join(format!("{}_out", case.name()));
+        let runs: Vec<Run> = (0..repeats)
+            .map(|_| run_depth(&exe, &stack, &out, extra))
+            .collect::<Result<_>>()?;
+        let mut walls: Vec<f64> = runs.iter().map(|r| r.wall).collect();
+        let (lo, med, hi) = stats3(&mut walls);
+        let cpu = runs.iter().map(|r| r.cpu).sum::<f64>() / runs.len() as f64;
+        let rss = runs.iter().map(|r| r.rss_mb).fold(0.0, f64::max);
+        let per = 1000.0 * med / (case.frames() as f64 * case.megapixels());
+        println!(
+            "{:<22} {:>6} {:>6.2} {:>9.3} {:>8.3}/{:>6.3}/{:>7.3} {:>8.2} {:>9.1} {:>10.2} {:>7.2}",
+            case.name(),
+            case.frames(),
+            case.megapixels(),
+            floor,
+            lo,
+            med,
+            hi,
+            cpu,
+            rss,
+            per,
+            med / floor
+        );
+    }
+    Ok(())
+}
+
+/// The default scaling table: frames from 10 to 340 at 720×480, and resolution up to 1440×960
+/// (`full` adds 24 MP × 34 frames).
+pub fn default_cases(full: bool) -> Vec<Case> {
+    let mut v = vec![
+        Case {
+            width: 720,
+            height: 480,
+            n_focus: 10,
+            n_apertures: 1,
+        },
+        Case {
+            width: 720,
+            height: 480,
+            n_focus: 34,
+            n_apertures: 1,
+        },
+        Case {
+            width: 720,
+            height: 480,
+            n_focus: 34,
+            n_apertures: 5,
+        },
+        Case {
+            width: 720,
+            height: 480,
+            n_focus: 34,
+            n_apertures: 10,
+        },
+        Case {
+            width: 1440,
+            height: 960,
+            n_focus: 34,
+            n_apertures: 1,
+        },
+    ];
+    if full {
+        v.push(Case {
+            width: 6000,
+            height: 4000,
+            n_focus: 34,
+            n_apertures: 1,
+        });
+    }
+    v
+}
