@@ -657,6 +657,117 @@ impl LinearImage {
     }
 }
 
+/// Half-width (taps per side) of the breathing resampler: a Kaiser-windowed sinc.
+pub const RESAMPLE_HALF_WIDTH: usize = 8;
+/// Kaiser window shape of the breathing resampler. With 8 taps per side its response is
+/// flat to ±0.4 % up to 0.4 cycles/px at every sub-pixel phase (bilinear: 31 % at phase ½;
+/// Lanczos-3: 65 %), so breathing adds no phase-dependent (periodic) blur.
+pub const RESAMPLE_KAISER_BETA: f64 = 5.0;
+const RESAMPLE_TAPS: usize = 2 * RESAMPLE_HALF_WIDTH;
+
+/// Modified Bessel function I0 (power series; plenty for β ≤ 10).
+fn bessel_i0(x: f64) -> f64 {
+    let (mut sum, mut term) = (1.0, 1.0);
+    let q = 0.25 * x * x;
+    for k in 1..40 {
+        term *= q / (k * k) as f64;
+        sum += term;
+        if term < 1e-17 * sum {
+            break;
+        }
+    }
+    sum
+}
+
+/// The resampling kernel at offset d (px): sinc(d)·Kaiser(d / half-width).
+pub fn resample_kernel(d: f64) -> f64 {
+    let a = RESAMPLE_HALF_WIDTH as f64;
+    if d.abs() >= a {
+        return 0.0;
+    }
+    let u = d / a;
+    let sinc = if d.abs() < 1e-12 {
+        1.0
+    } else {
+        let x = std::f64::consts::PI * d;
+        x.sin() / x
+    };
+    sinc * bessel_i0(RESAMPLE_KAISER_BETA * (1.0 - u * u).sqrt()) / bessel_i0(RESAMPLE_KAISER_BETA)
+}
+
+/// Taps of one output sample: weights of source indices start..start + len.
+#[derive(Clone, Copy, Debug)]
+pub struct ResampleTaps {
+    pub start: usize,
+    pub len: usize,
+    pub w: [f64; RESAMPLE_TAPS],
+}
+
+/// Taps for sampling a row of `n` pixels at continuous positions (pixel-centre index units):
+/// normalised windowed-sinc weights, indices beyond the row clamped to its ends.
+pub fn resample_taps(positions: impl Iterator<Item = f64>, n: usize) -> Vec<ResampleTaps> {
+    assert!(n > 0);
+    let half = RESAMPLE_HALF_WIDTH as isize;
+    positions
+        .map(|p| {
+            let i = p.floor() as isize;
+            let t = p - i as f64;
+            let mut raw = [0.0f64; RESAMPLE_TAPS];
+            let mut idx = [0usize; RESAMPLE_TAPS];
+            let mut sum = 0.0;
+            for (j, r) in raw.iter_mut().enumerate() {
+                let o = j as isize - half + 1;
+                *r = resample_kernel(o as f64 - t);
+                sum += *r;
+                idx[j] = (i + o).clamp(0, n as isize - 1) as usize;
+            }
+            let start = idx[0];
+            let len = idx[RESAMPLE_TAPS - 1] + 1 - start;
+            let mut w = [0.0f64; RESAMPLE_TAPS];
+            for j in 0..RESAMPLE_TAPS {
+                w[idx[j] - start] += raw[j] / sum;
+            }
+            ResampleTaps { start, len, w }
+        })
+        .collect()
+}
+
+/// Separable resampling of a `sw`×`sh` image (row-major) with column taps `tx` and row taps
+/// `ty`; returns `tx.len()`×`ty.len()` pixels.
+pub fn resample(
+    src: &[[f32; 3]],
+    sw: usize,
+    sh: usize,
+    tx: &[ResampleTaps],
+    ty: &[ResampleTaps],
+) -> Vec<[f32; 3]> {
+    assert_eq!(src.len(), sw * sh);
+    let mut out = Vec::with_capacity(tx.len() * ty.len());
+    let mut row = vec![[0.0f64; 3]; sw];
+    for t in ty {
+        row.iter_mut().for_each(|v| *v = [0.0; 3]);
+        for j in 0..t.len {
+            let wj = t.w[j];
+            let s = &src[(t.start + j) * sw..(t.start + j + 1) * sw];
+            for (r, v) in row.iter_mut().zip(s) {
+                r[0] += wj * v[0] as f64;
+                r[1] += wj * v[1] as f64;
+                r[2] += wj * v[2] as f64;
+            }
+        }
+        for c in tx {
+            let mut acc = [0.0f64; 3];
+            for (wi, v) in c.w[..c.len].iter().zip(&row[c.start..c.start + c.len]) {
+                acc[0] += wi * v[0];
+                acc[1] += wi * v[1];
+                acc[2] += wi * v[2];
+            }
+            out.push(acc.map(|v| v as f32));
+        }
+    }
+    out
+}
+
 /// A scene ready to render: ground truth on the extended grid, its depth layers, and the
 /// per-frame camera state (focus distances, f-numbers, magnifications, exposure gains).
 #[derive(Clone, Debug)]
@@ -838,8 +949,21 @@ impl PreparedScene {
             |x: usize| (x as f64 + 0.5 - w as f64 / 2.0) / m + w as f64 / 2.0 - 0.5 + margin;
         let src_y =
             |y: usize| (y as f64 + 0.5 - h as f64 / 2.0) / m + h as f64 / 2.0 - 0.5 + margin;
-        let (x0, x1) = (src_x(0).floor() as isize, src_x(w - 1).floor() as isize + 2);
-        let (y0, y1) = (src_y(0).floor() as isize, src_y(h - 1).floor() as isize + 2);
+        let ext = (
+            self.scene.ext_width() as isize,
+            self.scene.ext_height() as isize,
+        );
+        // The region the bilinear resampler used: beyond it the compositor is not held to
+        // its precision (the margin is sized for blur and breathing only); the sinc taps
+        // that fall outside are clamped to its edge.
+        let reach = 1isize;
+        let span = |lo: f64, hi: f64, n: isize| {
+            let a = (lo.floor() as isize - reach + 1).max(0).min(n - 1);
+            let b = (hi.floor() as isize + reach + 1).min(n).max(a + 1);
+            (a, b)
+        };
+        let (x0, x1) = span(src_x(0), src_x(w - 1), ext.0);
+        let (y0, y1) = span(src_y(0), src_y(h - 1), ext.1);
         let region = Rect {
             x0,
             y0,
@@ -848,33 +972,13 @@ impl PreparedScene {
         };
         let kernels = self.layer_kernels(k, a);
         let optical = render_region(&self.source(), &kernels, region, TILE);
-        let at = |x: isize, y: isize| {
-            let x = (x - x0).clamp(0, region.w as isize - 1) as usize;
-            let y = (y - y0).clamp(0, region.h as isize - 1) as usize;
-            optical[y * region.w + x]
-        };
-        let mut data = Vec::with_capacity(w * h);
-        for y in 0..h {
-            let sy = src_y(y);
-            let (iy, fy) = (sy.floor() as isize, (sy - sy.floor()) as f32);
-            for x in 0..w {
-                let sx = src_x(x);
-                let (ix, fx) = (sx.floor() as isize, (sx - sx.floor()) as f32);
-                let (p00, p10, p01, p11) = (
-                    at(ix, iy),
-                    at(ix + 1, iy),
-                    at(ix, iy + 1),
-                    at(ix + 1, iy + 1),
-                );
-                let mut c = [0.0f32; 3];
-                for ch in 0..3 {
-                    let top = p00[ch] + fx * (p10[ch] - p00[ch]);
-                    let bot = p01[ch] + fx * (p11[ch] - p01[ch]);
-                    c[ch] = top + fy * (bot - top);
-                }
-                data.push(c);
-            }
-        }
+        let data = resample(
+            &optical,
+            region.w,
+            region.h,
+            &resample_taps((0..w).map(|x| src_x(x) - x0 as f64), region.w),
+            &resample_taps((0..h).map(|y| src_y(y) - y0 as f64), region.h),
+        );
         LinearImage {
             width: w,
             height: h,

@@ -486,8 +486,10 @@ fn constant_slanted_plane_has_no_seams() {
             let img = p.render_frame_linear(k, a);
             for c in &img.data {
                 for ch in 0..3 {
+                    // The compositor's float residue (~1e-4, larger in the margin) through the
+                    // windowed-sinc breathing resampler (Σ|w| ≈ 1.5-2 in 2D); 0.13/255.
                     assert!(
-                        (c[ch] - colour[ch]).abs() < 1e-4,
+                        (c[ch] - colour[ch]).abs() < 5e-4,
                         "frame ({k}, {a}): {c:?} != {colour:?}"
                     );
                 }
@@ -752,8 +754,10 @@ fn written_jpeg_decodes_back_to_the_render() {
             .map(|(&x, &y)| (x as f64 - y as f64).abs())
             .sum::<f64>()
             / n;
+        // Breathing frames keep their full detail (no resampling blur), so JPEG loses a
+        // little more of them.
         assert!(
-            mae < 3.0,
+            mae < 3.5,
             "frame ({k}, {a}): RGB mean abs error {mae:.2}/255"
         );
         let luma_mae = (0..96 * 64)
@@ -957,4 +961,94 @@ fn textures_have_fine_detail_at_every_depth() {
             assert!(q[2] < 0.005, "the low-texture box has contrast {q:?}");
         }
     }
+}
+
+/// Relative amplitude of the periodic component of the local 3×3 luma variance at the
+/// breathing resampling frequency |1/m − 1| (cycles per output px), the larger of the
+/// column-mean and row-mean profiles over the central region.
+fn breathing_variance_modulation(img: &crate::render::LinearImage, m: f64) -> (f64, f64) {
+    let (w, h) = (img.width, img.height);
+    let b = 12;
+    let mut var = vec![0.0f64; w * h];
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let (mut s, mut s2) = (0.0, 0.0);
+            for dy in 0..3 {
+                for dx in 0..3 {
+                    let v = img.luma(x + dx - 1, y + dy - 1) as f64;
+                    s += v;
+                    s2 += v * v;
+                }
+            }
+            var[y * w + x] = s2 / 9.0 - (s / 9.0) * (s / 9.0);
+        }
+    }
+    let f = (1.0 / m - 1.0).abs();
+    let amp = |n: usize, prof: &dyn Fn(usize) -> f64| {
+        // Whole periods only.
+        let periods = ((n - 2 * b) as f64 * f).floor();
+        let len = (periods / f).round() as usize;
+        let vals: Vec<f64> = (b..b + len).map(prof).collect();
+        let mean = vals.iter().sum::<f64>() / len as f64;
+        let (mut c, mut s) = (0.0, 0.0);
+        for (i, v) in vals.iter().enumerate() {
+            let ph = 2.0 * std::f64::consts::PI * f * (b + i) as f64;
+            c += (v - mean) * ph.cos();
+            s += (v - mean) * ph.sin();
+        }
+        let a = 2.0 * (c * c + s * s).sqrt() / len as f64 / mean;
+        // Max/min of 8-px block means.
+        let blocks: Vec<f64> = vals
+            .chunks_exact(8)
+            .map(|c| c.iter().sum::<f64>() / 8.0)
+            .collect();
+        let mx = blocks.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let mn = blocks.iter().cloned().fold(f64::INFINITY, f64::min);
+        (a, mx / mn)
+    };
+    let col = amp(w, &|x| (b..h - b).map(|y| var[y * w + x]).sum::<f64>());
+    let row = amp(h, &|y| (b..w - b).map(|x| var[y * w + x]).sum::<f64>());
+    (col.0.max(row.0), col.1.max(row.1))
+}
+
+#[test]
+fn breathing_adds_no_periodic_resampling_blur() {
+    // An in-focus fronto-parallel plane of fine texture, at a focus step that breathes by
+    // 1 − m ≈ 0.05: the local variance must not vary with the resampling phase.
+    let mut config = ideal(320, 240, 2, 1);
+    config.bracket.near_focus_m = 0.2;
+    config.bracket.far_focus_m = Some(3.0);
+    config.effects.breathing_factor = 1.0;
+    let m_full = config.magnifications()[1];
+    config.effects.breathing_factor = 0.05 / (1.0 - m_full);
+    let z = config.focus_distances_m()[1];
+    // Hash noise averaged over 2×2 sub-samples (as the 2×2 supersampled textures are).
+    let tex = |x: isize, y: isize| {
+        let mut s = 0.0;
+        for (sx, sy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            let h = crate::rng::hash(&[7, (2 * x + sx) as u64, (2 * y + sy) as u64]);
+            s += (h >> 11) as f64 / (1u64 << 53) as f64;
+        }
+        0.2 + 0.6 * s / 4.0
+    };
+    let p = PreparedScene::with_pixels(&config, |x, y| {
+        let v = tex(x, y) as f32;
+        Sample {
+            rgb: [v; 3],
+            depth_m: z,
+            low_texture: false,
+        }
+    })
+    .unwrap();
+    let m = p.magnification[1];
+    assert!((1.0 - m - 0.05).abs() < 1e-6, "m = {m}");
+    let reference = p.render_frame_linear(0, 0);
+    let (a0, r0) = breathing_variance_modulation(&reference, m);
+    let img = p.render_frame_linear(1, 0);
+    let (a1, r1) = breathing_variance_modulation(&img, m);
+    eprintln!(
+        "3×3 variance modulation at |1/m − 1|: reference {a0:.4} (blocks max/min {r0:.3}), \
+         breathing m = {m:.3}: {a1:.4} (blocks max/min {r1:.3})"
+    );
+    assert!(a1 < 0.1, "periodic variance modulation {a1:.4}");
 }
