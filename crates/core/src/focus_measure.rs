@@ -5,6 +5,8 @@
 //! Windows mirror at the image border (symmetric reflection: index −1 reads index 0).
 //! Units: luma in [0, 1], so F is in luma² (no normalisation by the window size).
 
+use rayon::prelude::*;
+
 use crate::image::Plane;
 
 /// Symmetric (half-sample) reflection of `i` into 0..n.
@@ -229,6 +231,33 @@ mod tests {
     }
 
     #[test]
+    fn pointwise_kernels_match_their_plain_versions() {
+        let y = pseudo_random_plane(19, 13, 21);
+        let (w, h) = (19usize, 13usize);
+        let at = |x: isize, yy: isize| y.data[mirror(yy, h) * w + mirror(x, w)];
+        let lapm = pointwise_response(&y, Operator::ModifiedLaplacian);
+        let teng = pointwise_response(&y, Operator::Tenengrad);
+        for yy in 0..h as isize {
+            for x in 0..w as isize {
+                let c = 2.0 * at(x, yy);
+                let ml = (c - at(x - 1, yy) - at(x + 1, yy)).abs()
+                    + (c - at(x, yy - 1) - at(x, yy + 1)).abs();
+                let i = yy as usize * w + x as usize;
+                assert!((lapm.data[i] - ml * ml).abs() < 1e-5);
+                let gx = at(x + 1, yy - 1) + 2.0 * at(x + 1, yy) + at(x + 1, yy + 1)
+                    - at(x - 1, yy - 1)
+                    - 2.0 * at(x - 1, yy)
+                    - at(x - 1, yy + 1);
+                let gy = at(x - 1, yy + 1) + 2.0 * at(x, yy + 1) + at(x + 1, yy + 1)
+                    - at(x - 1, yy - 1)
+                    - 2.0 * at(x, yy - 1)
+                    - at(x + 1, yy - 1);
+                assert!((teng.data[i] - (gx * gx + gy * gy)).abs() < 1e-4);
+            }
+        }
+    }
+
+    #[test]
     fn mirror_reflects_symmetrically() {
         assert_eq!(mirror(-1, 5), 0);
         assert_eq!(mirror(-2, 5), 1);
@@ -292,35 +321,36 @@ pub fn box_mean(f: &Plane, radius: usize) -> Plane {
     let (w, h) = (f.width, f.height);
     let r = radius as isize;
     let inv = 1.0 / (2 * radius + 1) as f64;
+    // Horizontal pass over a mirrored, padded copy of each row (no index arithmetic inside).
     let mut tmp = vec![0f32; w * h];
-    let mut line = vec![0f64; w.max(h)];
-    for y in 0..h {
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
         let row = &f.data[y * w..(y + 1) * w];
-        let mut s: f64 = (-r..=r).map(|d| row[mirror(d, w)] as f64).sum();
+        let padded: Vec<f64> = (-r..w as isize + r + 1)
+            .map(|x| row[mirror(x, w)] as f64)
+            .collect();
+        let mut s: f64 = padded[..2 * radius + 1].iter().sum();
         for x in 0..w {
-            line[x] = s * inv;
-            s += row[mirror(x as isize + r + 1, w)] as f64 - row[mirror(x as isize - r, w)] as f64;
+            out[x] = (s * inv) as f32;
+            s += padded[x + 2 * radius + 1] - padded[x];
         }
-        for x in 0..w {
-            tmp[y * w + x] = line[x] as f32;
-        }
-    }
+    });
+    // Vertical pass: running column sums, one row in and one row out per output row.
     let mut out = vec![0f32; w * h];
     let mut acc: Vec<f64> = vec![0.0; w];
     for d in -r..=r {
         let src = &tmp[mirror(d, h) * w..(mirror(d, h) + 1) * w];
-        for x in 0..w {
-            acc[x] += src[x] as f64;
+        for (a, &v) in acc.iter_mut().zip(src) {
+            *a += v as f64;
         }
     }
     for y in 0..h {
-        for x in 0..w {
-            out[y * w + x] = (acc[x] * inv) as f32;
+        for (o, &a) in out[y * w..(y + 1) * w].iter_mut().zip(&acc) {
+            *o = (a * inv) as f32;
         }
-        let add = mirror(y as isize + r + 1, h) * w;
-        let sub = mirror(y as isize - r, h) * w;
-        for x in 0..w {
-            acc[x] += tmp[add + x] as f64 - tmp[sub + x] as f64;
+        let add = &tmp[mirror(y as isize + r + 1, h) * w..][..w];
+        let sub = &tmp[mirror(y as isize - r, h) * w..][..w];
+        for ((a, &p), &q) in acc.iter_mut().zip(add).zip(sub) {
+            *a += p as f64 - q as f64;
         }
     }
     Plane::from_vec(w, h, out)
@@ -365,43 +395,47 @@ pub fn auto_radius(width: usize, height: usize) -> usize {
     (width.min(height) as f64 / 160.0).round().max(2.0) as usize
 }
 
-/// Per-pixel response of `op` before aggregation.
+/// Per-pixel response of `op` before aggregation. Rows run in parallel; each reads its three
+/// source rows (mirrored at the borders) as slices, so the inner loop has no index mapping.
 pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
     let (w, h) = (y.width, y.height);
-    let at = |x: isize, yy: isize| y.data[mirror(yy, h) * w + mirror(x, w)];
+    if op == Operator::GrayLevelVariance {
+        return y.clone();
+    }
     let mut out = vec![0f32; w * h];
-    match op {
-        Operator::GrayLevelVariance => return y.clone(),
-        Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
-            for yy in 0..h as isize {
-                for x in 0..w as isize {
-                    let c = 2.0 * at(x, yy);
-                    let ml = (c - at(x - 1, yy) - at(x + 1, yy)).abs()
-                        + (c - at(x, yy - 1) - at(x, yy + 1)).abs();
-                    out[yy as usize * w + x as usize] = if op == Operator::ModifiedLaplacian {
+    let row = |yy: isize| -> Vec<f32> {
+        let r = &y.data[mirror(yy, h) * w..(mirror(yy, h) + 1) * w];
+        // One mirrored pixel each side.
+        let mut v = Vec::with_capacity(w + 2);
+        v.push(r[mirror(-1, w)]);
+        v.extend_from_slice(r);
+        v.push(r[mirror(w as isize, w)]);
+        v
+    };
+    out.par_chunks_mut(w).enumerate().for_each(|(yy, o)| {
+        let (u, c, d) = (row(yy as isize - 1), row(yy as isize), row(yy as isize + 1));
+        match op {
+            Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
+                for x in 0..w {
+                    let cc = 2.0 * c[x + 1];
+                    let ml = (cc - c[x] - c[x + 2]).abs() + (cc - u[x + 1] - d[x + 1]).abs();
+                    o[x] = if op == Operator::ModifiedLaplacian {
                         ml * ml
                     } else {
                         ml
                     };
                 }
             }
-        }
-        Operator::Tenengrad => {
-            for yy in 0..h as isize {
-                for x in 0..w as isize {
-                    let gx = at(x + 1, yy - 1) + 2.0 * at(x + 1, yy) + at(x + 1, yy + 1)
-                        - at(x - 1, yy - 1)
-                        - 2.0 * at(x - 1, yy)
-                        - at(x - 1, yy + 1);
-                    let gy = at(x - 1, yy + 1) + 2.0 * at(x, yy + 1) + at(x + 1, yy + 1)
-                        - at(x - 1, yy - 1)
-                        - 2.0 * at(x, yy - 1)
-                        - at(x + 1, yy - 1);
-                    out[yy as usize * w + x as usize] = gx * gx + gy * gy;
+            Operator::Tenengrad => {
+                for x in 0..w {
+                    let gx = u[x + 2] + 2.0 * c[x + 2] + d[x + 2] - u[x] - 2.0 * c[x] - d[x];
+                    let gy = d[x] + 2.0 * d[x + 1] + d[x + 2] - u[x] - 2.0 * u[x + 1] - u[x + 2];
+                    o[x] = gx * gx + gy * gy;
                 }
             }
+            Operator::GrayLevelVariance => unreachable!(),
         }
-    }
+    });
     Plane::from_vec(w, h, out)
 }
 

@@ -451,6 +451,10 @@ fn thesis_pipeline(
     })
 }
 
+/// Registration runs on frames halved until at most this wide: LK's ~0.02 px precision there
+/// is ~1e-4 in scale, well inside the 0.05 % target, at a fraction of the cost.
+const ALIGN_MAX_WIDTH: usize = 400;
+
 /// Below this corner displacement (px) the frames are left as they are.
 pub const MIN_ALIGN_PX: f64 = 0.5;
 
@@ -462,7 +466,7 @@ fn estimate_alignment(
 ) -> Result<(Vec<Similarity>, f64), PipelineError> {
     let (w, h) = source.size();
     let (n, m) = (source.n_focus(), source.n_apertures());
-    let levels = levels_for(w, 1024);
+    let levels = levels_for(w, ALIGN_MAX_WIDTH);
     progress.stage("alignment", n as u64);
     let small: Vec<Result<Plane, PipelineError>> = (0..n)
         .into_par_iter()
