@@ -326,7 +326,8 @@ pub fn lens_model_scales(focal_length_m: f64, focus_distances_m: &[f64]) -> Vec<
 }
 
 /// Registers the focus steps to step 0 from one luma frame per step (`frames[k]`, ideally the
-/// narrowest aperture), chaining neighbour-to-neighbour estimates seeded by `seed_scales`.
+/// narrowest aperture): neighbour-to-neighbour estimates seeded by `seed_scales` are chained,
+/// then each step is refined directly against step 0 from its chained estimate.
 pub fn register_focus_steps(
     frames: &[Plane],
     seed_scales: Option<&[f64]>,
@@ -347,12 +348,23 @@ pub fn register_focus_steps(
             estimate_similarity(&frames[k - 1], &frames[k], init, params)
         })
         .collect();
-    let mut out = vec![Similarity::IDENTITY; n];
+    let mut chained = vec![Similarity::IDENTITY; n];
     for k in 1..n {
         // x_k = P_k(x_{k−1}) and x_{k−1} = S_{k−1}(x_0).
-        out[k] = pair[k - 1].after(&out[k - 1]);
+        chained[k] = pair[k - 1].after(&chained[k - 1]);
     }
-    out
+    // Refine each step directly against the reference, from the chained estimate, so that
+    // small per-pair biases (from blur changes) do not accumulate along the chain.
+    (0..n)
+        .into_par_iter()
+        .map(|k| {
+            if k == 0 {
+                Similarity::IDENTITY
+            } else {
+                estimate_similarity(&frames[0], &frames[k], chained[k], params)
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]
