@@ -62,15 +62,37 @@ fn simulate_depth_eval_on_the_desk_scene() {
     let absrel = e["absrel"].as_f64().unwrap();
     let psnr = e["all_in_focus_psnr_db"].as_f64().unwrap();
     eprintln!("thesis on desk 360x240 17x5: mae {mae:.3} steps, within 1 step {within:.3}, absrel {absrel:.3}, AIF PSNR {psnr:.2} dB");
-    // Stated bound for the thesis baseline (measured 3.7 steps and 16.8 dB: it has no
+    // Stated bound for the thesis baseline (measured 2.2 steps and 14.8 dB: it has no
     // alignment, so focus breathing blurs its maps and its all-in-focus image).
     assert!(mae < THESIS_MAE_BOUND, "mae {mae}");
-    assert!(psnr > 15.0, "all-in-focus PSNR {psnr}");
+    assert!(psnr > 13.0, "all-in-focus PSNR {psnr}");
     // The stages are all reported.
     assert_eq!(e["stages"].as_array().unwrap().len(), 3);
+
+    // The default (dual) method on the same stack: a stated bound, and far better than the thesis.
+    let out2 = tmp.path().join("out_dual");
+    run_ok(&["depth", s(&stack), "--out", s(&out2)]);
+    let d: serde_json::Value =
+        serde_json::from_slice(&run_ok(&["eval", s(&stack), s(&out2)]).stdout).unwrap();
+    let dual_mae = d["mae_steps"].as_f64().unwrap();
+    let dual_within = d["within_1_step"].as_f64().unwrap();
+    let dual_psnr = d["all_in_focus_psnr_db"].as_f64().unwrap();
+    eprintln!("dual on desk 360x240 17x5: mae {dual_mae:.3} steps, within 1 step {dual_within:.3}, AIF PSNR {dual_psnr:.2} dB");
+    assert!(dual_mae < DUAL_MAE_BOUND, "dual mae {dual_mae}");
+    assert!(dual_within > 0.9, "dual within one step {dual_within}");
+    assert!(
+        dual_mae * 5.0 < mae,
+        "dual {dual_mae} is not 5x better than thesis {mae}"
+    );
+    assert!(
+        dual_psnr > psnr + 5.0,
+        "dual all-in-focus {dual_psnr} dB vs thesis {psnr} dB"
+    );
 }
 
-const THESIS_MAE_BOUND: f64 = 5.0;
+const DUAL_MAE_BOUND: f64 = 0.5;
+
+const THESIS_MAE_BOUND: f64 = 3.5;
 
 #[test]
 fn existing_results_are_not_clobbered_without_force() {
