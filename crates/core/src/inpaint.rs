@@ -4,6 +4,8 @@
 //! symmetric positive definite wherever a hole touches a known pixel, and is solved by
 //! Jacobi-preconditioned conjugate gradients in f64. Units: those of `f` (focus steps).
 
+use rayon::prelude::*;
+
 use crate::image::Plane;
 
 /// Solver controls.
@@ -244,6 +246,7 @@ pub struct EdgeAwareParams {
     pub smoothness: f64,
     /// Colour difference (0..255 units, per channel RMS) at which a neighbour link weakens by e.
     pub edge_sigma: f64,
+    /// Relative residual at which CG stops on each level.
     pub tolerance: f64,
     pub max_iterations: usize,
 }
@@ -253,18 +256,23 @@ impl Default for EdgeAwareParams {
         EdgeAwareParams {
             smoothness: 1.0,
             edge_sigma: 12.0,
-            tolerance: 1e-6,
-            max_iterations: 3000,
+            tolerance: 1e-5,
+            max_iterations: 2000,
         }
     }
 }
+
+/// Levels narrower than this are solved directly; wider ones start from the next coarser
+/// level's solution, so CG only has to remove fine-scale error (O(pixels) overall).
+const COARSEST_WIDTH: usize = 256;
 
 /// Confidence-weighted, edge-aware fill: minimises
 /// Σ_i c_i (u_i − f_i)² + α Σ_{i~j} w_ij (u_i − u_j)², w_ij = exp(−‖I_i − I_j‖² / (3σ²)),
 /// with the guide image I (the all-in-focus colour), so that values spread along surfaces and
 /// stop at image edges, where depth edges are. c_i = 0 marks a pixel to fill. The normal
-/// equations (diag(c) + α L_w) u = c f are solved by Jacobi-preconditioned CG; a connected
-/// region with no confident pixel keeps the mean of the confident values.
+/// equations (diag(c) + α L_w) u = c f are solved by Jacobi-preconditioned CG (row-parallel
+/// operator, f32 storage, f64 sums), coarse to fine: each level starts from the 2×-coarser
+/// level's solution. A region with no confident pixel keeps the mean of the confident values.
 pub fn edge_aware_fill(
     f: &Plane,
     confidence: &[f32],
@@ -272,128 +280,213 @@ pub fn edge_aware_fill(
     params: &EdgeAwareParams,
 ) -> (Plane, InpaintReport) {
     let (w, h) = (f.width, f.height);
-    let n = w * h;
-    assert_eq!(confidence.len(), n);
+    assert_eq!(confidence.len(), w * h);
     assert_eq!((guide.width, guide.height), (w, h));
+    let grey: Vec<[f32; 3]> = (0..w * h)
+        .map(|i| {
+            [
+                guide.data[3 * i] as f32,
+                guide.data[3 * i + 1] as f32,
+                guide.data[3 * i + 2] as f32,
+            ]
+        })
+        .collect();
     let csum: f64 = confidence.iter().map(|&c| c as f64).sum();
     if csum <= 0.0 {
         return (
             f.clone(),
             InpaintReport {
-                unknowns: n,
+                unknowns: w * h,
                 iterations: 0,
                 relative_residual: 0.0,
             },
         );
     }
-    let mean = confidence
-        .iter()
-        .zip(&f.data)
-        .map(|(&c, &v)| c as f64 * v as f64)
-        .sum::<f64>()
-        / csum;
-    let inv = 1.0 / (3.0 * params.edge_sigma * params.edge_sigma);
-    let link = |i: usize, j: usize| -> f64 {
-        let d: f64 = (0..3)
-            .map(|c| (guide.data[3 * i + c] as f64 - guide.data[3 * j + c] as f64).powi(2))
-            .sum();
-        params.smoothness * (-d * inv).exp()
-    };
-    // Right and down link weights.
-    let wr: Vec<f64> = (0..n)
-        .map(|i| if i % w + 1 < w { link(i, i + 1) } else { 0.0 })
-        .collect();
-    let wd: Vec<f64> = (0..n)
-        .map(|i| if i + w < n { link(i, i + w) } else { 0.0 })
-        .collect();
-    let mut diag: Vec<f64> = (0..n).map(|i| confidence[i] as f64).collect();
-    for i in 0..n {
-        diag[i] += wr[i] + wd[i];
-        if i % w > 0 {
-            diag[i] += wr[i - 1];
-        }
-        if i >= w {
-            diag[i] += wd[i - w];
-        }
-    }
-    let apply = |x: &[f64], y: &mut [f64]| {
-        for i in 0..n {
-            let mut s = diag[i] * x[i];
-            if i % w + 1 < w {
-                s -= wr[i] * x[i + 1];
-            }
-            if i % w > 0 {
-                s -= wr[i - 1] * x[i - 1];
-            }
-            if i + w < n {
-                s -= wd[i] * x[i + w];
-            }
-            if i >= w {
-                s -= wd[i - w] * x[i - w];
-            }
-            y[i] = s;
-        }
-    };
-    let b: Vec<f64> = (0..n)
-        .map(|i| confidence[i] as f64 * f.data[i] as f64)
-        .collect();
-    let mut x: Vec<f64> = (0..n)
-        .map(|i| {
-            if confidence[i] > 0.0 {
-                f.data[i] as f64
-            } else {
-                mean
-            }
-        })
-        .collect();
-    let mut r = vec![0f64; n];
-    apply(&x, &mut r);
-    for i in 0..n {
-        r[i] = b[i] - r[i];
-    }
-    let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
-    let precond = |r: &[f64], z: &mut [f64]| {
-        for i in 0..n {
-            z[i] = if diag[i] > 0.0 { r[i] / diag[i] } else { r[i] };
-        }
-    };
-    let mut z = vec![0f64; n];
-    precond(&r, &mut z);
-    let mut p = z.clone();
-    let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
-    let mut ap = vec![0f64; n];
-    let mut iterations = 0;
-    let mut rel = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
-    while rel > params.tolerance && iterations < params.max_iterations {
-        apply(&p, &mut ap);
-        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
-        if pap <= 0.0 {
-            break;
-        }
-        let alpha = rz / pap;
-        for i in 0..n {
-            x[i] += alpha * p[i];
-            r[i] -= alpha * ap[i];
-        }
-        iterations += 1;
-        rel = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
-        precond(&r, &mut z);
-        let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
-        let beta = rz_new / rz;
-        rz = rz_new;
-        for i in 0..n {
-            p[i] = z[i] + beta * p[i];
-        }
-    }
+    let (x, iterations, rel) = solve_level(&f.data, confidence, &grey, w, h, params);
     let unknowns = confidence.iter().filter(|&&c| c <= 0.0).count();
     (
-        Plane::from_vec(w, h, x.iter().map(|&v| v as f32).collect()),
+        Plane::from_vec(w, h, x),
         InpaintReport {
             unknowns,
             iterations,
             relative_residual: rel,
         },
     )
+}
+
+/// One-level solve (no coarse initial guess), the plain reference for tests.
+#[cfg(test)]
+fn solve_single(
+    f: &[f32],
+    conf: &[f32],
+    guide: &[[f32; 3]],
+    w: usize,
+    h: usize,
+    params: &EdgeAwareParams,
+) -> (Vec<f32>, usize, f64) {
+    solve_level_with(f, conf, guide, w, h, params, false)
+}
+
+fn solve_level(
+    f: &[f32],
+    conf: &[f32],
+    guide: &[[f32; 3]],
+    w: usize,
+    h: usize,
+    params: &EdgeAwareParams,
+) -> (Vec<f32>, usize, f64) {
+    solve_level_with(f, conf, guide, w, h, params, true)
+}
+
+fn solve_level_with(
+    f: &[f32],
+    conf: &[f32],
+    guide: &[[f32; 3]],
+    w: usize,
+    h: usize,
+    params: &EdgeAwareParams,
+    multilevel: bool,
+) -> (Vec<f32>, usize, f64) {
+    let n = w * h;
+    let csum: f64 = conf.iter().map(|&c| c as f64).sum();
+    let mean = if csum > 0.0 {
+        (conf
+            .iter()
+            .zip(f)
+            .map(|(&c, &v)| c as f64 * v as f64)
+            .sum::<f64>()
+            / csum) as f32
+    } else {
+        f.iter().map(|&v| v as f64).sum::<f64>() as f32 / n.max(1) as f32
+    };
+    // Initial guess: the coarser level's solution, or the data where confident.
+    let mut x: Vec<f32> = if multilevel && w > COARSEST_WIDTH && h >= 32 {
+        let (cw, ch) = (w / 2, h / 2);
+        let mut cf = vec![0f32; cw * ch];
+        let mut cc = vec![0f32; cw * ch];
+        let mut cg = vec![[0f32; 3]; cw * ch];
+        for y in 0..ch {
+            for xx in 0..cw {
+                let idx = [
+                    2 * y * w + 2 * xx,
+                    2 * y * w + 2 * xx + 1,
+                    (2 * y + 1) * w + 2 * xx,
+                    (2 * y + 1) * w + 2 * xx + 1,
+                ];
+                let c: f32 = idx.iter().map(|&i| conf[i]).sum();
+                let o = y * cw + xx;
+                cf[o] = if c > 0.0 {
+                    idx.iter().map(|&i| conf[i] * f[i]).sum::<f32>() / c
+                } else {
+                    idx.iter().map(|&i| f[i]).sum::<f32>() / 4.0
+                };
+                cc[o] = c / 4.0;
+                for k in 0..3 {
+                    cg[o][k] = idx.iter().map(|&i| guide[i][k]).sum::<f32>() / 4.0;
+                }
+            }
+        }
+        let (coarse, _, _) = solve_level(&cf, &cc, &cg, cw, ch, params);
+        (0..n)
+            .map(|i| coarse[((i / w) / 2).min(ch - 1) * cw + ((i % w) / 2).min(cw - 1)])
+            .collect()
+    } else {
+        (0..n)
+            .map(|i| if conf[i] > 0.0 { f[i] } else { mean })
+            .collect()
+    };
+    let inv = 1.0 / (3.0 * params.edge_sigma * params.edge_sigma) as f32;
+    let alpha = params.smoothness as f32;
+    let link = |i: usize, j: usize| -> f32 {
+        let d: f32 = (0..3).map(|c| (guide[i][c] - guide[j][c]).powi(2)).sum();
+        alpha * (-d * inv).exp()
+    };
+    let wr: Vec<f32> = (0..n)
+        .into_par_iter()
+        .map(|i| if i % w + 1 < w { link(i, i + 1) } else { 0.0 })
+        .collect();
+    let wd: Vec<f32> = (0..n)
+        .into_par_iter()
+        .map(|i| if i + w < n { link(i, i + w) } else { 0.0 })
+        .collect();
+    let diag: Vec<f32> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let mut d = conf[i] + wr[i] + wd[i];
+            if i % w > 0 {
+                d += wr[i - 1];
+            }
+            if i >= w {
+                d += wd[i - w];
+            }
+            d
+        })
+        .collect();
+    let apply = |x: &[f32], y: &mut [f32]| {
+        y.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
+            for (col, o) in out.iter_mut().enumerate() {
+                let i = row * w + col;
+                let mut s = diag[i] * x[i];
+                if col + 1 < w {
+                    s -= wr[i] * x[i + 1];
+                }
+                if col > 0 {
+                    s -= wr[i - 1] * x[i - 1];
+                }
+                if row + 1 < h {
+                    s -= wd[i] * x[i + w];
+                }
+                if row > 0 {
+                    s -= wd[i - w] * x[i - w];
+                }
+                *o = s;
+            }
+        });
+    };
+    let dot = |a: &[f32], b: &[f32]| -> f64 {
+        a.par_iter()
+            .zip(b)
+            .map(|(&p, &q)| p as f64 * q as f64)
+            .sum()
+    };
+    let b: Vec<f32> = (0..n).map(|i| conf[i] * f[i]).collect();
+    let mut r = vec![0f32; n];
+    apply(&x, &mut r);
+    r.par_iter_mut().zip(&b).for_each(|(r, &b)| *r = b - *r);
+    let b_norm = dot(&b, &b).sqrt().max(1e-30);
+    let precond = |r: &[f32], z: &mut [f32]| {
+        z.par_iter_mut()
+            .zip(r)
+            .zip(&diag)
+            .for_each(|((z, &r), &d)| *z = if d > 0.0 { r / d } else { r });
+    };
+    let mut z = vec![0f32; n];
+    precond(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let mut ap = vec![0f32; n];
+    let mut iterations = 0;
+    let mut rel = dot(&r, &r).sqrt() / b_norm;
+    while rel > params.tolerance && iterations < params.max_iterations {
+        apply(&p, &mut ap);
+        let pap = dot(&p, &ap);
+        if pap <= 0.0 {
+            break;
+        }
+        let step = (rz / pap) as f32;
+        x.par_iter_mut().zip(&p).for_each(|(x, &p)| *x += step * p);
+        r.par_iter_mut().zip(&ap).for_each(|(r, &a)| *r -= step * a);
+        iterations += 1;
+        rel = dot(&r, &r).sqrt() / b_norm;
+        precond(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let beta = (rz_new / rz) as f32;
+        rz = rz_new;
+        p.par_iter_mut()
+            .zip(&z)
+            .for_each(|(p, &z)| *p = z + beta * *p);
+    }
+    (x, iterations, rel)
 }
 
 #[cfg(test)]
@@ -453,5 +546,41 @@ mod edge_aware_tests {
             },
         );
         assert!((u.at(19, 5) - 2.0).abs() > 1.0);
+    }
+
+    #[test]
+    fn coarse_to_fine_reaches_the_single_level_solution() {
+        // A 600-px-wide problem (three levels) against the same problem solved on one level.
+        let (w, h) = (600, 40);
+        let f = Plane::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| ((i % w) as f32 / 60.0).sin() * 3.0 + 5.0)
+                .collect(),
+        );
+        let mut guide = RgbImage::new(w, h);
+        for i in 0..w * h {
+            let v = if (i % w) < 300 { 60 } else { 190 };
+            guide.data[3 * i..3 * i + 3].copy_from_slice(&[v, v, v]);
+        }
+        let conf: Vec<f32> = (0..w * h)
+            .map(|i| if (i % w) % 100 < 60 { 1.0 } else { 0.0 })
+            .collect();
+        let params = EdgeAwareParams {
+            tolerance: 1e-7,
+            max_iterations: 100_000,
+            ..Default::default()
+        };
+        let (multi, _) = edge_aware_fill(&f, &conf, &guide, &params);
+        let g: Vec<[f32; 3]> = (0..w * h).map(|i| [guide.data[3 * i] as f32; 3]).collect();
+        let (single, _, _) = super::solve_single(&f.data, &conf, &g, w, h, &params);
+        let worst = multi
+            .data
+            .iter()
+            .zip(&single)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 2e-3, "{worst}");
     }
 }

@@ -159,12 +159,13 @@ fn recovers_regions(params: &DepthParams) {
     if params.method == dualbracket_core::Method::Dual {
         assert_eq!(loads, 30 + 10);
         let a = r.alignment.as_ref().unwrap();
-        // Nothing moved: the registration's displacement at the image corners stays tiny
-        // (region-dependent blur changes bias it by a fraction of a pixel).
+        // Nothing moved: the registration's displacement at the image corners stays below the
+        // warping threshold (region-dependent blur changes bias it by a fraction of a pixel),
+        // so the frames are left as they are.
+        let px = r.alignment_px.unwrap();
         assert!(
-            a.iter()
-                .all(|s| (s.scale - 1.0).abs() * 38.0 + s.tx.abs() + s.ty.abs() < 0.2),
-            "{a:?}"
+            px < dualbracket_core::pipeline::MIN_ALIGN_PX,
+            "{px} px: {a:?}"
         );
         assert!(r.rof_report.converged);
         return;
