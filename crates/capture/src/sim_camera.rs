@@ -21,7 +21,6 @@ use std::path::Path;
 
 use dualbracket_core::image::Plane;
 use dualbracket_core::optics;
-use dualbracket_io::write::{write_png_gray8, write_png_rgb8, write_tiff_f32};
 use dualbracket_io::GroundTruth;
 use dualbracket_sim::stack::{GT_DEPTH, GT_FOCUS_INDEX, GT_LOW_TEXTURE, GT_SHARP};
 use dualbracket_sim::{PreparedScene, SimConfig};
@@ -537,15 +536,7 @@ impl Camera for SimCamera {
                 .map(|&z| optics::distance_to_index(z as f64, &distances) as f32)
                 .collect(),
         );
-        write_tiff_f32(&dir.join(GT_DEPTH), &depth)?;
-        write_tiff_f32(&dir.join(GT_FOCUS_INDEX), &index)?;
-        write_png_rgb8(&dir.join(GT_SHARP), &scene.reference_sharp())?;
-        write_png_gray8(
-            &dir.join(GT_LOW_TEXTURE),
-            scene.width,
-            scene.height,
-            &scene.reference_low_texture(),
-        )?;
+        dualbracket_sim::stack::write_ground_truth_maps(dir, scene, &index)?;
         Ok(Some(GroundTruth {
             depth_m: Some(GT_DEPTH.into()),
             focus_index: Some(GT_FOCUS_INDEX.into()),

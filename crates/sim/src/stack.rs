@@ -115,6 +115,24 @@ pub fn write_stack(
     })
 }
 
+/// Writes the ground-truth maps of `scene` (depth, the given focus-index map, the sharp image,
+/// the low-texture mask) under their `GT_*` names in `dir`; shared by every stack writer.
+pub fn write_ground_truth_maps(
+    dir: &Path,
+    scene: &crate::scene::Scene,
+    focus_index: &Plane,
+) -> Result<(), dualbracket_io::IoError> {
+    write_tiff_f32(&dir.join(GT_DEPTH), &scene.reference_depth_m())?;
+    write_tiff_f32(&dir.join(GT_FOCUS_INDEX), focus_index)?;
+    write_png_rgb8(&dir.join(GT_SHARP), &scene.reference_sharp())?;
+    write_png_gray8(
+        &dir.join(GT_LOW_TEXTURE),
+        scene.width,
+        scene.height,
+        &scene.reference_low_texture(),
+    )
+}
+
 /// [`write_stack`] for a scene already prepared (custom geometry or pixels).
 pub fn write_prepared(
     dir: &Path,
@@ -125,15 +143,7 @@ pub fn write_prepared(
     ensure_dir(dir)?;
     let c = &prepared.config;
     let scene = &prepared.scene;
-    write_tiff_f32(&dir.join(GT_DEPTH), &scene.reference_depth_m())?;
-    write_tiff_f32(&dir.join(GT_FOCUS_INDEX), &focus_index_map(prepared))?;
-    write_png_rgb8(&dir.join(GT_SHARP), &scene.reference_sharp())?;
-    write_png_gray8(
-        &dir.join(GT_LOW_TEXTURE),
-        scene.width,
-        scene.height,
-        &scene.reference_low_texture(),
-    )?;
+    write_ground_truth_maps(dir, scene, &focus_index_map(prepared))?;
     let man = manifest(prepared);
     let total = man.frames.len();
     let done = AtomicUsize::new(0);
