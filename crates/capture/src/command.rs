@@ -254,7 +254,7 @@ pub fn run_capture_command(args: &CaptureArgs) -> Result<CaptureOutcome, Capture
         }
         CameraKind::Gphoto2 => {
             return Err(CaptureError::Plan(
-                "--camera gphoto2: this build has no libgphoto2 backend (build with the gphoto2 feature)"
+                "--camera gphoto2: the tethered libgphoto2 backend is not implemented yet; use --camera sim"
                     .into(),
             ))
         }
