@@ -73,15 +73,36 @@ fn bilinear(p: &Plane, x: f64, y: f64) -> f32 {
     a * (1.0 - fy) + b * fy
 }
 
+/// Bilinear taps along one axis: for each output coordinate, the two source indices and the
+/// weight of the second. The similarity has no rotation, so x′ depends on x only and y′ on y
+/// only, and a warp is separable into per-column and per-row taps.
+fn axis_taps(n: usize, centre: f64, scale: f64, shift: f64) -> Vec<(usize, usize, f32)> {
+    (0..n)
+        .map(|i| {
+            let v = (centre + scale * (i as f64 - centre) + shift).clamp(0.0, (n - 1) as f64);
+            let i0 = v.floor() as usize;
+            (i0, (i0 + 1).min(n - 1), (v - i0 as f64) as f32)
+        })
+        .collect()
+}
+
 /// out(x) = frame(S(x)), bilinear, borders clamped.
 pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
     let (w, h) = (frame.width, frame.height);
     let (cx, cy) = centre(w, h);
+    let xs = axis_taps(w, cx, s.scale, s.tx);
+    let ys = axis_taps(h, cy, s.scale, s.ty);
     let mut out = vec![0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate() {
-            let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
-            *o = bilinear(frame, sx, sy);
+        let (y0, y1, fy) = ys[y];
+        let (r0, r1) = (
+            &frame.data[y0 * w..(y0 + 1) * w],
+            &frame.data[y1 * w..(y1 + 1) * w],
+        );
+        for (o, &(x0, x1, fx)) in row.iter_mut().zip(&xs) {
+            let a = r0[x0] + (r0[x1] - r0[x0]) * fx;
+            let b = r1[x0] + (r1[x1] - r1[x0]) * fx;
+            *o = a + (b - a) * fy;
         }
     });
     Plane::from_vec(w, h, out)
@@ -91,20 +112,21 @@ pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
 pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
     let (w, h) = (frame.width, frame.height);
     let (cx, cy) = centre(w, h);
+    let xs = axis_taps(w, cx, s.scale, s.tx);
+    let ys = axis_taps(h, cy, s.scale, s.ty);
     let mut out = vec![0u8; w * h * 3];
     out.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
-        for x in 0..w {
-            let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
-            let sx = sx.clamp(0.0, (w - 1) as f64);
-            let sy = sy.clamp(0.0, (h - 1) as f64);
-            let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
-            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-            let (fx, fy) = (sx - x0 as f64, sy - y0 as f64);
+        let (y0, y1, fy) = ys[y];
+        let (r0, r1) = (
+            &frame.data[3 * y0 * w..3 * (y0 + 1) * w],
+            &frame.data[3 * y1 * w..3 * (y1 + 1) * w],
+        );
+        for (x, &(x0, x1, fx)) in xs.iter().enumerate() {
             for c in 0..3 {
-                let p = |xx: usize, yy: usize| frame.data[3 * (yy * w + xx) + c] as f64;
-                let v = (p(x0, y0) * (1.0 - fx) + p(x1, y0) * fx) * (1.0 - fy)
-                    + (p(x0, y1) * (1.0 - fx) + p(x1, y1) * fx) * fy;
-                row[3 * x + c] = v.round().clamp(0.0, 255.0) as u8;
+                let p = |r: &[u8], xx: usize| r[3 * xx + c] as f32;
+                let a = p(r0, x0) + (p(r0, x1) - p(r0, x0)) * fx;
+                let b = p(r1, x0) + (p(r1, x1) - p(r1, x0)) * fx;
+                row[3 * x + c] = (a + (b - a) * fy).round().clamp(0.0, 255.0) as u8;
             }
         }
     });
@@ -452,6 +474,42 @@ mod tests {
         let (x2, y2) = b.apply(x1, y1, cx, cy);
         let (x3, y3) = b.after(&a).apply(3.0, 4.0, cx, cy);
         assert!((x2 - x3).abs() < 1e-12 && (y2 - y3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn separable_warps_match_the_per_pixel_bilinear_definition() {
+        let frame = texture(61, 37);
+        let mut rgb = RgbImage::new(61, 37);
+        for (i, &v) in frame.data.iter().enumerate() {
+            let b = (v * 255.0) as u8;
+            rgb.data[3 * i..3 * i + 3].copy_from_slice(&[b, b / 2, 255 - b]);
+        }
+        let s = Similarity {
+            scale: 0.9713,
+            tx: 1.37,
+            ty: -2.6,
+        };
+        let (cx, cy) = centre(61, 37);
+        let fast = warp(&frame, &s);
+        let fast_rgb = warp_rgb(&rgb, &s);
+        for y in 0..37 {
+            for x in 0..61 {
+                let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
+                assert!((fast.at(x, y) - bilinear(&frame, sx, sy)).abs() < 1e-5);
+                let sx = sx.clamp(0.0, 60.0);
+                let sy = sy.clamp(0.0, 36.0);
+                let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+                let (x1, y1) = ((x0 + 1).min(60), (y0 + 1).min(36));
+                let (fx, fy) = (sx - x0 as f64, sy - y0 as f64);
+                for c in 0..3 {
+                    let p = |xx: usize, yy: usize| rgb.data[3 * (yy * 61 + xx) + c] as f64;
+                    let v = (p(x0, y0) * (1.0 - fx) + p(x1, y0) * fx) * (1.0 - fy)
+                        + (p(x0, y1) * (1.0 - fx) + p(x1, y1) * fx) * fy;
+                    let got = fast_rgb.data[3 * (y * 61 + x) + c] as f64;
+                    assert!((got - v).abs() <= 1.0, "({x},{y},{c}): {got} vs {v}");
+                }
+            }
+        }
     }
 
     #[test]
