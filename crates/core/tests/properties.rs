@@ -1,0 +1,74 @@
+//! Property test: any valid stack (random size, focus steps, apertures and pixel data,
+//! including flat and saturated frames) gives finite maps of the right size from both
+//! methods, with a credibility that is finite and non-negative.
+
+use dualbracket_core::image::{Frame, Plane};
+use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+use proptest::prelude::*;
+
+struct Random {
+    w: usize,
+    h: usize,
+    n: usize,
+    m: usize,
+    seed: u64,
+    kind: u8,
+}
+
+impl FrameSource for Random {
+    fn size(&self) -> (usize, usize) {
+        (self.w, self.h)
+    }
+    fn n_focus(&self) -> usize {
+        self.n
+    }
+    fn n_apertures(&self) -> usize {
+        self.m
+    }
+    fn load(&self, k: usize, a: usize, _want_rgb: bool) -> Result<Frame, SourceError> {
+        let mut s = self.seed ^ ((k as u64) << 32) ^ ((a as u64) << 48);
+        let data = (0..self.w * self.h)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let r = (s >> 40) as f32 / (1u64 << 24) as f32;
+                match self.kind {
+                    0 => r,   // noise
+                    1 => 0.5, // flat
+                    2 => {
+                        if r > 0.5 {
+                            1.0
+                        } else {
+                            0.0
+                        }
+                    } // saturated
+                    _ => 0.0, // black
+                }
+            })
+            .collect();
+        Ok(Frame {
+            luma: Plane::from_vec(self.w, self.h, data),
+            rgb: None,
+        })
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn outputs_are_finite_and_sized(w in 2usize..40, h in 2usize..30, n in 2usize..7, m in 1usize..4, seed in any::<u64>(), kind in 0u8..4, thesis in any::<bool>()) {
+        let src = Random { w, h, n, m, seed, kind };
+        let params = if thesis { DepthParams::thesis() } else { DepthParams::default() };
+        let r = estimate_depth(&src, &params, &NoProgress).unwrap();
+        for (name, p) in [("initial", &r.initial), ("inpainted", &r.inpainted), ("final", &r.focus_index), ("credibility", &r.credibility)] {
+            prop_assert_eq!((p.width, p.height), (w, h), "{}", name);
+            prop_assert!(p.data.iter().all(|v| v.is_finite()), "{} has a non-finite value", name);
+        }
+        prop_assert!(r.credibility.data.iter().all(|&c| c >= 0.0));
+        prop_assert_eq!(r.unreliable.len(), w * h);
+        prop_assert_eq!((r.all_in_focus.width, r.all_in_focus.height), (w, h));
+    }
+}
