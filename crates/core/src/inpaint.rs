@@ -282,7 +282,7 @@ pub fn edge_aware_fill(
     let (w, h) = (f.width, f.height);
     assert_eq!(confidence.len(), w * h);
     assert_eq!((guide.width, guide.height), (w, h));
-    let grey: Vec<[f32; 3]> = (0..w * h)
+    let guide_f32: Vec<[f32; 3]> = (0..w * h)
         .map(|i| {
             [
                 guide.data[3 * i] as f32,
@@ -302,7 +302,7 @@ pub fn edge_aware_fill(
             },
         );
     }
-    let (x, iterations, rel) = solve_level(&f.data, confidence, &grey, w, h, params);
+    let (x, iterations, rel) = solve_level(&f.data, confidence, &guide_f32, w, h, params, true);
     let unknowns = confidence.iter().filter(|&&c| c <= 0.0).count();
     (
         Plane::from_vec(w, h, x),
@@ -314,31 +314,9 @@ pub fn edge_aware_fill(
     )
 }
 
-/// One-level solve (no coarse initial guess), the plain reference for tests.
-#[cfg(test)]
-fn solve_single(
-    f: &[f32],
-    conf: &[f32],
-    guide: &[[f32; 3]],
-    w: usize,
-    h: usize,
-    params: &EdgeAwareParams,
-) -> (Vec<f32>, usize, f64) {
-    solve_level_with(f, conf, guide, w, h, params, false)
-}
-
+/// One level of the solve; with `multilevel` it starts from the 2×-coarser level's solution
+/// (the tests compare that against the plain one-level solve).
 fn solve_level(
-    f: &[f32],
-    conf: &[f32],
-    guide: &[[f32; 3]],
-    w: usize,
-    h: usize,
-    params: &EdgeAwareParams,
-) -> (Vec<f32>, usize, f64) {
-    solve_level_with(f, conf, guide, w, h, params, true)
-}
-
-fn solve_level_with(
     f: &[f32],
     conf: &[f32],
     guide: &[[f32; 3]],
@@ -386,7 +364,7 @@ fn solve_level_with(
                 }
             }
         }
-        let (coarse, _, _) = solve_level(&cf, &cc, &cg, cw, ch, params);
+        let (coarse, _, _) = solve_level(&cf, &cc, &cg, cw, ch, params, true);
         (0..n)
             .map(|i| coarse[((i / w) / 2).min(ch - 1) * cw + ((i % w) / 2).min(cw - 1)])
             .collect()
@@ -574,7 +552,7 @@ mod edge_aware_tests {
         };
         let (multi, _) = edge_aware_fill(&f, &conf, &guide, &params);
         let g: Vec<[f32; 3]> = (0..w * h).map(|i| [guide.data[3 * i] as f32; 3]).collect();
-        let (single, _, _) = super::solve_single(&f.data, &conf, &g, w, h, &params);
+        let (single, _, _) = super::solve_level(&f.data, &conf, &g, w, h, &params, false);
         let worst = multi
             .data
             .iter()

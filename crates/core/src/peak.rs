@@ -109,22 +109,13 @@ impl PeakTracker {
             .collect();
         Plane::from_vec(self.width, self.height, data)
     }
-
-    /// Integer argmax k* per pixel.
-    pub fn argmax(&self) -> Plane {
-        Plane::from_vec(
-            self.width,
-            self.height,
-            self.best_k.iter().map(|&k| k as f32).collect(),
-        )
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn gaussian(k: f64, mu: f64, sigma: f64, amp: f64) -> f32 {
+    pub(super) fn gaussian(k: f64, mu: f64, sigma: f64, amp: f64) -> f32 {
         (amp * (-(k - mu) * (k - mu) / (2.0 * sigma * sigma)).exp()) as f32
     }
 
@@ -377,11 +368,8 @@ impl<const HALF: usize> CurveTracker<HALF> {
 
 #[cfg(test)]
 mod window_tests {
+    use super::tests::gaussian;
     use super::*;
-
-    fn gaussian(k: f64, mu: f64, sigma: f64, amp: f64) -> f32 {
-        (amp * (-(k - mu) * (k - mu) / (2.0 * sigma * sigma)).exp()) as f32
-    }
 
     #[test]
     fn windowed_fit_recovers_mean_sigma_and_amplitude_of_a_sampled_gaussian() {
