@@ -8,6 +8,9 @@
 //!   logs every frame and resumes after an interruption with no frame lost or duplicated;
 //! - [`sim_camera`]: [`SimCamera`], a simulated body and lens with faults, rendered by
 //!   `dualbracket-sim` so the captured stack has ground truth;
+//! - [`gphoto`]: the tethered backend, [`GphotoCamera`] over libgphoto2's widgets (the real
+//!   library behind the cargo feature `gphoto2`, a recording fake always);
+//! - [`import`]: the Magic Lantern script's card (CSV log plus images) → a stack;
 //! - [`command`]: what `dualbracket capture` calls.
 //!
 //! The Magic Lantern script that does the same on the camera is `ml/dualbracket.lua`.
@@ -26,6 +29,7 @@ pub mod camera;
 pub mod command;
 pub mod error;
 pub mod executor;
+pub mod gphoto;
 pub mod plan;
 pub mod sim_camera;
 
@@ -35,6 +39,8 @@ pub use error::{CameraError, CaptureError};
 pub use executor::{
     execute, CaptureManifest, CaptureReport, CaptureState, CaptureStatus, ExecuteOptions,
 };
+pub use gphoto::fake::{FakeEosConfig, FakeWidgetLayer};
+pub use gphoto::{GphotoCamera, GphotoOptions, ReleaseGeneration, WidgetLayer};
 pub use plan::{
     dry_run_text, plan, AperturePreset, ApertureSpec, FocusRange, LensProfile, Plan, PlanConfig,
     PlannedFrame, TimingModel,
