@@ -8,11 +8,14 @@
 -- on here). Releases never autofocus: camera.shoot(false) -- never the pre-2020
 -- camera.shoot(64, false) form, which autofocuses on current builds. Every frame is logged
 -- to ML/LOGS/DUALBRK.CSV on the card (focus index, motor position, focus distance, DOF
--- near/far, f-number, shutter, ISO, file name); `dualbracket` imports that CSV plus the
--- images into bracket.json. Magic Lantern's Lua uses 32-bit numbers: everything here stays
--- small integers or single-precision floats. Install: copy to ML/SCRIPTS/ on the card, load
--- it in the Scripts menu; the entries appear under Shoot > Dual bracketing. Press any key
--- while it runs to stop after the current frame.
+-- near/far, hyperfocal distance, f-number, shutter, ISO, focal length, file name; one header
+-- line per file); `dualbracket import-ml` turns that CSV plus the images into bracket.json.
+-- The stop test uses the hyperfocal distance at the widest f-number of the bracket (the one
+-- with the farthest hyperfocal distance), as the planner does. Magic Lantern's Lua uses
+-- 32-bit numbers: everything here stays small integers or single-precision floats.
+-- Install: copy to ML/SCRIPTS/ on the card and load it in the Scripts menu; the entries
+-- appear under Shoot > Dual bracketing (docs/capture.md). Press any key while it runs to
+-- stop after the current frame.
 
 local COMPLETE = { 3.5, 4.5, 5.6, 6.3, 8, 10, 13, 14, 18, 22 }
 local HALF = { 3.5, 5.6, 9, 14, 22 }
@@ -168,9 +171,10 @@ end
 local function open_log()
     if setting("Write CSV log") ~= "ON" then return nil end
     local f = io.open(LOG_PATH, "a")
-    if f ~= nil then
+    -- The header only starts a new file: later runs append their rows below it.
+    if f ~= nil and f:seek("end") == 0 then
         f:write("focus_index,aperture_index,motor_position,focus_distance_mm,dof_near_mm,"
-            .. "dof_far_mm,hyperfocal_mm,f_number,shutter_s,iso,file\n")
+            .. "dof_far_mm,hyperfocal_mm,f_number,shutter_s,iso,focal_length_mm,file\n")
     end
     return f
 end
@@ -207,28 +211,32 @@ function dual_bracketing()
     local shots = 0
     local reason = "done"
     while true do
+        local hyperfocal = nil
+        local distance = nil
         for a = 1, #stops do
             if abort then break end
             camera.aperture.value = stops[a]
             msleep(100)
             -- Read back: the body snaps to its own 1/3-stop values.
             local f = camera.aperture.value
+            -- Distances are only updated in Live View: read them before the release.
+            local d, near, far, h = lens.focus_distance, lens.dof_near, lens.dof_far, lens.hyperfocal
+            if a == 1 then hyperfocal, distance = h, d end
+            -- false = no autofocus; it returns once the picture is taken.
             camera.shoot(false)
-            camera.wait()
             shots = shots + 1
             if log ~= nil then
-                log:write(string.format("%d,%d,%d,%s,%s,%s,%s,%s,%s,%s,%s\n",
-                    k, a - 1, position, num(lens.focus_distance), num(lens.dof_near),
-                    num(lens.dof_far), num(lens.hyperfocal), num(f),
-                    num(camera.shutter.value), num(camera.iso.value), file_name()))
+                log:write(string.format("%d,%d,%d,%s,%s,%s,%s,%s,%s,%s,%s,%s\n",
+                    k, a - 1, position, num(d), num(near), num(far), num(h), num(f),
+                    num(camera.shutter.value), num(camera.iso.value), num(lens.focal_length),
+                    file_name()))
             end
         end
         if abort then reason = "stopped by a key"; break end
         k = k + 1
         if max_steps > 0 and k >= max_steps then break end
-        local hyperfocal = lens.hyperfocal
         if max_steps == 0 and hyperfocal ~= nil and hyperfocal > 0
-            and lens.focus_distance >= hyperfocal then
+            and distance ~= nil and distance >= hyperfocal then
             reason = "hyperfocal distance"
             break
         end
