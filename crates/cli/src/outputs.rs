@@ -7,8 +7,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::inspect::{BEYOND, NEARER};
 use dualbracket_core::DepthResult;
-use dualbracket_io::write;
+use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
+use dualbracket_report::{report_html, ReportContext};
 
 /// Contracted output names.
 pub const FOCUS_INDEX: &str = "focus_index.tiff";
@@ -21,7 +23,15 @@ pub const INPAINTED_INDEX: &str = "inpainted_index.tiff";
 pub const ALL_IN_FOCUS: &str = "all_in_focus.png";
 pub const REPORT: &str = "report.html";
 pub const CONTACT_SHEET: &str = "contact_sheet.png";
-pub const ALL: [&str; 10] = [
+/// 16-bit: the frame each all-in-focus pixel came from, focus_index · apertures + aperture_index.
+pub const SOURCE_FRAME: &str = "source_frame.png";
+/// 8-bit: 0 in range, 128 nearer than the nearest focus, 255 beyond the far limit.
+pub const OUT_OF_RANGE: &str = "out_of_range.png";
+/// Binary PLY point cloud coloured from the all-in-focus image (metric stacks only).
+pub const POINT_CLOUD: &str = "point_cloud.ply";
+/// glTF 2.0 binary mesh of the depth grid, cut at depth edges (metric stacks only).
+pub const MESH: &str = "mesh.glb";
+pub const ALL: [&str; 14] = [
     FOCUS_INDEX,
     DEPTH_M,
     DEPTH_MM,
@@ -32,6 +42,10 @@ pub const ALL: [&str; 10] = [
     ALL_IN_FOCUS,
     REPORT,
     CONTACT_SHEET,
+    SOURCE_FRAME,
+    OUT_OF_RANGE,
+    POINT_CLOUD,
+    MESH,
 ];
 
 /// Checks that `out` may be written: refuses an existing folder that already holds outputs
@@ -89,8 +103,26 @@ pub fn depth_to_mm(depth_m: &Plane) -> Vec<u16> {
         .collect()
 }
 
-/// Writes every contracted file for `result` into `out`.
-pub fn write_depth_outputs(out: &Path, r: &DepthResult) -> Result<Vec<PathBuf>> {
+/// Points of the PLY cloud at most (larger frames are subsampled).
+const CLOUD_MAX_POINTS: usize = 2_000_000;
+/// Vertices of the GLB mesh at most.
+const MESH_MAX_VERTICES: usize = 250_000;
+/// The mesh is cut where depth jumps by more than this fraction within a grid cell.
+const MESH_MAX_REL_JUMP: f32 = 0.1;
+
+/// Subsampling stride that keeps `w · h / stride²` under `max`.
+fn stride_for(w: usize, h: usize, max: usize) -> usize {
+    (((w * h) as f64 / max as f64).sqrt().ceil() as usize).max(1)
+}
+
+/// Writes every contracted file for `result` into `out`, and the 3D exports when the depth
+/// is metric and `intrinsics` are known; returns the files and notes for the summary.
+pub fn write_depth_outputs(
+    out: &Path,
+    r: &DepthResult,
+    intrinsics: Option<Intrinsics>,
+) -> Result<(Vec<PathBuf>, Vec<String>)> {
+    let mut notes = Vec::new();
     let mut written = Vec::new();
     let mut put = |name: &str| -> PathBuf {
         let p = out.join(name);
@@ -108,79 +140,81 @@ pub fn write_depth_outputs(out: &Path, r: &DepthResult) -> Result<Vec<PathBuf>> 
         .collect();
     write::write_png_gray8(&put(UNRELIABLE), r.width, r.height, &mask)?;
     write::write_png_rgb8(&put(ALL_IN_FOCUS), &r.all_in_focus)?;
+    let source: Vec<u16> = r
+        .source_frame
+        .iter()
+        .map(|&f| f.min(u16::MAX as u32) as u16)
+        .collect();
+    write::write_png_gray16(&put(SOURCE_FRAME), r.width, r.height, &source)?;
+    let range: Vec<u8> = r
+        .range
+        .iter()
+        .map(|&c| match c {
+            NEARER => 128,
+            BEYOND => 255,
+            _ => 0,
+        })
+        .collect();
+    write::write_png_gray8(&put(OUT_OF_RANGE), r.width, r.height, &range)?;
     if let Some(d) = &r.depth_m {
         write::write_tiff_f32(&put(DEPTH_M), d)?;
         write::write_png_gray16(&put(DEPTH_MM), r.width, r.height, &depth_to_mm(d))?;
     }
-    Ok(written)
+    match (&r.depth_m, intrinsics) {
+        (Some(d), Some(k)) => {
+            let (w, h) = (r.width, r.height);
+            let rgb = &r.all_in_focus.data;
+            let stride = stride_for(w, h, CLOUD_MAX_POINTS);
+            let points = write_ply_point_cloud(&put(POINT_CLOUD), &d.data, w, h, rgb, &k, stride)?;
+            let stride_mesh = stride_for(w, h, MESH_MAX_VERTICES);
+            let (vertices, triangles) = write_glb_mesh(
+                &put(MESH),
+                &d.data,
+                w,
+                h,
+                rgb,
+                &k,
+                stride_mesh,
+                MESH_MAX_REL_JUMP,
+            )?;
+            notes.push(format!(
+                "3D: {points} points (every {stride} px) in {POINT_CLOUD}, {vertices} vertices and {triangles} triangles (every {stride_mesh} px) in {MESH}"
+            ));
+        }
+        (None, _) => notes.push(
+            "no metric depth (focus distances unknown): no depth_m/depth_mm, point cloud or mesh"
+                .into(),
+        ),
+        (Some(_), None) => notes.push(
+            "no point cloud or mesh: focal length or sensor width unknown (add them to bracket.json)"
+                .into(),
+        ),
+    }
+    Ok((written, notes))
 }
 
-/// Writes the contact sheet PNG and a self-contained report page embedding it.
+/// Writes the contact sheet PNG (when given) and the self-contained `report.html`.
 pub fn write_sheet_and_report(
     out: &Path,
-    sheet: &RgbImage,
-    title: &str,
-    summary_lines: &[String],
+    r: &DepthResult,
+    sheet: Option<&RgbImage>,
+    mut ctx: ReportContext,
 ) -> Result<()> {
-    let sheet_path = out.join(CONTACT_SHEET);
-    write::write_png_rgb8(&sheet_path, sheet)?;
-    let png = std::fs::read(&sheet_path).with_context(|| format!("{}", sheet_path.display()))?;
-    let mut html = String::new();
-    html.push_str("<!doctype html><html><head><meta charset=\"utf-8\"><title>");
-    html.push_str(&escape(title));
-    html.push_str("</title><style>body{background:#18181c;color:#eee;font-family:sans-serif;margin:1.5em}img{max-width:100%}pre{background:#222;padding:1em}</style></head><body><h1>");
-    html.push_str(&escape(title));
-    html.push_str("</h1><img alt=\"contact sheet\" src=\"data:image/png;base64,");
-    html.push_str(&base64(&png));
-    html.push_str("\"><pre>");
-    for l in summary_lines {
-        html.push_str(&escape(l));
-        html.push('\n');
+    if let Some(sheet) = sheet {
+        let sheet_path = out.join(CONTACT_SHEET);
+        write::write_png_rgb8(&sheet_path, sheet)?;
+        ctx.sheet_png = Some(write::png_rgb8_bytes(&sheet_path, sheet)?);
     }
-    html.push_str("</pre></body></html>\n");
-    write::write_bytes(&out.join(REPORT), html.as_bytes())?;
+    let report = out.join(REPORT);
+    let encode = |img: &RgbImage| write::png_rgb8_bytes(&report, img).unwrap_or_default();
+    let html = report_html(r, &ctx, &encode);
+    write::write_bytes(&report, html.as_bytes())?;
     Ok(())
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-}
-
-fn base64(data: &[u8]) -> String {
-    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut s = String::with_capacity(data.len().div_ceil(3) * 4);
-    for c in data.chunks(3) {
-        let b = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
-        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
-        s.push(T[(n >> 18) as usize & 63] as char);
-        s.push(T[(n >> 12) as usize & 63] as char);
-        s.push(if c.len() > 1 {
-            T[(n >> 6) as usize & 63] as char
-        } else {
-            '='
-        });
-        s.push(if c.len() > 2 {
-            T[n as usize & 63] as char
-        } else {
-            '='
-        });
-    }
-    s
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn base64_of_known_strings() {
-        assert_eq!(base64(b""), "");
-        assert_eq!(base64(b"f"), "Zg==");
-        assert_eq!(base64(b"fo"), "Zm8=");
-        assert_eq!(base64(b"foobar"), "Zm9vYmFy");
-    }
 
     #[test]
     fn millimetres_with_no_value_as_zero() {

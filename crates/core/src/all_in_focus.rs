@@ -20,6 +20,8 @@ pub struct AllInFocus {
     step: Vec<u32>,
     best: Vec<f32>,
     pub image: RgbImage,
+    /// The frame id (as given to [`AllInFocus::offer`]) each pixel's colour came from.
+    pub source: Vec<u32>,
 }
 
 impl AllInFocus {
@@ -33,6 +35,7 @@ impl AllInFocus {
                 .collect(),
             best: vec![f32::NEG_INFINITY; depth.len()],
             image: RgbImage::new(depth.width, depth.height),
+            source: vec![0; depth.len()],
         }
     }
 
@@ -45,11 +48,13 @@ impl AllInFocus {
         (0..n_focus).filter(|&k| need[k]).collect()
     }
 
-    /// Offers frame (k, a) with its focus measure `f` and colour `rgb`.
-    pub fn offer(&mut self, k: usize, f: &Plane, rgb: &RgbImage) {
+    /// Offers a frame of focus step `k`, identified by `frame_id`, with its focus measure
+    /// `f` and colour `rgb`.
+    pub fn offer(&mut self, k: usize, frame_id: u32, f: &Plane, rgb: &RgbImage) {
         for i in 0..self.step.len() {
             if self.step[i] as usize == k && f.data[i] > self.best[i] {
                 self.best[i] = f.data[i];
+                self.source[i] = frame_id;
                 self.image.data[3 * i..3 * i + 3].copy_from_slice(&rgb.data[3 * i..3 * i + 3]);
             }
         }
@@ -77,14 +82,15 @@ mod tests {
         assert_eq!(aif.needed_steps(3), vec![0, 2]);
         let red = RgbImage::from_vec(3, 1, vec![255, 0, 0, 255, 0, 0, 255, 0, 0]);
         let blue = RgbImage::from_vec(3, 1, vec![0, 0, 255, 0, 0, 255, 0, 0, 255]);
-        aif.offer(0, &Plane::from_vec(3, 1, vec![1.0, 9.0, 9.0]), &red);
-        aif.offer(0, &Plane::from_vec(3, 1, vec![2.0, 9.0, 9.0]), &blue);
-        aif.offer(2, &Plane::from_vec(3, 1, vec![9.0, 3.0, 5.0]), &red);
-        aif.offer(2, &Plane::from_vec(3, 1, vec![9.0, 8.0, 4.0]), &blue);
+        aif.offer(0, 10, &Plane::from_vec(3, 1, vec![1.0, 9.0, 9.0]), &red);
+        aif.offer(0, 11, &Plane::from_vec(3, 1, vec![2.0, 9.0, 9.0]), &blue);
+        aif.offer(2, 20, &Plane::from_vec(3, 1, vec![9.0, 3.0, 5.0]), &red);
+        aif.offer(2, 21, &Plane::from_vec(3, 1, vec![9.0, 8.0, 4.0]), &blue);
         // Pixel 0 (step 0): blue is sharper; step-2 frames do not touch it.
         assert_eq!(aif.image.pixel(0, 0), [0, 0, 255]);
         // Pixel 1: d = 1.6 rounds to step 2, where blue is sharper.
         assert_eq!(aif.image.pixel(1, 0), [0, 0, 255]);
         assert_eq!(aif.image.pixel(2, 0), [255, 0, 0]);
+        assert_eq!(aif.source, vec![11, 21, 20]);
     }
 }

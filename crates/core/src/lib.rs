@@ -10,6 +10,7 @@ pub mod focus_measure;
 pub mod fusion;
 pub mod image;
 pub mod inpaint;
+pub mod inspect;
 pub mod luminance;
 pub mod metrics;
 pub mod optics;

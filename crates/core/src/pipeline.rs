@@ -22,8 +22,9 @@ use crate::image::{Frame, Plane, RgbImage};
 use crate::inpaint::{
     edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
 };
+use crate::inspect::{range_mask, FarLimit, FocusSamples, IN_RANGE};
 use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
-use crate::optics::index_to_distance_m;
+use crate::optics::{index_to_distance_m, COC_APS_C_M};
 use crate::peak::{CurveTracker, PeakTracker};
 use crate::source::{FrameSource, SourceError};
 use crate::tv::{rof_chambolle, RofParams, RofReport};
@@ -81,6 +82,9 @@ pub struct DepthParams {
     /// Dual method: edge-aware fill, and the data confidence per unit of credibility.
     pub edge_aware: EdgeAwareParams,
     pub confidence_gain: f32,
+    /// At most this many sample pixels keep their whole focus × aperture surface (for the
+    /// report); 0 keeps none.
+    pub inspect_samples: usize,
 }
 
 impl Default for DepthParams {
@@ -103,6 +107,7 @@ impl Default for DepthParams {
             align: true,
             edge_aware: EdgeAwareParams::default(),
             confidence_gain: 1.0,
+            inspect_samples: 2500,
         }
     }
 }
@@ -160,10 +165,19 @@ pub struct DepthResult {
     pub inpainted: Plane,
     /// Step 7: the final focus-index map d.
     pub focus_index: Plane,
-    /// Step 9: metres, when the focus distances are known.
+    /// Step 9: metres, when the focus distances are known; NaN where out of range.
     pub depth_m: Option<Plane>,
+    /// Per pixel [`crate::inspect::IN_RANGE`], `NEARER` (than the nearest focus step) or
+    /// `BEYOND` (the last step or the widest aperture's hyperfocal distance).
+    pub range: Vec<u8>,
     /// Step 8.
     pub all_in_focus: RgbImage,
+    /// The frame each all-in-focus pixel came from: k · n_apertures + a.
+    pub source_frame: Vec<u32>,
+    /// The weight of each aperture in the fusion (thesis eq. 27) or in the combined curve.
+    pub aperture_weights: Vec<f32>,
+    /// The focus × aperture surface of a grid of sample pixels.
+    pub samples: FocusSamples,
     pub inpaint_report: InpaintReport,
     pub rof_report: RofReport,
     pub rof_params: RofParams,
@@ -332,22 +346,50 @@ fn regularise(
     }
 }
 
-fn metres(source: &dyn FrameSource, focus_index: &Plane) -> Option<Plane> {
+/// Step 9 and the valid range: metres (NaN where out of range) when the focus distances are
+/// known, and the range mask (from the focus index alone when they are not).
+fn metres(
+    source: &dyn FrameSource,
+    initial: &Plane,
+    unreliable: &[bool],
+    focus_index: &Plane,
+) -> (Option<Plane>, Vec<u8>) {
     let n = source.n_focus();
-    source
-        .focus_distances_m()
-        .filter(|d| d.len() == n)
-        .map(|dist| {
-            Plane::from_vec(
-                focus_index.width,
-                focus_index.height,
-                focus_index
-                    .data
-                    .iter()
-                    .map(|&d| index_to_distance_m(d as f64, &dist) as f32)
-                    .collect(),
-            )
-        })
+    let dist = source.focus_distances_m().filter(|d| d.len() == n);
+    let widest = source
+        .f_numbers()
+        .and_then(|f| f.iter().copied().filter(|v| *v > 0.0).reduce(f64::min));
+    let far = match (source.focal_length_m(), widest) {
+        (Some(f), Some(fn_)) if f > 0.0 => Some(FarLimit {
+            focal_length_m: f,
+            f_number: fn_,
+            // Canon's APS-C circle of confusion, scaled to the sensor when its width is known.
+            coc_m: source
+                .sensor_width_m()
+                .map_or(COC_APS_C_M, |sw| COC_APS_C_M * sw / 0.0223),
+        }),
+        _ => None,
+    };
+    let range = range_mask(initial, focus_index, unreliable, n, dist.as_deref(), far);
+    let depth = dist.map(|dist| {
+        Plane::from_vec(
+            focus_index.width,
+            focus_index.height,
+            focus_index
+                .data
+                .iter()
+                .zip(&range)
+                .map(|(&d, &r)| {
+                    if r == IN_RANGE {
+                        index_to_distance_m(d as f64, &dist) as f32
+                    } else {
+                        f32::NAN
+                    }
+                })
+                .collect(),
+        )
+    });
+    (depth, range)
 }
 
 /// The thesis method, exactly (DESIGN.md §2).
@@ -364,13 +406,17 @@ fn thesis_pipeline(
     // Steps 1–3, streaming.
     progress.stage("focus measure", (n * m) as u64);
     let mut trackers: Vec<PeakTracker> = (0..m).map(|_| PeakTracker::new(w, h)).collect();
+    let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
     let factors = stream_frames(
         source,
         params,
         false,
         progress,
         |_, _, fr| thesis_focus_measure(&fr.luma, &params.focus),
-        |_, a, f| trackers[a].update(&f, |_| {}),
+        |k, a, f| {
+            samples.record(k, a, &f);
+            trackers[a].update(&f, |_| {})
+        },
     )?;
     progress.finish_stage();
     timings.push((
@@ -419,16 +465,16 @@ fn thesis_pipeline(
                 Ok((thesis_focus_measure(&y, &params.focus), rgb))
             })
             .collect();
-        for r in frames {
+        for (a, r) in frames.into_iter().enumerate() {
             let (f, rgb) = r?;
-            aif.offer(k, &f, &rgb);
+            aif.offer(k, (k * m + a) as u32, &f, &rgb);
             progress.advance(1);
         }
     }
     progress.finish_stage();
     timings.push(("all-in-focus".to_string(), t.elapsed().as_secs_f64()));
 
-    let depth_m = metres(source, &reg.focus_index);
+    let (depth_m, range) = metres(source, &initial, &unreliable, &reg.focus_index);
     Ok(DepthResult {
         width: w,
         height: h,
@@ -441,7 +487,11 @@ fn thesis_pipeline(
         inpainted: reg.inpainted,
         focus_index: reg.focus_index,
         depth_m,
+        range,
         all_in_focus: aif.image,
+        source_frame: aif.source,
+        aperture_weights: weights,
+        samples,
         inpaint_report: reg.inpaint_report,
         rof_report: reg.rof_report,
         rof_params: reg.rof_params,
@@ -544,7 +594,10 @@ fn dual_pipeline(
     let mut combined = vec![0f32; npx];
     let mut step_best = vec![f32::NEG_INFINITY; npx];
     let mut step_rgb = vec![[0u8; 3]; npx];
+    let mut step_frame = vec![0u32; npx];
     let mut aif = RgbImage::new(w, h);
+    let mut source_frame = vec![0u32; npx];
+    let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
     // Per aperture, the running argmax only (6 bytes a pixel): its spread across apertures is
     // the thesis's dual-bracketing credibility, cheap enough to keep.
     let mut aperture_best = vec![vec![f32::NEG_INFINITY; npx]; m];
@@ -567,7 +620,9 @@ fn dual_pipeline(
             (f, rgb)
         },
         |k, a, (f, rgb)| {
+            samples.record(k, a, &f);
             let wa = weights[a];
+            let frame_id = (k * m + a) as u32;
             let (ap_best, ap_k) = (&mut aperture_best[a], &mut aperture_k[a]);
             for i in 0..npx {
                 let v = f.data[i];
@@ -579,13 +634,15 @@ fn dual_pipeline(
                 if v > step_best[i] {
                     step_best[i] = v;
                     step_rgb[i] = [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]];
+                    step_frame[i] = frame_id;
                 }
             }
             if a + 1 == m {
                 let curve =
                     Plane::from_vec(w, h, std::mem::replace(&mut combined, vec![0f32; npx]));
                 tracker.update(&curve, |i| {
-                    aif.data[3 * i..3 * i + 3].copy_from_slice(&step_rgb[i])
+                    aif.data[3 * i..3 * i + 3].copy_from_slice(&step_rgb[i]);
+                    source_frame[i] = step_frame[i];
                 });
                 step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
             }
@@ -657,7 +714,7 @@ fn dual_pipeline(
         progress,
         &mut timings,
     );
-    let depth_m = metres(source, &reg.focus_index);
+    let (depth_m, range) = metres(source, &initial, &unreliable, &reg.focus_index);
     Ok(DepthResult {
         width: w,
         height: h,
@@ -670,7 +727,11 @@ fn dual_pipeline(
         inpainted: reg.inpainted,
         focus_index: reg.focus_index,
         depth_m,
+        range,
         all_in_focus: aif,
+        source_frame,
+        aperture_weights: weights,
+        samples,
         inpaint_report: reg.inpaint_report,
         rof_report: reg.rof_report,
         rof_params: reg.rof_params,

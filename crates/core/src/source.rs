@@ -32,4 +32,12 @@ pub trait FrameSource: Sync {
     fn f_numbers(&self) -> Option<Vec<f64>> {
         None
     }
+    /// Sensor width in metres, when known (pixel pitch, circle of confusion, intrinsics).
+    fn sensor_width_m(&self) -> Option<f64> {
+        None
+    }
+    /// A name for frame (k, a) that a person recognises (its file name), when there is one.
+    fn frame_name(&self, _focus_index: usize, _aperture_index: usize) -> Option<String> {
+        None
+    }
 }

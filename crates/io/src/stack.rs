@@ -174,6 +174,13 @@ impl FrameSource for Stack {
     fn focal_length_m(&self) -> Option<f64> {
         self.focal_length_mm.map(|f| f * 1e-3)
     }
+    fn sensor_width_m(&self) -> Option<f64> {
+        self.sensor_width_mm.map(|w| w * 1e-3)
+    }
+    fn frame_name(&self, focus_index: usize, aperture_index: usize) -> Option<String> {
+        self.frame(focus_index, aperture_index)
+            .map(|f| f.entry.file.clone())
+    }
 }
 
 // ---------------------------------------------------------------------------------------

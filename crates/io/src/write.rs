@@ -32,6 +32,14 @@ where
         w.flush().map_err(ctx)?;
     }
     tmp.as_file().sync_all().map_err(ctx)?;
+    // The temporary file is private (0600); outputs are ordinary files others may read.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(fs::Permissions::from_mode(0o644))
+            .map_err(ctx)?;
+    }
     tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
     Ok(())
 }
@@ -126,15 +134,19 @@ pub fn write_png_gray8(
 
 /// 8-bit RGB PNG.
 pub fn write_png_rgb8(path: &Path, image: &RgbImage) -> Result<(), IoError> {
-    let png = png_bytes(
+    write_bytes(path, &png_rgb8_bytes(path, image)?)
+}
+
+/// 8-bit RGB PNG in memory (for pages that embed it); `path` names it in errors.
+pub fn png_rgb8_bytes(path: &Path, image: &RgbImage) -> Result<Vec<u8>, IoError> {
+    png_bytes(
         path,
         image.width,
         image.height,
         png::ColorType::Rgb,
         png::BitDepth::Eight,
         &image.data,
-    )?;
-    write_bytes(path, &png)
+    )
 }
 
 /// Baseline JPEG, 4:2:0, `quality` 1..=100.
@@ -161,4 +173,33 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), IoE
 /// Creates `dir` (and parents) if it does not exist.
 pub fn ensure_dir(dir: &Path) -> Result<(), IoError> {
     fs::create_dir_all(dir).map_err(|e| IoError::io(dir, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_writes_replace_whole_files_and_leave_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("out.bin");
+        write_bytes(&p, b"first").unwrap();
+        write_bytes(&p, b"second").unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"second");
+        let names: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(names.len(), 1, "a temporary file was left behind");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o644, "outputs are readable like any other file");
+        }
+        let failed = atomic_write(&p, |_| Err(IoError::encode(&p, "refused".to_string())));
+        assert!(failed.is_err());
+        assert_eq!(
+            fs::read(&p).unwrap(),
+            b"second",
+            "a failed write leaves the old file"
+        );
+    }
 }

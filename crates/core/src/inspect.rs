@@ -1,0 +1,296 @@
+//! What a person needs to look inside the result: the focus-measure surface (focus ×
+//! aperture, thesis fig. 33/37/40) of a grid of sample pixels with a Gaussian fitted to each
+//! curve, and the valid-range mask (depth nearer than the nearest focus step, or beyond the
+//! far end of the bracketing, where a focus index says nothing in metres).
+//!
+//! The samples are recorded during the pipeline's single streaming pass, so the report can
+//! show a pixel's whole surface without keeping the focus volume: at most `max_samples`
+//! pixels × N × M values.
+
+use crate::image::Plane;
+use crate::optics::{hyperfocal_m, index_to_distance_m};
+use crate::peak::{gaussian_fit_window, GaussianFit};
+
+/// Focus-measure values of a regular grid of sample pixels, every focus step and aperture.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FocusSamples {
+    /// Sample (c, r) is pixel (c·stride + stride/2, r·stride + stride/2).
+    pub stride: usize,
+    pub cols: usize,
+    pub rows: usize,
+    pub n_focus: usize,
+    pub n_apertures: usize,
+    /// values[(s · n_focus + k) · n_apertures + a] for sample s = r·cols + c.
+    pub values: Vec<f32>,
+}
+
+impl FocusSamples {
+    /// The grid for a `width` × `height` frame with at most about `max_samples` pixels.
+    pub fn new(
+        width: usize,
+        height: usize,
+        n_focus: usize,
+        n_apertures: usize,
+        max_samples: usize,
+    ) -> Self {
+        let npx = (width * height).max(1) as f64;
+        let stride = ((npx / max_samples.max(1) as f64).sqrt().ceil() as usize).max(1);
+        let cols = width.div_ceil(stride);
+        let rows = height.div_ceil(stride);
+        let cols = (0..cols)
+            .filter(|c| c * stride + stride / 2 < width)
+            .count();
+        let rows = (0..rows)
+            .filter(|r| r * stride + stride / 2 < height)
+            .count();
+        FocusSamples {
+            stride,
+            cols,
+            rows,
+            n_focus,
+            n_apertures,
+            values: vec![0.0; cols * rows * n_focus * n_apertures],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.cols * self.rows
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Pixel coordinates of sample `s`.
+    pub fn pixel(&self, s: usize) -> (usize, usize) {
+        let (c, r) = (s % self.cols, s / self.cols);
+        (
+            c * self.stride + self.stride / 2,
+            r * self.stride + self.stride / 2,
+        )
+    }
+
+    /// The sample nearest to pixel (x, y).
+    pub fn nearest(&self, x: usize, y: usize) -> usize {
+        let c = (x / self.stride).min(self.cols.saturating_sub(1));
+        let r = (y / self.stride).min(self.rows.saturating_sub(1));
+        r * self.cols + c
+    }
+
+    /// Records frame (k, a)'s focus measure at every sample.
+    pub fn record(&mut self, k: usize, a: usize, f: &Plane) {
+        let (n, m) = (self.n_focus, self.n_apertures);
+        for s in 0..self.len() {
+            let (x, y) = self.pixel(s);
+            self.values[(s * n + k) * m + a] = f.data[y * f.width + x];
+        }
+    }
+
+    /// The focus curve of sample `s` at aperture `a`, over the focus steps.
+    pub fn curve(&self, s: usize, a: usize) -> Vec<f32> {
+        let (n, m) = (self.n_focus, self.n_apertures);
+        (0..n).map(|k| self.values[(s * n + k) * m + a]).collect()
+    }
+
+    /// The curve of sample `s` combined over apertures with `weights` (the dual method's).
+    pub fn combined_curve(&self, s: usize, weights: &[f32]) -> Vec<f32> {
+        let (n, m) = (self.n_focus, self.n_apertures);
+        (0..n)
+            .map(|k| {
+                (0..m)
+                    .map(|a| weights[a] * self.values[(s * n + k) * m + a])
+                    .sum()
+            })
+            .collect()
+    }
+}
+
+/// The Gaussian through the samples within `half` steps of a curve's argmax (the thesis's
+/// 3-point rule for `half` = 1, the dual method's weighted window for `half` = 2).
+pub fn fit_curve(curve: &[f32], half: usize) -> GaussianFit {
+    let nan = GaussianFit {
+        mean: f32::NAN,
+        sigma: f32::NAN,
+        amplitude: f32::NAN,
+        residual: f32::NAN,
+    };
+    let Some((k_star, _)) = curve
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.is_finite())
+        .max_by(|a, b| a.1.total_cmp(b.1))
+    else {
+        return nan;
+    };
+    let lo = k_star.saturating_sub(half);
+    let hi = (k_star + half).min(curve.len() - 1);
+    let samples: Vec<(f32, f32)> = (lo..=hi)
+        .filter(|&k| curve[k].is_finite())
+        .map(|k| (k as f32 - k_star as f32, curve[k]))
+        .collect();
+    let (t, sigma, amplitude, residual) = gaussian_fit_window(&samples);
+    GaussianFit {
+        mean: k_star as f32 + t,
+        sigma,
+        amplitude,
+        residual,
+    }
+}
+
+/// Valid-range flags of [`range_mask`].
+pub const IN_RANGE: u8 = 0;
+/// At or nearer than the nearest focus step: the focus curve's peak is not bracketed there.
+pub const NEARER: u8 = 1;
+/// At or beyond the far end: the peak is not bracketed by the last focus step, or the depth
+/// is past the widest aperture's hyperfocal distance, where everything farther is as sharp.
+pub const BEYOND: u8 = 2;
+
+/// What the lens says about the far limit, when known.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FarLimit {
+    pub focal_length_m: f64,
+    /// Widest aperture's f-number.
+    pub f_number: f64,
+    /// Circle of confusion, metres.
+    pub coc_m: f64,
+}
+
+impl FarLimit {
+    pub fn hyperfocal_m(&self) -> f64 {
+        hyperfocal_m(self.focal_length_m, self.f_number, self.coc_m)
+    }
+}
+
+/// Within this many focus steps of either end the final depth counts as at that end.
+pub const END_MARGIN: f32 = 0.25;
+
+/// Per pixel: [`IN_RANGE`], [`NEARER`] or [`BEYOND`].
+///
+/// A measured pixel whose fitted peak (`initial`) lies at or outside the first or last of the
+/// `n_focus` steps has a focus curve that only rises toward that end: its depth is at or past
+/// that end, not at it (a one-sided fit cannot say how far); so is any pixel whose final
+/// depth is within [`END_MARGIN`] of an end (the regularised map of a region past an end
+/// settles there). With focus distances and a [`FarLimit`], a final depth past the
+/// hyperfocal distance is beyond.
+pub fn range_mask(
+    initial: &Plane,
+    final_index: &Plane,
+    unreliable: &[bool],
+    n_focus: usize,
+    distances_m: Option<&[f64]>,
+    far: Option<FarLimit>,
+) -> Vec<u8> {
+    let last = n_focus.saturating_sub(1) as f32;
+    let hyperfocal = far.map(|f| f.hyperfocal_m());
+    (0..final_index.len())
+        .map(|i| {
+            let d = final_index.data[i];
+            if !d.is_finite() {
+                return IN_RANGE;
+            }
+            let v = initial.data[i];
+            let measured = !unreliable[i] && v.is_finite();
+            if d <= END_MARGIN || (measured && v <= 0.0) {
+                return NEARER;
+            }
+            if d >= last - END_MARGIN || (measured && v >= last) {
+                return BEYOND;
+            }
+            if let (Some(dist), Some(h)) = (distances_m, hyperfocal) {
+                if index_to_distance_m(d as f64, dist) > h {
+                    return BEYOND;
+                }
+            }
+            IN_RANGE
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_grid_covers_the_frame_within_budget() {
+        let s = FocusSamples::new(720, 480, 3, 2, 2500);
+        assert_eq!(s.stride, 12);
+        assert_eq!((s.cols, s.rows), (60, 40));
+        assert!(s.len() <= 2500);
+        let (x, y) = s.pixel(s.len() - 1);
+        assert!(x < 720 && y < 480);
+        assert_eq!(s.nearest(x, y), s.len() - 1);
+        assert_eq!(s.nearest(0, 0), 0);
+        let tiny = FocusSamples::new(5, 3, 2, 1, 2500);
+        assert_eq!((tiny.stride, tiny.len()), (1, 15));
+    }
+
+    #[test]
+    fn records_the_values_of_the_sampled_pixels() {
+        let (w, h) = (40, 30);
+        let mut s = FocusSamples::new(w, h, 2, 3, 50);
+        for k in 0..2 {
+            for a in 0..3 {
+                let f = Plane::from_vec(
+                    w,
+                    h,
+                    (0..w * h).map(|i| (i * 10 + k * 3 + a) as f32).collect(),
+                );
+                s.record(k, a, &f);
+            }
+        }
+        for i in 0..s.len() {
+            let (x, y) = s.pixel(i);
+            for a in 0..3 {
+                let c = s.curve(i, a);
+                assert_eq!(
+                    c,
+                    vec![
+                        ((y * w + x) * 10 + a) as f32,
+                        ((y * w + x) * 10 + 3 + a) as f32
+                    ]
+                );
+            }
+            let comb = s.combined_curve(i, &[1.0, 0.0, 2.0]);
+            assert_eq!(comb[0], ((y * w + x) * 10) as f32 * 3.0 + 4.0);
+        }
+    }
+
+    #[test]
+    fn fit_of_a_sampled_gaussian_is_exact() {
+        let (mu, sigma) = (6.3f64, 1.4f64);
+        let curve: Vec<f32> = (0..15)
+            .map(|k| (0.7 * (-(k as f64 - mu).powi(2) / (2.0 * sigma * sigma)).exp()) as f32)
+            .collect();
+        for half in [1, 2] {
+            let fit = fit_curve(&curve, half);
+            assert!((fit.mean as f64 - mu).abs() < 1e-3, "{half}: {fit:?}");
+            assert!((fit.sigma as f64 - sigma).abs() < 1e-3, "{half}: {fit:?}");
+            assert!((fit.amplitude as f64 - 0.7).abs() < 1e-3, "{half}: {fit:?}");
+        }
+        assert!(fit_curve(&[f32::NAN, f32::NAN], 2).mean.is_nan());
+    }
+
+    #[test]
+    fn range_mask_marks_unbracketed_peaks_and_the_hyperfocal_limit() {
+        let initial = Plane::from_vec(8, 1, vec![0.0, 0.4, 3.0, 9.0, 8.6, f32::NAN, 5.0, 0.0]);
+        let final_ = Plane::from_vec(8, 1, vec![0.3, 0.4, 3.0, 8.6, 8.6, 4.0, 0.2, 0.5]);
+        let unreliable = [false, false, false, false, false, false, true, true];
+        assert_eq!(
+            range_mask(&initial, &final_, &unreliable, 10, None, None),
+            vec![NEARER, IN_RANGE, IN_RANGE, BEYOND, IN_RANGE, IN_RANGE, NEARER, IN_RANGE]
+        );
+        // 18 mm at f/3.5 with a 0.019 mm CoC: H = 4.87 m; focus steps out to 10 m.
+        let dist: Vec<f64> = crate::optics::focus_distances_m(0.5, 10.0, 10);
+        let far = FarLimit {
+            focal_length_m: 0.018,
+            f_number: 3.5,
+            coc_m: crate::optics::COC_APS_C_M,
+        };
+        let first_beyond = (0..10).find(|&k| dist[k] > far.hyperfocal_m()).unwrap() as f32;
+        let d = Plane::from_vec(2, 1, vec![first_beyond - 1.0, first_beyond]);
+        assert_eq!(
+            range_mask(&d, &d, &[false, false], 10, Some(&dist), Some(far)),
+            vec![IN_RANGE, BEYOND]
+        );
+    }
+}

@@ -1,0 +1,477 @@
+//! `report.html`: one self-contained page (no network; every image a data URI, one small
+//! inline script) that shows the result as pictures: the depth maps with colour bars in
+//! metres, credibility, the unreliable and out-of-range masks, the all-in-focus image and the
+//! frame each of its pixels came from; a click on a pixel draws its focus-measure surface over
+//! focus × aperture with the fitted Gaussians and the chosen depth (thesis fig. 33/37/40); a
+//! WebGL view of the coloured depth mesh (orbit, zoom); the input contact sheet.
+//!
+//! With `#selftest` in its URL the page exercises itself (clicks the centre pixel, reads back
+//! both canvases) and writes the outcome as JSON into `<pre id="selftest-result">`, which the browser
+//! tests read.
+
+use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::inspect::{fit_curve, BEYOND, NEARER};
+use dualbracket_core::DepthResult;
+use serde_json::{json, Value};
+
+use crate::colormap::{colorize, turbo};
+use crate::sheet::resize;
+
+/// What the page says about the stack beyond the [`DepthResult`].
+pub struct ReportContext<'a> {
+    pub title: String,
+    pub summary: Vec<String>,
+    /// "thesis" or "dual".
+    pub method: String,
+    pub focus_distances_m: Option<&'a [f64]>,
+    pub f_numbers: Option<&'a [f64]>,
+    /// File name of frame k · n_apertures + a, when known.
+    pub frame_names: Vec<String>,
+    /// Pinhole intrinsics (fx, fy, cx, cy) in full-resolution pixels, when known.
+    pub intrinsics: Option<[f64; 4]>,
+    pub credibility_threshold: f32,
+    /// The contact sheet, PNG-encoded.
+    pub sheet_png: Option<Vec<u8>>,
+}
+
+/// Largest width of the map pictures embedded in the page (clicks map back to full size).
+pub const MAP_MAX_WIDTH: usize = 1024;
+/// Largest number of vertices of the 3D view's grid (16-bit indices).
+const MESH_MAX_VERTICES: usize = 65_000;
+
+/// Renders the page; `png` encodes an RGB image as PNG bytes.
+pub fn report_html(
+    r: &DepthResult,
+    ctx: &ReportContext,
+    png: &dyn Fn(&RgbImage) -> Vec<u8>,
+) -> String {
+    let (w, h) = (r.width, r.height);
+    let (mw, mh) = if w > MAP_MAX_WIDTH {
+        (MAP_MAX_WIDTH, (h * MAP_MAX_WIDTH / w).max(1))
+    } else {
+        (w, h)
+    };
+    let fit = |img: RgbImage| -> String {
+        let img = if (img.width, img.height) == (mw, mh) {
+            img
+        } else {
+            resize(&img, mw, mh)
+        };
+        data_uri(&png(&img))
+    };
+    let hi = r.n_focus.saturating_sub(1).max(1) as f32;
+    let depth_legend = depth_legend(hi, ctx.focus_distances_m);
+    let cred_hi = (2.0 * ctx.credibility_threshold).max(1e-3);
+    let source_steps = Plane::from_vec(
+        w,
+        h,
+        r.source_frame
+            .iter()
+            .map(|&f| (f as usize / r.n_apertures.max(1)) as f32)
+            .collect(),
+    );
+    let mut layers = vec![
+        layer(
+            "final",
+            "final depth (TV)",
+            fit(colorize(&r.focus_index, 0.0, hi)),
+            depth_legend.clone(),
+        ),
+        layer(
+            "initial",
+            "initial depth",
+            fit(colorize(&r.initial, 0.0, hi)),
+            depth_legend.clone(),
+        ),
+        layer(
+            "inpainted",
+            "inpainted depth",
+            fit(colorize(&r.inpainted, 0.0, hi)),
+            depth_legend.clone(),
+        ),
+        layer(
+            "credibility",
+            "credibility",
+            fit(colorize(&r.credibility, 0.0, cred_hi)),
+            turbo_legend(
+                (0..=4)
+                    .map(|i| {
+                        let v = cred_hi * i as f32 / 4.0;
+                        (i as f32 / 4.0, format!("{v:.2}"))
+                    })
+                    .collect(),
+                "focus steps (lower is more reliable)",
+            ),
+        ),
+        layer(
+            "unreliable",
+            "unreliable (inpainted)",
+            fit(mask_rgb(
+                w,
+                h,
+                r.unreliable.iter().map(|&u| u as u8),
+                &[[0, 0, 0], [255, 255, 255]],
+            )),
+            classes(&[([0, 0, 0], "measured"), ([255, 255, 255], "inpainted")]),
+        ),
+        layer(
+            "range",
+            "out of range",
+            fit(mask_rgb(w, h, r.range.iter().copied(), &RANGE_COLOURS)),
+            classes(&[
+                ([0, 0, 0], "in range"),
+                (
+                    RANGE_COLOURS[NEARER as usize],
+                    "nearer than the nearest focus",
+                ),
+                (RANGE_COLOURS[BEYOND as usize], "beyond the far limit"),
+            ]),
+        ),
+        layer(
+            "aif",
+            "all-in-focus",
+            fit(r.all_in_focus.clone()),
+            Value::Null,
+        ),
+        layer(
+            "source",
+            "source frame",
+            fit(colorize(&source_steps, 0.0, hi)),
+            turbo_legend(
+                depth_legend["ticks"]
+                    .as_array()
+                    .cloned()
+                    .unwrap_or_default()
+                    .iter()
+                    .map(|t| {
+                        (
+                            t[0].as_f64().unwrap_or(0.0) as f32,
+                            format!(
+                                "step {}",
+                                (t[0].as_f64().unwrap_or(0.0) * hi as f64).round()
+                            ),
+                        )
+                    })
+                    .collect(),
+                "focus step of the frame each pixel came from",
+            ),
+        ),
+    ];
+    if r.n_focus < 2 {
+        layers.truncate(0);
+    }
+    let data = json!({
+        "title": ctx.title,
+        "method": ctx.method,
+        "width": w,
+        "height": h,
+        "n_focus": r.n_focus,
+        "n_apertures": r.n_apertures,
+        "f_numbers": ctx.f_numbers,
+        "focus_distances_m": ctx.focus_distances_m,
+        "frame_names": ctx.frame_names,
+        "credibility_threshold": ctx.credibility_threshold,
+        "weights": r.aperture_weights,
+        "layers": layers,
+        "samples": samples_json(r, ctx),
+        "mesh": mesh_json(r, ctx),
+    });
+    let mut html = String::with_capacity(1 << 20);
+    html.push_str("<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n<meta name=\"viewport\" content=\"width=device-width,initial-scale=1\">\n<title>");
+    html.push_str(&escape(&ctx.title));
+    html.push_str("</title>\n<style>");
+    html.push_str(include_str!("assets/report.css"));
+    html.push_str("</style></head><body>\n<h1>");
+    html.push_str(&escape(&ctx.title));
+    html.push_str("</h1>\n");
+    html.push_str(include_str!("assets/report_body.html"));
+    if let Some(sheet) = &ctx.sheet_png {
+        html.push_str(
+            "<section><h2>Input frames and maps</h2><img id=\"sheet\" alt=\"contact sheet\" src=\"",
+        );
+        html.push_str(&data_uri(sheet));
+        html.push_str("\"></section>\n");
+    }
+    html.push_str("<section><h2>Run</h2><pre id=\"summary\">");
+    for l in &ctx.summary {
+        html.push_str(&escape(l));
+        html.push('\n');
+    }
+    html.push_str("</pre></section>\n<pre id=\"selftest-result\" hidden></pre>\n");
+    // JSON inside a script element: only "</" could end it early.
+    html.push_str("<script type=\"application/json\" id=\"data\">");
+    html.push_str(&data.to_string().replace("</", "<\\/"));
+    html.push_str("</script>\n<script>");
+    html.push_str(include_str!("assets/report.js"));
+    html.push_str("</script>\n</body></html>\n");
+    html
+}
+
+/// Colours of the range classes (in range, nearer, beyond).
+const RANGE_COLOURS: [[u8; 3]; 3] = [[0, 0, 0], [60, 120, 255], [255, 80, 60]];
+
+/// Colours class c of each pixel with `palette[c]`.
+fn mask_rgb(
+    w: usize,
+    h: usize,
+    classes: impl Iterator<Item = u8>,
+    palette: &[[u8; 3]],
+) -> RgbImage {
+    let mut img = RgbImage::new(w, h);
+    for (i, c) in classes.enumerate() {
+        let col = palette[(c as usize).min(palette.len() - 1)];
+        img.data[3 * i..3 * i + 3].copy_from_slice(&col);
+    }
+    img
+}
+
+fn layer(key: &str, label: &str, uri: String, legend: Value) -> Value {
+    json!({ "key": key, "label": label, "src": uri, "legend": legend })
+}
+
+fn classes(entries: &[([u8; 3], &str)]) -> Value {
+    json!({
+        "classes": entries
+            .iter()
+            .map(|(c, l)| json!([format!("rgb({},{},{})", c[0], c[1], c[2]), l]))
+            .collect::<Vec<_>>()
+    })
+}
+
+/// A turbo colour bar (a gradient as CSS stops) with ticks at fractions 0..1.
+fn turbo_legend(ticks: Vec<(f32, String)>, unit: &str) -> Value {
+    let stops: Vec<String> = (0..=16)
+        .map(|i| {
+            let c = turbo(i as f32 / 16.0);
+            format!(
+                "rgb({},{},{}) {:.2}%",
+                c[0],
+                c[1],
+                c[2],
+                100.0 * i as f32 / 16.0
+            )
+        })
+        .collect();
+    json!({
+        "gradient": format!("linear-gradient(to right,{})", stops.join(",")),
+        "ticks": ticks.iter().map(|(f, l)| json!([f, l])).collect::<Vec<_>>(),
+        "unit": unit,
+    })
+}
+
+/// The depth colour bar: focus steps 0..hi, labelled in metres when the distances are known.
+fn depth_legend(hi: f32, distances: Option<&[f64]>) -> Value {
+    let n_ticks = 6;
+    let ticks: Vec<(f32, String)> = (0..=n_ticks)
+        .map(|i| {
+            let k = (hi * i as f32 / n_ticks as f32).round();
+            let label = match distances.and_then(|d| d.get(k as usize)) {
+                Some(&z) => format_metres(z),
+                None => format!("{k:.0}"),
+            };
+            (k / hi, label)
+        })
+        .collect();
+    let unit = if distances.is_some() {
+        "metres (colour follows the focus step)"
+    } else {
+        "focus steps (0 = nearest focus)"
+    };
+    turbo_legend(ticks, unit)
+}
+
+fn format_metres(z: f64) -> String {
+    if z < 1.0 {
+        format!("{:.0} mm", z * 1000.0)
+    } else {
+        format!("{z:.2} m")
+    }
+}
+
+fn round3(v: f32) -> Value {
+    if v.is_finite() {
+        json!((v as f64 * 1000.0).round() / 1000.0)
+    } else {
+        Value::Null
+    }
+}
+
+/// The sample pixels: their surfaces quantised to 8 bits of their own maximum, the Gaussian
+/// fitted to each aperture's curve (and to the combined curve of the dual method), and the
+/// maps' values there.
+fn samples_json(r: &DepthResult, ctx: &ReportContext) -> Value {
+    let s = &r.samples;
+    let (n, m) = (s.n_focus, s.n_apertures);
+    let half = if ctx.method == "thesis" { 1 } else { 2 };
+    let mut scale = Vec::with_capacity(s.len());
+    let mut q = Vec::with_capacity(s.values.len());
+    let mut fits = Vec::with_capacity(s.len());
+    let mut at = Vec::with_capacity(s.len());
+    for i in 0..s.len() {
+        let vals = &s.values[i * n * m..(i + 1) * n * m];
+        let max = vals
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .fold(0f32, f32::max);
+        scale.push(json!(max));
+        let inv = if max > 0.0 { 255.0 / max } else { 0.0 };
+        q.extend(
+            vals.iter()
+                .map(|&v| (v.max(0.0) * inv).round().min(255.0) as u8),
+        );
+        let mut f: Vec<Value> = (0..m)
+            .map(|a| {
+                let g = fit_curve(&s.curve(i, a), half);
+                json!([
+                    round3(g.mean),
+                    round3(g.sigma),
+                    round3(g.amplitude / max.max(1e-30))
+                ])
+            })
+            .collect();
+        if ctx.method != "thesis" {
+            let comb = s.combined_curve(i, &r.aperture_weights);
+            let cmax = comb.iter().copied().fold(0f32, f32::max).max(1e-30);
+            let g = fit_curve(&comb, half);
+            f.push(json!([
+                round3(g.mean),
+                round3(g.sigma),
+                round3(g.amplitude / cmax)
+            ]));
+        }
+        fits.push(Value::Array(f));
+        let (x, y) = s.pixel(i);
+        let p = y * r.width + x;
+        let frame = r.source_frame.get(p).copied().unwrap_or(0) as usize;
+        at.push(json!([
+            round3(r.initial.data[p]),
+            round3(r.inpainted.data[p]),
+            round3(r.focus_index.data[p]),
+            round3(r.credibility.data[p]),
+            r.unreliable[p] as u8,
+            r.range[p],
+            frame,
+            r.depth_m
+                .as_ref()
+                .map_or(Value::Null, |d| round3(d.data[p])),
+        ]));
+    }
+    json!({
+        "stride": s.stride,
+        "cols": s.cols,
+        "rows": s.rows,
+        "scale": scale,
+        "q": base64(&q),
+        "fits": fits,
+        "at": at,
+    })
+}
+
+/// The 3D view's grid: every `step` pixels, depth as 16-bit values (millimetres when metric,
+/// else focus index × 1000 + 1; 0 = no value), the focus index likewise (the mesh is cut
+/// where it jumps), coloured from the all-in-focus image.
+fn mesh_json(r: &DepthResult, ctx: &ReportContext) -> Value {
+    let (w, h) = (r.width, r.height);
+    let step = ((w * h) as f64 / MESH_MAX_VERTICES as f64)
+        .sqrt()
+        .ceil()
+        .max(1.0) as usize;
+    let (gw, gh) = (w.div_ceil(step), h.div_ceil(step));
+    let metric = r.depth_m.is_some() && ctx.intrinsics.is_some();
+    let mut depth = Vec::with_capacity(gw * gh * 2);
+    let mut index = Vec::with_capacity(gw * gh * 2);
+    let mut rgb = Vec::with_capacity(gw * gh * 3);
+    for gy in 0..gh {
+        for gx in 0..gw {
+            let (x, y) = ((gx * step).min(w - 1), (gy * step).min(h - 1));
+            let p = y * w + x;
+            let d = r.focus_index.data[p];
+            let iv = if d.is_finite() {
+                ((d.max(0.0) * 1000.0).round() + 1.0).min(65535.0) as u16
+            } else {
+                0
+            };
+            index.extend_from_slice(&iv.to_le_bytes());
+            let v = if metric {
+                let z = r.depth_m.as_ref().map_or(f32::NAN, |d| d.data[p]);
+                if z.is_finite() && z > 0.0 && z * 1000.0 < 65535.0 {
+                    (z * 1000.0).round().max(1.0) as u16
+                } else {
+                    0
+                }
+            } else if r.range[p] == 0 {
+                iv
+            } else {
+                0
+            };
+            depth.extend_from_slice(&v.to_le_bytes());
+            rgb.extend_from_slice(&r.all_in_focus.data[3 * p..3 * p + 3]);
+        }
+    }
+    json!({
+        "step": step,
+        "gw": gw,
+        "gh": gh,
+        "metric": metric,
+        "intrinsics": if metric { json!(ctx.intrinsics) } else { Value::Null },
+        "depth": base64(&depth),
+        "index": base64(&index),
+        "rgb": base64(&rgb),
+    })
+}
+
+pub fn data_uri(png: &[u8]) -> String {
+    format!("data:image/png;base64,{}", base64(png))
+}
+
+pub fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// Standard base64 (RFC 4648) with padding.
+pub fn base64(data: &[u8]) -> String {
+    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut s = String::with_capacity(data.len().div_ceil(3) * 4);
+    for c in data.chunks(3) {
+        let b = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
+        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+        s.push(T[(n >> 18) as usize & 63] as char);
+        s.push(T[(n >> 12) as usize & 63] as char);
+        s.push(if c.len() > 1 {
+            T[(n >> 6) as usize & 63] as char
+        } else {
+            '='
+        });
+        s.push(if c.len() > 2 {
+            T[n as usize & 63] as char
+        } else {
+            '='
+        });
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_of_known_strings() {
+        assert_eq!(base64(b""), "");
+        assert_eq!(base64(b"f"), "Zg==");
+        assert_eq!(base64(b"fo"), "Zm8=");
+        assert_eq!(base64(b"foobar"), "Zm9vYmFy");
+    }
+
+    #[test]
+    fn escapes_markup() {
+        assert_eq!(
+            escape("<a href=\"x\">&</a>"),
+            "&lt;a href=&quot;x&quot;&gt;&amp;&lt;/a&gt;"
+        );
+    }
+}
