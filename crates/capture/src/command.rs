@@ -232,6 +232,33 @@ pub struct CaptureOutcome {
     pub report: Option<CaptureReport>,
 }
 
+/// What `--camera gphoto2` says when the binary was built without the backend.
+pub const GPHOTO2_NOT_BUILT: &str = "--camera gphoto2: this dualbracket was built without \
+the tethered backend. Install libgphoto2 and rebuild with the feature: `apt-get install \
+libgphoto2-dev libclang-dev pkg-config`, then `cargo build --release --features gphoto2` \
+(docs/capture.md)";
+
+/// Shoots `plan` on the first camera libgphoto2 finds.
+#[cfg(feature = "gphoto2")]
+fn run_tethered(plan: &Plan, out: &std::path::Path) -> Result<CaptureReport, CaptureError> {
+    use crate::gphoto::{real::RealWidgetLayer, GphotoCamera, GphotoOptions};
+    let camera_error = |source| CaptureError::Camera {
+        camera: "libgphoto2".into(),
+        action: "connect".into(),
+        source,
+    };
+    let layer = RealWidgetLayer::autodetect()
+        .map_err(|e| camera_error(crate::error::CameraError::Other(e.to_string())))?;
+    let mut camera =
+        GphotoCamera::connect(layer, GphotoOptions::default()).map_err(camera_error)?;
+    execute(&mut camera, plan, out, &ExecuteOptions::default())
+}
+
+#[cfg(not(feature = "gphoto2"))]
+fn run_tethered(_plan: &Plan, _out: &std::path::Path) -> Result<CaptureReport, CaptureError> {
+    Err(CaptureError::Plan(GPHOTO2_NOT_BUILT.into()))
+}
+
 /// `dualbracket capture`: plan, then print (`--dry-run`) or shoot.
 pub fn run_capture_command(args: &CaptureArgs) -> Result<CaptureOutcome, CaptureError> {
     let plan = plan(&args.plan_config()?)?;
@@ -252,12 +279,7 @@ pub fn run_capture_command(args: &CaptureArgs) -> Result<CaptureOutcome, Capture
             let mut camera = SimCamera::new(args.sim_camera_config()?)?;
             execute(&mut camera, &plan, &out, &ExecuteOptions::default())?
         }
-        CameraKind::Gphoto2 => {
-            return Err(CaptureError::Plan(
-                "--camera gphoto2: the tethered libgphoto2 backend is not implemented yet; use --camera sim"
-                    .into(),
-            ))
-        }
+        CameraKind::Gphoto2 => run_tethered(&plan, &out)?,
     };
     use std::fmt::Write;
     let _ = writeln!(

@@ -30,6 +30,7 @@ pub mod command;
 pub mod error;
 pub mod executor;
 pub mod gphoto;
+pub mod import;
 pub mod plan;
 pub mod sim_camera;
 
@@ -41,6 +42,7 @@ pub use executor::{
 };
 pub use gphoto::fake::{FakeEosConfig, FakeWidgetLayer};
 pub use gphoto::{GphotoCamera, GphotoOptions, ReleaseGeneration, WidgetLayer};
+pub use import::{import_ml_card, ImportOptions, ImportReport};
 pub use plan::{
     dry_run_text, plan, AperturePreset, ApertureSpec, FocusRange, LensProfile, Plan, PlanConfig,
     PlannedFrame, TimingModel,

@@ -592,5 +592,9 @@ fn command_dry_run_and_sim_capture() {
         out: Some(dir.path().join("g")),
         ..CaptureArgs::default()
     };
-    assert!(run_capture_command(&gp).is_err());
+    let err = run_capture_command(&gp).unwrap_err().to_string();
+    // Without the feature the message says how to build it; with it, no camera is found.
+    #[cfg(not(feature = "gphoto2"))]
+    assert!(err.contains("--features gphoto2"), "{err}");
+    assert!(!err.is_empty());
 }

@@ -12,8 +12,8 @@ use std::path::Path;
 
 use dualbracket_capture::plan::snap_f_number;
 use dualbracket_capture::{
-    plan, AperturePreset, FocusRange, FocusReport, LensProfile, PlanConfig, SimCamera,
-    SimCameraConfig,
+    import_ml_card, plan, AperturePreset, FocusRange, FocusReport, ImportOptions, LensProfile,
+    PlanConfig, SimCamera, SimCameraConfig,
 };
 use dualbracket_core::optics;
 use ml_mock::{script_path, MlMock, MODE_M};
@@ -388,4 +388,65 @@ fn the_script_stays_within_32_bit_numbers() {
             assert!(v.fract() == 0.0 && v.abs() <= i32::MAX as f64, "{k} = {v}");
         }
     }
+}
+
+#[test]
+fn the_card_imports_to_a_stack_with_the_right_grid() {
+    let card = tempfile::tempdir().unwrap();
+    let m = mock(FocusReport::Exact, card.path());
+    m.set(MENU, "Aperture bracket range", "half");
+    m.set(MENU, "Focus steps", 4);
+    m.select(MENU, "Start bracketing").unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let stack_dir = out.path().join("stack");
+    let report = import_ml_card(card.path(), &stack_dir, &ImportOptions::default()).unwrap();
+    assert_eq!((report.n_focus, report.n_apertures), (4, 5));
+    let stack = dualbracket_io::Stack::open(&stack_dir).unwrap();
+    assert_eq!((stack.n_focus, stack.n_apertures), (4, 5));
+    assert_eq!(stack.origin, dualbracket_io::StackOrigin::Manifest);
+    assert_eq!((stack.width, stack.height), (48, 32));
+    assert_eq!(stack.f_numbers, Some(half()));
+    let lens = m.state.borrow().sim.config.lens.clone();
+    let d = stack.focus_distances_m.clone().unwrap();
+    for (k, dk) in d.iter().enumerate() {
+        let want = (lens.distance_at_m(k as u32 * lens.units_per_call[1]) * 100.0).round() / 100.0;
+        assert!((dk - want).abs() < 1e-9, "step {k}: {dk} vs {want}");
+    }
+    assert_eq!(stack.focal_length_mm, Some(18.0));
+    // Frames are copies: the card still has every one, byte for byte.
+    for (i, shot) in m.shots().iter().enumerate() {
+        let src = card.path().join("DCIM/100CANON").join(&shot.file);
+        let dst = stack_dir.join(format!("f{:02}_a{:02}.jpg", i / 5, i % 5));
+        assert_eq!(std::fs::read(&src).unwrap(), std::fs::read(&dst).unwrap());
+    }
+    // A second import refuses to replace the stack without force.
+    let err = import_ml_card(card.path(), &stack_dir, &ImportOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("--force"), "{err}");
+}
+
+#[test]
+fn an_interrupted_run_imports_its_complete_steps_and_missing_frames_are_named() {
+    let card = tempfile::tempdir().unwrap();
+    let m = mock(FocusReport::Missing, card.path());
+    m.set(MENU, "Aperture bracket range", "half");
+    m.state.borrow_mut().key_after_shots = Some(12);
+    m.select(MENU, "Start bracketing").unwrap();
+    let shots = m.shots().len();
+    assert!(shots % 5 != 0, "{shots}: the run stopped mid-step");
+    let out = tempfile::tempdir().unwrap();
+    let report = import_ml_card(card.path(), out.path(), &ImportOptions::default()).unwrap();
+    assert_eq!(report.n_focus, shots / 5);
+    assert!(report.notes.iter().any(|n| n.contains("incomplete")));
+    let stack = dualbracket_io::Stack::open(out.path()).unwrap();
+    assert_eq!(
+        stack.focus_distances_m, None,
+        "the lens reported no distance"
+    );
+
+    let gone = &m.shots()[3].file;
+    std::fs::remove_file(card.path().join("DCIM/100CANON").join(gone)).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let err = import_ml_card(card.path(), out.path(), &ImportOptions::default()).unwrap_err();
+    assert!(err.to_string().contains(gone.as_str()), "{err}");
+    assert!(!out.path().join("bracket.json").exists());
 }

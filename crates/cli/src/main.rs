@@ -106,8 +106,10 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         border: usize,
     },
-    /// Plan and shoot a dual bracketing (simulated camera; --dry-run prints the plan).
+    /// Plan and shoot a dual bracketing (simulated or tethered camera; --dry-run prints the plan).
     Capture(CaptureFlags),
+    /// Turn a card shot with the Magic Lantern script (ML/LOGS/DUALBRK.CSV + DCIM) into a stack.
+    ImportMl(ImportMlFlags),
     /// Make a focus x aperture stack from a 4D light field (HCI layout) by shift-and-add.
     Lightfield {
         /// Light-field folder (input_Cam000.png .. input_Cam080.png, optional gt_disp_lowres.pfm).
@@ -130,10 +132,59 @@ enum Command {
     },
 }
 
+/// `dualbracket import-ml` flags, onto [`dualbracket_capture::ImportOptions`].
+#[derive(Args, Clone)]
+struct ImportMlFlags {
+    /// The card's root folder (holding ML/LOGS/DUALBRK.CSV and DCIM/).
+    card: PathBuf,
+    /// Output stack folder; the frames are copied into it, the card is only read.
+    #[arg(long)]
+    out: PathBuf,
+    /// The CSV log, when not at CARD/ML/LOGS/DUALBRK.CSV.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Which run of the log to import (0 = first; default the last).
+    #[arg(long)]
+    run: Option<usize>,
+    /// Sensor width for the manifest, mm.
+    #[arg(long, default_value_t = 22.3)]
+    sensor_width: f64,
+    /// Replace a stack already in --out.
+    #[arg(long)]
+    force: bool,
+}
+
+impl ImportMlFlags {
+    fn run(&self, quiet: bool) -> Result<()> {
+        let opts = dualbracket_capture::ImportOptions {
+            csv: self.csv.clone(),
+            run: self.run,
+            force: self.force,
+            sensor_width_mm: Some(self.sensor_width),
+        };
+        let r = dualbracket_capture::import_ml_card(&self.card, &self.out, &opts)?;
+        if !quiet {
+            for n in &r.notes {
+                eprintln!("note: {n}");
+            }
+        }
+        println!(
+            "{}: {} focus steps x {} f-numbers = {} frames (run {} of {})",
+            self.out.display(),
+            r.n_focus,
+            r.n_apertures,
+            r.manifest.frames.len(),
+            r.run,
+            r.runs
+        );
+        Ok(())
+    }
+}
+
 /// `dualbracket capture` flags, one-to-one onto [`dualbracket_capture::CaptureArgs`].
 #[derive(Args, Clone)]
 struct CaptureFlags {
-    /// Camera: sim (the simulated camera) or gphoto2 (tethered; not built yet).
+    /// Camera: sim (the simulated camera) or gphoto2 (tethered; build with --features gphoto2).
     #[arg(long, default_value = "sim")]
     camera: String,
     /// Output stack folder (required unless --dry-run); rerun on it to resume.
@@ -456,6 +507,7 @@ fn run(cli: Cli) -> Result<()> {
             repeats.max(1),
             &depth_args,
         ),
+        Command::ImportMl(flags) => flags.run(cli.quiet),
         Command::Capture(flags) => {
             let outcome = dualbracket_capture::run_capture_command(&flags.to_args()?)?;
             print!("{}", outcome.text);
