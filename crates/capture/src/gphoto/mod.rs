@@ -481,7 +481,7 @@ impl<W: WidgetLayer> GphotoCamera<W> {
             FocusDirection::Far => format!("Far {step_size}"),
         };
         let probe = self.get("manualfocusdrive")?;
-        if !probe.choices.iter().any(|c| *c == value) {
+        if !probe.choices.contains(&value) {
             return Err(CameraError::Other(format!(
                 "manualfocusdrive offers no {value:?} (choices [{}])",
                 probe.choices.join(", ")
