@@ -106,6 +106,14 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         border: usize,
     },
+    /// Open the report page of a `depth` or `demo` output folder in the web browser.
+    View {
+        /// An output folder of `depth` (or `demo`), or a report.html.
+        out: PathBuf,
+        /// Only print the page's location, do not start a browser.
+        #[arg(long)]
+        print: bool,
+    },
     /// Plan and shoot a dual bracketing (simulated or tethered camera; --dry-run prints the plan).
     Capture(CaptureFlags),
     /// Turn a card shot with the Magic Lantern script (ML/LOGS/DUALBRK.CSV + DCIM) into a stack.
@@ -513,6 +521,7 @@ fn run(cli: Cli) -> Result<()> {
             print!("{}", outcome.text);
             Ok(())
         }
+        Command::View { out, print } => view(&out, print),
         Command::Eval { stack, out, border } => {
             let e = eval::evaluate(&stack, &out, border)?;
             println!("{}", serde_json::to_string_pretty(&e)?);
@@ -638,16 +647,113 @@ fn depth_command(
     let inputs: Vec<PathBuf> = stack.frames.iter().map(|f| f.path.clone()).collect();
     outputs::prepare_out_dir(out, force, &inputs)?;
     let result = estimate_depth(&stack, params, bars)?;
-    outputs::write_depth_outputs(out, &result)?;
+    let intrinsics = intrinsics_of(&stack);
+    let (_, notes) = outputs::write_depth_outputs(out, &result, intrinsics)?;
     let mut summary = summarise(&result, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack_dir.display()));
+    summary.extend(notes);
     if sheet {
         let image = sheet_for(&stack, &result, params)?;
-        let title = format!("dualbracket: {}", stack_dir.display());
-        outputs::write_sheet_and_report(out, &image, &title, &summary)?;
+        let ctx = report_context(&stack, params, &summary);
+        outputs::write_sheet_and_report(out, &result, Some(&image), ctx)?;
     }
     summary.push(format!("outputs in {}", out.display()));
     Ok(summary)
+}
+
+/// `dualbracket view`: finds the report page and hands it to the browser ($BROWSER, else the
+/// desktop's opener); prints its location either way.
+fn view(out: &Path, print_only: bool) -> Result<()> {
+    let candidates = [
+        out.to_path_buf(),
+        out.join(outputs::REPORT),
+        out.join("depth").join(outputs::REPORT),
+    ];
+    let page = candidates
+        .iter()
+        .find(|p| p.is_file())
+        .with_context(|| {
+            format!(
+                "{}: no {} here (it is written by `dualbracket depth` unless --no-sheet, and by `dualbracket demo`)",
+                out.display(),
+                outputs::REPORT
+            )
+        })?
+        .canonicalize()
+        .with_context(|| format!("{}", out.display()))?;
+    let url = format!("file://{}", page.display());
+    println!("{url}");
+    if print_only {
+        return Ok(());
+    }
+    let mut openers: Vec<(String, Vec<String>)> = Vec::new();
+    if let Ok(b) = std::env::var("BROWSER") {
+        if !b.trim().is_empty() {
+            openers.push((b, vec![]));
+        }
+    }
+    if cfg!(target_os = "macos") {
+        openers.push(("open".into(), vec![]));
+    } else if cfg!(windows) {
+        openers.push(("cmd".into(), vec!["/C".into(), "start".into(), "".into()]));
+    } else {
+        openers.push(("xdg-open".into(), vec![]));
+    }
+    for (prog, args) in openers {
+        let started = std::process::Command::new(&prog)
+            .args(&args)
+            .arg(&url)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn();
+        if started.is_ok() {
+            return Ok(());
+        }
+    }
+    eprintln!("no browser found to start (set $BROWSER); open the address above");
+    Ok(())
+}
+
+/// Pinhole intrinsics from the stack's focal length and sensor width, when both are known.
+fn intrinsics_of(stack: &Stack) -> Option<dualbracket_io::Intrinsics> {
+    dualbracket_io::Intrinsics::from_focal_length(
+        stack.focal_length_mm? * 1e-3,
+        stack.sensor_width_mm.map(|w| w * 1e-3),
+        stack.width,
+        stack.height,
+    )
+}
+
+/// What the report page needs from the stack beyond the result.
+fn report_context<'a>(
+    stack: &'a Stack,
+    params: &DepthParams,
+    summary: &[String],
+) -> dualbracket_report::ReportContext<'a> {
+    let (n, m) = (stack.n_focus, stack.n_apertures);
+    let frame_names = (0..n * m)
+        .map(|id| {
+            stack
+                .frame(id / m, id % m)
+                .map(|f| f.entry.file.clone())
+                .unwrap_or_default()
+        })
+        .collect();
+    let intrinsics = intrinsics_of(stack).map(|k| [k.fx, k.fy, k.cx, k.cy]);
+    dualbracket_report::ReportContext {
+        title: format!("dualbracket: {}", stack.dir.display()),
+        summary: summary.to_vec(),
+        method: match params.method {
+            Method::Thesis => "thesis".into(),
+            Method::Dual => "dual".into(),
+        },
+        focus_distances_m: stack.focus_distances_m.as_deref(),
+        f_numbers: stack.f_numbers.as_deref(),
+        frame_names,
+        intrinsics,
+        credibility_threshold: params.credibility_threshold,
+        sheet_png: None,
+    }
 }
 
 fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {

@@ -60,7 +60,9 @@ pub fn centre(width: usize, height: usize) -> (f64, f64) {
     ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0)
 }
 
-#[inline]
+/// The per-pixel bilinear sample, borders clamped: the plain definition the separable warps
+/// are tested against.
+#[cfg(test)]
 fn bilinear(p: &Plane, x: f64, y: f64) -> f32 {
     let (w, h) = (p.width, p.height);
     let x = x.clamp(0.0, (w - 1) as f64);
@@ -82,6 +84,22 @@ fn axis_taps(n: usize, centre: f64, scale: f64, shift: f64) -> Vec<(usize, usize
             let v = (centre + scale * (i as f64 - centre) + shift).clamp(0.0, (n - 1) as f64);
             let i0 = v.floor() as usize;
             (i0, (i0 + 1).min(n - 1), (v - i0 as f64) as f32)
+        })
+        .collect()
+}
+
+/// Per output coordinate along one axis, the lower bilinear tap and its weight for the
+/// sample at centre + scale·(i − centre) + shift, or `None` within `margin` of the border
+/// (margin ≥ 1, so the upper tap i0 + 1 is always inside).
+fn inner_taps(n: usize, centre: f64, scale: f64, shift: f64, margin: f64) -> Vec<Option<(usize, f32)>> {
+    (0..n)
+        .map(|i| {
+            let v = centre + scale * (i as f64 - centre) + shift;
+            if v < margin || v > (n - 1) as f64 - margin {
+                return None;
+            }
+            let i0 = v.floor() as usize;
+            Some((i0, (v - i0 as f64) as f32))
         })
         .collect()
 }
@@ -108,26 +126,49 @@ pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
     Plane::from_vec(w, h, out)
 }
 
+/// Samples an RGB frame through a similarity one pixel at a time, with the per-axis taps
+/// of [`warp`]: for gathering colour only where it is needed, without warping whole frames.
+#[derive(Clone, Debug)]
+pub struct RgbSampler {
+    xs: Vec<(usize, usize, f32)>,
+    ys: Vec<(usize, usize, f32)>,
+}
+
+impl RgbSampler {
+    pub fn new(width: usize, height: usize, s: &Similarity) -> Self {
+        let (cx, cy) = centre(width, height);
+        RgbSampler {
+            xs: axis_taps(width, cx, s.scale, s.tx),
+            ys: axis_taps(height, cy, s.scale, s.ty),
+        }
+    }
+
+    /// frame(S(x, y)), bilinear, rounded.
+    #[inline]
+    pub fn sample(&self, frame: &RgbImage, x: usize, y: usize) -> [u8; 3] {
+        let w = frame.width;
+        let (y0, y1, fy) = self.ys[y];
+        let (x0, x1, fx) = self.xs[x];
+        let (r0, r1) = (3 * y0 * w, 3 * y1 * w);
+        let mut out = [0u8; 3];
+        for (c, o) in out.iter_mut().enumerate() {
+            let p = |r: usize, xx: usize| frame.data[r + 3 * xx + c] as f32;
+            let a = p(r0, x0) + (p(r0, x1) - p(r0, x0)) * fx;
+            let b = p(r1, x0) + (p(r1, x1) - p(r1, x0)) * fx;
+            *o = (a + (b - a) * fy + 0.5).clamp(0.0, 255.0) as u8;
+        }
+        out
+    }
+}
+
 /// RGB version of [`warp`].
 pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
     let (w, h) = (frame.width, frame.height);
-    let (cx, cy) = centre(w, h);
-    let xs = axis_taps(w, cx, s.scale, s.tx);
-    let ys = axis_taps(h, cy, s.scale, s.ty);
+    let sampler = RgbSampler::new(w, h, s);
     let mut out = vec![0u8; w * h * 3];
     out.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
-        let (y0, y1, fy) = ys[y];
-        let (r0, r1) = (
-            &frame.data[3 * y0 * w..3 * (y0 + 1) * w],
-            &frame.data[3 * y1 * w..3 * (y1 + 1) * w],
-        );
-        for (x, &(x0, x1, fx)) in xs.iter().enumerate() {
-            for c in 0..3 {
-                let p = |r: &[u8], xx: usize| r[3 * xx + c] as f32;
-                let a = p(r0, x0) + (p(r0, x1) - p(r0, x0)) * fx;
-                let b = p(r1, x0) + (p(r1, x1) - p(r1, x0)) * fx;
-                row[3 * x + c] = (a + (b - a) * fy).round().clamp(0.0, 255.0) as u8;
-            }
+        for x in 0..w {
+            row[3 * x..3 * x + 3].copy_from_slice(&sampler.sample(frame, x, y));
         }
     });
     RgbImage::from_vec(w, h, out)
@@ -231,24 +272,32 @@ pub fn estimate_similarity(
         let (cx, cy) = centre(w, h);
         let margin = 2.0;
         for _ in 0..params.max_iterations {
+            // Without rotation x′ depends on x only and y′ on y only: bilinear taps per axis,
+            // `None` where the sample falls within `margin` of the border.
+            let xs = inner_taps(w, cx, sl.scale, sl.tx, margin);
+            let ys = inner_taps(h, cy, sl.scale, sl.ty, margin);
             // Normal equations of the 3 parameters (scale, tx, ty), accumulated per row.
             let acc = (1..h - 1)
                 .into_par_iter()
                 .map(|y| {
                     let mut hm = [0f64; 6];
                     let mut b = [0f64; 3];
+                    let Some((y0, fy)) = ys[y] else {
+                        return (hm, b);
+                    };
+                    let row = |p: &Plane, x0: usize, fx: f32| {
+                        let i = y0 * w + x0;
+                        let a = p.data[i] + (p.data[i + 1] - p.data[i]) * fx;
+                        let c = p.data[i + w] + (p.data[i + w + 1] - p.data[i + w]) * fx;
+                        (a + (c - a) * fy) as f64
+                    };
                     for x in 1..w - 1 {
-                        let (sx, sy) = sl.apply(x as f64, y as f64, cx, cy);
-                        if sx < margin
-                            || sy < margin
-                            || sx > (w - 1) as f64 - margin
-                            || sy > (h - 1) as f64 - margin
-                        {
+                        let Some((x0, fx)) = xs[x] else {
                             continue;
-                        }
-                        let v = bilinear(m, sx, sy) as f64;
-                        let gx = bilinear(&mgx, sx, sy) as f64;
-                        let gy = bilinear(&mgy, sx, sy) as f64;
+                        };
+                        let v = row(m, x0, fx);
+                        let gx = row(&mgx, x0, fx);
+                        let gy = row(&mgy, x0, fx);
                         let e = v - r.data[y * w + x] as f64;
                         let j = [gx * (x as f64 - cx) + gy * (y as f64 - cy), gx, gy];
                         hm[0] += j[0] * j[0];

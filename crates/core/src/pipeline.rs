@@ -9,7 +9,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::align::{
-    downscale, lens_model_scales, levels_for, register_focus_steps, warp, warp_rgb, AlignParams,
+    downscale, lens_model_scales, levels_for, register_focus_steps, warp, AlignParams, RgbSampler,
     Similarity,
 };
 use crate::all_in_focus::{grey_to_rgb, AllInFocus};
@@ -243,14 +243,16 @@ fn check_size(fr: &Frame, k: usize, a: usize, (w, h): (usize, usize)) -> Result<
 
 /// Streams every frame once in focus-major order: the reference frame (0, 0) first (its mean
 /// luma normalises the others), then bounded batches measured in parallel by `map` and
-/// handed to `consume` strictly in order. Returns the per-frame normalisation factors.
+/// handed to `consume` strictly in order. The serial `consume` of one batch overlaps the
+/// measuring of the next, so at most two batches are in memory. Returns the per-frame
+/// normalisation factors.
 fn stream_frames<T: Send>(
     source: &dyn FrameSource,
     params: &DepthParams,
     want_rgb: bool,
     progress: &dyn Progress,
     map: impl Fn(usize, usize, Frame) -> T + Sync,
-    mut consume: impl FnMut(usize, usize, T),
+    mut consume: impl FnMut(usize, usize, T) + Send,
 ) -> Result<Vec<f32>, PipelineError> {
     let size = source.size();
     let (n, m) = (source.n_focus(), source.n_apertures());
@@ -273,22 +275,38 @@ fn stream_frames<T: Send>(
         .flat_map(|k| (0..m).map(move |a| (k, a)))
         .skip(1)
         .collect();
-    for chunk in order.chunks(params.frames_in_flight.max(1)) {
-        let measured: Vec<Result<(T, f32), PipelineError>> = chunk
-            .par_iter()
-            .map(|&(k, a)| {
-                let fr = source.load(k, a, want_rgb).map_err(PipelineError::Source)?;
-                check_size(&fr, k, a, size)?;
-                let (fr, factor, _) = normalise(fr, Some(reference_mean));
-                Ok((map(k, a, fr), factor))
-            })
-            .collect();
-        for (&(k, a), res) in chunk.iter().zip(measured) {
+    type Batch<'c, T> = (&'c [(usize, usize)], Vec<Result<(T, f32), PipelineError>>);
+    let mut drain = |batch: Batch<'_, T>| -> Result<(), PipelineError> {
+        for (&(k, a), res) in batch.0.iter().zip(batch.1) {
             let (value, factor) = res?;
             factors[k * m + a] = factor;
             consume(k, a, value);
             progress.advance(1);
         }
+        Ok(())
+    };
+    let mut pending: Option<Batch<'_, T>> = None;
+    for chunk in order.chunks(params.frames_in_flight.max(1)) {
+        let previous = pending.take();
+        let (measured, drained) = rayon::join(
+            || {
+                chunk
+                    .par_iter()
+                    .map(|&(k, a)| {
+                        let fr = source.load(k, a, want_rgb).map_err(PipelineError::Source)?;
+                        check_size(&fr, k, a, size)?;
+                        let (fr, factor, _) = normalise(fr, Some(reference_mean));
+                        Ok((map(k, a, fr), factor))
+                    })
+                    .collect::<Vec<_>>()
+            },
+            || previous.map_or(Ok(()), &mut drain),
+        );
+        drained?;
+        pending = Some((chunk, measured));
+    }
+    if let Some(last) = pending {
+        drain(last)?;
     }
     Ok(factors)
 }
@@ -611,15 +629,17 @@ fn dual_pipeline(
             // Measure in the frame's own geometry, then resample the (smooth, box-filtered)
             // measure into the reference geometry: resampling the image itself would low-pass
             // it by an amount that varies across the frame and bias the measure.
+            // The colour is sampled through the similarity only where a pixel needs it.
             let mut f = focus_measure(&fr.luma, params.operator, radius);
-            let mut rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
+            let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
+            let mut sampler = None;
             if let Some(s) = warps.map(|a| a[k]).filter(|s| *s != Similarity::IDENTITY) {
                 f = warp(&f, &s);
-                rgb = warp_rgb(&rgb, &s);
+                sampler = Some(RgbSampler::new(w, h, &s));
             }
-            (f, rgb)
+            (f, rgb, sampler)
         },
-        |k, a, (f, rgb)| {
+        |k, a, (f, rgb, sampler)| {
             samples.record(k, a, &f);
             let wa = weights[a];
             let frame_id = (k * m + a) as u32;
@@ -633,7 +653,10 @@ fn dual_pipeline(
                 }
                 if v > step_best[i] {
                     step_best[i] = v;
-                    step_rgb[i] = [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]];
+                    step_rgb[i] = match &sampler {
+                        Some(sm) => sm.sample(&rgb, i % w, i / w),
+                        None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
+                    };
                     step_frame[i] = frame_id;
                 }
             }
