@@ -321,17 +321,25 @@ pub fn box_mean(f: &Plane, radius: usize) -> Plane {
     let (w, h) = (f.width, f.height);
     let r = radius as isize;
     let inv = 1.0 / (2 * radius + 1) as f64;
-    // Horizontal pass over a mirrored, padded copy of each row (no index arithmetic inside).
+    // Horizontal pass: a running sum, mirrored indices only within `radius` of the borders.
     let mut tmp = vec![0f32; w * h];
     tmp.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
         let row = &f.data[y * w..(y + 1) * w];
-        let padded: Vec<f64> = (-r..w as isize + r + 1)
-            .map(|x| row[mirror(x, w)] as f64)
-            .collect();
-        let mut s: f64 = padded[..2 * radius + 1].iter().sum();
+        let at = |x: isize| -> f64 {
+            if x >= 0 && (x as usize) < w {
+                row[x as usize] as f64
+            } else {
+                row[mirror(x, w)] as f64
+            }
+        };
+        let mut s: f64 = 0.0;
+        for x in -r..=r {
+            s += at(x);
+        }
         for x in 0..w {
             out[x] = (s * inv) as f32;
-            s += padded[x + 2 * radius + 1] - padded[x];
+            let (add, sub) = (x as isize + r + 1, x as isize - r);
+            s += at(add) - at(sub);
         }
     });
     // Vertical pass: running column sums, one row in and one row out per output row.
@@ -403,34 +411,49 @@ pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
         return y.clone();
     }
     let mut out = vec![0f32; w * h];
-    let row = |yy: isize| -> Vec<f32> {
-        let r = &y.data[mirror(yy, h) * w..(mirror(yy, h) + 1) * w];
-        // One mirrored pixel each side.
-        let mut v = Vec::with_capacity(w + 2);
-        v.push(r[mirror(-1, w)]);
-        v.extend_from_slice(r);
-        v.push(r[mirror(w as isize, w)]);
-        v
+    let row = |yy: isize| -> &[f32] {
+        let r = mirror(yy, h);
+        &y.data[r * w..(r + 1) * w]
     };
+    // Column x's left and right neighbours, mirrored at the borders.
+    let (left, right) = (
+        |x: usize| if x == 0 { mirror(-1, w) } else { x - 1 },
+        |x: usize| if x + 1 == w { mirror(w as isize, w) } else { x + 1 },
+    );
     out.par_chunks_mut(w).enumerate().for_each(|(yy, o)| {
         let (u, c, d) = (row(yy as isize - 1), row(yy as isize), row(yy as isize + 1));
         match op {
             Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
-                for x in 0..w {
-                    let cc = 2.0 * c[x + 1];
-                    let ml = (cc - c[x] - c[x + 2]).abs() + (cc - u[x + 1] - d[x + 1]).abs();
-                    o[x] = if op == Operator::ModifiedLaplacian {
-                        ml * ml
+                let squared = op == Operator::ModifiedLaplacian;
+                let ml = |x: usize, l: usize, r: usize| {
+                    let cc = 2.0 * c[x];
+                    let v = (cc - c[l] - c[r]).abs() + (cc - u[x] - d[x]).abs();
+                    if squared {
+                        v * v
                     } else {
-                        ml
-                    };
+                        v
+                    }
+                };
+                o[0] = ml(0, left(0), right(0));
+                for x in 1..w.saturating_sub(1) {
+                    o[x] = ml(x, x - 1, x + 1);
+                }
+                if w > 1 {
+                    o[w - 1] = ml(w - 1, left(w - 1), right(w - 1));
                 }
             }
             Operator::Tenengrad => {
-                for x in 0..w {
-                    let gx = u[x + 2] + 2.0 * c[x + 2] + d[x + 2] - u[x] - 2.0 * c[x] - d[x];
-                    let gy = d[x] + 2.0 * d[x + 1] + d[x + 2] - u[x] - 2.0 * u[x + 1] - u[x + 2];
-                    o[x] = gx * gx + gy * gy;
+                let sobel = |x: usize, l: usize, r: usize| {
+                    let gx = u[r] + 2.0 * c[r] + d[r] - u[l] - 2.0 * c[l] - d[l];
+                    let gy = d[l] + 2.0 * d[x] + d[r] - u[l] - 2.0 * u[x] - u[r];
+                    gx * gx + gy * gy
+                };
+                o[0] = sobel(0, left(0), right(0));
+                for x in 1..w.saturating_sub(1) {
+                    o[x] = sobel(x, x - 1, x + 1);
+                }
+                if w > 1 {
+                    o[w - 1] = sobel(w - 1, left(w - 1), right(w - 1));
                 }
             }
             Operator::GrayLevelVariance => unreachable!(),

@@ -611,8 +611,11 @@ fn dual_pipeline(
     let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
     let mut combined = vec![0f32; npx];
     let mut step_best = vec![f32::NEG_INFINITY; npx];
-    let mut step_rgb = vec![[0u8; 3]; npx];
-    let mut step_frame = vec![0u32; npx];
+    // Per pixel, the aperture with the largest measure at the current focus step; the step's
+    // colour frames are kept until its last aperture, when the pixels whose curve peaks anew
+    // take their colour from that aperture's frame (once per pixel and step at most).
+    let mut step_a = vec![0u16; npx];
+    let mut step_frames: Vec<Option<(RgbImage, Option<RgbSampler>)>> = (0..m).map(|_| None).collect();
     let mut aif = RgbImage::new(w, h);
     let mut source_frame = vec![0u32; npx];
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
@@ -642,32 +645,46 @@ fn dual_pipeline(
         |k, a, (f, rgb, sampler)| {
             samples.record(k, a, &f);
             let wa = weights[a];
-            let frame_id = (k * m + a) as u32;
-            let (ap_best, ap_k) = (&mut aperture_best[a], &mut aperture_k[a]);
-            for i in 0..npx {
-                let v = f.data[i];
-                combined[i] += wa * v;
-                if v > ap_best[i] {
-                    ap_best[i] = v;
-                    ap_k[i] = k as u16;
-                }
-                if v > step_best[i] {
-                    step_best[i] = v;
-                    step_rgb[i] = match &sampler {
-                        Some(sm) => sm.sample(&rgb, i % w, i / w),
-                        None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
-                    };
-                    step_frame[i] = frame_id;
-                }
-            }
+            // Row-parallel: every row's state is its own.
+            combined
+                .par_chunks_mut(w)
+                .zip(aperture_best[a].par_chunks_mut(w))
+                .zip(aperture_k[a].par_chunks_mut(w))
+                .zip(step_best.par_chunks_mut(w))
+                .zip(step_a.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(y, ((((comb, ap_best), ap_k), best), best_a))| {
+                    let row = &f.data[y * w..(y + 1) * w];
+                    for x in 0..w {
+                        let v = row[x];
+                        comb[x] += wa * v;
+                        if v > ap_best[x] {
+                            ap_best[x] = v;
+                            ap_k[x] = k as u16;
+                        }
+                        if v > best[x] {
+                            best[x] = v;
+                            best_a[x] = a as u16;
+                        }
+                    }
+                });
+            step_frames[a] = Some((rgb, sampler));
             if a + 1 == m {
                 let curve =
                     Plane::from_vec(w, h, std::mem::replace(&mut combined, vec![0f32; npx]));
                 tracker.update(&curve, |i| {
-                    aif.data[3 * i..3 * i + 3].copy_from_slice(&step_rgb[i]);
-                    source_frame[i] = step_frame[i];
+                    let sa = step_a[i] as usize;
+                    if let Some((rgb, sampler)) = &step_frames[sa] {
+                        let c = match sampler {
+                            Some(sm) => sm.sample(rgb, i % w, i / w),
+                            None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
+                        };
+                        aif.data[3 * i..3 * i + 3].copy_from_slice(&c);
+                    }
+                    source_frame[i] = (k * m + sa) as u32;
                 });
                 step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
+                step_frames.iter_mut().for_each(|s| *s = None);
             }
         },
     )?;

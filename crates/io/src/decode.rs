@@ -344,6 +344,26 @@ fn to_frame(
         Vec::new()
     };
     match samples {
+        // The common case (8-bit colour): luma in one tight pass, the decoder's buffer kept
+        // as the colour image.
+        Samples::U8(mut v) if colour => {
+            luma = v
+                .chunks_exact(channels)
+                .take(n)
+                .map(|px| (W_R * px[0] as f32 + W_G * px[1] as f32 + W_B * px[2] as f32) / 255.0)
+                .collect();
+            if want_rgb {
+                rgb = if channels == 3 {
+                    v.truncate(3 * n);
+                    v
+                } else {
+                    v.chunks_exact(channels)
+                        .take(n)
+                        .flat_map(|px| [px[0], px[1], px[2]])
+                        .collect()
+                };
+            }
+        }
         Samples::U8(v) => {
             for px in v.chunks_exact(channels).take(n) {
                 if colour {
