@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use dualbracket_core::image::Plane;
+use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::metrics::{
     disparity_metrics, interpolate_table, metric_depth_errors, psnr_rgb, step_metrics,
     DisparityMetrics, StepMetrics,
@@ -56,74 +56,110 @@ fn check_size(p: &Plane, gt: &Plane, path: &Path) -> Result<()> {
     Ok(())
 }
 
-pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
-    let manifest_path = stack.join("bracket.json");
-    let text = std::fs::read_to_string(&manifest_path)
-        .with_context(|| format!("{}", manifest_path.display()))?;
-    let manifest = Manifest::from_json(&text)
-        .with_context(|| format!("{}: not a valid manifest", manifest_path.display()))?;
-    let Some(gt) = manifest.ground_truth.clone() else {
-        bail!(
-            "{}: has no ground truth (only simulated and light-field stacks do)",
-            manifest_path.display()
-        );
-    };
-    let Some(gt_index_name) = gt.focus_index.as_ref() else {
-        bail!(
-            "{}: ground truth names no focus_index map",
-            manifest_path.display()
-        );
-    };
-    let gt_index = read_tiff_f32(&stack.join(gt_index_name))?;
-    let gt_depth = gt
-        .depth_m
-        .as_ref()
-        .map(|n| read_tiff_f32(&stack.join(n)))
-        .transpose()?;
-    let gt_disp = gt
-        .disparity
-        .as_ref()
-        .map(|n| read_tiff_f32(&stack.join(n)))
-        .transpose()?;
-    let low_texture: Option<Vec<bool>> = match gt.low_texture.as_ref() {
-        Some(n) => {
-            let (w, h, m) = read_png_gray8(&stack.join(n))?;
-            if (w, h) != (gt_index.width, gt_index.height) {
-                bail!(
-                    "{}: size differs from the ground truth",
-                    stack.join(n).display()
-                );
-            }
-            Some(m.iter().map(|&v| v > 127).collect())
-        }
-        None => None,
-    };
-    // Focus distance per step, from the manifest.
-    let n_focus = manifest
-        .frames
-        .iter()
-        .map(|f| f.focus_index + 1)
-        .max()
-        .unwrap_or(0);
-    let mut distances = vec![None; n_focus];
-    for f in &manifest.frames {
-        if let Some(d) = f.focus_distance_m {
-            distances[f.focus_index] = Some(d);
-        }
-    }
-    let distances: Option<Vec<f64>> = distances.into_iter().collect();
+/// A synthetic stack's ground truth, loaded once.
+pub struct Truth {
+    pub index: Plane,
+    pub depth_m: Option<Plane>,
+    pub disparity: Option<Plane>,
+    pub slice_disparity: Option<Vec<f64>>,
+    pub low_texture: Option<Vec<bool>>,
+    pub sharp: Option<RgbImage>,
+    /// Focus distance of every step, from the manifest.
+    pub distances: Option<Vec<f64>>,
+}
 
-    let mut stages = Vec::new();
-    for (stage, name) in [
-        ("initial", outputs::INITIAL_INDEX),
-        ("inpainted", outputs::INPAINTED_INDEX),
-        ("final", outputs::FOCUS_INDEX),
-    ] {
-        let path = out.join(name);
-        let est = read_tiff_f32(&path)?;
-        check_size(&est, &gt_index, &path)?;
-        let steps = step_metrics(&est, &gt_index, low_texture.as_deref(), border);
-        let (absrel, rmse_m) = match (&gt_depth, &distances) {
+impl Truth {
+    pub fn load(stack: &Path) -> Result<Truth> {
+        let manifest_path = stack.join("bracket.json");
+        let text = std::fs::read_to_string(&manifest_path)
+            .with_context(|| format!("{}", manifest_path.display()))?;
+        let manifest = Manifest::from_json(&text)
+            .with_context(|| format!("{}: not a valid manifest", manifest_path.display()))?;
+        let Some(gt) = manifest.ground_truth.clone() else {
+            bail!(
+                "{}: has no ground truth (only simulated and light-field stacks do)",
+                manifest_path.display()
+            );
+        };
+        let Some(gt_index_name) = gt.focus_index.as_ref() else {
+            bail!(
+                "{}: ground truth names no focus_index map",
+                manifest_path.display()
+            );
+        };
+        let index = read_tiff_f32(&stack.join(gt_index_name))?;
+        let depth_m = gt
+            .depth_m
+            .as_ref()
+            .map(|n| read_tiff_f32(&stack.join(n)))
+            .transpose()?;
+        let disparity = gt
+            .disparity
+            .as_ref()
+            .map(|n| read_tiff_f32(&stack.join(n)))
+            .transpose()?;
+        let low_texture: Option<Vec<bool>> = match gt.low_texture.as_ref() {
+            Some(n) => {
+                let (w, h, m) = read_png_gray8(&stack.join(n))?;
+                if (w, h) != (index.width, index.height) {
+                    bail!(
+                        "{}: size differs from the ground truth",
+                        stack.join(n).display()
+                    );
+                }
+                Some(m.iter().map(|&v| v > 127).collect())
+            }
+            None => None,
+        };
+        let sharp = match gt.sharp.as_ref() {
+            Some(n) => decode_frame(&stack.join(n), true)?.rgb,
+            None => None,
+        };
+        let n_focus = manifest
+            .frames
+            .iter()
+            .map(|f| f.focus_index + 1)
+            .max()
+            .unwrap_or(0);
+        let mut distances = vec![None; n_focus];
+        for f in &manifest.frames {
+            if let Some(d) = f.focus_distance_m {
+                distances[f.focus_index] = Some(d);
+            }
+        }
+        Ok(Truth {
+            index,
+            depth_m,
+            disparity,
+            slice_disparity: gt.slice_disparity,
+            low_texture,
+            sharp,
+            distances: distances.into_iter().collect(),
+        })
+    }
+
+    /// Metrics of one focus-index map. `focus_table[j]` is the full stack's focus index of
+    /// the estimate's step j when the estimate came from a subset of the steps.
+    pub fn stage(
+        &self,
+        stage: &str,
+        est: &Plane,
+        focus_table: Option<&[f64]>,
+        border: usize,
+    ) -> StageMetrics {
+        let est = match focus_table {
+            Some(t) => Plane::from_vec(
+                est.width,
+                est.height,
+                est.data
+                    .iter()
+                    .map(|&i| interpolate_table(i as f64, t) as f32)
+                    .collect(),
+            ),
+            None => est.clone(),
+        };
+        let steps = step_metrics(&est, &self.index, self.low_texture.as_deref(), border);
+        let (absrel, rmse_m) = match (&self.depth_m, &self.distances) {
             (Some(z), Some(d)) => {
                 let est_m = Plane::from_vec(
                     est.width,
@@ -138,7 +174,7 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
             }
             _ => (None, None),
         };
-        let disparity = match (&gt_disp, &gt.slice_disparity) {
+        let disparity = match (&self.disparity, &self.slice_disparity) {
             (Some(g), Some(table)) => {
                 let est_d = Plane::from_vec(
                     est.width,
@@ -152,24 +188,41 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
             }
             _ => None,
         };
-        stages.push(StageMetrics {
+        StageMetrics {
             stage: stage.to_string(),
             steps,
             absrel,
             rmse_m,
             disparity,
-        });
-    }
-    let aif_psnr = match gt.sharp.as_ref() {
-        Some(n) => {
-            let sharp = decode_frame(&stack.join(n), true)?;
-            let aif = decode_frame(&out.join(outputs::ALL_IN_FOCUS), true)?;
-            match (sharp.rgb, aif.rgb) {
-                (Some(a), Some(b)) if a.data.len() == b.data.len() => Some(psnr_rgb(&a, &b)),
-                _ => None,
-            }
         }
-        None => None,
+    }
+
+    pub fn aif_psnr(&self, aif: &RgbImage) -> Option<f64> {
+        self.sharp
+            .as_ref()
+            .filter(|s| s.data.len() == aif.data.len())
+            .map(|s| psnr_rgb(s, aif))
+    }
+}
+
+pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
+    let truth = Truth::load(stack)?;
+    let mut stages = Vec::new();
+    for (stage, name) in [
+        ("initial", outputs::INITIAL_INDEX),
+        ("inpainted", outputs::INPAINTED_INDEX),
+        ("final", outputs::FOCUS_INDEX),
+    ] {
+        let path = out.join(name);
+        let est = read_tiff_f32(&path)?;
+        check_size(&est, &truth.index, &path)?;
+        stages.push(truth.stage(stage, &est, None, border));
+    }
+    let aif_psnr = match truth.sharp.is_some() {
+        true => decode_frame(&out.join(outputs::ALL_IN_FOCUS), true)?
+            .rgb
+            .and_then(|aif| truth.aif_psnr(&aif)),
+        false => None,
     };
     let unreliable_share = read_png_gray8(&out.join(outputs::UNRELIABLE))
         .ok()

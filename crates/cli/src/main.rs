@@ -3,6 +3,7 @@
 //! A thin binary over the library crates: arguments → a validated configuration → calls.
 //! `main` prints the error chain once and returns a non-zero exit code.
 
+mod ablation;
 mod bench;
 mod eval;
 mod outputs;
@@ -98,13 +99,22 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
-    /// Print DESIGN.md §6 metrics of OUT's maps against STACK's ground truth, as JSON.
+    /// Print DESIGN.md §6 metrics of OUT's maps against STACK's ground truth, as JSON; or,
+    /// with --ablation, a table of both methods and their variants run on STACK.
     Eval {
         stack: PathBuf,
-        out: PathBuf,
+        /// Output folder of `depth` on STACK (not needed with --ablation).
+        out: Option<PathBuf>,
         /// Ignore pixels closer than this to the image border.
         #[arg(long, default_value_t = 0)]
         border: usize,
+        /// Run the thesis method with its chapter-4 experiments and the default method with
+        /// each improvement taken out, and print one Markdown table (JSON with --json).
+        #[arg(long)]
+        ablation: bool,
+        /// With --ablation: print the rows as JSON instead of Markdown.
+        #[arg(long)]
+        json: bool,
     },
     /// Open the report page of a `depth` or `demo` output folder in the web browser.
     View {
@@ -522,7 +532,31 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::View { out, print } => view(&out, print),
-        Command::Eval { stack, out, border } => {
+        Command::Eval {
+            stack,
+            out,
+            border,
+            ablation,
+            json,
+        } => {
+            if ablation {
+                if !cli.quiet {
+                    eprintln!("{}", ablation::HEADER);
+                }
+                let rows = ablation::ablation(&stack, border, cli.quiet)?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&rows)?);
+                } else {
+                    println!("{}", ablation::HEADER);
+                    for r in &rows {
+                        println!("{}", ablation::markdown_row(r));
+                    }
+                }
+                return Ok(());
+            }
+            let Some(out) = out else {
+                bail!("eval needs the output folder of `depth` (or --ablation)");
+            };
             let e = eval::evaluate(&stack, &out, border)?;
             println!("{}", serde_json::to_string_pretty(&e)?);
             Ok(())

@@ -38,12 +38,15 @@ fn simulate_depth_eval_on_the_desk_scene() {
         "all_in_focus.png",
         "report.html",
         "contact_sheet.png",
+        "source_frame.png",
+        "out_of_range.png",
+        "point_cloud.ply",
+        "mesh.glb",
     ] {
         assert!(out.join(name).is_file(), "{name} missing");
     }
     for name in [
         "focus_index.tiff",
-        "depth_m.tiff",
         "confidence.tiff",
         "initial_index.tiff",
         "inpainted_index.tiff",
@@ -54,6 +57,14 @@ fn simulate_depth_eval_on_the_desk_scene() {
             v.iter().all(|x| x.is_finite()),
             "{name} has a non-finite value"
         );
+    }
+    // Metres are NaN exactly where the range mask marks the pixel, and finite elsewhere.
+    let (_, _, depth) = read_f32_tiff(&out.join("depth_m.tiff"));
+    let range = read_png8(&out.join("out_of_range.png"));
+    assert_eq!(range.len(), depth.len());
+    for (i, (&z, &r)) in depth.iter().zip(&range).enumerate() {
+        assert_eq!(z.is_nan(), r != 0, "pixel {i}: {z} m, range {r}");
+        assert!(z.is_nan() || (z.is_finite() && z > 0.0), "pixel {i}: {z} m");
     }
     let json = run_ok(&["eval", s(&stack), s(&out)]).stdout;
     let e: serde_json::Value = serde_json::from_slice(&json).unwrap();

@@ -91,7 +91,13 @@ fn axis_taps(n: usize, centre: f64, scale: f64, shift: f64) -> Vec<(usize, usize
 /// Per output coordinate along one axis, the lower bilinear tap and its weight for the
 /// sample at centre + scale·(i − centre) + shift, or `None` within `margin` of the border
 /// (margin ≥ 1, so the upper tap i0 + 1 is always inside).
-fn inner_taps(n: usize, centre: f64, scale: f64, shift: f64, margin: f64) -> Vec<Option<(usize, f32)>> {
+fn inner_taps(
+    n: usize,
+    centre: f64,
+    scale: f64,
+    shift: f64,
+    margin: f64,
+) -> Vec<Option<(usize, f32)>> {
     (0..n)
         .map(|i| {
             let v = centre + scale * (i as f64 - centre) + shift;

@@ -418,7 +418,13 @@ pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
     // Column x's left and right neighbours, mirrored at the borders.
     let (left, right) = (
         |x: usize| if x == 0 { mirror(-1, w) } else { x - 1 },
-        |x: usize| if x + 1 == w { mirror(w as isize, w) } else { x + 1 },
+        |x: usize| {
+            if x + 1 == w {
+                mirror(w as isize, w)
+            } else {
+                x + 1
+            }
+        },
     );
     out.par_chunks_mut(w).enumerate().for_each(|(yy, o)| {
         let (u, c, d) = (row(yy as isize - 1), row(yy as isize), row(yy as isize + 1));

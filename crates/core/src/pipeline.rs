@@ -85,6 +85,11 @@ pub struct DepthParams {
     /// At most this many sample pixels keep their whole focus × aperture surface (for the
     /// report); 0 keeps none.
     pub inspect_samples: usize,
+    /// Refine the peak by a Gaussian fit (thesis: the 3-point rule; dual: the weighted
+    /// window); off, the depth is the argmax k* (thesis chapter 4's "fit off" experiment).
+    pub gaussian_fit: bool,
+    /// Dual method: the confidence-weighted edge-aware fill; off, the thesis's Laplace fill.
+    pub edge_aware_fill: bool,
 }
 
 impl Default for DepthParams {
@@ -108,6 +113,8 @@ impl Default for DepthParams {
             edge_aware: EdgeAwareParams::default(),
             confidence_gain: 1.0,
             inspect_samples: 2500,
+            gaussian_fit: true,
+            edge_aware_fill: true,
         }
     }
 }
@@ -444,7 +451,16 @@ fn thesis_pipeline(
 
     // Steps 3–5.
     let t = Instant::now();
-    let aperture_peaks: Vec<Plane> = trackers.par_iter().map(|t| t.gaussian_means()).collect();
+    let aperture_peaks: Vec<Plane> = trackers
+        .par_iter()
+        .map(|t| {
+            if params.gaussian_fit {
+                t.gaussian_means()
+            } else {
+                Plane::from_vec(w, h, t.best_k.iter().map(|&k| k as f32).collect())
+            }
+        })
+        .collect();
     drop(trackers);
     let weights = params.weights.weights(m);
     let initial = fuse(&aperture_peaks, &weights);
@@ -615,7 +631,8 @@ fn dual_pipeline(
     // colour frames are kept until its last aperture, when the pixels whose curve peaks anew
     // take their colour from that aperture's frame (once per pixel and step at most).
     let mut step_a = vec![0u16; npx];
-    let mut step_frames: Vec<Option<(RgbImage, Option<RgbSampler>)>> = (0..m).map(|_| None).collect();
+    let mut step_frames: Vec<Option<(RgbImage, Option<RgbSampler>)>> =
+        (0..m).map(|_| None).collect();
     let mut aif = RgbImage::new(w, h);
     let mut source_frame = vec![0u32; npx];
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
@@ -715,7 +732,12 @@ fn dual_pipeline(
                 };
                 sigma / contrast
             };
-            (fit.mean, credibility)
+            let mean = if params.gaussian_fit {
+                fit.mean
+            } else {
+                tracker.best_k[i] as f32
+            };
+            (mean, credibility)
         })
         .collect();
     drop(tracker);
@@ -741,9 +763,13 @@ fn dual_pipeline(
             }
         })
         .collect();
-    let fill = Fill::EdgeAware {
-        confidence,
-        guide: &aif,
+    let fill = if params.edge_aware_fill {
+        Fill::EdgeAware {
+            confidence,
+            guide: &aif,
+        }
+    } else {
+        Fill::Laplace
     };
     let reg = regularise(
         &initial,

@@ -41,3 +41,56 @@ pub trait FrameSource: Sync {
         None
     }
 }
+
+/// A sub-grid of another source: the focus steps `focus` and apertures `apertures` (indices
+/// into `inner`, in order), e.g. every other one for the thesis's table 16 experiments.
+pub struct Subset<'a> {
+    pub inner: &'a dyn FrameSource,
+    pub focus: Vec<usize>,
+    pub apertures: Vec<usize>,
+}
+
+impl<'a> Subset<'a> {
+    /// Every `focus_every`-th focus step and every `aperture_every`-th aperture, from the first.
+    pub fn every(inner: &'a dyn FrameSource, focus_every: usize, aperture_every: usize) -> Self {
+        Subset {
+            focus: (0..inner.n_focus()).step_by(focus_every.max(1)).collect(),
+            apertures: (0..inner.n_apertures())
+                .step_by(aperture_every.max(1))
+                .collect(),
+            inner,
+        }
+    }
+}
+
+impl FrameSource for Subset<'_> {
+    fn size(&self) -> (usize, usize) {
+        self.inner.size()
+    }
+    fn n_focus(&self) -> usize {
+        self.focus.len()
+    }
+    fn n_apertures(&self) -> usize {
+        self.apertures.len()
+    }
+    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        self.inner.load(self.focus[k], self.apertures[a], want_rgb)
+    }
+    fn focus_distances_m(&self) -> Option<Vec<f64>> {
+        let d = self.inner.focus_distances_m()?;
+        Some(self.focus.iter().map(|&k| d[k]).collect())
+    }
+    fn focal_length_m(&self) -> Option<f64> {
+        self.inner.focal_length_m()
+    }
+    fn f_numbers(&self) -> Option<Vec<f64>> {
+        let f = self.inner.f_numbers()?;
+        Some(self.apertures.iter().map(|&a| f[a]).collect())
+    }
+    fn sensor_width_m(&self) -> Option<f64> {
+        self.inner.sensor_width_m()
+    }
+    fn frame_name(&self, k: usize, a: usize) -> Option<String> {
+        self.inner.frame_name(self.focus[k], self.apertures[a])
+    }
+}

@@ -70,5 +70,11 @@ proptest! {
         prop_assert!(r.credibility.data.iter().all(|&c| c >= 0.0));
         prop_assert_eq!(r.unreliable.len(), w * h);
         prop_assert_eq!((r.all_in_focus.width, r.all_in_focus.height), (w, h));
+        prop_assert_eq!(r.range.len(), w * h);
+        prop_assert!(r.range.iter().all(|&c| c <= 2));
+        prop_assert_eq!(r.source_frame.len(), w * h);
+        prop_assert!(r.source_frame.iter().all(|&f| (f as usize) < n * m));
+        prop_assert_eq!(r.samples.values.len(), r.samples.len() * n * m);
+        prop_assert!(r.samples.values.iter().all(|v| v.is_finite()));
     }
 }

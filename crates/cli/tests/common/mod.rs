@@ -51,3 +51,22 @@ pub fn read_f32_tiff(path: &Path) -> (usize, usize, Vec<f32>) {
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
+
+/// Reads an 8-bit greyscale PNG with the png crate directly.
+pub fn read_png8(path: &Path) -> Vec<u8> {
+    let f = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut reader = png::Decoder::new(std::io::BufReader::new(f))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(
+        info.color_type,
+        png::ColorType::Grayscale,
+        "{}",
+        path.display()
+    );
+    assert_eq!(info.bit_depth, png::BitDepth::Eight, "{}", path.display());
+    buf.truncate(info.buffer_size());
+    buf
+}
