@@ -12,20 +12,7 @@ fn simulate_depth_eval_on_the_desk_scene() {
     let stack = tmp.path().join("stack");
     let out = tmp.path().join("out");
     // A quarter-size 600D frame, 17 focus steps × 5 f-numbers, with breathing, jitter, noise, JPEG.
-    run_ok(&[
-        "simulate",
-        "desk",
-        "--out",
-        s(&stack),
-        "--width",
-        "360",
-        "--height",
-        "240",
-        "--focus-steps",
-        "17",
-        "--apertures",
-        "5",
-    ]);
+    simulate_small("desk", &stack, (360, 240), (17, 5));
     run_ok(&["depth", s(&stack), "--out", s(&out), "--method", "thesis"]);
     for name in [
         "focus_index.tiff",
@@ -110,20 +97,7 @@ fn existing_results_are_not_clobbered_without_force() {
     let tmp = tempfile::tempdir().unwrap();
     let stack = tmp.path().join("stack");
     let out = tmp.path().join("out");
-    run_ok(&[
-        "simulate",
-        "plane",
-        "--out",
-        s(&stack),
-        "--width",
-        "96",
-        "--height",
-        "64",
-        "--focus-steps",
-        "6",
-        "--apertures",
-        "2",
-    ]);
+    simulate_small("plane", &stack, (96, 64), (6, 2));
     run_ok(&["depth", s(&stack), "--out", s(&out)]);
     let again = run(&["depth", s(&stack), "--out", s(&out)]);
     assert!(!again.status.success());

@@ -124,20 +124,7 @@ fn point_cloud_and_mesh_read_back_with_independent_readers() {
     let tmp = tempfile::tempdir().unwrap();
     let stack = tmp.path().join("stack");
     let out = tmp.path().join("out");
-    run_ok(&[
-        "simulate",
-        "desk",
-        "--out",
-        s(&stack),
-        "--width",
-        "240",
-        "--height",
-        "160",
-        "--focus-steps",
-        "9",
-        "--apertures",
-        "3",
-    ]);
+    simulate_small("desk", &stack, (240, 160), (9, 3));
     let stdout = run(&["depth", s(&stack), "--out", s(&out)]);
     assert!(stdout.status.success());
     let (w, h, depth) = read_f32_tiff(&out.join("depth_m.tiff"));

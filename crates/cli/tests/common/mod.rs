@@ -70,3 +70,23 @@ pub fn read_png8(path: &Path) -> Vec<u8> {
     buf.truncate(info.buffer_size());
     buf
 }
+
+/// `dualbracket simulate SCENE --out STACK` at `w` × `h` with `n` focus steps × `m` f-numbers
+/// (and the simulator's other defaults: breathing, jitter, noise, JPEG).
+pub fn simulate_small(scene: &str, stack: &Path, (w, h): (usize, usize), (n, m): (usize, usize)) {
+    let (w, h, n, m) = (w.to_string(), h.to_string(), n.to_string(), m.to_string());
+    run_ok(&[
+        "simulate",
+        scene,
+        "--out",
+        s(stack),
+        "--width",
+        &w,
+        "--height",
+        &h,
+        "--focus-steps",
+        &n,
+        "--apertures",
+        &m,
+    ]);
+}
