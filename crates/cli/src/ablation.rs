@@ -169,6 +169,13 @@ fn cases() -> Vec<Case> {
             },
         ),
         with(
+            "dual with constant TV weights (Chambolle)",
+            DepthParams {
+                weighted_rof: false,
+                ..dual()
+            },
+        ),
+        with(
             "dual with uniform aperture weights",
             DepthParams {
                 weights: ApertureWeights::Uniform,

@@ -339,6 +339,10 @@ struct ParamArgs {
     /// Dual method: skip the registration against focus breathing.
     #[arg(long)]
     no_align: bool,
+    /// Dual method: TV fidelity weights, confidence (per pixel, Chambolle–Pock) or constant
+    /// (the thesis's, Chambolle's projection).
+    #[arg(long, default_value = "confidence")]
+    tv_weights: String,
 }
 
 impl ParamArgs {
@@ -396,6 +400,11 @@ impl ParamArgs {
             operator,
             radius: self.radius,
             align: !self.no_align,
+            weighted_rof: match self.tv_weights.as_str() {
+                "confidence" => true,
+                "constant" => false,
+                other => bail!("unknown --tv-weights {other:?} (known: confidence, constant)"),
+            },
             ..DepthParams::default()
         })
     }
@@ -806,10 +815,19 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
             r.inpaint_report.relative_residual
         ),
         format!(
-            "TV (ROF, Chambolle): lambda {:.4}, tau {}, {} iterations, duality gap {:.1e} per pixel{}",
+            "TV (ROF, {}): lambda {:.4}, {} iterations, {} {:.1e}{}",
+            if r.rof_report.weighted {
+                "confidence-weighted, Chambolle-Pock"
+            } else {
+                "Chambolle"
+            },
             r.rof_params.lambda,
-            r.rof_params.tau,
             r.rof_report.iterations,
+            if r.rof_report.weighted {
+                "last change (steps)"
+            } else {
+                "duality gap per pixel"
+            },
             r.rof_report.gap,
             if r.rof_report.converged {
                 ""

@@ -27,7 +27,7 @@ use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
 use crate::optics::{index_to_distance_m, COC_APS_C_M};
 use crate::peak::{CurveTracker, PeakTracker};
 use crate::source::{FrameSource, SourceError};
-use crate::tv::{rof_chambolle, RofParams, RofReport};
+use crate::tv::{rof_chambolle, rof_weighted, RofParams, RofReport};
 
 /// Which depth method to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -90,7 +90,13 @@ pub struct DepthParams {
     pub gaussian_fit: bool,
     /// Dual method: the confidence-weighted edge-aware fill; off, the thesis's Laplace fill.
     pub edge_aware_fill: bool,
+    /// Dual method: the TV fidelity weighted per pixel by the data confidence (Chambolle–Pock);
+    /// off, the thesis's constant weight (Chambolle's projection).
+    pub weighted_rof: bool,
 }
+
+/// Fidelity weight of an inpainted pixel in the weighted ROF (a measured pixel's is ~1).
+pub const UNRELIABLE_WEIGHT: f32 = 0.1;
 
 impl Default for DepthParams {
     fn default() -> Self {
@@ -115,6 +121,7 @@ impl Default for DepthParams {
             inspect_samples: 2500,
             gaussian_fit: true,
             edge_aware_fill: true,
+            weighted_rof: true,
         }
     }
 }
@@ -343,6 +350,7 @@ fn regularise(
     unreliable: &[bool],
     fill: Fill,
     rof_params: RofParams,
+    rof_weights: Option<&[f32]>,
     params: &DepthParams,
     progress: &dyn Progress,
     timings: &mut Vec<(String, f64)>,
@@ -359,7 +367,10 @@ fn regularise(
     timings.push(("inpainting".to_string(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
     progress.stage("TV regularisation", 1);
-    let (focus_index, rof_report) = rof_chambolle(&inpainted, &rof_params);
+    let (focus_index, rof_report) = match rof_weights {
+        Some(c) => rof_weighted(&inpainted, c, &rof_params),
+        None => rof_chambolle(&inpainted, &rof_params),
+    };
     progress.finish_stage();
     timings.push(("TV (ROF)".to_string(), t.elapsed().as_secs_f64()));
     Regularised {
@@ -477,6 +488,7 @@ fn thesis_pipeline(
         &unreliable,
         Fill::Laplace,
         params.rof(m),
+        None,
         params,
         progress,
         &mut timings,
@@ -763,6 +775,28 @@ fn dual_pipeline(
             }
         })
         .collect();
+    // Pixel weights of the TV fidelity (thesis eq. 29–31): the data confidence relative to
+    // its median over the measured pixels, within [1/4, 4]; the inpainted pixels get
+    // UNRELIABLE_WEIGHT, so TV mostly decides them.
+    let rof_weights: Option<Vec<f32>> = params.weighted_rof.then(|| {
+        let mut measured: Vec<f32> = confidence.iter().copied().filter(|&c| c > 0.0).collect();
+        let median = if measured.is_empty() {
+            1.0
+        } else {
+            let mid = measured.len() / 2;
+            *measured.select_nth_unstable_by(mid, f32::total_cmp).1
+        };
+        confidence
+            .iter()
+            .map(|&c| {
+                if c > 0.0 {
+                    (c / median).clamp(0.25, 4.0)
+                } else {
+                    UNRELIABLE_WEIGHT
+                }
+            })
+            .collect()
+    });
     let fill = if params.edge_aware_fill {
         Fill::EdgeAware {
             confidence,
@@ -776,6 +810,7 @@ fn dual_pipeline(
         &unreliable,
         fill,
         rof,
+        rof_weights.as_deref(),
         params,
         progress,
         &mut timings,

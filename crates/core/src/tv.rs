@@ -39,9 +39,12 @@ pub struct RofReport {
     pub iterations: usize,
     /// max |d_n − d_{n−1}| of the last iteration.
     pub last_change: f32,
-    /// Normalised duality gap at the last check.
+    /// Normalised duality gap at the last check (Chambolle), or the largest change over the
+    /// last 10 iterations (weighted, Chambolle–Pock).
     pub gap: f64,
     pub converged: bool,
+    /// Solved with per-pixel weights ([`rof_weighted`]).
+    pub weighted: bool,
 }
 
 /// Discrete isotropic total variation Σ |∇d| (forward differences).
@@ -124,6 +127,7 @@ pub fn rof_chambolle_with(
         last_change: 0.0,
         gap: 0.0,
         converged: false,
+        weighted: false,
     };
     if lambda <= 0.0 || n == 0 {
         report.converged = true;
@@ -217,6 +221,121 @@ pub fn rof_chambolle(u: &Plane, params: &RofParams) -> (Plane, RofReport) {
     rof_chambolle_with(u, params, |_, _| {})
 }
 
+/// The weighted ROF energy TV(d) + Σ cᵢ (dᵢ − uᵢ)² / (2λ) (thesis eq. 29–31 with per-pixel
+/// weights; cᵢ ≡ 1 is [`rof_energy`]).
+pub fn weighted_rof_energy(d: &Plane, u: &Plane, weights: &[f32], lambda: f32) -> f64 {
+    let fid: f64 = d
+        .data
+        .iter()
+        .zip(&u.data)
+        .zip(weights)
+        .map(|((&a, &b), &c)| c as f64 * ((a - b) as f64).powi(2))
+        .sum();
+    total_variation(d) + fid / (2.0 * lambda as f64)
+}
+
+/// Pixel-weighted ROF, min_d TV(d) + Σ cᵢ (dᵢ − uᵢ)² / (2λ) with cᵢ ≥ 0, by Chambolle and
+/// Pock's (2011) primal–dual algorithm 1 (θ = 1, σ = τ = 1/√8, so στ‖∇‖² ≤ 1):
+/// p ← Π_{|p|≤1}(p + σ∇d̄), dₙ₊₁ = (dₙ + τ div p + (τcᵢ/λ) uᵢ) / (1 + τcᵢ/λ), d̄ = 2dₙ₊₁ − dₙ.
+/// A pixel of weight 0 is free: TV alone decides it. Zero weights make the dual unbounded, so
+/// the stop is on the iterate instead of the gap: the largest change over the last 10
+/// iterations below `tolerance` (focus steps), reported in `gap`.
+pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, RofReport) {
+    let (w, h) = (u.width, u.height);
+    let n = w * h;
+    assert_eq!(weights.len(), n, "one weight per pixel");
+    let lambda = params.lambda;
+    let mut report = RofReport {
+        iterations: 0,
+        last_change: 0.0,
+        gap: 0.0,
+        converged: false,
+        weighted: true,
+    };
+    let mut d = u.clone();
+    if lambda <= 0.0 || n == 0 {
+        report.converged = true;
+        return (d, report);
+    }
+    let (sigma, tau) = (1.0 / 8f32.sqrt(), 1.0 / 8f32.sqrt());
+    let mut bar = d.data.clone();
+    let mut px = vec![0f32; n];
+    let mut py = vec![0f32; n];
+    let mut window_change = 0f32;
+    for it in 1..=params.max_iterations {
+        // Dual ascent on p with the forward-difference gradient of d̄, then projection.
+        px.par_chunks_mut(w)
+            .zip(py.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, (pxr, pyr))| {
+                let br = &bar[y * w..(y + 1) * w];
+                let bb = (y + 1 < h).then(|| &bar[(y + 1) * w..(y + 2) * w]);
+                for x in 0..w {
+                    let gx = if x + 1 < w { br[x + 1] - br[x] } else { 0.0 };
+                    let gy = bb.map_or(0.0, |b| b[x] - br[x]);
+                    let (a, b) = (pxr[x] + sigma * gx, pyr[x] + sigma * gy);
+                    let norm = (a * a + b * b).sqrt().max(1.0);
+                    pxr[x] = a / norm;
+                    pyr[x] = b / norm;
+                }
+            });
+        // Primal descent with the divergence (the negative adjoint), prox of the weighted
+        // fidelity, over-relaxation.
+        let change = d
+            .data
+            .par_chunks_mut(w)
+            .zip(bar.par_chunks_mut(w))
+            .enumerate()
+            .map(|(y, (dr, br))| {
+                let pxr = &px[y * w..(y + 1) * w];
+                let pyr = &py[y * w..(y + 1) * w];
+                let pya = (y > 0).then(|| &py[(y - 1) * w..y * w]);
+                let ur = &u.data[y * w..(y + 1) * w];
+                let cr = &weights[y * w..(y + 1) * w];
+                let mut change = 0f32;
+                for x in 0..w {
+                    let dx = if w == 1 {
+                        0.0
+                    } else if x == 0 {
+                        pxr[0]
+                    } else if x + 1 == w {
+                        -pxr[x - 1]
+                    } else {
+                        pxr[x] - pxr[x - 1]
+                    };
+                    let dy = if h == 1 {
+                        0.0
+                    } else {
+                        match pya {
+                            None => pyr[x],
+                            Some(a) if y + 1 == h => -a[x],
+                            Some(a) => pyr[x] - a[x],
+                        }
+                    };
+                    let k = tau * cr[x] / lambda;
+                    let v = (dr[x] + tau * (dx + dy) + k * ur[x]) / (1.0 + k);
+                    change = change.max((v - dr[x]).abs());
+                    br[x] = 2.0 * v - dr[x];
+                    dr[x] = v;
+                }
+                change
+            })
+            .reduce(|| 0f32, f32::max);
+        report.iterations = it;
+        report.last_change = change;
+        window_change = window_change.max(change);
+        if it % 10 == 0 {
+            report.gap = window_change as f64;
+            if window_change < params.tolerance {
+                report.converged = true;
+                break;
+            }
+            window_change = 0.0;
+        }
+    }
+    (d, report)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -302,6 +421,74 @@ mod tests {
         let e = rof_energy(&d, &u, lambda);
         let e_ref = rof_energy(&reference, &u, lambda);
         assert!(e - e_ref <= 1e-3 * (48.0 * 32.0), "{e} vs {e_ref}");
+    }
+
+    #[test]
+    fn weighted_rof_with_unit_weights_is_rof() {
+        let u = noisy_steps(48, 32);
+        let params = RofParams {
+            lambda: 0.5,
+            tau: 0.25,
+            tolerance: 1e-5,
+            max_iterations: 4000,
+        };
+        let (a, _) = rof_chambolle(&u, &params);
+        let (b, rep) = rof_weighted(&u, &vec![1.0; u.len()], &params);
+        let worst = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            worst < 0.02,
+            "Chambolle and Chambolle–Pock differ by {worst} ({rep:?})"
+        );
+        let (ea, eb) = (rof_energy(&a, &u, 0.5), rof_energy(&b, &u, 0.5));
+        assert!((ea - eb).abs() < 1e-3 * ea, "energies {ea} vs {eb}");
+    }
+
+    #[test]
+    fn weighted_rof_minimises_the_weighted_energy_and_fills_free_pixels() {
+        // A two-level image whose right half is corrupted but weighted 0 there: the
+        // solution ignores the corruption, and beats the unweighted ROF on the weighted energy.
+        let (w, h) = (40, 30);
+        let truth = Plane::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| if i / w < 15 { 2.0 } else { 6.0 })
+                .collect(),
+        );
+        let mut u = truth.clone();
+        let mut c = vec![1f32; w * h];
+        for y in 0..h {
+            for x in 30..w {
+                u.data[y * w + x] = if (x + y) % 2 == 0 { 20.0 } else { -10.0 };
+                c[y * w + x] = 0.0;
+            }
+        }
+        let params = RofParams {
+            lambda: 0.2,
+            tau: 0.25,
+            tolerance: 1e-5,
+            max_iterations: 5000,
+        };
+        let (d, rep) = rof_weighted(&u, &c, &params);
+        assert!(rep.converged, "{rep:?}");
+        for y in 0..h {
+            for x in 30..w {
+                let (e, t) = (d.data[y * w + x], truth.data[y * w + x]);
+                assert!((e - t).abs() < 0.1, "({x}, {y}): {e} vs {t}");
+            }
+        }
+        let (plain, _) = rof_chambolle(&u, &params);
+        let (ew, ep) = (
+            weighted_rof_energy(&d, &u, &c, 0.2),
+            weighted_rof_energy(&plain, &u, &c, 0.2),
+        );
+        assert!(ew <= ep + 1e-6, "weighted solution {ew} vs unweighted {ep}");
+        assert!(ew <= weighted_rof_energy(&u, &u, &c, 0.2));
     }
 
     #[test]
