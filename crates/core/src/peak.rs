@@ -7,6 +7,8 @@
 //! μ = k* + (ln F₋ − ln F₊) / (2 (ln F₋ − 2 ln F₀ + ln F₊)), with ln(F + 1e-12); μ = k* at the
 //! ends of the range or where the curvature |ln F₋ − 2 ln F₀ + ln F₊| < 1e-9. Units: focus steps.
 
+use rayon::prelude::*;
+
 use crate::image::Plane;
 
 /// Offset inside the logarithm, for F in luma² with luma in [0, 1].
@@ -29,6 +31,30 @@ pub fn gaussian_3pt(k_star: usize, f_prev: Option<f32>, f_peak: f32, f_next: Opt
         return k_star as f32;
     }
     (k_star as f64 + (lm - lp) / (2.0 * curvature)) as f32
+}
+
+/// One pixel's update of [`PeakTracker`] at step `k` with value `v`; true at a new maximum.
+#[inline(always)]
+fn peak_step(
+    k: u32,
+    v: f32,
+    best: &mut f32,
+    best_k: &mut u32,
+    before: &mut f32,
+    after: &mut f32,
+    last: &mut f32,
+) -> bool {
+    let new_max = v > *best;
+    if new_max {
+        *before = *last;
+        *best = v;
+        *best_k = k;
+        *after = f32::NAN;
+    } else if k > 0 && *best_k == k - 1 {
+        *after = v;
+    }
+    *last = v;
+    new_max
 }
 
 /// Running per-pixel peak state of one aperture's focus functions.
@@ -79,18 +105,49 @@ impl PeakTracker {
         );
         let k = self.steps_seen as u32;
         for i in 0..f.data.len() {
-            let v = f.data[i];
-            if v > self.best[i] {
-                self.before[i] = self.last[i];
-                self.best[i] = v;
-                self.best_k[i] = k;
-                self.after[i] = f32::NAN;
+            if peak_step(
+                k,
+                f.data[i],
+                &mut self.best[i],
+                &mut self.best_k[i],
+                &mut self.before[i],
+                &mut self.after[i],
+                &mut self.last[i],
+            ) {
                 on_new_max(i);
-            } else if k > 0 && self.best_k[i] == k - 1 {
-                self.after[i] = v;
             }
-            self.last[i] = v;
         }
+        self.steps_seen += 1;
+    }
+
+    /// [`PeakTracker::update`] without the callback, rows in parallel; the same state.
+    pub fn update_parallel(&mut self, f: &Plane) {
+        assert_eq!(
+            (f.width, f.height),
+            (self.width, self.height),
+            "focus measure size"
+        );
+        let (k, w) = (self.steps_seen as u32, self.width.max(1));
+        f.data
+            .par_chunks(w)
+            .zip(self.best.par_chunks_mut(w))
+            .zip(self.best_k.par_chunks_mut(w))
+            .zip(self.before.par_chunks_mut(w))
+            .zip(self.after.par_chunks_mut(w))
+            .zip(self.last.par_chunks_mut(w))
+            .for_each(|(((((fr, best), best_k), before), after), last)| {
+                for x in 0..fr.len() {
+                    peak_step(
+                        k,
+                        fr[x],
+                        &mut best[x],
+                        &mut best_k[x],
+                        &mut before[x],
+                        &mut after[x],
+                        &mut last[x],
+                    );
+                }
+            });
         self.steps_seen += 1;
     }
 
@@ -261,6 +318,41 @@ pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
     (mean as f32, sigma as f32, amplitude as f32, residual as f32)
 }
 
+/// One pixel's update of [`CurveTracker`] at step `k` with value `v`; true at a new maximum.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn curve_step<const HALF: usize>(
+    k: u32,
+    v: f32,
+    best: &mut f32,
+    best_k: &mut u32,
+    before: &mut [f32; HALF],
+    after: &mut [f32; HALF],
+    recent: &mut [f32; HALF],
+    sum: &mut f32,
+) -> bool {
+    *sum += v;
+    let new_max = v > *best;
+    if new_max {
+        *best = v;
+        *best_k = k;
+        *before = *recent;
+        *after = [f32::NAN; HALF];
+    } else {
+        let d = (k - *best_k) as usize;
+        if d >= 1 && d <= HALF {
+            after[d - 1] = v;
+        }
+    }
+    for j in (1..HALF).rev() {
+        recent[j] = recent[j - 1];
+    }
+    if HALF > 0 {
+        recent[0] = v;
+    }
+    new_max
+}
+
 /// Running per-pixel state for a windowed Gaussian fit of one focus curve: the argmax, the
 /// `HALF` samples before and after it, and the curve's sum (for its mean level). Memory is
 /// (2 + 3·HALF + 1) values per pixel, independent of the number of focus steps.
@@ -305,28 +397,53 @@ impl<const HALF: usize> CurveTracker<HALF> {
         );
         let k = self.steps_seen as u32;
         for i in 0..f.data.len() {
-            let v = f.data[i];
-            self.sum[i] += v;
-            if v > self.best[i] {
-                self.best[i] = v;
-                self.best_k[i] = k;
-                self.before[i] = self.recent[i];
-                self.after[i] = [f32::NAN; HALF];
+            if curve_step(
+                k,
+                f.data[i],
+                &mut self.best[i],
+                &mut self.best_k[i],
+                &mut self.before[i],
+                &mut self.after[i],
+                &mut self.recent[i],
+                &mut self.sum[i],
+            ) {
                 on_new_max(i);
-            } else {
-                let d = (k - self.best_k[i]) as usize;
-                if d >= 1 && d <= HALF {
-                    self.after[i][d - 1] = v;
-                }
-            }
-            let rec = &mut self.recent[i];
-            for j in (1..HALF).rev() {
-                rec[j] = rec[j - 1];
-            }
-            if HALF > 0 {
-                rec[0] = v;
             }
         }
+        self.steps_seen += 1;
+    }
+
+    /// [`CurveTracker::update`] without the callback, rows in parallel; the same state. The
+    /// pixels that peaked anew are those with `best_k == steps_seen − 1` afterwards.
+    pub fn update_parallel(&mut self, f: &Plane) {
+        assert_eq!(
+            (f.width, f.height),
+            (self.width, self.height),
+            "focus measure size"
+        );
+        let (k, w) = (self.steps_seen as u32, self.width.max(1));
+        f.data
+            .par_chunks(w)
+            .zip(self.best.par_chunks_mut(w))
+            .zip(self.best_k.par_chunks_mut(w))
+            .zip(self.before.par_chunks_mut(w))
+            .zip(self.after.par_chunks_mut(w))
+            .zip(self.recent.par_chunks_mut(w))
+            .zip(self.sum.par_chunks_mut(w))
+            .for_each(|((((((fr, best), best_k), before), after), recent), sum)| {
+                for x in 0..fr.len() {
+                    curve_step(
+                        k,
+                        fr[x],
+                        &mut best[x],
+                        &mut best_k[x],
+                        &mut before[x],
+                        &mut after[x],
+                        &mut recent[x],
+                        &mut sum[x],
+                    );
+                }
+            });
         self.steps_seen += 1;
     }
 
@@ -426,6 +543,49 @@ mod window_tests {
                 (t.fit(0).mean as f64 - mu).abs() < 0.35,
                 "{mu} {:?}",
                 t.fit(0)
+            );
+        }
+    }
+
+    #[test]
+    fn parallel_updates_equal_the_plain_ones() {
+        let (w, h) = (37, 23);
+        let mut s = 11u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut plain = PeakTracker::new(w, h);
+        let mut fast = PeakTracker::new(w, h);
+        let mut cplain = CurveTracker::<2>::new(w, h);
+        let mut cfast = CurveTracker::<2>::new(w, h);
+        for _ in 0..9 {
+            // Coarse values, so that ties occur.
+            let f = Plane::from_vec(w, h, (0..w * h).map(|_| (rnd() * 6.0).floor()).collect());
+            let mut peaked = Vec::new();
+            plain.update(&f, |_| {});
+            fast.update_parallel(&f);
+            cplain.update(&f, |i| peaked.push(i));
+            cfast.update_parallel(&f);
+            let k = cfast.steps_seen as u32 - 1;
+            let fast_peaked: Vec<usize> = (0..w * h).filter(|&i| cfast.best_k[i] == k).collect();
+            assert_eq!(peaked, fast_peaked);
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(plain.best_k, fast.best_k);
+        assert_eq!(bits(&plain.before), bits(&fast.before));
+        assert_eq!(bits(&plain.after), bits(&fast.after));
+        assert_eq!(bits(&plain.best), bits(&fast.best));
+        assert_eq!(cplain.best_k, cfast.best_k);
+        assert_eq!(bits(&cplain.sum), bits(&cfast.sum));
+        for i in 0..w * h {
+            assert_eq!(bits(&cplain.before[i]), bits(&cfast.before[i]));
+            assert_eq!(bits(&cplain.after[i]), bits(&cfast.after[i]));
+            assert_eq!(
+                format!("{:?}", cplain.fit(i)),
+                format!("{:?}", cfast.fit(i))
             );
         }
     }

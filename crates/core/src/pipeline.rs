@@ -451,7 +451,7 @@ fn thesis_pipeline(
         |_, _, fr| thesis_focus_measure(&fr.luma, &params.focus),
         |k, a, f| {
             samples.record(k, a, &f);
-            trackers[a].update(&f, |_| {})
+            trackers[a].update_parallel(&f)
         },
     )?;
     progress.finish_stage();
@@ -701,17 +701,32 @@ fn dual_pipeline(
             if a + 1 == m {
                 let curve =
                     Plane::from_vec(w, h, std::mem::replace(&mut combined, vec![0f32; npx]));
-                tracker.update(&curve, |i| {
-                    let sa = step_a[i] as usize;
-                    if let Some((rgb, sampler)) = &step_frames[sa] {
-                        let c = match sampler {
-                            Some(sm) => sm.sample(rgb, i % w, i / w),
-                            None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
-                        };
-                        aif.data[3 * i..3 * i + 3].copy_from_slice(&c);
-                    }
-                    source_frame[i] = (k * m + sa) as u32;
-                });
+                tracker.update_parallel(&curve);
+                // Where this step is the curve's new peak, its colour and frame.
+                let (best_k, frames) = (&tracker.best_k, &step_frames);
+                aif.data
+                    .par_chunks_mut(3 * w)
+                    .zip(source_frame.par_chunks_mut(w))
+                    .enumerate()
+                    .for_each(|(y, (aif_row, src_row))| {
+                        for x in 0..w {
+                            let i = y * w + x;
+                            if best_k[i] as usize != k {
+                                continue;
+                            }
+                            let sa = step_a[i] as usize;
+                            if let Some((rgb, sampler)) = &frames[sa] {
+                                let c = match sampler {
+                                    Some(sm) => sm.sample(rgb, x, y),
+                                    None => {
+                                        [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]]
+                                    }
+                                };
+                                aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                            }
+                            src_row[x] = (k * m + sa) as u32;
+                        }
+                    });
                 step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
                 step_frames.iter_mut().for_each(|s| *s = None);
             }
