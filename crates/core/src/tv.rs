@@ -235,8 +235,9 @@ pub fn weighted_rof_energy(d: &Plane, u: &Plane, weights: &[f32], lambda: f32) -
 }
 
 /// Pixel-weighted ROF, min_d TV(d) + Σ cᵢ (dᵢ − uᵢ)² / (2λ) with cᵢ ≥ 0, by Chambolle and
-/// Pock's (2011) primal–dual algorithm 1 (θ = 1, σ = τ = 1/√8, so στ‖∇‖² ≤ 1):
-/// p ← Π_{|p|≤1}(p + σ∇d̄), dₙ₊₁ = (dₙ + τ div p + (τcᵢ/λ) uᵢ) / (1 + τcᵢ/λ), d̄ = 2dₙ₊₁ − dₙ.
+/// Pock's (2011) primal–dual algorithm (σ = τ = 1/√8 at the start, so στ‖∇‖² ≤ 1):
+/// p ← Π_{|p|≤1}(p + σ∇d̄), dₙ₊₁ = (dₙ + τ div p + (τcᵢ/λ) uᵢ) / (1 + τcᵢ/λ),
+/// d̄ = dₙ₊₁ + θ(dₙ₊₁ − dₙ), accelerated when every weight is positive.
 /// A pixel of weight 0 is free: TV alone decides it. Zero weights make the dual unbounded, so
 /// the stop is on the iterate instead of the gap: the largest change over the last 10
 /// iterations below `tolerance` (focus steps), reported in `gap`.
@@ -257,7 +258,16 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
         report.converged = true;
         return (d, report);
     }
-    let (sigma, tau) = (1.0 / 8f32.sqrt(), 1.0 / 8f32.sqrt());
+    let (mut sigma, mut tau) = (1.0 / 8f32.sqrt(), 1.0 / 8f32.sqrt());
+    // With every weight positive the fidelity is γ-strongly convex, γ = min cᵢ / λ, and the
+    // accelerated variant (algorithm 2: θ = 1/√(1 + 2γτ), τ ← θτ, σ ← σ/θ) converges as
+    // O(1/N²); with a zero weight γ = 0 and it is algorithm 1.
+    let gamma = weights
+        .iter()
+        .copied()
+        .fold(f32::INFINITY, f32::min)
+        .max(0.0)
+        / lambda;
     let mut bar = d.data.clone();
     let mut px = vec![0f32; n];
     let mut py = vec![0f32; n];
@@ -281,6 +291,7 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
             });
         // Primal descent with the divergence (the negative adjoint), prox of the weighted
         // fidelity, over-relaxation.
+        let theta = 1.0 / (1.0 + 2.0 * gamma * tau).sqrt();
         let change = d
             .data
             .par_chunks_mut(w)
@@ -315,12 +326,14 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
                     let k = tau * cr[x] / lambda;
                     let v = (dr[x] + tau * (dx + dy) + k * ur[x]) / (1.0 + k);
                     change = change.max((v - dr[x]).abs());
-                    br[x] = 2.0 * v - dr[x];
+                    br[x] = v + theta * (v - dr[x]);
                     dr[x] = v;
                 }
                 change
             })
             .reduce(|| 0f32, f32::max);
+        tau *= theta;
+        sigma /= theta;
         report.iterations = it;
         report.last_change = change;
         window_change = window_change.max(change);
