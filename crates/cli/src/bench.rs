@@ -165,6 +165,78 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
             med / floor
         );
     }
+    enfuse_side_by_side(dir, cases)
+}
+
+/// PSNR of `image` against the stack's sharp ground truth, when both exist and match.
+fn psnr_against_truth(stack: &Path, image: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(stack.join("bracket.json")).ok()?;
+    let m = dualbracket_io::Manifest::from_json(&text).ok()?;
+    let sharp = m.ground_truth?.sharp?;
+    let a = dualbracket_io::decode::decode_frame(&stack.join(sharp), true)
+        .ok()?
+        .rgb?;
+    let b = dualbracket_io::decode::decode_frame(image, true)
+        .ok()?
+        .rgb?;
+    (a.data.len() == b.data.len()).then(|| dualbracket_core::metrics::psnr_rgb(&a, &b))
+}
+
+/// The peer: enfuse's focus-stacking all-in-focus (contrast weight only, hard mask) on the
+/// same frames, its wall time and PSNR against the ground truth beside ours. Skipped with a
+/// note where enfuse is not installed (`apt-get install enfuse`).
+fn enfuse_side_by_side(dir: &Path, cases: &[Case]) -> Result<()> {
+    if Command::new("enfuse").arg("--version").output().is_err() {
+        println!("enfuse not installed: no side-by-side (apt-get install enfuse)");
+        return Ok(());
+    }
+    println!(
+        "\n{:<22} {:>12} {:>16} {:>16}",
+        "all-in-focus", "enfuse s", "enfuse PSNR dB", "ours PSNR dB"
+    );
+    for case in cases {
+        let stack = dir.join(case.name());
+        let st = dualbracket_io::Stack::open(&stack)?;
+        let out = dir.join(format!("{}_enfuse.tif", case.name()));
+        let t = Instant::now();
+        let status = Command::new("enfuse")
+            .args([
+                "--exposure-weight=0",
+                "--saturation-weight=0",
+                "--contrast-weight=1",
+                "--hard-mask",
+                "--contrast-window-size=5",
+                "--depth=8",
+            ])
+            .arg(format!("--output={}", out.display()))
+            .args(st.frames.iter().map(|f| f.path.clone()))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .context("running enfuse")?;
+        let secs = t.elapsed().as_secs_f64();
+        let fmt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.2}"));
+        let theirs = status
+            .success()
+            .then(|| psnr_against_truth(&stack, &out))
+            .flatten();
+        let ours = psnr_against_truth(
+            &stack,
+            &dir.join(format!("{}_out", case.name()))
+                .join("all_in_focus.png"),
+        );
+        println!(
+            "{:<22} {:>12.2} {:>16} {:>16}",
+            case.name(),
+            secs,
+            if status.success() {
+                fmt(theirs)
+            } else {
+                "failed".to_string()
+            },
+            fmt(ours)
+        );
+    }
     Ok(())
 }
 

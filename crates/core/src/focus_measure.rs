@@ -33,36 +33,57 @@ pub fn gray_level_variance(y: &Plane, window: usize) -> Plane {
     assert!(window % 2 == 1, "window must be odd");
     let (w, h) = (y.width, y.height);
     let r = (window / 2) as isize;
+    let ru = r as usize;
     let n = (window * window) as f32;
     let mut out = vec![0f32; w * h];
-    let cols: Vec<Vec<usize>> = (0..w)
-        .map(|x| (-r..=r).map(|d| mirror(x as isize + d, w)).collect())
-        .collect();
-    for yy in 0..h {
-        let rows: Vec<&[f32]> = (-r..=r)
-            .map(|d| {
-                let ry = mirror(yy as isize + d, h);
-                &y.data[ry * w..(ry + 1) * w]
-            })
-            .collect();
-        let centre_row = &y.data[yy * w..(yy + 1) * w];
-        for x in 0..w {
-            let c = centre_row[x];
-            let (mut s1, mut s2) = (0f32, 0f32);
-            for row in &rows {
-                for &cx in &cols[x] {
-                    let d = row[cx] - c;
-                    s1 += d;
-                    s2 += d * d;
+    // Columns of the border pixels' windows, mirrored; interior windows are contiguous.
+    let border_cols =
+        |x: usize| -> Vec<usize> { (-r..=r).map(|d| mirror(x as isize + d, w)).collect() };
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(yy, o)| {
+            let rows: Vec<&[f32]> = (-r..=r)
+                .map(|d| {
+                    let ry = mirror(yy as isize + d, h);
+                    &y.data[ry * w..(ry + 1) * w]
+                })
+                .collect();
+            let centre_row = &y.data[yy * w..(yy + 1) * w];
+            // The same summation order everywhere: window rows, then columns left to right.
+            let glv = |x: usize, cols: &[usize]| {
+                let c = centre_row[x];
+                let (mut s1, mut s2) = (0f32, 0f32);
+                for row in &rows {
+                    for &cx in cols {
+                        let d = row[cx] - c;
+                        s1 += d;
+                        s2 += d * d;
+                    }
+                }
+                (s2 - s1 * s1 / n).max(0.0)
+            };
+            for x in 0..w {
+                if x >= ru && x + ru < w {
+                    let c = centre_row[x];
+                    let (mut s1, mut s2) = (0f32, 0f32);
+                    for row in &rows {
+                        for &v in &row[x - ru..=x + ru] {
+                            let d = v - c;
+                            s1 += d;
+                            s2 += d * d;
+                        }
+                    }
+                    o[x] = (s2 - s1 * s1 / n).max(0.0);
+                } else {
+                    o[x] = glv(x, &border_cols(x));
                 }
             }
-            out[yy * w + x] = (s2 - s1 * s1 / n).max(0.0);
-        }
-    }
+        });
     Plane::from_vec(w, h, out)
 }
 
-/// `window`×`window` mean filter with mirrored borders (separable, running sums in f64 rows).
+/// `window`×`window` mean filter with mirrored borders (separable; each output sums its
+/// window left to right, then top to bottom).
 pub fn mean_filter(f: &Plane, window: usize) -> Plane {
     assert!(window % 2 == 1, "window must be odd");
     if window == 1 {
@@ -70,33 +91,42 @@ pub fn mean_filter(f: &Plane, window: usize) -> Plane {
     }
     let (w, h) = (f.width, f.height);
     let r = (window / 2) as isize;
+    let ru = r as usize;
     let inv = 1.0 / window as f32;
     // Horizontal pass.
     let mut tmp = vec![0f32; w * h];
-    for yy in 0..h {
-        let row = &f.data[yy * w..(yy + 1) * w];
-        let out = &mut tmp[yy * w..(yy + 1) * w];
-        for x in 0..w {
-            let mut s = 0f32;
-            for d in -r..=r {
-                s += row[mirror(x as isize + d, w)];
+    tmp.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(yy, out)| {
+            let row = &f.data[yy * w..(yy + 1) * w];
+            for x in 0..w {
+                let mut s = 0f32;
+                if x >= ru && x + ru < w {
+                    for &v in &row[x - ru..=x + ru] {
+                        s += v;
+                    }
+                } else {
+                    for d in -r..=r {
+                        s += row[mirror(x as isize + d, w)];
+                    }
+                }
+                out[x] = s * inv;
             }
-            out[x] = s * inv;
-        }
-    }
+        });
     // Vertical pass.
     let mut out = vec![0f32; w * h];
-    for yy in 0..h {
-        let rows: Vec<usize> = (-r..=r).map(|d| mirror(yy as isize + d, h)).collect();
-        let o = &mut out[yy * w..(yy + 1) * w];
-        for &ry in &rows {
-            let src = &tmp[ry * w..(ry + 1) * w];
-            for x in 0..w {
-                o[x] += src[x];
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(yy, o)| {
+            for d in -r..=r {
+                let ry = mirror(yy as isize + d, h);
+                let src = &tmp[ry * w..(ry + 1) * w];
+                for x in 0..w {
+                    o[x] += src[x];
+                }
             }
-        }
-        o.iter_mut().for_each(|v| *v *= inv);
-    }
+            o.iter_mut().for_each(|v| *v *= inv);
+        });
     Plane::from_vec(w, h, out)
 }
 
