@@ -70,7 +70,7 @@ pub fn report_html(
             .map(|&f| (f as usize / r.n_apertures.max(1)) as f32)
             .collect(),
     );
-    let mut layers = vec![
+    let layers = vec![
         layer(
             "final",
             "final depth (TV)",
@@ -138,28 +138,16 @@ pub fn report_html(
             "source frame",
             fit(colorize(&source_steps, 0.0, hi)),
             turbo_legend(
-                depth_legend["ticks"]
-                    .as_array()
-                    .cloned()
-                    .unwrap_or_default()
-                    .iter()
-                    .map(|t| {
-                        (
-                            t[0].as_f64().unwrap_or(0.0) as f32,
-                            format!(
-                                "step {}",
-                                (t[0].as_f64().unwrap_or(0.0) * hi as f64).round()
-                            ),
-                        )
+                (0..=6)
+                    .map(|i| {
+                        let k = (hi * i as f32 / 6.0).round();
+                        (k / hi, format!("step {k:.0}"))
                     })
                     .collect(),
                 "focus step of the frame each pixel came from",
             ),
         ),
     ];
-    if r.n_focus < 2 {
-        layers.truncate(0);
-    }
     let data = json!({
         "title": ctx.title,
         "method": ctx.method,
