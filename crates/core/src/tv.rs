@@ -104,6 +104,40 @@ pub fn duality_gap(d: &Plane, px: &[f32], py: &[f32]) -> f64 {
     gap / (w * h).max(1) as f64
 }
 
+/// (div p) at (x, y) by backward differences, the negative adjoint of the forward-difference
+/// gradient (zero flux across the last row and column): `pxr`, `pyr` are row y of p and
+/// `pya` row y − 1 of p_y.
+#[inline(always)]
+fn divergence_at(
+    pxr: &[f32],
+    pyr: &[f32],
+    pya: Option<&[f32]>,
+    x: usize,
+    y: usize,
+    w: usize,
+    h: usize,
+) -> f32 {
+    let dx = if w == 1 {
+        0.0
+    } else if x == 0 {
+        pxr[0]
+    } else if x + 1 == w {
+        -pxr[x - 1]
+    } else {
+        pxr[x] - pxr[x - 1]
+    };
+    let dy = if h == 1 {
+        0.0
+    } else {
+        match pya {
+            None => pyr[x],
+            Some(a) if y + 1 == h => -a[x],
+            Some(a) => pyr[x] - a[x],
+        }
+    };
+    dx + dy
+}
+
 /// Chambolle's projection algorithm. `observer` sees each iterate (for tests and progress).
 ///
 /// Each iteration is two row-parallel sweeps: the dual update from g = div p − u/λ, then the
@@ -174,25 +208,7 @@ pub fn rof_chambolle_with(
                 let ur = &u.data[y * w..(y + 1) * w];
                 let mut change = 0f32;
                 for x in 0..w {
-                    let dx = if w == 1 {
-                        0.0
-                    } else if x == 0 {
-                        pxr[0]
-                    } else if x + 1 == w {
-                        -pxr[x - 1]
-                    } else {
-                        pxr[x] - pxr[x - 1]
-                    };
-                    let dy = if h == 1 {
-                        0.0
-                    } else {
-                        match pya {
-                            None => pyr[x],
-                            Some(a) if y + 1 == h => -a[x],
-                            Some(a) => pyr[x] - a[x],
-                        }
-                    };
-                    let div = dx + dy;
+                    let div = divergence_at(pxr, pyr, pya, x, y, w, h);
                     let v = ur[x] - lambda * div;
                     change = change.max((v - dr[x]).abs());
                     dr[x] = v;
@@ -305,26 +321,9 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
                 let cr = &weights[y * w..(y + 1) * w];
                 let mut change = 0f32;
                 for x in 0..w {
-                    let dx = if w == 1 {
-                        0.0
-                    } else if x == 0 {
-                        pxr[0]
-                    } else if x + 1 == w {
-                        -pxr[x - 1]
-                    } else {
-                        pxr[x] - pxr[x - 1]
-                    };
-                    let dy = if h == 1 {
-                        0.0
-                    } else {
-                        match pya {
-                            None => pyr[x],
-                            Some(a) if y + 1 == h => -a[x],
-                            Some(a) => pyr[x] - a[x],
-                        }
-                    };
                     let k = tau * cr[x] / lambda;
-                    let v = (dr[x] + tau * (dx + dy) + k * ur[x]) / (1.0 + k);
+                    let div = divergence_at(pxr, pyr, pya, x, y, w, h);
+                    let v = (dr[x] + tau * div + k * ur[x]) / (1.0 + k);
                     change = change.max((v - dr[x]).abs());
                     br[x] = v + theta * (v - dr[x]);
                     dr[x] = v;
