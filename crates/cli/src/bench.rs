@@ -168,18 +168,12 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
     enfuse_side_by_side(dir, cases)
 }
 
-/// PSNR of `image` against the stack's sharp ground truth, when both exist and match.
-fn psnr_against_truth(stack: &Path, image: &Path) -> Option<f64> {
-    let text = std::fs::read_to_string(stack.join("bracket.json")).ok()?;
-    let m = dualbracket_io::Manifest::from_json(&text).ok()?;
-    let sharp = m.ground_truth?.sharp?;
-    let a = dualbracket_io::decode::decode_frame(&stack.join(sharp), true)
+/// PSNR of `image` against the sharp ground truth, when it decodes and matches.
+fn psnr_against(truth: &crate::eval::Truth, image: &Path) -> Option<f64> {
+    let rgb = dualbracket_io::decode::decode_frame(image, true)
         .ok()?
         .rgb?;
-    let b = dualbracket_io::decode::decode_frame(image, true)
-        .ok()?
-        .rgb?;
-    (a.data.len() == b.data.len()).then(|| dualbracket_core::metrics::psnr_rgb(&a, &b))
+    truth.aif_psnr(&rgb)
 }
 
 /// The peer: enfuse's focus-stacking all-in-focus (contrast weight only, hard mask) on the
@@ -216,14 +210,12 @@ fn enfuse_side_by_side(dir: &Path, cases: &[Case]) -> Result<()> {
             .context("running enfuse")?;
         let secs = t.elapsed().as_secs_f64();
         let fmt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.2}"));
-        let theirs = status
-            .success()
-            .then(|| psnr_against_truth(&stack, &out))
-            .flatten();
-        let ours = psnr_against_truth(
-            &stack,
+        let truth = crate::eval::Truth::load(&stack).ok();
+        let psnr = |image: &Path| truth.as_ref().and_then(|t| psnr_against(t, image));
+        let theirs = status.success().then(|| psnr(&out)).flatten();
+        let ours = psnr(
             &dir.join(format!("{}_out", case.name()))
-                .join("all_in_focus.png"),
+                .join(crate::outputs::ALL_IN_FOCUS),
         );
         println!(
             "{:<22} {:>12.2} {:>16} {:>16}",

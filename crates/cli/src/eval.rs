@@ -218,11 +218,12 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
         check_size(&est, &truth.index, &path)?;
         stages.push(truth.stage(stage, &est, None, border));
     }
-    let aif_psnr = match truth.sharp.is_some() {
-        true => decode_frame(&out.join(outputs::ALL_IN_FOCUS), true)?
+    let aif_psnr = if truth.sharp.is_some() {
+        decode_frame(&out.join(outputs::ALL_IN_FOCUS), true)?
             .rgb
-            .and_then(|aif| truth.aif_psnr(&aif)),
-        false => None,
+            .and_then(|aif| truth.aif_psnr(&aif))
+    } else {
+        None
     };
     let unreliable_share = read_png_gray8(&out.join(outputs::UNRELIABLE))
         .ok()

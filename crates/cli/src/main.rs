@@ -17,6 +17,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use dualbracket_core::fusion::ApertureWeights;
 use dualbracket_core::image::RgbImage;
+use dualbracket_core::source::FrameSource;
 use dualbracket_core::{estimate_depth, DepthParams, DepthResult, Method};
 use dualbracket_io::Stack;
 use dualbracket_report::{contact_sheet, SheetInput};
@@ -775,12 +776,7 @@ fn report_context<'a>(
 ) -> dualbracket_report::ReportContext<'a> {
     let (n, m) = (stack.n_focus, stack.n_apertures);
     let frame_names = (0..n * m)
-        .map(|id| {
-            stack
-                .frame(id / m, id % m)
-                .map(|f| f.entry.file.clone())
-                .unwrap_or_default()
-        })
+        .map(|id| stack.frame_name(id / m, id % m).unwrap_or_default())
         .collect();
     let intrinsics = intrinsics_of(stack).map(|k| [k.fx, k.fy, k.cx, k.cy]);
     dualbracket_report::ReportContext {

@@ -202,8 +202,9 @@ pub fn write_sheet_and_report(
 ) -> Result<()> {
     if let Some(sheet) = sheet {
         let sheet_path = out.join(CONTACT_SHEET);
-        write::write_png_rgb8(&sheet_path, sheet)?;
-        ctx.sheet_png = Some(write::png_rgb8_bytes(&sheet_path, sheet)?);
+        let png = write::png_rgb8_bytes(&sheet_path, sheet)?;
+        write::write_bytes(&sheet_path, &png)?;
+        ctx.sheet_png = Some(png);
     }
     let report = out.join(REPORT);
     let encode = |img: &RgbImage| write::png_rgb8_bytes(&report, img).unwrap_or_default();
