@@ -155,6 +155,13 @@ fn cases() -> Vec<Case> {
             },
         ),
         with(
+            "dual without the edge-aware median",
+            DepthParams {
+                edge_median: false,
+                ..dual()
+            },
+        ),
+        with(
             "dual with the Laplace fill",
             DepthParams {
                 edge_aware_fill: false,

@@ -340,6 +340,10 @@ struct ParamArgs {
     /// Dual method: skip the registration against focus breathing.
     #[arg(long)]
     no_align: bool,
+    /// Dual method: skip the edge-aware weighted median of the measured depth (the halo
+    /// removal at occluding edges).
+    #[arg(long)]
+    no_median: bool,
     /// Dual method: TV fidelity weights, confidence (per pixel, Chambolle–Pock) or constant
     /// (the thesis's, Chambolle's projection).
     #[arg(long, default_value = "confidence")]
@@ -401,6 +405,7 @@ impl ParamArgs {
             operator,
             radius: self.radius,
             align: !self.no_align,
+            edge_median: !self.no_median,
             weighted_rof: match self.tv_weights.as_str() {
                 "confidence" => true,
                 "constant" => false,

@@ -61,14 +61,38 @@ fn depth_runs_on_a_light_field_stack_and_eval_scores_disparity() {
         s(&stack),
     ]);
     depth_ok(&stack, &out);
-    let e: serde_json::Value =
-        serde_json::from_slice(&run_ok(&["eval", s(&stack), s(&out)]).stdout).unwrap();
-    let fin = &e["stages"][2];
-    let mse = fin["disparity"]["mse"].as_f64().unwrap();
+    let thesis_out = tmp.path().join("thesis");
+    run_ok(&[
+        "depth",
+        s(&stack),
+        "--out",
+        s(&thesis_out),
+        "--method",
+        "thesis",
+        "--no-sheet",
+    ]);
+    let disparity = |out: &std::path::Path| {
+        let e: serde_json::Value =
+            serde_json::from_slice(&run_ok(&["eval", s(&stack), s(out)]).stdout).unwrap();
+        let fin = e["stages"][2]["disparity"].clone();
+        (
+            fin["mse"].as_f64().unwrap(),
+            fin["bumpiness"].as_f64().unwrap(),
+        )
+    };
+    let (mse, bump) = disparity(&out);
+    let (thesis_mse, thesis_bump) = disparity(&thesis_out);
     eprintln!(
-        "light field, thesis method: disparity MSE {mse:.3} px², mae {:.3} steps",
-        fin["mae_steps"]
+        "light field 10 × 4: dual MSE {mse:.3} px², bumpiness {bump:.3}; \
+         thesis MSE {thesis_mse:.3} px², bumpiness {thesis_bump:.3}"
     );
-    // The thesis baseline on this 10 × 4 stack (measured 0.4–0.6 px²; far below a random map's).
-    assert!(mse < 1.0, "disparity MSE {mse}");
+    // Issue 3's goals: MSE ≤ 0.15 px² (measured 0.083), bumpiness no worse than the
+    // thesis method's (measured 0.76 against 2.06).
+    assert!(mse <= 0.15, "dual disparity MSE {mse}");
+    assert!(
+        bump <= thesis_bump,
+        "bumpiness {bump} against the thesis's {thesis_bump}"
+    );
+    // The thesis baseline (measured 0.53 px²; far below a random map's).
+    assert!(thesis_mse < 1.0, "thesis disparity MSE {thesis_mse}");
 }

@@ -16,6 +16,7 @@ pub mod metrics;
 pub mod optics;
 pub mod peak;
 pub mod pipeline;
+pub mod refine;
 pub mod source;
 pub mod tv;
 

@@ -26,6 +26,7 @@ use crate::inspect::{range_mask, FarLimit, FocusSamples, IN_RANGE};
 use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
 use crate::optics::{index_to_distance_m, COC_APS_C_M};
 use crate::peak::{CurveTracker, PeakTracker};
+use crate::refine::{weighted_median, MedianParams};
 use crate::source::{FrameSource, SourceError};
 use crate::tv::{rof_chambolle, rof_weighted, RofParams, RofReport};
 
@@ -90,6 +91,9 @@ pub struct DepthParams {
     pub gaussian_fit: bool,
     /// Dual method: the confidence-weighted edge-aware fill; off, the thesis's Laplace fill.
     pub edge_aware_fill: bool,
+    /// Dual method: the measured depth through the edge-aware weighted median
+    /// ([`crate::refine`]) before the fill, against halos at occluding edges.
+    pub edge_median: bool,
     /// Dual method: the TV fidelity weighted per pixel by the data confidence (Chambolle–Pock);
     /// off, the thesis's constant weight (Chambolle's projection).
     pub weighted_rof: bool,
@@ -122,6 +126,7 @@ impl Default for DepthParams {
             gaussian_fit: true,
             edge_aware_fill: true,
             weighted_rof: true,
+            edge_median: true,
         }
     }
 }
@@ -169,7 +174,7 @@ pub struct DepthResult {
     pub n_apertures: usize,
     /// μ_a per aperture (focus steps).
     pub aperture_peaks: Vec<Plane>,
-    /// Step 4: fused initial map f.
+    /// Step 4: fused initial map f (the dual method: the fit through the edge-aware median).
     pub initial: Plane,
     /// Step 5: credibility c (focus steps, lower is better).
     pub credibility: Plane,
@@ -772,6 +777,21 @@ fn dual_pipeline(
     let credibility = Plane::from_vec(w, h, fits.iter().map(|f| f.1).collect());
     let unreliable = unreliable_mask(&credibility, params.credibility_threshold);
     timings.push(("fit + credibility".to_string(), t.elapsed().as_secs_f64()));
+    // The halo of every occluding edge out, before anything spreads it.
+    let initial = if params.edge_median {
+        let t = Instant::now();
+        let reliable: Vec<bool> = unreliable.iter().map(|&u| !u).collect();
+        let refined = weighted_median(
+            &initial,
+            &reliable,
+            &aif,
+            &MedianParams::for_focus_radius(radius),
+        );
+        timings.push(("edge-aware median".to_string(), t.elapsed().as_secs_f64()));
+        refined
+    } else {
+        initial
+    };
 
     let mut rof = params.rof(m);
     if params.lambda.is_none() {

@@ -1,0 +1,317 @@
+//! Edge-aware weighted median of the measured depth, guided by the all-in-focus colour.
+//!
+//! A windowed focus measure lends a textured foreground's energy to the background pixels
+//! within its window (and its defocus blur to a few more), so those pixels take the
+//! foreground's depth, confidently and consistently across apertures: the halo at every
+//! occluding edge. Among the pixels of the same colour around such a pixel, most lie
+//! farther from the edge and carry the background's depth, so the median of the measured
+//! depths over a window, each weighted by colour similarity, gives the background back,
+//! while a depth edge that follows an image edge stays where it is (Ma et al. 2013,
+//! "Constant time weighted median filtering for stereo matching and beyond").
+//!
+//! Per pixel p the samples are the measured pixels q on a (2·radius/stride + 1)² grid of
+//! stride `stride` around p (coordinates clamped to the image), with weight
+//! w(p, q) = exp(−‖I_p − I_q‖² / (2σ²)), I in 8-bit RGB units, set to 0 below
+//! [`MIN_WEIGHT`]. The output is the smallest sampled value at which the cumulative weight,
+//! in value order, reaches half of the total.
+
+use rayon::prelude::*;
+
+use crate::image::{Plane, RgbImage};
+
+/// Weights below this are 0: such a neighbour is of another surface.
+pub const MIN_WEIGHT: f32 = 1e-3;
+
+/// Controls of [`weighted_median`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MedianParams {
+    /// Half-width of the window, pixels.
+    pub radius: usize,
+    /// Spacing of the samples within it, pixels (≥ 1).
+    pub stride: usize,
+    /// Colour scale σ, 8-bit units.
+    pub sigma: f32,
+}
+
+impl MedianParams {
+    /// For a focus-measure window of half-width `focus_radius`: a window four times as wide,
+    /// sampled every `focus_radius` pixels (81 samples at any resolution), σ = 5% of the
+    /// 8-bit range. Tuned on the desk simulation and the HCI light field (see `eval --ablation`).
+    pub fn for_focus_radius(focus_radius: usize) -> Self {
+        let stride = focus_radius.max(1);
+        MedianParams {
+            radius: 4 * stride,
+            stride,
+            sigma: 0.05 * 255.0,
+        }
+    }
+}
+
+/// The colour weight for a squared RGB distance `d2` (8-bit units).
+#[inline]
+fn colour_weight(d2: u32, sigma: f32) -> f32 {
+    let w = (-(d2 as f32) / (2.0 * sigma * sigma)).exp();
+    if w < MIN_WEIGHT {
+        0.0
+    } else {
+        w
+    }
+}
+
+#[inline]
+fn colour_d2(guide: &RgbImage, i: usize, j: usize) -> u32 {
+    let (a, b) = (&guide.data[3 * i..3 * i + 3], &guide.data[3 * j..3 * j + 3]);
+    (0..3)
+        .map(|c| {
+            let d = a[c] as i32 - b[c] as i32;
+            (d * d) as u32
+        })
+        .sum()
+}
+
+/// The weighted median of `samples` (value, weight) in place; `None` if no weight.
+fn median_of(samples: &mut [(f32, f32)]) -> Option<f32> {
+    let total: f32 = samples.iter().map(|s| s.1).sum();
+    if !(total > 0.0) {
+        return None;
+    }
+    samples.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let half = 0.5 * total;
+    let mut acc = 0.0f32;
+    for &(v, w) in samples.iter() {
+        acc += w;
+        if acc >= half {
+            return Some(v);
+        }
+    }
+    samples.last().map(|s| s.0)
+}
+
+/// The sample offsets of one axis: −radius..=radius in steps of `stride`.
+fn offsets(p: &MedianParams) -> Vec<isize> {
+    let (r, s) = (p.radius as isize, p.stride.max(1) as isize);
+    (-(r / s)..=r / s).map(|k| k * s).collect()
+}
+
+/// Edge-aware weighted median of `values` over the pixels where `valid` is true, at every
+/// valid pixel; the other pixels, and a valid one with no weighted sample, keep their value.
+pub fn weighted_median(
+    values: &Plane,
+    valid: &[bool],
+    guide: &RgbImage,
+    params: &MedianParams,
+) -> Plane {
+    let (w, h) = (values.width, values.height);
+    assert_eq!(valid.len(), w * h);
+    assert_eq!((guide.width, guide.height), (w, h), "guide size");
+    let offs = offsets(params);
+    // The weights as a table over the squared distance, up to where they reach 0.
+    let mut lut = Vec::new();
+    loop {
+        let wt = colour_weight(lut.len() as u32, params.sigma);
+        if wt == 0.0 {
+            break;
+        }
+        lut.push(wt);
+    }
+    let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let xs: Vec<Vec<usize>> = (0..w)
+        .map(|x| offs.iter().map(|&d| clamp(x as isize + d, w)).collect())
+        .collect();
+    let mut out = values.data.clone();
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            let rows: Vec<usize> = offs.iter().map(|&d| clamp(y as isize + d, h)).collect();
+            let mut samples = Vec::with_capacity(offs.len() * offs.len());
+            for (x, o) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                if !valid[i] {
+                    continue;
+                }
+                let c = &guide.data[3 * i..3 * i + 3];
+                samples.clear();
+                for &yy in &rows {
+                    let base = yy * w;
+                    for &xx in &xs[x] {
+                        let j = base + xx;
+                        if !valid[j] {
+                            continue;
+                        }
+                        let g = &guide.data[3 * j..3 * j + 3];
+                        let d2 = (0..3)
+                            .map(|k| {
+                                let d = c[k] as i32 - g[k] as i32;
+                                (d * d) as usize
+                            })
+                            .sum::<usize>();
+                        if let Some(&wt) = lut.get(d2) {
+                            samples.push((values.data[j], wt));
+                        }
+                    }
+                }
+                if let Some(m) = median_of(&mut samples) {
+                    *o = m;
+                }
+            }
+        });
+    Plane::from_vec(w, h, out)
+}
+
+/// [`weighted_median`] written plainly (every sample, weights computed directly), for tests.
+pub fn weighted_median_plain(
+    values: &Plane,
+    valid: &[bool],
+    guide: &RgbImage,
+    params: &MedianParams,
+) -> Plane {
+    let (w, h) = (values.width, values.height);
+    let offs = offsets(params);
+    let mut out = values.data.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if !valid[i] {
+                continue;
+            }
+            let mut samples = Vec::new();
+            for &dy in &offs {
+                for &dx in &offs {
+                    let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                    let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                    let j = yy * w + xx;
+                    if valid[j] {
+                        let wt = colour_weight(colour_d2(guide, i, j), params.sigma);
+                        samples.push((values.data[j], wt));
+                    }
+                }
+            }
+            if let Some(m) = median_of(&mut samples) {
+                out[i] = m;
+            }
+        }
+    }
+    Plane::from_vec(w, h, out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f32 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 40) as f32) / (1u64 << 24) as f32
+        }
+    }
+
+    #[test]
+    fn fast_median_equals_the_plain_one_on_random_input() {
+        let (w, h) = (37, 23);
+        let mut rng = Lcg(7);
+        let values = Plane::from_vec(w, h, (0..w * h).map(|_| 30.0 * rng.next()).collect());
+        let valid: Vec<bool> = (0..w * h).map(|_| rng.next() > 0.2).collect();
+        // Few colours, so that many weights are large and some are cut to 0.
+        let mut guide = RgbImage::new(w, h);
+        for v in guide.data.iter_mut() {
+            *v = (rng.next() * 4.0).floor() as u8 * 12;
+        }
+        for params in [
+            MedianParams::for_focus_radius(1),
+            MedianParams::for_focus_radius(2),
+            MedianParams {
+                radius: 5,
+                stride: 2,
+                sigma: 20.0,
+            },
+        ] {
+            let fast = weighted_median(&values, &valid, &guide, &params);
+            let plain = weighted_median_plain(&values, &valid, &guide, &params);
+            assert_eq!(fast.data, plain.data, "{params:?}");
+            // Invalid pixels are untouched; valid ones moved somewhere.
+            for i in 0..w * h {
+                if !valid[i] {
+                    assert_eq!(fast.data[i], values.data[i]);
+                }
+            }
+            assert!(fast.data.iter().zip(&values.data).any(|(a, b)| a != b));
+        }
+    }
+
+    /// A foreground square (one colour, depth 5) on a background (another colour, depth 20)
+    /// whose measured depth has a 3-pixel halo of the foreground's depth outside the square:
+    /// the median gives the background back and keeps the square's edge where the colour
+    /// edge is.
+    #[test]
+    fn removes_a_halo_and_keeps_the_colour_edge() {
+        let (w, h) = (60, 50);
+        let inside = |x: usize, y: usize| (20..40).contains(&x) && (15..35).contains(&y);
+        let near = |x: usize, y: usize| (17..43).contains(&x) && (12..38).contains(&y);
+        let mut guide = RgbImage::new(w, h);
+        let mut truth = vec![0f32; w * h];
+        let mut measured = vec![0f32; w * h];
+        let mut rng = Lcg(3);
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                // Textured colours, well apart: ±6 units around 60 and 180.
+                let base = if inside(x, y) { 60.0 } else { 180.0 };
+                for c in 0..3 {
+                    guide.data[3 * i + c] = (base + 12.0 * (rng.next() - 0.5)) as u8;
+                }
+                truth[i] = if inside(x, y) { 5.0 } else { 20.0 };
+                let noise = 0.4 * (rng.next() - 0.5);
+                measured[i] = if near(x, y) { 5.0 } else { 20.0 } + noise;
+            }
+        }
+        let valid = vec![true; w * h];
+        let values = Plane::from_vec(w, h, measured);
+        let params = MedianParams::for_focus_radius(3);
+        let out = weighted_median(&values, &valid, &guide, &params);
+        let err = |p: &[f32]| {
+            p.iter()
+                .zip(&truth)
+                .filter(|(a, b)| (*a - *b).abs() > 1.0)
+                .count()
+        };
+        let halo = (26 * 26 - 20 * 20) as usize;
+        assert_eq!(err(&values.data), halo);
+        assert_eq!(err(&out.data), 0, "halo pixels left");
+        // And the noise is smaller.
+        let rms = |p: &[f32]| {
+            (p.iter()
+                .zip(&truth)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                / p.len() as f64)
+                .sqrt()
+        };
+        assert!(
+            rms(&out.data) < 0.5 * 0.4 / 12f64.sqrt(),
+            "{}",
+            rms(&out.data)
+        );
+    }
+
+    #[test]
+    fn no_valid_neighbour_keeps_the_value() {
+        let values = Plane::from_vec(3, 1, vec![1.0, 2.0, 3.0]);
+        let guide = RgbImage {
+            width: 3,
+            height: 1,
+            data: vec![0, 0, 0, 255, 255, 255, 0, 0, 0],
+        };
+        let out = weighted_median(
+            &values,
+            &[true, true, false],
+            &guide,
+            &MedianParams::for_focus_radius(1),
+        );
+        // Pixel 0's only similar valid sample is itself; pixel 1's too; 2 is not valid.
+        assert_eq!(out.data, vec![1.0, 2.0, 3.0]);
+    }
+}
