@@ -69,22 +69,76 @@ fn colour_d2(guide: &RgbImage, i: usize, j: usize) -> u32 {
         .sum()
 }
 
-/// The weighted median of `samples` (value, weight) in place; `None` if no weight.
-fn median_of(samples: &mut [(f32, f32)]) -> Option<f32> {
-    let total: f32 = samples.iter().map(|s| s.1).sum();
+/// The weighted median of `samples` (value, weight), in place: the smallest sampled value v
+/// whose samples ≤ v weigh at least half of the total; `None` if there is no weight. Sums are
+/// in f64, exact for f32 weights within [`MIN_WEIGHT`, 1], so the answer does not depend on
+/// the order of the samples. Plainly: sort, then scan.
+fn median_by_sort(samples: &mut [(f32, f32)]) -> Option<f32> {
+    let total: f64 = samples.iter().map(|s| s.1 as f64).sum();
     if !(total > 0.0) {
         return None;
     }
     samples.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-    let half = 0.5 * total;
-    let mut acc = 0.0f32;
-    for &(v, w) in samples.iter() {
-        acc += w;
+    scan(samples, 0.0, 0.5 * total)
+}
+
+/// The first value at which `acc` plus the running weight reaches `half`, on sorted samples.
+fn scan(sorted: &[(f32, f32)], mut acc: f64, half: f64) -> Option<f32> {
+    for &(v, w) in sorted {
+        acc += w as f64;
         if acc >= half {
             return Some(v);
         }
     }
-    samples.last().map(|s| s.0)
+    sorted.last().map(|s| s.0)
+}
+
+/// [`median_by_sort`] by selection: three-way partitions around a median-of-three pivot,
+/// keeping the side that holds the half-weight point, sorting only the last few samples.
+fn median_by_select(samples: &mut [(f32, f32)]) -> Option<f32> {
+    let total: f64 = samples.iter().map(|s| s.1 as f64).sum();
+    if !(total > 0.0) {
+        return None;
+    }
+    let half = 0.5 * total;
+    let (mut lo, mut hi) = (0usize, samples.len());
+    // The weight of the samples before `lo`, all smaller than those in lo..hi.
+    let mut below = 0.0f64;
+    loop {
+        let part = &mut samples[lo..hi];
+        if part.len() <= 12 {
+            part.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+            return scan(part, below, half).or(Some(part[part.len() - 1].0));
+        }
+        let (a, b, c) = (part[0].0, part[part.len() / 2].0, part[part.len() - 1].0);
+        let pivot = a.max(b).min(a.min(b).max(c));
+        // Dutch-flag partition: [< pivot | == pivot | > pivot].
+        let (mut lt, mut i, mut gt) = (0usize, 0usize, part.len());
+        let (mut w_lt, mut w_eq) = (0.0f64, 0.0f64);
+        while i < gt {
+            let v = part[i].0;
+            if v < pivot {
+                w_lt += part[i].1 as f64;
+                part.swap(lt, i);
+                lt += 1;
+                i += 1;
+            } else if v > pivot {
+                gt -= 1;
+                part.swap(i, gt);
+            } else {
+                w_eq += part[i].1 as f64;
+                i += 1;
+            }
+        }
+        if below + w_lt >= half {
+            hi = lo + lt;
+        } else if below + w_lt + w_eq >= half {
+            return Some(pivot);
+        } else {
+            below += w_lt + w_eq;
+            lo += gt;
+        }
+    }
 }
 
 /// The sample offsets of one axis: −radius..=radius in steps of `stride`.
@@ -115,42 +169,61 @@ pub fn weighted_median(
         lut.push(wt);
     }
     let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
-    let xs: Vec<Vec<usize>> = (0..w)
-        .map(|x| offs.iter().map(|&d| clamp(x as isize + d, w)).collect())
+    // Per pixel, its colour and its value, NaN where not valid (one load tells both).
+    let colour: Vec<[i16; 4]> = guide
+        .data
+        .chunks_exact(3)
+        .map(|c| [c[0] as i16, c[1] as i16, c[2] as i16, 0])
         .collect();
+    let vals: Vec<f32> = values
+        .data
+        .iter()
+        .zip(valid)
+        .map(|(&v, &ok)| if ok { v } else { f32::NAN })
+        .collect();
+    let (reach, stride) = (*offs.last().unwrap() as usize, params.stride.max(1));
     let mut out = values.data.clone();
     out.par_chunks_mut(w.max(1))
         .enumerate()
         .for_each(|(y, row)| {
             let rows: Vec<usize> = offs.iter().map(|&d| clamp(y as isize + d, h)).collect();
+            let mut cols = vec![0usize; offs.len()];
             let mut samples = Vec::with_capacity(offs.len() * offs.len());
             for (x, o) in row.iter_mut().enumerate() {
                 let i = y * w + x;
                 if !valid[i] {
                     continue;
                 }
-                let c = &guide.data[3 * i..3 * i + 3];
+                // Column offsets: a plain run inside the image, clamped near its sides.
+                if x >= reach && x + reach < w {
+                    for (k, c) in cols.iter_mut().enumerate() {
+                        *c = x - reach + k * stride;
+                    }
+                } else {
+                    for (c, &d) in cols.iter_mut().zip(&offs) {
+                        *c = clamp(x as isize + d, w);
+                    }
+                }
+                let c = colour[i];
                 samples.clear();
                 for &yy in &rows {
-                    let base = yy * w;
-                    for &xx in &xs[x] {
-                        let j = base + xx;
-                        if !valid[j] {
+                    let (rv, rc) = (&vals[yy * w..(yy + 1) * w], &colour[yy * w..(yy + 1) * w]);
+                    for &xx in &cols {
+                        let v = rv[xx];
+                        if v.is_nan() {
                             continue;
                         }
-                        let g = &guide.data[3 * j..3 * j + 3];
-                        let d2 = (0..3)
-                            .map(|k| {
-                                let d = c[k] as i32 - g[k] as i32;
-                                (d * d) as usize
-                            })
-                            .sum::<usize>();
+                        let g = rc[xx];
+                        let d = [c[0] - g[0], c[1] - g[1], c[2] - g[2]];
+                        let d2 = (d[0] as i32 * d[0] as i32
+                            + d[1] as i32 * d[1] as i32
+                            + d[2] as i32 * d[2] as i32) as usize;
                         if let Some(&wt) = lut.get(d2) {
-                            samples.push((values.data[j], wt));
+                            samples.push((v, wt));
                         }
                     }
                 }
-                if let Some(m) = median_of(&mut samples) {
+                if let Some(m) = median_by_select(&mut samples) {
                     *o = m;
                 }
             }
@@ -186,7 +259,7 @@ pub fn weighted_median_plain(
                     }
                 }
             }
-            if let Some(m) = median_of(&mut samples) {
+            if let Some(m) = median_by_sort(&mut samples) {
                 out[i] = m;
             }
         }
@@ -295,6 +368,25 @@ mod tests {
             "{}",
             rms(&out.data)
         );
+    }
+
+    #[test]
+    fn selection_equals_sorting_with_ties_and_zero_weights() {
+        let mut rng = Lcg(11);
+        for n in [1usize, 2, 5, 13, 40, 81, 200] {
+            for levels in [3.0f32, 50.0, 1e6] {
+                let s: Vec<(f32, f32)> = (0..n)
+                    .map(|_| {
+                        let w = if rng.next() < 0.2 { 0.0 } else { MIN_WEIGHT.max(rng.next()) };
+                        ((rng.next() * levels).floor(), w)
+                    })
+                    .collect();
+                let (mut a, mut b) = (s.clone(), s.clone());
+                assert_eq!(median_by_select(&mut a), median_by_sort(&mut b), "{n} {levels}");
+            }
+        }
+        assert_eq!(median_by_select(&mut [(1.0, 0.0)]), None);
+        assert_eq!(median_by_select(&mut [(3.0, 0.4), (1.0, 0.2), (2.0, 0.3)]), Some(2.0));
     }
 
     #[test]
