@@ -377,16 +377,27 @@ mod tests {
             for levels in [3.0f32, 50.0, 1e6] {
                 let s: Vec<(f32, f32)> = (0..n)
                     .map(|_| {
-                        let w = if rng.next() < 0.2 { 0.0 } else { MIN_WEIGHT.max(rng.next()) };
+                        let w = if rng.next() < 0.2 {
+                            0.0
+                        } else {
+                            MIN_WEIGHT.max(rng.next())
+                        };
                         ((rng.next() * levels).floor(), w)
                     })
                     .collect();
                 let (mut a, mut b) = (s.clone(), s.clone());
-                assert_eq!(median_by_select(&mut a), median_by_sort(&mut b), "{n} {levels}");
+                assert_eq!(
+                    median_by_select(&mut a),
+                    median_by_sort(&mut b),
+                    "{n} {levels}"
+                );
             }
         }
         assert_eq!(median_by_select(&mut [(1.0, 0.0)]), None);
-        assert_eq!(median_by_select(&mut [(3.0, 0.4), (1.0, 0.2), (2.0, 0.3)]), Some(2.0));
+        assert_eq!(
+            median_by_select(&mut [(3.0, 0.4), (1.0, 0.2), (2.0, 0.3)]),
+            Some(2.0)
+        );
     }
 
     #[test]

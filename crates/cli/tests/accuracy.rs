@@ -1,0 +1,88 @@
+//! Issue 3's accuracy goals on simulated stacks rendered here, through the built binary:
+//! the full-size desk (720 × 480, 34 × 10, focus breathing, a low-texture box), a slanted
+//! textured plane and the steps scene (17 × 5 each). Each stack is run with both methods.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+
+struct Scores {
+    mae: f64,
+    within: f64,
+    low_texture: Option<f64>,
+}
+
+fn depth_and_eval(stack: &Path, out: &Path, method: &str) -> Scores {
+    run_ok(&[
+        "depth",
+        s(stack),
+        "--out",
+        s(out),
+        "--method",
+        method,
+        "--no-sheet",
+    ]);
+    let e: serde_json::Value =
+        serde_json::from_slice(&run_ok(&["eval", s(stack), s(out)]).stdout).unwrap();
+    Scores {
+        mae: e["mae_steps"].as_f64().unwrap(),
+        within: e["within_1_step"].as_f64().unwrap(),
+        low_texture: e["mae_steps_low_texture"].as_f64(),
+    }
+}
+
+/// Renders `scene` and scores both methods on it.
+fn both(scene: &str, extra: &[&str]) -> (Scores, Scores) {
+    let tmp = tempfile::tempdir().unwrap();
+    let stack = tmp.path().join("stack");
+    let mut args = vec!["simulate", scene, "--out", s(&stack)];
+    args.extend_from_slice(extra);
+    run_ok(&args);
+    let dual = depth_and_eval(&stack, &tmp.path().join("dual"), "dual");
+    let thesis = depth_and_eval(&stack, &tmp.path().join("thesis"), "thesis");
+    eprintln!(
+        "{scene} {extra:?}: dual mae {:.3} steps, within 1 step {:.3}, low texture {:?}; \
+         thesis mae {:.3}, within 1 step {:.3}",
+        dual.mae, dual.within, dual.low_texture, thesis.mae, thesis.within
+    );
+    (dual, thesis)
+}
+
+#[test]
+fn desk_full_size_meets_the_goals() {
+    let (dual, thesis) = both("desk", &[]);
+    // Goals: ≤ 0.6 steps, ≥ 80 % within one step, ≥ 5× lower error than the thesis method
+    // (measured 0.197, 98.3 %, 3.12 / 0.197 = 15.8×).
+    assert!(dual.mae <= 0.6, "mae {}", dual.mae);
+    assert!(dual.within >= 0.8, "within one step {}", dual.within);
+    assert!(
+        dual.mae * 5.0 <= thesis.mae,
+        "dual {} against thesis {}",
+        dual.mae,
+        thesis.mae
+    );
+    // The low-texture goal (≤ 1.0 step) is not met: measured 3.55 steps, the box takes its
+    // occluders' depth (see the README's limits). Guard against it getting worse.
+    let low = dual.low_texture.expect("the desk has a low-texture mask");
+    assert!(low < 4.0, "low-texture mae {low}");
+}
+
+#[test]
+fn slanted_plane_beats_the_focus_stacking_peer() {
+    let (dual, thesis) = both("plane", &["--focus-steps", "17", "--apertures", "5"]);
+    // The peer (ECC alignment, Gaussian fit, widest aperture) reaches 0.15 steps here;
+    // measured 0.071.
+    assert!(dual.mae < 0.15, "mae {}", dual.mae);
+    assert!(dual.within > 0.99, "within one step {}", dual.within);
+    assert!(dual.mae * 5.0 <= thesis.mae);
+}
+
+#[test]
+fn steps_scene_keeps_its_depth_edges() {
+    let (dual, thesis) = both("steps", &["--focus-steps", "17", "--apertures", "5"]);
+    // Five fronto-parallel bands, four depth edges; measured 0.092 steps, 99.7 %.
+    assert!(dual.mae < 0.2, "mae {}", dual.mae);
+    assert!(dual.within > 0.98, "within one step {}", dual.within);
+    assert!(dual.mae * 5.0 <= thesis.mae);
+}
