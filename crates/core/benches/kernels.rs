@@ -1,0 +1,118 @@
+//! Per-kernel timings on one 720 × 480 frame (a 600D movie-mode frame, the bench's base
+//! case): `cargo bench -p dualbracket-core`. The inputs are synthetic: a textured luma, a
+//! noisy two-level depth map with 5 % of its pixels to fill, and a two-colour guide.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use dualbracket_core::align::{warp, Similarity};
+use dualbracket_core::focus_measure::{box_mean, focus_measure, Operator};
+use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::inpaint::{edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams};
+use dualbracket_core::peak::CurveTracker;
+use dualbracket_core::refine::{weighted_median, MedianParams};
+use dualbracket_core::tv::{rof_chambolle, rof_weighted, RofParams};
+
+const W: usize = 720;
+const H: usize = 480;
+
+/// A reproducible value in [0, 1) per index.
+fn noise(i: usize, seed: u64) -> f32 {
+    let mut x = (i as u64 ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)).wrapping_add(1);
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
+    x ^= x >> 33;
+    (x >> 40) as f32 / (1u64 << 24) as f32
+}
+
+fn luma() -> Plane {
+    Plane::from_vec(W, H, (0..W * H).map(|i| 0.3 + 0.4 * noise(i, 1)).collect())
+}
+
+/// Depth 5 on the left half, 20 on the right, plus noise; the guide follows the halves.
+fn depth_and_guide() -> (Plane, RgbImage, Vec<bool>) {
+    let depth = (0..W * H)
+        .map(|i| if i % W < W / 2 { 5.0 } else { 20.0 } + noise(i, 2) - 0.5)
+        .collect();
+    let mut guide = RgbImage::new(W, H);
+    for i in 0..W * H {
+        let base = if i % W < W / 2 { 60.0 } else { 180.0 };
+        for c in 0..3 {
+            guide.data[3 * i + c] = (base + 20.0 * noise(3 * i + c, 3)) as u8;
+        }
+    }
+    let unreliable = (0..W * H).map(|i| noise(i, 4) < 0.05).collect();
+    (Plane::from_vec(W, H, depth), guide, unreliable)
+}
+
+fn kernels(c: &mut Criterion) {
+    let y = luma();
+    let radius = dualbracket_core::focus_measure::auto_radius(W, H);
+    c.bench_function("focus measure LAPM r3 720x480", |b| {
+        b.iter(|| focus_measure(black_box(&y), Operator::ModifiedLaplacian, radius))
+    });
+    c.bench_function("box mean r3 720x480", |b| {
+        b.iter(|| box_mean(black_box(&y), radius))
+    });
+    let s = Similarity {
+        scale: 1.004,
+        tx: 0.7,
+        ty: -0.3,
+    };
+    c.bench_function("warp (similarity) 720x480", |b| {
+        b.iter(|| warp(black_box(&y), &s))
+    });
+    let f = focus_measure(&y, Operator::ModifiedLaplacian, radius);
+    let mut tracker = CurveTracker::<2>::new(W, H);
+    c.bench_function("curve tracker update 720x480", |b| {
+        b.iter(|| tracker.update_parallel(black_box(&f)))
+    });
+
+    let (depth, guide, unreliable) = depth_and_guide();
+    let reliable: Vec<bool> = unreliable.iter().map(|&u| !u).collect();
+    c.bench_function("edge-aware median 720x480", |b| {
+        b.iter(|| {
+            weighted_median(
+                black_box(&depth),
+                &reliable,
+                &guide,
+                &MedianParams::for_focus_radius(radius),
+            )
+        })
+    });
+    let confidence: Vec<f32> = unreliable
+        .iter()
+        .map(|&u| if u { 0.0 } else { 1.0 })
+        .collect();
+    c.bench_function("edge-aware fill 5% 720x480", |b| {
+        b.iter(|| {
+            edge_aware_fill(
+                black_box(&depth),
+                &confidence,
+                &guide,
+                &EdgeAwareParams::default(),
+            )
+        })
+    });
+    c.bench_function("Laplace inpaint 5% 720x480", |b| {
+        b.iter(|| laplace_inpaint(black_box(&depth), &unreliable, &InpaintParams::default()))
+    });
+    let rof = RofParams {
+        lambda: 0.5,
+        tau: 0.25,
+        tolerance: 1e-3,
+        max_iterations: 1000,
+    };
+    c.bench_function("ROF Chambolle 720x480", |b| {
+        b.iter(|| rof_chambolle(black_box(&depth), &rof))
+    });
+    let weights: Vec<f32> = (0..W * H).map(|i| 0.25 + 3.75 * noise(i, 5)).collect();
+    c.bench_function("ROF weighted Chambolle-Pock 720x480", |b| {
+        b.iter(|| rof_weighted(black_box(&depth), &weights, &rof))
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(10).measurement_time(std::time::Duration::from_secs(3));
+    targets = kernels
+}
+criterion_main!(benches);
