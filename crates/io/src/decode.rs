@@ -316,6 +316,42 @@ enum Samples {
 
 /// Converts interleaved samples with `channels` per pixel (1 grey, 2 grey+alpha, 3 RGB,
 /// 4 RGBA; alpha ignored) to a frame.
+/// Luma in [0, 1] of one 8-bit RGB pixel (the weights of [`W_R`], [`W_G`], [`W_B`]).
+#[inline]
+fn luma_of(r: u8, g: u8, b: u8) -> f32 {
+    (W_R * r as f32 + W_G * g as f32 + W_B * b as f32) / 255.0
+}
+
+/// [`luma_of`] over packed RGB, sixteen pixels at a time: the channels are first split into
+/// three arrays, so that the arithmetic runs on whole vectors (the same operations in the
+/// same order, so the same values as pixel by pixel).
+fn rgb_to_luma(rgb: &[u8]) -> Vec<f32> {
+    const B: usize = 16;
+    let n = rgb.len() / 3;
+    let mut out = Vec::with_capacity(n);
+    let mut blocks = rgb.chunks_exact(3 * B);
+    for block in &mut blocks {
+        let mut c = [[0f32; B]; 3];
+        for i in 0..B {
+            for (k, ch) in c.iter_mut().enumerate() {
+                ch[i] = block[3 * i + k] as f32;
+            }
+        }
+        let mut l = [0f32; B];
+        for i in 0..B {
+            l[i] = (W_R * c[0][i] + W_G * c[1][i] + W_B * c[2][i]) / 255.0;
+        }
+        out.extend_from_slice(&l);
+    }
+    out.extend(
+        blocks
+            .remainder()
+            .chunks_exact(3)
+            .map(|px| luma_of(px[0], px[1], px[2])),
+    );
+    out
+}
+
 fn to_frame(
     path: &Path,
     width: usize,
@@ -347,11 +383,14 @@ fn to_frame(
         // The common case (8-bit colour): luma in one tight pass, the decoder's buffer kept
         // as the colour image.
         Samples::U8(mut v) if colour => {
-            luma = v
-                .chunks_exact(channels)
-                .take(n)
-                .map(|px| (W_R * px[0] as f32 + W_G * px[1] as f32 + W_B * px[2] as f32) / 255.0)
-                .collect();
+            luma = if channels == 3 {
+                rgb_to_luma(&v[..3 * n])
+            } else {
+                v.chunks_exact(channels)
+                    .take(n)
+                    .map(|px| luma_of(px[0], px[1], px[2]))
+                    .collect()
+            };
             if want_rgb {
                 rgb = if channels == 3 {
                     v.truncate(3 * n);
@@ -362,6 +401,13 @@ fn to_frame(
                         .flat_map(|px| [px[0], px[1], px[2]])
                         .collect()
                 };
+            }
+        }
+        // 8-bit grey (the luma-only JPEG path): one tight, vectorisable pass.
+        Samples::U8(v) if channels == 1 => {
+            luma = v[..n].iter().map(|&p| p as f32 / 255.0).collect();
+            if want_rgb {
+                rgb = v[..n].iter().flat_map(|&p| [p; 3]).collect();
             }
         }
         Samples::U8(v) => {
@@ -686,6 +732,22 @@ pub fn read_pfm(path: &Path) -> Result<Plane, IoError> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn blocked_luma_equals_the_pixel_by_pixel_one() {
+        let mut x = 12345u32;
+        let rgb: Vec<u8> = (0..3 * 1000 + 3 * 7)
+            .map(|_| {
+                x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+                (x >> 24) as u8
+            })
+            .collect();
+        let plain: Vec<f32> = rgb
+            .chunks_exact(3)
+            .map(|p| super::luma_of(p[0], p[1], p[2]))
+            .collect();
+        assert_eq!(super::rgb_to_luma(&rgb), plain);
+    }
+
     use super::*;
 
     #[test]
