@@ -21,7 +21,7 @@ pub struct Case {
 }
 
 impl Case {
-    fn name(&self) -> String {
+    pub fn name(&self) -> String {
         format!(
             "{}x{}_{}x{}",
             self.width, self.height, self.n_focus, self.n_apertures
@@ -128,7 +128,9 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
     );
     for case in cases {
         let stack = dir.join(case.name());
-        if !stack.join("bracket.json").exists() {
+        if !stack.join("bracket.json").exists() && case.megapixels() > UPSCALE_ABOVE_MP {
+            render_tiled(&stack, case)?;
+        } else if !stack.join("bracket.json").exists() {
             let mut c = dualbracket_sim::SimConfig::default();
             c.camera.width = case.width;
             c.camera.height = case.height;
@@ -166,6 +168,76 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
         );
     }
     enfuse_side_by_side(dir, cases)
+}
+
+/// Cases above this many megapixels are rendered at 1/8 of the width and height and tiled:
+/// the simulator needs minutes per frame at 24 MP, and a timing needs frames of the right
+/// size with detail that changes with focus, not new ground truth.
+const UPSCALE_ABOVE_MP: f64 = 4.0;
+
+/// Renders `case` at 1/8 of its width and height, then writes every frame at full size as
+/// 8 × 8 mirrored copies of it (seamless; each copy keeps its focus-dependent detail at the
+/// native scale), JPEG quality 90, beside the same manifest without ground truth.
+fn render_tiled(stack: &Path, case: &Case) -> Result<()> {
+    const TILES: usize = 8;
+    let small = stack.with_file_name(format!("{}_tile", case.name()));
+    if !small.join("bracket.json").exists() {
+        let mut c = dualbracket_sim::SimConfig::default();
+        c.camera.width = case.width / TILES;
+        c.camera.height = case.height / TILES;
+        c.bracket.n_focus = case.n_focus;
+        c.bracket.f_numbers = dualbracket_sim::canon_f_numbers(case.n_apertures);
+        eprintln!("bench: rendering the tile of {} ...", case.name());
+        dualbracket_sim::write_stack(&small, &c, None)?;
+    }
+    let st = dualbracket_io::Stack::open(&small)?;
+    dualbracket_io::write::ensure_dir(stack)?;
+    eprintln!(
+        "bench: tiling {} frames to {}x{} ...",
+        st.frames.len(),
+        case.width,
+        case.height
+    );
+    for f in &st.frames {
+        let rgb = dualbracket_io::decode::decode_frame(&f.path, true)?
+            .rgb
+            .context("a colour frame")?;
+        let big = mirror_tile(&rgb, case.width, case.height);
+        dualbracket_io::write::write_jpeg_rgb8(&stack.join(&f.entry.file), &big, 90)?;
+    }
+    let mut manifest: dualbracket_io::manifest::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(small.join("bracket.json"))?)?;
+    manifest.ground_truth = None;
+    dualbracket_io::write::write_json(&stack.join("bracket.json"), &manifest)?;
+    Ok(())
+}
+
+/// `src` repeated to `width`×`height`, every other copy mirrored so that the seams match.
+fn mirror_tile(
+    src: &dualbracket_core::image::RgbImage,
+    width: usize,
+    height: usize,
+) -> dualbracket_core::image::RgbImage {
+    let (sw, sh) = (src.width, src.height);
+    let fold = |v: usize, n: usize| {
+        let m = v % (2 * n);
+        if m < n {
+            m
+        } else {
+            2 * n - 1 - m
+        }
+    };
+    let mut data = vec![0u8; width * height * 3];
+    data.par_chunks_mut(3 * width)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let sy = fold(y, sh);
+            for x in 0..width {
+                let i = 3 * (sy * sw + fold(x, sw));
+                row[3 * x..3 * x + 3].copy_from_slice(&src.data[i..i + 3]);
+            }
+        });
+    dualbracket_core::image::RgbImage::from_vec(width, height, data)
 }
 
 /// PSNR of `image` against the sharp ground truth, when it decodes and matches.

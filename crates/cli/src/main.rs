@@ -70,6 +70,10 @@ enum Command {
         /// Add the 24-megapixel case (slow to render the first time).
         #[arg(long)]
         full: bool,
+        /// Run only the cases whose name (WxH_FOCUSxAPERTURES, e.g. 6000x4000_34x1) contains
+        /// this text.
+        #[arg(long)]
+        only: Option<String>,
         /// Extra arguments passed to every `depth` run (e.g. --method thesis).
         #[arg(last = true)]
         depth_args: Vec<String>,
@@ -340,6 +344,10 @@ struct ParamArgs {
     /// Dual method: skip the registration against focus breathing.
     #[arg(long)]
     no_align: bool,
+    /// Dual method: frames above this many megapixels are regularised (median, fill, TV) at
+    /// a working resolution within it and resampled back; 0 = always at full resolution.
+    #[arg(long, default_value_t = 1.5)]
+    regularise_mp: f64,
     /// Dual method: skip the edge-aware weighted median of the measured depth (the halo
     /// removal at occluding edges).
     #[arg(long)]
@@ -406,6 +414,7 @@ impl ParamArgs {
             radius: self.radius,
             align: !self.no_align,
             edge_median: !self.no_median,
+            max_regularise_mp: self.regularise_mp,
             weighted_rof: match self.tv_weights.as_str() {
                 "confidence" => true,
                 "constant" => false,
@@ -533,10 +542,14 @@ fn run(cli: Cli) -> Result<()> {
             dir,
             repeats,
             full,
+            only,
             depth_args,
         } => bench::bench(
             &dir,
-            &bench::default_cases(full),
+            &bench::default_cases(full)
+                .into_iter()
+                .filter(|c| only.as_ref().is_none_or(|o| c.name().contains(o.as_str())))
+                .collect::<Vec<_>>(),
             repeats.max(1),
             &depth_args,
         ),

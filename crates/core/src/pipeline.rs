@@ -91,6 +91,9 @@ pub struct DepthParams {
     pub gaussian_fit: bool,
     /// Dual method: the confidence-weighted edge-aware fill; off, the thesis's Laplace fill.
     pub edge_aware_fill: bool,
+    /// Dual method: frames above this many megapixels are regularised (median, fill, TV) at
+    /// the largest working resolution within it, then resampled to full size; 0 = never.
+    pub max_regularise_mp: f64,
     /// Dual method: the measured depth through the edge-aware weighted median
     /// ([`crate::refine`]) before the fill, against halos at occluding edges.
     pub edge_median: bool,
@@ -127,6 +130,7 @@ impl Default for DepthParams {
             edge_aware_fill: true,
             weighted_rof: true,
             edge_median: true,
+            max_regularise_mp: 1.5,
         }
     }
 }
@@ -609,6 +613,176 @@ fn estimate_alignment(
     Ok((out, worst))
 }
 
+/// Steps 5–7 of the dual method on one resolution: the edge-aware median of the measured
+/// depth (where `confidence` > 0), the confidence-weighted edge-aware fill, and the
+/// (pixel-weighted) ROF. Returns the refined measured map and the regularised maps.
+#[allow(clippy::too_many_arguments)]
+fn dual_regularise(
+    initial: Plane,
+    confidence: &[f32],
+    aif: &RgbImage,
+    radius: usize,
+    rof: RofParams,
+    params: &DepthParams,
+    progress: &dyn Progress,
+    timings: &mut Vec<(String, f64)>,
+) -> (Plane, Regularised) {
+    let unreliable: Vec<bool> = confidence.iter().map(|&c| !(c > 0.0)).collect();
+    // The halo of every occluding edge out, before anything spreads it.
+    let initial = if params.edge_median {
+        let t = Instant::now();
+        let reliable: Vec<bool> = unreliable.iter().map(|&u| !u).collect();
+        let refined = weighted_median(
+            &initial,
+            &reliable,
+            aif,
+            &MedianParams::for_focus_radius(radius),
+        );
+        timings.push(("edge-aware median".to_string(), t.elapsed().as_secs_f64()));
+        refined
+    } else {
+        initial
+    };
+    // Pixel weights of the TV fidelity (thesis eq. 29–31): the data confidence relative to
+    // its median over the measured pixels, within [1/4, 4]; the inpainted pixels get
+    // UNRELIABLE_WEIGHT, so TV mostly decides them.
+    let rof_weights: Option<Vec<f32>> = params.weighted_rof.then(|| {
+        let mut measured: Vec<f32> = confidence.iter().copied().filter(|&c| c > 0.0).collect();
+        let median = if measured.is_empty() {
+            1.0
+        } else {
+            let mid = measured.len() / 2;
+            *measured.select_nth_unstable_by(mid, f32::total_cmp).1
+        };
+        confidence
+            .iter()
+            .map(|&c| {
+                if c > 0.0 {
+                    (c / median).clamp(0.25, 4.0)
+                } else {
+                    UNRELIABLE_WEIGHT
+                }
+            })
+            .collect()
+    });
+    let fill = if params.edge_aware_fill {
+        Fill::EdgeAware {
+            confidence: confidence.to_vec(),
+            guide: aif,
+        }
+    } else {
+        Fill::Laplace
+    };
+    let reg = regularise(
+        &initial,
+        &unreliable,
+        fill,
+        rof,
+        rof_weights.as_deref(),
+        params,
+        progress,
+        timings,
+    );
+    (initial, reg)
+}
+
+/// The integer factor that brings a `w`×`h` frame to at most `max_mp` megapixels (1 when
+/// it already is, or when `max_mp` is not positive).
+pub fn working_factor(w: usize, h: usize, max_mp: f64) -> usize {
+    if !(max_mp > 0.0) {
+        return 1;
+    }
+    let mut f = 1usize;
+    while ((w.div_ceil(f) * h.div_ceil(f)) as f64) > max_mp * 1e6 {
+        f += 1;
+    }
+    f
+}
+
+/// The dual method's inputs averaged over `factor`×`factor` blocks (partial at the right and
+/// bottom): the measured depth weighted by confidence, the confidence itself (its block mean
+/// where at least half the block was measured, else 0: the block is filled), and the colour.
+struct Downsampled {
+    initial: Plane,
+    confidence: Vec<f32>,
+    guide: RgbImage,
+}
+
+impl Downsampled {
+    fn new(initial: &Plane, confidence: &[f32], aif: &RgbImage, factor: usize) -> Self {
+        let (w, h) = (initial.width, initial.height);
+        let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+        let cells: Vec<(f32, f32, [u8; 3])> = (0..lw * lh)
+            .into_par_iter()
+            .map(|c| {
+                let (bx, by) = (c % lw, c / lw);
+                let (x0, y0) = (bx * factor, by * factor);
+                let (x1, y1) = ((x0 + factor).min(w), (y0 + factor).min(h));
+                let (mut wsum, mut vsum, mut measured, mut all) = (0f64, 0f64, 0usize, 0usize);
+                let (mut plain, mut rgb) = (0f64, [0u64; 3]);
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        let i = y * w + x;
+                        let cf = confidence[i] as f64;
+                        if cf > 0.0 {
+                            wsum += cf;
+                            vsum += cf * initial.data[i] as f64;
+                            measured += 1;
+                        }
+                        plain += initial.data[i] as f64;
+                        all += 1;
+                        for k in 0..3 {
+                            rgb[k] += aif.data[3 * i + k] as u64;
+                        }
+                    }
+                }
+                let colour = rgb.map(|v| ((v + all as u64 / 2) / all as u64) as u8);
+                if 2 * measured >= all && wsum > 0.0 {
+                    ((vsum / wsum) as f32, (wsum / all as f64) as f32, colour)
+                } else {
+                    ((plain / all as f64) as f32, 0.0, colour)
+                }
+            })
+            .collect();
+        let mut guide = RgbImage::new(lw, lh);
+        for (i, c) in cells.iter().enumerate() {
+            guide.data[3 * i..3 * i + 3].copy_from_slice(&c.2);
+        }
+        Downsampled {
+            initial: Plane::from_vec(lw, lh, cells.iter().map(|c| c.0).collect()),
+            confidence: cells.iter().map(|c| c.1).collect(),
+            guide,
+        }
+    }
+}
+
+/// `low` resampled bilinearly to `w`×`h` from `factor`×`factor` blocks, block centres aligned (the inverse of the block
+/// averaging of [`Downsampled`]), borders clamped.
+fn upsample_bilinear(low: &Plane, factor: usize, w: usize, h: usize) -> Plane {
+    let (lw, lh) = (low.width, low.height);
+    // Block b covers full pixels b·f .. (b+1)·f; its centre is at (b + ½)·f.
+    let tap = |o: usize, factor: usize, n: usize| {
+        let v = ((o as f64 + 0.5) / factor as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+        let i0 = v.floor() as usize;
+        (i0, (i0 + 1).min(n - 1), (v - i0 as f64) as f32)
+    };
+    let xs: Vec<_> = (0..w).map(|x| tap(x, factor, lw)).collect();
+    let mut out = vec![0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (y0, y1, ty) = tap(y, factor, lh);
+        let (r0, r1) = (
+            &low.data[y0 * lw..(y0 + 1) * lw],
+            &low.data[y1 * lw..(y1 + 1) * lw],
+        );
+        for (o, &(x0, x1, tx)) in row.iter_mut().zip(&xs) {
+            let a = r0[x0] + (r0[x1] - r0[x0]) * tx;
+            let b = r1[x0] + (r1[x1] - r1[x0]) * tx;
+            *o = a + (b - a) * ty;
+        }
+    });
+    Plane::from_vec(w, h, out)
+}
+
 /// Half-width of the dual method's Gaussian-fit window (5 samples).
 const FIT_HALF: usize = 2;
 
@@ -777,22 +951,6 @@ fn dual_pipeline(
     let credibility = Plane::from_vec(w, h, fits.iter().map(|f| f.1).collect());
     let unreliable = unreliable_mask(&credibility, params.credibility_threshold);
     timings.push(("fit + credibility".to_string(), t.elapsed().as_secs_f64()));
-    // The halo of every occluding edge out, before anything spreads it.
-    let initial = if params.edge_median {
-        let t = Instant::now();
-        let reliable: Vec<bool> = unreliable.iter().map(|&u| !u).collect();
-        let refined = weighted_median(
-            &initial,
-            &reliable,
-            &aif,
-            &MedianParams::for_focus_radius(radius),
-        );
-        timings.push(("edge-aware median".to_string(), t.elapsed().as_secs_f64()));
-        refined
-    } else {
-        initial
-    };
-
     let mut rof = params.rof(m);
     if params.lambda.is_none() {
         rof.lambda = 1.0 / (2.0 * params.beta);
@@ -810,46 +968,47 @@ fn dual_pipeline(
             }
         })
         .collect();
-    // Pixel weights of the TV fidelity (thesis eq. 29–31): the data confidence relative to
-    // its median over the measured pixels, within [1/4, 4]; the inpainted pixels get
-    // UNRELIABLE_WEIGHT, so TV mostly decides them.
-    let rof_weights: Option<Vec<f32>> = params.weighted_rof.then(|| {
-        let mut measured: Vec<f32> = confidence.iter().copied().filter(|&c| c > 0.0).collect();
-        let median = if measured.is_empty() {
-            1.0
-        } else {
-            let mid = measured.len() / 2;
-            *measured.select_nth_unstable_by(mid, f32::total_cmp).1
-        };
-        confidence
-            .iter()
-            .map(|&c| {
-                if c > 0.0 {
-                    (c / median).clamp(0.25, 4.0)
-                } else {
-                    UNRELIABLE_WEIGHT
-                }
-            })
-            .collect()
-    });
-    let fill = if params.edge_aware_fill {
-        Fill::EdgeAware {
-            confidence,
-            guide: &aif,
-        }
+    // Large frames are regularised at a working resolution (their depth is smooth at the
+    // scale of the focus window anyway), then brought back to full size.
+    let factor = working_factor(w, h, params.max_regularise_mp);
+    let (initial, reg) = if factor == 1 {
+        dual_regularise(
+            initial,
+            &confidence,
+            &aif,
+            radius,
+            rof,
+            params,
+            progress,
+            &mut timings,
+        )
     } else {
-        Fill::Laplace
+        let t = Instant::now();
+        let low = Downsampled::new(&initial, &confidence, &aif, factor);
+        timings.push((
+            "to working resolution".to_string(),
+            t.elapsed().as_secs_f64(),
+        ));
+        let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
+        let (_, reg) = dual_regularise(
+            low.initial,
+            &low.confidence,
+            &low.guide,
+            low_radius,
+            rof,
+            params,
+            progress,
+            &mut timings,
+        );
+        let t = Instant::now();
+        let reg = Regularised {
+            inpainted: upsample_bilinear(&reg.inpainted, factor, w, h),
+            focus_index: upsample_bilinear(&reg.focus_index, factor, w, h),
+            ..reg
+        };
+        timings.push(("to full resolution".to_string(), t.elapsed().as_secs_f64()));
+        (initial, reg)
     };
-    let reg = regularise(
-        &initial,
-        &unreliable,
-        fill,
-        rof,
-        rof_weights.as_deref(),
-        params,
-        progress,
-        &mut timings,
-    );
     let (depth_m, range) = metres(source, &initial, &unreliable, &reg.focus_index);
     Ok(DepthResult {
         width: w,
@@ -875,4 +1034,74 @@ fn dual_pipeline(
         alignment_px,
         timings,
     })
+}
+
+#[cfg(test)]
+mod working_resolution_tests {
+    use super::*;
+
+    #[test]
+    fn working_factor_brings_frames_within_the_budget() {
+        assert_eq!(working_factor(720, 480, 1.5), 1);
+        assert_eq!(working_factor(1440, 960, 1.5), 1);
+        assert_eq!(working_factor(2048, 1536, 1.5), 2);
+        assert_eq!(working_factor(4080, 3072, 1.5), 3);
+        assert_eq!(working_factor(6000, 4000, 1.5), 4);
+        assert_eq!(working_factor(6000, 4000, 0.0), 1);
+        for (w, h) in [(9usize, 7usize), (6000, 4000), (4080, 3072)] {
+            let f = working_factor(w, h, 0.001);
+            assert!((w.div_ceil(f) * h.div_ceil(f)) as f64 <= 1000.0);
+        }
+    }
+
+    /// Block averages of a smooth ramp, resampled back, give the ramp again (away from the
+    /// clamped border); confidence-weighted means ignore unmeasured pixels; a block with
+    /// less than half of it measured is to be filled.
+    #[test]
+    fn downsampling_and_upsampling_invert_on_a_ramp() {
+        let (w, h, f) = (37usize, 22usize, 3usize);
+        let ramp = Plane::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| 0.25 * (i % w) as f32 + 0.5 * (i / w) as f32)
+                .collect(),
+        );
+        let mut confidence = vec![1f32; w * h];
+        // Pixel (0, 0) unmeasured and wrong: block (0, 0) still averages its other 8.
+        let mut initial = ramp.clone();
+        initial.data[0] = 100.0;
+        confidence[0] = 0.0;
+        // Block (1, 0) mostly unmeasured: filled.
+        for y in 0..3 {
+            for x in 3..6 {
+                if (x, y) != (3, 0) {
+                    confidence[y * w + x] = 0.0;
+                }
+            }
+        }
+        let aif = RgbImage::new(w, h);
+        let low = Downsampled::new(&initial, &confidence, &aif, f);
+        assert_eq!((low.initial.width, low.initial.height), (13, 8));
+        let mean_block0: f32 = (0..9)
+            .filter(|&k| k != 0)
+            .map(|k| ramp.data[(k / 3) * w + k % 3])
+            .sum::<f32>()
+            / 8.0;
+        assert!((low.initial.data[0] - mean_block0).abs() < 1e-5);
+        assert_eq!(low.confidence[1], 0.0);
+        assert!(low.confidence[2] > 0.0);
+        let up = upsample_bilinear(
+            &Downsampled::new(&ramp, &vec![1.0; w * h], &aif, f).initial,
+            f,
+            w,
+            h,
+        );
+        for y in 2..h - 4 {
+            for x in 2..w - 4 {
+                let (a, b) = (up.data[y * w + x], ramp.data[y * w + x]);
+                assert!((a - b).abs() < 1e-4, "({x},{y}): {a} vs {b}");
+            }
+        }
+    }
 }
