@@ -128,16 +128,11 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
     );
     for case in cases {
         let stack = dir.join(case.name());
-        if !stack.join("bracket.json").exists() && case.megapixels() > UPSCALE_ABOVE_MP {
+        if !stack.join("bracket.json").exists() && case.megapixels() > TILE_ABOVE_MP {
             render_tiled(&stack, case)?;
         } else if !stack.join("bracket.json").exists() {
-            let mut c = dualbracket_sim::SimConfig::default();
-            c.camera.width = case.width;
-            c.camera.height = case.height;
-            c.bracket.n_focus = case.n_focus;
-            c.bracket.f_numbers = dualbracket_sim::canon_f_numbers(case.n_apertures);
             eprintln!("bench: rendering {} ...", case.name());
-            dualbracket_sim::write_stack(&stack, &c, None)?;
+            render(&stack, case, 1)?;
         }
         let mut floors: Vec<f64> = (0..repeats)
             .map(|_| decode_floor(&stack))
@@ -170,10 +165,21 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
     enfuse_side_by_side(dir, cases)
 }
 
+/// Renders `case`'s bracketing at 1/`shrink` of its width and height into `stack`.
+fn render(stack: &Path, case: &Case, shrink: usize) -> Result<()> {
+    let mut c = dualbracket_sim::SimConfig::default();
+    c.camera.width = case.width / shrink;
+    c.camera.height = case.height / shrink;
+    c.bracket.n_focus = case.n_focus;
+    c.bracket.f_numbers = dualbracket_sim::canon_f_numbers(case.n_apertures);
+    dualbracket_sim::write_stack(stack, &c, None)?;
+    Ok(())
+}
+
 /// Cases above this many megapixels are rendered at 1/8 of the width and height and tiled:
 /// the simulator needs minutes per frame at 24 MP, and a timing needs frames of the right
 /// size with detail that changes with focus, not new ground truth.
-const UPSCALE_ABOVE_MP: f64 = 4.0;
+const TILE_ABOVE_MP: f64 = 4.0;
 
 /// Renders `case` at 1/8 of its width and height, then writes every frame at full size as
 /// 8 × 8 mirrored copies of it (seamless; each copy keeps its focus-dependent detail at the
@@ -182,13 +188,8 @@ fn render_tiled(stack: &Path, case: &Case) -> Result<()> {
     const TILES: usize = 8;
     let small = stack.with_file_name(format!("{}_tile", case.name()));
     if !small.join("bracket.json").exists() {
-        let mut c = dualbracket_sim::SimConfig::default();
-        c.camera.width = case.width / TILES;
-        c.camera.height = case.height / TILES;
-        c.bracket.n_focus = case.n_focus;
-        c.bracket.f_numbers = dualbracket_sim::canon_f_numbers(case.n_apertures);
         eprintln!("bench: rendering the tile of {} ...", case.name());
-        dualbracket_sim::write_stack(&small, &c, None)?;
+        render(&small, case, TILES)?;
     }
     let st = dualbracket_io::Stack::open(&small)?;
     dualbracket_io::write::ensure_dir(stack)?;

@@ -349,7 +349,7 @@ enum Fill<'a> {
     Laplace,
     /// Confidence-weighted and edge-aware, guided by the all-in-focus image.
     EdgeAware {
-        confidence: Vec<f32>,
+        confidence: &'a [f32],
         guide: &'a RgbImage,
     },
 }
@@ -369,7 +369,7 @@ fn regularise(
     let (inpainted, inpaint_report) = match fill {
         Fill::Laplace => laplace_inpaint(initial, unreliable, &params.inpaint),
         Fill::EdgeAware { confidence, guide } => {
-            edge_aware_fill(initial, &confidence, guide, &params.edge_aware)
+            edge_aware_fill(initial, confidence, guide, &params.edge_aware)
         }
     };
     progress.finish_stage();
@@ -667,7 +667,7 @@ fn dual_regularise(
     });
     let fill = if params.edge_aware_fill {
         Fill::EdgeAware {
-            confidence: confidence.to_vec(),
+            confidence,
             guide: aif,
         }
     } else {
