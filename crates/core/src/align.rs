@@ -113,45 +113,63 @@ fn inner_taps(
 /// out(x) = frame(S(x)), bilinear, borders clamped.
 pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
     let (w, h) = (frame.width, frame.height);
-    let (cx, cy) = centre(w, h);
-    let xs = axis_taps(w, cx, s.scale, s.tx);
-    let ys = axis_taps(h, cy, s.scale, s.ty);
+    let resampler = Resampler::new(w, h, s);
     let mut out = vec![0f32; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let (y0, y1, fy) = ys[y];
-        let (r0, r1) = (
-            &frame.data[y0 * w..(y0 + 1) * w],
-            &frame.data[y1 * w..(y1 + 1) * w],
-        );
-        for (o, &(x0, x1, fx)) in row.iter_mut().zip(&xs) {
-            let a = r0[x0] + (r0[x1] - r0[x0]) * fx;
-            let b = r1[x0] + (r1[x1] - r1[x0]) * fx;
-            *o = a + (b - a) * fy;
-        }
-    });
+    out.par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| resampler.row(frame, y, row));
     Plane::from_vec(w, h, out)
 }
 
-/// Samples an RGB frame through a similarity one pixel at a time, with the per-axis taps
-/// of [`warp`]: for gathering colour only where it is needed, without warping whole frames.
+/// Samples frames through a similarity by its per-axis bilinear taps: whole rows of a plane
+/// (so a warp can be fused into whatever consumes its rows, with no warped plane), or RGB
+/// one pixel at a time (for gathering colour only where it is needed).
 #[derive(Clone, Debug)]
-pub struct RgbSampler {
+pub struct Resampler {
     xs: Vec<(usize, usize, f32)>,
     ys: Vec<(usize, usize, f32)>,
 }
 
-impl RgbSampler {
+impl Resampler {
     pub fn new(width: usize, height: usize, s: &Similarity) -> Self {
         let (cx, cy) = centre(width, height);
-        RgbSampler {
+        Resampler {
             xs: axis_taps(width, cx, s.scale, s.tx),
             ys: axis_taps(height, cy, s.scale, s.ty),
         }
     }
 
+    /// Row y of [`warp`]`(frame)` into `out`.
+    #[inline]
+    pub fn row(&self, frame: &Plane, y: usize, out: &mut [f32]) {
+        let w = frame.width;
+        let (y0, y1, fy) = self.ys[y];
+        let (r0, r1) = (
+            &frame.data[y0 * w..(y0 + 1) * w],
+            &frame.data[y1 * w..(y1 + 1) * w],
+        );
+        for (o, &(x0, x1, fx)) in out.iter_mut().zip(&self.xs) {
+            let a = r0[x0] + (r0[x1] - r0[x0]) * fx;
+            let b = r1[x0] + (r1[x1] - r1[x0]) * fx;
+            *o = a + (b - a) * fy;
+        }
+    }
+
+    /// [`warp`]`(frame)` at one pixel.
+    #[inline]
+    pub fn sample(&self, frame: &Plane, x: usize, y: usize) -> f32 {
+        let w = frame.width;
+        let (y0, y1, fy) = self.ys[y];
+        let (x0, x1, fx) = self.xs[x];
+        let p = |yy: usize, xx: usize| frame.data[yy * w + xx];
+        let a = p(y0, x0) + (p(y0, x1) - p(y0, x0)) * fx;
+        let b = p(y1, x0) + (p(y1, x1) - p(y1, x0)) * fx;
+        a + (b - a) * fy
+    }
+
     /// frame(S(x, y)), bilinear, rounded.
     #[inline]
-    pub fn sample(&self, frame: &RgbImage, x: usize, y: usize) -> [u8; 3] {
+    pub fn sample_rgb(&self, frame: &RgbImage, x: usize, y: usize) -> [u8; 3] {
         let w = frame.width;
         let (y0, y1, fy) = self.ys[y];
         let (x0, x1, fx) = self.xs[x];
@@ -170,11 +188,11 @@ impl RgbSampler {
 /// RGB version of [`warp`].
 pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
     let (w, h) = (frame.width, frame.height);
-    let sampler = RgbSampler::new(w, h, s);
+    let sampler = Resampler::new(w, h, s);
     let mut out = vec![0u8; w * h * 3];
     out.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
         for x in 0..w {
-            row[3 * x..3 * x + 3].copy_from_slice(&sampler.sample(frame, x, y));
+            row[3 * x..3 * x + 3].copy_from_slice(&sampler.sample_rgb(frame, x, y));
         }
     });
     RgbImage::from_vec(w, h, out)
@@ -547,10 +565,12 @@ mod tests {
         let (cx, cy) = centre(61, 37);
         let fast = warp(&frame, &s);
         let fast_rgb = warp_rgb(&rgb, &s);
+        let resampler = Resampler::new(61, 37, &s);
         for y in 0..37 {
             for x in 0..61 {
                 let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
                 assert!((fast.at(x, y) - bilinear(&frame, sx, sy)).abs() < 1e-5);
+                assert_eq!(resampler.sample(&frame, x, y), fast.at(x, y));
                 let sx = sx.clamp(0.0, 60.0);
                 let sy = sy.clamp(0.0, 36.0);
                 let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);

@@ -192,25 +192,60 @@ mod tests {
     }
 
     #[test]
+    fn fused_focus_measure_equals_the_box_mean_of_the_response() {
+        for (w, h) in [(61, 43), (1, 7), (7, 1), (2, 2)] {
+            let y = pseudo_random_plane(w, h, 7);
+            for op in [
+                Operator::ModifiedLaplacian,
+                Operator::SumModifiedLaplacian,
+                Operator::Tenengrad,
+            ] {
+                for radius in [0usize, 1, 3] {
+                    let fused = focus_measure(&y, op, radius);
+                    let plain = box_mean(&pointwise_response(&y, op), radius);
+                    assert_eq!(fused.data, plain.data, "{op:?} {w}x{h} r {radius}");
+                }
+            }
+            // GLV: the window variance E[Y²] − E[Y]².
+            let glv = focus_measure(&y, Operator::GrayLevelVariance, 2);
+            let sq = Plane::from_vec(w, h, y.data.iter().map(|v| v * v).collect());
+            let (m, m2) = (box_mean(&y, 2), box_mean(&sq, 2));
+            for i in 0..w * h {
+                assert_eq!(glv.data[i], (m2.data[i] - m.data[i] * m.data[i]).max(0.0));
+            }
+        }
+    }
+
+    #[test]
     fn box_mean_matches_the_plain_window_mean() {
-        let f = pseudo_random_plane(23, 17, 11);
-        for radius in [1usize, 2, 4] {
-            let fast = box_mean(&f, radius);
-            let r = radius as isize;
-            for yy in 0..17 {
-                for x in 0..23 {
-                    let mut s = 0f64;
-                    for dy in -r..=r {
-                        for dx in -r..=r {
-                            s += f.at(mirror(x as isize + dx, 23), mirror(yy as isize + dy, 17))
-                                as f64;
+        // Small frames (one running sum), rows long enough for the interleaved segments,
+        // several vertical bands, degenerate sides, and windows wider than the frame.
+        for (w, h, radii) in [
+            (23, 17, &[1usize, 2, 4][..]),
+            (157, 141, &[1, 3, 7][..]),
+            (1, 9, &[1, 3][..]),
+            (9, 1, &[2][..]),
+            (40, 6, &[25][..]),
+        ] {
+            let f = pseudo_random_plane(w, h, 11);
+            for &radius in radii {
+                let fast = box_mean(&f, radius);
+                let r = radius as isize;
+                for yy in 0..h {
+                    for x in 0..w {
+                        let mut s = 0f64;
+                        for dy in -r..=r {
+                            for dx in -r..=r {
+                                s += f.at(mirror(x as isize + dx, w), mirror(yy as isize + dy, h))
+                                    as f64;
+                            }
                         }
+                        let plain = s / ((2 * r + 1) * (2 * r + 1)) as f64;
+                        assert!(
+                            (fast.at(x, yy) as f64 - plain).abs() < 1e-5,
+                            "{w}x{h} r {radius} ({x},{yy})"
+                        );
                     }
-                    let plain = s / ((2 * r + 1) * (2 * r + 1)) as f64;
-                    assert!(
-                        (fast.at(x, yy) as f64 - plain).abs() < 1e-5,
-                        "r {radius} ({x},{yy})"
-                    );
                 }
             }
         }
@@ -344,54 +379,126 @@ mod tests {
 
 /// Mean over a (2·radius+1)² window with mirrored borders, by running sums (O(1) per pixel,
 /// independent of the radius). Accumulates in f64 so long rows do not drift.
+///
+/// A running sum is one long dependency chain, so each row is cut into [`SEGMENTS`]
+/// segments whose sums run interleaved (independent chains the core overlaps), over a copy
+/// of the row padded by mirroring (no index mapping in the loop). The vertical pass runs in
+/// bands of rows in parallel, each band's column sums started afresh; within a band the
+/// loop over a row vectorises.
 pub fn box_mean(f: &Plane, radius: usize) -> Plane {
-    if radius == 0 {
-        return f.clone();
-    }
-    let (w, h) = (f.width, f.height);
-    let r = radius as isize;
-    let inv = 1.0 / (2 * radius + 1) as f64;
-    // Horizontal pass: a running sum, mirrored indices only within `radius` of the borders.
+    let w = f.width;
+    box_mean_of_rows(w, f.height, radius, |y, o| {
+        o.copy_from_slice(&f.data[y * w..(y + 1) * w])
+    })
+}
+
+/// [`box_mean`] of the w × h plane whose row y `row(y, out)` writes (each row once, in
+/// parallel), without that plane ever existing.
+pub fn box_mean_of_rows(
+    w: usize,
+    h: usize,
+    radius: usize,
+    row: impl Fn(usize, &mut [f32]) + Sync,
+) -> Plane {
     let mut tmp = vec![0f32; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
-        let row = &f.data[y * w..(y + 1) * w];
-        let at = |x: isize| -> f64 {
-            if x >= 0 && (x as usize) < w {
-                row[x as usize] as f64
-            } else {
-                row[mirror(x, w)] as f64
+    if radius == 0 || w == 0 || h == 0 {
+        tmp.par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(y, o)| row(y, o));
+        return Plane::from_vec(w, h, tmp);
+    }
+    let r = radius;
+    let inv = 1.0 / (2 * radius + 1) as f64;
+    tmp.par_chunks_mut(w)
+        .enumerate()
+        .for_each_init(Vec::new, |pad: &mut Vec<f32>, (y, out)| {
+            // pad[r + x] = row(x) for x in −r ..= w + r, mirrored outside the row.
+            pad.clear();
+            pad.resize(w + 2 * r + 1, 0.0);
+            row(y, &mut pad[r..r + w]);
+            for i in 0..r {
+                pad[i] = pad[r + mirror(i as isize - r as isize, w)];
             }
-        };
-        let mut s: f64 = 0.0;
-        for x in -r..=r {
-            s += at(x);
-        }
-        for x in 0..w {
-            out[x] = (s * inv) as f32;
-            let (add, sub) = (x as isize + r + 1, x as isize - r);
-            s += at(add) - at(sub);
-        }
-    });
-    // Vertical pass: running column sums, one row in and one row out per output row.
+            for x in w..w + r + 1 {
+                pad[r + x] = pad[r + mirror(x as isize, w)];
+            }
+            row_window_means(pad, r, inv, out)
+        });
     let mut out = vec![0f32; w * h];
-    let mut acc: Vec<f64> = vec![0.0; w];
-    for d in -r..=r {
-        let src = &tmp[mirror(d, h) * w..(mirror(d, h) + 1) * w];
-        for (a, &v) in acc.iter_mut().zip(src) {
+    let band = BAND_ROWS.max(4 * (2 * radius + 1));
+    out.par_chunks_mut(band * w)
+        .enumerate()
+        .for_each(|(b, chunk)| column_window_means(&tmp, w, h, b * band, radius, inv, chunk));
+    Plane::from_vec(w, h, out)
+}
+
+/// Independent running sums per row in [`box_mean`].
+const SEGMENTS: usize = 4;
+/// Rows per band of [`box_mean`]'s vertical pass (at least four windows).
+const BAND_ROWS: usize = 32;
+
+/// out[x] = mean of row[x − r ..= x + r] with `pad[r + x]` = row(x) for x in −r ..= w + r.
+fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
+    let w = out.len();
+    // pad[x + r + d] = row(x + d) for d in −r ..= r + 1.
+    let window_sum = |x: usize| -> f64 { pad[x..=x + 2 * r].iter().map(|&v| v as f64).sum() };
+    let seg = w / SEGMENTS;
+    if seg < 2 * r + 1 {
+        let mut s = window_sum(0);
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = (s * inv) as f32;
+            s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
+        }
+        return;
+    }
+    let mut sums = [0f64; SEGMENTS];
+    for (q, s) in sums.iter_mut().enumerate() {
+        *s = window_sum(q * seg);
+    }
+    for t in 0..seg {
+        for (q, s) in sums.iter_mut().enumerate() {
+            let x = q * seg + t;
+            out[x] = (*s * inv) as f32;
+            *s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
+        }
+    }
+    // The last segment runs on to the end of the row.
+    let mut s = sums[SEGMENTS - 1];
+    for x in SEGMENTS * seg..w {
+        out[x] = (s * inv) as f32;
+        s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
+    }
+}
+
+/// Rows `y0 ..` of the vertical window mean of `tmp` (w × h) into `chunk`.
+fn column_window_means(
+    tmp: &[f32],
+    w: usize,
+    h: usize,
+    y0: usize,
+    r: usize,
+    inv: f64,
+    chunk: &mut [f32],
+) {
+    let row = |y: isize| -> &[f32] {
+        let m = mirror(y, h);
+        &tmp[m * w..(m + 1) * w]
+    };
+    let ri = r as isize;
+    let mut acc = vec![0f64; w];
+    for d in -ri..=ri {
+        for (a, &v) in acc.iter_mut().zip(row(y0 as isize + d)) {
             *a += v as f64;
         }
     }
-    for y in 0..h {
-        for (o, &a) in out[y * w..(y + 1) * w].iter_mut().zip(&acc) {
-            *o = (a * inv) as f32;
-        }
-        let add = &tmp[mirror(y as isize + r + 1, h) * w..][..w];
-        let sub = &tmp[mirror(y as isize - r, h) * w..][..w];
-        for ((a, &p), &q) in acc.iter_mut().zip(add).zip(sub) {
+    for (j, o) in chunk.chunks_exact_mut(w).enumerate() {
+        let y = (y0 + j) as isize;
+        let (add, sub) = (row(y + ri + 1), row(y - ri));
+        for (((o, a), &p), &q) in o.iter_mut().zip(acc.iter_mut()).zip(add).zip(sub) {
+            *o = (*a * inv) as f32;
             *a += p as f64 - q as f64;
         }
     }
-    Plane::from_vec(w, h, out)
 }
 
 /// Focus-measure operators (Pertuz et al. 2013 names), each aggregated by a box mean.
@@ -441,8 +548,17 @@ pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
         return y.clone();
     }
     let mut out = vec![0f32; w * h];
-    let row = |yy: isize| -> &[f32] {
-        let r = mirror(yy, h);
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(yy, o)| response_row(y, op, yy, o));
+    Plane::from_vec(w, h, out)
+}
+
+/// Row `yy` of [`pointwise_response`] into `o` (GLV's response is Y itself).
+fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
+    let (w, h) = (y.width, y.height);
+    let row = |r: isize| -> &[f32] {
+        let r = mirror(r, h);
         &y.data[r * w..(r + 1) * w]
     };
     // Column x's left and right neighbours, mirrored at the borders.
@@ -456,63 +572,65 @@ pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
             }
         },
     );
-    out.par_chunks_mut(w).enumerate().for_each(|(yy, o)| {
-        let (u, c, d) = (row(yy as isize - 1), row(yy as isize), row(yy as isize + 1));
-        match op {
-            Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
-                let squared = op == Operator::ModifiedLaplacian;
-                let ml = |x: usize, l: usize, r: usize| {
-                    let cc = 2.0 * c[x];
-                    let v = (cc - c[l] - c[r]).abs() + (cc - u[x] - d[x]).abs();
-                    if squared {
-                        v * v
-                    } else {
-                        v
-                    }
-                };
-                o[0] = ml(0, left(0), right(0));
-                for x in 1..w.saturating_sub(1) {
-                    o[x] = ml(x, x - 1, x + 1);
+    let (u, c, d) = (row(yy as isize - 1), row(yy as isize), row(yy as isize + 1));
+    match op {
+        Operator::GrayLevelVariance => o.copy_from_slice(c),
+        Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
+            let squared = op == Operator::ModifiedLaplacian;
+            let ml = |x: usize, l: usize, r: usize| {
+                let cc = 2.0 * c[x];
+                let v = (cc - c[l] - c[r]).abs() + (cc - u[x] - d[x]).abs();
+                if squared {
+                    v * v
+                } else {
+                    v
                 }
-                if w > 1 {
-                    o[w - 1] = ml(w - 1, left(w - 1), right(w - 1));
-                }
+            };
+            o[0] = ml(0, left(0), right(0));
+            for x in 1..w.saturating_sub(1) {
+                o[x] = ml(x, x - 1, x + 1);
             }
-            Operator::Tenengrad => {
-                let sobel = |x: usize, l: usize, r: usize| {
-                    let gx = u[r] + 2.0 * c[r] + d[r] - u[l] - 2.0 * c[l] - d[l];
-                    let gy = d[l] + 2.0 * d[x] + d[r] - u[l] - 2.0 * u[x] - u[r];
-                    gx * gx + gy * gy
-                };
-                o[0] = sobel(0, left(0), right(0));
-                for x in 1..w.saturating_sub(1) {
-                    o[x] = sobel(x, x - 1, x + 1);
-                }
-                if w > 1 {
-                    o[w - 1] = sobel(w - 1, left(w - 1), right(w - 1));
-                }
+            if w > 1 {
+                o[w - 1] = ml(w - 1, left(w - 1), right(w - 1));
             }
-            Operator::GrayLevelVariance => unreachable!(),
         }
-    });
-    Plane::from_vec(w, h, out)
+        Operator::Tenengrad => {
+            let sobel = |x: usize, l: usize, r: usize| {
+                let gx = u[r] + 2.0 * c[r] + d[r] - u[l] - 2.0 * c[l] - d[l];
+                let gy = d[l] + 2.0 * d[x] + d[r] - u[l] - 2.0 * u[x] - u[r];
+                gx * gx + gy * gy
+            };
+            o[0] = sobel(0, left(0), right(0));
+            for x in 1..w.saturating_sub(1) {
+                o[x] = sobel(x, x - 1, x + 1);
+            }
+            if w > 1 {
+                o[w - 1] = sobel(w - 1, left(w - 1), right(w - 1));
+            }
+        }
+    }
 }
 
-/// A focus measure: `op` aggregated by a box mean of the given radius.
+/// A focus measure: `op` aggregated by a box mean of the given radius. The response is
+/// computed row by row straight into the box mean's horizontal pass, never as a plane.
 pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
+    let (w, h) = (y.width, y.height);
     match op {
         Operator::GrayLevelVariance => {
             let mean = box_mean(y, radius);
-            let sq = Plane::from_vec(y.width, y.height, y.data.iter().map(|v| v * v).collect());
-            let mean_sq = box_mean(&sq, radius);
+            let mean_sq = box_mean_of_rows(w, h, radius, |yy, o| {
+                for (o, &v) in o.iter_mut().zip(&y.data[yy * w..(yy + 1) * w]) {
+                    *o = v * v;
+                }
+            });
             let data = mean_sq
                 .data
                 .iter()
                 .zip(&mean.data)
                 .map(|(s, m)| (s - m * m).max(0.0))
                 .collect();
-            Plane::from_vec(y.width, y.height, data)
+            Plane::from_vec(w, h, data)
         }
-        _ => box_mean(&pointwise_response(y, op), radius),
+        _ => box_mean_of_rows(w, h, radius, |yy, o| response_row(y, op, yy, o)),
     }
 }

@@ -79,10 +79,15 @@ impl FocusSamples {
 
     /// Records frame (k, a)'s focus measure at every sample.
     pub fn record(&mut self, k: usize, a: usize, f: &Plane) {
+        self.record_by(k, a, |x, y| f.data[y * f.width + x]);
+    }
+
+    /// Records frame (k, a)'s focus measure at every sample, as `value(x, y)` gives it.
+    pub fn record_by(&mut self, k: usize, a: usize, value: impl Fn(usize, usize) -> f32) {
         let (n, m) = (self.n_focus, self.n_apertures);
         for s in 0..self.len() {
             let (x, y) = self.pixel(s);
-            self.values[(s * n + k) * m + a] = f.data[y * f.width + x];
+            self.values[(s * n + k) * m + a] = value(x, y);
         }
     }
 

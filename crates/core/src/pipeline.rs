@@ -9,7 +9,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::align::{
-    downscale, lens_model_scales, levels_for, register_focus_steps, warp, AlignParams, RgbSampler,
+    downscale, lens_model_scales, levels_for, register_focus_steps, AlignParams, Resampler,
     Similarity,
 };
 use crate::all_in_focus::{grey_to_rgb, AllInFocus};
@@ -822,7 +822,7 @@ fn dual_pipeline(
     // colour frames are kept until its last aperture, when the pixels whose curve peaks anew
     // take their colour from that aperture's frame (once per pixel and step at most).
     let mut step_a = vec![0u16; npx];
-    let mut step_frames: Vec<Option<(RgbImage, Option<RgbSampler>)>> =
+    let mut step_frames: Vec<Option<(RgbImage, Option<Resampler>)>> =
         (0..m).map(|_| None).collect();
     let mut aif = RgbImage::new(w, h);
     let mut source_frame = vec![0u32; npx];
@@ -841,17 +841,20 @@ fn dual_pipeline(
             // measure into the reference geometry: resampling the image itself would low-pass
             // it by an amount that varies across the frame and bias the measure.
             // The colour is sampled through the similarity only where a pixel needs it.
-            let mut f = focus_measure(&fr.luma, params.operator, radius);
+            // The warp itself is fused into the consumer, which resamples a row at a time.
+            let f = focus_measure(&fr.luma, params.operator, radius);
             let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
-            let mut sampler = None;
-            if let Some(s) = warps.map(|a| a[k]).filter(|s| *s != Similarity::IDENTITY) {
-                f = warp(&f, &s);
-                sampler = Some(RgbSampler::new(w, h, &s));
-            }
+            let sampler = warps
+                .map(|a| a[k])
+                .filter(|s| *s != Similarity::IDENTITY)
+                .map(|s| Resampler::new(w, h, &s));
             (f, rgb, sampler)
         },
         |k, a, (f, rgb, sampler)| {
-            samples.record(k, a, &f);
+            match &sampler {
+                Some(sm) => samples.record_by(k, a, |x, y| sm.sample(&f, x, y)),
+                None => samples.record(k, a, &f),
+            }
             let wa = weights[a];
             // Row-parallel: every row's state is its own.
             combined
@@ -861,21 +864,31 @@ fn dual_pipeline(
                 .zip(step_best.par_chunks_mut(w))
                 .zip(step_a.par_chunks_mut(w))
                 .enumerate()
-                .for_each(|(y, ((((comb, ap_best), ap_k), best), best_a))| {
-                    let row = &f.data[y * w..(y + 1) * w];
-                    for x in 0..w {
-                        let v = row[x];
-                        comb[x] += wa * v;
-                        if v > ap_best[x] {
-                            ap_best[x] = v;
-                            ap_k[x] = k as u16;
+                .for_each_init(
+                    Vec::new,
+                    |warped, (y, ((((comb, ap_best), ap_k), best), best_a))| {
+                        let row = match &sampler {
+                            Some(sm) => {
+                                warped.resize(w, 0.0);
+                                sm.row(&f, y, warped);
+                                &warped[..]
+                            }
+                            None => &f.data[y * w..(y + 1) * w],
+                        };
+                        for x in 0..w {
+                            let v = row[x];
+                            comb[x] += wa * v;
+                            if v > ap_best[x] {
+                                ap_best[x] = v;
+                                ap_k[x] = k as u16;
+                            }
+                            if v > best[x] {
+                                best[x] = v;
+                                best_a[x] = a as u16;
+                            }
                         }
-                        if v > best[x] {
-                            best[x] = v;
-                            best_a[x] = a as u16;
-                        }
-                    }
-                });
+                    },
+                );
             step_frames[a] = Some((rgb, sampler));
             if a + 1 == m {
                 let curve =
@@ -896,7 +909,7 @@ fn dual_pipeline(
                             let sa = step_a[i] as usize;
                             if let Some((rgb, sampler)) = &frames[sa] {
                                 let c = match sampler {
-                                    Some(sm) => sm.sample(rgb, x, y),
+                                    Some(sm) => sm.sample_rgb(rgb, x, y),
                                     None => {
                                         [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]]
                                     }

@@ -287,6 +287,8 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
     let mut bar = d.data.clone();
     let mut px = vec![0f32; n];
     let mut py = vec![0f32; n];
+    // p_y of the row above the first: the zero flux of the adjoint.
+    let zeros = vec![0f32; w];
     let mut window_change = 0f32;
     for it in 1..=params.max_iterations {
         // Dual ascent on p with the forward-difference gradient of d̄, then projection.
@@ -294,16 +296,8 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
             .zip(py.par_chunks_mut(w))
             .enumerate()
             .for_each(|(y, (pxr, pyr))| {
-                let br = &bar[y * w..(y + 1) * w];
-                let bb = (y + 1 < h).then(|| &bar[(y + 1) * w..(y + 2) * w]);
-                for x in 0..w {
-                    let gx = if x + 1 < w { br[x + 1] - br[x] } else { 0.0 };
-                    let gy = bb.map_or(0.0, |b| b[x] - br[x]);
-                    let (a, b) = (pxr[x] + sigma * gx, pyr[x] + sigma * gy);
-                    let norm = (a * a + b * b).sqrt().max(1.0);
-                    pxr[x] = a / norm;
-                    pyr[x] = b / norm;
-                }
+                let below = (y + 1 < h).then(|| &bar[(y + 1) * w..(y + 2) * w]);
+                dual_row(pxr, pyr, &bar[y * w..(y + 1) * w], below, sigma);
             });
         // Primal descent with the divergence (the negative adjoint), prox of the weighted
         // fidelity, over-relaxation.
@@ -314,21 +308,22 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
             .zip(bar.par_chunks_mut(w))
             .enumerate()
             .map(|(y, (dr, br))| {
-                let pxr = &px[y * w..(y + 1) * w];
-                let pyr = &py[y * w..(y + 1) * w];
-                let pya = (y > 0).then(|| &py[(y - 1) * w..y * w]);
-                let ur = &u.data[y * w..(y + 1) * w];
-                let cr = &weights[y * w..(y + 1) * w];
-                let mut change = 0f32;
-                for x in 0..w {
-                    let k = tau * cr[x] / lambda;
-                    let div = divergence_at(pxr, pyr, pya, x, y, w, h);
-                    let v = (dr[x] + tau * div + k * ur[x]) / (1.0 + k);
-                    change = change.max((v - dr[x]).abs());
-                    br[x] = v + theta * (v - dr[x]);
-                    dr[x] = v;
-                }
-                change
+                let r = y * w..(y + 1) * w;
+                let above = if y > 0 {
+                    &py[(y - 1) * w..y * w]
+                } else {
+                    &zeros
+                };
+                let step = PrimalStep { tau, lambda, theta };
+                step.row(
+                    dr,
+                    br,
+                    &px[r.clone()],
+                    &py[r.clone()],
+                    above,
+                    &u.data[r.clone()],
+                    &weights[r],
+                )
             })
             .reduce(|| 0f32, f32::max);
         tau *= theta;
@@ -346,6 +341,119 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
         }
     }
     (d, report)
+}
+
+/// One row of the dual step of [`rof_weighted`]: p ← Π_{|p|≤1}(p + σ∇d̄), with `br` and
+/// `below` rows y and y + 1 of d̄ (`None` on the last row, whose ∂ᵧ is zero, as ∂ₓ is in
+/// the last column). Branch-free over the row, so it vectorises; p stays exactly zero
+/// where the gradient is (the last column of pₓ, the last row of pᵧ), which lets the
+/// divergence use one formula everywhere.
+#[inline]
+fn dual_row(pxr: &mut [f32], pyr: &mut [f32], br: &[f32], below: Option<&[f32]>, sigma: f32) {
+    let w = pxr.len();
+    let project = |px: &mut f32, py: &mut f32, gx: f32, gy: f32| {
+        let (a, b) = (*px + sigma * gx, *py + sigma * gy);
+        let norm = (a * a + b * b).sqrt().max(1.0);
+        *px = a / norm;
+        *py = b / norm;
+    };
+    let (px_in, px_last) = pxr.split_at_mut(w - 1);
+    let (py_in, py_last) = pyr.split_at_mut(w - 1);
+    match below {
+        Some(bb) => {
+            for ((((px, py), &b0), &b1), &c0) in px_in
+                .iter_mut()
+                .zip(py_in.iter_mut())
+                .zip(&br[..w - 1])
+                .zip(&br[1..])
+                .zip(&bb[..w - 1])
+            {
+                project(px, py, b1 - b0, c0 - b0);
+            }
+            project(&mut px_last[0], &mut py_last[0], 0.0, bb[w - 1] - br[w - 1]);
+        }
+        None => {
+            for (((px, py), &b0), &b1) in px_in
+                .iter_mut()
+                .zip(py_in.iter_mut())
+                .zip(&br[..w - 1])
+                .zip(&br[1..])
+            {
+                project(px, py, b1 - b0, 0.0);
+            }
+            project(&mut px_last[0], &mut py_last[0], 0.0, 0.0);
+        }
+    }
+}
+
+/// The primal step of [`rof_weighted`] at one iteration's step sizes.
+#[derive(Clone, Copy)]
+struct PrimalStep {
+    tau: f32,
+    lambda: f32,
+    theta: f32,
+}
+
+impl PrimalStep {
+    /// dₙ₊₁ = (dₙ + τ div p + (τc/λ) u) / (1 + τc/λ) and d̄ = dₙ₊₁ + θ(dₙ₊₁ − dₙ) over one
+    /// row, with div p = ∂ₓ⁻pₓ + ∂ᵧ⁻pᵧ by backward differences (pₓ of column −1 and `above`
+    /// of row −1 are zero). Returns max |dₙ₊₁ − dₙ| over the row. Eight lanes of running
+    /// maxima keep the loop vectorisable.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn row(
+        self,
+        dr: &mut [f32],
+        br: &mut [f32],
+        pxr: &[f32],
+        pyr: &[f32],
+        above: &[f32],
+        ur: &[f32],
+        cr: &[f32],
+    ) -> f32 {
+        let PrimalStep { tau, lambda, theta } = self;
+        let update = |d: &mut f32, b: &mut f32, div: f32, u: f32, c: f32| -> f32 {
+            let k = tau * c / lambda;
+            let v = (*d + tau * div + k * u) / (1.0 + k);
+            let change = (v - *d).abs();
+            *b = v + theta * (v - *d);
+            *d = v;
+            change
+        };
+        let w = dr.len();
+        let mut change = update(
+            &mut dr[0],
+            &mut br[0],
+            pxr[0] + (pyr[0] - above[0]),
+            ur[0],
+            cr[0],
+        );
+        // Columns 1.. in blocks of eight, each slice of a block cut to length 8 so the inner
+        // loop has no bounds checks and vectorises; then the remainder.
+        let (dr, br) = (&mut dr[1..], &mut br[1..]);
+        let (p1, p0, q1, q0) = (&pxr[1..], &pxr[..w - 1], &pyr[1..], &above[1..]);
+        let (ur, cr) = (&ur[1..], &cr[1..]);
+        let blocks = (w - 1) / 8 * 8;
+        let mut lanes = [0f32; 8];
+        for s in (0..blocks).step_by(8) {
+            let e = s + 8;
+            let (d8, b8) = (&mut dr[s..e], &mut br[s..e]);
+            let (p1, p0, q1, q0) = (&p1[s..e], &p0[s..e], &q1[s..e], &q0[s..e]);
+            let (u8, c8) = (&ur[s..e], &cr[s..e]);
+            for l in 0..8 {
+                let div = (p1[l] - p0[l]) + (q1[l] - q0[l]);
+                lanes[l] = lanes[l].max(update(&mut d8[l], &mut b8[l], div, u8[l], c8[l]));
+            }
+        }
+        for l in lanes {
+            change = change.max(l);
+        }
+        for i in blocks..w - 1 {
+            let div = (p1[i] - p0[i]) + (q1[i] - q0[i]);
+            change = change.max(update(&mut dr[i], &mut br[i], div, ur[i], cr[i]));
+        }
+        change
+    }
 }
 
 #[cfg(test)]
@@ -433,6 +541,141 @@ mod tests {
         let e = rof_energy(&d, &u, lambda);
         let e_ref = rof_energy(&reference, &u, lambda);
         assert!(e - e_ref <= 1e-3 * (48.0 * 32.0), "{e} vs {e_ref}");
+    }
+
+    /// The per-pixel-branching form of [`rof_weighted`] that the row kernels replaced.
+    fn rof_weighted_plain(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, RofReport) {
+        let (w, h) = (u.width, u.height);
+        let n = w * h;
+        assert_eq!(weights.len(), n, "one weight per pixel");
+        let lambda = params.lambda;
+        let mut report = RofReport {
+            iterations: 0,
+            last_change: 0.0,
+            gap: 0.0,
+            converged: false,
+            weighted: true,
+        };
+        let mut d = u.clone();
+        if lambda <= 0.0 || n == 0 {
+            report.converged = true;
+            return (d, report);
+        }
+        let (mut sigma, mut tau) = (1.0 / 8f32.sqrt(), 1.0 / 8f32.sqrt());
+        // With every weight positive the fidelity is γ-strongly convex, γ = min cᵢ / λ, and the
+        // accelerated variant (algorithm 2: θ = 1/√(1 + 2γτ), τ ← θτ, σ ← σ/θ) converges as
+        // O(1/N²); with a zero weight γ = 0 and it is algorithm 1.
+        let gamma = weights
+            .iter()
+            .copied()
+            .fold(f32::INFINITY, f32::min)
+            .max(0.0)
+            / lambda;
+        let mut bar = d.data.clone();
+        let mut px = vec![0f32; n];
+        let mut py = vec![0f32; n];
+        let mut window_change = 0f32;
+        for it in 1..=params.max_iterations {
+            // Dual ascent on p with the forward-difference gradient of d̄, then projection.
+            px.par_chunks_mut(w)
+                .zip(py.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(y, (pxr, pyr))| {
+                    let br = &bar[y * w..(y + 1) * w];
+                    let bb = (y + 1 < h).then(|| &bar[(y + 1) * w..(y + 2) * w]);
+                    for x in 0..w {
+                        let gx = if x + 1 < w { br[x + 1] - br[x] } else { 0.0 };
+                        let gy = bb.map_or(0.0, |b| b[x] - br[x]);
+                        let (a, b) = (pxr[x] + sigma * gx, pyr[x] + sigma * gy);
+                        let norm = (a * a + b * b).sqrt().max(1.0);
+                        pxr[x] = a / norm;
+                        pyr[x] = b / norm;
+                    }
+                });
+            // Primal descent with the divergence (the negative adjoint), prox of the weighted
+            // fidelity, over-relaxation.
+            let theta = 1.0 / (1.0 + 2.0 * gamma * tau).sqrt();
+            let change = d
+                .data
+                .par_chunks_mut(w)
+                .zip(bar.par_chunks_mut(w))
+                .enumerate()
+                .map(|(y, (dr, br))| {
+                    let pxr = &px[y * w..(y + 1) * w];
+                    let pyr = &py[y * w..(y + 1) * w];
+                    let pya = (y > 0).then(|| &py[(y - 1) * w..y * w]);
+                    let ur = &u.data[y * w..(y + 1) * w];
+                    let cr = &weights[y * w..(y + 1) * w];
+                    let mut change = 0f32;
+                    for x in 0..w {
+                        let k = tau * cr[x] / lambda;
+                        let div = divergence_at(pxr, pyr, pya, x, y, w, h);
+                        let v = (dr[x] + tau * div + k * ur[x]) / (1.0 + k);
+                        change = change.max((v - dr[x]).abs());
+                        br[x] = v + theta * (v - dr[x]);
+                        dr[x] = v;
+                    }
+                    change
+                })
+                .reduce(|| 0f32, f32::max);
+            tau *= theta;
+            sigma /= theta;
+            report.iterations = it;
+            report.last_change = change;
+            window_change = window_change.max(change);
+            if it % 10 == 0 {
+                report.gap = window_change as f64;
+                if window_change < params.tolerance {
+                    report.converged = true;
+                    break;
+                }
+                window_change = 0.0;
+            }
+        }
+        (d, report)
+    }
+
+    #[test]
+    fn fast_weighted_rof_equals_the_plain_one() {
+        let mut s = 99u64;
+        let mut next = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for &(w, h) in &[(37, 23), (1, 9), (9, 1), (2, 2), (64, 3)] {
+            let u = Plane::from_vec(w, h, (0..w * h).map(|_| 20.0 * next()).collect());
+            // Some zero weights (free pixels): the unaccelerated branch.
+            let c: Vec<f32> = (0..w * h)
+                .map(|_| {
+                    let r = next();
+                    if r < 0.2 {
+                        0.0
+                    } else {
+                        4.0 * r
+                    }
+                })
+                .collect();
+            let positive: Vec<f32> = c.iter().map(|&v| v.max(0.25)).collect();
+            for weights in [&c, &positive] {
+                let params = RofParams {
+                    lambda: 0.7,
+                    tau: 0.25,
+                    tolerance: 1e-4,
+                    max_iterations: 300,
+                };
+                let (a, ra) = rof_weighted(&u, weights, &params);
+                let (b, rb) = rof_weighted_plain(&u, weights, &params);
+                assert_eq!(ra.iterations, rb.iterations, "{w}x{h}");
+                for (i, (x, y)) in a.data.iter().zip(&b.data).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                        "{w}x{h} at {i}: {x} vs {y}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
