@@ -428,38 +428,64 @@ pub fn register_focus_steps(
     seed_scales: Option<&[f64]>,
     params: &AlignParams,
 ) -> Vec<Similarity> {
-    let n = frames.len();
-    let pair: Vec<Similarity> = (1..n)
-        .into_par_iter()
-        .map(|k| {
-            let init = match seed_scales {
-                Some(s) => Similarity {
-                    scale: s[k] / s[k - 1],
-                    tx: 0.0,
-                    ty: 0.0,
-                },
-                None => Similarity::IDENTITY,
-            };
-            estimate_similarity(&frames[k - 1], &frames[k], init, params)
-        })
-        .collect();
-    let mut chained = vec![Similarity::IDENTITY; n];
-    for k in 1..n {
-        // x_k = P_k(x_{k−1}) and x_{k−1} = S_{k−1}(x_0).
-        chained[k] = pair[k - 1].after(&chained[k - 1]);
-    }
-    // Refine each step directly against the reference, from the chained estimate, so that
-    // small per-pair biases (from blur changes) do not accumulate along the chain.
-    (0..n)
-        .into_par_iter()
-        .map(|k| {
-            if k == 0 {
-                Similarity::IDENTITY
-            } else {
-                estimate_similarity(&frames[0], &frames[k], chained[k], params)
-            }
-        })
+    let mut registration = StepRegistration::new(seed_scales.map(<[f64]>::to_vec), *params);
+    frames
+        .iter()
+        .map(|f| registration.push(f.clone()))
         .collect()
+}
+
+/// [`register_focus_steps`] one focus step at a time, as the frames stream in focus order:
+/// it keeps step 0's frame and the previous step's, nothing else.
+#[derive(Clone, Debug)]
+pub struct StepRegistration {
+    seed_scales: Option<Vec<f64>>,
+    params: AlignParams,
+    reference: Option<Plane>,
+    previous: Option<Plane>,
+    /// The chained (unrefined) estimate of the previous step.
+    chained: Similarity,
+    steps: usize,
+}
+
+impl StepRegistration {
+    pub fn new(seed_scales: Option<Vec<f64>>, params: AlignParams) -> Self {
+        StepRegistration {
+            seed_scales,
+            params,
+            reference: None,
+            previous: None,
+            chained: Similarity::IDENTITY,
+            steps: 0,
+        }
+    }
+
+    /// The next step's frame → its similarity to step 0 (the identity for step 0).
+    pub fn push(&mut self, frame: Plane) -> Similarity {
+        let k = self.steps;
+        self.steps += 1;
+        let (Some(reference), Some(previous)) = (&self.reference, &self.previous) else {
+            self.reference = Some(frame.clone());
+            self.previous = Some(frame);
+            return Similarity::IDENTITY;
+        };
+        let init = match &self.seed_scales {
+            Some(s) if k < s.len() => Similarity {
+                scale: s[k] / s[k - 1],
+                tx: 0.0,
+                ty: 0.0,
+            },
+            _ => Similarity::IDENTITY,
+        };
+        // x_k = P_k(x_{k−1}) and x_{k−1} = S_{k−1}(x_0).
+        let pair = estimate_similarity(previous, &frame, init, &self.params);
+        self.chained = pair.after(&self.chained);
+        // Refined directly against the reference, from the chained estimate, so that small
+        // per-pair biases (from blur changes) do not accumulate along the chain.
+        let refined = estimate_similarity(reference, &frame, self.chained, &self.params);
+        self.previous = Some(frame);
+        refined
+    }
 }
 
 #[cfg(test)]

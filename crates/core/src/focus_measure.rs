@@ -400,7 +400,8 @@ pub fn box_mean_of_rows(
     radius: usize,
     row: impl Fn(usize, &mut [f32]) + Sync,
 ) -> Plane {
-    let mut tmp = vec![0f32; w * h];
+    // Both planes are written in full: pooled buffers need no zeroing.
+    let mut tmp = crate::buffers::take_f32(w * h);
     if radius == 0 || w == 0 || h == 0 {
         tmp.par_chunks_mut(w.max(1))
             .enumerate()
@@ -424,11 +425,12 @@ pub fn box_mean_of_rows(
             }
             row_window_means(pad, r, inv, out)
         });
-    let mut out = vec![0f32; w * h];
+    let mut out = crate::buffers::take_f32(w * h);
     let band = BAND_ROWS.max(4 * (2 * radius + 1));
     out.par_chunks_mut(band * w)
         .enumerate()
         .for_each(|(b, chunk)| column_window_means(&tmp, w, h, b * band, radius, inv, chunk));
+    crate::buffers::give_f32(tmp);
     Plane::from_vec(w, h, out)
 }
 

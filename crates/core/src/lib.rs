@@ -5,6 +5,7 @@
 
 pub mod align;
 pub mod all_in_focus;
+pub mod buffers;
 pub mod credibility;
 pub mod focus_measure;
 pub mod fusion;

@@ -9,10 +9,10 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::align::{
-    downscale, lens_model_scales, levels_for, register_focus_steps, AlignParams, Resampler,
-    Similarity,
+    downscale, lens_model_scales, levels_for, AlignParams, Resampler, Similarity, StepRegistration,
 };
 use crate::all_in_focus::{grey_to_rgb, AllInFocus};
+use crate::buffers;
 use crate::credibility::{aperture_spread, unreliable_mask};
 use crate::focus_measure::{
     auto_radius, focus_measure, thesis_focus_measure, FocusMeasureParams, Operator,
@@ -229,10 +229,13 @@ pub fn estimate_depth(
     progress: &dyn Progress,
 ) -> Result<DepthResult, PipelineError> {
     validate(source, params)?;
-    match params.method {
+    let result = match params.method {
         Method::Thesis => thesis_pipeline(source, params, progress),
         Method::Dual => dual_pipeline(source, params, progress),
-    }
+    };
+    // The frame buffers the stream recycled are not needed after it.
+    crate::buffers::clear();
+    result
 }
 
 fn validate(source: &dyn FrameSource, params: &DepthParams) -> Result<(), PipelineError> {
@@ -264,15 +267,16 @@ fn check_size(fr: &Frame, k: usize, a: usize, (w, h): (usize, usize)) -> Result<
     Ok(())
 }
 
-/// Streams every frame once in focus-major order: the reference frame (0, 0) first (its mean
-/// luma normalises the others), then bounded batches measured in parallel by `map` and
-/// handed to `consume` strictly in order. The serial `consume` of one batch overlaps the
-/// measuring of the next, so at most two batches are in memory. Returns the per-frame
-/// normalisation factors.
+/// Streams every frame once in focus-major order ([`frame_order`]): the reference frame
+/// (0, 0) first (its mean luma normalises the others), then bounded batches measured in
+/// parallel by `map` and handed to `consume` strictly in order. The serial `consume` of one
+/// batch overlaps the measuring of the next, so at most two batches are in memory. Returns
+/// the per-frame normalisation factors.
 fn stream_frames<T: Send>(
     source: &dyn FrameSource,
     params: &DepthParams,
     want_rgb: bool,
+    narrowest_first: bool,
     progress: &dyn Progress,
     map: impl Fn(usize, usize, Frame) -> T + Sync,
     mut consume: impl FnMut(usize, usize, T) + Send,
@@ -294,10 +298,8 @@ fn stream_frames<T: Send>(
     let (first, _, reference_mean) = normalise(first, None);
     consume(0, 0, map(0, 0, first));
     progress.advance(1);
-    let order: Vec<(usize, usize)> = (0..n)
-        .flat_map(|k| (0..m).map(move |a| (k, a)))
-        .skip(1)
-        .collect();
+    let order = frame_order(n, m, narrowest_first);
+    let order = &order[1..];
     type Batch<'c, T> = (&'c [(usize, usize)], Vec<Result<(T, f32), PipelineError>>);
     let mut drain = |batch: Batch<'_, T>| -> Result<(), PipelineError> {
         for (&(k, a), res) in batch.0.iter().zip(batch.1) {
@@ -332,6 +334,22 @@ fn stream_frames<T: Send>(
         drain(last)?;
     }
     Ok(factors)
+}
+
+/// The order frames are streamed in: focus-major, (0, 0) first; with `narrowest_first`
+/// every later step starts with its narrowest aperture (m − 1), so that step's registration
+/// is known before its other apertures arrive.
+fn frame_order(n: usize, m: usize, narrowest_first: bool) -> Vec<(usize, usize)> {
+    (0..n)
+        .flat_map(|k| {
+            let apertures: Vec<usize> = if narrowest_first && k > 0 && m > 1 {
+                std::iter::once(m - 1).chain(0..m - 1).collect()
+            } else {
+                (0..m).collect()
+            };
+            apertures.into_iter().map(move |a| (k, a))
+        })
+        .collect()
 }
 
 /// Steps 5–7 and 9, shared by the methods: unreliable mask → Laplace inpainting → ROF → metres.
@@ -456,11 +474,13 @@ fn thesis_pipeline(
         source,
         params,
         false,
+        false,
         progress,
         |_, _, fr| thesis_focus_measure(&fr.luma, &params.focus),
         |k, a, f| {
             samples.record(k, a, &f);
-            trackers[a].update_parallel(&f)
+            trackers[a].update_parallel(&f);
+            buffers::give_f32(f.data);
         },
     )?;
     progress.finish_stage();
@@ -562,56 +582,6 @@ const ALIGN_MAX_WIDTH: usize = 400;
 
 /// Below this corner displacement (px) the frames are left as they are.
 pub const MIN_ALIGN_PX: f64 = 0.5;
-
-/// Estimates the per-focus-step similarities from the narrowest aperture's frames, at a
-/// resolution of at most 1024 px wide, seeded by the lens model when it is known.
-fn estimate_alignment(
-    source: &dyn FrameSource,
-    progress: &dyn Progress,
-) -> Result<(Vec<Similarity>, f64), PipelineError> {
-    let (w, h) = source.size();
-    let (n, m) = (source.n_focus(), source.n_apertures());
-    let levels = levels_for(w, ALIGN_MAX_WIDTH);
-    progress.stage("alignment", n as u64);
-    let small: Vec<Result<Plane, PipelineError>> = (0..n)
-        .into_par_iter()
-        .map(|k| {
-            let fr = source
-                .load(k, m - 1, false)
-                .map_err(PipelineError::Source)?;
-            check_size(&fr, k, m - 1, (w, h))?;
-            progress.advance(1);
-            Ok(downscale(&fr.luma, levels))
-        })
-        .collect();
-    let small = small.into_iter().collect::<Result<Vec<_>, _>>()?;
-    let seed = match (source.focal_length_m(), source.focus_distances_m()) {
-        (Some(f), Some(d)) if d.len() == n && d.iter().all(|&s| s > f) => {
-            Some(lens_model_scales(f, &d))
-        }
-        _ => None,
-    };
-    let f = (1usize << levels) as f64;
-    let out: Vec<Similarity> =
-        register_focus_steps(&small, seed.as_deref(), &AlignParams::default())
-            .into_iter()
-            .map(|s| Similarity {
-                scale: s.scale,
-                tx: s.tx * f,
-                ty: s.ty * f,
-            })
-            .collect();
-    // Resampling low-passes a frame, which itself biases focus measures: the caller only
-    // warps when some step moves the image corners by at least MIN_ALIGN_PX.
-    let (cx, cy) = crate::align::centre(w, h);
-    let corner = cx.hypot(cy);
-    let worst = out
-        .iter()
-        .map(|s| (s.scale - 1.0).abs() * corner + s.tx.hypot(s.ty))
-        .fold(0f64, f64::max);
-    progress.finish_stage();
-    Ok((out, worst))
-}
 
 /// Steps 5–7 of the dual method on one resolution: the edge-aware median of the measured
 /// depth (where `confidence` > 0), the confidence-weighted edge-aware fill, and the
@@ -799,18 +769,28 @@ fn dual_pipeline(
     let weights = params.weights.weights(m);
     let mut timings = Vec::new();
     let t0 = Instant::now();
-    let estimate = if params.align {
-        Some(estimate_alignment(source, progress)?)
-    } else {
-        None
-    };
-    let alignment_px = estimate.as_ref().map(|a| a.1);
-    let alignment = estimate.map(|a| a.0);
-    let warps = alignment
-        .as_ref()
-        .filter(|_| alignment_px.is_some_and(|px| px >= MIN_ALIGN_PX));
-    timings.push(("alignment".to_string(), t0.elapsed().as_secs_f64()));
-    let t0 = Instant::now();
+
+    // Alignment streams with the frames: each focus step's narrowest aperture comes first
+    // (after the reference frame), is registered to step 0 at a reduced resolution, and its
+    // similarity then resamples the measures and colours of every aperture of the step.
+    let levels = levels_for(w, ALIGN_MAX_WIDTH);
+    let mut registration = params.align.then(|| {
+        let seed = match (source.focal_length_m(), source.focus_distances_m()) {
+            (Some(f), Some(d)) if d.len() == n && d.iter().all(|&s| s > f) => {
+                Some(lens_model_scales(f, &d))
+            }
+            _ => None,
+        };
+        StepRegistration::new(seed, AlignParams::default())
+    });
+    let mut alignment: Vec<Similarity> = Vec::with_capacity(n);
+    let mut alignment_px = 0f64;
+    let mut align_s = 0f64;
+    let (cx, cy) = crate::align::centre(w, h);
+    let corner = cx.hypot(cy);
+    let scale_up = (1usize << levels) as f64;
+    // The current step's resampler (None: its frames are used as they are).
+    let mut step_sampler: Option<Resampler> = None;
 
     // One pass: per focus step, the aperture-weighted curve and, per pixel, the colour of the
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
@@ -822,8 +802,8 @@ fn dual_pipeline(
     // colour frames are kept until its last aperture, when the pixels whose curve peaks anew
     // take their colour from that aperture's frame (once per pixel and step at most).
     let mut step_a = vec![0u16; npx];
-    let mut step_frames: Vec<Option<(RgbImage, Option<Resampler>)>> =
-        (0..m).map(|_| None).collect();
+    let mut step_frames: Vec<Option<RgbImage>> = (0..m).map(|_| None).collect();
+    let mut seen_in_step = 0usize;
     let mut aif = RgbImage::new(w, h);
     let mut source_frame = vec![0u32; npx];
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
@@ -831,27 +811,43 @@ fn dual_pipeline(
     // the thesis's dual-bracketing credibility, cheap enough to keep.
     let mut aperture_best = vec![vec![f32::NEG_INFINITY; npx]; m];
     let mut aperture_k = vec![vec![0u16; npx]; m];
+    let aligning = registration.is_some();
     stream_frames(
         source,
         params,
         true,
+        aligning,
         progress,
-        |k, _, fr| {
-            // Measure in the frame's own geometry, then resample the (smooth, box-filtered)
-            // measure into the reference geometry: resampling the image itself would low-pass
-            // it by an amount that varies across the frame and bias the measure.
-            // The colour is sampled through the similarity only where a pixel needs it.
-            // The warp itself is fused into the consumer, which resamples a row at a time.
+        |_, a, fr| {
+            // Measure in the frame's own geometry; the consumer resamples the (smooth,
+            // box-filtered) measure into the reference geometry row by row: resampling the
+            // image itself would low-pass it by an amount that varies across the frame and
+            // bias the measure. The colour is sampled only where a pixel needs it.
             let f = focus_measure(&fr.luma, params.operator, radius);
+            let small = (aligning && a + 1 == m).then(|| downscale(&fr.luma, levels));
             let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
-            let sampler = warps
-                .map(|a| a[k])
-                .filter(|s| *s != Similarity::IDENTITY)
-                .map(|s| Resampler::new(w, h, &s));
-            (f, rgb, sampler)
+            buffers::give_f32(fr.luma.data);
+            (f, rgb, small)
         },
-        |k, a, (f, rgb, sampler)| {
-            match &sampler {
+        |k, a, (f, rgb, small)| {
+            if let (Some(reg), Some(small)) = (registration.as_mut(), small) {
+                let t = Instant::now();
+                let s = reg.push(small);
+                let s = Similarity {
+                    scale: s.scale,
+                    tx: s.tx * scale_up,
+                    ty: s.ty * scale_up,
+                };
+                // Resampling low-passes a frame, which itself biases focus measures: a step
+                // is only warped when it moves the image corners by at least MIN_ALIGN_PX.
+                let px = (s.scale - 1.0).abs() * corner + s.tx.hypot(s.ty);
+                alignment_px = alignment_px.max(px);
+                step_sampler = (px >= MIN_ALIGN_PX).then(|| Resampler::new(w, h, &s));
+                alignment.push(s);
+                align_s += t.elapsed().as_secs_f64();
+            }
+            let sampler = &step_sampler;
+            match sampler {
                 Some(sm) => samples.record_by(k, a, |x, y| sm.sample(&f, x, y)),
                 None => samples.record(k, a, &f),
             }
@@ -867,7 +863,7 @@ fn dual_pipeline(
                 .for_each_init(
                     Vec::new,
                     |warped, (y, ((((comb, ap_best), ap_k), best), best_a))| {
-                        let row = match &sampler {
+                        let row = match sampler {
                             Some(sm) => {
                                 warped.resize(w, 0.0);
                                 sm.row(&f, y, warped);
@@ -889,11 +885,18 @@ fn dual_pipeline(
                         }
                     },
                 );
-            step_frames[a] = Some((rgb, sampler));
-            if a + 1 == m {
-                let curve =
-                    Plane::from_vec(w, h, std::mem::replace(&mut combined, vec![0f32; npx]));
+            buffers::give_f32(f.data);
+            step_frames[a] = Some(rgb);
+            seen_in_step += 1;
+            if seen_in_step == m {
+                seen_in_step = 0;
+                let curve = Plane::from_vec(
+                    w,
+                    h,
+                    std::mem::replace(&mut combined, buffers::take_f32_zeroed(npx)),
+                );
                 tracker.update_parallel(&curve);
+                buffers::give_f32(curve.data);
                 // Where this step is the curve's new peak, its colour and frame.
                 let (best_k, frames) = (&tracker.best_k, &step_frames);
                 aif.data
@@ -907,7 +910,7 @@ fn dual_pipeline(
                                 continue;
                             }
                             let sa = step_a[i] as usize;
-                            if let Some((rgb, sampler)) = &frames[sa] {
+                            if let Some(rgb) = &frames[sa] {
                                 let c = match sampler {
                                     Some(sm) => sm.sample_rgb(rgb, x, y),
                                     None => {
@@ -920,10 +923,18 @@ fn dual_pipeline(
                         }
                     });
                 step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
-                step_frames.iter_mut().for_each(|s| *s = None);
+                for rgb in step_frames.iter_mut().filter_map(Option::take) {
+                    buffers::give_u8(rgb.data);
+                }
             }
         },
     )?;
+    let (alignment, alignment_px) = if aligning {
+        timings.push(("alignment (in the focus pass)".to_string(), align_s));
+        (Some(alignment), Some(alignment_px))
+    } else {
+        (None, None)
+    };
     progress.finish_stage();
     timings.push((
         "focus measure + peaks".to_string(),

@@ -154,10 +154,10 @@ fn recovers_regions(params: &DepthParams) {
     }
     // Each frame is read once for depth; the thesis reads the colour of the needed focus
     // steps again for its all-in-focus image, the dual method gathers it in the same pass
-    // (its alignment reads the narrowest aperture of each focus step first).
+    // (and registers each focus step in that pass too, from its narrowest aperture).
     let loads = src.loads.load(Ordering::Relaxed);
     if params.method == dualbracket_core::Method::Dual {
-        assert_eq!(loads, 30 + 10);
+        assert_eq!(loads, 30);
         let a = r.alignment.as_ref().unwrap();
         // Nothing moved: the registration's displacement at the image corners stays below the
         // warping threshold (region-dependent blur changes bias it by a fraction of a pixel),

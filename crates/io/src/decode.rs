@@ -17,6 +17,7 @@ use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
+use dualbracket_core::buffers;
 use dualbracket_core::image::{Frame, Plane, RgbImage};
 
 use crate::error::IoError;
@@ -328,27 +329,28 @@ fn luma_of(r: u8, g: u8, b: u8) -> f32 {
 fn rgb_to_luma(rgb: &[u8]) -> Vec<f32> {
     const B: usize = 16;
     let n = rgb.len() / 3;
-    let mut out = Vec::with_capacity(n);
+    // Written in full, so a recycled frame buffer will do.
+    let mut out = buffers::take_f32(n);
     let mut blocks = rgb.chunks_exact(3 * B);
-    for block in &mut blocks {
+    let mut outs = out.chunks_exact_mut(B);
+    for (block, l) in (&mut blocks).zip(&mut outs) {
         let mut c = [[0f32; B]; 3];
         for i in 0..B {
             for (k, ch) in c.iter_mut().enumerate() {
                 ch[i] = block[3 * i + k] as f32;
             }
         }
-        let mut l = [0f32; B];
         for i in 0..B {
             l[i] = (W_R * c[0][i] + W_G * c[1][i] + W_B * c[2][i]) / 255.0;
         }
-        out.extend_from_slice(&l);
     }
-    out.extend(
-        blocks
-            .remainder()
-            .chunks_exact(3)
-            .map(|px| luma_of(px[0], px[1], px[2])),
-    );
+    for (o, px) in outs
+        .into_remainder()
+        .iter_mut()
+        .zip(blocks.remainder().chunks_exact(3))
+    {
+        *o = luma_of(px[0], px[1], px[2]);
+    }
     out
 }
 
@@ -382,7 +384,7 @@ fn to_frame(
     match samples {
         // The common case (8-bit colour): luma in one tight pass, the decoder's buffer kept
         // as the colour image.
-        Samples::U8(mut v) if colour => {
+        Samples::U8(v) if colour => {
             luma = if channels == 3 {
                 rgb_to_luma(&v[..3 * n])
             } else {
@@ -391,24 +393,29 @@ fn to_frame(
                     .map(|px| luma_of(px[0], px[1], px[2]))
                     .collect()
             };
-            if want_rgb {
-                rgb = if channels == 3 {
-                    v.truncate(3 * n);
-                    v
-                } else {
-                    v.chunks_exact(channels)
+            if want_rgb && channels == 3 && v.len() == 3 * n {
+                rgb = v;
+            } else {
+                if want_rgb {
+                    rgb = v
+                        .chunks_exact(channels)
                         .take(n)
                         .flat_map(|px| [px[0], px[1], px[2]])
-                        .collect()
-                };
+                        .collect();
+                }
+                buffers::give_u8(v);
             }
         }
         // 8-bit grey (the luma-only JPEG path): one tight, vectorisable pass.
         Samples::U8(v) if channels == 1 => {
-            luma = v[..n].iter().map(|&p| p as f32 / 255.0).collect();
+            luma = buffers::take_f32(n);
+            for (l, &p) in luma.iter_mut().zip(&v[..n]) {
+                *l = p as f32 / 255.0;
+            }
             if want_rgb {
                 rgb = v[..n].iter().flat_map(|&p| [p; 3]).collect();
             }
+            buffers::give_u8(v);
         }
         Samples::U8(v) => {
             for px in v.chunks_exact(channels).take(n) {
@@ -497,8 +504,12 @@ fn decode_jpeg(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
             ColorSpace::RGB
         };
         dec.set_options(opts.jpeg_set_out_colorspace(out));
-        let pixels = dec
-            .decode()
+        let size = dec
+            .output_buffer_size()
+            .ok_or_else(|| IoError::decode(path, "JPEG: no frame header"))?;
+        // Every byte is written by the decoder: a recycled buffer will do.
+        let mut pixels = buffers::take_u8(size);
+        dec.decode_into(&mut pixels)
             .map_err(|e| IoError::decode(path, format!("JPEG: {e:?}")))?;
         // zune-jpeg pads a truncated scan with grey instead of failing: require the EOI.
         if !jpeg_is_complete(&data) {

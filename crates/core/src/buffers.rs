@@ -1,0 +1,147 @@
+//! A pool of frame-sized buffers, so that streaming large frames does not map, fault and
+//! zero fresh memory for every frame.
+//!
+//! A 24-megapixel frame passes through ~450 MB of planes (decoded colour, luma, the focus
+//! measure and its intermediate, the step's curve). Allocations that large bypass the heap
+//! and are mapped anew each time, and the page faults (with the zeroing and cgroup
+//! accounting behind them) cost ~20 % of the CPU time at 24 MP. The stages that own such
+//! buffers hand them back here when done; the next frame takes them again.
+//!
+//! The pool only keeps buffers of at least [`MIN_POOLED_BYTES`], at most [`MAX_POOLED`] of
+//! each element type and [`MAX_POOLED_BYTES`] in all, so it never holds more than the
+//! pipeline had in use at once, and [`estimate_depth`](crate::pipeline::estimate_depth)
+//! empties it when it returns. A taken buffer holds arbitrary (initialised) values unless
+//! taken zeroed.
+
+use std::sync::Mutex;
+
+/// Smaller buffers come and go through the allocator as usual.
+pub const MIN_POOLED_BYTES: usize = 1 << 20;
+/// Buffers kept per element type.
+pub const MAX_POOLED: usize = 24;
+/// Bytes kept per element type.
+pub const MAX_POOLED_BYTES: usize = 1536 << 20;
+
+struct Pool<T> {
+    free: Mutex<Vec<Vec<T>>>,
+}
+
+impl<T: Copy + Default> Pool<T> {
+    const fn new() -> Self {
+        Pool {
+            free: Mutex::new(Vec::new()),
+        }
+    }
+
+    fn take(&self, len: usize) -> Vec<T> {
+        if len * std::mem::size_of::<T>() >= MIN_POOLED_BYTES {
+            let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(i) = free.iter().position(|v| v.len() == len) {
+                return free.swap_remove(i);
+            }
+        }
+        vec![T::default(); len]
+    }
+
+    fn give(&self, v: Vec<T>) {
+        let bytes = |v: &Vec<T>| v.len() * std::mem::size_of::<T>();
+        if bytes(&v) < MIN_POOLED_BYTES {
+            return;
+        }
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        let held: usize = free.iter().map(bytes).sum();
+        if free.len() < MAX_POOLED && held + bytes(&v) <= MAX_POOLED_BYTES {
+            free.push(v);
+        }
+    }
+
+    fn clear(&self) {
+        self.free.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    }
+
+    fn held(&self) -> usize {
+        self.free.lock().unwrap_or_else(|e| e.into_inner()).len()
+    }
+}
+
+static F32: Pool<f32> = Pool::new();
+static U8: Pool<u8> = Pool::new();
+
+/// A buffer of `len` f32 with arbitrary contents: for outputs written in full.
+pub fn take_f32(len: usize) -> Vec<f32> {
+    F32.take(len)
+}
+
+/// A buffer of `len` zeros.
+pub fn take_f32_zeroed(len: usize) -> Vec<f32> {
+    let mut v = F32.take(len);
+    v.fill(0.0);
+    v
+}
+
+/// Hands a buffer back for reuse (dropped if small or the pool is full).
+pub fn give_f32(v: Vec<f32>) {
+    F32.give(v)
+}
+
+/// A buffer of `len` bytes with arbitrary contents.
+pub fn take_u8(len: usize) -> Vec<u8> {
+    U8.take(len)
+}
+
+/// Hands a byte buffer back for reuse.
+pub fn give_u8(v: Vec<u8>) {
+    U8.give(v)
+}
+
+/// Frees every pooled buffer.
+pub fn clear() {
+    F32.clear();
+    U8.clear();
+}
+
+/// Buffers held now (f32, u8).
+pub fn held() -> (usize, usize) {
+    (F32.held(), U8.held())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // One test touches the global pools, so parallel tests cannot race on them.
+    #[test]
+    fn reuses_large_buffers_of_the_same_length_and_bounds_what_it_keeps() {
+        let n = MIN_POOLED_BYTES / 4 + 3;
+        let mut a = take_f32(n);
+        a[0] = 42.0;
+        let ptr = a.as_ptr();
+        give_f32(a);
+        let b = take_f32(n);
+        assert_eq!(b.as_ptr(), ptr, "the same allocation comes back");
+        assert_eq!(b.len(), n);
+        give_f32(b);
+        let z = take_f32_zeroed(n);
+        assert_eq!(z.as_ptr(), ptr);
+        assert!(z.iter().all(|&v| v == 0.0));
+        // A different length is a fresh buffer; small ones are never kept.
+        let other = take_f32(n + 1);
+        assert_ne!(other.as_ptr(), ptr);
+        give_f32(other);
+        give_f32(z);
+        give_f32(vec![1.0; 10]);
+        give_u8(vec![1; 10]);
+        assert_eq!(held(), (2, 0));
+        for _ in 0..MAX_POOLED + 5 {
+            give_f32(vec![0.0; n]);
+        }
+        assert_eq!(held().0, MAX_POOLED);
+        let big = MAX_POOLED_BYTES / 2 + 1;
+        clear();
+        give_u8(vec![0; big]);
+        give_u8(vec![0; big]);
+        assert_eq!(held(), (0, 1), "the byte cap holds");
+        clear();
+        assert_eq!(held(), (0, 0));
+    }
+}
