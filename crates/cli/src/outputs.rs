@@ -11,6 +11,7 @@ use dualbracket_core::inspect::{BEYOND, NEARER};
 use dualbracket_core::DepthResult;
 use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
 use dualbracket_report::{report_html, ReportContext};
+use rayon::prelude::*;
 
 /// Contracted output names.
 pub const FOCUS_INDEX: &str = "focus_index.tiff";
@@ -115,70 +116,120 @@ fn stride_for(w: usize, h: usize, max: usize) -> usize {
     (((w * h) as f64 / max as f64).sqrt().ceil() as usize).max(1)
 }
 
+/// One output file: its name and the closure that writes it (returning a note, if any).
+type WriteTask<'a> = (
+    &'static str,
+    Box<dyn FnOnce(&Path) -> Result<Option<String>> + Send + 'a>,
+);
+
 /// Writes every contracted file for `result` into `out`, and the 3D exports when the depth
-/// is metric and `intrinsics` are known; returns the files and notes for the summary.
+/// is metric and `intrinsics` are known; returns the files and notes for the summary. The
+/// files are independent and written in parallel (each atomically).
 pub fn write_depth_outputs(
     out: &Path,
     r: &DepthResult,
     intrinsics: Option<Intrinsics>,
 ) -> Result<(Vec<PathBuf>, Vec<String>)> {
+    let (w, h) = (r.width, r.height);
+    let mut tasks: Vec<WriteTask> = vec![
+        (
+            FOCUS_INDEX,
+            Box::new(|p| Ok(write::write_tiff_f32(p, &r.focus_index).map(|_| None)?)),
+        ),
+        (
+            INITIAL_INDEX,
+            Box::new(|p| Ok(write::write_tiff_f32(p, &r.initial).map(|_| None)?)),
+        ),
+        (
+            INPAINTED_INDEX,
+            Box::new(|p| Ok(write::write_tiff_f32(p, &r.inpainted).map(|_| None)?)),
+        ),
+        (
+            CONFIDENCE,
+            Box::new(|p| Ok(write::write_tiff_f32(p, &r.credibility).map(|_| None)?)),
+        ),
+        (
+            UNRELIABLE,
+            Box::new(move |p| {
+                let mask: Vec<u8> = r
+                    .unreliable
+                    .iter()
+                    .map(|&u| if u { 255 } else { 0 })
+                    .collect();
+                write::write_png_gray8(p, w, h, &mask)?;
+                Ok(None)
+            }),
+        ),
+        (
+            ALL_IN_FOCUS,
+            Box::new(|p| Ok(write::write_png_rgb8(p, &r.all_in_focus).map(|_| None)?)),
+        ),
+        (
+            SOURCE_FRAME,
+            Box::new(move |p| {
+                let source: Vec<u16> = r
+                    .source_frame
+                    .iter()
+                    .map(|&f| f.min(u16::MAX as u32) as u16)
+                    .collect();
+                write::write_png_gray16(p, w, h, &source)?;
+                Ok(None)
+            }),
+        ),
+        (
+            OUT_OF_RANGE,
+            Box::new(move |p| {
+                let range: Vec<u8> = r
+                    .range
+                    .iter()
+                    .map(|&c| match c {
+                        NEARER => 128,
+                        BEYOND => 255,
+                        _ => 0,
+                    })
+                    .collect();
+                write::write_png_gray8(p, w, h, &range)?;
+                Ok(None)
+            }),
+        ),
+    ];
     let mut notes = Vec::new();
-    let mut written = Vec::new();
-    let mut put = |name: &str| -> PathBuf {
-        let p = out.join(name);
-        written.push(p.clone());
-        p
-    };
-    write::write_tiff_f32(&put(FOCUS_INDEX), &r.focus_index)?;
-    write::write_tiff_f32(&put(INITIAL_INDEX), &r.initial)?;
-    write::write_tiff_f32(&put(INPAINTED_INDEX), &r.inpainted)?;
-    write::write_tiff_f32(&put(CONFIDENCE), &r.credibility)?;
-    let mask: Vec<u8> = r
-        .unreliable
-        .iter()
-        .map(|&u| if u { 255 } else { 0 })
-        .collect();
-    write::write_png_gray8(&put(UNRELIABLE), r.width, r.height, &mask)?;
-    write::write_png_rgb8(&put(ALL_IN_FOCUS), &r.all_in_focus)?;
-    let source: Vec<u16> = r
-        .source_frame
-        .iter()
-        .map(|&f| f.min(u16::MAX as u32) as u16)
-        .collect();
-    write::write_png_gray16(&put(SOURCE_FRAME), r.width, r.height, &source)?;
-    let range: Vec<u8> = r
-        .range
-        .iter()
-        .map(|&c| match c {
-            NEARER => 128,
-            BEYOND => 255,
-            _ => 0,
-        })
-        .collect();
-    write::write_png_gray8(&put(OUT_OF_RANGE), r.width, r.height, &range)?;
     if let Some(d) = &r.depth_m {
-        write::write_tiff_f32(&put(DEPTH_M), d)?;
-        write::write_png_gray16(&put(DEPTH_MM), r.width, r.height, &depth_to_mm(d))?;
+        tasks.push((
+            DEPTH_M,
+            Box::new(move |p| Ok(write::write_tiff_f32(p, d).map(|_| None)?)),
+        ));
+        tasks.push((
+            DEPTH_MM,
+            Box::new(move |p| {
+                write::write_png_gray16(p, w, h, &depth_to_mm(d))?;
+                Ok(None)
+            }),
+        ));
     }
     match (&r.depth_m, intrinsics) {
         (Some(d), Some(k)) => {
-            let (w, h) = (r.width, r.height);
             let rgb = &r.all_in_focus.data;
-            let stride = stride_for(w, h, CLOUD_MAX_POINTS);
-            let points = write_ply_point_cloud(&put(POINT_CLOUD), &d.data, w, h, rgb, &k, stride)?;
-            let stride_mesh = stride_for(w, h, MESH_MAX_VERTICES);
-            let (vertices, triangles) = write_glb_mesh(
-                &put(MESH),
-                &d.data,
-                w,
-                h,
-                rgb,
-                &k,
-                stride_mesh,
-                MESH_MAX_REL_JUMP,
-            )?;
-            notes.push(format!(
-                "3D: {points} points (every {stride} px) in {POINT_CLOUD}, {vertices} vertices and {triangles} triangles (every {stride_mesh} px) in {MESH}"
+            tasks.push((
+                POINT_CLOUD,
+                Box::new(move |p| {
+                    let stride = stride_for(w, h, CLOUD_MAX_POINTS);
+                    let points = write_ply_point_cloud(p, &d.data, w, h, rgb, &k, stride)?;
+                    Ok(Some(format!(
+                        "3D: {points} points (every {stride} px) in {POINT_CLOUD}"
+                    )))
+                }),
+            ));
+            tasks.push((
+                MESH,
+                Box::new(move |p| {
+                    let stride = stride_for(w, h, MESH_MAX_VERTICES);
+                    let (vertices, triangles) =
+                        write_glb_mesh(p, &d.data, w, h, rgb, &k, stride, MESH_MAX_REL_JUMP)?;
+                    Ok(Some(format!(
+                        "3D: {vertices} vertices and {triangles} triangles (every {stride} px) in {MESH}"
+                    )))
+                }),
             ));
         }
         (None, _) => notes.push(
@@ -190,7 +241,19 @@ pub fn write_depth_outputs(
                 .into(),
         ),
     }
-    Ok((written, notes))
+    let written: Vec<PathBuf> = tasks.iter().map(|(name, _)| out.join(name)).collect();
+    let results: Vec<Result<Option<String>>> = tasks
+        .into_par_iter()
+        .map(|(name, write)| write(&out.join(name)))
+        .collect();
+    let mut written_notes = Vec::new();
+    for res in results {
+        if let Some(note) = res? {
+            written_notes.push(note);
+        }
+    }
+    written_notes.extend(notes);
+    Ok((written, written_notes))
 }
 
 /// Writes the contact sheet PNG (when given) and the self-contained `report.html`.
