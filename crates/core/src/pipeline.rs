@@ -206,8 +206,8 @@ pub struct DepthResult {
     pub rof_params: RofParams,
     /// Per focus step, the similarity registering it to step 0 (when alignment ran).
     pub alignment: Option<Vec<Similarity>>,
-    /// Largest displacement of an image corner by the registration, px; frames are only
-    /// warped when it reaches [`MIN_ALIGN_PX`].
+    /// Largest displacement of an image corner by the registration, px; a focus step's
+    /// frames are only warped when its own displacement reaches [`MIN_ALIGN_PX`].
     pub alignment_px: Option<f64>,
     /// (stage, seconds).
     pub timings: Vec<(String, f64)>,
@@ -580,7 +580,7 @@ fn thesis_pipeline(
 /// is ~1e-4 in scale, well inside the 0.05 % target, at a fraction of the cost.
 const ALIGN_MAX_WIDTH: usize = 400;
 
-/// Below this corner displacement (px) the frames are left as they are.
+/// Below this corner displacement (px) a focus step's frames are left as they are.
 pub const MIN_ALIGN_PX: f64 = 0.5;
 
 /// Steps 5–7 of the dual method on one resolution: the edge-aware median of the measured

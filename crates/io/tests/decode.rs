@@ -270,6 +270,34 @@ fn jpeg_round_trip_within_tolerance() {
     assert!(d < 0.02, "luma paths differ by {d}");
 }
 
+/// Decoding into recycled frame buffers (dualbracket_core::buffers) gives exactly what
+/// decoding into fresh ones does: the decoder writes every byte, partial MCUs included.
+#[test]
+fn recycled_buffers_leave_no_trace_in_a_decoded_frame() {
+    use dualbracket_core::buffers;
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("big.jpg");
+    // Odd sizes (partial MCUs), large enough to be pooled.
+    let (w, h) = (701, 503);
+    write_jpeg_rgb8(&p, &smooth_rgb(w, h), 90).unwrap();
+    for want_rgb in [true, false] {
+        buffers::clear();
+        let fresh = decode_frame(&p, want_rgb).unwrap();
+        // Garbage of exactly the lengths the decoder and the luma conversion ask for.
+        buffers::give_u8(vec![0xAB; 3 * w * h]);
+        buffers::give_f32(vec![f32::NAN; w * h]);
+        assert_eq!(buffers::held(), (1, 1));
+        let recycled = decode_frame(&p, want_rgb).unwrap();
+        assert_eq!(buffers::held().0, 0, "the luma took the pooled buffer");
+        if want_rgb {
+            assert_eq!(buffers::held().1, 0, "the decoder took the pooled buffer");
+            assert_eq!(recycled.rgb.unwrap().data, fresh.rgb.unwrap().data);
+        }
+        assert_eq!(recycled.luma.data, fresh.luma.data);
+    }
+    buffers::clear();
+}
+
 #[test]
 fn truncated_files_are_decode_errors() {
     let tmp = tempfile::tempdir().unwrap();
