@@ -950,9 +950,10 @@ fn dual_pipeline(
         .map(|i| {
             let fit = tracker.fit(i);
             let credibility = if m >= 3 {
-                let ks: Vec<f32> = aperture_k.iter().map(|k| k[i] as f32).collect();
-                let mean = ks.iter().sum::<f32>() / m as f32;
-                (ks.iter().map(|k| (k - mean).powi(2)).sum::<f32>() / (m - 1) as f32).sqrt()
+                // No per-pixel allocation: the apertures' argmax read in place, twice.
+                let ks = || aperture_k.iter().map(|k| k[i] as f32);
+                let mean = ks().sum::<f32>() / m as f32;
+                (ks().map(|k| (k - mean).powi(2)).sum::<f32>() / (m - 1) as f32).sqrt()
             } else {
                 let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
                 let sigma = if fit.sigma.is_finite() {
