@@ -420,28 +420,17 @@ pub fn lens_model_scales(focal_length_m: f64, focus_distances_m: &[f64]) -> Vec<
     focus_distances_m.iter().map(|&s| v(s) / v0).collect()
 }
 
-/// Registers the focus steps to step 0 from one luma frame per step (`frames[k]`, ideally the
-/// narrowest aperture): neighbour-to-neighbour estimates seeded by `seed_scales` are chained,
-/// then each step is refined directly against step 0 from its chained estimate.
-pub fn register_focus_steps(
-    frames: &[Plane],
-    seed_scales: Option<&[f64]>,
-    params: &AlignParams,
-) -> Vec<Similarity> {
-    let mut registration = StepRegistration::new(seed_scales.map(<[f64]>::to_vec), *params);
-    frames
-        .iter()
-        .map(|f| registration.push(f.clone()))
-        .collect()
-}
-
-/// [`register_focus_steps`] one focus step at a time, as the frames stream in focus order:
-/// it keeps step 0's frame and the previous step's, nothing else.
+/// Registers the focus steps to step 0 one at a time, as the frames stream in focus order,
+/// from one luma frame per step (ideally the narrowest aperture): neighbour-to-neighbour
+/// estimates seeded by the lens model's scales are chained, then each step is refined
+/// directly against step 0 from its chained estimate. It keeps step 0's frame and the
+/// previous step's, nothing else.
 #[derive(Clone, Debug)]
 pub struct StepRegistration {
     seed_scales: Option<Vec<f64>>,
     params: AlignParams,
     reference: Option<Plane>,
+    /// The previous step's frame, from step 2 on.
     previous: Option<Plane>,
     /// The chained (unrefined) estimate of the previous step.
     chained: Similarity,
@@ -464,11 +453,12 @@ impl StepRegistration {
     pub fn push(&mut self, frame: Plane) -> Similarity {
         let k = self.steps;
         self.steps += 1;
-        let (Some(reference), Some(previous)) = (&self.reference, &self.previous) else {
-            self.reference = Some(frame.clone());
-            self.previous = Some(frame);
+        let Some(reference) = &self.reference else {
+            self.reference = Some(frame);
             return Similarity::IDENTITY;
         };
+        // Step 1's previous step is the reference itself.
+        let previous = self.previous.as_ref().unwrap_or(reference);
         let init = match &self.seed_scales {
             Some(s) if k < s.len() => Similarity {
                 scale: s[k] / s[k - 1],
