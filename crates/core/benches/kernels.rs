@@ -3,7 +3,7 @@
 //! noisy two-level depth map with 5 % of its pixels to fill, and a two-colour guide.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use dualbracket_core::align::{warp, Similarity};
+use dualbracket_core::align::{downscale, warp, AlignParams, Similarity, StepRegistration};
 use dualbracket_core::focus_measure::{box_mean, focus_measure, Operator};
 use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::inpaint::{edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams};
@@ -59,6 +59,17 @@ fn kernels(c: &mut Criterion) {
     };
     c.bench_function("warp (similarity) 720x480", |b| {
         b.iter(|| warp(black_box(&y), &s))
+    });
+    // One focus step's registration as the pipeline runs it: the narrowest aperture's luma at
+    // half size (360 x 240), against step 0 and the previous step.
+    let small = downscale(&y, 1);
+    let moved = downscale(&warp(&y, &s), 1);
+    c.bench_function("step registration 360x240", |b| {
+        b.iter(|| {
+            let mut reg = StepRegistration::new(None, AlignParams::default());
+            reg.push(small.clone());
+            reg.push(black_box(moved.clone()))
+        })
     });
     let f = focus_measure(&y, Operator::ModifiedLaplacian, radius);
     let mut tracker = CurveTracker::<2>::new(W, H);

@@ -6,8 +6,8 @@
 //! box-filtered pyramid, with both images lightly smoothed at every level so that the small
 //! blur difference between neighbouring focus steps does not bias it. Neighbouring steps are
 //! registered (at the narrowest aperture, whose depth of field makes them most alike), seeded
-//! by the lens model's breathing when focal length and focus distances are known, and the
-//! pairwise transforms are chained to the reference.
+//! by the lens model's breathing when focal length and focus distances are known, and each
+//! step is then refined against the reference ([`StepRegistration`]).
 
 use rayon::prelude::*;
 
@@ -268,6 +268,35 @@ impl Default for AlignParams {
     }
 }
 
+/// A frame as the estimator uses it: its pyramid, finest level first, every level lightly
+/// smoothed, with the levels' gradients (used when the frame is the moving one). Built once
+/// per frame, so a frame registered against two others is smoothed and differentiated once.
+#[derive(Clone, Debug)]
+pub struct Pyramid {
+    levels: Vec<Plane>,
+    gradients: Vec<(Plane, Plane)>,
+}
+
+impl Pyramid {
+    /// Halves until the next level would be narrower than `min_width` or lower than 16 px.
+    pub fn new(frame: &Plane, min_width: usize) -> Self {
+        let mut levels = vec![smooth(frame)];
+        while let Some(r) = levels
+            .last()
+            .filter(|r| r.width / 2 >= min_width && r.height / 2 >= 16)
+        {
+            let next = smooth(&half(r));
+            levels.push(next);
+        }
+        let gradients = levels.par_iter().map(gradients).collect();
+        Pyramid { levels, gradients }
+    }
+
+    pub fn levels(&self) -> usize {
+        self.levels.len()
+    }
+}
+
 /// Estimates S such that `moving`(S(x)) ≈ `reference`(x), starting from `init`.
 pub fn estimate_similarity(
     reference: &Plane,
@@ -279,20 +308,30 @@ pub fn estimate_similarity(
         (reference.width, reference.height),
         (moving.width, moving.height)
     );
-    let mut pyr = vec![(smooth(reference), smooth(moving))];
-    while pyr
-        .last()
-        .is_some_and(|(r, _)| r.width / 2 >= params.min_width && r.height / 2 >= 16)
-    {
-        let (r, m) = pyr.last().unwrap();
-        pyr.push((smooth(&half(r)), smooth(&half(m))));
-    }
+    let reference = Pyramid::new(reference, params.min_width);
+    let moving = Pyramid::new(moving, params.min_width);
+    estimate_on_pyramids(&reference, &moving, init, params, 0)
+}
+
+/// [`estimate_similarity`] on pyramids built with the same `min_width`, coarse to fine down
+/// to level `finest` (0: full resolution; a coarser one is a quicker, rougher estimate).
+/// The result is in full-resolution pixels either way.
+pub fn estimate_on_pyramids(
+    reference: &Pyramid,
+    moving: &Pyramid,
+    init: Similarity,
+    params: &AlignParams,
+    finest: usize,
+) -> Similarity {
+    assert_eq!(reference.levels(), moving.levels(), "pyramid depths");
     let mut s = init;
-    for (level, (r, m)) in pyr.iter().enumerate().rev() {
+    for level in (finest.min(reference.levels() - 1)..reference.levels()).rev() {
+        let (r, m) = (&reference.levels[level], &moving.levels[level]);
+        assert_eq!((r.width, r.height), (m.width, m.height), "level sizes");
         let f = (1usize << level) as f64;
         let mut sl = s.scaled(f);
         let (w, h) = (r.width, r.height);
-        let (mgx, mgy) = gradients(m);
+        let (mgx, mgy) = &moving.gradients[level];
         let (cx, cy) = centre(w, h);
         let margin = 2.0;
         for _ in 0..params.max_iterations {
@@ -320,8 +359,8 @@ pub fn estimate_similarity(
                             continue;
                         };
                         let v = row(m, x0, fx);
-                        let gx = row(&mgx, x0, fx);
-                        let gy = row(&mgy, x0, fx);
+                        let gx = row(mgx, x0, fx);
+                        let gy = row(mgy, x0, fx);
                         let e = v - r.data[y * w + x] as f64;
                         let j = [gx * (x as f64 - cx) + gy * (y as f64 - cy), gx, gy];
                         hm[0] += j[0] * j[0];
@@ -420,20 +459,27 @@ pub fn lens_model_scales(focal_length_m: f64, focus_distances_m: &[f64]) -> Vec<
     focus_distances_m.iter().map(|&s| v(s) / v0).collect()
 }
 
+/// Finest pyramid level of the neighbour-to-neighbour estimate in [`StepRegistration`]: it
+/// only seeds the refinement against step 0, which runs down to full resolution.
+pub const PAIR_FINEST_LEVEL: usize = 1;
+
 /// Registers the focus steps to step 0 one at a time, as the frames stream in focus order,
-/// from one luma frame per step (ideally the narrowest aperture): neighbour-to-neighbour
-/// estimates seeded by the lens model's scales are chained, then each step is refined
-/// directly against step 0 from its chained estimate. It keeps step 0's frame and the
-/// previous step's, nothing else.
+/// from one luma frame per step (ideally the narrowest aperture). Step k is first registered
+/// to step k − 1 (seeded by the lens model's breathing when focal length and focus distances
+/// are known), coarse levels only; composed with step k − 1's final transform that seeds the
+/// refinement directly against step 0, down to full resolution. Chaining finished transforms
+/// lets no per-pair bias accumulate, and the large blur difference between step 0 and a far
+/// step is met from an initial guess already within a fraction of a pixel. It keeps step 0's
+/// pyramid and the previous step's, nothing else; each frame's pyramid is built once.
 #[derive(Clone, Debug)]
 pub struct StepRegistration {
     seed_scales: Option<Vec<f64>>,
     params: AlignParams,
-    reference: Option<Plane>,
-    /// The previous step's frame, from step 2 on.
-    previous: Option<Plane>,
-    /// The chained (unrefined) estimate of the previous step.
-    chained: Similarity,
+    reference: Option<Pyramid>,
+    /// The previous step's pyramid, from step 2 on.
+    previous: Option<Pyramid>,
+    /// The previous step's transform to step 0.
+    last: Similarity,
     steps: usize,
 }
 
@@ -444,7 +490,7 @@ impl StepRegistration {
             params,
             reference: None,
             previous: None,
-            chained: Similarity::IDENTITY,
+            last: Similarity::IDENTITY,
             steps: 0,
         }
     }
@@ -453,8 +499,9 @@ impl StepRegistration {
     pub fn push(&mut self, frame: Plane) -> Similarity {
         let k = self.steps;
         self.steps += 1;
+        let current = Pyramid::new(&frame, self.params.min_width);
         let Some(reference) = &self.reference else {
-            self.reference = Some(frame);
+            self.reference = Some(current);
             return Similarity::IDENTITY;
         };
         // Step 1's previous step is the reference itself.
@@ -468,12 +515,11 @@ impl StepRegistration {
             _ => Similarity::IDENTITY,
         };
         // x_k = P_k(x_{k−1}) and x_{k−1} = S_{k−1}(x_0).
-        let pair = estimate_similarity(previous, &frame, init, &self.params);
-        self.chained = pair.after(&self.chained);
-        // Refined directly against the reference, from the chained estimate, so that small
-        // per-pair biases (from blur changes) do not accumulate along the chain.
-        let refined = estimate_similarity(reference, &frame, self.chained, &self.params);
-        self.previous = Some(frame);
+        let pair = estimate_on_pyramids(previous, &current, init, &self.params, PAIR_FINEST_LEVEL);
+        let refined =
+            estimate_on_pyramids(reference, &current, pair.after(&self.last), &self.params, 0);
+        self.last = refined;
+        self.previous = Some(current);
         refined
     }
 }
