@@ -43,6 +43,73 @@ pub fn fuse(mus: &[Plane], weights: &[f32]) -> Plane {
     Plane::from_vec(w, h, out)
 }
 
+/// One row of one aperture's focus measure folded into the dual method's per-step state:
+/// `combined += w_a · v` (the aperture-weighted curve, DESIGN.md §3), the aperture's running
+/// argmax over focus steps (`ap_best`, `ap_k`: the thesis's credibility spread), and the
+/// step's best aperture (`step_best`, `step_a`: where the all-in-focus colour comes from).
+/// Selects without branches, so the row vectorises; a NaN measure changes no maximum.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn fold_aperture_row(
+    row: &[f32],
+    weight: f32,
+    k: u16,
+    a: u16,
+    combined: &mut [f32],
+    ap_best: &mut [f32],
+    ap_k: &mut [u16],
+    step_best: &mut [f32],
+    step_a: &mut [u16],
+) {
+    let n = row.len();
+    let (combined, ap_best, ap_k) = (&mut combined[..n], &mut ap_best[..n], &mut ap_k[..n]);
+    let (step_best, step_a) = (&mut step_best[..n], &mut step_a[..n]);
+    // Lanes of 8: a maximum is a blend, an argmax an integer mask select.
+    const L: usize = 8;
+    #[inline(always)]
+    fn lanes(
+        v: &[f32],
+        weight: f32,
+        (k, a): (u16, u16),
+        comb: &mut [f32],
+        (ab, ak): (&mut [f32], &mut [u16]),
+        (sb, sa): (&mut [f32], &mut [u16]),
+    ) {
+        for j in 0..v.len() {
+            comb[j] += weight * v[j];
+            let up = v[j] > ab[j];
+            ab[j] = if up { v[j] } else { ab[j] };
+            let m = (up as u16).wrapping_neg();
+            ak[j] = (ak[j] & !m) | (k & m);
+            let up = v[j] > sb[j];
+            sb[j] = if up { v[j] } else { sb[j] };
+            let m = (up as u16).wrapping_neg();
+            sa[j] = (sa[j] & !m) | (a & m);
+        }
+    }
+    let full = n - n % L;
+    for i in (0..full).step_by(L) {
+        let r = i..i + L;
+        lanes(
+            &row[r.clone()],
+            weight,
+            (k, a),
+            &mut combined[r.clone()],
+            (&mut ap_best[r.clone()], &mut ap_k[r.clone()]),
+            (&mut step_best[r.clone()], &mut step_a[r]),
+        );
+    }
+    let r = full..n;
+    lanes(
+        &row[r.clone()],
+        weight,
+        (k, a),
+        &mut combined[r.clone()],
+        (&mut ap_best[r.clone()], &mut ap_k[r.clone()]),
+        (&mut step_best[r.clone()], &mut step_a[r]),
+    );
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -57,5 +124,77 @@ mod tests {
         // (1·3 + 0.5·6) / 1.5 = 4.
         let f = fuse(&mus, &ApertureWeights::Thesis.weights(2));
         assert!(f.data.iter().all(|&v| (v - 4.0).abs() < 1e-6));
+    }
+
+    /// [`fold_aperture_row`] as plain branches, pixel by pixel.
+    #[allow(clippy::too_many_arguments)]
+    fn fold_plain(
+        row: &[f32],
+        weight: f32,
+        k: u16,
+        a: u16,
+        combined: &mut [f32],
+        ap_best: &mut [f32],
+        ap_k: &mut [u16],
+        step_best: &mut [f32],
+        step_a: &mut [u16],
+    ) {
+        for x in 0..row.len() {
+            let v = row[x];
+            combined[x] += weight * v;
+            if v > ap_best[x] {
+                ap_best[x] = v;
+                ap_k[x] = k;
+            }
+            if v > step_best[x] {
+                step_best[x] = v;
+                step_a[x] = a;
+            }
+        }
+    }
+
+    #[test]
+    fn fast_row_fold_equals_the_plain_one() {
+        let mut s = 7u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for n in [1usize, 7, 16, 33, 720] {
+            let init = |r: &mut dyn FnMut() -> f32| -> Vec<f32> { (0..n).map(|_| r()).collect() };
+            let mut fast = (
+                init(&mut rnd),
+                vec![f32::NEG_INFINITY; n],
+                vec![0u16; n],
+                vec![f32::NEG_INFINITY; n],
+                vec![0u16; n],
+            );
+            let mut plain = fast.clone();
+            for step in 0..5u16 {
+                for ap in 0..3u16 {
+                    // Ties, NaNs and equal values included.
+                    let row: Vec<f32> = (0..n)
+                        .map(|i| match i % 11 {
+                            3 => f32::NAN,
+                            5 => 0.5,
+                            _ => rnd(),
+                        })
+                        .collect();
+                    let w = 1.0 / (ap + 1) as f32;
+                    let (c, b, k, sb, sa) = &mut fast;
+                    fold_aperture_row(&row, w, step, ap, c, b, k, sb, sa);
+                    let (c, b, k, sb, sa) = &mut plain;
+                    fold_plain(&row, w, step, ap, c, b, k, sb, sa);
+                }
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast.0), bits(&plain.0), "combined, n = {n}");
+            assert_eq!(bits(&fast.1), bits(&plain.1), "aperture best, n = {n}");
+            assert_eq!(fast.2, plain.2, "aperture argmax, n = {n}");
+            assert_eq!(bits(&fast.3), bits(&plain.3), "step best, n = {n}");
+            assert_eq!(fast.4, plain.4, "step aperture, n = {n}");
+        }
     }
 }

@@ -17,7 +17,7 @@ use crate::credibility::{aperture_spread, unreliable_mask};
 use crate::focus_measure::{
     auto_radius, focus_measure, thesis_focus_measure, FocusMeasureParams, Operator,
 };
-use crate::fusion::{fuse, ApertureWeights};
+use crate::fusion::{fold_aperture_row, fuse, ApertureWeights};
 use crate::image::{Frame, Plane, RgbImage};
 use crate::inpaint::{
     edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
@@ -871,18 +871,9 @@ fn dual_pipeline(
                             }
                             None => &f.data[y * w..(y + 1) * w],
                         };
-                        for x in 0..w {
-                            let v = row[x];
-                            comb[x] += wa * v;
-                            if v > ap_best[x] {
-                                ap_best[x] = v;
-                                ap_k[x] = k as u16;
-                            }
-                            if v > best[x] {
-                                best[x] = v;
-                                best_a[x] = a as u16;
-                            }
-                        }
+                        fold_aperture_row(
+                            row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
+                        );
                     },
                 );
             buffers::give_f32(f.data);
