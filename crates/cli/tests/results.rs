@@ -6,7 +6,9 @@
 mod common;
 
 use common::*;
+use dualbracket_core::all_in_focus::luma_with_chroma;
 use dualbracket_core::inspect::{BEYOND, IN_RANGE, NEARER};
+use dualbracket_core::pipeline::Method;
 use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 use dualbracket_io::Stack;
 use dualbracket_sim::{SceneKind, SimConfig};
@@ -92,17 +94,32 @@ fn source_frame_map_names_the_frame_each_all_in_focus_pixel_came_from() {
     for params in [DepthParams::thesis(), DepthParams::default()] {
         let r = estimate_depth(&stack, &params, &NoProgress).unwrap();
         let m = r.n_apertures;
-        let frames: Vec<_> = (0..r.n_focus * m)
-            .map(|id| stack.load_frame(id / m, id % m, true).unwrap().rgb.unwrap())
-            .collect();
+        let (frames, lumas): (Vec<_>, Vec<_>) = (0..r.n_focus * m)
+            .map(|id| {
+                let fr = stack.load_frame(id / m, id % m, true).unwrap();
+                (fr.rgb.unwrap(), fr.luma)
+            })
+            .unzip();
         let mut near_truth = 0;
         for i in 0..r.width * r.height {
             let id = r.source_frame[i] as usize;
             assert!(id < r.n_focus * m);
-            // The colour is exactly that frame's pixel.
+            let rgb =
+                |id: usize| -> [u8; 3] { frames[id].data[3 * i..3 * i + 3].try_into().unwrap() };
+            let expected = match params.method {
+                // The thesis: exactly that frame's pixel.
+                Method::Thesis => rgb(id),
+                // The dual method: that frame's normalised luma, with the chroma of the same
+                // step's narrowest aperture (no breathing here, so no resampling).
+                Method::Dual => {
+                    let narrow = id / m * m + m - 1;
+                    let f = &r.exposure_factors;
+                    luma_with_chroma(lumas[id].data[i] * f[id], rgb(narrow), f[narrow])
+                }
+            };
             assert_eq!(
                 &r.all_in_focus.data[3 * i..3 * i + 3],
-                &frames[id].data[3 * i..3 * i + 3],
+                &expected,
                 "{:?} pixel {i}",
                 params.method
             );

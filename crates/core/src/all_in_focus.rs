@@ -71,6 +71,29 @@ pub fn grey_to_rgb(y: &Plane) -> RgbImage {
     out
 }
 
+/// BT.601 full-range weights of the luma: the JPEG/JFIF Y, and the decoder's luma.
+const KR: f32 = 0.299;
+const KB: f32 = 0.114;
+
+/// One all-in-focus pixel of the dual method from its luma and another frame's chroma:
+/// `luma` is the normalised luma in [0, 1] (the frame's luma times its exposure factor) of
+/// the aperture with the largest measure, `rgb` an 8-bit colour of the same pixel in the
+/// step's narrowest aperture and `factor` that frame's exposure factor. Cb and Cr (BT.601,
+/// as JPEG codes them) are taken from `rgb` scaled by `factor`, Y from `luma`, and the
+/// result converted back to 8-bit RGB, rounded and clamped. With `luma` the luma of
+/// `rgb · factor` this is `rgb · factor` again.
+#[inline]
+pub fn luma_with_chroma(luma: f32, rgb: [u8; 3], factor: f32) -> [u8; 3] {
+    let [r, g, b] = rgb.map(|c| c as f32 * factor);
+    let y = KR * r + (1.0 - KR - KB) * g + KB * b;
+    // R − Y and B − Y carry the chroma; G follows from Y's definition.
+    let (dr, db) = (r - y, b - y);
+    let y = 255.0 * luma;
+    let (r, b) = (y + dr, y + db);
+    let g = (y - KR * r - KB * b) / (1.0 - KR - KB);
+    [r, g, b].map(|c| (c + 0.5).clamp(0.0, 255.0) as u8)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -92,5 +115,39 @@ mod tests {
         assert_eq!(aif.image.pixel(1, 0), [0, 0, 255]);
         assert_eq!(aif.image.pixel(2, 0), [255, 0, 0]);
         assert_eq!(aif.source, vec![11, 21, 20]);
+    }
+
+    #[test]
+    fn luma_with_chroma_keeps_the_colour_and_moves_only_the_luma() {
+        for c in [
+            [0u8, 0, 0],
+            [255, 255, 255],
+            [200, 30, 90],
+            [12, 240, 100],
+            [90, 90, 91],
+        ] {
+            let luma = |c: [u8; 3], f: f32| {
+                (KR * c[0] as f32 + (1.0 - KR - KB) * c[1] as f32 + KB * c[2] as f32) * f / 255.0
+            };
+            // Its own luma gives the colour back.
+            assert_eq!(luma_with_chroma(luma(c, 1.0), c, 1.0), c, "{c:?}");
+            // An exposure factor scales the colour.
+            let half = luma_with_chroma(luma(c, 0.5), c, 0.5);
+            for k in 0..3 {
+                assert!(
+                    (half[k] as f32 - c[k] as f32 * 0.5).abs() <= 0.51,
+                    "{c:?} {half:?}"
+                );
+            }
+            // Another luma keeps R − Y and B − Y: a brighter grey stays grey.
+            let out = luma_with_chroma(0.6, c, 1.0);
+            let back = luma(out, 1.0);
+            if out.iter().all(|&v| v > 0 && v < 255) {
+                assert!((back - 0.6).abs() < 0.004, "{c:?} {out:?} {back}");
+                let d = |o: [u8; 3], k: usize| o[k] as f32 - 255.0 * luma(o, 1.0);
+                let din = |k: usize| c[k] as f32 - 255.0 * luma(c, 1.0);
+                assert!((d(out, 0) - din(0)).abs() < 1.5 && (d(out, 2) - din(2)).abs() < 1.5);
+            }
+        }
     }
 }

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use crate::align::{
     downscale, lens_model_scales, levels_for, AlignParams, Resampler, Similarity, StepRegistration,
 };
-use crate::all_in_focus::{grey_to_rgb, AllInFocus};
+use crate::all_in_focus::{grey_to_rgb, luma_with_chroma, AllInFocus};
 use crate::buffers;
 use crate::credibility::{aperture_spread, unreliable_mask};
 use crate::focus_measure::{
@@ -195,8 +195,12 @@ pub struct DepthResult {
     pub range: Vec<u8>,
     /// Step 8.
     pub all_in_focus: RgbImage,
-    /// The frame each all-in-focus pixel came from: k · n_apertures + a.
+    /// The frame each all-in-focus pixel came from: k · n_apertures + a. (The dual method
+    /// takes that frame's luma and the chroma of the same step's narrowest aperture.)
     pub source_frame: Vec<u32>,
+    /// Per frame (k · n_apertures + a), the exposure factor its luma was scaled by to match
+    /// frame (0, 0) (1 everywhere without luminance normalisation).
+    pub exposure_factors: Vec<f32>,
     /// The weight of each aperture in the fusion (thesis eq. 27) or in the combined curve.
     pub aperture_weights: Vec<f32>,
     /// The focus × aperture surface of a grid of sample pixels.
@@ -275,10 +279,10 @@ fn check_size(fr: &Frame, k: usize, a: usize, (w, h): (usize, usize)) -> Result<
 fn stream_frames<T: Send>(
     source: &dyn FrameSource,
     params: &DepthParams,
-    want_rgb: bool,
+    want_rgb: &(dyn Fn(usize, usize) -> bool + Sync),
     narrowest_first: bool,
     progress: &dyn Progress,
-    map: impl Fn(usize, usize, Frame) -> T + Sync,
+    map: impl Fn(usize, usize, Frame, f32) -> T + Sync,
     mut consume: impl FnMut(usize, usize, T) + Send,
 ) -> Result<Vec<f32>, PipelineError> {
     let size = source.size();
@@ -293,10 +297,12 @@ fn stream_frames<T: Send>(
         scale_in_place(&mut fr.luma.data, factor);
         (fr, factor, mean)
     };
-    let first = source.load(0, 0, want_rgb).map_err(PipelineError::Source)?;
+    let first = source
+        .load(0, 0, want_rgb(0, 0))
+        .map_err(PipelineError::Source)?;
     check_size(&first, 0, 0, size)?;
     let (first, _, reference_mean) = normalise(first, None);
-    consume(0, 0, map(0, 0, first));
+    consume(0, 0, map(0, 0, first, 1.0));
     progress.advance(1);
     let order = frame_order(n, m, narrowest_first);
     let order = &order[1..];
@@ -318,10 +324,12 @@ fn stream_frames<T: Send>(
                 chunk
                     .par_iter()
                     .map(|&(k, a)| {
-                        let fr = source.load(k, a, want_rgb).map_err(PipelineError::Source)?;
+                        let fr = source
+                            .load(k, a, want_rgb(k, a))
+                            .map_err(PipelineError::Source)?;
                         check_size(&fr, k, a, size)?;
                         let (fr, factor, _) = normalise(fr, Some(reference_mean));
-                        Ok((map(k, a, fr), factor))
+                        Ok((map(k, a, fr, factor), factor))
                     })
                     .collect::<Vec<_>>()
             },
@@ -473,10 +481,10 @@ fn thesis_pipeline(
     let factors = stream_frames(
         source,
         params,
-        false,
+        &|_, _| false,
         false,
         progress,
-        |_, _, fr| thesis_focus_measure(&fr.luma, &params.focus),
+        |_, _, fr, _| thesis_focus_measure(&fr.luma, &params.focus),
         |k, a, f| {
             samples.record(k, a, &f);
             trackers[a].update_parallel(&f);
@@ -565,6 +573,7 @@ fn thesis_pipeline(
         range,
         all_in_focus: aif.image,
         source_frame: aif.source,
+        exposure_factors: factors,
         aperture_weights: weights,
         samples,
         inpaint_report: reg.inpaint_report,
@@ -798,11 +807,14 @@ fn dual_pipeline(
     let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
     let mut combined = vec![0f32; npx];
     let mut step_best = vec![f32::NEG_INFINITY; npx];
-    // Per pixel, the aperture with the largest measure at the current focus step; the step's
-    // colour frames are kept until its last aperture, when the pixels whose curve peaks anew
-    // take their colour from that aperture's frame (once per pixel and step at most).
+    // Per pixel, the aperture with the largest measure at the current focus step. The step's
+    // (normalised) luma planes are kept until its last aperture, when the pixels whose curve
+    // peaks anew take their luma from that aperture's frame (once per pixel and step at most)
+    // and their chroma from the step's narrowest aperture, the one frame of the step decoded
+    // in colour (all_in_focus::luma_with_chroma).
     let mut step_a = vec![0u16; npx];
-    let mut step_frames: Vec<Option<RgbImage>> = (0..m).map(|_| None).collect();
+    let mut step_luma: Vec<Option<Plane>> = (0..m).map(|_| None).collect();
+    let mut step_colour: Option<(RgbImage, f32)> = None;
     let mut seen_in_step = 0usize;
     let mut aif = RgbImage::new(w, h);
     let mut source_frame = vec![0u32; npx];
@@ -812,24 +824,25 @@ fn dual_pipeline(
     let mut aperture_best = vec![vec![f32::NEG_INFINITY; npx]; m];
     let mut aperture_k = vec![vec![0u16; npx]; m];
     let aligning = registration.is_some();
-    stream_frames(
+    let narrowest = |a: usize| a + 1 == m;
+    let exposure_factors = stream_frames(
         source,
         params,
-        true,
+        &|_, a| narrowest(a),
         aligning,
         progress,
-        |_, a, fr| {
+        |_, a, fr, factor| {
             // Measure in the frame's own geometry; the consumer resamples the (smooth,
             // box-filtered) measure into the reference geometry row by row: resampling the
             // image itself would low-pass it by an amount that varies across the frame and
             // bias the measure. The colour is sampled only where a pixel needs it.
             let f = focus_measure(&fr.luma, params.operator, radius);
             let small = (aligning && a + 1 == m).then(|| downscale(&fr.luma, levels));
-            let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
-            buffers::give_f32(fr.luma.data);
-            (f, rgb, small)
+            let colour =
+                narrowest(a).then(|| (fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma)), factor));
+            (f, fr.luma, colour, small)
         },
-        |k, a, (f, rgb, small)| {
+        |k, a, (f, luma, colour, small)| {
             if let (Some(reg), Some(small)) = (registration.as_mut(), small) {
                 let t = Instant::now();
                 let s = reg.push(small);
@@ -877,7 +890,10 @@ fn dual_pipeline(
                     },
                 );
             buffers::give_f32(f.data);
-            step_frames[a] = Some(rgb);
+            step_luma[a] = Some(luma);
+            if colour.is_some() {
+                step_colour = colour;
+            }
             seen_in_step += 1;
             if seen_in_step == m {
                 seen_in_step = 0;
@@ -889,7 +905,7 @@ fn dual_pipeline(
                 tracker.update_parallel(&curve);
                 buffers::give_f32(curve.data);
                 // Where this step is the curve's new peak, its colour and frame.
-                let (best_k, frames) = (&tracker.best_k, &step_frames);
+                let (best_k, lumas, chroma) = (&tracker.best_k, &step_luma, &step_colour);
                 aif.data
                     .par_chunks_mut(3 * w)
                     .zip(source_frame.par_chunks_mut(w))
@@ -901,20 +917,25 @@ fn dual_pipeline(
                                 continue;
                             }
                             let sa = step_a[i] as usize;
-                            if let Some(rgb) = &frames[sa] {
-                                let c = match sampler {
-                                    Some(sm) => sm.sample_rgb(rgb, x, y),
-                                    None => {
-                                        [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]]
-                                    }
+                            if let (Some(luma), Some((rgb, factor))) = (&lumas[sa], chroma) {
+                                let (l, c) = match sampler {
+                                    Some(sm) => (sm.sample(luma, x, y), sm.sample_rgb(rgb, x, y)),
+                                    None => (
+                                        luma.data[i],
+                                        [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
+                                    ),
                                 };
-                                aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                                let out = luma_with_chroma(l, c, *factor);
+                                aif_row[3 * x..3 * x + 3].copy_from_slice(&out);
                             }
                             src_row[x] = (k * m + sa) as u32;
                         }
                     });
                 step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
-                for rgb in step_frames.iter_mut().filter_map(Option::take) {
+                for luma in step_luma.iter_mut().filter_map(Option::take) {
+                    buffers::give_f32(luma.data);
+                }
+                if let Some((rgb, _)) = step_colour.take() {
                     buffers::give_u8(rgb.data);
                 }
             }
@@ -1041,6 +1062,7 @@ fn dual_pipeline(
         range,
         all_in_focus: aif,
         source_frame,
+        exposure_factors,
         aperture_weights: weights,
         samples,
         inpaint_report: reg.inpaint_report,
