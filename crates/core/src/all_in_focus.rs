@@ -4,6 +4,7 @@
 //! one best F and one colour per pixel.
 
 use crate::image::{Plane, RgbImage};
+use crate::luminance::{W_B, W_G, W_R};
 
 /// Focus step whose frames supply pixel i: round(d) clamped to the range.
 #[inline]
@@ -71,10 +72,6 @@ pub fn grey_to_rgb(y: &Plane) -> RgbImage {
     out
 }
 
-/// BT.601 full-range weights of the luma: the JPEG/JFIF Y, and the decoder's luma.
-const KR: f32 = 0.299;
-const KB: f32 = 0.114;
-
 /// One all-in-focus pixel of the dual method from its luma and another frame's chroma:
 /// `luma` is the normalised luma in [0, 1] (the frame's luma times its exposure factor) of
 /// the aperture with the largest measure, `rgb` an 8-bit colour of the same pixel in the
@@ -85,18 +82,19 @@ const KB: f32 = 0.114;
 #[inline]
 pub fn luma_with_chroma(luma: f32, rgb: [u8; 3], factor: f32) -> [u8; 3] {
     let [r, g, b] = rgb.map(|c| c as f32 * factor);
-    let y = KR * r + (1.0 - KR - KB) * g + KB * b;
+    let y = W_R * r + W_G * g + W_B * b;
     // R − Y and B − Y carry the chroma; G follows from Y's definition.
     let (dr, db) = (r - y, b - y);
     let y = 255.0 * luma;
     let (r, b) = (y + dr, y + db);
-    let g = (y - KR * r - KB * b) / (1.0 - KR - KB);
+    let g = (y - W_R * r - W_B * b) / W_G;
     [r, g, b].map(|c| (c + 0.5).clamp(0.0, 255.0) as u8)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::luminance::luma_rgb8;
 
     #[test]
     fn picks_the_sharpest_aperture_of_the_rounded_step() {
@@ -126,9 +124,7 @@ mod tests {
             [12, 240, 100],
             [90, 90, 91],
         ] {
-            let luma = |c: [u8; 3], f: f32| {
-                (KR * c[0] as f32 + (1.0 - KR - KB) * c[1] as f32 + KB * c[2] as f32) * f / 255.0
-            };
+            let luma = |c: [u8; 3], f: f32| luma_rgb8(c[0], c[1], c[2]) * f;
             // Its own luma gives the colour back.
             assert_eq!(luma_with_chroma(luma(c, 1.0), c, 1.0), c, "{c:?}");
             // An exposure factor scales the colour.

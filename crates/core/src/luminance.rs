@@ -3,10 +3,15 @@
 //! channels scaled to [0, 1]; each frame is then scaled so that its mean equals the mean of
 //! the reference frame (focus step 0, widest aperture), undoing Av-mode exposure jitter.
 
+/// BT.601 luma weights of R, G and B (also JPEG's Y; the decoders use them).
+pub const W_R: f32 = 0.299;
+pub const W_G: f32 = 0.587;
+pub const W_B: f32 = 0.114;
+
 /// BT.601 luma of one 8-bit RGB pixel, in [0, 1].
 #[inline]
 pub fn luma_rgb8(r: u8, g: u8, b: u8) -> f32 {
-    (0.299 * r as f32 + 0.587 * g as f32 + 0.114 * b as f32) / 255.0
+    (W_R * r as f32 + W_G * g as f32 + W_B * b as f32) / 255.0
 }
 
 /// BT.601 luma of interleaved 8-bit RGB data, in [0, 1].

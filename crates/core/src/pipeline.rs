@@ -23,7 +23,7 @@ use crate::inpaint::{
     edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
 };
 use crate::inspect::{range_mask, FarLimit, FocusSamples, IN_RANGE};
-use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
+use crate::luminance::{luma_rgb8, mean_luma, normalisation_factor, scale_in_place};
 use crate::optics::{index_to_distance_m, COC_APS_C_M};
 use crate::peak::{CurveTracker, PeakTracker};
 use crate::refine::{weighted_median, MedianParams};
@@ -817,6 +817,9 @@ fn dual_pipeline(
     let mut step_colour: Option<(RgbImage, f32)> = None;
     let mut seen_in_step = 0usize;
     let mut aif = RgbImage::new(w, h);
+    // Per pixel, the luma its colour gets at the end (NaN: its colour's own, the narrowest
+    // aperture's); only with several apertures.
+    let mut aif_luma = (m > 1).then(|| vec![f32::NAN; npx]);
     let mut source_frame = vec![0u32; npx];
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
     // Per aperture, the running argmax only (6 bytes a pixel): its spread across apertures is
@@ -838,9 +841,20 @@ fn dual_pipeline(
             // bias the measure. The colour is sampled only where a pixel needs it.
             let f = focus_measure(&fr.luma, params.operator, radius);
             let small = (aligning && a + 1 == m).then(|| downscale(&fr.luma, levels));
-            let colour =
-                narrowest(a).then(|| (fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma)), factor));
-            (f, fr.luma, colour, small)
+            // The narrowest aperture carries its colour (its luma follows from it), the
+            // others their luma: one plane per frame in flight, as before.
+            let (luma, colour) = if narrowest(a) {
+                // A source without colour: its grey is the already normalised luma.
+                let (rgb, factor) = match fr.rgb {
+                    Some(rgb) => (rgb, factor),
+                    None => (grey_to_rgb(&fr.luma), 1.0),
+                };
+                buffers::give_f32(fr.luma.data);
+                (None, Some((rgb, factor)))
+            } else {
+                (Some(fr.luma), None)
+            };
+            (f, luma, colour, small)
         },
         |k, a, (f, luma, colour, small)| {
             if let (Some(reg), Some(small)) = (registration.as_mut(), small) {
@@ -890,7 +904,7 @@ fn dual_pipeline(
                     },
                 );
             buffers::give_f32(f.data);
-            step_luma[a] = Some(luma);
+            step_luma[a] = luma;
             if colour.is_some() {
                 step_colour = colour;
             }
@@ -906,31 +920,47 @@ fn dual_pipeline(
                 buffers::give_f32(curve.data);
                 // Where this step is the curve's new peak, its colour and frame.
                 let (best_k, lumas, chroma) = (&tracker.best_k, &step_luma, &step_colour);
-                aif.data
-                    .par_chunks_mut(3 * w)
-                    .zip(source_frame.par_chunks_mut(w))
-                    .enumerate()
-                    .for_each(|(y, (aif_row, src_row))| {
-                        for x in 0..w {
-                            let i = y * w + x;
-                            if best_k[i] as usize != k {
-                                continue;
-                            }
-                            let sa = step_a[i] as usize;
-                            if let (Some(luma), Some((rgb, factor))) = (&lumas[sa], chroma) {
-                                let (l, c) = match sampler {
-                                    Some(sm) => (sm.sample(luma, x, y), sm.sample_rgb(rgb, x, y)),
-                                    None => (
-                                        luma.data[i],
-                                        [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
-                                    ),
-                                };
-                                let out = luma_with_chroma(l, c, *factor);
-                                aif_row[3 * x..3 * x + 3].copy_from_slice(&out);
-                            }
-                            src_row[x] = (k * m + sa) as u32;
+                let luma_rows = aif_luma.as_mut().map(|l| l.par_chunks_mut(w));
+                let gather = |y: usize,
+                              aif_row: &mut [u8],
+                              src_row: &mut [u32],
+                              mut l_row: Option<&mut [f32]>| {
+                    for x in 0..w {
+                        let i = y * w + x;
+                        if best_k[i] as usize != k {
+                            continue;
                         }
-                    });
+                        let sa = step_a[i] as usize;
+                        if let Some((rgb, _)) = chroma {
+                            let c = match sampler {
+                                Some(sm) => sm.sample_rgb(rgb, x, y),
+                                None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
+                            };
+                            aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                        }
+                        if let Some(l_row) = l_row.as_deref_mut() {
+                            l_row[x] = match (&lumas[sa], sampler) {
+                                (Some(luma), Some(sm)) => sm.sample(luma, x, y),
+                                (Some(luma), None) => luma.data[i],
+                                (None, _) => f32::NAN,
+                            };
+                        }
+                        src_row[x] = (k * m + sa) as u32;
+                    }
+                };
+                let rows = aif
+                    .data
+                    .par_chunks_mut(3 * w)
+                    .zip(source_frame.par_chunks_mut(w));
+                match luma_rows {
+                    Some(l) => rows
+                        .zip(l)
+                        .enumerate()
+                        .for_each(|(y, ((a, s), l))| gather(y, a, s, Some(l))),
+                    None => rows
+                        .enumerate()
+                        .for_each(|(y, (a, s))| gather(y, a, s, None)),
+                }
                 step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
                 for luma in step_luma.iter_mut().filter_map(Option::take) {
                     buffers::give_f32(luma.data);
@@ -941,6 +971,25 @@ fn dual_pipeline(
             }
         },
     )?;
+    // The all-in-focus colours: each pixel's chroma (its step's narrowest aperture, scaled by
+    // that frame's exposure factor) with its luma (all_in_focus::luma_with_chroma).
+    aif.data
+        .par_chunks_mut(3 * w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for x in 0..w {
+                let i = y * w + x;
+                let c: [u8; 3] = row[3 * x..3 * x + 3].try_into().unwrap();
+                let narrow = source_frame[i] as usize / m * m + m - 1;
+                let factor = exposure_factors[narrow];
+                let l = match &aif_luma {
+                    Some(l) if !l[i].is_nan() => l[i],
+                    _ => luma_rgb8(c[0], c[1], c[2]) * factor,
+                };
+                row[3 * x..3 * x + 3].copy_from_slice(&luma_with_chroma(l, c, factor));
+            }
+        });
+    drop(aif_luma);
     let (alignment, alignment_px) = if aligning {
         timings.push(("alignment (in the focus pass)".to_string(), align_s));
         (Some(alignment), Some(alignment_px))

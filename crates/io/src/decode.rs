@@ -19,6 +19,7 @@ use std::path::Path;
 
 use dualbracket_core::buffers;
 use dualbracket_core::image::{Frame, Plane, RgbImage};
+use dualbracket_core::luminance::{luma_rgb8, W_B, W_G, W_R};
 
 use crate::error::IoError;
 
@@ -28,10 +29,6 @@ pub const MAX_SIDE: usize = 65_535;
 pub const MAX_PIXELS: usize = 100_000_000;
 /// Largest file read into memory whole (JPEG, PFM), bytes.
 const MAX_FILE_BYTES: u64 = 1 << 30;
-
-const W_R: f32 = 0.299;
-const W_G: f32 = 0.587;
-const W_B: f32 = 0.114;
 
 /// Image container recognised from the first bytes of a file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -320,7 +317,7 @@ enum Samples {
 /// Luma in [0, 1] of one 8-bit RGB pixel (the weights of [`W_R`], [`W_G`], [`W_B`]).
 #[inline]
 fn luma_of(r: u8, g: u8, b: u8) -> f32 {
-    (W_R * r as f32 + W_G * g as f32 + W_B * b as f32) / 255.0
+    luma_rgb8(r, g, b)
 }
 
 /// [`luma_of`] over packed RGB, sixteen pixels at a time: the channels are first split into
