@@ -37,7 +37,8 @@ pub enum Method {
     Thesis,
     /// Beyond the thesis (DESIGN.md §3): one focus curve per pixel combining all apertures,
     /// a scalable focus operator and window, a windowed weighted Gaussian fit, a credibility
-    /// from the fit's sharpness, and the all-in-focus colour gathered in the same pass.
+    /// from the fit's sharpness, and the all-in-focus image gathered in the same pass (luma
+    /// of the aperture with the largest measure, chroma of the step's narrowest aperture).
     #[default]
     Dual,
 }
@@ -781,7 +782,8 @@ fn dual_pipeline(
 
     // Alignment streams with the frames: each focus step's narrowest aperture comes first
     // (after the reference frame), is registered to step 0 at a reduced resolution, and its
-    // similarity then resamples the measures and colours of every aperture of the step.
+    // similarity then resamples the measures and lumas of every aperture of the step, and
+    // its own colour.
     let levels = levels_for(w, ALIGN_MAX_WIDTH);
     let mut registration = params.align.then(|| {
         let seed = match (source.focal_length_m(), source.focus_distances_m()) {
@@ -801,7 +803,7 @@ fn dual_pipeline(
     // The current step's resampler (None: its frames are used as they are).
     let mut step_sampler: Option<Resampler> = None;
 
-    // One pass: per focus step, the aperture-weighted curve and, per pixel, the colour of the
+    // One pass: per focus step, the aperture-weighted curve and, per pixel, the luma of the
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
     progress.stage("focus measure", (n * m) as u64);
     let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
