@@ -116,49 +116,42 @@ fn stride_for(w: usize, h: usize, max: usize) -> usize {
     (((w * h) as f64 / max as f64).sqrt().ceil() as usize).max(1)
 }
 
-/// One output file: its name and the closure that writes it (returning a note, if any).
-type WriteTask<'a> = (
-    &'static str,
-    Box<dyn FnOnce(&Path) -> Result<Option<String>> + Send + 'a>,
-);
+/// Writes one output file to the given path, returning a note for the summary, if any.
+type WriteTaskFn<'a> = Box<dyn FnOnce(&Path) -> Result<Option<String>> + Send + 'a>;
+/// One output file: its name and the closure that writes it.
+type WriteTask<'a> = (&'static str, WriteTaskFn<'a>);
 
 /// Writes every contracted file for `result` into `out`, and the 3D exports when the depth
 /// is metric and `intrinsics` are known; returns the files and notes for the summary. The
 /// files are independent and written in parallel (each atomically).
-pub fn write_depth_outputs(
+pub fn write_depth_outputs<'a>(
     out: &Path,
-    r: &DepthResult,
+    r: &'a DepthResult,
     intrinsics: Option<Intrinsics>,
 ) -> Result<(Vec<PathBuf>, Vec<String>)> {
     let (w, h) = (r.width, r.height);
+    // The two shapes most files take: a float map as TIFF, a per-pixel code as 8-bit PNG.
+    let tiff = |plane: &'a Plane| -> WriteTaskFn<'a> {
+        Box::new(move |p| {
+            write::write_tiff_f32(p, plane)?;
+            Ok(None)
+        })
+    };
+    let png8 = |code: Box<dyn Fn(usize) -> u8 + Send + 'a>| -> WriteTaskFn<'a> {
+        Box::new(move |p| {
+            let v: Vec<u8> = (0..w * h).map(code).collect();
+            write::write_png_gray8(p, w, h, &v)?;
+            Ok(None)
+        })
+    };
     let mut tasks: Vec<WriteTask> = vec![
-        (
-            FOCUS_INDEX,
-            Box::new(|p| Ok(write::write_tiff_f32(p, &r.focus_index).map(|_| None)?)),
-        ),
-        (
-            INITIAL_INDEX,
-            Box::new(|p| Ok(write::write_tiff_f32(p, &r.initial).map(|_| None)?)),
-        ),
-        (
-            INPAINTED_INDEX,
-            Box::new(|p| Ok(write::write_tiff_f32(p, &r.inpainted).map(|_| None)?)),
-        ),
-        (
-            CONFIDENCE,
-            Box::new(|p| Ok(write::write_tiff_f32(p, &r.credibility).map(|_| None)?)),
-        ),
+        (FOCUS_INDEX, tiff(&r.focus_index)),
+        (INITIAL_INDEX, tiff(&r.initial)),
+        (INPAINTED_INDEX, tiff(&r.inpainted)),
+        (CONFIDENCE, tiff(&r.credibility)),
         (
             UNRELIABLE,
-            Box::new(move |p| {
-                let mask: Vec<u8> = r
-                    .unreliable
-                    .iter()
-                    .map(|&u| if u { 255 } else { 0 })
-                    .collect();
-                write::write_png_gray8(p, w, h, &mask)?;
-                Ok(None)
-            }),
+            png8(Box::new(|i| if r.unreliable[i] { 255 } else { 0 })),
         ),
         (
             ALL_IN_FOCUS,
@@ -178,27 +171,16 @@ pub fn write_depth_outputs(
         ),
         (
             OUT_OF_RANGE,
-            Box::new(move |p| {
-                let range: Vec<u8> = r
-                    .range
-                    .iter()
-                    .map(|&c| match c {
-                        NEARER => 128,
-                        BEYOND => 255,
-                        _ => 0,
-                    })
-                    .collect();
-                write::write_png_gray8(p, w, h, &range)?;
-                Ok(None)
-            }),
+            png8(Box::new(|i| match r.range[i] {
+                NEARER => 128,
+                BEYOND => 255,
+                _ => 0,
+            })),
         ),
     ];
     let mut notes = Vec::new();
     if let Some(d) = &r.depth_m {
-        tasks.push((
-            DEPTH_M,
-            Box::new(move |p| Ok(write::write_tiff_f32(p, d).map(|_| None)?)),
-        ));
+        tasks.push((DEPTH_M, tiff(d)));
         tasks.push((
             DEPTH_MM,
             Box::new(move |p| {

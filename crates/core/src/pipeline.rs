@@ -816,7 +816,7 @@ fn dual_pipeline(
     // in colour (all_in_focus::luma_with_chroma).
     let mut step_a = vec![0u16; npx];
     let mut step_luma: Vec<Option<Plane>> = (0..m).map(|_| None).collect();
-    let mut step_colour: Option<(RgbImage, f32)> = None;
+    let mut step_colour: Option<RgbImage> = None;
     let mut seen_in_step = 0usize;
     let mut aif = RgbImage::new(w, h);
     // Per pixel, the luma its colour gets at the end (NaN: its colour's own, the narrowest
@@ -842,17 +842,18 @@ fn dual_pipeline(
             // image itself would low-pass it by an amount that varies across the frame and
             // bias the measure. The colour is sampled only where a pixel needs it.
             let f = focus_measure(&fr.luma, params.operator, radius);
-            let small = (aligning && a + 1 == m).then(|| downscale(&fr.luma, levels));
+            let small = (aligning && narrowest(a)).then(|| downscale(&fr.luma, levels));
             // The narrowest aperture carries its colour (its luma follows from it), the
             // others their luma: one plane per frame in flight, as before.
             let (luma, colour) = if narrowest(a) {
-                // A source without colour: its grey is the already normalised luma.
-                let (rgb, factor) = match fr.rgb {
-                    Some(rgb) => (rgb, factor),
-                    None => (grey_to_rgb(&fr.luma), 1.0),
-                };
+                // A source without colour: its grey, at the frame's own exposure like any
+                // colour (the exposure factor is applied when the image is composed).
+                let rgb = fr.rgb.unwrap_or_else(|| {
+                    let raw = fr.luma.data.iter().map(|&v| v / factor).collect();
+                    grey_to_rgb(&Plane::from_vec(w, h, raw))
+                });
                 buffers::give_f32(fr.luma.data);
-                (None, Some((rgb, factor)))
+                (None, Some(rgb))
             } else {
                 (Some(fr.luma), None)
             };
@@ -933,7 +934,7 @@ fn dual_pipeline(
                             continue;
                         }
                         let sa = step_a[i] as usize;
-                        if let Some((rgb, _)) = chroma {
+                        if let Some(rgb) = chroma {
                             let c = match sampler {
                                 Some(sm) => sm.sample_rgb(rgb, x, y),
                                 None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
@@ -967,7 +968,7 @@ fn dual_pipeline(
                 for luma in step_luma.iter_mut().filter_map(Option::take) {
                     buffers::give_f32(luma.data);
                 }
-                if let Some((rgb, _)) = step_colour.take() {
+                if let Some(rgb) = step_colour.take() {
                     buffers::give_u8(rgb.data);
                 }
             }

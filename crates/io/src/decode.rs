@@ -314,13 +314,7 @@ enum Samples {
 
 /// Converts interleaved samples with `channels` per pixel (1 grey, 2 grey+alpha, 3 RGB,
 /// 4 RGBA; alpha ignored) to a frame.
-/// Luma in [0, 1] of one 8-bit RGB pixel (the weights of [`W_R`], [`W_G`], [`W_B`]).
-#[inline]
-fn luma_of(r: u8, g: u8, b: u8) -> f32 {
-    luma_rgb8(r, g, b)
-}
-
-/// [`luma_of`] over packed RGB, sixteen pixels at a time: the channels are first split into
+/// [`luma_rgb8`] over packed RGB, sixteen pixels at a time: the channels are first split into
 /// three arrays, so that the arithmetic runs on whole vectors (the same operations in the
 /// same order, so the same values as pixel by pixel).
 fn rgb_to_luma(rgb: &[u8]) -> Vec<f32> {
@@ -346,7 +340,7 @@ fn rgb_to_luma(rgb: &[u8]) -> Vec<f32> {
         .iter_mut()
         .zip(blocks.remainder().chunks_exact(3))
     {
-        *o = luma_of(px[0], px[1], px[2]);
+        *o = luma_rgb8(px[0], px[1], px[2]);
     }
     out
 }
@@ -387,7 +381,7 @@ fn to_frame(
             } else {
                 v.chunks_exact(channels)
                     .take(n)
-                    .map(|px| luma_of(px[0], px[1], px[2]))
+                    .map(|px| luma_rgb8(px[0], px[1], px[2]))
                     .collect()
             };
             if want_rgb && channels == 3 && v.len() == 3 * n {
@@ -751,7 +745,7 @@ mod tests {
             .collect();
         let plain: Vec<f32> = rgb
             .chunks_exact(3)
-            .map(|p| super::luma_of(p[0], p[1], p[2]))
+            .map(|p| super::luma_rgb8(p[0], p[1], p[2]))
             .collect();
         assert_eq!(super::rgb_to_luma(&rgb), plain);
     }
