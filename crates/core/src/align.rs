@@ -117,13 +117,16 @@ pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
     let mut out = vec![0f32; w * h];
     out.par_chunks_mut(w)
         .enumerate()
-        .for_each(|(y, row)| resampler.row(frame, y, row));
+        .for_each_init(Vec::new, |scratch, (y, row)| {
+            resampler.row(frame, y, scratch, row)
+        });
     Plane::from_vec(w, h, out)
 }
 
 /// Samples frames through a similarity by its per-axis bilinear taps: whole rows of a plane
-/// (so a warp can be fused into whatever consumes its rows, with no warped plane), or RGB
-/// one pixel at a time (for gathering colour only where it is needed).
+/// (so a warp can be fused into whatever consumes its rows, with no warped plane), or one
+/// pixel at a time; RGB by rows blended once, then read at any pixels (for gathering colour
+/// only where it is needed).
 #[derive(Clone, Debug)]
 pub struct Resampler {
     xs: Vec<(usize, usize, f32)>,
@@ -139,19 +142,22 @@ impl Resampler {
         }
     }
 
-    /// Row y of [`warp`]`(frame)` into `out`.
+    /// Row y of [`warp`]`(frame)` into `out`: the two source rows blended vertically into
+    /// `scratch` (contiguous, so it vectorises), then two taps per pixel along the row. The
+    /// same arithmetic as [`Resampler::sample`], so the two agree bit for bit.
     #[inline]
-    pub fn row(&self, frame: &Plane, y: usize, out: &mut [f32]) {
+    pub fn row(&self, frame: &Plane, y: usize, scratch: &mut Vec<f32>, out: &mut [f32]) {
         let w = frame.width;
         let (y0, y1, fy) = self.ys[y];
         let (r0, r1) = (
             &frame.data[y0 * w..(y0 + 1) * w],
             &frame.data[y1 * w..(y1 + 1) * w],
         );
+        scratch.clear();
+        scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| a + (b - a) * fy));
+        let v = &scratch[..];
         for (o, &(x0, x1, fx)) in out.iter_mut().zip(&self.xs) {
-            let a = r0[x0] + (r0[x1] - r0[x0]) * fx;
-            let b = r1[x0] + (r1[x1] - r1[x0]) * fx;
-            *o = a + (b - a) * fy;
+            *o = v[x0] + (v[x1] - v[x0]) * fx;
         }
     }
 
@@ -161,27 +167,57 @@ impl Resampler {
         let w = frame.width;
         let (y0, y1, fy) = self.ys[y];
         let (x0, x1, fx) = self.xs[x];
-        let p = |yy: usize, xx: usize| frame.data[yy * w + xx];
-        let a = p(y0, x0) + (p(y0, x1) - p(y0, x0)) * fx;
-        let b = p(y1, x0) + (p(y1, x1) - p(y1, x0)) * fx;
-        a + (b - a) * fy
+        let v = |xx: usize| {
+            let (a, b) = (frame.data[y0 * w + xx], frame.data[y1 * w + xx]);
+            a + (b - a) * fy
+        };
+        let (a, b) = (v(x0), v(x1));
+        a + (b - a) * fx
+    }
+
+    /// The vertical half of [`Resampler::sample_rgb`] for row y, every column: the two
+    /// source rows blended into `scratch` (3 floats a pixel), for [`Resampler::rgb_at`].
+    #[inline]
+    pub fn rgb_row(&self, frame: &RgbImage, y: usize, scratch: &mut Vec<f32>) {
+        let w3 = 3 * frame.width;
+        let (y0, y1, fy) = self.ys[y];
+        let (r0, r1) = (
+            &frame.data[y0 * w3..(y0 + 1) * w3],
+            &frame.data[y1 * w3..(y1 + 1) * w3],
+        );
+        scratch.clear();
+        scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| {
+            let (a, b) = (a as f32, b as f32);
+            a + (b - a) * fy
+        }));
+    }
+
+    /// Pixel x of the warped row whose [`Resampler::rgb_row`] is `row`; equal to
+    /// [`Resampler::sample_rgb`] there.
+    #[inline]
+    pub fn rgb_at(&self, row: &[f32], x: usize) -> [u8; 3] {
+        let (x0, x1, fx) = self.xs[x];
+        let (p, q) = (&row[3 * x0..3 * x0 + 3], &row[3 * x1..3 * x1 + 3]);
+        [0, 1, 2].map(|c| (p[c] + (q[c] - p[c]) * fx + 0.5).clamp(0.0, 255.0) as u8)
     }
 
     /// frame(S(x, y)), bilinear, rounded.
     #[inline]
     pub fn sample_rgb(&self, frame: &RgbImage, x: usize, y: usize) -> [u8; 3] {
-        let w = frame.width;
+        let w3 = 3 * frame.width;
         let (y0, y1, fy) = self.ys[y];
         let (x0, x1, fx) = self.xs[x];
-        let (r0, r1) = (3 * y0 * w, 3 * y1 * w);
-        let mut out = [0u8; 3];
-        for (c, o) in out.iter_mut().enumerate() {
-            let p = |r: usize, xx: usize| frame.data[r + 3 * xx + c] as f32;
-            let a = p(r0, x0) + (p(r0, x1) - p(r0, x0)) * fx;
-            let b = p(r1, x0) + (p(r1, x1) - p(r1, x0)) * fx;
-            *o = (a + (b - a) * fy + 0.5).clamp(0.0, 255.0) as u8;
-        }
-        out
+        let v = |xx: usize, c: usize| {
+            let (a, b) = (
+                frame.data[y0 * w3 + 3 * xx + c] as f32,
+                frame.data[y1 * w3 + 3 * xx + c] as f32,
+            );
+            a + (b - a) * fy
+        };
+        [0, 1, 2].map(|c| {
+            let (a, b) = (v(x0, c), v(x1, c));
+            (a + (b - a) * fx + 0.5).clamp(0.0, 255.0) as u8
+        })
     }
 }
 
@@ -190,11 +226,14 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
     let (w, h) = (frame.width, frame.height);
     let sampler = Resampler::new(w, h, s);
     let mut out = vec![0u8; w * h * 3];
-    out.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
-        for x in 0..w {
-            row[3 * x..3 * x + 3].copy_from_slice(&sampler.sample_rgb(frame, x, y));
-        }
-    });
+    out.par_chunks_mut(3 * w)
+        .enumerate()
+        .for_each_init(Vec::new, |scratch, (y, row)| {
+            sampler.rgb_row(frame, y, scratch);
+            for x in 0..w {
+                row[3 * x..3 * x + 3].copy_from_slice(&sampler.rgb_at(scratch, x));
+            }
+        });
     RgbImage::from_vec(w, h, out)
 }
 
@@ -633,6 +672,10 @@ mod tests {
                 let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
                 assert!((fast.at(x, y) - bilinear(&frame, sx, sy)).abs() < 1e-5);
                 assert_eq!(resampler.sample(&frame, x, y), fast.at(x, y));
+                assert_eq!(
+                    resampler.sample_rgb(&rgb, x, y),
+                    fast_rgb.data[3 * (y * 61 + x)..3 * (y * 61 + x) + 3]
+                );
                 let sx = sx.clamp(0.0, 60.0);
                 let sy = sy.clamp(0.0, 36.0);
                 let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);

@@ -19,6 +19,7 @@ pub mod peak;
 pub mod pipeline;
 pub mod refine;
 pub mod source;
+pub mod stream;
 pub mod tv;
 
 pub use pipeline::{

@@ -263,10 +263,22 @@ pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
     let mut s = [0f64; 5];
     let mut r = [0f64; 3];
     let peak = samples.iter().map(|p| p.1).fold(0f32, f32::max).max(1e-30) as f64;
-    for &(t, f) in samples {
+    // Each sample's log, taken once for the fit and its residual (on the stack for the
+    // short windows of the streaming tracker).
+    let mut stack = [0f64; 16];
+    let mut heap = Vec::new();
+    let logs: &mut [f64] = if samples.len() <= stack.len() {
+        &mut stack[..samples.len()]
+    } else {
+        heap.resize(samples.len(), 0.0);
+        &mut heap
+    };
+    for (l, &(_, f)) in logs.iter_mut().zip(samples) {
+        *l = (f as f64 + LN_EPSILON).ln();
+    }
+    for (&(t, f), &l) in samples.iter().zip(logs.iter()) {
         let (t, f) = (t as f64, f as f64);
         let wgt = (f / peak).powi(2);
-        let l = (f + LN_EPSILON).ln();
         let mut tp = 1.0;
         for q in s.iter_mut() {
             *q += wgt * tp;
@@ -300,10 +312,10 @@ pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
     let (a, b, c) = (col(0), col(1), col(2));
     let residual = {
         let (mut num, mut den) = (0f64, 0f64);
-        for &(t, f) in samples {
+        for (&(t, f), &l) in samples.iter().zip(logs.iter()) {
             let (t, f) = (t as f64, f as f64);
             let wgt = (f / peak).powi(2);
-            let e = (f + LN_EPSILON).ln() - (a + b * t + c * t * t);
+            let e = l - (a + b * t + c * t * t);
             num += wgt * e * e;
             den += wgt;
         }

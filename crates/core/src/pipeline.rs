@@ -74,7 +74,8 @@ pub struct DepthParams {
     pub lambda: Option<f32>,
     /// Step 6 solver.
     pub inpaint: InpaintParams,
-    /// Frames measured concurrently (bounded memory: this many focus-measure planes in flight).
+    /// Frames measured but not yet consumed, at most (bounded memory: this many focus-measure
+    /// planes in flight).
     pub frames_in_flight: usize,
     /// Dual method: focus operator and window radius (`None` = [`auto_radius`]).
     pub operator: Operator,
@@ -273,10 +274,10 @@ fn check_size(fr: &Frame, k: usize, a: usize, (w, h): (usize, usize)) -> Result<
 }
 
 /// Streams every frame once in focus-major order ([`frame_order`]): the reference frame
-/// (0, 0) first (its mean luma normalises the others), then bounded batches measured in
-/// parallel by `map` and handed to `consume` strictly in order. The serial `consume` of one
-/// batch overlaps the measuring of the next, so at most two batches are in memory. Returns
-/// the per-frame normalisation factors.
+/// (0, 0) first (its mean luma normalises the others), then the rest measured in parallel by
+/// `map` and handed to `consume` strictly in order ([`crate::stream::for_each_ordered`]),
+/// with at most `frames_in_flight` frames measured but not yet consumed. Returns the
+/// per-frame normalisation factors.
 fn stream_frames<T: Send>(
     source: &dyn FrameSource,
     params: &DepthParams,
@@ -307,41 +308,26 @@ fn stream_frames<T: Send>(
     progress.advance(1);
     let order = frame_order(n, m, narrowest_first);
     let order = &order[1..];
-    type Batch<'c, T> = (&'c [(usize, usize)], Vec<Result<(T, f32), PipelineError>>);
-    let mut drain = |batch: Batch<'_, T>| -> Result<(), PipelineError> {
-        for (&(k, a), res) in batch.0.iter().zip(batch.1) {
-            let (value, factor) = res?;
+    crate::stream::for_each_ordered(
+        order.len(),
+        params.frames_in_flight,
+        |i| {
+            let (k, a) = order[i];
+            let fr = source
+                .load(k, a, want_rgb(k, a))
+                .map_err(PipelineError::Source)?;
+            check_size(&fr, k, a, size)?;
+            let (fr, factor, _) = normalise(fr, Some(reference_mean));
+            Ok((map(k, a, fr, factor), factor))
+        },
+        |i, (value, factor)| {
+            let (k, a) = order[i];
             factors[k * m + a] = factor;
             consume(k, a, value);
             progress.advance(1);
-        }
-        Ok(())
-    };
-    let mut pending: Option<Batch<'_, T>> = None;
-    for chunk in order.chunks(params.frames_in_flight.max(1)) {
-        let previous = pending.take();
-        let (measured, drained) = rayon::join(
-            || {
-                chunk
-                    .par_iter()
-                    .map(|&(k, a)| {
-                        let fr = source
-                            .load(k, a, want_rgb(k, a))
-                            .map_err(PipelineError::Source)?;
-                        check_size(&fr, k, a, size)?;
-                        let (fr, factor, _) = normalise(fr, Some(reference_mean));
-                        Ok((map(k, a, fr, factor), factor))
-                    })
-                    .collect::<Vec<_>>()
-            },
-            || previous.map_or(Ok(()), &mut drain),
-        );
-        drained?;
-        pending = Some((chunk, measured));
-    }
-    if let Some(last) = pending {
-        drain(last)?;
-    }
+            Ok(())
+        },
+    )?;
     Ok(factors)
 }
 
@@ -891,12 +877,12 @@ fn dual_pipeline(
                 .zip(step_a.par_chunks_mut(w))
                 .enumerate()
                 .for_each_init(
-                    Vec::new,
-                    |warped, (y, ((((comb, ap_best), ap_k), best), best_a))| {
+                    || (Vec::new(), Vec::new()),
+                    |(warped, scratch), (y, ((((comb, ap_best), ap_k), best), best_a))| {
                         let row = match sampler {
                             Some(sm) => {
                                 warped.resize(w, 0.0);
-                                sm.row(&f, y, warped);
+                                sm.row(&f, y, scratch, warped);
                                 &warped[..]
                             }
                             None => &f.data[y * w..(y + 1) * w],
@@ -924,10 +910,13 @@ fn dual_pipeline(
                 // Where this step is the curve's new peak, its colour and frame.
                 let (best_k, lumas, chroma) = (&tracker.best_k, &step_luma, &step_colour);
                 let luma_rows = aif_luma.as_mut().map(|l| l.par_chunks_mut(w));
-                let gather = |y: usize,
+                // The warped colour row is blended vertically once, at its first pixel needed.
+                let gather = |rgb_row: &mut Vec<f32>,
+                              y: usize,
                               aif_row: &mut [u8],
                               src_row: &mut [u32],
                               mut l_row: Option<&mut [f32]>| {
+                    let mut blended = false;
                     for x in 0..w {
                         let i = y * w + x;
                         if best_k[i] as usize != k {
@@ -936,7 +925,13 @@ fn dual_pipeline(
                         let sa = step_a[i] as usize;
                         if let Some(rgb) = chroma {
                             let c = match sampler {
-                                Some(sm) => sm.sample_rgb(rgb, x, y),
+                                Some(sm) => {
+                                    if !blended {
+                                        sm.rgb_row(rgb, y, rgb_row);
+                                        blended = true;
+                                    }
+                                    sm.rgb_at(rgb_row, x)
+                                }
                                 None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
                             };
                             aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
@@ -959,10 +954,10 @@ fn dual_pipeline(
                     Some(l) => rows
                         .zip(l)
                         .enumerate()
-                        .for_each(|(y, ((a, s), l))| gather(y, a, s, Some(l))),
+                        .for_each_init(Vec::new, |c, (y, ((a, s), l))| gather(c, y, a, s, Some(l))),
                     None => rows
                         .enumerate()
-                        .for_each(|(y, (a, s))| gather(y, a, s, None)),
+                        .for_each_init(Vec::new, |c, (y, (a, s))| gather(c, y, a, s, None)),
                 }
                 step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
                 for luma in step_luma.iter_mut().filter_map(Option::take) {
