@@ -198,7 +198,12 @@ impl Resampler {
     pub fn rgb_at(&self, row: &[f32], x: usize) -> [u8; 3] {
         let (x0, x1, fx) = self.xs[x];
         let (p, q) = (&row[3 * x0..3 * x0 + 3], &row[3 * x1..3 * x1 + 3]);
-        [0, 1, 2].map(|c| (p[c] + (q[c] - p[c]) * fx + 0.5).clamp(0.0, 255.0) as u8)
+        // `as u8` saturates, so no clamp is needed.
+        [
+            (p[0] + (q[0] - p[0]) * fx + 0.5) as u8,
+            (p[1] + (q[1] - p[1]) * fx + 0.5) as u8,
+            (p[2] + (q[2] - p[2]) * fx + 0.5) as u8,
+        ]
     }
 
     /// frame(S(x, y)), bilinear, rounded.
@@ -214,10 +219,11 @@ impl Resampler {
             );
             a + (b - a) * fy
         };
-        [0, 1, 2].map(|c| {
+        let c = |c: usize| {
             let (a, b) = (v(x0, c), v(x1, c));
-            (a + (b - a) * fx + 0.5).clamp(0.0, 255.0) as u8
-        })
+            (a + (b - a) * fx + 0.5) as u8
+        };
+        [c(0), c(1), c(2)]
     }
 }
 

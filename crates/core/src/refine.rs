@@ -401,6 +401,36 @@ mod tests {
     }
 
     #[test]
+    fn fast_median_equals_the_plain_one_with_ties_zero_weights_and_small_frames() {
+        // Few depth levels (many ties), two far-apart colours (weights cut to 0 between
+        // them), and frames narrower and shorter than the window.
+        let mut rng = Lcg(11);
+        for (w, h) in [(1usize, 1usize), (3, 2), (9, 17), (40, 6)] {
+            for levels in [3.0f32, 50.0] {
+                let values = Plane::from_vec(
+                    w,
+                    h,
+                    (0..w * h).map(|_| (rng.next() * levels).floor()).collect(),
+                );
+                let valid: Vec<bool> = (0..w * h).map(|_| rng.next() > 0.3).collect();
+                let mut guide = RgbImage::new(w, h);
+                for px in guide.data.chunks_exact_mut(3) {
+                    let c = if rng.next() < 0.5 { 10 } else { 200 };
+                    px.copy_from_slice(&[c, c, c]);
+                }
+                for params in [
+                    MedianParams::for_focus_radius(1),
+                    MedianParams::for_focus_radius(3),
+                ] {
+                    let fast = weighted_median(&values, &valid, &guide, &params);
+                    let plain = weighted_median_plain(&values, &valid, &guide, &params);
+                    assert_eq!(fast.data, plain.data, "{w}x{h} {levels} {params:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn no_valid_neighbour_keeps_the_value() {
         let values = Plane::from_vec(3, 1, vec![1.0, 2.0, 3.0]);
         let guide = RgbImage {
