@@ -302,6 +302,7 @@ mod tests {
         let at = |x: isize, yy: isize| y.data[mirror(yy, h) * w + mirror(x, w)];
         let lapm = pointwise_response(&y, Operator::ModifiedLaplacian);
         let teng = pointwise_response(&y, Operator::Tenengrad);
+        let sml = pointwise_response(&y, Operator::SumModifiedLaplacian);
         for yy in 0..h as isize {
             for x in 0..w as isize {
                 let c = 2.0 * at(x, yy);
@@ -309,6 +310,7 @@ mod tests {
                     + (c - at(x, yy - 1) - at(x, yy + 1)).abs();
                 let i = yy as usize * w + x as usize;
                 assert!((lapm.data[i] - ml * ml).abs() < 1e-5);
+                assert!((sml.data[i] - ml).abs() < 1e-5);
                 let gx = at(x + 1, yy - 1) + 2.0 * at(x + 1, yy) + at(x + 1, yy + 1)
                     - at(x - 1, yy - 1)
                     - 2.0 * at(x - 1, yy)
@@ -589,8 +591,31 @@ fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
                 }
             };
             o[0] = ml(0, left(0), right(0));
-            for x in 1..w.saturating_sub(1) {
-                o[x] = ml(x, x - 1, x + 1);
+            if w > 2 {
+                // The interior as zipped slices (no index arithmetic, no bounds checks), one
+                // loop per variant: it vectorises.
+                let n = w - 2;
+                let inner = o[1..w - 1]
+                    .iter_mut()
+                    .zip(&c[..n])
+                    .zip(&c[1..n + 1])
+                    .zip(&c[2..])
+                    .zip(&u[1..n + 1])
+                    .zip(&d[1..n + 1]);
+                let v = |l: f32, cc: f32, r: f32, uu: f32, dd: f32| {
+                    let cc = 2.0 * cc;
+                    (cc - l - r).abs() + (cc - uu - dd).abs()
+                };
+                if squared {
+                    for (((((o, &l), &cc), &r), &uu), &dd) in inner {
+                        let m = v(l, cc, r, uu, dd);
+                        *o = m * m;
+                    }
+                } else {
+                    for (((((o, &l), &cc), &r), &uu), &dd) in inner {
+                        *o = v(l, cc, r, uu, dd);
+                    }
+                }
             }
             if w > 1 {
                 o[w - 1] = ml(w - 1, left(w - 1), right(w - 1));
@@ -603,8 +628,16 @@ fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
                 gx * gx + gy * gy
             };
             o[0] = sobel(0, left(0), right(0));
-            for x in 1..w.saturating_sub(1) {
-                o[x] = sobel(x, x - 1, x + 1);
+            if w > 2 {
+                let n = w - 2;
+                let (ul, ux, ur) = (&u[..n], &u[1..n + 1], &u[2..n + 2]);
+                let (cl, cr) = (&c[..n], &c[2..n + 2]);
+                let (dl, dx, dr) = (&d[..n], &d[1..n + 1], &d[2..n + 2]);
+                for (x, o) in o[1..w - 1].iter_mut().enumerate() {
+                    let gx = ur[x] + 2.0 * cr[x] + dr[x] - ul[x] - 2.0 * cl[x] - dl[x];
+                    let gy = dl[x] + 2.0 * dx[x] + dr[x] - ul[x] - 2.0 * ux[x] - ur[x];
+                    *o = gx * gx + gy * gy;
+                }
             }
             if w > 1 {
                 o[w - 1] = sobel(w - 1, left(w - 1), right(w - 1));
