@@ -78,14 +78,33 @@ fn bilinear(p: &Plane, x: f64, y: f64) -> f32 {
 /// Bilinear taps along one axis: for each output coordinate, the two source indices and the
 /// weight of the second. The similarity has no rotation, so x′ depends on x only and y′ on y
 /// only, and a warp is separable into per-column and per-row taps.
-fn axis_taps(n: usize, centre: f64, scale: f64, shift: f64) -> Vec<(usize, usize, f32)> {
+fn axis_taps(n: usize, centre: f64, scale: f64, shift: f64) -> Vec<Tap> {
     (0..n)
         .map(|i| {
             let v = (centre + scale * (i as f64 - centre) + shift).clamp(0.0, (n - 1) as f64);
             let i0 = v.floor() as usize;
-            (i0, (i0 + 1).min(n - 1), (v - i0 as f64) as f32)
+            Tap {
+                i0: i0 as u32,
+                i1: (i0 + 1).min(n - 1) as u32,
+                f: (v - i0 as f64) as f32,
+            }
         })
         .collect()
+}
+
+/// One bilinear tap pair along an axis, compact (12 bytes) so that a row's taps stay in cache.
+#[derive(Clone, Copy, Debug)]
+struct Tap {
+    i0: u32,
+    i1: u32,
+    f: f32,
+}
+
+impl Tap {
+    #[inline(always)]
+    fn get(self) -> (usize, usize, f32) {
+        (self.i0 as usize, self.i1 as usize, self.f)
+    }
 }
 
 /// Per output coordinate along one axis, the lower bilinear tap and its weight for the
@@ -129,8 +148,8 @@ pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
 /// only where it is needed).
 #[derive(Clone, Debug)]
 pub struct Resampler {
-    xs: Vec<(usize, usize, f32)>,
-    ys: Vec<(usize, usize, f32)>,
+    xs: Vec<Tap>,
+    ys: Vec<Tap>,
 }
 
 impl Resampler {
@@ -148,7 +167,7 @@ impl Resampler {
     #[inline]
     pub fn row(&self, frame: &Plane, y: usize, scratch: &mut Vec<f32>, out: &mut [f32]) {
         let w = frame.width;
-        let (y0, y1, fy) = self.ys[y];
+        let (y0, y1, fy) = self.ys[y].get();
         let (r0, r1) = (
             &frame.data[y0 * w..(y0 + 1) * w],
             &frame.data[y1 * w..(y1 + 1) * w],
@@ -156,7 +175,8 @@ impl Resampler {
         scratch.clear();
         scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| a + (b - a) * fy));
         let v = &scratch[..];
-        for (o, &(x0, x1, fx)) in out.iter_mut().zip(&self.xs) {
+        for (o, t) in out.iter_mut().zip(&self.xs) {
+            let (x0, x1, fx) = t.get();
             *o = v[x0] + (v[x1] - v[x0]) * fx;
         }
     }
@@ -165,8 +185,8 @@ impl Resampler {
     #[inline]
     pub fn sample(&self, frame: &Plane, x: usize, y: usize) -> f32 {
         let w = frame.width;
-        let (y0, y1, fy) = self.ys[y];
-        let (x0, x1, fx) = self.xs[x];
+        let (y0, y1, fy) = self.ys[y].get();
+        let (x0, x1, fx) = self.xs[x].get();
         let v = |xx: usize| {
             let (a, b) = (frame.data[y0 * w + xx], frame.data[y1 * w + xx]);
             a + (b - a) * fy
@@ -180,7 +200,7 @@ impl Resampler {
     #[inline]
     pub fn rgb_row(&self, frame: &RgbImage, y: usize, scratch: &mut Vec<f32>) {
         let w3 = 3 * frame.width;
-        let (y0, y1, fy) = self.ys[y];
+        let (y0, y1, fy) = self.ys[y].get();
         let (r0, r1) = (
             &frame.data[y0 * w3..(y0 + 1) * w3],
             &frame.data[y1 * w3..(y1 + 1) * w3],
@@ -196,7 +216,7 @@ impl Resampler {
     /// [`Resampler::sample_rgb`] there.
     #[inline]
     pub fn rgb_at(&self, row: &[f32], x: usize) -> [u8; 3] {
-        let (x0, x1, fx) = self.xs[x];
+        let (x0, x1, fx) = self.xs[x].get();
         let (p, q) = (&row[3 * x0..3 * x0 + 3], &row[3 * x1..3 * x1 + 3]);
         // `as u8` saturates, so no clamp is needed.
         [
@@ -210,8 +230,8 @@ impl Resampler {
     #[inline]
     pub fn sample_rgb(&self, frame: &RgbImage, x: usize, y: usize) -> [u8; 3] {
         let w3 = 3 * frame.width;
-        let (y0, y1, fy) = self.ys[y];
-        let (x0, x1, fx) = self.xs[x];
+        let (y0, y1, fy) = self.ys[y].get();
+        let (x0, x1, fx) = self.xs[x].get();
         let v = |xx: usize, c: usize| {
             let (a, b) = (
                 frame.data[y0 * w3 + 3 * xx + c] as f32,
