@@ -1004,9 +1004,13 @@ fn dual_pipeline(
     // per-aperture peaks (as the thesis, on argmax), else the fit's width over its contrast.
     let t = Instant::now();
     drop(aperture_best);
-    let fits: Vec<(f32, f32)> = (0..npx)
-        .into_par_iter()
-        .map(|i| {
+    // Straight into the two maps: no pair vector (192 MB at 24 MP) and no second pass.
+    let (mut initial, mut credibility) = (vec![0f32; npx], vec![0f32; npx]);
+    initial
+        .par_iter_mut()
+        .zip(credibility.par_iter_mut())
+        .enumerate()
+        .for_each(|(i, (out_mean, out_credibility))| {
             let fit = tracker.fit(i);
             let credibility = if m >= 3 {
                 // No per-pixel allocation: the apertures' argmax read in place, twice.
@@ -1027,12 +1031,12 @@ fn dual_pipeline(
             } else {
                 tracker.best_k[i] as f32
             };
-            (mean, credibility)
-        })
-        .collect();
+            *out_mean = mean;
+            *out_credibility = credibility;
+        });
     drop(tracker);
-    let initial = Plane::from_vec(w, h, fits.iter().map(|f| f.0).collect());
-    let credibility = Plane::from_vec(w, h, fits.iter().map(|f| f.1).collect());
+    let initial = Plane::from_vec(w, h, initial);
+    let credibility = Plane::from_vec(w, h, credibility);
     let unreliable = unreliable_mask(&credibility, params.credibility_threshold);
     timings.push(("fit + credibility".to_string(), t.elapsed().as_secs_f64()));
     let mut rof = params.rof(m);
