@@ -1,7 +1,8 @@
 //! The whole depth pipeline (DESIGN.md §2, steps 1–9) over a [`FrameSource`], streaming:
 //! each frame is decoded once for the depth (a second, colour read of only the needed focus
-//! steps composes the thesis's all-in-focus image), frames are measured in parallel in
-//! bounded batches, and per-aperture [`PeakTracker`]s are updated in place in focus order,
+//! steps composes the thesis's all-in-focus image), frames are measured in parallel with a
+//! bound on those in flight ([`crate::stream`]), and the per-pixel peak state is updated in
+//! place in focus order,
 //! so memory is O(apertures × pixels), independent of the number of focus steps.
 
 use std::time::Instant;
