@@ -1,6 +1,7 @@
 //! Per-kernel timings on one 720 × 480 frame (a 600D movie-mode frame, the bench's base
 //! case): `cargo bench -p dualbracket-core`. The inputs are synthetic: a textured luma, a
-//! noisy two-level depth map with 5 % of its pixels to fill, and a two-colour guide.
+//! noisy two-level depth map with 5 % of its pixels to fill, and a two-colour guide; the
+//! median also runs on a smooth two-plane scene, closer to a measured map.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dualbracket_core::align::{downscale, warp, AlignParams, Similarity, StepRegistration};
@@ -41,6 +42,37 @@ fn depth_and_guide() -> (Plane, RgbImage, Vec<bool>) {
     }
     let unreliable = (0..W * H).map(|i| noise(i, 4) < 0.05).collect();
     (Plane::from_vec(W, H, depth), guide, unreliable)
+}
+
+/// Two slanted planes (depth 4..12 on the left third, 18..26 beyond it) with ±0.05 noise,
+/// and a guide shading smoothly within each plane.
+fn smooth_scene() -> (Plane, RgbImage) {
+    let edge = W / 3;
+    let depth = (0..W * H)
+        .map(|i| {
+            let (x, y) = ((i % W) as f32, (i / W) as f32);
+            let base = if i % W < edge {
+                4.0 + 8.0 * y / H as f32
+            } else {
+                18.0 + 8.0 * x / W as f32
+            };
+            base + 0.1 * (noise(i, 5) - 0.5)
+        })
+        .collect();
+    let mut guide = RgbImage::new(W, H);
+    for i in 0..W * H {
+        let (x, y) = ((i % W) as f32, (i / W) as f32);
+        let (base, slope) = if i % W < edge {
+            (50.0, 0.05)
+        } else {
+            (170.0, -0.04)
+        };
+        for c in 0..3 {
+            let v = base + slope * (x + y) + 10.0 * c as f32 + 3.0 * noise(3 * i + c, 6);
+            guide.data[3 * i + c] = v.clamp(0.0, 255.0) as u8;
+        }
+    }
+    (Plane::from_vec(W, H, depth), guide)
 }
 
 fn kernels(c: &mut Criterion) {
@@ -85,6 +117,20 @@ fn kernels(c: &mut Criterion) {
                 black_box(&depth),
                 &reliable,
                 &guide,
+                &MedianParams::for_focus_radius(radius),
+            )
+        })
+    });
+    // A depth map like a measured one: two slanted planes meeting at an occluding edge,
+    // with a little noise, under a guide whose colour varies smoothly within each surface.
+    // (Sorting and selection costs depend on the values: on pure noise they differ.)
+    let (scene_depth, scene_guide) = smooth_scene();
+    c.bench_function("edge-aware median 720x480 (smooth scene)", |b| {
+        b.iter(|| {
+            weighted_median(
+                black_box(&scene_depth),
+                &reliable,
+                &scene_guide,
                 &MedianParams::for_focus_radius(radius),
             )
         })
