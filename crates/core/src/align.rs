@@ -217,13 +217,7 @@ impl Resampler {
     #[inline]
     pub fn rgb_at(&self, row: &[f32], x: usize) -> [u8; 3] {
         let (x0, x1, fx) = self.xs[x].get();
-        let (p, q) = (&row[3 * x0..3 * x0 + 3], &row[3 * x1..3 * x1 + 3]);
-        // `as u8` saturates, so no clamp is needed.
-        [
-            (p[0] + (q[0] - p[0]) * fx + 0.5) as u8,
-            (p[1] + (q[1] - p[1]) * fx + 0.5) as u8,
-            (p[2] + (q[2] - p[2]) * fx + 0.5) as u8,
-        ]
+        lerp_rgb(&row[3 * x0..3 * x0 + 3], &row[3 * x1..3 * x1 + 3], fx)
     }
 
     /// frame(S(x, y)), bilinear, rounded.
@@ -232,19 +226,29 @@ impl Resampler {
         let w3 = 3 * frame.width;
         let (y0, y1, fy) = self.ys[y].get();
         let (x0, x1, fx) = self.xs[x].get();
-        let v = |xx: usize, c: usize| {
-            let (a, b) = (
-                frame.data[y0 * w3 + 3 * xx + c] as f32,
-                frame.data[y1 * w3 + 3 * xx + c] as f32,
-            );
-            a + (b - a) * fy
+        // The vertical blend of column xx, as rgb_row computes it.
+        let v = |xx: usize| {
+            [0, 1, 2].map(|c| {
+                let (a, b) = (
+                    frame.data[y0 * w3 + 3 * xx + c] as f32,
+                    frame.data[y1 * w3 + 3 * xx + c] as f32,
+                );
+                a + (b - a) * fy
+            })
         };
-        let c = |c: usize| {
-            let (a, b) = (v(x0, c), v(x1, c));
-            (a + (b - a) * fx + 0.5) as u8
-        };
-        [c(0), c(1), c(2)]
+        lerp_rgb(&v(x0), &v(x1), fx)
     }
+}
+
+/// The horizontal half of the RGB bilinear sample: p + (q − p)·fx per channel, rounded to
+/// 8 bits (`as u8` saturates, so no clamp is needed).
+#[inline(always)]
+fn lerp_rgb(p: &[f32], q: &[f32], fx: f32) -> [u8; 3] {
+    [
+        (p[0] + (q[0] - p[0]) * fx + 0.5) as u8,
+        (p[1] + (q[1] - p[1]) * fx + 0.5) as u8,
+        (p[2] + (q[2] - p[2]) * fx + 0.5) as u8,
+    ]
 }
 
 /// RGB version of [`warp`].
@@ -595,13 +599,8 @@ mod tests {
 
     fn texture(w: usize, h: usize) -> Plane {
         // Smooth random blobs plus fine detail, not periodic.
-        let mut s = 3u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::test_rng::Lcg(3);
+        let mut rnd = || rng.next();
         let coarse: Vec<f32> = (0..(w / 8 + 2) * (h / 8 + 2)).map(|_| rnd()).collect();
         let cw = w / 8 + 2;
         let data = (0..w * h)

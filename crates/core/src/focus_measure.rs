@@ -179,15 +179,8 @@ mod tests {
     }
 
     fn pseudo_random_plane(w: usize, h: usize, seed: u64) -> Plane {
-        let mut s = seed;
-        let data = (0..w * h)
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((s >> 40) as f32) / (1u64 << 24) as f32
-            })
-            .collect();
+        let mut rng = crate::test_rng::Lcg(seed);
+        let data = (0..w * h).map(|_| rng.next()).collect();
         Plane::from_vec(w, h, data)
     }
 

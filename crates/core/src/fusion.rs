@@ -87,6 +87,9 @@ pub fn fold_aperture_row(
             sa[j] = (sa[j] & !m) | (a & m);
         }
     }
+    // Whole lanes, then the rest: the two calls are written out, since one closure serving
+    // both is not inlined per call and the fixed-width lanes then lose their vectorisation
+    // (measured: +0.5 s of CPU on 340 frames).
     let full = n - n % L;
     for i in (0..full).step_by(L) {
         let r = i..i + L;
@@ -155,13 +158,8 @@ mod tests {
 
     #[test]
     fn fast_row_fold_equals_the_plain_one() {
-        let mut s = 7u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::test_rng::Lcg(7);
+        let mut rnd = || rng.next();
         for n in [1usize, 7, 16, 33, 720] {
             let init = |r: &mut dyn FnMut() -> f32| -> Vec<f32> { (0..n).map(|_| r()).collect() };
             let mut fast = (

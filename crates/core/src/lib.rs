@@ -20,6 +20,8 @@ pub mod pipeline;
 pub mod refine;
 pub mod source;
 pub mod stream;
+#[cfg(test)]
+mod test_rng;
 pub mod tv;
 
 pub use pipeline::{

@@ -528,13 +528,8 @@ mod window_tests {
     #[test]
     fn windowed_tracker_matches_a_whole_curve_fit_on_noisy_curves() {
         // A plain fit over the full stored curve (the reference) vs the streaming tracker.
-        let mut s = 7u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::test_rng::Lcg(7);
+        let mut rnd = || rng.next();
         for _ in 0..50 {
             let mu = 2.0 + 8.0 * rnd() as f64;
             let curve: Vec<f32> = (0..13)
@@ -562,13 +557,8 @@ mod window_tests {
     #[test]
     fn parallel_updates_equal_the_plain_ones() {
         let (w, h) = (37, 23);
-        let mut s = 11u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::test_rng::Lcg(11);
+        let mut rnd = || rng.next();
         let mut plain = PeakTracker::new(w, h);
         let mut fast = PeakTracker::new(w, h);
         let mut cplain = CurveTracker::<2>::new(w, h);

@@ -271,16 +271,7 @@ pub fn weighted_median_plain(
 mod tests {
     use super::*;
 
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f32 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-        }
-    }
+    use crate::test_rng::Lcg;
 
     #[test]
     fn fast_median_equals_the_plain_one_on_random_input() {

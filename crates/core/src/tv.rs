@@ -461,16 +461,13 @@ mod tests {
     use super::*;
 
     fn noisy_steps(w: usize, h: usize) -> Plane {
-        let mut s = 12345u64;
+        let mut rng = crate::test_rng::Lcg(12345);
         Plane::from_vec(
             w,
             h,
             (0..w * h)
                 .map(|i| {
-                    s = s
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    let noise = ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0;
+                    let noise = (rng.next() - 0.5) * 2.0;
                     let base = if (i % w) < w / 2 { 3.0 } else { 8.0 };
                     base + noise
                 })
@@ -637,13 +634,8 @@ mod tests {
 
     #[test]
     fn fast_weighted_rof_equals_the_plain_one() {
-        let mut s = 99u64;
-        let mut next = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::test_rng::Lcg(99);
+        let mut next = || rng.next();
         for &(w, h) in &[(37, 23), (1, 9), (9, 1), (2, 2), (64, 3)] {
             let u = Plane::from_vec(w, h, (0..w * h).map(|_| 20.0 * next()).collect());
             // Some zero weights (free pixels): the unaccelerated branch.
