@@ -839,6 +839,15 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
             r.n_focus, r.n_apertures, r.width, r.height
         ),
         format!("unreliable (inpainted): {:.1}% of pixels", 100.0 * share),
+    ];
+    if let Some(e) = &r.edges {
+        l.push(format!(
+            "textureless edges: {} px measured again from {} frames, {} kept as their region's \
+             own edge, {} measured px handed to the fill",
+            e.band, e.frames, e.measured, e.dropped
+        ));
+    }
+    l.extend([
         format!(
             "inpainting: {} unknowns, {} CG iterations, residual {:.1e}",
             r.inpaint_report.unknowns,
@@ -866,7 +875,7 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
                 " (iteration cap reached)"
             }
         ),
-    ];
+    ]);
     if let Some(a) = &r.alignment {
         let last = a
             .last()

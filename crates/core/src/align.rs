@@ -38,7 +38,7 @@ impl Similarity {
     }
 
     /// The same transform for an image `factor` times smaller (pyramid level).
-    fn scaled(&self, factor: f64) -> Similarity {
+    pub fn scaled(&self, factor: f64) -> Similarity {
         Similarity {
             scale: self.scale,
             tx: self.tx / factor,

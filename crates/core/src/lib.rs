@@ -22,6 +22,7 @@ pub mod source;
 pub mod stream;
 #[cfg(test)]
 mod test_rng;
+pub mod textureless;
 pub mod tv;
 
 pub use pipeline::{

@@ -29,6 +29,10 @@ use crate::optics::{index_to_distance_m, COC_APS_C_M};
 use crate::peak::{CurveTracker, PeakTracker};
 use crate::refine::{weighted_median, MedianParams};
 use crate::source::{FrameSource, SourceError};
+use crate::textureless::{
+    apply as apply_edges, colour_response, grey_response, wide_apertures, Band, EdgeParams,
+    EdgeReport,
+};
 use crate::tv::{rof_chambolle, rof_weighted, RofParams, RofReport};
 
 /// Which depth method to run.
@@ -103,6 +107,10 @@ pub struct DepthParams {
     /// Dual method: the TV fidelity weighted per pixel by the data confidence (Chambolle–Pock);
     /// off, the thesis's constant weight (Chambolle's projection).
     pub weighted_rof: bool,
+    /// Dual method: measure the edges of textureless regions again, colour-guided, from the
+    /// widest apertures ([`crate::textureless`]), so that they are filled from their own
+    /// outline rather than from their neighbours.
+    pub region_edges: bool,
 }
 
 /// Fidelity weight of an inpainted pixel in the weighted ROF (a measured pixel's is ~1).
@@ -134,6 +142,7 @@ impl Default for DepthParams {
             weighted_rof: true,
             edge_median: true,
             max_regularise_mp: 1.5,
+            region_edges: true,
         }
     }
 }
@@ -216,6 +225,9 @@ pub struct DepthResult {
     /// Largest displacement of an image corner by the registration, px; a focus step's
     /// frames are only warped when its own displacement reaches [`MIN_ALIGN_PX`].
     pub alignment_px: Option<f64>,
+    /// Dual method: what the re-measurement of textureless regions' edges did
+    /// ([`crate::textureless`]); `None` when it did not run.
+    pub edges: Option<EdgeReport>,
     /// (stage, seconds).
     pub timings: Vec<(String, f64)>,
 }
@@ -569,6 +581,7 @@ fn thesis_pipeline(
         rof_params: reg.rof_params,
         alignment: None,
         alignment_px: None,
+        edges: None,
         timings,
     })
 }
@@ -750,6 +763,111 @@ fn upsample_bilinear(low: &Plane, factor: usize, w: usize, h: usize) -> Plane {
     Plane::from_vec(w, h, out)
 }
 
+/// The maps [`region_edges`] works on: the measured depth and its confidence on the working
+/// grid (`factor`× smaller than the frames), the all-in-focus guide of that grid and the
+/// focus window radius there.
+struct Grid<'a> {
+    initial: &'a mut [f32],
+    confidence: &'a mut [f32],
+    guide: &'a RgbImage,
+    factor: usize,
+    radius: usize,
+}
+
+/// The re-measurement of textureless regions' edges ([`crate::textureless`]): selects the
+/// band, streams the widest apertures' colour frames once more (each warped by its step's
+/// registration, as in the focus pass), and rewrites the band's data in place. `None` when
+/// there is nothing to measure (no unreliable region).
+#[allow(clippy::too_many_arguments)]
+fn region_edges(
+    source: &dyn FrameSource,
+    params: &DepthParams,
+    grid: Grid,
+    step_warps: &[Option<Similarity>],
+    exposure_factors: &[f32],
+    progress: &dyn Progress,
+    timings: &mut Vec<(String, f64)>,
+) -> Result<Option<EdgeReport>, PipelineError> {
+    let t = Instant::now();
+    let (w, h) = source.size();
+    let (n, m) = (source.n_focus(), source.n_apertures());
+    let (lw, lh) = (grid.guide.width, grid.guide.height);
+    let edge_params = EdgeParams::for_focus_radius(grid.radius);
+    let band = Band::select(grid.confidence, grid.guide, &edge_params);
+    if band.is_empty() {
+        return Ok(None);
+    }
+    let f_numbers = source.f_numbers();
+    let wide = wide_apertures(f_numbers.as_deref(), m, &edge_params);
+    let frames: Vec<(usize, usize)> = (0..n)
+        .flat_map(|k| wide.iter().map(move |&a| (k, a)))
+        .collect();
+    let samplers: Vec<Option<Resampler>> = (0..n)
+        .map(|k| {
+            step_warps
+                .get(k)
+                .copied()
+                .flatten()
+                .map(|s| Resampler::new(lw, lh, &s.scaled(grid.factor as f64)))
+        })
+        .collect();
+    progress.stage("textureless edges", frames.len() as u64);
+    let mut curves = vec![0f32; band.len() * n];
+    crate::stream::for_each_ordered(
+        frames.len(),
+        params.frames_in_flight,
+        |i| {
+            let (k, a) = frames[i];
+            let fr = source.load(k, a, true).map_err(PipelineError::Source)?;
+            check_size(&fr, k, a, (w, h))?;
+            let gain = exposure_factors[k * m + a];
+            let response = match &fr.rgb {
+                Some(rgb) => colour_response(rgb, gain, grid.factor),
+                None => grey_response(&fr.luma, gain, grid.factor),
+            };
+            drop(fr);
+            let response = match &samplers[k] {
+                Some(sm) => {
+                    let mut warped = vec![0f32; lw * lh];
+                    warped
+                        .par_chunks_mut(lw)
+                        .enumerate()
+                        .filter(|(y, _)| band.reads_row(*y))
+                        .for_each_init(Vec::new, |scratch, (y, row)| {
+                            sm.row(&response, y, scratch, row)
+                        });
+                    Plane::from_vec(lw, lh, warped)
+                }
+                None => response,
+            };
+            Ok(band.guided_means(&response))
+        },
+        |i, values| {
+            let k = frames[i].0;
+            for (curve, v) in curves.chunks_mut(n).zip(values) {
+                curve[k] += v;
+            }
+            progress.advance(1);
+            Ok(())
+        },
+    )?;
+    progress.finish_stage();
+    let report = apply_edges(
+        grid.initial,
+        grid.confidence,
+        grid.guide,
+        &band,
+        &curves,
+        n,
+        &edge_params,
+    );
+    timings.push(("textureless edges".to_string(), t.elapsed().as_secs_f64()));
+    Ok(Some(EdgeReport {
+        frames: frames.len(),
+        ..report
+    }))
+}
+
 /// Half-width of the dual method's Gaussian-fit window (5 samples).
 const FIT_HALF: usize = 2;
 
@@ -782,6 +900,8 @@ fn dual_pipeline(
         StepRegistration::new(seed, AlignParams::default())
     });
     let mut alignment: Vec<Similarity> = Vec::with_capacity(n);
+    // Per focus step, the similarity its frames were warped by (None: used as they are).
+    let mut step_warps: Vec<Option<Similarity>> = Vec::with_capacity(n);
     let mut alignment_px = 0f64;
     let mut align_s = 0f64;
     let (cx, cy) = crate::align::centre(w, h);
@@ -860,6 +980,7 @@ fn dual_pipeline(
                 let px = (s.scale - 1.0).abs() * corner + s.tx.hypot(s.ty);
                 alignment_px = alignment_px.max(px);
                 step_sampler = (px >= MIN_ALIGN_PX).then(|| Resampler::new(w, h, &s));
+                step_warps.push((px >= MIN_ALIGN_PX).then_some(s));
                 alignment.push(s);
                 align_s += t.elapsed().as_secs_f64();
             }
@@ -1058,10 +1179,36 @@ fn dual_pipeline(
         })
         .collect();
     // Large frames are regularised at a working resolution (their depth is smooth at the
-    // scale of the focus window anyway), then brought back to full size.
+    // scale of the focus window anyway), then brought back to full size. The edges of
+    // textureless regions are measured again on the same grid, just before.
     let factor = working_factor(w, h, params.max_regularise_mp);
-    let (initial, reg) = if factor == 1 {
-        dual_regularise(
+    let mut edges = None;
+    let (initial, unreliable, reg) = if factor == 1 {
+        let (mut initial, mut confidence) = (initial, confidence);
+        if params.region_edges {
+            edges = region_edges(
+                source,
+                params,
+                Grid {
+                    initial: &mut initial.data,
+                    confidence: &mut confidence,
+                    guide: &aif,
+                    factor: 1,
+                    radius,
+                },
+                &step_warps,
+                &exposure_factors,
+                progress,
+                &mut timings,
+            )?;
+        }
+        // The pixels filled are those without data after it.
+        let unreliable = if edges.is_some() {
+            confidence.iter().map(|&c| !(c > 0.0)).collect()
+        } else {
+            unreliable
+        };
+        let (initial, reg) = dual_regularise(
             initial,
             &confidence,
             &aif,
@@ -1070,15 +1217,33 @@ fn dual_pipeline(
             params,
             progress,
             &mut timings,
-        )
+        );
+        (initial, unreliable, reg)
     } else {
         let t = Instant::now();
-        let low = Downsampled::new(&initial, &confidence, &aif, factor);
+        let mut low = Downsampled::new(&initial, &confidence, &aif, factor);
         timings.push((
             "to working resolution".to_string(),
             t.elapsed().as_secs_f64(),
         ));
         let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
+        if params.region_edges {
+            edges = region_edges(
+                source,
+                params,
+                Grid {
+                    initial: &mut low.initial.data,
+                    confidence: &mut low.confidence,
+                    guide: &low.guide,
+                    factor,
+                    radius: low_radius,
+                },
+                &step_warps,
+                &exposure_factors,
+                progress,
+                &mut timings,
+            )?;
+        }
         let (_, reg) = dual_regularise(
             low.initial,
             &low.confidence,
@@ -1096,7 +1261,7 @@ fn dual_pipeline(
             ..reg
         };
         timings.push(("to full resolution".to_string(), t.elapsed().as_secs_f64()));
-        (initial, reg)
+        (initial, unreliable, reg)
     };
     let (depth_m, range) = metres(source, &initial, &unreliable, &reg.focus_index);
     Ok(DepthResult {
@@ -1122,6 +1287,7 @@ fn dual_pipeline(
         rof_params: reg.rof_params,
         alignment,
         alignment_px,
+        edges,
         timings,
     })
 }

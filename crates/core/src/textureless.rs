@@ -1,0 +1,555 @@
+//! Depth for textureless regions from their own outline (dual method, beyond the thesis,
+//! whose chapter 4 names low texture as one of its failures).
+//!
+//! A region without texture has no focus measure of its own: its pixels are unreliable and
+//! the fill gives them the depth of whatever borders them. Its border is misleading in two
+//! ways. The region's pixels next to its outline are measured with windows that straddle
+//! the outline, so they report the neighbour's texture across it. And where the neighbour
+//! occludes the region, the outline itself is the neighbour's edge. What does carry the
+//! region's depth is the part of its outline where the region is the occluder (or rests on a
+//! surface): that edge is sharpest when the region is in focus.
+//!
+//! So a band along the boundary between unreliable and measured pixels is measured again:
+//! 1. [`Band::select`]: the pixels within `radius + 1` of that boundary, on both sides, whose
+//!    colour-similar neighbours (within `share_radius`) are at least `min_share` unreliable:
+//!    the region's colour, its measured rim included.
+//! 2. A second, targeted pass over the widest apertures' colour frames (the pipeline runs
+//!    it): per band pixel, the colour modified Laplacian ([`colour_response`], Σ over R, G, B
+//!    of ML²) averaged over the window's pixels of the pixel's own colour (weights
+//!    exp(−‖ΔC‖²/σ²) from the all-in-focus image, [`Band::guided_means`]). The neighbour's
+//!    texture across the outline is left out; the region's side of the edge is measured.
+//! 3. [`apply`]: the curve's peak ([`curve_peak`], the windowed Gaussian fit) becomes a
+//!    measured pixel unless it is the neighbour's edge: a peak within `owner_tolerance` of the
+//!    depth measured across the colour edge (the weighted median of the measured pixels of
+//!    other colours nearby), or one no clearer than `min_peak_ratio` × the curve's median, or
+//!    one at an end of the bracket, is dropped. Every other band pixel becomes a pixel to
+//!    fill, so the region is filled from its own edges.
+
+use rayon::prelude::*;
+
+use crate::focus_measure::mirror;
+use crate::image::{Plane, RgbImage};
+use crate::peak::gaussian_fit_window;
+
+/// Controls of the stage; [`EdgeParams::for_focus_radius`] scales them with the focus window.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeParams {
+    /// Radius of the colour-guided measuring window (px).
+    pub radius: usize,
+    /// Colour distance (0..255 units, Euclidean over R, G, B) at which a neighbour's weight
+    /// falls to 1/e.
+    pub colour_sigma: f32,
+    /// Radius over which a pixel's colour-similar neighbours decide whether it belongs to an
+    /// unreliable region.
+    pub share_radius: usize,
+    /// Share of unreliable pixels among those neighbours that puts a pixel in the band.
+    pub min_share: f32,
+    /// A peak this close (focus steps) to the depth across the colour edge is the
+    /// neighbour's edge.
+    pub owner_tolerance: f32,
+    /// A peak must be this many times the curve's median.
+    pub min_peak_ratio: f32,
+    /// At most this many apertures are read again: the widest, ...
+    pub max_apertures: usize,
+    /// ... within this factor of the widest f-number.
+    pub aperture_span: f64,
+}
+
+impl EdgeParams {
+    /// For the focus window radius `r` of the same resolution: a guided window 2 px wider.
+    pub fn for_focus_radius(r: usize) -> Self {
+        let radius = r + 2;
+        EdgeParams {
+            radius,
+            colour_sigma: 20.0,
+            share_radius: 2 * radius + 1,
+            min_share: 0.3,
+            owner_tolerance: 1.5,
+            min_peak_ratio: 3.0,
+            max_apertures: 3,
+            aperture_span: 1.6,
+        }
+    }
+}
+
+/// The apertures the stage reads again: the widest (by f-number, else index 0 first), at
+/// most `max_apertures`, all within `aperture_span` × the widest f-number.
+pub fn wide_apertures(f_numbers: Option<&[f64]>, m: usize, params: &EdgeParams) -> Vec<usize> {
+    let keep = params.max_apertures.clamp(1, m.max(1));
+    match f_numbers.filter(|f| f.len() == m && f.iter().all(|v| *v > 0.0)) {
+        Some(f) => {
+            let mut order: Vec<usize> = (0..m).collect();
+            order.sort_by(|&a, &b| f[a].total_cmp(&f[b]).then(a.cmp(&b)));
+            let widest = f[order[0]];
+            order
+                .into_iter()
+                .take(keep)
+                .filter(|&a| f[a] <= widest * params.aperture_span)
+                .collect()
+        }
+        None => (0..keep).collect(),
+    }
+}
+
+/// exp(−d²/σ²) for every integer squared RGB distance d² (0 ..= 3·255²).
+struct ColourKernel {
+    lut: Vec<f32>,
+}
+
+impl ColourKernel {
+    fn new(sigma: f32) -> Self {
+        let s2 = (sigma as f64).powi(2).max(1e-12);
+        ColourKernel {
+            lut: (0..=3 * 255 * 255)
+                .map(|d2| (-(d2 as f64) / s2).exp() as f32)
+                .collect(),
+        }
+    }
+
+    #[inline]
+    fn weight(&self, a: &[u8], b: &[u8]) -> f32 {
+        let d2: i32 = (0..3).map(|c| (a[c] as i32 - b[c] as i32).pow(2)).sum();
+        self.lut[d2 as usize]
+    }
+}
+
+/// Per pixel, the label (1, 2, ...) of the 4-connected region of unreliable pixels
+/// (`confidence` not > 0) it belongs to when that region has at least `min_area` pixels, else 0.
+fn large_regions(confidence: &[f32], w: usize, h: usize, min_area: usize) -> Vec<u32> {
+    let unknown: Vec<bool> = confidence.iter().map(|&c| !(c > 0.0)).collect();
+    let mut keep = vec![0u32; w * h];
+    let mut label = 0u32;
+    let mut seen = vec![false; w * h];
+    let mut region = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if !unknown[start] || seen[start] {
+            continue;
+        }
+        region.clear();
+        seen[start] = true;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            region.push(i);
+            let (x, y) = (i % w, i / w);
+            let mut visit = |j: usize| {
+                if unknown[j] && !seen[j] {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        if region.len() >= min_area {
+            label += 1;
+            for &i in &region {
+                keep[i] = label;
+            }
+        }
+    }
+    keep
+}
+
+/// The pixels measured again, with their guided-window weights.
+#[derive(Clone, Debug)]
+pub struct Band {
+    pub width: usize,
+    pub height: usize,
+    /// Row-major pixel indices.
+    pub pixels: Vec<u32>,
+    /// Per band pixel, the unreliable region (1 ..= `n_regions`) it borders.
+    region: Vec<u32>,
+    n_regions: usize,
+    radius: usize,
+    /// Per band pixel, its (2r+1)² window's colour weights (mirrored at the borders), summing
+    /// to 1.
+    weights: Vec<f32>,
+    /// Rows a guided mean reads.
+    rows: Vec<bool>,
+}
+
+impl Band {
+    /// Step 1 of the module doc. `confidence` 0 marks an unreliable pixel; `guide` is the
+    /// all-in-focus image.
+    pub fn select(confidence: &[f32], guide: &RgbImage, params: &EdgeParams) -> Band {
+        let (w, h) = (guide.width, guide.height);
+        assert_eq!(confidence.len(), w * h);
+        // Only regions at least a window in area: an unreliable speck along a textured edge is
+        // the edge's own business (the median and the fill handle it).
+        let regions = large_regions(confidence, w, h, (2 * params.radius + 1).pow(2));
+        let unknown: Vec<bool> = regions.iter().map(|&r| r > 0).collect();
+        // Summed-area table of the unknown pixels: a window "near the boundary" holds both.
+        let mut sat = vec![0u32; (w + 1) * (h + 1)];
+        for y in 0..h {
+            let mut run = 0u32;
+            for x in 0..w {
+                run += unknown[y * w + x] as u32;
+                sat[(y + 1) * (w + 1) + x + 1] = sat[y * (w + 1) + x + 1] + run;
+            }
+        }
+        let reach = params.radius + 1;
+        let near = |x: usize, y: usize| {
+            let (x0, y0) = (x.saturating_sub(reach), y.saturating_sub(reach));
+            let (x1, y1) = ((x + reach + 1).min(w), (y + reach + 1).min(h));
+            let count = sat[y1 * (w + 1) + x1] + sat[y0 * (w + 1) + x0]
+                - sat[y0 * (w + 1) + x1]
+                - sat[y1 * (w + 1) + x0];
+            count > 0 && (count as usize) < (x1 - x0) * (y1 - y0)
+        };
+        let kernel = ColourKernel::new(params.colour_sigma);
+        let px = |i: usize| &guide.data[3 * i..3 * i + 3];
+        let sr = params.share_radius;
+        // Band pixels with their region: their own, or that of their most similar unreliable
+        // neighbour.
+        let (pixels, region): (Vec<u32>, Vec<u32>) = (0..h)
+            .into_par_iter()
+            .flat_map_iter(|y| {
+                let (regions, kernel, near) = (&regions, &kernel, &near);
+                (0..w).filter_map(move |x| {
+                    if !near(x, y) {
+                        return None;
+                    }
+                    let c = px(y * w + x);
+                    let (mut all, mut unreliable) = (0f32, 0f32);
+                    let (mut best, mut label) = (f32::NEG_INFINITY, regions[y * w + x]);
+                    for yy in y.saturating_sub(sr)..(y + sr + 1).min(h) {
+                        for xx in x.saturating_sub(sr)..(x + sr + 1).min(w) {
+                            let q = yy * w + xx;
+                            let wt = kernel.weight(c, px(q));
+                            all += wt;
+                            if regions[q] > 0 {
+                                unreliable += wt;
+                                if wt > best && regions[y * w + x] == 0 {
+                                    best = wt;
+                                    label = regions[q];
+                                }
+                            }
+                        }
+                    }
+                    (unreliable >= params.min_share * all).then_some(((y * w + x) as u32, label))
+                })
+            })
+            .unzip();
+        let n_regions = regions.iter().copied().max().unwrap_or(0) as usize;
+        let r = params.radius as isize;
+        let side = (2 * params.radius + 1).pow(2);
+        let weights: Vec<f32> = pixels
+            .par_iter()
+            .flat_map_iter(|&p| {
+                let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
+                let c = px(p as usize);
+                let mut win: Vec<f32> = (-r..=r)
+                    .flat_map(|dy| (-r..=r).map(move |dx| (dx, dy)))
+                    .map(|(dx, dy)| kernel.weight(c, px(mirror(y + dy, h) * w + mirror(x + dx, w))))
+                    .collect();
+                let sum: f32 = win.iter().sum();
+                win.iter_mut().for_each(|v| *v /= sum);
+                win
+            })
+            .collect();
+        debug_assert_eq!(weights.len(), pixels.len() * side);
+        let mut rows = vec![false; h];
+        for &p in &pixels {
+            let y = p as isize / w as isize;
+            for dy in -r..=r {
+                rows[mirror(y + dy, h)] = true;
+            }
+        }
+        Band {
+            width: w,
+            height: h,
+            pixels,
+            region,
+            n_regions,
+            radius: params.radius,
+            weights,
+            rows,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.pixels.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pixels.is_empty()
+    }
+
+    /// Whether [`Band::guided_means`] reads row `y` (the others need not be computed).
+    pub fn reads_row(&self, y: usize) -> bool {
+        self.rows[y]
+    }
+
+    /// Per band pixel, the colour-weighted mean of `response` (reference geometry) over its
+    /// window.
+    pub fn guided_means(&self, response: &Plane) -> Vec<f32> {
+        let (w, h) = (self.width, self.height);
+        assert_eq!((response.width, response.height), (w, h));
+        let r = self.radius as isize;
+        let side = (2 * self.radius + 1).pow(2);
+        self.pixels
+            .par_iter()
+            .zip(self.weights.par_chunks(side))
+            .map(|(&p, wts)| {
+                let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
+                let mut s = 0f32;
+                let mut t = 0;
+                for dy in -r..=r {
+                    let row = &response.data[mirror(y + dy, h) * w..][..w];
+                    for dx in -r..=r {
+                        s += wts[t] * row[mirror(x + dx, w)];
+                        t += 1;
+                    }
+                }
+                s
+            })
+            .collect()
+    }
+}
+
+/// Σ over R, G, B of ML² (ML = |2v − v₋ₓ − v₊ₓ| + |2v − v₋ᵧ − v₊ᵧ|, mirrored borders), times
+/// `gain`² (the frame's exposure normalisation), averaged over `factor`×`factor` blocks
+/// (partial at the right and bottom): the frame's geometry on the working grid.
+pub fn colour_response(rgb: &RgbImage, gain: f32, factor: usize) -> Plane {
+    let (w, h) = (rgb.width, rgb.height);
+    response_blocks(
+        w,
+        h,
+        3,
+        gain,
+        factor,
+        |y| &rgb.data[3 * y * w..3 * (y + 1) * w],
+        |v| v as f32,
+    )
+}
+
+/// [`colour_response`] of a grey frame (a source without colour), from its luma.
+pub fn grey_response(luma: &Plane, gain: f32, factor: usize) -> Plane {
+    let (w, h) = (luma.width, luma.height);
+    response_blocks(
+        w,
+        h,
+        1,
+        gain,
+        factor,
+        |y| &luma.data[y * w..(y + 1) * w],
+        |v| v,
+    )
+}
+
+fn response_blocks<'a, T: Copy + Sync + 'a>(
+    w: usize,
+    h: usize,
+    channels: usize,
+    gain: f32,
+    factor: usize,
+    row: impl Fn(usize) -> &'a [T] + Sync,
+    value: impl Fn(T) -> f32 + Sync,
+) -> Plane {
+    let factor = factor.max(1);
+    let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+    let g2 = gain * gain;
+    let mut out = vec![0f32; lw * lh];
+    out.par_chunks_mut(lw.max(1)).enumerate().for_each_init(
+        || vec![0f32; w],
+        |line, (by, o)| {
+            let (y0, y1) = (by * factor, ((by + 1) * factor).min(h));
+            for y in y0..y1 {
+                let up = row(mirror(y as isize - 1, h));
+                let mid = row(y);
+                let dn = row(mirror(y as isize + 1, h));
+                for (x, l) in line.iter_mut().enumerate() {
+                    let (xl, xr) = (mirror(x as isize - 1, w), mirror(x as isize + 1, w));
+                    let mut s = 0f32;
+                    for c in 0..channels {
+                        let v = 2.0 * value(mid[channels * x + c]);
+                        let ml = (v
+                            - value(mid[channels * xl + c])
+                            - value(mid[channels * xr + c]))
+                        .abs()
+                            + (v - value(up[channels * x + c]) - value(dn[channels * x + c])).abs();
+                        s += ml * ml;
+                    }
+                    *l = s;
+                }
+                for (x, &l) in line.iter().enumerate() {
+                    o[x / factor] += l;
+                }
+            }
+            for (bx, v) in o.iter_mut().enumerate() {
+                let bw = ((bx + 1) * factor).min(w) - bx * factor;
+                *v *= g2 / (bw * (y1 - y0)) as f32;
+            }
+        },
+    );
+    Plane::from_vec(lw, lh, out)
+}
+
+/// A band pixel's focus curve, summarised.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CurvePeak {
+    /// Peak position (focus steps): the windowed Gaussian fit around the argmax.
+    pub index: f32,
+    /// Maximum over the curve's median (∞ for a zero median under a positive peak).
+    pub ratio: f32,
+    /// The argmax is not at an end of the bracket.
+    pub interior: bool,
+}
+
+/// The peak of one curve (values per focus step) by the same ±2-step window fit as the
+/// measured pixels.
+pub fn curve_peak(curve: &[f32]) -> CurvePeak {
+    let n = curve.len();
+    let (k, max) = curve
+        .iter()
+        .copied()
+        .enumerate()
+        .fold(
+            (0, f32::NEG_INFINITY),
+            |b, (i, v)| if v > b.1 { (i, v) } else { b },
+        );
+    let mut sorted = curve.to_vec();
+    let median = if n == 0 {
+        0.0
+    } else {
+        *sorted.select_nth_unstable_by(n / 2, f32::total_cmp).1
+    };
+    let ratio = if median > 0.0 {
+        max / median
+    } else if max > 0.0 {
+        f32::INFINITY
+    } else {
+        0.0
+    };
+    let samples: Vec<(f32, f32)> = (k.saturating_sub(2)..(k + 3).min(n))
+        .map(|i| (i as f32 - k as f32, curve[i]))
+        .collect();
+    let (t, ..) = gaussian_fit_window(&samples);
+    CurvePeak {
+        index: k as f32 + t,
+        ratio,
+        interior: k > 0 && k + 1 < n,
+    }
+}
+
+/// What [`apply`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EdgeReport {
+    /// Pixels measured again.
+    pub band: usize,
+    /// Of them, those that became measured pixels (the region's own edge).
+    pub measured: usize,
+    /// Measured pixels that became pixels to fill (the neighbour's edge or texture).
+    pub dropped: usize,
+    /// Frames read again.
+    pub frames: usize,
+}
+
+/// Step 3 of the module doc, in place: `curves` holds each band pixel's curve over the `n`
+/// focus steps (band pixel j at `j·n ..`). A kept peak gets the median confidence of the
+/// measured pixels.
+pub fn apply(
+    initial: &mut [f32],
+    confidence: &mut [f32],
+    guide: &RgbImage,
+    band: &Band,
+    curves: &[f32],
+    n: usize,
+    params: &EdgeParams,
+) -> EdgeReport {
+    let (w, h) = (band.width, band.height);
+    assert_eq!(curves.len(), band.len() * n);
+    let kernel = ColourKernel::new(params.colour_sigma);
+    let px = |i: usize| &guide.data[3 * i..3 * i + 3];
+    let reach = params.radius + 1;
+    let (init, conf): (&[f32], &[f32]) = (initial, confidence);
+    let decisions: Vec<Option<f32>> = band
+        .pixels
+        .par_iter()
+        .zip(curves.par_chunks(n.max(1)))
+        .map(|(&p, curve)| {
+            let peak = curve_peak(curve);
+            if !(peak.interior && peak.ratio >= params.min_peak_ratio) {
+                return None;
+            }
+            let p = p as usize;
+            let (x, y) = (p % w, p / w);
+            // The depth across the colour edge: measured pixels weighted by how different
+            // their colour is.
+            let mut across: Vec<(f32, f32)> = Vec::new();
+            for yy in y.saturating_sub(reach)..(y + reach + 1).min(h) {
+                for xx in x.saturating_sub(reach)..(x + reach + 1).min(w) {
+                    let q = yy * w + xx;
+                    if conf[q] > 0.0 && init[q].is_finite() {
+                        across.push((init[q], 1.0 - kernel.weight(px(p), px(q))));
+                    }
+                }
+            }
+            let total: f32 = across.iter().map(|a| a.1).sum();
+            if !(total >= 1.0) {
+                return None;
+            }
+            across.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let mut run = 0f32;
+            let median = across
+                .iter()
+                .find(|a| {
+                    run += a.1;
+                    run >= total / 2.0
+                })
+                .map_or(across[across.len() - 1].0, |a| a.0);
+            ((peak.index - median).abs() > params.owner_tolerance).then_some(peak.index)
+        })
+        .collect();
+    // A region is filled from its own edges only when enough of them were found; else its
+    // band is left as it was.
+    let mut kept = vec![0usize; band.n_regions + 1];
+    for (d, &r) in decisions.iter().zip(&band.region) {
+        if d.is_some() {
+            kept[r as usize] += 1;
+        }
+    }
+    let min_kept = 2 * params.radius + 1;
+    let mut measured: Vec<f32> = confidence.iter().copied().filter(|&c| c > 0.0).collect();
+    let kept_confidence = if measured.is_empty() {
+        1.0
+    } else {
+        let mid = measured.len() / 2;
+        *measured.select_nth_unstable_by(mid, f32::total_cmp).1
+    };
+    let mut report = EdgeReport {
+        band: band.len(),
+        ..EdgeReport::default()
+    };
+    for ((&p, d), &r) in band.pixels.iter().zip(decisions).zip(&band.region) {
+        if kept[r as usize] < min_kept {
+            continue;
+        }
+        let p = p as usize;
+        match d {
+            Some(v) => {
+                initial[p] = v;
+                confidence[p] = kept_confidence;
+                report.measured += 1;
+            }
+            None => {
+                if confidence[p] > 0.0 {
+                    report.dropped += 1;
+                }
+                confidence[p] = 0.0;
+            }
+        }
+    }
+    report
+}
