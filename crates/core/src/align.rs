@@ -161,6 +161,12 @@ impl Resampler {
         }
     }
 
+    /// The two source rows that row `y` of the warped frame blends.
+    pub fn source_rows(&self, y: usize) -> (usize, usize) {
+        let (y0, y1, _) = self.ys[y].get();
+        (y0, y1)
+    }
+
     /// Row y of [`warp`]`(frame)` into `out`: the two source rows blended vertically into
     /// `scratch` (contiguous, so it vectorises), then two taps per pixel along the row. The
     /// same arithmetic as [`Resampler::sample`], so the two agree bit for bit.

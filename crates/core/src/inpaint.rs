@@ -255,7 +255,7 @@ impl Default for EdgeAwareParams {
     fn default() -> Self {
         EdgeAwareParams {
             smoothness: 1.0,
-            edge_sigma: 12.0,
+            edge_sigma: 8.0,
             tolerance: 1e-5,
             max_iterations: 2000,
         }

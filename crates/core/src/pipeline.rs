@@ -811,6 +811,23 @@ fn region_edges(
                 .map(|s| Resampler::new(lw, lh, &s.scaled(grid.factor as f64)))
         })
         .collect();
+    // Per step, the grid rows of the frame the band's windows read.
+    let band_rows: Vec<bool> = (0..lh).map(|y| band.reads_row(y)).collect();
+    let source_rows: Vec<Vec<bool>> = samplers
+        .iter()
+        .map(|sm| match sm {
+            Some(sm) => {
+                let mut rows = vec![false; lh];
+                for y in (0..lh).filter(|&y| band_rows[y]) {
+                    let (y0, y1) = sm.source_rows(y);
+                    rows[y0] = true;
+                    rows[y1] = true;
+                }
+                rows
+            }
+            None => band_rows.clone(),
+        })
+        .collect();
     progress.stage("textureless edges", frames.len() as u64);
     let mut curves = vec![0f32; band.len() * n];
     crate::stream::for_each_ordered(
@@ -822,8 +839,8 @@ fn region_edges(
             check_size(&fr, k, a, (w, h))?;
             let gain = exposure_factors[k * m + a];
             let response = match &fr.rgb {
-                Some(rgb) => colour_response(rgb, gain, grid.factor),
-                None => grey_response(&fr.luma, gain, grid.factor),
+                Some(rgb) => colour_response(rgb, gain, grid.factor, &source_rows[k]),
+                None => grey_response(&fr.luma, gain, grid.factor, &source_rows[k]),
             };
             drop(fr);
             let response = match &samplers[k] {
@@ -832,7 +849,7 @@ fn region_edges(
                     warped
                         .par_chunks_mut(lw)
                         .enumerate()
-                        .filter(|(y, _)| band.reads_row(*y))
+                        .filter(|(y, _)| band_rows[*y])
                         .for_each_init(Vec::new, |scratch, (y, row)| {
                             sm.row(&response, y, scratch, row)
                         });

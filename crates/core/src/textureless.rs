@@ -304,6 +304,16 @@ impl Band {
             .map(|(&p, wts)| {
                 let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
                 let mut s = 0f32;
+                let side = 2 * r as usize + 1;
+                if x >= r && x + r < w as isize {
+                    // Interior columns: each window row is one contiguous slice.
+                    for (dy, wrow) in (-r..=r).zip(wts.chunks_exact(side)) {
+                        let row = &response.data[mirror(y + dy, h) * w..][..w];
+                        let row = &row[(x - r) as usize..][..side];
+                        s += wrow.iter().zip(row).map(|(a, b)| a * b).sum::<f32>();
+                    }
+                    return s;
+                }
                 let mut t = 0;
                 for dy in -r..=r {
                     let row = &response.data[mirror(y + dy, h) * w..][..w];
@@ -320,79 +330,106 @@ impl Band {
 
 /// Σ over R, G, B of ML² (ML = |2v − v₋ₓ − v₊ₓ| + |2v − v₋ᵧ − v₊ᵧ|, mirrored borders), times
 /// `gain`² (the frame's exposure normalisation), averaged over `factor`×`factor` blocks
-/// (partial at the right and bottom): the frame's geometry on the working grid.
-pub fn colour_response(rgb: &RgbImage, gain: f32, factor: usize) -> Plane {
+/// (partial at the right and bottom): the frame's geometry on the working grid. Only the
+/// grid rows `rows` marks are computed (the others are 0).
+pub fn colour_response(rgb: &RgbImage, gain: f32, factor: usize, rows: &[bool]) -> Plane {
     let (w, h) = (rgb.width, rgb.height);
-    response_blocks(
-        w,
-        h,
-        3,
-        gain,
-        factor,
-        |y| &rgb.data[3 * y * w..3 * (y + 1) * w],
-        |v| v as f32,
-    )
+    response_blocks::<3, u8>(w, h, gain, factor, rows, |y| {
+        &rgb.data[3 * y * w..3 * (y + 1) * w]
+    })
 }
 
 /// [`colour_response`] of a grey frame (a source without colour), from its luma.
-pub fn grey_response(luma: &Plane, gain: f32, factor: usize) -> Plane {
+pub fn grey_response(luma: &Plane, gain: f32, factor: usize, rows: &[bool]) -> Plane {
     let (w, h) = (luma.width, luma.height);
-    response_blocks(
-        w,
-        h,
-        1,
-        gain,
-        factor,
-        |y| &luma.data[y * w..(y + 1) * w],
-        |v| v,
-    )
+    response_blocks::<1, f32>(w, h, gain, factor, rows, |y| &luma.data[y * w..(y + 1) * w])
 }
 
-fn response_blocks<'a, T: Copy + Sync + 'a>(
+/// A sample that converts to f32 (u8 colour, f32 luma).
+pub trait Sample: Copy + Sync {
+    fn f(self) -> f32;
+}
+impl Sample for u8 {
+    #[inline(always)]
+    fn f(self) -> f32 {
+        self as f32
+    }
+}
+impl Sample for f32 {
+    #[inline(always)]
+    fn f(self) -> f32 {
+        self
+    }
+}
+
+/// One row of Σ_c ML² for `C` interleaved channels; the rows above and below are given
+/// (mirrored by the caller), the columns are mirrored here.
+#[inline]
+fn ml2_row<const C: usize, T: Sample>(up: &[T], mid: &[T], dn: &[T], out: &mut [f32]) {
+    let w = out.len();
+    let at = |x: usize, xl: usize, xr: usize| -> f32 {
+        let mut s = 0f32;
+        for c in 0..C {
+            let v = 2.0 * mid[C * x + c].f();
+            let ml = (v - mid[C * xl + c].f() - mid[C * xr + c].f()).abs()
+                + (v - up[C * x + c].f() - dn[C * x + c].f()).abs();
+            s += ml * ml;
+        }
+        s
+    };
+    if w < 2 {
+        if w == 1 {
+            out[0] = at(0, 0, 0);
+        }
+        return;
+    }
+    out[0] = at(0, 1, 1);
+    out[w - 1] = at(w - 1, w - 2, w - 2);
+    for (x, o) in out.iter_mut().enumerate().take(w - 1).skip(1) {
+        *o = at(x, x - 1, x + 1);
+    }
+}
+
+fn response_blocks<'a, const C: usize, T: Sample + 'a>(
     w: usize,
     h: usize,
-    channels: usize,
     gain: f32,
     factor: usize,
+    rows: &[bool],
     row: impl Fn(usize) -> &'a [T] + Sync,
-    value: impl Fn(T) -> f32 + Sync,
 ) -> Plane {
     let factor = factor.max(1);
     let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+    assert_eq!(rows.len(), lh);
     let g2 = gain * gain;
     let mut out = vec![0f32; lw * lh];
-    out.par_chunks_mut(lw.max(1)).enumerate().for_each_init(
-        || vec![0f32; w],
-        |line, (by, o)| {
-            let (y0, y1) = (by * factor, ((by + 1) * factor).min(h));
-            for y in y0..y1 {
-                let up = row(mirror(y as isize - 1, h));
-                let mid = row(y);
-                let dn = row(mirror(y as isize + 1, h));
-                for (x, l) in line.iter_mut().enumerate() {
-                    let (xl, xr) = (mirror(x as isize - 1, w), mirror(x as isize + 1, w));
-                    let mut s = 0f32;
-                    for c in 0..channels {
-                        let v = 2.0 * value(mid[channels * x + c]);
-                        let ml = (v
-                            - value(mid[channels * xl + c])
-                            - value(mid[channels * xr + c]))
-                        .abs()
-                            + (v - value(up[channels * x + c]) - value(dn[channels * x + c])).abs();
-                        s += ml * ml;
+    out.par_chunks_mut(lw.max(1))
+        .enumerate()
+        .filter(|(by, _)| rows[*by])
+        .for_each_init(
+            || vec![0f32; w],
+            |line, (by, o)| {
+                let (y0, y1) = (by * factor, ((by + 1) * factor).min(h));
+                for y in y0..y1 {
+                    let (up, dn) = (
+                        row(mirror(y as isize - 1, h)),
+                        row(mirror(y as isize + 1, h)),
+                    );
+                    ml2_row::<C, T>(up, row(y), dn, line);
+                    if factor == 1 {
+                        o.copy_from_slice(line);
+                    } else {
+                        for (x, &l) in line.iter().enumerate() {
+                            o[x / factor] += l;
+                        }
                     }
-                    *l = s;
                 }
-                for (x, &l) in line.iter().enumerate() {
-                    o[x / factor] += l;
+                for (bx, v) in o.iter_mut().enumerate() {
+                    let bw = ((bx + 1) * factor).min(w) - bx * factor;
+                    *v *= g2 / (bw * (y1 - y0)) as f32;
                 }
-            }
-            for (bx, v) in o.iter_mut().enumerate() {
-                let bw = ((bx + 1) * factor).min(w) - bx * factor;
-                *v *= g2 / (bw * (y1 - y0)) as f32;
-            }
-        },
-    );
+            },
+        );
     Plane::from_vec(lw, lh, out)
 }
 
