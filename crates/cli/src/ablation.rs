@@ -162,6 +162,13 @@ fn cases() -> Vec<Case> {
             },
         ),
         with(
+            "dual without the textureless-edge pass",
+            DepthParams {
+                region_edges: false,
+                ..dual()
+            },
+        ),
+        with(
             "dual with the Laplace fill",
             DepthParams {
                 edge_aware_fill: false,

@@ -352,6 +352,10 @@ struct ParamArgs {
     /// removal at occluding edges).
     #[arg(long)]
     no_median: bool,
+    /// Dual method: skip the second look at the outline of textureless regions (they are then
+    /// filled from their neighbours' depth, as the thesis does).
+    #[arg(long)]
+    no_textureless_edges: bool,
     /// Dual method: TV fidelity weights, confidence (per pixel, Chambolle–Pock) or constant
     /// (the thesis's, Chambolle's projection).
     #[arg(long, default_value = "confidence")]
@@ -414,6 +418,7 @@ impl ParamArgs {
             radius: self.radius,
             align: !self.no_align,
             edge_median: !self.no_median,
+            region_edges: !self.no_textureless_edges,
             max_regularise_mp: self.regularise_mp,
             weighted_rof: match self.tv_weights.as_str() {
                 "confidence" => true,

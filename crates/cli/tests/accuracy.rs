@@ -13,8 +13,8 @@ struct Scores {
     low_texture: Option<f64>,
 }
 
-fn depth_and_eval(stack: &Path, out: &Path, method: &str) -> Scores {
-    run_ok(&[
+fn depth_and_eval(stack: &Path, out: &Path, method: &str, extra: &[&str]) -> Scores {
+    let mut args = vec![
         "depth",
         s(stack),
         "--out",
@@ -22,7 +22,9 @@ fn depth_and_eval(stack: &Path, out: &Path, method: &str) -> Scores {
         "--method",
         method,
         "--no-sheet",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    run_ok(&args);
     let e: serde_json::Value =
         serde_json::from_slice(&run_ok(&["eval", s(stack), s(out)]).stdout).unwrap();
     Scores {
@@ -32,28 +34,42 @@ fn depth_and_eval(stack: &Path, out: &Path, method: &str) -> Scores {
     }
 }
 
-/// Renders `scene` and scores both methods on it.
+/// Renders `scene` and scores both methods on it (and the dual method without the
+/// textureless-edge pass, when `without_edges`).
 fn both(scene: &str, extra: &[&str]) -> (Scores, Scores) {
+    let (dual, thesis, _) = scored(scene, extra, false);
+    (dual, thesis)
+}
+
+fn scored(scene: &str, extra: &[&str], without_edges: bool) -> (Scores, Scores, Option<Scores>) {
     let tmp = tempfile::tempdir().unwrap();
     let stack = tmp.path().join("stack");
     let mut args = vec!["simulate", scene, "--out", s(&stack)];
     args.extend_from_slice(extra);
     run_ok(&args);
-    let dual = depth_and_eval(&stack, &tmp.path().join("dual"), "dual");
-    let thesis = depth_and_eval(&stack, &tmp.path().join("thesis"), "thesis");
+    let dual = depth_and_eval(&stack, &tmp.path().join("dual"), "dual", &[]);
+    let thesis = depth_and_eval(&stack, &tmp.path().join("thesis"), "thesis", &[]);
+    let no_edges = without_edges.then(|| {
+        depth_and_eval(
+            &stack,
+            &tmp.path().join("no_edges"),
+            "dual",
+            &["--no-textureless-edges"],
+        )
+    });
     eprintln!(
         "{scene} {extra:?}: dual mae {:.3} steps, within 1 step {:.3}, low texture {:?}; \
          thesis mae {:.3}, within 1 step {:.3}",
         dual.mae, dual.within, dual.low_texture, thesis.mae, thesis.within
     );
-    (dual, thesis)
+    (dual, thesis, no_edges)
 }
 
 #[test]
 fn desk_full_size_meets_the_goals() {
-    let (dual, thesis) = both("desk", &[]);
+    let (dual, thesis, no_edges) = scored("desk", &[], true);
     // Goals: ≤ 0.6 steps, ≥ 80 % within one step, ≥ 5× lower error than the thesis method
-    // (measured 0.197, 98.3 %, 3.12 / 0.197 = 15.8×).
+    // (measured 0.151, 99.4 %, 3.12 / 0.151 = 20.7×).
     assert!(dual.mae <= 0.6, "mae {}", dual.mae);
     assert!(dual.within >= 0.8, "within one step {}", dual.within);
     assert!(
@@ -62,10 +78,15 @@ fn desk_full_size_meets_the_goals() {
         dual.mae,
         thesis.mae
     );
-    // The low-texture goal (≤ 1.0 step) is not met: measured 3.55 steps, the box takes its
-    // occluders' depth (see the README's limits). Guard against it getting worse.
+    // Low texture ≤ 1.0 step (measured 0.71; 0.73–0.98 on seeds 2–4): the plain box takes
+    // its depth from its own outline. Without that pass it takes its neighbours' (3.53).
     let low = dual.low_texture.expect("the desk has a low-texture mask");
-    assert!(low < 4.0, "low-texture mae {low}");
+    assert!(low <= 1.0, "low-texture mae {low}");
+    let without = no_edges.unwrap().low_texture.unwrap();
+    assert!(
+        without >= 2.0 * low,
+        "without the pass {without}, with it {low}"
+    );
 }
 
 #[test]

@@ -377,14 +377,15 @@ fn ml2_row<const C: usize, T: Sample>(up: &[T], mid: &[T], dn: &[T], out: &mut [
         }
         s
     };
+    // Half-sample mirror ([`mirror`]): column −1 is column 0, column w is column w − 1.
     if w < 2 {
         if w == 1 {
             out[0] = at(0, 0, 0);
         }
         return;
     }
-    out[0] = at(0, 1, 1);
-    out[w - 1] = at(w - 1, w - 2, w - 2);
+    out[0] = at(0, 0, 1);
+    out[w - 1] = at(w - 1, w - 2, w - 1);
     for (x, o) in out.iter_mut().enumerate().take(w - 1).skip(1) {
         *o = at(x, x - 1, x + 1);
     }
@@ -589,4 +590,267 @@ pub fn apply(
         }
     }
     report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_rng::Lcg;
+
+    fn noise_rgb(w: usize, h: usize, seed: u64) -> RgbImage {
+        let mut g = Lcg(seed);
+        RgbImage::from_vec(
+            w,
+            h,
+            (0..3 * w * h).map(|_| (g.next() * 255.0) as u8).collect(),
+        )
+    }
+
+    /// The plain definition: Σ_c ML² per pixel with mirrored borders, then block means.
+    fn response_plain(rgb: &RgbImage, gain: f32, factor: usize) -> Plane {
+        let (w, h) = (rgb.width, rgb.height);
+        let v = |x: isize, y: isize, c: usize| {
+            rgb.data[3 * (mirror(y, h) * w + mirror(x, w)) + c] as f32
+        };
+        let full: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as isize, (i / w) as isize);
+                (0..3)
+                    .map(|c| {
+                        let ml = (2.0 * v(x, y, c) - v(x - 1, y, c) - v(x + 1, y, c)).abs()
+                            + (2.0 * v(x, y, c) - v(x, y - 1, c) - v(x, y + 1, c)).abs();
+                        ml * ml
+                    })
+                    .sum()
+            })
+            .collect();
+        let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+        let mut out = vec![0f32; lw * lh];
+        for b in 0..lw * lh {
+            let (bx, by) = (b % lw, b / lw);
+            let (mut s, mut k) = (0f64, 0usize);
+            for y in by * factor..((by + 1) * factor).min(h) {
+                for x in bx * factor..((bx + 1) * factor).min(w) {
+                    s += full[y * w + x] as f64;
+                    k += 1;
+                }
+            }
+            out[b] = (s / k as f64) as f32 * gain * gain;
+        }
+        Plane::from_vec(lw, lh, out)
+    }
+
+    #[test]
+    fn colour_response_matches_its_plain_definition() {
+        for (w, h, factor) in [
+            (23usize, 17usize, 1usize),
+            (23, 17, 3),
+            (1, 5, 1),
+            (8, 1, 2),
+        ] {
+            let rgb = noise_rgb(w, h, 7 + w as u64);
+            let lh = h.div_ceil(factor);
+            // Every other grid row requested: those match, the rest stay 0.
+            let rows: Vec<bool> = (0..lh).map(|y| y % 2 == 0).collect();
+            let fast = colour_response(&rgb, 1.3, factor, &rows);
+            let plain = response_plain(&rgb, 1.3, factor);
+            assert_eq!((fast.width, fast.height), (plain.width, plain.height));
+            for (i, (&a, &b)) in fast.data.iter().zip(&plain.data).enumerate() {
+                let want = if rows[i / fast.width] { b } else { 0.0 };
+                assert!(
+                    (a - want).abs() <= 1e-4 * want.max(1.0),
+                    "{w}x{h}/{factor} at {i}: {a} vs {want}"
+                );
+            }
+        }
+        // A grey frame is the one-channel case of the same definition.
+        let luma = Plane::from_vec(3, 3, vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+        let g = grey_response(&luma, 2.0, 1, &[true; 3]);
+        // Centre: ML = 2 + 2 = 4, squared, times gain² = 4.
+        assert_eq!(g.data[4], 64.0);
+        // Left of it: |2·0 − 0 − 1| (column −1 mirrors to column 0), squared, times 4.
+        assert_eq!(g.data[3], 4.0);
+    }
+
+    #[test]
+    fn guided_means_match_the_plain_window_sum() {
+        let (w, h) = (19usize, 13usize);
+        let guide = noise_rgb(w, h, 3);
+        let mut g = Lcg(11);
+        let response = Plane::from_vec(w, h, (0..w * h).map(|_| g.next()).collect());
+        // Unreliable: a block touching the border, so that band windows are mirrored.
+        let confidence: Vec<f32> = (0..w * h)
+            .map(|i| if i % w < 9 && i / w < 9 { 0.0 } else { 1.0 })
+            .collect();
+        let params = EdgeParams {
+            min_share: 0.0,
+            ..EdgeParams::for_focus_radius(1)
+        };
+        let band = Band::select(&confidence, &guide, &params);
+        assert!(!band.is_empty());
+        let kernel = ColourKernel::new(params.colour_sigma);
+        let r = params.radius as isize;
+        let means = band.guided_means(&response);
+        for (&p, &m) in band.pixels.iter().zip(&means) {
+            let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
+            let c = &guide.data[3 * p as usize..3 * p as usize + 3];
+            let (mut s, mut t) = (0f64, 0f64);
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let q = mirror(y + dy, h) * w + mirror(x + dx, w);
+                    let wt = kernel.weight(c, &guide.data[3 * q..3 * q + 3]) as f64;
+                    s += wt * response.data[q] as f64;
+                    t += wt;
+                }
+            }
+            assert!(
+                ((s / t) as f32 - m).abs() < 1e-5,
+                "pixel {p}: {m} vs {}",
+                s / t
+            );
+        }
+    }
+
+    #[test]
+    fn curve_peak_finds_a_gaussian_and_flags_the_ends() {
+        let curve: Vec<f32> = (0..20)
+            .map(|k| 0.1 + 5.0 * (-((k as f32 - 8.3).powi(2)) / (2.0 * 1.5f32.powi(2))).exp())
+            .collect();
+        let p = curve_peak(&curve);
+        assert!((p.index - 8.3).abs() < 0.15, "{p:?}");
+        assert!(p.interior && p.ratio > 10.0);
+        let rising: Vec<f32> = (0..10).map(|k| k as f32).collect();
+        let p = curve_peak(&rising);
+        assert!(!p.interior && p.index >= 8.0);
+        let flat = curve_peak(&[2.0; 9]);
+        assert_eq!(flat.ratio, 1.0);
+        assert_eq!(curve_peak(&[0.0; 5]).ratio, 0.0);
+    }
+
+    #[test]
+    fn wide_apertures_take_the_widest_within_the_span() {
+        let p = EdgeParams::for_focus_radius(3);
+        let f = [3.5, 4.5, 5.6, 6.3, 8.0];
+        assert_eq!(wide_apertures(Some(&f), 5, &p), vec![0, 1, 2]);
+        // Unordered f-numbers, one beyond 1.6 × the widest.
+        let f = [8.0, 2.8, 5.0, 3.2];
+        assert_eq!(wide_apertures(Some(&f), 4, &p), vec![1, 3]);
+        let f = [8.0, 2.8, 4.0, 3.2];
+        assert_eq!(wide_apertures(Some(&f), 4, &p), vec![1, 3, 2]);
+        assert_eq!(wide_apertures(None, 2, &p), vec![0, 1]);
+        assert_eq!(wide_apertures(Some(&[2.0]), 3, &p), vec![0, 1, 2]);
+    }
+
+    #[test]
+    fn small_unreliable_specks_are_not_regions() {
+        let (w, h) = (10usize, 6usize);
+        let mut conf = vec![1f32; w * h];
+        // A 3 × 3 region and a 2-pixel speck.
+        for y in 1..4 {
+            for x in 1..4 {
+                conf[y * w + x] = 0.0;
+            }
+        }
+        conf[2 * w + 7] = 0.0;
+        conf[2 * w + 8] = 0.0;
+        let labels = large_regions(&conf, w, h, 9);
+        assert!(labels[2 * w + 2] > 0 && labels[w + 1] == labels[3 * w + 3]);
+        assert_eq!(labels[2 * w + 7], 0);
+        assert_eq!(labels[0], 0);
+        assert_eq!(large_regions(&conf, w, h, 10)[2 * w + 2], 0);
+    }
+
+    /// A plain square (unreliable) on a textured background of another colour: the band is
+    /// the square's colour along its outline; its measured rim whose peak is the
+    /// background's is dropped, the side whose peak differs is kept, and a region with too
+    /// few kept pixels is left as it was.
+    #[test]
+    fn the_band_follows_the_region_colour_and_the_ownership_rule_decides() {
+        let (w, h) = (40usize, 30usize);
+        let mut g = Lcg(5);
+        let square = |x: usize, y: usize| (10..30).contains(&x) && (8..22).contains(&y);
+        let guide = RgbImage::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .flat_map(|i| {
+                    if square(i % w, i / w) {
+                        [200u8, 60, 200]
+                    } else {
+                        let v = (40.0 + 60.0 * g.next()) as u8;
+                        [v, v, 40]
+                    }
+                })
+                .collect(),
+        );
+        // Measured everywhere but the square's interior (a 2-px measured rim remains).
+        let inner = |x: usize, y: usize| (12..28).contains(&x) && (10..20).contains(&y);
+        let mut confidence: Vec<f32> = (0..w * h)
+            .map(|i| if inner(i % w, i / w) { 0.0 } else { 1.0 })
+            .collect();
+        let mut initial = vec![12f32; w * h];
+        let params = EdgeParams::for_focus_radius(1);
+        let band = Band::select(&confidence, &guide, &params);
+        for &p in &band.pixels {
+            let (x, y) = (p as usize % w, p as usize / w);
+            assert!(square(x, y), "({x},{y}) is background but in the band");
+        }
+        assert!(band
+            .pixels
+            .iter()
+            .any(|&p| !inner(p as usize % w, p as usize / w)));
+        // Curves: the square's left half peaks at the background's depth (12: the
+        // neighbour's edge), its right half at 5 (its own).
+        let n = 20;
+        let gauss = |mu: f32| -> Vec<f32> {
+            (0..n)
+                .map(|k| 0.05 + (-((k as f32 - mu).powi(2)) / 2.0).exp())
+                .collect()
+        };
+        let curves: Vec<f32> = band
+            .pixels
+            .iter()
+            .flat_map(|&p| gauss(if (p as usize % w) < 20 { 12.0 } else { 5.0 }))
+            .collect();
+        let before = (initial.clone(), confidence.clone());
+        let report = apply(
+            &mut initial,
+            &mut confidence,
+            &guide,
+            &band,
+            &curves,
+            n,
+            &params,
+        );
+        assert!(report.measured > 0 && report.dropped > 0, "{report:?}");
+        // Left: all to fill. Right: kept at 5 where the background is within reach (the
+        // depth across is known there), else to fill; never the old value.
+        let mut kept_right = 0;
+        for &p in &band.pixels {
+            let p = p as usize;
+            if p % w < 20 {
+                assert_eq!(confidence[p], 0.0, "left band pixel {p} kept");
+            } else if confidence[p] > 0.0 {
+                assert!((initial[p] - 5.0).abs() < 0.1, "pixel {p}: {}", initial[p]);
+                kept_right += 1;
+            }
+        }
+        assert_eq!(kept_right, report.measured);
+        // Next to the square's right outline (x = 28, 29: the measured rim) all are kept.
+        for y in 9..21 {
+            assert!(confidence[y * w + 29] > 0.0 && (initial[y * w + 29] - 5.0).abs() < 0.1);
+        }
+        // Outside the band nothing changed.
+        for i in 0..w * h {
+            if !band.pixels.contains(&(i as u32)) {
+                assert_eq!((initial[i], confidence[i]), (before.0[i], before.1[i]));
+            }
+        }
+        // With every peak the neighbour's, nothing is kept and the band stays as it was.
+        let curves: Vec<f32> = band.pixels.iter().flat_map(|_| gauss(12.0)).collect();
+        let (mut i2, mut c2) = before.clone();
+        let report = apply(&mut i2, &mut c2, &guide, &band, &curves, n, &params);
+        assert_eq!((report.measured, report.dropped), (0, 0));
+        assert_eq!((i2, c2), before);
+    }
 }
