@@ -27,7 +27,7 @@
 
 use rayon::prelude::*;
 
-use crate::focus_measure::mirror;
+use crate::focus_measure::{box_mean, mirror};
 use crate::image::{Plane, RgbImage};
 use crate::peak::gaussian_fit_window;
 
@@ -49,6 +49,9 @@ pub struct EdgeParams {
     pub owner_tolerance: f32,
     /// A peak must be this many times the curve's median.
     pub min_peak_ratio: f32,
+    /// A region is textureless when its all-in-focus texture is at most this share of the
+    /// measured pixels' (median windowed colour ML² against median).
+    pub max_region_texture: f32,
     /// At most this many apertures are read again: the widest, ...
     pub max_apertures: usize,
     /// ... within this factor of the widest f-number.
@@ -66,6 +69,7 @@ impl EdgeParams {
             min_share: 0.3,
             owner_tolerance: 1.5,
             min_peak_ratio: 3.0,
+            max_region_texture: 0.1,
             max_apertures: 3,
             aperture_span: 1.6,
         }
@@ -91,25 +95,38 @@ pub fn wide_apertures(f_numbers: Option<&[f64]>, m: usize, params: &EdgeParams) 
     }
 }
 
-/// exp(−d²/σ²) for every integer squared RGB distance d² (0 ..= 3·255²).
+/// exp(−d²/σ²) in 1/255 for the integer squared RGB distance d², tabulated per 4 units of d²
+/// up to where it rounds to 0 (a few hundred bytes: it stays in L1).
 struct ColourKernel {
-    lut: Vec<f32>,
+    lut: Vec<u8>,
 }
 
 impl ColourKernel {
     fn new(sigma: f32) -> Self {
         let s2 = (sigma as f64).powi(2).max(1e-12);
-        ColourKernel {
-            lut: (0..=3 * 255 * 255)
-                .map(|d2| (-(d2 as f64) / s2).exp() as f32)
-                .collect(),
+        let mut lut = vec![255u8];
+        loop {
+            // Bin i covers d² in 4i .. 4i + 3; its centre.
+            let d2 = (4 * lut.len()) as f64 + 1.5;
+            let v = (255.0 * (-d2 / s2).exp()).round();
+            if v < 1.0 || lut.len() > 3 * 255 * 255 / 4 {
+                break;
+            }
+            lut.push(v as u8);
         }
+        ColourKernel { lut }
+    }
+
+    /// The weight of colour b seen from colour a, in 1/255 (255 for the same colour).
+    #[inline]
+    fn weight8(&self, a: &[u8], b: &[u8]) -> u8 {
+        let d2: i32 = (0..3).map(|c| (a[c] as i32 - b[c] as i32).pow(2)).sum();
+        self.lut.get((d2 >> 2) as usize).copied().unwrap_or(0)
     }
 
     #[inline]
     fn weight(&self, a: &[u8], b: &[u8]) -> f32 {
-        let d2: i32 = (0..3).map(|c| (a[c] as i32 - b[c] as i32).pow(2)).sum();
-        self.lut[d2 as usize]
+        self.weight8(a, b) as f32 / 255.0
     }
 }
 
@@ -161,6 +178,59 @@ fn large_regions(confidence: &[f32], w: usize, h: usize, min_area: usize) -> Vec
     keep
 }
 
+/// Keeps the labels of the regions whose all-in-focus texture (the median over the region of
+/// the windowed colour modified Laplacian of `guide`) is at most `max_region_texture` × the
+/// median over the measured pixels; the others become 0.
+fn textureless_only(
+    regions: &mut [u32],
+    confidence: &[f32],
+    guide: &RgbImage,
+    params: &EdgeParams,
+) {
+    let n_regions = regions.iter().copied().max().unwrap_or(0) as usize;
+    if n_regions == 0 {
+        return;
+    }
+    let texture = box_mean(
+        &colour_response(guide, 1.0, 1, &vec![true; guide.height]),
+        params.radius.saturating_sub(2).max(1),
+    );
+    let mut measured: Vec<f32> = texture
+        .data
+        .iter()
+        .zip(confidence)
+        .filter(|(_, &c)| c > 0.0)
+        .map(|(&t, _)| t)
+        .collect();
+    if measured.is_empty() {
+        return;
+    }
+    let mid = measured.len() / 2;
+    let reference = *measured.select_nth_unstable_by(mid, f32::total_cmp).1;
+    let mut per_region: Vec<Vec<f32>> = vec![Vec::new(); n_regions + 1];
+    for (&r, &t) in regions.iter().zip(&texture.data) {
+        if r > 0 {
+            per_region[r as usize].push(t);
+        }
+    }
+    let textureless: Vec<bool> = per_region
+        .iter_mut()
+        .map(|v| {
+            if v.is_empty() {
+                return false;
+            }
+            let mid = v.len() / 2;
+            *v.select_nth_unstable_by(mid, f32::total_cmp).1
+                <= params.max_region_texture * reference
+        })
+        .collect();
+    for r in regions.iter_mut() {
+        if !textureless[*r as usize] {
+            *r = 0;
+        }
+    }
+}
+
 /// The pixels measured again, with their guided-window weights.
 #[derive(Clone, Debug)]
 pub struct Band {
@@ -172,9 +242,10 @@ pub struct Band {
     region: Vec<u32>,
     n_regions: usize,
     radius: usize,
-    /// Per band pixel, its (2r+1)² window's colour weights (mirrored at the borders), summing
-    /// to 1.
-    weights: Vec<f32>,
+    /// Per band pixel, its (2r+1)² window's colour weights (mirrored at the borders) in
+    /// 1/255, and one over their sum.
+    weights: Vec<u8>,
+    inv_sums: Vec<f32>,
     /// Rows a guided mean reads.
     rows: Vec<bool>,
 }
@@ -185,9 +256,12 @@ impl Band {
     pub fn select(confidence: &[f32], guide: &RgbImage, params: &EdgeParams) -> Band {
         let (w, h) = (guide.width, guide.height);
         assert_eq!(confidence.len(), w * h);
-        // Only regions at least a window in area: an unreliable speck along a textured edge is
-        // the edge's own business (the median and the fill handle it).
-        let regions = large_regions(confidence, w, h, (2 * params.radius + 1).pow(2));
+        // Only regions at least a window in area (an unreliable speck along a textured edge is
+        // the edge's own business: the median and the fill handle it) and without texture in
+        // the all-in-focus image (elsewhere unreliable means a weak or ambiguous focus
+        // curve, not a region that has no measure of its own).
+        let mut regions = large_regions(confidence, w, h, (2 * params.radius + 1).pow(2));
+        textureless_only(&mut regions, confidence, guide, params);
         let unknown: Vec<bool> = regions.iter().map(|&r| r > 0).collect();
         // Summed-area table of the unknown pixels: a window "near the boundary" holds both.
         let mut sat = vec![0u32; (w + 1) * (h + 1)];
@@ -210,6 +284,8 @@ impl Band {
         let kernel = ColourKernel::new(params.colour_sigma);
         let px = |i: usize| &guide.data[3 * i..3 * i + 3];
         let sr = params.share_radius;
+        // The share is a statistic: wide windows (large working grids) are sampled on a grid.
+        let stride = (sr / 6).max(1);
         // Band pixels with their region: their own, or that of their most similar unreliable
         // neighbour.
         let (pixels, region): (Vec<u32>, Vec<u32>) = (0..h)
@@ -221,15 +297,15 @@ impl Band {
                         return None;
                     }
                     let c = px(y * w + x);
-                    let (mut all, mut unreliable) = (0f32, 0f32);
-                    let (mut best, mut label) = (f32::NEG_INFINITY, regions[y * w + x]);
-                    for yy in y.saturating_sub(sr)..(y + sr + 1).min(h) {
-                        for xx in x.saturating_sub(sr)..(x + sr + 1).min(w) {
+                    let (mut all, mut unreliable) = (0u32, 0u32);
+                    let (mut best, mut label) = (0u8, regions[y * w + x]);
+                    for yy in (y.saturating_sub(sr)..(y + sr + 1).min(h)).step_by(stride) {
+                        for xx in (x.saturating_sub(sr)..(x + sr + 1).min(w)).step_by(stride) {
                             let q = yy * w + xx;
-                            let wt = kernel.weight(c, px(q));
-                            all += wt;
+                            let wt = kernel.weight8(c, px(q));
+                            all += wt as u32;
                             if regions[q] > 0 {
-                                unreliable += wt;
+                                unreliable += wt as u32;
                                 if wt > best && regions[y * w + x] == 0 {
                                     best = wt;
                                     label = regions[q];
@@ -237,27 +313,38 @@ impl Band {
                             }
                         }
                     }
-                    (unreliable >= params.min_share * all).then_some(((y * w + x) as u32, label))
+                    (unreliable as f32 >= params.min_share * all as f32)
+                        .then_some(((y * w + x) as u32, label))
                 })
             })
             .unzip();
         let n_regions = regions.iter().copied().max().unwrap_or(0) as usize;
         let r = params.radius as isize;
         let side = (2 * params.radius + 1).pow(2);
-        let weights: Vec<f32> = pixels
-            .par_iter()
-            .flat_map_iter(|&p| {
+        // Weights in 1/255 (the centre's is 255), with their sum per pixel: a quarter of the
+        // memory of f32 weights, which at a 1.5 MP working grid is a few hundred MB.
+        let mut weights = vec![0u8; pixels.len() * side];
+        let mut inv_sums = vec![0f32; pixels.len()];
+        weights
+            .par_chunks_mut(side)
+            .zip(inv_sums.par_iter_mut())
+            .zip(&pixels)
+            .for_each(|((win, inv), &p)| {
                 let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
                 let c = px(p as usize);
-                let mut win: Vec<f32> = (-r..=r)
-                    .flat_map(|dy| (-r..=r).map(move |dx| (dx, dy)))
-                    .map(|(dx, dy)| kernel.weight(c, px(mirror(y + dy, h) * w + mirror(x + dx, w))))
-                    .collect();
-                let sum: f32 = win.iter().sum();
-                win.iter_mut().for_each(|v| *v /= sum);
-                win
-            })
-            .collect();
+                let side = 2 * r as usize + 1;
+                let mut sum = 0u32;
+                // Columns mirrored once per pixel (the reflection divides), rows once per row.
+                let cols: Vec<usize> = (-r..=r).map(|dx| mirror(x + dx, w)).collect();
+                for (dy, wrow) in (-r..=r).zip(win.chunks_exact_mut(side)) {
+                    let row = &guide.data[3 * mirror(y + dy, h) * w..][..3 * w];
+                    for (o, &xx) in wrow.iter_mut().zip(&cols) {
+                        *o = kernel.weight8(c, &row[3 * xx..3 * xx + 3]);
+                        sum += *o as u32;
+                    }
+                }
+                *inv = 1.0 / sum as f32;
+            });
         debug_assert_eq!(weights.len(), pixels.len() * side);
         let mut rows = vec![false; h];
         for &p in &pixels {
@@ -274,6 +361,7 @@ impl Band {
             n_regions,
             radius: params.radius,
             weights,
+            inv_sums,
             rows,
         }
     }
@@ -301,7 +389,8 @@ impl Band {
         self.pixels
             .par_iter()
             .zip(self.weights.par_chunks(side))
-            .map(|(&p, wts)| {
+            .zip(&self.inv_sums)
+            .map(|((&p, wts), &inv)| {
                 let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
                 let mut s = 0f32;
                 let side = 2 * r as usize + 1;
@@ -310,28 +399,33 @@ impl Band {
                     for (dy, wrow) in (-r..=r).zip(wts.chunks_exact(side)) {
                         let row = &response.data[mirror(y + dy, h) * w..][..w];
                         let row = &row[(x - r) as usize..][..side];
-                        s += wrow.iter().zip(row).map(|(a, b)| a * b).sum::<f32>();
+                        s += wrow
+                            .iter()
+                            .zip(row)
+                            .map(|(&a, b)| a as f32 * b)
+                            .sum::<f32>();
                     }
-                    return s;
+                    return s * inv;
                 }
                 let mut t = 0;
                 for dy in -r..=r {
                     let row = &response.data[mirror(y + dy, h) * w..][..w];
                     for dx in -r..=r {
-                        s += wts[t] * row[mirror(x + dx, w)];
+                        s += wts[t] as f32 * row[mirror(x + dx, w)];
                         t += 1;
                     }
                 }
-                s
+                s * inv
             })
             .collect()
     }
 }
 
-/// Σ over R, G, B of ML² (ML = |2v − v₋ₓ − v₊ₓ| + |2v − v₋ᵧ − v₊ᵧ|, mirrored borders), times
-/// `gain`² (the frame's exposure normalisation), averaged over `factor`×`factor` blocks
-/// (partial at the right and bottom): the frame's geometry on the working grid. Only the
-/// grid rows `rows` marks are computed (the others are 0).
+/// Σ over R, G, B of ML² (ML = |2v − v₋ₓ − v₊ₓ| + |2v − v₋ᵧ − v₊ᵧ|, mirrored borders) on the
+/// working grid, times `gain`² (the frame's exposure normalisation): of the frame itself, or
+/// of its `factor`×`factor` block means (partial at the right and bottom) on a coarser grid,
+/// so that the measure works at the grid's own scale. Only the grid rows `rows` marks are
+/// computed (the others are 0).
 pub fn colour_response(rgb: &RgbImage, gain: f32, factor: usize, rows: &[bool]) -> Plane {
     let (w, h) = (rgb.width, rgb.height);
     response_blocks::<3, u8>(w, h, gain, factor, rows, |y| {
@@ -404,33 +498,56 @@ fn response_blocks<'a, const C: usize, T: Sample + 'a>(
     assert_eq!(rows.len(), lh);
     let g2 = gain * gain;
     let mut out = vec![0f32; lw * lh];
-    out.par_chunks_mut(lw.max(1))
+    if factor == 1 {
+        out.par_chunks_mut(w.max(1))
+            .enumerate()
+            .filter(|(y, _)| rows[*y])
+            .for_each(|(y, o)| {
+                let (up, dn) = (
+                    row(mirror(y as isize - 1, h)),
+                    row(mirror(y as isize + 1, h)),
+                );
+                ml2_row::<C, T>(up, row(y), dn, o);
+                o.iter_mut().for_each(|v| *v *= g2);
+            });
+        return Plane::from_vec(w, h, out);
+    }
+    // The block means of the rows the requested rows' stencils read.
+    let need: Vec<bool> = (0..lh)
+        .map(|y| (-1..=1).any(|d| rows[mirror(y as isize + d, lh)]))
+        .collect();
+    let mut low = vec![0f32; C * lw * lh];
+    low.par_chunks_mut(C * lw)
         .enumerate()
-        .filter(|(by, _)| rows[*by])
-        .for_each_init(
-            || vec![0f32; w],
-            |line, (by, o)| {
-                let (y0, y1) = (by * factor, ((by + 1) * factor).min(h));
-                for y in y0..y1 {
-                    let (up, dn) = (
-                        row(mirror(y as isize - 1, h)),
-                        row(mirror(y as isize + 1, h)),
-                    );
-                    ml2_row::<C, T>(up, row(y), dn, line);
-                    if factor == 1 {
-                        o.copy_from_slice(line);
-                    } else {
-                        for (x, &l) in line.iter().enumerate() {
-                            o[x / factor] += l;
-                        }
+        .filter(|(by, _)| need[*by])
+        .for_each(|(by, o)| {
+            let (y0, y1) = (by * factor, ((by + 1) * factor).min(h));
+            for y in y0..y1 {
+                for (x, px) in row(y).chunks_exact(C).enumerate() {
+                    let b = C * (x / factor);
+                    for c in 0..C {
+                        o[b + c] += px[c].f();
                     }
                 }
-                for (bx, v) in o.iter_mut().enumerate() {
-                    let bw = ((bx + 1) * factor).min(w) - bx * factor;
-                    *v *= g2 / (bw * (y1 - y0)) as f32;
-                }
-            },
-        );
+            }
+            for (bx, cell) in o.chunks_exact_mut(C).enumerate() {
+                let bw = ((bx + 1) * factor).min(w) - bx * factor;
+                let inv = 1.0 / (bw * (y1 - y0)) as f32;
+                cell.iter_mut().for_each(|v| *v *= inv);
+            }
+        });
+    let low_row = |y: usize| &low[C * lw * y..C * lw * (y + 1)];
+    out.par_chunks_mut(lw)
+        .enumerate()
+        .filter(|(y, _)| rows[*y])
+        .for_each(|(y, o)| {
+            let (up, dn) = (
+                low_row(mirror(y as isize - 1, lh)),
+                low_row(mirror(y as isize + 1, lh)),
+            );
+            ml2_row::<C, f32>(up, low_row(y), dn, o);
+            o.iter_mut().for_each(|v| *v *= g2);
+        });
     Plane::from_vec(lw, lh, out)
 }
 
@@ -606,37 +723,41 @@ mod tests {
         )
     }
 
-    /// The plain definition: Σ_c ML² per pixel with mirrored borders, then block means.
+    /// The plain definition: block means of the colour, then Σ_c ML² per grid pixel with
+    /// mirrored borders.
     fn response_plain(rgb: &RgbImage, gain: f32, factor: usize) -> Plane {
         let (w, h) = (rgb.width, rgb.height);
-        let v = |x: isize, y: isize, c: usize| {
-            rgb.data[3 * (mirror(y, h) * w + mirror(x, w)) + c] as f32
-        };
-        let full: Vec<f32> = (0..w * h)
+        let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+        let mut low = vec![0f64; 3 * lw * lh];
+        for b in 0..lw * lh {
+            let (bx, by) = (b % lw, b / lw);
+            let mut k = 0usize;
+            for y in by * factor..((by + 1) * factor).min(h) {
+                for x in bx * factor..((bx + 1) * factor).min(w) {
+                    for c in 0..3 {
+                        low[3 * b + c] += rgb.data[3 * (y * w + x) + c] as f64;
+                    }
+                    k += 1;
+                }
+            }
+            for c in 0..3 {
+                low[3 * b + c] /= k as f64;
+            }
+        }
+        let v = |x: isize, y: isize, c: usize| low[3 * (mirror(y, lh) * lw + mirror(x, lw)) + c];
+        let out: Vec<f32> = (0..lw * lh)
             .map(|i| {
-                let (x, y) = ((i % w) as isize, (i / w) as isize);
-                (0..3)
+                let (x, y) = ((i % lw) as isize, (i / lw) as isize);
+                let s: f64 = (0..3)
                     .map(|c| {
                         let ml = (2.0 * v(x, y, c) - v(x - 1, y, c) - v(x + 1, y, c)).abs()
                             + (2.0 * v(x, y, c) - v(x, y - 1, c) - v(x, y + 1, c)).abs();
                         ml * ml
                     })
-                    .sum()
+                    .sum();
+                s as f32 * gain * gain
             })
             .collect();
-        let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
-        let mut out = vec![0f32; lw * lh];
-        for b in 0..lw * lh {
-            let (bx, by) = (b % lw, b / lw);
-            let (mut s, mut k) = (0f64, 0usize);
-            for y in by * factor..((by + 1) * factor).min(h) {
-                for x in bx * factor..((bx + 1) * factor).min(w) {
-                    s += full[y * w + x] as f64;
-                    k += 1;
-                }
-            }
-            out[b] = (s / k as f64) as f32 * gain * gain;
-        }
         Plane::from_vec(lw, lh, out)
     }
 
@@ -682,8 +803,10 @@ mod tests {
         let confidence: Vec<f32> = (0..w * h)
             .map(|i| if i % w < 9 && i / w < 9 { 0.0 } else { 1.0 })
             .collect();
+        // (A noise guide is all texture: every region counts here.)
         let params = EdgeParams {
             min_share: 0.0,
+            max_region_texture: f32::INFINITY,
             ..EdgeParams::for_focus_radius(1)
         };
         let band = Band::select(&confidence, &guide, &params);
@@ -698,7 +821,7 @@ mod tests {
             for dy in -r..=r {
                 for dx in -r..=r {
                     let q = mirror(y + dy, h) * w + mirror(x + dx, w);
-                    let wt = kernel.weight(c, &guide.data[3 * q..3 * q + 3]) as f64;
+                    let wt = kernel.weight8(c, &guide.data[3 * q..3 * q + 3]) as f64;
                     s += wt * response.data[q] as f64;
                     t += wt;
                 }
@@ -758,6 +881,30 @@ mod tests {
         assert_eq!(labels[2 * w + 7], 0);
         assert_eq!(labels[0], 0);
         assert_eq!(large_regions(&conf, w, h, 10)[2 * w + 2], 0);
+    }
+
+    /// Of two unreliable regions in a textured image, only the one that is plain in the
+    /// guide counts.
+    #[test]
+    fn only_regions_without_texture_in_the_guide_count() {
+        let (w, h) = (40usize, 20usize);
+        let mut guide = noise_rgb(w, h, 9);
+        let mut conf = vec![1f32; w * h];
+        for y in 4..16 {
+            for x in 3..15 {
+                conf[y * w + x] = 0.0; // textured (noise) region
+            }
+            for x in 24..36 {
+                conf[y * w + x] = 0.0; // plain region
+                guide.data[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&[90, 140, 60]);
+            }
+        }
+        let params = EdgeParams::for_focus_radius(1);
+        let mut regions = large_regions(&conf, w, h, 9);
+        assert!(regions[8 * w + 8] > 0 && regions[8 * w + 30] > 0);
+        textureless_only(&mut regions, &conf, &guide, &params);
+        assert_eq!(regions[8 * w + 8], 0);
+        assert!(regions[8 * w + 30] > 0);
     }
 
     /// A plain square (unreliable) on a textured background of another colour: the band is
