@@ -43,7 +43,9 @@ pub enum Method {
     /// Beyond the thesis (DESIGN.md §3): one focus curve per pixel combining all apertures,
     /// a scalable focus operator and window, a windowed weighted Gaussian fit, a credibility
     /// from the fit's sharpness, and the all-in-focus image gathered in the same pass (luma
-    /// of the aperture with the largest measure, chroma of the step's narrowest aperture).
+    /// of the aperture with the largest measure, chroma of the step's narrowest aperture);
+    /// then textureless regions re-measured along their outline, the edge-aware median, the
+    /// confidence-weighted edge-aware fill and the pixel-weighted TV.
     #[default]
     Dual,
 }
