@@ -107,3 +107,17 @@ fn steps_scene_keeps_its_depth_edges() {
     assert!(dual.within > 0.98, "within one step {}", dual.within);
     assert!(dual.mae * 5.0 <= thesis.mae);
 }
+
+#[test]
+fn desk_as_a_plain_focus_stack_flags_its_textureless_box() {
+    // One aperture: no aperture spread, so a flat noisy curve can look like a peak; the
+    // pixels without texture in the all-in-focus image are unreliable (measured: low texture
+    // 2.15 steps, mae 0.184; 5.89 and 0.244 before), and the box then takes its depth from
+    // its outline.
+    let (dual, thesis) = both("desk", &["--apertures", "1"]);
+    assert!(dual.mae <= 0.3, "mae {}", dual.mae);
+    assert!(dual.within >= 0.95, "within one step {}", dual.within);
+    let low = dual.low_texture.expect("the desk has a low-texture mask");
+    assert!(low <= 3.0, "low-texture mae {low}");
+    assert!(dual.mae * 5.0 <= thesis.mae);
+}

@@ -109,6 +109,10 @@ pub struct DepthParams {
     /// Dual method: the TV fidelity weighted per pixel by the data confidence (Chambolle–Pock);
     /// off, the thesis's constant weight (Chambolle's projection).
     pub weighted_rof: bool,
+    /// Dual method with fewer than three apertures: a pixel whose all-in-focus texture (the
+    /// windowed colour modified Laplacian) is below this share of the image's median is
+    /// unreliable; 0 = off.
+    pub texture_floor: f32,
     /// Dual method: measure the edges of textureless regions again, colour-guided, from the
     /// widest apertures ([`crate::textureless`]), so that they are filled from their own
     /// outline rather than from their neighbours.
@@ -145,6 +149,7 @@ impl Default for DepthParams {
             edge_median: true,
             max_regularise_mp: 1.5,
             region_edges: true,
+            texture_floor: 0.1,
         }
     }
 }
@@ -1178,7 +1183,19 @@ fn dual_pipeline(
     drop(tracker);
     let initial = Plane::from_vec(w, h, initial);
     let credibility = Plane::from_vec(w, h, credibility);
-    let unreliable = unreliable_mask(&credibility, params.credibility_threshold);
+    let mut unreliable = unreliable_mask(&credibility, params.credibility_threshold);
+    // Without the aperture spread a flat, noisy curve can look like a sharp peak: with fewer
+    // than three apertures, pixels without texture in the all-in-focus image are unreliable too.
+    if m < 3 && params.texture_floor > 0.0 {
+        let texture =
+            crate::focus_measure::box_mean(&colour_response(&aif, 1.0, 1, &vec![true; h]), radius);
+        let mut sorted = texture.data.clone();
+        let mid = sorted.len() / 2;
+        let floor = params.texture_floor * *sorted.select_nth_unstable_by(mid, f32::total_cmp).1;
+        for (u, &t) in unreliable.iter_mut().zip(&texture.data) {
+            *u |= t < floor;
+        }
+    }
     timings.push(("fit + credibility".to_string(), t.elapsed().as_secs_f64()));
     let mut rof = params.rof(m);
     if params.lambda.is_none() {
