@@ -1187,14 +1187,27 @@ fn dual_pipeline(
     // Without the aperture spread a flat, noisy curve can look like a sharp peak: with fewer
     // than three apertures, pixels without texture in the all-in-focus image are unreliable too.
     if m < 3 && params.texture_floor > 0.0 {
-        let texture =
-            crate::focus_measure::box_mean(&colour_response(&aif, 1.0, 1, &vec![true; h]), radius);
+        // On the working grid of the regularisation, so that the texture is judged at the
+        // scale of the focus window at any frame size (and costs little on large frames).
+        let factor = working_factor(w, h, params.max_regularise_mp);
+        let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+        let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
+        let texture = crate::focus_measure::box_mean(
+            &colour_response(&aif, 1.0, factor, &vec![true; lh]),
+            low_radius,
+        );
         let mut sorted = texture.data.clone();
         let mid = sorted.len() / 2;
         let floor = params.texture_floor * *sorted.select_nth_unstable_by(mid, f32::total_cmp).1;
-        for (u, &t) in unreliable.iter_mut().zip(&texture.data) {
-            *u |= t < floor;
-        }
+        unreliable
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(|(y, row)| {
+                let t = &texture.data[(y / factor) * lw..][..lw];
+                for (x, u) in row.iter_mut().enumerate() {
+                    *u |= t[x / factor] < floor;
+                }
+            });
     }
     timings.push(("fit + credibility".to_string(), t.elapsed().as_secs_f64()));
     let mut rof = params.rof(m);
