@@ -10,9 +10,11 @@
 //! surface): that edge is sharpest when the region is in focus.
 //!
 //! So a band along the boundary between unreliable and measured pixels is measured again:
-//! 1. [`Band::select`]: the pixels within `radius + 1` of that boundary, on both sides, whose
-//!    colour-similar neighbours (within `share_radius`) are at least `min_share` unreliable:
-//!    the region's colour, its measured rim included.
+//! 1. [`Band::select`]: for the unreliable regions at least a window in area that are plain
+//!    in the all-in-focus image (median windowed colour ML² at most `max_region_texture` ×
+//!    the measured pixels'), the pixels within `radius + 1` of their boundary, on both sides,
+//!    whose colour-similar neighbours (within `share_radius`) are at least `min_share`
+//!    unreliable: the region's colour, its measured rim included.
 //! 2. A second, targeted pass over the widest apertures' colour frames (the pipeline runs
 //!    it): per band pixel, the colour modified Laplacian ([`colour_response`], Σ over R, G, B
 //!    of ML²) averaged over the window's pixels of the pixel's own colour (weights
@@ -440,7 +442,7 @@ pub fn grey_response(luma: &Plane, gain: f32, factor: usize, rows: &[bool]) -> P
 }
 
 /// A sample that converts to f32 (u8 colour, f32 luma).
-pub trait Sample: Copy + Sync {
+trait Sample: Copy + Sync {
     fn f(self) -> f32;
 }
 impl Sample for u8 {
