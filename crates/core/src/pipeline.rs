@@ -30,8 +30,8 @@ use crate::peak::{CurveTracker, PeakTracker};
 use crate::refine::{weighted_median, MedianParams};
 use crate::source::{FrameSource, SourceError};
 use crate::textureless::{
-    apply as apply_edges, colour_response, grey_response, wide_apertures, Band, EdgeParams,
-    EdgeReport,
+    apply as apply_edges, colour_response, grey_response, median, texture, wide_apertures, Band,
+    EdgeParams, EdgeReport,
 };
 use crate::tv::{rof_chambolle, rof_weighted, RofParams, RofReport};
 
@@ -635,12 +635,7 @@ fn dual_regularise(
     // UNRELIABLE_WEIGHT, so TV mostly decides them.
     let rof_weights: Option<Vec<f32>> = params.weighted_rof.then(|| {
         let mut measured: Vec<f32> = confidence.iter().copied().filter(|&c| c > 0.0).collect();
-        let median = if measured.is_empty() {
-            1.0
-        } else {
-            let mid = measured.len() / 2;
-            *measured.select_nth_unstable_by(mid, f32::total_cmp).1
-        };
+        let median = median(&mut measured).unwrap_or(1.0);
         confidence
             .iter()
             .map(|&c| {
@@ -819,7 +814,7 @@ fn region_edges(
         })
         .collect();
     // Per step, the grid rows of the frame the band's windows read.
-    let band_rows: Vec<bool> = (0..lh).map(|y| band.reads_row(y)).collect();
+    let band_rows = band.rows();
     let source_rows: Vec<Vec<bool>> = samplers
         .iter()
         .map(|sm| match sm {
@@ -832,7 +827,7 @@ fn region_edges(
                 }
                 rows
             }
-            None => band_rows.clone(),
+            None => band_rows.to_vec(),
         })
         .collect();
     progress.stage("textureless edges", frames.len() as u64);
@@ -1186,19 +1181,16 @@ fn dual_pipeline(
     let mut unreliable = unreliable_mask(&credibility, params.credibility_threshold);
     // Without the aperture spread a flat, noisy curve can look like a sharp peak: with fewer
     // than three apertures, pixels without texture in the all-in-focus image are unreliable too.
+    // Large frames are regularised at a working resolution (their depth is smooth at the
+    // scale of the focus window anyway), then brought back to full size.
+    let factor = working_factor(w, h, params.max_regularise_mp);
+    let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
     if m < 3 && params.texture_floor > 0.0 {
-        // On the working grid of the regularisation, so that the texture is judged at the
-        // scale of the focus window at any frame size (and costs little on large frames).
-        let factor = working_factor(w, h, params.max_regularise_mp);
-        let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
-        let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
-        let texture = crate::focus_measure::box_mean(
-            &colour_response(&aif, 1.0, factor, &vec![true; lh]),
-            low_radius,
-        );
-        let mut sorted = texture.data.clone();
-        let mid = sorted.len() / 2;
-        let floor = params.texture_floor * *sorted.select_nth_unstable_by(mid, f32::total_cmp).1;
+        // On the working grid, so that the texture is judged at the scale of the focus
+        // window at any frame size (and costs little on large frames).
+        let lw = w.div_ceil(factor);
+        let texture = texture(&aif, factor, low_radius);
+        let floor = params.texture_floor * median(&mut texture.data.clone()).unwrap_or(0.0);
         unreliable
             .par_chunks_mut(w)
             .enumerate()
@@ -1227,10 +1219,8 @@ fn dual_pipeline(
             }
         })
         .collect();
-    // Large frames are regularised at a working resolution (their depth is smooth at the
-    // scale of the focus window anyway), then brought back to full size. The edges of
-    // textureless regions are measured again on the same grid, just before.
-    let factor = working_factor(w, h, params.max_regularise_mp);
+    // The edges of textureless regions are measured again on the working grid, just before
+    // the regularisation.
     let mut edges = None;
     let (initial, unreliable, reg) = if factor == 1 {
         let (mut initial, mut confidence) = (initial, confidence);
@@ -1275,7 +1265,6 @@ fn dual_pipeline(
             "to working resolution".to_string(),
             t.elapsed().as_secs_f64(),
         ));
-        let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
         if params.region_edges {
             edges = region_edges(
                 source,

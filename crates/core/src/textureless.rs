@@ -180,6 +180,19 @@ fn large_regions(confidence: &[f32], w: usize, h: usize, min_area: usize) -> Vec
     keep
 }
 
+/// The upper median (element len/2 in order) of `v`, reordering it; None when empty.
+pub fn median(v: &mut [f32]) -> Option<f32> {
+    let mid = v.len() / 2;
+    (!v.is_empty()).then(|| *v.select_nth_unstable_by(mid, f32::total_cmp).1)
+}
+
+/// The texture of an (all-in-focus) image on the `factor`× coarser grid: its colour
+/// modified Laplacian ([`colour_response`]) averaged over a window of `radius` there.
+pub fn texture(guide: &RgbImage, factor: usize, radius: usize) -> Plane {
+    let rows = vec![true; guide.height.div_ceil(factor.max(1))];
+    box_mean(&colour_response(guide, 1.0, factor, &rows), radius)
+}
+
 /// Keeps the labels of the regions whose all-in-focus texture (the median over the region of
 /// the windowed colour modified Laplacian of `guide`) is at most `max_region_texture` × the
 /// median over the measured pixels; the others become 0.
@@ -193,10 +206,7 @@ fn textureless_only(
     if n_regions == 0 {
         return;
     }
-    let texture = box_mean(
-        &colour_response(guide, 1.0, 1, &vec![true; guide.height]),
-        params.radius.saturating_sub(2).max(1),
-    );
+    let texture = texture(guide, 1, params.radius.saturating_sub(2).max(1));
     let mut measured: Vec<f32> = texture
         .data
         .iter()
@@ -204,11 +214,9 @@ fn textureless_only(
         .filter(|(_, &c)| c > 0.0)
         .map(|(&t, _)| t)
         .collect();
-    if measured.is_empty() {
+    let Some(reference) = median(&mut measured) else {
         return;
-    }
-    let mid = measured.len() / 2;
-    let reference = *measured.select_nth_unstable_by(mid, f32::total_cmp).1;
+    };
     let mut per_region: Vec<Vec<f32>> = vec![Vec::new(); n_regions + 1];
     for (&r, &t) in regions.iter().zip(&texture.data) {
         if r > 0 {
@@ -217,14 +225,7 @@ fn textureless_only(
     }
     let textureless: Vec<bool> = per_region
         .iter_mut()
-        .map(|v| {
-            if v.is_empty() {
-                return false;
-            }
-            let mid = v.len() / 2;
-            *v.select_nth_unstable_by(mid, f32::total_cmp).1
-                <= params.max_region_texture * reference
-        })
+        .map(|v| median(v).is_some_and(|m| m <= params.max_region_texture * reference))
         .collect();
     for r in regions.iter_mut() {
         if !textureless[*r as usize] {
@@ -376,9 +377,9 @@ impl Band {
         self.pixels.is_empty()
     }
 
-    /// Whether [`Band::guided_means`] reads row `y` (the others need not be computed).
-    pub fn reads_row(&self, y: usize) -> bool {
-        self.rows[y]
+    /// Per row, whether [`Band::guided_means`] reads it (the others need not be computed).
+    pub fn rows(&self) -> &[bool] {
+        &self.rows
     }
 
     /// Per band pixel, the colour-weighted mean of `response` (reference geometry) over its
@@ -501,17 +502,7 @@ fn response_blocks<'a, const C: usize, T: Sample + 'a>(
     let g2 = gain * gain;
     let mut out = vec![0f32; lw * lh];
     if factor == 1 {
-        out.par_chunks_mut(w.max(1))
-            .enumerate()
-            .filter(|(y, _)| rows[*y])
-            .for_each(|(y, o)| {
-                let (up, dn) = (
-                    row(mirror(y as isize - 1, h)),
-                    row(mirror(y as isize + 1, h)),
-                );
-                ml2_row::<C, T>(up, row(y), dn, o);
-                o.iter_mut().for_each(|v| *v *= g2);
-            });
+        ml2_rows::<C, T>(&mut out, w, h, rows, g2, &row);
         return Plane::from_vec(w, h, out);
     }
     // The block means of the rows the requested rows' stencils read.
@@ -538,19 +529,33 @@ fn response_blocks<'a, const C: usize, T: Sample + 'a>(
                 cell.iter_mut().for_each(|v| *v *= inv);
             }
         });
-    let low_row = |y: usize| &low[C * lw * y..C * lw * (y + 1)];
-    out.par_chunks_mut(lw)
+    ml2_rows::<C, f32>(&mut out, lw, lh, rows, g2, &|y| {
+        &low[C * lw * y..C * lw * (y + 1)]
+    });
+    Plane::from_vec(lw, lh, out)
+}
+
+/// The rows `rows` marks of `out` (w × h) set to [`ml2_row`] of the image whose row y is
+/// `row(y)` (rows mirrored at the borders), times `g2`.
+fn ml2_rows<'a, const C: usize, T: Sample + 'a>(
+    out: &mut [f32],
+    w: usize,
+    h: usize,
+    rows: &[bool],
+    g2: f32,
+    row: &(impl Fn(usize) -> &'a [T] + Sync),
+) {
+    out.par_chunks_mut(w.max(1))
         .enumerate()
         .filter(|(y, _)| rows[*y])
         .for_each(|(y, o)| {
             let (up, dn) = (
-                low_row(mirror(y as isize - 1, lh)),
-                low_row(mirror(y as isize + 1, lh)),
+                row(mirror(y as isize - 1, h)),
+                row(mirror(y as isize + 1, h)),
             );
-            ml2_row::<C, f32>(up, low_row(y), dn, o);
+            ml2_row::<C, T>(up, row(y), dn, o);
             o.iter_mut().for_each(|v| *v *= g2);
         });
-    Plane::from_vec(lw, lh, out)
 }
 
 /// A band pixel's focus curve, summarised.
@@ -576,12 +581,7 @@ pub fn curve_peak(curve: &[f32]) -> CurvePeak {
             (0, f32::NEG_INFINITY),
             |b, (i, v)| if v > b.1 { (i, v) } else { b },
         );
-    let mut sorted = curve.to_vec();
-    let median = if n == 0 {
-        0.0
-    } else {
-        *sorted.select_nth_unstable_by(n / 2, f32::total_cmp).1
-    };
+    let median = median(&mut curve.to_vec()).unwrap_or(0.0);
     let ratio = if median > 0.0 {
         max / median
     } else if max > 0.0 {
@@ -679,12 +679,7 @@ pub fn apply(
     }
     let min_kept = 2 * params.radius + 1;
     let mut measured: Vec<f32> = confidence.iter().copied().filter(|&c| c > 0.0).collect();
-    let kept_confidence = if measured.is_empty() {
-        1.0
-    } else {
-        let mid = measured.len() / 2;
-        *measured.select_nth_unstable_by(mid, f32::total_cmp).1
-    };
+    let kept_confidence = median(&mut measured).unwrap_or(1.0);
     let mut report = EdgeReport {
         band: band.len(),
         ..EdgeReport::default()
