@@ -365,6 +365,34 @@ fn curve_step<const HALF: usize>(
     new_max
 }
 
+/// One row of a [`CurveTracker`]'s state (see [`CurveTracker::par_rows`]).
+pub struct CurveRow<'a, const HALF: usize> {
+    best: &'a mut [f32],
+    best_k: &'a mut [u32],
+    before: &'a mut [[f32; HALF]],
+    after: &'a mut [[f32; HALF]],
+    recent: &'a mut [[f32; HALF]],
+    sum: &'a mut [f32],
+}
+
+impl<const HALF: usize> CurveRow<'_, HALF> {
+    /// Feeds pixel x of this row the value v of focus step k; true where it is the curve's
+    /// new peak.
+    #[inline(always)]
+    pub fn step(&mut self, x: usize, k: u32, v: f32) -> bool {
+        curve_step(
+            k,
+            v,
+            &mut self.best[x],
+            &mut self.best_k[x],
+            &mut self.before[x],
+            &mut self.after[x],
+            &mut self.recent[x],
+            &mut self.sum[x],
+        )
+    }
+}
+
 /// Running per-pixel state for a windowed Gaussian fit of one focus curve: the argmax, the
 /// `HALF` samples before and after it, and the curve's sum (for its mean level). Memory is
 /// (2 + 3·HALF + 1) values per pixel, independent of the number of focus steps.
@@ -434,28 +462,42 @@ impl<const HALF: usize> CurveTracker<HALF> {
             "focus measure size"
         );
         let (k, w) = (self.steps_seen as u32, self.width.max(1));
-        f.data
-            .par_chunks(w)
-            .zip(self.best.par_chunks_mut(w))
+        self.par_rows()
+            .zip(f.data.par_chunks(w))
+            .for_each(|(mut row, fr)| {
+                for (x, &v) in fr.iter().enumerate() {
+                    row.step(x, k, v);
+                }
+            });
+        self.finish_step();
+    }
+
+    /// The state row by row, in parallel, for a caller that feeds step `steps_seen` inside a
+    /// row pass of its own ([`CurveRow::step`] on every pixel of every row), then calls
+    /// [`CurveTracker::finish_step`]; the same state as [`CurveTracker::update_parallel`].
+    pub fn par_rows(&mut self) -> impl IndexedParallelIterator<Item = CurveRow<'_, HALF>> {
+        let w = self.width.max(1);
+        self.best
+            .par_chunks_mut(w)
             .zip(self.best_k.par_chunks_mut(w))
             .zip(self.before.par_chunks_mut(w))
             .zip(self.after.par_chunks_mut(w))
             .zip(self.recent.par_chunks_mut(w))
             .zip(self.sum.par_chunks_mut(w))
-            .for_each(|((((((fr, best), best_k), before), after), recent), sum)| {
-                for x in 0..fr.len() {
-                    curve_step(
-                        k,
-                        fr[x],
-                        &mut best[x],
-                        &mut best_k[x],
-                        &mut before[x],
-                        &mut after[x],
-                        &mut recent[x],
-                        &mut sum[x],
-                    );
-                }
-            });
+            .map(
+                |(((((best, best_k), before), after), recent), sum)| CurveRow {
+                    best,
+                    best_k,
+                    before,
+                    after,
+                    recent,
+                    sum,
+                },
+            )
+    }
+
+    /// Ends the step fed through [`CurveTracker::par_rows`].
+    pub fn finish_step(&mut self) {
         self.steps_seen += 1;
     }
 

@@ -26,7 +26,7 @@ use crate::inpaint::{
 use crate::inspect::{range_mask, FarLimit, FocusSamples, IN_RANGE};
 use crate::luminance::{luma_rgb8, mean_luma, normalisation_factor, scale_in_place};
 use crate::optics::{index_to_distance_m, COC_APS_C_M};
-use crate::peak::{CurveTracker, PeakTracker};
+use crate::peak::{CurveRow, CurveTracker, PeakTracker};
 use crate::refine::{weighted_median, MedianParams};
 use crate::source::{FrameSource, SourceError};
 use crate::textureless::{
@@ -1009,61 +1009,70 @@ fn dual_pipeline(
                 None => samples.record(k, a, &f),
             }
             let wa = weights[a];
-            // Row-parallel: every row's state is its own.
-            combined
-                .par_chunks_mut(w)
-                .zip(aperture_best[a].par_chunks_mut(w))
-                .zip(aperture_k[a].par_chunks_mut(w))
-                .zip(step_best.par_chunks_mut(w))
-                .zip(step_a.par_chunks_mut(w))
-                .enumerate()
-                .for_each_init(
-                    || (Vec::new(), Vec::new()),
-                    |(warped, scratch), (y, ((((comb, ap_best), ap_k), best), best_a))| {
-                        let row = match sampler {
-                            Some(sm) => {
-                                warped.resize(w, 0.0);
-                                sm.row(&f, y, scratch, warped);
-                                &warped[..]
-                            }
-                            None => &f.data[y * w..(y + 1) * w],
-                        };
-                        fold_aperture_row(
-                            row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
-                        );
-                    },
-                );
-            buffers::give_f32(f.data);
             step_luma[a] = luma;
             if colour.is_some() {
                 step_colour = colour;
             }
             seen_in_step += 1;
-            if seen_in_step == m {
+            if seen_in_step < m {
+                // Row-parallel: every row's state is its own.
+                combined
+                    .par_chunks_mut(w)
+                    .zip(aperture_best[a].par_chunks_mut(w))
+                    .zip(aperture_k[a].par_chunks_mut(w))
+                    .zip(step_best.par_chunks_mut(w))
+                    .zip(step_a.par_chunks_mut(w))
+                    .enumerate()
+                    .for_each_init(
+                        || (Vec::new(), Vec::new()),
+                        |(warped, scratch), (y, ((((comb, ap_best), ap_k), best), best_a))| {
+                            let row = match sampler {
+                                Some(sm) => {
+                                    warped.resize(w, 0.0);
+                                    sm.row(&f, y, scratch, warped);
+                                    &warped[..]
+                                }
+                                None => &f.data[y * w..(y + 1) * w],
+                            };
+                            fold_aperture_row(
+                                row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
+                            );
+                        },
+                    );
+            } else {
+                // The step's last frame: its fold, the curve's update and the colour of the
+                // pixels where it peaks anew, in one pass over each row (the step's curve
+                // never leaves the cache), which then leaves the row's step state reset.
                 seen_in_step = 0;
-                let curve = Plane::from_vec(
-                    w,
-                    h,
-                    std::mem::replace(&mut combined, buffers::take_f32_zeroed(npx)),
-                );
-                tracker.update_parallel(&curve);
-                buffers::give_f32(curve.data);
-                // Where this step is the curve's new peak, its colour and frame.
-                let (best_k, lumas, chroma) = (&tracker.best_k, &step_luma, &step_colour);
-                let luma_rows = aif_luma.as_mut().map(|l| l.par_chunks_mut(w));
-                // The warped colour row is blended vertically once, at its first pixel needed.
-                let gather = |rgb_row: &mut Vec<f32>,
-                              y: usize,
-                              aif_row: &mut [u8],
-                              src_row: &mut [u32],
-                              mut l_row: Option<&mut [f32]>| {
+                let (lumas, chroma) = (&step_luma, &step_colour);
+                let k32 = k as u32;
+                let fused = |(warped, scratch, rgb_row): &mut (Vec<f32>, Vec<f32>, Vec<f32>),
+                             y: usize,
+                             (comb, ap_best, ap_k): (&mut [f32], &mut [f32], &mut [u16]),
+                             (best, best_a): (&mut [f32], &mut [u16]),
+                             mut curve: CurveRow<'_, FIT_HALF>,
+                             (aif_row, src_row): (&mut [u8], &mut [u32]),
+                             mut l_row: Option<&mut [f32]>| {
+                    let row = match sampler {
+                        Some(sm) => {
+                            warped.resize(w, 0.0);
+                            sm.row(&f, y, scratch, warped);
+                            &warped[..]
+                        }
+                        None => &f.data[y * w..(y + 1) * w],
+                    };
+                    fold_aperture_row(
+                        row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
+                    );
+                    // The warped colour row is blended vertically once, at its first pixel
+                    // needed.
                     let mut blended = false;
                     for x in 0..w {
-                        let i = y * w + x;
-                        if best_k[i] as usize != k {
+                        if !curve.step(x, k32, comb[x]) {
                             continue;
                         }
-                        let sa = step_a[i] as usize;
+                        let i = y * w + x;
+                        let sa = best_a[x] as usize;
                         if let Some(rgb) = chroma {
                             let c = match sampler {
                                 Some(sm) => {
@@ -1086,21 +1095,34 @@ fn dual_pipeline(
                         }
                         src_row[x] = (k * m + sa) as u32;
                     }
+                    comb.fill(0.0);
+                    best.fill(f32::NEG_INFINITY);
                 };
-                let rows = aif
-                    .data
-                    .par_chunks_mut(3 * w)
+                let rows = combined
+                    .par_chunks_mut(w)
+                    .zip(aperture_best[a].par_chunks_mut(w))
+                    .zip(aperture_k[a].par_chunks_mut(w))
+                    .zip(step_best.par_chunks_mut(w))
+                    .zip(step_a.par_chunks_mut(w))
+                    .zip(tracker.par_rows())
+                    .zip(aif.data.par_chunks_mut(3 * w))
                     .zip(source_frame.par_chunks_mut(w));
-                match luma_rows {
-                    Some(l) => rows
-                        .zip(l)
-                        .enumerate()
-                        .for_each_init(Vec::new, |c, (y, ((a, s), l))| gather(c, y, a, s, Some(l))),
-                    None => rows
-                        .enumerate()
-                        .for_each_init(Vec::new, |c, (y, (a, s))| gather(c, y, a, s, None)),
+                let init = || (Vec::new(), Vec::new(), Vec::new());
+                match aif_luma.as_mut() {
+                    Some(l) => rows.zip(l.par_chunks_mut(w)).enumerate().for_each_init(
+                        init,
+                        |s, (y, ((((((((c, ab), ak), b), ba), cr), ar), sr), lr))| {
+                            fused(s, y, (c, ab, ak), (b, ba), cr, (ar, sr), Some(lr))
+                        },
+                    ),
+                    None => rows.enumerate().for_each_init(
+                        init,
+                        |s, (y, (((((((c, ab), ak), b), ba), cr), ar), sr))| {
+                            fused(s, y, (c, ab, ak), (b, ba), cr, (ar, sr), None)
+                        },
+                    ),
                 }
-                step_best.iter_mut().for_each(|v| *v = f32::NEG_INFINITY);
+                tracker.finish_step();
                 for luma in step_luma.iter_mut().filter_map(Option::take) {
                     buffers::give_f32(luma.data);
                 }
@@ -1108,6 +1130,7 @@ fn dual_pipeline(
                     buffers::give_u8(rgb.data);
                 }
             }
+            buffers::give_f32(f.data);
         },
     )?;
     // The all-in-focus colours: each pixel's chroma (its step's narrowest aperture, scaled by
