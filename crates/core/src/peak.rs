@@ -260,6 +260,19 @@ pub struct GaussianFit {
 /// three samples exist and to t = 0 when the parabola is not concave. The mean is clamped to
 /// [−1, 1] around the argmax.
 pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
+    fit_window(samples, true)
+}
+
+/// The mean offset and σ of [`gaussian_fit_window`], without its residual.
+pub fn gaussian_fit_mean_sigma(samples: &[(f32, f32)]) -> (f32, f32) {
+    let (t, sigma, _, _) = fit_window(samples, false);
+    (t, sigma)
+}
+
+/// [`gaussian_fit_window`]; the residual is 0 unless `with_residual`. The logs are taken in
+/// f32 (logf: a relative error of ~1e-7 in F, far below any frame's noise), the sums in f64.
+#[inline(always)]
+fn fit_window(samples: &[(f32, f32)], with_residual: bool) -> (f32, f32, f32, f32) {
     let mut s = [0f64; 5];
     let mut r = [0f64; 3];
     let peak = samples.iter().map(|p| p.1).fold(0f32, f32::max).max(1e-30) as f64;
@@ -274,11 +287,12 @@ pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
         &mut heap
     };
     for (l, &(_, f)) in logs.iter_mut().zip(samples) {
-        *l = (f as f64 + LN_EPSILON).ln();
+        *l = (f + LN_EPSILON as f32).ln() as f64;
     }
+    let inv_peak = 1.0 / peak;
     for (&(t, f), &l) in samples.iter().zip(logs.iter()) {
-        let (t, f) = (t as f64, f as f64);
-        let wgt = (f / peak).powi(2);
+        let (t, f) = (t as f64, f as f64 * inv_peak);
+        let wgt = f * f;
         let mut tp = 1.0;
         for q in s.iter_mut() {
             *q += wgt * tp;
@@ -291,35 +305,34 @@ pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
     if samples.len() < 3 {
         return (0.0, f32::NAN, peak as f32, 0.0);
     }
-    // Solve [s0 s1 s2; s1 s2 s3; s2 s3 s4] [a b c]ᵀ = r by Cramer's rule.
-    let m = [[s[0], s[1], s[2]], [s[1], s[2], s[3]], [s[2], s[3], s[4]]];
-    let det3 = |m: [[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
-    let det = det3(m);
+    // Solve the symmetric [s0 s1 s2; s1 s2 s3; s2 s3 s4] [a b c]ᵀ = r by Cramer's rule,
+    // written with the matrix's cofactors (each shared by the three unknowns).
+    let c00 = s[2] * s[4] - s[3] * s[3];
+    let c01 = s[2] * s[3] - s[1] * s[4];
+    let c02 = s[1] * s[3] - s[2] * s[2];
+    let c11 = s[0] * s[4] - s[2] * s[2];
+    let c12 = s[1] * s[2] - s[0] * s[3];
+    let c22 = s[0] * s[2] - s[1] * s[1];
+    let det = s[0] * c00 + s[1] * c01 + s[2] * c02;
     if det.abs() < 1e-18 {
         return (0.0, f32::NAN, peak as f32, 0.0);
     }
-    let col = |j: usize| {
-        let mut mm = m;
-        for i in 0..3 {
-            mm[i][j] = r[i];
-        }
-        det3(mm) / det
-    };
-    let (a, b, c) = (col(0), col(1), col(2));
-    let residual = {
+    let inv_det = 1.0 / det;
+    let a = (c00 * r[0] + c01 * r[1] + c02 * r[2]) * inv_det;
+    let b = (c01 * r[0] + c11 * r[1] + c12 * r[2]) * inv_det;
+    let c = (c02 * r[0] + c12 * r[1] + c22 * r[2]) * inv_det;
+    let residual = if with_residual {
         let (mut num, mut den) = (0f64, 0f64);
         for (&(t, f), &l) in samples.iter().zip(logs.iter()) {
-            let (t, f) = (t as f64, f as f64);
-            let wgt = (f / peak).powi(2);
+            let (t, f) = (t as f64, f as f64 * inv_peak);
+            let wgt = f * f;
             let e = l - (a + b * t + c * t * t);
             num += wgt * e * e;
             den += wgt;
         }
         (num / den.max(1e-300)).sqrt()
+    } else {
+        0.0
     };
     if c >= -MIN_CURVATURE {
         return (0.0, f32::NAN, peak as f32, residual as f32);
@@ -503,6 +516,27 @@ impl<const HALF: usize> CurveTracker<HALF> {
 
     /// The fit at pixel i.
     pub fn fit(&self, i: usize) -> GaussianFit {
+        let (samples, n) = self.window(i);
+        let (t, sigma, amplitude, residual) = gaussian_fit_window(&samples[..n]);
+        GaussianFit {
+            mean: self.best_k[i] as f32 + t,
+            sigma,
+            amplitude,
+            residual,
+        }
+    }
+
+    /// The fit's peak position (focus steps) and σ at pixel i: [`CurveTracker::fit`] without
+    /// the amplitude's and the residual's cost.
+    pub fn fit_mean_sigma(&self, i: usize) -> (f32, f32) {
+        let (samples, n) = self.window(i);
+        let (t, sigma) = gaussian_fit_mean_sigma(&samples[..n]);
+        (self.best_k[i] as f32 + t, sigma)
+    }
+
+    /// The samples (offset, F) around pixel i's argmax, and how many.
+    #[inline]
+    fn window(&self, i: usize) -> ([(f32, f32); 16], usize) {
         let mut samples = [(0f32, 0f32); 16];
         let mut n = 0;
         samples[n] = (0.0, self.best[i]);
@@ -517,13 +551,7 @@ impl<const HALF: usize> CurveTracker<HALF> {
                 n += 1;
             }
         }
-        let (t, sigma, amplitude, residual) = gaussian_fit_window(&samples[..n]);
-        GaussianFit {
-            mean: self.best_k[i] as f32 + t,
-            sigma,
-            amplitude,
-            residual,
-        }
+        (samples, n)
     }
 
     /// Peak-to-mean ratio of the curve at pixel i (≥ 1; ≈ 1 for a flat, textureless curve).
@@ -588,6 +616,8 @@ mod window_tests {
             let (off, ..) = gaussian_fit_window(&samples);
             assert_eq!(t.best_k[0] as usize, ks);
             assert!((t.fit(0).mean - (ks as f32 + off)).abs() < 1e-5);
+            // The pipeline's cheaper call gives the same mean and σ, bit for bit.
+            assert_eq!(t.fit_mean_sigma(0), (t.fit(0).mean, t.fit(0).sigma));
             assert!(
                 (t.fit(0).mean as f64 - mu).abs() < 0.35,
                 "{mu} {:?}",

@@ -1175,7 +1175,7 @@ fn dual_pipeline(
         .zip(credibility.par_iter_mut())
         .enumerate()
         .for_each(|(i, (out_mean, out_credibility))| {
-            let fit = tracker.fit(i);
+            let (fit_mean, fit_sigma) = tracker.fit_mean_sigma(i);
             let credibility = if m >= 3 {
                 // No per-pixel allocation: the apertures' argmax read in place, twice.
                 let ks = || aperture_k.iter().map(|k| k[i] as f32);
@@ -1183,15 +1183,15 @@ fn dual_pipeline(
                 (ks().map(|k| (k - mean).powi(2)).sum::<f32>() / (m - 1) as f32).sqrt()
             } else {
                 let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
-                let sigma = if fit.sigma.is_finite() {
-                    fit.sigma
+                let sigma = if fit_sigma.is_finite() {
+                    fit_sigma
                 } else {
                     n as f32
                 };
                 sigma / contrast
             };
             let mean = if params.gaussian_fit {
-                fit.mean
+                fit_mean
             } else {
                 tracker.best_k[i] as f32
             };

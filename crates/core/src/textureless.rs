@@ -31,7 +31,7 @@ use rayon::prelude::*;
 
 use crate::focus_measure::{box_mean, mirror};
 use crate::image::{Plane, RgbImage};
-use crate::peak::gaussian_fit_window;
+use crate::peak::gaussian_fit_mean_sigma;
 
 /// Controls of the stage; [`EdgeParams::for_focus_radius`] scales them with the focus window.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -592,7 +592,7 @@ pub fn curve_peak(curve: &[f32]) -> CurvePeak {
     let samples: Vec<(f32, f32)> = (k.saturating_sub(2)..(k + 3).min(n))
         .map(|i| (i as f32 - k as f32, curve[i]))
         .collect();
-    let (t, ..) = gaussian_fit_window(&samples);
+    let (t, _) = gaussian_fit_mean_sigma(&samples);
     CurvePeak {
         index: k as f32 + t,
         ratio,
