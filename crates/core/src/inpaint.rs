@@ -400,77 +400,261 @@ fn solve_level(
             d
         })
         .collect();
-    let apply = |x: &[f32], y: &mut [f32]| {
-        y.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
-            for (col, o) in out.iter_mut().enumerate() {
-                let i = row * w + col;
-                let mut s = diag[i] * x[i];
-                if col + 1 < w {
-                    s -= wr[i] * x[i + 1];
-                }
-                if col > 0 {
-                    s -= wr[i - 1] * x[i - 1];
-                }
-                if row + 1 < h {
-                    s -= wd[i] * x[i + w];
-                }
-                if row > 0 {
-                    s -= wd[i - w] * x[i - w];
-                }
-                *o = s;
-            }
-        });
+    let b: Vec<f32> = (0..n).map(|i| conf[i] * f[i]).collect();
+    let ops = Operator {
+        w,
+        h,
+        diag: &diag,
+        wr: &wr,
+        wd: &wd,
     };
+    let mut r = vec![0f32; n];
+    r.par_chunks_mut(w)
+        .enumerate()
+        .for_each_init(RowScratch::default, |s, (row, out)| {
+            ops.apply_row(row, |i| &x[i * w..(i + 1) * w], s, out);
+        });
+    r.par_iter_mut().zip(&b).for_each(|(r, &b)| *r = b - *r);
     let dot = |a: &[f32], b: &[f32]| -> f64 {
-        a.par_iter()
-            .zip(b)
-            .map(|(&p, &q)| p as f64 * q as f64)
+        a.par_chunks(CHUNK)
+            .zip(b.par_chunks(CHUNK))
+            .map(|(a, b)| dot_f64(a, b))
             .sum()
     };
-    let b: Vec<f32> = (0..n).map(|i| conf[i] * f[i]).collect();
-    let mut r = vec![0f32; n];
-    apply(&x, &mut r);
-    r.par_iter_mut().zip(&b).for_each(|(r, &b)| *r = b - *r);
     let b_norm = dot(&b, &b).sqrt().max(1e-30);
-    let precond = |r: &[f32], z: &mut [f32]| {
-        z.par_iter_mut()
-            .zip(r)
-            .zip(&diag)
-            .for_each(|((z, &r), &d)| *z = if d > 0.0 { r / d } else { r });
-    };
-    let mut z = vec![0f32; n];
-    precond(&r, &mut z);
-    let mut p = z.clone();
+    let inv_diag: Vec<f32> = diag
+        .iter()
+        .map(|&d| if d > 0.0 { 1.0 / d } else { 1.0 })
+        .collect();
+    let mut z: Vec<f32> = r.iter().zip(&inv_diag).map(|(&r, &d)| r * d).collect();
     let mut rz = dot(&r, &z);
+    let mut rel = dot(&r, &r).sqrt() / b_norm;
+    // Jacobi-preconditioned CG in two fused passes an iteration: (1) the new search direction
+    // p = z + β p_old, formed row by row on the fly, with A p and p·A p; (2) the x, r and z
+    // updates with r·r and r·z. p ping-pongs between two buffers, since (1) reads p_old at
+    // the neighbouring rows.
+    let (mut p, mut p_old) = (vec![0f32; n], vec![0f32; n]);
+    let mut beta = 0f32;
     let mut ap = vec![0f32; n];
     let mut iterations = 0;
-    let mut rel = dot(&r, &r).sqrt() / b_norm;
     while rel > params.tolerance && iterations < params.max_iterations {
-        apply(&p, &mut ap);
-        let pap = dot(&p, &ap);
-        if pap <= 0.0 {
+        std::mem::swap(&mut p, &mut p_old);
+        let (zs, po) = (&z[..], &p_old[..]);
+        let pap: f64 = ap
+            .par_chunks_mut(w)
+            .zip(p.par_chunks_mut(w))
+            .enumerate()
+            .map_init(
+                || (RowScratch::default(), Vec::new()),
+                |(s, tmp): &mut (RowScratch, Vec<f32>), (row, (ap_row, p_row))| {
+                    // Row `i` of the new direction, into `tmp`.
+                    let dir = |i: usize, tmp: &mut Vec<f32>| {
+                        let (z, q) = (&zs[i * w..(i + 1) * w], &po[i * w..(i + 1) * w]);
+                        tmp.clear();
+                        tmp.extend(z.iter().zip(q).map(|(&z, &q)| z + beta * q));
+                    };
+                    ops.apply_row_with(row, dir, s, tmp, ap_row);
+                    p_row.copy_from_slice(&s.mid);
+                    dot_f64(&s.mid, ap_row)
+                },
+            )
+            .sum();
+        if !(pap > 0.0) {
             break;
         }
         let step = (rz / pap) as f32;
-        x.par_iter_mut().zip(&p).for_each(|(x, &p)| *x += step * p);
-        r.par_iter_mut().zip(&ap).for_each(|(r, &a)| *r -= step * a);
+        let (rr, rz_new) = x
+            .par_chunks_mut(CHUNK)
+            .zip(r.par_chunks_mut(CHUNK))
+            .zip(z.par_chunks_mut(CHUNK))
+            .zip(p.par_chunks(CHUNK))
+            .zip(ap.par_chunks(CHUNK))
+            .zip(inv_diag.par_chunks(CHUNK))
+            .map(|(((((x, r), z), p), ap), d)| {
+                for j in 0..x.len() {
+                    x[j] += step * p[j];
+                    r[j] -= step * ap[j];
+                    z[j] = r[j] * d[j];
+                }
+                (dot_f64(r, r), dot_f64(r, z))
+            })
+            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
         iterations += 1;
-        rel = dot(&r, &r).sqrt() / b_norm;
-        precond(&r, &mut z);
-        let rz_new = dot(&r, &z);
-        let beta = (rz_new / rz) as f32;
+        rel = rr.sqrt() / b_norm;
+        beta = (rz_new / rz) as f32;
         rz = rz_new;
-        p.par_iter_mut()
-            .zip(&z)
-            .for_each(|(p, &z)| *p = z + beta * *p);
     }
     (x, iterations, rel)
+}
+
+/// Elements per task of the elementwise CG passes.
+const CHUNK: usize = 4096;
+
+/// Σ a·b in f64, over eight lanes (so it vectorises; the lanes are summed at the end).
+#[inline]
+fn dot_f64(a: &[f32], b: &[f32]) -> f64 {
+    const L: usize = 8;
+    let mut acc = [0f64; L];
+    let (ca, cb) = (a.chunks_exact(L), b.chunks_exact(L));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for j in 0..L {
+            acc[j] += x[j] as f64 * y[j] as f64;
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(&x, &y)| x as f64 * y as f64).sum();
+    acc.iter().sum::<f64>() + tail
+}
+
+/// The fill's operator diag(c) + α L_w: the diagonal, and the link weights to the right
+/// (`wr`) and below (`wd`) neighbours, row-major on a `w`×`h` grid.
+struct Operator<'a> {
+    w: usize,
+    h: usize,
+    diag: &'a [f32],
+    wr: &'a [f32],
+    wd: &'a [f32],
+}
+
+/// Rows of the vector an [`Operator`] row reads: the one above, its own, the one below.
+#[derive(Default)]
+struct RowScratch {
+    up: Vec<f32>,
+    mid: Vec<f32>,
+    down: Vec<f32>,
+}
+
+impl Operator<'_> {
+    /// Row `row` of A·v into `out`, where `v_row(i)` is row i of v.
+    fn apply_row<'v>(
+        &self,
+        row: usize,
+        v_row: impl Fn(usize) -> &'v [f32],
+        s: &mut RowScratch,
+        out: &mut [f32],
+    ) {
+        let mut tmp = Vec::new();
+        self.apply_row_with(
+            row,
+            |i, t: &mut Vec<f32>| {
+                t.clear();
+                t.extend_from_slice(v_row(i));
+            },
+            s,
+            &mut tmp,
+            out,
+        );
+    }
+
+    /// Row `row` of A·v into `out`, where `fill(i, buf)` writes row i of v into `buf`; the
+    /// row itself is left in `s.mid`. Whole rows at a time, so the arithmetic vectorises.
+    fn apply_row_with(
+        &self,
+        row: usize,
+        fill: impl Fn(usize, &mut Vec<f32>),
+        s: &mut RowScratch,
+        tmp: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        let (w, h) = (self.w, self.h);
+        let o = row * w;
+        fill(row, &mut s.mid);
+        let (diag, wr) = (&self.diag[o..o + w], &self.wr[o..o + w]);
+        let mid = &s.mid[..w];
+        // The diagonal and the row's own links.
+        for c in 0..w {
+            out[c] = diag[c] * mid[c];
+        }
+        for ((o, &wt), &v) in out[..w - 1].iter_mut().zip(wr).zip(&mid[1..]) {
+            *o -= wt * v;
+        }
+        for ((o, &wt), &v) in out[1..].iter_mut().zip(wr).zip(mid) {
+            *o -= wt * v;
+        }
+        // The links to the rows above and below.
+        if row > 0 {
+            fill(row - 1, tmp);
+            std::mem::swap(&mut s.up, tmp);
+            let wu = &self.wd[o - w..o];
+            for ((o, &u), &wt) in out.iter_mut().zip(&s.up[..w]).zip(wu) {
+                *o -= wt * u;
+            }
+        }
+        if row + 1 < h {
+            fill(row + 1, tmp);
+            std::mem::swap(&mut s.down, tmp);
+            let wd = &self.wd[o..o + w];
+            for ((o, &d), &wt) in out.iter_mut().zip(&s.down[..w]).zip(wd) {
+                *o -= wt * d;
+            }
+        }
+    }
 }
 
 #[cfg(test)]
 mod edge_aware_tests {
     use super::*;
     use crate::image::RgbImage;
+
+    #[test]
+    fn row_operator_equals_the_plain_five_point_sum() {
+        let mut rng = crate::test_rng::Lcg(5);
+        let mut rnd = || rng.next();
+        for &(w, h) in &[(1usize, 1usize), (1, 5), (6, 1), (9, 7), (33, 4)] {
+            let n = w * h;
+            let diag: Vec<f32> = (0..n).map(|_| 1.0 + rnd()).collect();
+            let wr: Vec<f32> = (0..n)
+                .map(|i| if i % w + 1 < w { rnd() } else { 0.0 })
+                .collect();
+            let wd: Vec<f32> = (0..n)
+                .map(|i| if i + w < n { rnd() } else { 0.0 })
+                .collect();
+            let v: Vec<f32> = (0..n).map(|_| rnd() - 0.5).collect();
+            let ops = Operator {
+                w,
+                h,
+                diag: &diag,
+                wr: &wr,
+                wd: &wd,
+            };
+            let mut s = RowScratch::default();
+            for row in 0..h {
+                let mut out = vec![0f32; w];
+                ops.apply_row(row, |i| &v[i * w..(i + 1) * w], &mut s, &mut out);
+                for (col, &o) in out.iter().enumerate() {
+                    let i = row * w + col;
+                    let mut e = diag[i] as f64 * v[i] as f64;
+                    if col + 1 < w {
+                        e -= wr[i] as f64 * v[i + 1] as f64;
+                    }
+                    if col > 0 {
+                        e -= wr[i - 1] as f64 * v[i - 1] as f64;
+                    }
+                    if row + 1 < h {
+                        e -= wd[i] as f64 * v[i + w] as f64;
+                    }
+                    if row > 0 {
+                        e -= wd[i - w] as f64 * v[i - w] as f64;
+                    }
+                    assert!(
+                        (o as f64 - e).abs() < 1e-5,
+                        "{w}x{h} ({col}, {row}): {o} vs {e}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn lane_dot_equals_the_plain_sum() {
+        let mut rng = crate::test_rng::Lcg(9);
+        for n in [0usize, 1, 7, 8, 9, 100] {
+            let a: Vec<f32> = (0..n).map(|_| rng.next() - 0.5).collect();
+            let b: Vec<f32> = (0..n).map(|_| rng.next() - 0.5).collect();
+            let plain: f64 = a.iter().zip(&b).map(|(&x, &y)| x as f64 * y as f64).sum();
+            assert!((dot_f64(&a, &b) - plain).abs() < 1e-12);
+        }
+    }
 
     #[test]
     fn fills_each_side_of_an_image_edge_from_its_own_side() {
