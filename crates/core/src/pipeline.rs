@@ -30,8 +30,8 @@ use crate::peak::{CurveRow, CurveTracker, PeakTracker};
 use crate::refine::{weighted_median, MedianParams};
 use crate::source::{FrameSource, SourceError};
 use crate::textureless::{
-    apply as apply_edges, colour_response, grey_response, median, texture, wide_apertures, Band,
-    EdgeParams, EdgeReport,
+    apply as apply_edges, colour_response, frame_rows_read, grey_response, median, texture,
+    wide_apertures, Band, EdgeParams, EdgeReport,
 };
 use crate::tv::{rof_chambolle, rof_weighted, RofParams, RofReport};
 
@@ -837,12 +837,22 @@ fn region_edges(
         params.frames_in_flight,
         |i| {
             let (k, a) = frames[i];
-            let fr = source.load(k, a, true).map_err(PipelineError::Source)?;
-            check_size(&fr, k, a, (w, h))?;
+            // Only the rows down to the band's last one are decoded (a JPEG stops there).
+            let need = frame_rows_read(h, grid.factor, &source_rows[k]);
+            let fr = source
+                .load_rows(k, a, true, need)
+                .map_err(PipelineError::Source)?;
+            if fr.luma.width != w || !(need..=h).contains(&fr.luma.height) {
+                return Err(PipelineError::Invalid(format!(
+                    "frame (focus {k}, aperture {a}) is {}x{}, expected {w}x{h} (its first \
+                     {need} rows at least)",
+                    fr.luma.width, fr.luma.height
+                )));
+            }
             let gain = exposure_factors[k * m + a];
             let response = match &fr.rgb {
-                Some(rgb) => colour_response(rgb, gain, grid.factor, &source_rows[k]),
-                None => grey_response(&fr.luma, gain, grid.factor, &source_rows[k]),
+                Some(rgb) => colour_response(rgb, h, gain, grid.factor, &source_rows[k]),
+                None => grey_response(&fr.luma, h, gain, grid.factor, &source_rows[k]),
             };
             drop(fr);
             let response = match &samplers[k] {

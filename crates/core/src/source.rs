@@ -20,6 +20,18 @@ pub trait FrameSource: Sync {
         aperture_index: usize,
         want_rgb: bool,
     ) -> Result<Frame, SourceError>;
+    /// [`FrameSource::load`] for a caller that reads only the frame's first `rows` rows: the
+    /// frame returned is at least that high (a source that can stop decoding early returns
+    /// just those rows), at most the full height, and as wide as the others.
+    fn load_rows(
+        &self,
+        focus_index: usize,
+        aperture_index: usize,
+        want_rgb: bool,
+        _rows: usize,
+    ) -> Result<Frame, SourceError> {
+        self.load(focus_index, aperture_index, want_rgb)
+    }
     /// Focus distance of each step in metres, when known.
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         None
@@ -75,6 +87,16 @@ impl FrameSource for Subset<'_> {
     }
     fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
         self.inner.load(self.focus[k], self.apertures[a], want_rgb)
+    }
+    fn load_rows(
+        &self,
+        k: usize,
+        a: usize,
+        want_rgb: bool,
+        rows: usize,
+    ) -> Result<Frame, SourceError> {
+        self.inner
+            .load_rows(self.focus[k], self.apertures[a], want_rgb, rows)
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         let d = self.inner.focus_distances_m()?;

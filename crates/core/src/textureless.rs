@@ -190,7 +190,10 @@ pub fn median(v: &mut [f32]) -> Option<f32> {
 /// modified Laplacian ([`colour_response`]) averaged over a window of `radius` there.
 pub fn texture(guide: &RgbImage, factor: usize, radius: usize) -> Plane {
     let rows = vec![true; guide.height.div_ceil(factor.max(1))];
-    box_mean(&colour_response(guide, 1.0, factor, &rows), radius)
+    box_mean(
+        &colour_response(guide, guide.height, 1.0, factor, &rows),
+        radius,
+    )
 }
 
 /// Keeps the labels of the regions whose all-in-focus texture (the median over the region of
@@ -428,18 +431,42 @@ impl Band {
 /// working grid, times `gain`² (the frame's exposure normalisation): of the frame itself, or
 /// of its `factor`×`factor` block means (partial at the right and bottom) on a coarser grid,
 /// so that the measure works at the grid's own scale. Only the grid rows `rows` marks are
-/// computed (the others are 0).
-pub fn colour_response(rgb: &RgbImage, gain: f32, factor: usize, rows: &[bool]) -> Plane {
-    let (w, h) = (rgb.width, rgb.height);
-    response_blocks::<3, u8>(w, h, gain, factor, rows, |y| {
+/// computed (the others are 0). The frame is `height` rows high; `rgb` may hold only its
+/// first [`frame_rows_read`] rows.
+pub fn colour_response(
+    rgb: &RgbImage,
+    height: usize,
+    gain: f32,
+    factor: usize,
+    rows: &[bool],
+) -> Plane {
+    let w = rgb.width;
+    response_blocks::<3, u8>(w, height, gain, factor, rows, |y| {
         &rgb.data[3 * y * w..3 * (y + 1) * w]
     })
 }
 
 /// [`colour_response`] of a grey frame (a source without colour), from its luma.
-pub fn grey_response(luma: &Plane, gain: f32, factor: usize, rows: &[bool]) -> Plane {
-    let (w, h) = (luma.width, luma.height);
-    response_blocks::<1, f32>(w, h, gain, factor, rows, |y| &luma.data[y * w..(y + 1) * w])
+pub fn grey_response(
+    luma: &Plane,
+    height: usize,
+    gain: f32,
+    factor: usize,
+    rows: &[bool],
+) -> Plane {
+    let w = luma.width;
+    response_blocks::<1, f32>(w, height, gain, factor, rows, |y| {
+        &luma.data[y * w..(y + 1) * w]
+    })
+}
+
+/// How many of a frame's first rows (of `height`) [`colour_response`] reads for the grid
+/// rows `rows` marks: each grid row's block of `factor` rows, and the blocks (rows, at
+/// factor 1) above and below for the Laplacian.
+pub fn frame_rows_read(height: usize, factor: usize, rows: &[bool]) -> usize {
+    rows.iter()
+        .rposition(|&r| r)
+        .map_or(0, |y| ((y + 2) * factor.max(1)).min(height))
 }
 
 /// A sample that converts to f32 (u8 colour, f32 luma).
@@ -770,7 +797,7 @@ mod tests {
             let lh = h.div_ceil(factor);
             // Every other grid row requested: those match, the rest stay 0.
             let rows: Vec<bool> = (0..lh).map(|y| y % 2 == 0).collect();
-            let fast = colour_response(&rgb, 1.3, factor, &rows);
+            let fast = colour_response(&rgb, rgb.height, 1.3, factor, &rows);
             let plain = response_plain(&rgb, 1.3, factor);
             assert_eq!((fast.width, fast.height), (plain.width, plain.height));
             for (i, (&a, &b)) in fast.data.iter().zip(&plain.data).enumerate() {
@@ -780,10 +807,19 @@ mod tests {
                     "{w}x{h}/{factor} at {i}: {a} vs {want}"
                 );
             }
+            // The frame's first frame_rows_read rows give the same response.
+            for last in 0..lh {
+                let rows: Vec<bool> = (0..lh).map(|y| y <= last && y % 2 == last % 2).collect();
+                let need = frame_rows_read(h, factor, &rows);
+                assert!(need <= h);
+                let top = RgbImage::from_vec(w, need, rgb.data[..3 * w * need].to_vec());
+                let whole = colour_response(&rgb, h, 1.3, factor, &rows);
+                assert_eq!(colour_response(&top, h, 1.3, factor, &rows), whole);
+            }
         }
         // A grey frame is the one-channel case of the same definition.
         let luma = Plane::from_vec(3, 3, vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
-        let g = grey_response(&luma, 2.0, 1, &[true; 3]);
+        let g = grey_response(&luma, luma.height, 2.0, 1, &[true; 3]);
         // Centre: ML = 2 + 2 = 4, squared, times gain² = 4.
         assert_eq!(g.data[4], 64.0);
         // Left of it: |2·0 − 0 − 1| (column −1 mirrors to column 0), squared, times 4.

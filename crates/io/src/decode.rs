@@ -298,11 +298,64 @@ fn tiff_error(path: &Path, e: tiff::TiffError) -> IoError {
 
 /// Decodes one frame: luma in [0, 1] and, when `want_rgb`, the 8-bit RGB.
 pub fn decode_frame(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
+    decode_frame_rows(path, want_rgb, usize::MAX).map(|(frame, _)| frame)
+}
+
+/// [`decode_frame`] of the image's first `rows` rows, and the image's full height. A
+/// sequential JPEG stops decoding there (its entropy decoding, most of the cost, runs top to
+/// bottom), so the frame is `rows` high; other images are decoded whole, and the frame is
+/// then as high as the image.
+pub fn decode_frame_rows(
+    path: &Path,
+    want_rgb: bool,
+    rows: usize,
+) -> Result<(Frame, usize), IoError> {
+    let whole = |frame: Frame| {
+        let h = frame.luma.height;
+        (frame, h)
+    };
     match detect_format(path)? {
-        ImageFormat::Jpeg => decode_jpeg(path, want_rgb),
-        ImageFormat::Png => decode_png(path, want_rgb),
-        ImageFormat::Tiff => decode_tiff(path, want_rgb),
+        ImageFormat::Jpeg => decode_jpeg(path, want_rgb, rows),
+        ImageFormat::Png => decode_png(path, want_rgb).map(whole),
+        ImageFormat::Tiff => decode_tiff(path, want_rgb).map(whole),
     }
+}
+
+/// Where a sequential (baseline or extended, Huffman) JPEG with one scan keeps its frame
+/// height: the offset of the SOF segment's height field, and the height. `None` for any
+/// other JPEG (progressive, lossless, arithmetic, several scans), whose scans cannot stop
+/// early.
+fn sequential_height_field(data: &[u8]) -> Option<(usize, u16)> {
+    let mut pos = 2usize;
+    let mut field = None;
+    while pos + 4 <= data.len() {
+        if data[pos] != 0xFF {
+            return None;
+        }
+        let marker = data[pos + 1];
+        if marker == 0xFF {
+            pos += 1;
+            continue;
+        }
+        let len = u16::from_be_bytes([data[pos + 2], data[pos + 3]]) as usize;
+        match marker {
+            0xC0 | 0xC1 if len >= 7 && pos + 9 <= data.len() => {
+                field = Some((pos + 5, u16::from_be_bytes([data[pos + 5], data[pos + 6]])));
+            }
+            // Any other start of frame.
+            0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => return None,
+            0xDA => {
+                // One scan only: no further SOS marker after this one (the entropy-coded
+                // data byte-stuffs 0xFF, so FF DA there is a marker).
+                let rest = data.get(pos + 2 + len..)?;
+                let more = rest.windows(2).any(|w| w == [0xFF, 0xDA]);
+                return if more { None } else { field };
+            }
+            _ => {}
+        }
+        pos = pos.saturating_add(2 + len);
+    }
+    None
 }
 
 /// Samples of a decoded image before conversion to a [`Frame`].
@@ -470,10 +523,21 @@ fn to_frame(
     })
 }
 
-fn decode_jpeg(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
+fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize), IoError> {
     use zune_jpeg::zune_core::colorspace::ColorSpace;
     use zune_jpeg::zune_core::options::DecoderOptions;
-    let data = read_capped(path)?;
+    let mut data = read_capped(path)?;
+    // Fewer rows: the frame header says the image is that high, and the decoder stops there.
+    let mut full_height = None;
+    // One MCU row (at most 16 image rows) more than asked, so that the chroma upsampling of
+    // the last rows asked for sees the rows below them as in a whole decode.
+    let rows = rows.saturating_add(16);
+    if let Some((at, h)) = sequential_height_field(&data) {
+        if rows < h as usize {
+            full_height = Some(h as usize);
+            data[at..at + 2].copy_from_slice(&(rows as u16).to_be_bytes());
+        }
+    }
     guarded(path, || {
         let opts = DecoderOptions::default()
             .set_max_width(MAX_SIDE)
@@ -485,7 +549,7 @@ fn decode_jpeg(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
         let (w, h) = dec
             .dimensions()
             .ok_or_else(|| IoError::decode(path, "JPEG: no frame header"))?;
-        check_dims(path, w, h)?;
+        check_dims(path, w, full_height.unwrap_or(h))?;
         let input = dec.get_input_colorspace();
         // The Y channel is luma only for YCbCr and grey input; CMYK/YCCK go through RGB.
         let luma_only = !want_rgb && matches!(input, Some(ColorSpace::YCbCr | ColorSpace::Luma));
@@ -510,7 +574,8 @@ fn decode_jpeg(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
             ));
         }
         let channels = if luma_only { 1 } else { 3 };
-        to_frame(path, w, h, channels, Samples::U8(pixels), want_rgb)
+        let frame = to_frame(path, w, h, channels, Samples::U8(pixels), want_rgb)?;
+        Ok((frame, full_height.unwrap_or(h)))
     })
 }
 
@@ -734,6 +799,44 @@ pub fn read_pfm(path: &Path) -> Result<Plane, IoError> {
 
 #[cfg(test)]
 mod tests {
+    /// A textured w×h JPEG at `path` (4:2:0), progressive or sequential.
+    fn write_jpeg(path: &Path, w: u16, h: u16, progressive: bool) {
+        let mut x = 99u32;
+        let rgb: Vec<u8> = (0..3 * w as usize * h as usize)
+            .map(|i| {
+                x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+                ((i / 3 % w as usize) as u32 + (x >> 27)) as u8
+            })
+            .collect();
+        let mut enc = jpeg_encoder::Encoder::new_file(path, 90).unwrap();
+        enc.set_progressive(progressive);
+        enc.encode(&rgb, w, h, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+    }
+
+    #[test]
+    fn the_first_rows_of_a_sequential_jpeg_equal_those_of_the_whole_decode() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (53usize, 97usize);
+        for progressive in [false, true] {
+            let path = dir.path().join(format!("f{progressive}.jpg"));
+            write_jpeg(&path, w as u16, h as u16, progressive);
+            let whole = decode_frame(&path, true).unwrap();
+            for rows in [1usize, 16, 40, 81, 82, 97, 500] {
+                let (part, full) = decode_frame_rows(&path, true, rows).unwrap();
+                assert_eq!(full, h);
+                let ph = part.luma.height;
+                // A sequential JPEG stops one MCU row below (rows + 16, within the image);
+                // a progressive one is decoded whole.
+                let expected = if progressive { h } else { (rows + 16).min(h) };
+                assert_eq!((part.luma.width, ph), (w, expected), "{progressive} {rows}");
+                assert_eq!(part.luma.data[..], whole.luma.data[..w * ph]);
+                let rgb = part.rgb.unwrap();
+                assert_eq!(rgb.data[..], whole.rgb.as_ref().unwrap().data[..3 * w * ph]);
+            }
+        }
+    }
+
     #[test]
     fn blocked_luma_equals_the_pixel_by_pixel_one() {
         let mut x = 12345u32;

@@ -20,7 +20,7 @@ use std::path::{Component, Path, PathBuf};
 use dualbracket_core::image::Frame;
 use dualbracket_core::source::{FrameSource, SourceError};
 
-use crate::decode::{decode_frame, read_dimensions};
+use crate::decode::{decode_frame_rows, read_dimensions};
 use crate::error::IoError;
 use crate::exif::{read_exif, ExifInfo};
 use crate::manifest::{FrameEntry, GroundTruth, Manifest};
@@ -123,6 +123,18 @@ impl Stack {
         aperture_index: usize,
         want_rgb: bool,
     ) -> Result<Frame, IoError> {
+        self.load_frame_rows(focus_index, aperture_index, want_rgb, usize::MAX)
+    }
+
+    /// [`Stack::load_frame`] of the frame's first `rows` rows at least
+    /// ([`decode_frame_rows`]: exactly those for a sequential JPEG, else the whole frame).
+    pub fn load_frame_rows(
+        &self,
+        focus_index: usize,
+        aperture_index: usize,
+        want_rgb: bool,
+        rows: usize,
+    ) -> Result<Frame, IoError> {
         let f = self.frame(focus_index, aperture_index).ok_or_else(|| {
             IoError::stack(
                 &self.dir,
@@ -132,13 +144,13 @@ impl Stack {
                 ),
             )
         })?;
-        let frame = decode_frame(&f.path, want_rgb)?;
-        if (frame.luma.width, frame.luma.height) != (self.width, self.height) {
+        let (frame, full_height) = decode_frame_rows(&f.path, want_rgb, rows)?;
+        if (frame.luma.width, full_height) != (self.width, self.height) {
             return Err(IoError::stack(
                 &f.path,
                 format!(
                     "frame is {}×{} but the stack is {}×{}",
-                    frame.luma.width, frame.luma.height, self.width, self.height
+                    frame.luma.width, full_height, self.width, self.height
                 ),
             ));
         }
@@ -163,6 +175,16 @@ impl FrameSource for Stack {
         want_rgb: bool,
     ) -> Result<Frame, SourceError> {
         self.load_frame(focus_index, aperture_index, want_rgb)
+            .map_err(|e| Box::new(e) as SourceError)
+    }
+    fn load_rows(
+        &self,
+        focus_index: usize,
+        aperture_index: usize,
+        want_rgb: bool,
+        rows: usize,
+    ) -> Result<Frame, SourceError> {
+        self.load_frame_rows(focus_index, aperture_index, want_rgb, rows)
             .map_err(|e| Box::new(e) as SourceError)
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
