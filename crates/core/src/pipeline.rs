@@ -943,14 +943,17 @@ fn dual_pipeline(
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
     progress.stage("focus measure", (n * m) as u64);
     let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
-    let mut combined = vec![0f32; npx];
-    let mut step_best = vec![f32::NEG_INFINITY; npx];
+    // The per-step state exists with several apertures only: with one, the step's curve is
+    // its frame's measure, and its best aperture that one.
+    let step_px = if m > 1 { npx } else { 0 };
+    let mut combined = vec![0f32; step_px];
+    let mut step_best = vec![f32::NEG_INFINITY; step_px];
     // Per pixel, the aperture with the largest measure at the current focus step. The step's
     // (normalised) luma planes are kept until its last aperture, when the pixels whose curve
     // peaks anew take their luma from that aperture's frame (once per pixel and step at most)
     // and their chroma from the step's narrowest aperture, the one frame of the step decoded
     // in colour (all_in_focus::luma_with_chroma).
-    let mut step_a = vec![0u16; npx];
+    let mut step_a = vec![0u16; step_px];
     let mut step_luma: Vec<Option<Plane>> = (0..m).map(|_| None).collect();
     let mut step_colour: Option<RgbImage> = None;
     let mut seen_in_step = 0usize;
@@ -962,8 +965,8 @@ fn dual_pipeline(
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
     // Per aperture, the running argmax only (6 bytes a pixel): its spread across apertures is
     // the thesis's dual-bracketing credibility, cheap enough to keep.
-    let mut aperture_best = vec![vec![f32::NEG_INFINITY; npx]; m];
-    let mut aperture_k = vec![vec![0u16; npx]; m];
+    let mut aperture_best = vec![vec![f32::NEG_INFINITY; step_px]; m];
+    let mut aperture_k = vec![vec![0u16; step_px]; m];
     let aligning = registration.is_some();
     let narrowest = |a: usize| a + 1 == m;
     let exposure_factors = stream_frames(
@@ -1056,10 +1059,14 @@ fn dual_pipeline(
                 seen_in_step = 0;
                 let (lumas, chroma) = (&step_luma, &step_colour);
                 let k32 = k as u32;
+                // The step's state rows (several apertures only).
+                type StepRows<'r> = (
+                    (&'r mut [f32], &'r mut [f32], &'r mut [u16]),
+                    (&'r mut [f32], &'r mut [u16]),
+                );
                 let fused = |(warped, scratch, rgb_row): &mut (Vec<f32>, Vec<f32>, Vec<f32>),
                              y: usize,
-                             (comb, ap_best, ap_k): (&mut [f32], &mut [f32], &mut [u16]),
-                             (best, best_a): (&mut [f32], &mut [u16]),
+                             mut state: Option<StepRows<'_>>,
                              mut curve: CurveRow<'_, FIT_HALF>,
                              (aif_row, src_row): (&mut [u8], &mut [u32]),
                              mut l_row: Option<&mut [f32]>| {
@@ -1071,18 +1078,23 @@ fn dual_pipeline(
                         }
                         None => &f.data[y * w..(y + 1) * w],
                     };
-                    fold_aperture_row(
-                        row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
-                    );
+                    if let Some(((comb, ap_best, ap_k), (best, best_a))) = state.as_mut() {
+                        fold_aperture_row(
+                            row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
+                        );
+                    }
                     // The warped colour row is blended vertically once, at its first pixel
                     // needed.
                     let mut blended = false;
                     for x in 0..w {
-                        if !curve.step(x, k32, comb[x]) {
+                        let (v, sa) = match &state {
+                            Some(((comb, ..), (_, best_a))) => (comb[x], best_a[x] as usize),
+                            None => (wa * row[x], a),
+                        };
+                        if !curve.step(x, k32, v) {
                             continue;
                         }
                         let i = y * w + x;
-                        let sa = best_a[x] as usize;
                         if let Some(rgb) = chroma {
                             let c = match sampler {
                                 Some(sm) => {
@@ -1105,32 +1117,39 @@ fn dual_pipeline(
                         }
                         src_row[x] = (k * m + sa) as u32;
                     }
-                    comb.fill(0.0);
-                    best.fill(f32::NEG_INFINITY);
+                    if let Some(((comb, ..), (best, _))) = state {
+                        comb.fill(0.0);
+                        best.fill(f32::NEG_INFINITY);
+                    }
                 };
-                let rows = combined
-                    .par_chunks_mut(w)
-                    .zip(aperture_best[a].par_chunks_mut(w))
-                    .zip(aperture_k[a].par_chunks_mut(w))
-                    .zip(step_best.par_chunks_mut(w))
-                    .zip(step_a.par_chunks_mut(w))
-                    .zip(tracker.par_rows())
+                let init = || (Vec::new(), Vec::new(), Vec::new());
+                let out_rows = tracker
+                    .par_rows()
                     .zip(aif.data.par_chunks_mut(3 * w))
                     .zip(source_frame.par_chunks_mut(w));
-                let init = || (Vec::new(), Vec::new(), Vec::new());
                 match aif_luma.as_mut() {
-                    Some(l) => rows.zip(l.par_chunks_mut(w)).enumerate().for_each_init(
-                        init,
-                        |s, (y, ((((((((c, ab), ak), b), ba), cr), ar), sr), lr))| {
-                            fused(s, y, (c, ab, ak), (b, ba), cr, (ar, sr), Some(lr))
-                        },
-                    ),
-                    None => rows.enumerate().for_each_init(
-                        init,
-                        |s, (y, (((((((c, ab), ak), b), ba), cr), ar), sr))| {
-                            fused(s, y, (c, ab, ak), (b, ba), cr, (ar, sr), None)
-                        },
-                    ),
+                    // Several apertures: the step's state and the luma rows too.
+                    Some(l) => combined
+                        .par_chunks_mut(w)
+                        .zip(aperture_best[a].par_chunks_mut(w))
+                        .zip(aperture_k[a].par_chunks_mut(w))
+                        .zip(step_best.par_chunks_mut(w))
+                        .zip(step_a.par_chunks_mut(w))
+                        .zip(out_rows)
+                        .zip(l.par_chunks_mut(w))
+                        .enumerate()
+                        .for_each_init(
+                            init,
+                            |s, (y, ((((((c, ab), ak), b), ba), ((cr, ar), sr)), lr))| {
+                                let state = Some(((c, ab, ak), (b, ba)));
+                                fused(s, y, state, cr, (ar, sr), Some(lr))
+                            },
+                        ),
+                    None => out_rows
+                        .enumerate()
+                        .for_each_init(init, |s, (y, ((cr, ar), sr))| {
+                            fused(s, y, None, cr, (ar, sr), None)
+                        }),
                 }
                 tracker.finish_step();
                 for luma in step_luma.iter_mut().filter_map(Option::take) {
