@@ -261,9 +261,10 @@ fn jpeg_is_complete(data: &[u8]) -> bool {
         let len = u16::from_be_bytes([data[pos + 2], data[pos + 3]]) as usize;
         if marker == 0xDA {
             let scan = pos.saturating_add(2 + len);
+            // From the end: a whole file's EOI is its last two bytes.
             return data
                 .get(scan..)
-                .is_some_and(|rest| rest.windows(2).any(|w| w == [0xFF, 0xD9]));
+                .is_some_and(|rest| memchr::memmem::rfind(rest, &[0xFF, 0xD9]).is_some());
         }
         pos = pos.saturating_add(2 + len);
     }
@@ -348,7 +349,7 @@ fn sequential_height_field(data: &[u8]) -> Option<(usize, u16)> {
                 // One scan only: no further SOS marker after this one (the entropy-coded
                 // data byte-stuffs 0xFF, so FF DA there is a marker).
                 let rest = data.get(pos + 2 + len..)?;
-                let more = rest.windows(2).any(|w| w == [0xFF, 0xDA]);
+                let more = memchr::memmem::find(rest, &[0xFF, 0xDA]).is_some();
                 return if more { None } else { field };
             }
             _ => {}
@@ -532,7 +533,8 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
     // One MCU row (at most 16 image rows) more than asked, so that the chroma upsampling of
     // the last rows asked for sees the rows below them as in a whole decode.
     let rows = rows.saturating_add(16);
-    if let Some((at, h)) = sequential_height_field(&data) {
+    let limited = rows < u16::MAX as usize;
+    if let Some((at, h)) = limited.then(|| sequential_height_field(&data)).flatten() {
         if rows < h as usize {
             full_height = Some(h as usize);
             data[at..at + 2].copy_from_slice(&(rows as u16).to_be_bytes());
