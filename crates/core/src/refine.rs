@@ -93,8 +93,10 @@ fn scan(sorted: &[(f32, f32)], mut acc: f64, half: f64) -> Option<f32> {
     sorted.last().map(|s| s.0)
 }
 
-/// [`median_by_sort`] by selection: three-way partitions around a median-of-three pivot,
-/// keeping the side that holds the half-weight point, sorting only the last few samples.
+/// [`median_by_sort`] by selection: partitions around a median-of-three pivot, keeping the
+/// side that holds the half-weight point, sorting only the last few samples. The partitions
+/// are branch-free (Lomuto with an unconditional swap, the store index advanced by the
+/// comparison), since the comparisons with the pivot are unpredictable.
 fn median_by_select(samples: &mut [(f32, f32)]) -> Option<f32> {
     let total: f64 = samples.iter().map(|s| s.1 as f64).sum();
     if !(total > 0.0) {
@@ -112,33 +114,37 @@ fn median_by_select(samples: &mut [(f32, f32)]) -> Option<f32> {
         }
         let (a, b, c) = (part[0].0, part[part.len() / 2].0, part[part.len() - 1].0);
         let pivot = a.max(b).min(a.min(b).max(c));
-        // Dutch-flag partition: [< pivot | == pivot | > pivot].
-        let (mut lt, mut i, mut gt) = (0usize, 0usize, part.len());
-        let (mut w_lt, mut w_eq) = (0.0f64, 0.0f64);
-        while i < gt {
-            let v = part[i].0;
-            if v < pivot {
-                w_lt += part[i].1 as f64;
-                part.swap(lt, i);
-                lt += 1;
-                i += 1;
-            } else if v > pivot {
-                gt -= 1;
-                part.swap(i, gt);
-            } else {
-                w_eq += part[i].1 as f64;
-                i += 1;
-            }
-        }
+        // [< pivot | ≥ pivot], and the weight below the pivot.
+        let (lt, w_lt) = partition(part, |v| v < pivot);
         if below + w_lt >= half {
             hi = lo + lt;
-        } else if below + w_lt + w_eq >= half {
-            return Some(pivot);
-        } else {
-            below += w_lt + w_eq;
-            lo += gt;
+            continue;
         }
+        // [== pivot | > pivot] within the rest (the pivot itself is there, so both steps
+        // shrink the range).
+        let (eq, w_eq) = partition(&mut part[lt..], |v| v <= pivot);
+        if below + w_lt + w_eq >= half {
+            return Some(pivot);
+        }
+        below += w_lt + w_eq;
+        lo += lt + eq;
     }
+}
+
+/// Moves the samples whose value satisfies `first` to the front, without branches; returns
+/// how many there are and their weight (f64, exact: see [`median_by_sort`]).
+#[inline(always)]
+fn partition(part: &mut [(f32, f32)], first: impl Fn(f32) -> bool) -> (usize, f64) {
+    let (mut store, mut weight) = (0usize, 0f64);
+    for i in 0..part.len() {
+        let e = part[i];
+        let take = first(e.0);
+        part[i] = part[store];
+        part[store] = e;
+        weight += if take { e.1 as f64 } else { 0.0 };
+        store += take as usize;
+    }
+    (store, weight)
 }
 
 /// The sample offsets of one axis: −radius..=radius in steps of `stride`.
@@ -168,6 +174,9 @@ pub fn weighted_median(
         }
         lut.push(wt);
     }
+    // One 0 past the end, where every larger distance maps (no branch on the distance).
+    lut.push(0.0);
+    let beyond = lut.len() - 1;
     let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
     // Per pixel, its colour and its value, NaN where not valid (one load tells both).
     let colour: Vec<[i16; 4]> = guide
@@ -188,7 +197,7 @@ pub fn weighted_median(
         .for_each(|(y, row)| {
             let rows: Vec<usize> = offs.iter().map(|&d| clamp(y as isize + d, h)).collect();
             let mut cols = vec![0usize; offs.len()];
-            let mut samples = Vec::with_capacity(offs.len() * offs.len());
+            let mut samples = vec![(0f32, 0f32); offs.len() * offs.len()];
             for (x, o) in row.iter_mut().enumerate() {
                 let i = y * w + x;
                 if !valid[i] {
@@ -205,25 +214,24 @@ pub fn weighted_median(
                     }
                 }
                 let c = colour[i];
-                samples.clear();
+                // Every sample is written; only those with a value and a weight are kept
+                // (the count advances without a branch, so mispredictions at colour edges and
+                // unmeasured pixels cost nothing).
+                let mut n = 0;
                 for &yy in &rows {
                     let (rv, rc) = (&vals[yy * w..(yy + 1) * w], &colour[yy * w..(yy + 1) * w]);
                     for &xx in &cols {
-                        let v = rv[xx];
-                        if v.is_nan() {
-                            continue;
-                        }
-                        let g = rc[xx];
+                        let (v, g) = (rv[xx], rc[xx]);
                         let d = [c[0] - g[0], c[1] - g[1], c[2] - g[2]];
                         let d2 = (d[0] as i32 * d[0] as i32
                             + d[1] as i32 * d[1] as i32
                             + d[2] as i32 * d[2] as i32) as usize;
-                        if let Some(&wt) = lut.get(d2) {
-                            samples.push((v, wt));
-                        }
+                        let wt = lut[d2.min(beyond)];
+                        samples[n] = (v, wt);
+                        n += (wt > 0.0 && !v.is_nan()) as usize;
                     }
                 }
-                if let Some(m) = median_by_select(&mut samples) {
+                if let Some(m) = median_by_select(&mut samples[..n]) {
                     *o = m;
                 }
             }
