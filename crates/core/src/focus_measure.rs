@@ -429,7 +429,7 @@ pub fn box_mean_of_rows(
     Plane::from_vec(w, h, out)
 }
 
-/// Independent running sums per row in [`box_mean`].
+/// Independent running sums per row in [`box_mean`] (four: [`row_window_means`] names them).
 const SEGMENTS: usize = 4;
 /// Rows per band of [`box_mean`]'s vertical pass (at least four windows).
 const BAND_ROWS: usize = 32;
@@ -452,15 +452,30 @@ fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
     for (q, s) in sums.iter_mut().enumerate() {
         *s = window_sum(q * seg);
     }
+    // The segments' outputs, the samples leaving their windows and those entering, as slices
+    // of one length (so the loop has no bounds checks); the sums stay in registers.
+    let d = 2 * r + 1;
+    let (o0, rest) = out.split_at_mut(seg);
+    let (o1, rest) = rest.split_at_mut(seg);
+    let (o2, rest) = rest.split_at_mut(seg);
+    let o3 = &mut rest[..seg];
+    let leave = |q: usize| &pad[q * seg..(q + 1) * seg];
+    let enter = |q: usize| &pad[q * seg + d..(q + 1) * seg + d];
+    let (l0, l1, l2, l3) = (leave(0), leave(1), leave(2), leave(3));
+    let (e0, e1, e2, e3) = (enter(0), enter(1), enter(2), enter(3));
+    let [mut s0, mut s1, mut s2, mut s3] = sums;
     for t in 0..seg {
-        for (q, s) in sums.iter_mut().enumerate() {
-            let x = q * seg + t;
-            out[x] = (*s * inv) as f32;
-            *s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
-        }
+        o0[t] = (s0 * inv) as f32;
+        s0 += e0[t] as f64 - l0[t] as f64;
+        o1[t] = (s1 * inv) as f32;
+        s1 += e1[t] as f64 - l1[t] as f64;
+        o2[t] = (s2 * inv) as f32;
+        s2 += e2[t] as f64 - l2[t] as f64;
+        o3[t] = (s3 * inv) as f32;
+        s3 += e3[t] as f64 - l3[t] as f64;
     }
     // The last segment runs on to the end of the row.
-    let mut s = sums[SEGMENTS - 1];
+    let mut s = s3;
     for x in SEGMENTS * seg..w {
         out[x] = (s * inv) as f32;
         s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
