@@ -1,0 +1,138 @@
+//! The memory design, measured: the heap the whole pipeline needs at its peak does not grow
+//! with the number of frames. Frames stream through a bounded window and the per-pixel state
+//! (curve tracker, per-aperture argmax, the step being folded) has a fixed size, so running
+//! 4× the focus steps must not raise the peak beyond what the result itself carries per frame
+//! (the report's sampled focus curves, exposure factors, alignment).
+//!
+//! This binary counts every allocation (its own global allocator), and runs its one test
+//! alone, so nothing else allocates meanwhile.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use dualbracket_core::image::{Frame, Plane, RgbImage};
+use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+
+/// The system allocator, with the bytes live now and the most live since the last reset.
+struct Counting;
+
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let p = System.alloc(layout);
+        if !p.is_null() {
+            let live = LIVE.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
+            PEAK.fetch_max(live, Ordering::Relaxed);
+        }
+        p
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout);
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// A w×h stack of n focus steps × m apertures: a fixed texture whose contrast peaks at a
+/// step that varies across the frame, so every stage (fit, median, fill, TV) has work.
+struct Sweep {
+    w: usize,
+    h: usize,
+    n: usize,
+    m: usize,
+}
+
+impl FrameSource for Sweep {
+    fn size(&self) -> (usize, usize) {
+        (self.w, self.h)
+    }
+    fn n_focus(&self) -> usize {
+        self.n
+    }
+    fn n_apertures(&self) -> usize {
+        self.m
+    }
+    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        let (w, h, n) = (self.w, self.h, self.n as f32);
+        let data: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                // The in-focus step: a ramp across the frame, in units of the stack's steps.
+                let k0 = n * (0.1 + 0.8 * x as f32 / w as f32);
+                let width = 1.0 + 0.6 * a as f32 + 0.05 * n;
+                let contrast = (-((k as f32 - k0) / width).powi(2)).exp();
+                let t = ((x * 7 + y * 13) % 5) as f32 / 4.0 - 0.5;
+                0.5 + 0.4 * contrast * t
+            })
+            .collect();
+        let rgb = want_rgb.then(|| {
+            let mut img = RgbImage::new(w, h);
+            for (i, &v) in data.iter().enumerate() {
+                let b = (v.clamp(0.0, 1.0) * 255.0) as u8;
+                img.data[3 * i..3 * i + 3].copy_from_slice(&[b, b / 2, 255 - b]);
+            }
+            img
+        });
+        Ok(Frame {
+            luma: Plane::from_vec(w, h, data),
+            rgb,
+        })
+    }
+}
+
+/// Peak heap bytes above what was live before, over one default (dual) run.
+fn peak_of_run(n: usize, m: usize) -> usize {
+    let src = Sweep {
+        w: 160,
+        h: 120,
+        n,
+        m,
+    };
+    let params = DepthParams::default();
+    let before = LIVE.load(Ordering::Relaxed);
+    PEAK.store(before, Ordering::Relaxed);
+    let r = estimate_depth(&src, &params, &NoProgress).expect("depth");
+    let peak = PEAK.load(Ordering::Relaxed) - before;
+    assert_eq!(r.focus_index.data.len(), 160 * 120);
+    drop(r);
+    peak
+}
+
+#[test]
+fn peak_heap_does_not_grow_with_the_number_of_frames() {
+    let px = 160 * 120;
+    // The first run fills the frame-buffer pool; later runs reuse it.
+    peak_of_run(16, 3);
+    for m in [1usize, 3] {
+        let (short_n, long_n) = (16usize, 64usize);
+        let short = peak_of_run(short_n, m);
+        let long = peak_of_run(long_n, m);
+        let more_frames = (long_n - short_n) * m;
+        // What the result itself carries per frame: the report's sampled focus curves (one
+        // f32 per sampled pixel), the exposure factor, alignment and the stream's slot.
+        let per_frame = 4 * DepthParams::default().inspect_samples + 256;
+        // How many frames are in flight at the peak depends on the scheduling: two frames'
+        // planes (luma, colour, measure, registration copy) of slack.
+        let scheduling = 2 * 16 * px;
+        assert!(
+            long <= short + more_frames * per_frame + scheduling,
+            "{m} apertures: {short_n} steps peak at {short} B ({} B/px), {long_n} steps at \
+             {long} B",
+            short / px
+        );
+        // A design holding one plane per frame would need 4 bytes a pixel and frame more:
+        // allow a quarter of that.
+        assert!(
+            long.saturating_sub(short) < more_frames * px,
+            "{m} apertures: {} B more for {more_frames} more frames",
+            long.saturating_sub(short)
+        );
+        // The state is per pixel: a few hundred bytes a pixel (frames in flight included).
+        assert!(short < 400 * px, "{m} apertures: {short} B for {px} px");
+    }
+}
