@@ -510,8 +510,30 @@ fn ml2_row<const C: usize, T: Sample>(up: &[T], mid: &[T], dn: &[T], out: &mut [
     }
     out[0] = at(0, 0, 1);
     out[w - 1] = at(w - 1, w - 2, w - 1);
-    for (x, o) in out.iter_mut().enumerate().take(w - 1).skip(1) {
-        *o = at(x, x - 1, x + 1);
+    // The interior in blocks: each channel's ML² over the interleaved samples (its horizontal
+    // neighbours are C samples away, so the loop is contiguous and vectorises), then summed
+    // per pixel in channel order, as `at` does.
+    const B: usize = 64;
+    let mut e = [0f32; 4 * B];
+    let mut x0 = 1;
+    while x0 + 1 < w {
+        let n = B.min(w - 1 - x0);
+        let j0 = C * x0;
+        for (j, e) in e[..n * C].iter_mut().enumerate() {
+            let jj = j0 + j;
+            let v = 2.0 * mid[jj].f();
+            let ml =
+                (v - mid[jj - C].f() - mid[jj + C].f()).abs() + (v - up[jj].f() - dn[jj].f()).abs();
+            *e = ml * ml;
+        }
+        for (t, o) in out[x0..x0 + n].iter_mut().enumerate() {
+            let mut s = 0f32;
+            for c in 0..C {
+                s += e[C * t + c];
+            }
+            *o = s;
+        }
+        x0 += n;
     }
 }
 
