@@ -431,6 +431,10 @@ pub fn box_mean_of_rows(
 
 /// Independent running sums per row in [`box_mean`] (four: [`row_window_means`] names them).
 const SEGMENTS: usize = 4;
+const _: () = assert!(
+    SEGMENTS == 4,
+    "row_window_means is written for four segments"
+);
 /// Rows per band of [`box_mean`]'s vertical pass (at least four windows).
 const BAND_ROWS: usize = 32;
 

@@ -380,6 +380,8 @@ fn curve_step<const HALF: usize>(
 
 /// One row of a [`CurveTracker`]'s state (see [`CurveTracker::par_rows`]).
 pub struct CurveRow<'a, const HALF: usize> {
+    /// The step being fed: the tracker's `steps_seen`.
+    k: u32,
     best: &'a mut [f32],
     best_k: &'a mut [u32],
     before: &'a mut [[f32; HALF]],
@@ -389,12 +391,12 @@ pub struct CurveRow<'a, const HALF: usize> {
 }
 
 impl<const HALF: usize> CurveRow<'_, HALF> {
-    /// Feeds pixel x of this row the value v of focus step k; true where it is the curve's
-    /// new peak.
+    /// Feeds pixel x of this row the value v of the step being fed; true where it is the
+    /// curve's new peak.
     #[inline(always)]
-    pub fn step(&mut self, x: usize, k: u32, v: f32) -> bool {
+    pub fn step(&mut self, x: usize, v: f32) -> bool {
         curve_step(
-            k,
+            self.k,
             v,
             &mut self.best[x],
             &mut self.best_k[x],
@@ -474,12 +476,12 @@ impl<const HALF: usize> CurveTracker<HALF> {
             (self.width, self.height),
             "focus measure size"
         );
-        let (k, w) = (self.steps_seen as u32, self.width.max(1));
+        let w = self.width.max(1);
         self.par_rows()
             .zip(f.data.par_chunks(w))
             .for_each(|(mut row, fr)| {
                 for (x, &v) in fr.iter().enumerate() {
-                    row.step(x, k, v);
+                    row.step(x, v);
                 }
             });
         self.finish_step();
@@ -489,7 +491,7 @@ impl<const HALF: usize> CurveTracker<HALF> {
     /// row pass of its own ([`CurveRow::step`] on every pixel of every row), then calls
     /// [`CurveTracker::finish_step`]; the same state as [`CurveTracker::update_parallel`].
     pub fn par_rows(&mut self) -> impl IndexedParallelIterator<Item = CurveRow<'_, HALF>> {
-        let w = self.width.max(1);
+        let (k, w) = (self.steps_seen as u32, self.width.max(1));
         self.best
             .par_chunks_mut(w)
             .zip(self.best_k.par_chunks_mut(w))
@@ -498,7 +500,8 @@ impl<const HALF: usize> CurveTracker<HALF> {
             .zip(self.recent.par_chunks_mut(w))
             .zip(self.sum.par_chunks_mut(w))
             .map(
-                |(((((best, best_k), before), after), recent), sum)| CurveRow {
+                move |(((((best, best_k), before), after), recent), sum)| CurveRow {
+                    k,
                     best,
                     best_k,
                     before,

@@ -284,10 +284,27 @@ fn validate(source: &dyn FrameSource, params: &DepthParams) -> Result<(), Pipeli
 }
 
 fn check_size(fr: &Frame, k: usize, a: usize, (w, h): (usize, usize)) -> Result<(), PipelineError> {
-    if (fr.luma.width, fr.luma.height) != (w, h) {
+    check_rows(fr, k, a, (w, h), h)
+}
+
+/// [`check_size`] for a frame of which only the first `rows` rows were asked for
+/// ([`FrameSource::load_rows`]): as wide as the others, and `rows` to `h` rows high.
+fn check_rows(
+    fr: &Frame,
+    k: usize,
+    a: usize,
+    (w, h): (usize, usize),
+    rows: usize,
+) -> Result<(), PipelineError> {
+    let (fw, fh) = (fr.luma.width, fr.luma.height);
+    if fw != w || !(rows.min(h)..=h).contains(&fh) {
+        let part = if rows < h {
+            format!(" (its first {rows} rows at least)")
+        } else {
+            String::new()
+        };
         return Err(PipelineError::Invalid(format!(
-            "frame (focus {k}, aperture {a}) is {}x{}, expected {w}x{h}",
-            fr.luma.width, fr.luma.height
+            "frame (focus {k}, aperture {a}) is {fw}x{fh}, expected {w}x{h}{part}"
         )));
     }
     Ok(())
@@ -842,13 +859,7 @@ fn region_edges(
             let fr = source
                 .load_rows(k, a, true, need)
                 .map_err(PipelineError::Source)?;
-            if fr.luma.width != w || !(need..=h).contains(&fr.luma.height) {
-                return Err(PipelineError::Invalid(format!(
-                    "frame (focus {k}, aperture {a}) is {}x{}, expected {w}x{h} (its first \
-                     {need} rows at least)",
-                    fr.luma.width, fr.luma.height
-                )));
-            }
+            check_rows(&fr, k, a, (w, h), need)?;
             let gain = exposure_factors[k * m + a];
             let response = match &fr.rgb {
                 Some(rgb) => colour_response(rgb, h, gain, grid.factor, &source_rows[k]),
@@ -1058,7 +1069,6 @@ fn dual_pipeline(
                 // never leaves the cache), which then leaves the row's step state reset.
                 seen_in_step = 0;
                 let (lumas, chroma) = (&step_luma, &step_colour);
-                let k32 = k as u32;
                 // The step's state rows (several apertures only).
                 type StepRows<'r> = (
                     (&'r mut [f32], &'r mut [f32], &'r mut [u16]),
@@ -1091,7 +1101,10 @@ fn dual_pipeline(
                             Some(((comb, ..), (_, best_a))) => (comb[x], best_a[x] as usize),
                             None => (wa * row[x], a),
                         };
-                        if !curve.step(x, k32, v) {
+                        // Where the curve peaks anew, and everywhere at the first step (so
+                        // that a pixel whose curve never rises above −∞ or NaN still gets a
+                        // colour: the first step's).
+                        if !curve.step(x, v) && k > 0 {
                             continue;
                         }
                         let i = y * w + x;

@@ -93,7 +93,12 @@ fn peak_of_run(n: usize, m: usize) -> usize {
         n,
         m,
     };
-    let params = DepthParams::default();
+    // A fixed window of frames in flight (the default scales with the cores, and a short
+    // stack on many cores would not fill it).
+    let params = DepthParams {
+        frames_in_flight: 4,
+        ..DepthParams::default()
+    };
     let before = LIVE.load(Ordering::Relaxed);
     PEAK.store(before, Ordering::Relaxed);
     let r = estimate_depth(&src, &params, &NoProgress).expect("depth");
@@ -106,7 +111,8 @@ fn peak_of_run(n: usize, m: usize) -> usize {
 #[test]
 fn peak_heap_does_not_grow_with_the_number_of_frames() {
     let px = 160 * 120;
-    // The first run fills the frame-buffer pool; later runs reuse it.
+    // A first run, so that whatever is allocated once per process (the thread pool) is
+    // already there.
     peak_of_run(16, 3);
     for m in [1usize, 3] {
         let (short_n, long_n) = (16usize, 64usize);

@@ -323,10 +323,10 @@ pub fn decode_frame_rows(
 }
 
 /// Where a sequential (baseline or extended, Huffman) JPEG with one scan keeps its frame
-/// height: the offset of the SOF segment's height field, and the height. `None` for any
-/// other JPEG (progressive, lossless, arithmetic, several scans), whose scans cannot stop
-/// early.
-fn sequential_height_field(data: &[u8]) -> Option<(usize, u16)> {
+/// height: the offset of the SOF segment's height field, the height, and the height of one
+/// MCU row (8 × the largest vertical sampling factor). `None` for any other JPEG
+/// (progressive, lossless, arithmetic, several scans), whose scans cannot stop early.
+fn sequential_height_field(data: &[u8]) -> Option<(usize, u16, usize)> {
     let mut pos = 2usize;
     let mut field = None;
     while pos + 4 <= data.len() {
@@ -340,17 +340,29 @@ fn sequential_height_field(data: &[u8]) -> Option<(usize, u16)> {
         }
         let len = u16::from_be_bytes([data[pos + 2], data[pos + 3]]) as usize;
         match marker {
-            0xC0 | 0xC1 if len >= 7 && pos + 9 <= data.len() => {
-                field = Some((pos + 5, u16::from_be_bytes([data[pos + 5], data[pos + 6]])));
+            0xC0 | 0xC1 => {
+                // Length, precision, height, width, component count, then 3 bytes a component
+                // (id, sampling factors H << 4 | V, table).
+                let seg = data.get(pos + 2..pos + 2 + len)?;
+                let count = *seg.get(7)? as usize;
+                let comps = seg.get(8..8 + 3 * count)?;
+                let v_max = comps.chunks_exact(3).map(|c| c[1] & 0x0F).max()?;
+                let mcu_rows = 8 * v_max.max(1) as usize;
+                field = Some((pos + 5, u16::from_be_bytes([seg[3], seg[4]]), mcu_rows));
             }
             // Any other start of frame.
             0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => return None,
             0xDA => {
-                // One scan only: no further SOS marker after this one (the entropy-coded
-                // data byte-stuffs 0xFF, so FF DA there is a marker).
+                // One scan only: the first marker after the entropy-coded data (where 0xFF is
+                // followed by 00, a restart marker or fill) is the image's EOI, not another
+                // SOS. Data after the EOI (an MPF preview, with scans of its own) is not read.
                 let rest = data.get(pos + 2 + len..)?;
-                let more = memchr::memmem::find(rest, &[0xFF, 0xDA]).is_some();
-                return if more { None } else { field };
+                let next = memchr::memchr_iter(0xFF, rest).find_map(|i| match rest.get(i + 1) {
+                    Some(0x00 | 0xD0..=0xD7 | 0xFF) => None,
+                    Some(&m) => Some(m),
+                    None => Some(0xD9),
+                })?;
+                return (next == 0xD9).then_some(field).flatten();
             }
             _ => {}
         }
@@ -530,11 +542,11 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
     let mut data = read_capped(path)?;
     // Fewer rows: the frame header says the image is that high, and the decoder stops there.
     let mut full_height = None;
-    // One MCU row (at most 16 image rows) more than asked, so that the chroma upsampling of
-    // the last rows asked for sees the rows below them as in a whole decode.
-    let rows = rows.saturating_add(16);
+    // One MCU row more than asked, so that the chroma upsampling of the last rows asked for
+    // sees the rows below them as in a whole decode.
     let limited = rows < u16::MAX as usize;
-    if let Some((at, h)) = limited.then(|| sequential_height_field(&data)).flatten() {
+    if let Some((at, h, mcu_rows)) = limited.then(|| sequential_height_field(&data)).flatten() {
+        let rows = rows + mcu_rows;
         if rows < h as usize {
             full_height = Some(h as usize);
             data[at..at + 2].copy_from_slice(&(rows as u16).to_be_bytes());
@@ -553,8 +565,11 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
             .ok_or_else(|| IoError::decode(path, "JPEG: no frame header"))?;
         check_dims(path, w, full_height.unwrap_or(h))?;
         let input = dec.get_input_colorspace();
-        // The Y channel is luma only for YCbCr and grey input; CMYK/YCCK go through RGB.
-        let luma_only = !want_rgb && matches!(input, Some(ColorSpace::YCbCr | ColorSpace::Luma));
+        // The Y channel is luma only for YCbCr and grey input; CMYK/YCCK go through RGB. A
+        // grey JPEG is always decoded as grey (the decoder does not map it to RGB; its colour
+        // is the grey repeated).
+        let luma_only = matches!(input, Some(ColorSpace::Luma))
+            || (!want_rgb && matches!(input, Some(ColorSpace::YCbCr)));
         let out = if luma_only {
             ColorSpace::Luma
         } else {
@@ -801,8 +816,20 @@ pub fn read_pfm(path: &Path) -> Result<Plane, IoError> {
 
 #[cfg(test)]
 mod tests {
-    /// A textured w×h JPEG at `path` (4:2:0), progressive or sequential.
-    fn write_jpeg(path: &Path, w: u16, h: u16, progressive: bool) {
+    /// How a test JPEG is written.
+    #[derive(Clone, Copy, Debug)]
+    struct Coding {
+        progressive: bool,
+        /// Chroma subsampling (None: a grey image).
+        sampling: Option<jpeg_encoder::SamplingFactor>,
+        restart_interval: u16,
+        /// Image rows per MCU row; 0 where the file cannot stop early (progressive, or a
+        /// scan per component) and is decoded whole.
+        mcu_rows: usize,
+    }
+
+    /// A textured w×h JPEG at `path`.
+    fn write_jpeg(path: &Path, w: u16, h: u16, coding: Coding) {
         let mut x = 99u32;
         let rgb: Vec<u8> = (0..3 * w as usize * h as usize)
             .map(|i| {
@@ -811,32 +838,98 @@ mod tests {
             })
             .collect();
         let mut enc = jpeg_encoder::Encoder::new_file(path, 90).unwrap();
-        enc.set_progressive(progressive);
-        enc.encode(&rgb, w, h, jpeg_encoder::ColorType::Rgb)
-            .unwrap();
+        enc.set_progressive(coding.progressive);
+        enc.set_restart_interval(coding.restart_interval);
+        match coding.sampling {
+            Some(s) => {
+                enc.set_sampling_factor(s);
+                enc.encode(&rgb, w, h, jpeg_encoder::ColorType::Rgb)
+                    .unwrap();
+            }
+            None => {
+                let grey: Vec<u8> = rgb.iter().step_by(3).copied().collect();
+                enc.encode(&grey, w, h, jpeg_encoder::ColorType::Luma)
+                    .unwrap();
+            }
+        }
     }
 
     #[test]
     fn the_first_rows_of_a_sequential_jpeg_equal_those_of_the_whole_decode() {
+        use jpeg_encoder::SamplingFactor as S;
         let dir = tempfile::tempdir().unwrap();
         let (w, h) = (53usize, 97usize);
-        for progressive in [false, true] {
-            let path = dir.path().join(format!("f{progressive}.jpg"));
-            write_jpeg(&path, w as u16, h as u16, progressive);
+        let coding = |progressive, sampling, restart_interval, mcu_rows| Coding {
+            progressive,
+            sampling,
+            restart_interval,
+            mcu_rows,
+        };
+        for (n, c) in [
+            coding(false, Some(S::R_4_2_0), 0, 16),
+            coding(false, Some(S::R_4_2_0), 3, 16),
+            coding(false, Some(S::R_4_4_4), 0, 8),
+            coding(false, Some(S::R_4_2_2), 0, 8),
+            // jpeg-encoder writes a scan per component for a vertical factor of 4.
+            coding(false, Some(S::R_4_4_1), 0, 0),
+            coding(false, None, 5, 8),
+            coding(true, Some(S::R_4_2_0), 0, 0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let path = dir.path().join(format!("f{n}.jpg"));
+            write_jpeg(&path, w as u16, h as u16, c);
             let whole = decode_frame(&path, true).unwrap();
-            for rows in [1usize, 16, 40, 81, 82, 97, 500] {
+            for rows in [1usize, 16, 40, 64, 81, 82, 97, 500] {
                 let (part, full) = decode_frame_rows(&path, true, rows).unwrap();
                 assert_eq!(full, h);
                 let ph = part.luma.height;
-                // A sequential JPEG stops one MCU row below (rows + 16, within the image);
-                // a progressive one is decoded whole.
-                let expected = if progressive { h } else { (rows + 16).min(h) };
-                assert_eq!((part.luma.width, ph), (w, expected), "{progressive} {rows}");
-                assert_eq!(part.luma.data[..], whole.luma.data[..w * ph]);
+                // A sequential JPEG with one scan stops one MCU row below the rows asked for
+                // (within the image); the others are decoded whole.
+                let expected = if c.mcu_rows == 0 {
+                    h
+                } else {
+                    (rows + c.mcu_rows).min(h)
+                };
+                assert_eq!((part.luma.width, ph), (w, expected), "{c:?} {rows}");
+                // The rows asked for are those of the whole decode (the margin below them
+                // may differ where the chroma upsampling meets the lowered image edge).
+                let n = rows.min(h);
+                assert_eq!(
+                    part.luma.data[..w * n],
+                    whole.luma.data[..w * n],
+                    "{c:?} {rows}"
+                );
                 let rgb = part.rgb.unwrap();
-                assert_eq!(rgb.data[..], whole.rgb.as_ref().unwrap().data[..3 * w * ph]);
+                assert_eq!(
+                    rgb.data[..3 * w * n],
+                    whole.rgb.as_ref().unwrap().data[..3 * w * n],
+                    "{c:?} {rows}"
+                );
             }
         }
+    }
+
+    #[test]
+    fn a_preview_appended_after_the_image_keeps_the_partial_decode() {
+        // An MPF-style second image after the EOI (with scans of its own) does not make the
+        // main image look like a multi-scan one.
+        let dir = tempfile::tempdir().unwrap();
+        let (main, preview) = (dir.path().join("main.jpg"), dir.path().join("preview.jpg"));
+        let c = Coding {
+            progressive: false,
+            sampling: Some(jpeg_encoder::SamplingFactor::R_4_2_0),
+            restart_interval: 0,
+            mcu_rows: 16,
+        };
+        write_jpeg(&main, 40, 64, c);
+        write_jpeg(&preview, 16, 16, c);
+        let mut bytes = std::fs::read(&main).unwrap();
+        bytes.extend(std::fs::read(&preview).unwrap());
+        std::fs::write(&main, &bytes).unwrap();
+        let (part, full) = decode_frame_rows(&main, false, 8).unwrap();
+        assert_eq!((part.luma.height, full), (24, 64));
     }
 
     #[test]
