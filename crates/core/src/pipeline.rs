@@ -908,6 +908,27 @@ fn region_edges(
     }))
 }
 
+/// Row y of the measure `f` in the reference geometry: resampled by the step's `sampler`
+/// into `warped`, or the row itself where the step is used as it is.
+#[inline]
+fn reference_row<'a>(
+    f: &'a Plane,
+    sampler: Option<&Resampler>,
+    y: usize,
+    warped: &'a mut Vec<f32>,
+    scratch: &mut Vec<f32>,
+) -> &'a [f32] {
+    let w = f.width;
+    match sampler {
+        Some(sm) => {
+            warped.resize(w, 0.0);
+            sm.row(f, y, scratch, warped);
+            &warped[..]
+        }
+        None => &f.data[y * w..(y + 1) * w],
+    }
+}
+
 /// Half-width of the dual method's Gaussian-fit window (5 samples).
 const FIT_HALF: usize = 2;
 
@@ -1050,14 +1071,7 @@ fn dual_pipeline(
                     .for_each_init(
                         || (Vec::new(), Vec::new()),
                         |(warped, scratch), (y, ((((comb, ap_best), ap_k), best), best_a))| {
-                            let row = match sampler {
-                                Some(sm) => {
-                                    warped.resize(w, 0.0);
-                                    sm.row(&f, y, scratch, warped);
-                                    &warped[..]
-                                }
-                                None => &f.data[y * w..(y + 1) * w],
-                            };
+                            let row = reference_row(&f, sampler.as_ref(), y, warped, scratch);
                             fold_aperture_row(
                                 row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
                             );
@@ -1080,14 +1094,7 @@ fn dual_pipeline(
                              mut curve: CurveRow<'_, FIT_HALF>,
                              (aif_row, src_row): (&mut [u8], &mut [u32]),
                              mut l_row: Option<&mut [f32]>| {
-                    let row = match sampler {
-                        Some(sm) => {
-                            warped.resize(w, 0.0);
-                            sm.row(&f, y, scratch, warped);
-                            &warped[..]
-                        }
-                        None => &f.data[y * w..(y + 1) * w],
-                    };
+                    let row = reference_row(&f, sampler.as_ref(), y, warped, scratch);
                     if let Some(((comb, ap_best, ap_k), (best, best_a))) = state.as_mut() {
                         fold_aperture_row(
                             row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
