@@ -277,11 +277,18 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
 pub fn half(p: &Plane) -> Plane {
     let (w, h) = (p.width / 2, p.height / 2);
     let mut out = vec![0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let i = 2 * y * p.width + 2 * x;
-            out[y * w + x] =
-                0.25 * (p.data[i] + p.data[i + 1] + p.data[i + p.width] + p.data[i + p.width + 1]);
+    if w > 0 {
+        // Row by row over pairs of source rows, so that the loop runs without index checks;
+        // the sum in the same order as pixel by pixel.
+        for (o, rows) in out
+            .chunks_exact_mut(w)
+            .zip(p.data.chunks_exact(2 * p.width))
+        {
+            let (r0, r1) = rows.split_at(p.width);
+            let pairs = r0.chunks_exact(2).zip(r1.chunks_exact(2));
+            for (v, (a, b)) in o.iter_mut().zip(pairs) {
+                *v = 0.25 * (a[0] + a[1] + b[0] + b[1]);
+            }
         }
     }
     Plane::from_vec(w, h, out)
@@ -289,7 +296,11 @@ pub fn half(p: &Plane) -> Plane {
 
 /// Downscales by 2^levels.
 pub fn downscale(p: &Plane, levels: usize) -> Plane {
-    (0..levels).fold(p.clone(), |acc, _| half(&acc))
+    // The first level reads the frame itself: no copy of a full-resolution plane.
+    match levels {
+        0 => p.clone(),
+        _ => (1..levels).fold(half(p), |acc, _| half(&acc)),
+    }
 }
 
 /// Pyramid levels that bring `width` to at most `max_width`.
@@ -602,6 +613,29 @@ impl StepRegistration {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn half_and_downscale_match_the_plain_block_mean_on_odd_sizes() {
+        let mut rng = crate::test_rng::Lcg(11);
+        for (w, h) in [(37, 23), (64, 48), (9, 2), (1, 5)] {
+            let p = Plane::from_vec(w, h, (0..w * h).map(|_| rng.next()).collect());
+            let got = half(&p);
+            assert_eq!((got.width, got.height), (w / 2, h / 2));
+            for y in 0..h / 2 {
+                for x in 0..w / 2 {
+                    let i = 2 * y * w + 2 * x;
+                    let want =
+                        0.25 * (p.data[i] + p.data[i + 1] + p.data[i + w] + p.data[i + w + 1]);
+                    assert_eq!(got.data[y * (w / 2) + x].to_bits(), want.to_bits());
+                }
+            }
+            assert_eq!(downscale(&p, 0).data, p.data);
+            assert_eq!(downscale(&p, 1).data, got.data);
+            if w >= 4 && h >= 4 {
+                assert_eq!(downscale(&p, 2).data, half(&got).data);
+            }
+        }
+    }
 
     fn texture(w: usize, h: usize) -> Plane {
         // Smooth random blobs plus fine detail, not periodic.

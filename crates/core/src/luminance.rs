@@ -21,12 +21,22 @@ pub fn luma_from_rgb8(rgb: &[u8]) -> Vec<f32> {
         .collect()
 }
 
-/// Mean of a luma plane, accumulated in f64.
+/// Mean of a luma plane, accumulated in f64 over eight lanes (so that it vectorises; a
+/// single running sum is a chain of dependent additions, ~4 cycles a pixel).
 pub fn mean_luma(y: &[f32]) -> f64 {
     if y.is_empty() {
         return 0.0;
     }
-    y.iter().map(|&v| v as f64).sum::<f64>() / y.len() as f64
+    const L: usize = 8;
+    let mut acc = [0f64; L];
+    let chunks = y.chunks_exact(L);
+    let tail: f64 = chunks.remainder().iter().map(|&v| v as f64).sum();
+    for c in chunks {
+        for j in 0..L {
+            acc[j] += c[j] as f64;
+        }
+    }
+    (acc.iter().sum::<f64>() + tail) / y.len() as f64
 }
 
 /// The factor X = mean(Y_ref) / mean(Y_i) of eq. 17; 1 when the frame is black.
@@ -48,6 +58,19 @@ pub fn scale_in_place(y: &mut [f32], factor: f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mean_luma_matches_the_plain_mean() {
+        for n in [0usize, 1, 7, 8, 9, 1000, 4099] {
+            let y: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 999.0).collect();
+            let plain = if n == 0 {
+                0.0
+            } else {
+                y.iter().map(|&v| v as f64).sum::<f64>() / n as f64
+            };
+            assert!((mean_luma(&y) - plain).abs() < 1e-12, "{n}");
+        }
+    }
 
     #[test]
     fn bt601_weights() {

@@ -391,6 +391,56 @@ pub struct CurveRow<'a, const HALF: usize> {
 }
 
 impl<const HALF: usize> CurveRow<'_, HALF> {
+    /// Feeds the whole row its values of the step being fed, `peaked[x]` set where the curve
+    /// peaks anew: [`CurveRow::step`] on every pixel, the same state, but without branches
+    /// (every field is a select), so that the row runs without mispredictions or index checks.
+    pub fn step_row(&mut self, values: &[f32], peaked: &mut [bool]) {
+        let n = values.len();
+        let k = self.k;
+        let (best, best_k, sum) = (
+            &mut self.best[..n],
+            &mut self.best_k[..n],
+            &mut self.sum[..n],
+        );
+        let (before, after, recent) = (
+            &mut self.before[..n],
+            &mut self.after[..n],
+            &mut self.recent[..n],
+        );
+        let peaked = &mut peaked[..n];
+        for x in 0..n {
+            let v = values[x];
+            sum[x] += v;
+            let up = v > best[x];
+            // Steps since the peak so far (k ≥ best_k always); only read where !up.
+            let d = k.wrapping_sub(best_k[x]);
+            let mut af = after[x];
+            for (j, s) in af.iter_mut().enumerate() {
+                let here = d == j as u32 + 1;
+                *s = if up {
+                    f32::NAN
+                } else if here {
+                    v
+                } else {
+                    *s
+                };
+            }
+            after[x] = af;
+            before[x] = if up { recent[x] } else { before[x] };
+            best[x] = if up { v } else { best[x] };
+            best_k[x] = if up { k } else { best_k[x] };
+            let mut r = recent[x];
+            for j in (1..HALF).rev() {
+                r[j] = r[j - 1];
+            }
+            if HALF > 0 {
+                r[0] = v;
+            }
+            recent[x] = r;
+            peaked[x] = up;
+        }
+    }
+
     /// Feeds pixel x of this row the value v of the step being fed; true where it is the
     /// curve's new peak.
     #[inline(always)]
@@ -477,13 +527,13 @@ impl<const HALF: usize> CurveTracker<HALF> {
             "focus measure size"
         );
         let w = self.width.max(1);
-        self.par_rows()
-            .zip(f.data.par_chunks(w))
-            .for_each(|(mut row, fr)| {
-                for (x, &v) in fr.iter().enumerate() {
-                    row.step(x, v);
-                }
-            });
+        self.par_rows().zip(f.data.par_chunks(w)).for_each_init(
+            Vec::new,
+            |peaked, (mut row, fr)| {
+                peaked.resize(fr.len(), false);
+                row.step_row(fr, peaked);
+            },
+        );
         self.finish_step();
     }
 
@@ -639,16 +689,48 @@ mod window_tests {
         let mut cplain = CurveTracker::<2>::new(w, h);
         let mut cfast = CurveTracker::<2>::new(w, h);
         for _ in 0..9 {
-            // Coarse values, so that ties occur.
-            let f = Plane::from_vec(w, h, (0..w * h).map(|_| (rnd() * 6.0).floor()).collect());
+            // Coarse values, so that ties occur, and a few NaNs and infinities.
+            let f = Plane::from_vec(
+                w,
+                h,
+                (0..w * h)
+                    .map(|_| match (rnd() * 40.0) as u32 {
+                        0 => f32::NAN,
+                        1 => f32::NEG_INFINITY,
+                        2 => f32::INFINITY,
+                        _ => (rnd() * 6.0).floor(),
+                    })
+                    .collect(),
+            );
             let mut peaked = Vec::new();
             plain.update(&f, |_| {});
             fast.update_parallel(&f);
             cplain.update(&f, |i| peaked.push(i));
-            cfast.update_parallel(&f);
-            let k = cfast.steps_seen as u32 - 1;
-            let fast_peaked: Vec<usize> = (0..w * h).filter(|&i| cfast.best_k[i] == k).collect();
-            assert_eq!(peaked, fast_peaked);
+            // Odd steps through the row pass (its flags checked), even ones through
+            // update_parallel (its best_k checked).
+            if cfast.steps_seen % 2 == 1 {
+                let flags: Vec<bool> = cfast
+                    .par_rows()
+                    .zip(f.data.par_chunks(w))
+                    .flat_map_iter(|(mut row, fr)| {
+                        let mut p = vec![false; w];
+                        row.step_row(fr, &mut p);
+                        p
+                    })
+                    .collect();
+                cfast.finish_step();
+                let fast_peaked: Vec<usize> = (0..w * h).filter(|&i| flags[i]).collect();
+                assert_eq!(peaked, fast_peaked);
+            } else {
+                cfast.update_parallel(&f);
+                let k = cfast.steps_seen as u32 - 1;
+                // (At step 0 every best_k is 0, peaked or not.)
+                if k > 0 {
+                    let fast_peaked: Vec<usize> =
+                        (0..w * h).filter(|&i| cfast.best_k[i] == k).collect();
+                    assert_eq!(peaked, fast_peaked);
+                }
+            }
         }
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(plain.best_k, fast.best_k);

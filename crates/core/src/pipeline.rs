@@ -1083,37 +1083,51 @@ fn dual_pipeline(
                 // never leaves the cache), which then leaves the row's step state reset.
                 seen_in_step = 0;
                 let (lumas, chroma) = (&step_luma, &step_colour);
+                // Per row in flight: the warped measure row, the warp's scratch, the blended
+                // colour row, the curve's values, the pixels that peaked anew.
+                type RowScratch = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<bool>);
                 // The step's state rows (several apertures only).
                 type StepRows<'r> = (
                     (&'r mut [f32], &'r mut [f32], &'r mut [u16]),
                     (&'r mut [f32], &'r mut [u16]),
                 );
-                let fused = |(warped, scratch, rgb_row): &mut (Vec<f32>, Vec<f32>, Vec<f32>),
+                let fused = |(warped, scratch, rgb_row, vals, peaked): &mut RowScratch,
                              y: usize,
                              mut state: Option<StepRows<'_>>,
                              mut curve: CurveRow<'_, FIT_HALF>,
                              (aif_row, src_row): (&mut [u8], &mut [u32]),
                              mut l_row: Option<&mut [f32]>| {
                     let row = reference_row(&f, sampler.as_ref(), y, warped, scratch);
-                    if let Some(((comb, ap_best, ap_k), (best, best_a))) = state.as_mut() {
-                        fold_aperture_row(
-                            row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
-                        );
+                    // The curve's update, the whole row at once (branch-free), with the
+                    // pixels where it peaks anew flagged.
+                    peaked.resize(w, false);
+                    match state.as_mut() {
+                        Some(((comb, ap_best, ap_k), (best, best_a))) => {
+                            fold_aperture_row(
+                                row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
+                            );
+                            curve.step_row(comb, peaked);
+                        }
+                        None => {
+                            vals.clear();
+                            vals.extend(row.iter().map(|&v| wa * v));
+                            curve.step_row(vals, peaked);
+                        }
                     }
                     // The warped colour row is blended vertically once, at its first pixel
                     // needed.
                     let mut blended = false;
                     for x in 0..w {
-                        let (v, sa) = match &state {
-                            Some(((comb, ..), (_, best_a))) => (comb[x], best_a[x] as usize),
-                            None => (wa * row[x], a),
-                        };
                         // Where the curve peaks anew, and everywhere at the first step (so
                         // that a pixel whose curve never rises above −∞ or NaN still gets a
                         // colour: the first step's).
-                        if !curve.step(x, v) && k > 0 {
+                        if !peaked[x] && k > 0 {
                             continue;
                         }
+                        let sa = match &state {
+                            Some((_, (_, best_a))) => best_a[x] as usize,
+                            None => a,
+                        };
                         let i = y * w + x;
                         if let Some(rgb) = chroma {
                             let c = match sampler {
@@ -1142,7 +1156,7 @@ fn dual_pipeline(
                         best.fill(f32::NEG_INFINITY);
                     }
                 };
-                let init = || (Vec::new(), Vec::new(), Vec::new());
+                let init = RowScratch::default;
                 let out_rows = tracker
                     .par_rows()
                     .zip(aif.data.par_chunks_mut(3 * w))
