@@ -394,6 +394,8 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
     /// Feeds the whole row its values of the step being fed, `peaked[x]` set where the curve
     /// peaks anew: [`CurveRow::step`] on every pixel, the same state, but without branches
     /// (every field is a select), so that the row runs without mispredictions or index checks.
+    /// The row then expects the next step: a caller may feed several steps to a row while it
+    /// is in cache, and then calls [`CurveTracker::finish_step`] once per step.
     pub fn step_row(&mut self, values: &[f32], peaked: &mut [bool]) {
         let n = values.len();
         let k = self.k;
@@ -439,22 +441,7 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
             recent[x] = r;
             peaked[x] = up;
         }
-    }
-
-    /// Feeds pixel x of this row the value v of the step being fed; true where it is the
-    /// curve's new peak.
-    #[inline(always)]
-    pub fn step(&mut self, x: usize, v: f32) -> bool {
-        curve_step(
-            self.k,
-            v,
-            &mut self.best[x],
-            &mut self.best_k[x],
-            &mut self.before[x],
-            &mut self.after[x],
-            &mut self.recent[x],
-            &mut self.sum[x],
-        )
+        self.k += 1;
     }
 }
 
@@ -537,9 +524,10 @@ impl<const HALF: usize> CurveTracker<HALF> {
         self.finish_step();
     }
 
-    /// The state row by row, in parallel, for a caller that feeds step `steps_seen` inside a
-    /// row pass of its own ([`CurveRow::step`] on every pixel of every row), then calls
-    /// [`CurveTracker::finish_step`]; the same state as [`CurveTracker::update_parallel`].
+    /// The state row by row, in parallel, for a caller that feeds step `steps_seen` (and
+    /// possibly the next ones, [`CurveRow::step_row`]) inside a row pass of its own, then calls
+    /// [`CurveTracker::finish_step`] per step fed; the same state as
+    /// [`CurveTracker::update_parallel`].
     pub fn par_rows(&mut self) -> impl IndexedParallelIterator<Item = CurveRow<'_, HALF>> {
         let (k, w) = (self.steps_seen as u32, self.width.max(1));
         self.best

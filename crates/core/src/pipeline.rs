@@ -929,6 +929,103 @@ fn reference_row<'a>(
     }
 }
 
+/// One step of a plain focus stack (one aperture), as [`plain_steps_pass`] feeds it.
+struct PlainStep {
+    k: usize,
+    /// The frame's focus measure, in its own geometry.
+    measure: Plane,
+    colour: Option<RgbImage>,
+    /// Into the reference geometry (None: used as it is).
+    sampler: Option<Resampler>,
+    /// The aperture's weight.
+    weight: f32,
+}
+
+/// One pass of a plain focus stack's `steps` (consecutive, in order) over the rows of the
+/// curve tracker: per row, each step's measure row in the reference geometry feeds the
+/// tracker while the row's state is in cache, and a pixel whose curve peaks anew takes that
+/// step's colour (every pixel at step 0, so that a curve that never rises above −∞ or NaN
+/// still gets one). The same state and colours as feeding the steps one pass each.
+fn plain_steps_pass(
+    steps: &[PlainStep],
+    tracker: &mut CurveTracker<FIT_HALF>,
+    aif: &mut RgbImage,
+    source_frame: &mut [u32],
+) {
+    let w = aif.width;
+    #[derive(Default)]
+    struct Scratch {
+        warped: Vec<f32>,
+        warp: Vec<f32>,
+        values: Vec<f32>,
+        // Per step: the pixels that peaked anew, its colour row blended vertically, and
+        // whether that row is blended yet (at the first pixel that needs it).
+        peaked: Vec<Vec<bool>>,
+        rgb_rows: Vec<Vec<f32>>,
+        blended: Vec<bool>,
+    }
+    tracker
+        .par_rows()
+        .zip(aif.data.par_chunks_mut(3 * w))
+        .zip(source_frame.par_chunks_mut(w))
+        .enumerate()
+        .for_each_init(
+            Scratch::default,
+            |s, (y, ((mut curve, aif_row), src_row))| {
+                let Scratch {
+                    warped,
+                    warp,
+                    values,
+                    peaked,
+                    rgb_rows,
+                    blended,
+                } = s;
+                peaked.resize_with(steps.len(), Vec::new);
+                rgb_rows.resize_with(steps.len(), Vec::new);
+                blended.clear();
+                blended.resize(steps.len(), false);
+                for (st, peaked) in steps.iter().zip(peaked.iter_mut()) {
+                    let row = reference_row(&st.measure, st.sampler.as_ref(), y, warped, warp);
+                    values.clear();
+                    values.extend(row.iter().map(|&v| st.weight * v));
+                    peaked.resize(w, false);
+                    curve.step_row(values, peaked);
+                }
+                for x in 0..w {
+                    // The pass's last step where the curve peaked anew.
+                    let Some(j) = (0..steps.len())
+                        .rev()
+                        .find(|&j| peaked[j][x] || steps[j].k == 0)
+                    else {
+                        continue;
+                    };
+                    let st = &steps[j];
+                    if let Some(rgb) = &st.colour {
+                        let c = match &st.sampler {
+                            Some(sm) => {
+                                if !blended[j] {
+                                    sm.rgb_row(rgb, y, &mut rgb_rows[j]);
+                                    blended[j] = true;
+                                }
+                                sm.rgb_at(&rgb_rows[j], x)
+                            }
+                            None => {
+                                let i = 3 * (y * w + x);
+                                [rgb.data[i], rgb.data[i + 1], rgb.data[i + 2]]
+                            }
+                        };
+                        aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                    }
+                    // The frame index k·m + a, with m = 1.
+                    src_row[x] = st.k as u32;
+                }
+            },
+        );
+    for _ in steps {
+        tracker.finish_step();
+    }
+}
+
 /// Half-width of the dual method's Gaussian-fit window (5 samples).
 const FIT_HALF: usize = 2;
 
@@ -1000,6 +1097,8 @@ fn dual_pipeline(
     let mut aperture_best = vec![vec![f32::NEG_INFINITY; step_px]; m];
     let mut aperture_k = vec![vec![0u16; step_px]; m];
     let aligning = registration.is_some();
+    // A plain focus stack's step waiting for the next one (see plain_steps_pass).
+    let mut pending: Option<PlainStep> = None;
     let narrowest = |a: usize| a + 1 == m;
     let exposure_factors = stream_frames(
         source,
@@ -1054,6 +1153,32 @@ fn dual_pipeline(
                 None => samples.record(k, a, &f),
             }
             let wa = weights[a];
+            if m == 1 {
+                // A plain focus stack: its steps feed the tracker two at a time, in one pass
+                // over the tracker's state (36 bytes a pixel, read and written once a pass), so
+                // that at large frames that memory traffic is halved. The first step of a pair
+                // waits here, with its colour and its warp.
+                let step = PlainStep {
+                    k,
+                    measure: f,
+                    colour,
+                    sampler: step_sampler.clone(),
+                    weight: wa,
+                };
+                if pending.is_none() && k + 1 < n {
+                    pending = Some(step);
+                    return;
+                }
+                let steps: Vec<PlainStep> = pending.take().into_iter().chain([step]).collect();
+                plain_steps_pass(&steps, &mut tracker, &mut aif, &mut source_frame);
+                for st in steps {
+                    buffers::give_f32(st.measure.data);
+                    if let Some(rgb) = st.colour {
+                        buffers::give_u8(rgb.data);
+                    }
+                }
+                return;
+            }
             step_luma[a] = luma;
             if colour.is_some() {
                 step_colour = colour;
@@ -1084,36 +1209,27 @@ fn dual_pipeline(
                 seen_in_step = 0;
                 let (lumas, chroma) = (&step_luma, &step_colour);
                 // Per row in flight: the warped measure row, the warp's scratch, the blended
-                // colour row, the curve's values, the pixels that peaked anew.
-                type RowScratch = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<bool>);
-                // The step's state rows (several apertures only).
+                // colour row, the pixels that peaked anew.
+                type RowScratch = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<bool>);
+                // The step's state rows.
                 type StepRows<'r> = (
                     (&'r mut [f32], &'r mut [f32], &'r mut [u16]),
                     (&'r mut [f32], &'r mut [u16]),
                 );
-                let fused = |(warped, scratch, rgb_row, vals, peaked): &mut RowScratch,
+                let fused = |(warped, scratch, rgb_row, peaked): &mut RowScratch,
                              y: usize,
-                             mut state: Option<StepRows<'_>>,
+                             ((comb, ap_best, ap_k), (best, best_a)): StepRows<'_>,
                              mut curve: CurveRow<'_, FIT_HALF>,
                              (aif_row, src_row): (&mut [u8], &mut [u32]),
-                             mut l_row: Option<&mut [f32]>| {
+                             l_row: &mut [f32]| {
                     let row = reference_row(&f, sampler.as_ref(), y, warped, scratch);
+                    fold_aperture_row(
+                        row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
+                    );
                     // The curve's update, the whole row at once (branch-free), with the
                     // pixels where it peaks anew flagged.
                     peaked.resize(w, false);
-                    match state.as_mut() {
-                        Some(((comb, ap_best, ap_k), (best, best_a))) => {
-                            fold_aperture_row(
-                                row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
-                            );
-                            curve.step_row(comb, peaked);
-                        }
-                        None => {
-                            vals.clear();
-                            vals.extend(row.iter().map(|&v| wa * v));
-                            curve.step_row(vals, peaked);
-                        }
-                    }
+                    curve.step_row(comb, peaked);
                     // The warped colour row is blended vertically once, at its first pixel
                     // needed.
                     let mut blended = false;
@@ -1124,10 +1240,7 @@ fn dual_pipeline(
                         if !peaked[x] && k > 0 {
                             continue;
                         }
-                        let sa = match &state {
-                            Some((_, (_, best_a))) => best_a[x] as usize,
-                            None => a,
-                        };
+                        let sa = best_a[x] as usize;
                         let i = y * w + x;
                         if let Some(rgb) = chroma {
                             let c = match sampler {
@@ -1142,49 +1255,36 @@ fn dual_pipeline(
                             };
                             aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
                         }
-                        if let Some(l_row) = l_row.as_deref_mut() {
-                            l_row[x] = match (&lumas[sa], sampler) {
-                                (Some(luma), Some(sm)) => sm.sample(luma, x, y),
-                                (Some(luma), None) => luma.data[i],
-                                (None, _) => f32::NAN,
-                            };
-                        }
+                        l_row[x] = match (&lumas[sa], sampler) {
+                            (Some(luma), Some(sm)) => sm.sample(luma, x, y),
+                            (Some(luma), None) => luma.data[i],
+                            (None, _) => f32::NAN,
+                        };
                         src_row[x] = (k * m + sa) as u32;
                     }
-                    if let Some(((comb, ..), (best, _))) = state {
-                        comb.fill(0.0);
-                        best.fill(f32::NEG_INFINITY);
-                    }
+                    comb.fill(0.0);
+                    best.fill(f32::NEG_INFINITY);
                 };
-                let init = RowScratch::default;
-                let out_rows = tracker
-                    .par_rows()
+                // Several apertures (a plain stack goes through plain_steps_pass): the
+                // step's state and the luma rows with the output rows.
+                let l = aif_luma.as_mut().expect("several apertures keep the lumas");
+                combined
+                    .par_chunks_mut(w)
+                    .zip(aperture_best[a].par_chunks_mut(w))
+                    .zip(aperture_k[a].par_chunks_mut(w))
+                    .zip(step_best.par_chunks_mut(w))
+                    .zip(step_a.par_chunks_mut(w))
+                    .zip(tracker.par_rows())
                     .zip(aif.data.par_chunks_mut(3 * w))
-                    .zip(source_frame.par_chunks_mut(w));
-                match aif_luma.as_mut() {
-                    // Several apertures: the step's state and the luma rows too.
-                    Some(l) => combined
-                        .par_chunks_mut(w)
-                        .zip(aperture_best[a].par_chunks_mut(w))
-                        .zip(aperture_k[a].par_chunks_mut(w))
-                        .zip(step_best.par_chunks_mut(w))
-                        .zip(step_a.par_chunks_mut(w))
-                        .zip(out_rows)
-                        .zip(l.par_chunks_mut(w))
-                        .enumerate()
-                        .for_each_init(
-                            init,
-                            |s, (y, ((((((c, ab), ak), b), ba), ((cr, ar), sr)), lr))| {
-                                let state = Some(((c, ab, ak), (b, ba)));
-                                fused(s, y, state, cr, (ar, sr), Some(lr))
-                            },
-                        ),
-                    None => out_rows
-                        .enumerate()
-                        .for_each_init(init, |s, (y, ((cr, ar), sr))| {
-                            fused(s, y, None, cr, (ar, sr), None)
-                        }),
-                }
+                    .zip(source_frame.par_chunks_mut(w))
+                    .zip(l.par_chunks_mut(w))
+                    .enumerate()
+                    .for_each_init(
+                        RowScratch::default,
+                        |s, (y, ((((((((c, ab), ak), b), ba), cr), ar), sr), lr))| {
+                            fused(s, y, ((c, ab, ak), (b, ba)), cr, (ar, sr), lr)
+                        },
+                    );
                 tracker.finish_step();
                 for luma in step_luma.iter_mut().filter_map(Option::take) {
                     buffers::give_f32(luma.data);
@@ -1481,6 +1581,79 @@ mod working_resolution_tests {
             for x in 2..w - 4 {
                 let (a, b) = (up.data[y * w + x], ramp.data[y * w + x]);
                 assert!((a - b).abs() < 1e-4, "({x},{y}): {a} vs {b}");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod plain_pass_tests {
+    use super::*;
+    use crate::test_rng::Lcg;
+
+    /// Steps fed in pairs (the pipeline's plain focus stacks) leave the same tracker, colours
+    /// and source frames as the steps fed one pass each, with and without a warp, for an odd
+    /// number of steps (the last one alone), NaN and −∞ measures included.
+    #[test]
+    fn pairs_of_steps_equal_one_step_a_pass() {
+        let (w, h, n) = (23, 17, 7);
+        let mut rng = Lcg(5);
+        let steps: Vec<PlainStep> = (0..n)
+            .map(|k| {
+                let measure = (0..w * h)
+                    .map(|_| match (rng.next() * 30.0) as u32 {
+                        0 => f32::NAN,
+                        1 => f32::NEG_INFINITY,
+                        _ => (rng.next() * 5.0).floor(),
+                    })
+                    .collect();
+                let colour = (0..3 * w * h).map(|_| (rng.next() * 255.0) as u8).collect();
+                let sampler = (k % 3 != 1).then(|| {
+                    let s = Similarity {
+                        scale: 1.0 + 0.01 * k as f64,
+                        tx: 0.3 * k as f64,
+                        ty: -0.2,
+                    };
+                    Resampler::new(w, h, &s)
+                });
+                PlainStep {
+                    k,
+                    measure: Plane::from_vec(w, h, measure),
+                    colour: Some(RgbImage::from_vec(w, h, colour)),
+                    sampler,
+                    weight: 0.5 + k as f32,
+                }
+            })
+            .collect();
+        let run = |group: usize| {
+            let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
+            let mut aif = RgbImage::new(w, h);
+            let mut source = vec![u32::MAX; w * h];
+            for chunk in steps.chunks(group) {
+                plain_steps_pass(chunk, &mut tracker, &mut aif, &mut source);
+            }
+            (tracker, aif, source)
+        };
+        let (t1, a1, s1) = run(1);
+        let (t2, a2, s2) = run(2);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let flat = |v: &[[f32; FIT_HALF]]| bits(&v.concat());
+        assert_eq!(t1.steps_seen, n);
+        assert_eq!(t2.steps_seen, n);
+        assert_eq!(t1.best_k, t2.best_k);
+        assert_eq!(bits(&t1.best), bits(&t2.best));
+        assert_eq!(bits(&t1.sum), bits(&t2.sum));
+        assert_eq!(flat(&t1.before), flat(&t2.before));
+        assert_eq!(flat(&t1.after), flat(&t2.after));
+        assert_eq!(flat(&t1.recent), flat(&t2.recent));
+        assert_eq!(a1.data, a2.data);
+        assert_eq!(s1, s2);
+        // Every pixel got a colour from some step, and its source is the step of its peak
+        // wherever the curve has one above −∞.
+        assert!(s1.iter().all(|&k| (k as usize) < n));
+        for i in 0..w * h {
+            if t1.best[i] > f32::NEG_INFINITY {
+                assert_eq!(s1[i], t1.best_k[i], "pixel {i}");
             }
         }
     }
