@@ -276,7 +276,8 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
 /// Halves an image by 2×2 box averaging (odd last row/column dropped).
 pub fn half(p: &Plane) -> Plane {
     let (w, h) = (p.width / 2, p.height / 2);
-    let mut out = vec![0f32; w * h];
+    // Written in full: a pooled buffer will do (at 24 MP the first level is 24 MB a frame).
+    let mut out = crate::buffers::take_f32(w * h);
     if w > 0 {
         // Row by row over pairs of source rows, so that the loop runs without index checks;
         // the sum in the same order as pixel by pixel.
@@ -299,7 +300,11 @@ pub fn downscale(p: &Plane, levels: usize) -> Plane {
     // The first level reads the frame itself: no copy of a full-resolution plane.
     match levels {
         0 => p.clone(),
-        _ => (1..levels).fold(half(p), |acc, _| half(&acc)),
+        _ => (1..levels).fold(half(p), |acc, _| {
+            let next = half(&acc);
+            crate::buffers::give_f32(acc.data);
+            next
+        }),
     }
 }
 

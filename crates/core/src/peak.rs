@@ -378,6 +378,52 @@ fn curve_step<const HALF: usize>(
     new_max
 }
 
+/// `a` where the mask is all ones, `b` where it is zero.
+#[inline(always)]
+fn select(mask: u32, a: f32, b: f32) -> f32 {
+    f32::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
+}
+
+/// [`curve_step`] on `N` pixels at once (N = the slices' length), written with masks.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn step_lanes<const HALF: usize, const N: usize>(
+    k: u32,
+    v: &[f32],
+    best: &mut [f32],
+    best_k: &mut [u32],
+    sum: &mut [f32],
+    before: &mut [[f32; HALF]],
+    after: &mut [[f32; HALF]],
+    recent: &mut [[f32; HALF]],
+    peaked: &mut [bool],
+) {
+    let (v, best, best_k, sum) = (&v[..N], &mut best[..N], &mut best_k[..N], &mut sum[..N]);
+    let (before, after, recent) = (&mut before[..N], &mut after[..N], &mut recent[..N]);
+    let peaked = &mut peaked[..N];
+    for x in 0..N {
+        let vx = v[x];
+        sum[x] += vx;
+        let up = ((vx > best[x]) as u32).wrapping_neg();
+        // Steps since the peak so far (k ≥ best_k always); only read where not up.
+        let d = k.wrapping_sub(best_k[x]);
+        for j in 0..HALF {
+            let here = ((d == j as u32 + 1) as u32).wrapping_neg();
+            after[x][j] = select(up, f32::NAN, select(here, vx, after[x][j]));
+            before[x][j] = select(up, recent[x][j], before[x][j]);
+        }
+        best[x] = select(up, vx, best[x]);
+        best_k[x] = (k & up) | (best_k[x] & !up);
+        for j in (1..HALF).rev() {
+            recent[x][j] = recent[x][j - 1];
+        }
+        if HALF > 0 {
+            recent[x][0] = vx;
+        }
+        peaked[x] = up != 0;
+    }
+}
+
 /// One row of a [`CurveTracker`]'s state (see [`CurveTracker::par_rows`]).
 pub struct CurveRow<'a, const HALF: usize> {
     /// The step being fed: the tracker's `steps_seen`.
@@ -410,36 +456,44 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
             &mut self.recent[..n],
         );
         let peaked = &mut peaked[..n];
-        for x in 0..n {
-            let v = values[x];
-            sum[x] += v;
-            let up = v > best[x];
-            // Steps since the peak so far (k ≥ best_k always); only read where !up.
-            let d = k.wrapping_sub(best_k[x]);
-            let mut af = after[x];
-            for (j, s) in af.iter_mut().enumerate() {
-                let here = d == j as u32 + 1;
-                *s = if up {
-                    f32::NAN
-                } else if here {
-                    v
-                } else {
-                    *s
-                };
-            }
-            after[x] = af;
-            before[x] = if up { recent[x] } else { before[x] };
-            best[x] = if up { v } else { best[x] };
-            best_k[x] = if up { k } else { best_k[x] };
-            let mut r = recent[x];
-            for j in (1..HALF).rev() {
-                r[j] = r[j - 1];
-            }
-            if HALF > 0 {
-                r[0] = v;
-            }
-            recent[x] = r;
-            peaked[x] = up;
+        // Lanes of 8 pixels, every field a bitwise select on the lane's mask (so the lanes
+        // vectorise), then the rest of the row the same way.
+        const L: usize = 8;
+        let full = n - n % L;
+        let (v0, v1) = values.split_at(full);
+        let (b0, b1) = best.split_at_mut(full);
+        let (k0, k1) = best_k.split_at_mut(full);
+        let (s0, s1) = sum.split_at_mut(full);
+        let (bf0, bf1) = before.split_at_mut(full);
+        let (af0, af1) = after.split_at_mut(full);
+        let (r0, r1) = recent.split_at_mut(full);
+        let (p0, p1) = peaked.split_at_mut(full);
+        for (((((((v, b), bk), s), bf), af), r), p) in v0
+            .chunks_exact(L)
+            .zip(b0.chunks_exact_mut(L))
+            .zip(k0.chunks_exact_mut(L))
+            .zip(s0.chunks_exact_mut(L))
+            .zip(bf0.chunks_exact_mut(L))
+            .zip(af0.chunks_exact_mut(L))
+            .zip(r0.chunks_exact_mut(L))
+            .zip(p0.chunks_exact_mut(L))
+        {
+            step_lanes::<HALF, L>(k, v, b, bk, s, bf, af, r, p);
+        }
+        let m = n - full;
+        for x in 0..m {
+            let one = |x: usize| x..x + 1;
+            step_lanes::<HALF, 1>(
+                k,
+                &v1[one(x)],
+                &mut b1[one(x)],
+                &mut k1[one(x)],
+                &mut s1[one(x)],
+                &mut bf1[one(x)],
+                &mut af1[one(x)],
+                &mut r1[one(x)],
+                &mut p1[one(x)],
+            );
         }
         self.k += 1;
     }
