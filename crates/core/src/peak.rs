@@ -438,8 +438,9 @@ pub struct CurveRow<'a, const HALF: usize> {
 
 impl<const HALF: usize> CurveRow<'_, HALF> {
     /// Feeds the whole row its values of the step being fed, `peaked[x]` set where the curve
-    /// peaks anew: [`CurveRow::step`] on every pixel, the same state, but without branches
-    /// (every field is a select), so that the row runs without mispredictions or index checks.
+    /// peaks anew: [`CurveTracker::update`]'s per-pixel step on every pixel, the same state,
+    /// but without branches (every field is a select), so that the row runs without
+    /// mispredictions or index checks.
     /// The row then expects the next step: a caller may feed several steps to a row while it
     /// is in cache, and then calls [`CurveTracker::finish_step`] once per step.
     pub fn step_row(&mut self, values: &[f32], peaked: &mut [bool]) {
