@@ -1162,7 +1162,9 @@ fn dual_pipeline(
                     k,
                     measure: f,
                     colour,
-                    sampler: step_sampler.clone(),
+                    // With one aperture every frame is its step's first and sets its own
+                    // sampler (when aligning), so the step takes it.
+                    sampler: step_sampler.take(),
                     weight: wa,
                 };
                 if pending.is_none() && k + 1 < n {
