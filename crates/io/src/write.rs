@@ -3,18 +3,23 @@
 //! never leaves a half-written file under a final name.
 
 use std::fs;
-use std::io::{BufWriter, Write};
+use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
 use dualbracket_core::image::{Plane, RgbImage};
 
 use crate::error::IoError;
 
+/// A destination that can also seek (formats such as TIFF patch their directory offset
+/// after the data): what [`atomic_write`] hands its `fill`.
+pub trait WriteSeek: Write + Seek {}
+impl<T: Write + Seek> WriteSeek for T {}
+
 /// Writes `path` atomically: `fill` writes into a temporary file beside it, which is then
 /// renamed to `path`. On error the temporary file is removed and `path` is untouched.
 pub fn atomic_write<F>(path: &Path, fill: F) -> Result<(), IoError>
 where
-    F: FnOnce(&mut dyn Write) -> Result<(), IoError>,
+    F: FnOnce(&mut dyn WriteSeek) -> Result<(), IoError>,
 {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -51,20 +56,19 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
     })
 }
 
-/// 32-bit float single-channel TIFF (uncompressed).
+/// 32-bit float single-channel TIFF (uncompressed), encoded straight into the file: no copy
+/// of the image in memory (96 MB at 24 MP).
 pub fn write_tiff_f32(path: &Path, plane: &Plane) -> Result<(), IoError> {
-    let mut buf = std::io::Cursor::new(Vec::new());
-    {
-        let mut enc = tiff::encoder::TiffEncoder::new(&mut buf)
-            .map_err(|e| IoError::encode(path, e.to_string()))?;
+    atomic_write(path, |w| {
+        let mut enc =
+            tiff::encoder::TiffEncoder::new(w).map_err(|e| IoError::encode(path, e.to_string()))?;
         enc.write_image::<tiff::encoder::colortype::Gray32Float>(
             plane.width as u32,
             plane.height as u32,
             &plane.data,
         )
-        .map_err(|e| IoError::encode(path, e.to_string()))?;
-    }
-    write_bytes(path, buf.get_ref())
+        .map_err(|e| IoError::encode(path, e.to_string()))
+    })
 }
 
 fn png_bytes(
