@@ -630,6 +630,91 @@ impl<const HALF: usize> CurveTracker<HALF> {
         (self.best_k[i] as f32 + t, sigma)
     }
 
+    /// [`CurveTracker::fit_mean_sigma`] of the pixels `start..start + means.len()`, bit for
+    /// bit, into `means` and `sigmas`: in lanes of 8 pixels, each window's samples in fixed
+    /// slots (a missing sample weighs 0 and adds exact zeros to every sum), every early
+    /// return a select, so that the lanes run without branches.
+    pub fn fit_mean_sigma_into(&self, start: usize, means: &mut [f32], sigmas: &mut [f32]) {
+        assert_eq!(means.len(), sigmas.len(), "one σ per mean");
+        const L: usize = 8;
+        // The window's slots in fit order: the argmax, then per j before and after.
+        let slots = 2 * HALF + 1;
+        assert!(slots <= 16, "windows of at most 16 samples");
+        let offset = |s: usize| -> f64 {
+            match s {
+                0 => 0.0,
+                s if s % 2 == 1 => -(s.div_ceil(2) as f64),
+                s => (s / 2) as f64,
+            }
+        };
+        for (c, (mc, sc)) in means.chunks_mut(L).zip(sigmas.chunks_mut(L)).enumerate() {
+            let i0 = start + c * L;
+            let lanes = mc.len();
+            // Per slot and lane: F (0 where missing) and ln F (0 where missing).
+            let mut f = [[0f32; L]; 16];
+            let mut logs = [[0f64; L]; 16];
+            let mut count = [0u32; L];
+            for j in 0..lanes {
+                let i = i0 + j;
+                // The argmax is always a sample (as in the window); the others where seen.
+                let mut put = |s: usize, v: f32| {
+                    f[s][j] = v;
+                    logs[s][j] = (v + LN_EPSILON as f32).ln() as f64;
+                    count[j] += 1;
+                };
+                put(0, self.best[i]);
+                for h in 0..HALF {
+                    for (s, v) in [
+                        (2 * h + 1, self.before[i][h]),
+                        (2 * h + 2, self.after[i][h]),
+                    ] {
+                        if !v.is_nan() {
+                            put(s, v);
+                        }
+                    }
+                }
+            }
+            for j in 0..lanes {
+                let peak = (0..slots).map(|s| f[s][j]).fold(0f32, f32::max).max(1e-30) as f64;
+                let inv_peak = 1.0 / peak;
+                let (mut sm, mut r) = ([0f64; 5], [0f64; 3]);
+                for s in 0..slots {
+                    let (t, fv, l) = (offset(s), f[s][j] as f64 * inv_peak, logs[s][j]);
+                    let wgt = fv * fv;
+                    let mut tp = 1.0;
+                    for q in sm.iter_mut() {
+                        *q += wgt * tp;
+                        tp *= t;
+                    }
+                    r[0] += wgt * l;
+                    r[1] += wgt * l * t;
+                    r[2] += wgt * l * t * t;
+                }
+                let c00 = sm[2] * sm[4] - sm[3] * sm[3];
+                let c01 = sm[2] * sm[3] - sm[1] * sm[4];
+                let c02 = sm[1] * sm[3] - sm[2] * sm[2];
+                let det = sm[0] * c00 + sm[1] * c01 + sm[2] * c02;
+                let inv_det = 1.0 / det;
+                let c11 = sm[0] * sm[4] - sm[2] * sm[2];
+                let c12 = sm[1] * sm[2] - sm[0] * sm[3];
+                let c22 = sm[0] * sm[2] - sm[1] * sm[1];
+                let b = (c01 * r[0] + c11 * r[1] + c12 * r[2]) * inv_det;
+                let cc = (c02 * r[0] + c12 * r[1] + c22 * r[2]) * inv_det;
+                let mean = (-b / (2.0 * cc)).clamp(-1.0, 1.0);
+                let sigma = (-1.0 / (2.0 * cc)).sqrt();
+                // The scalar fit's early returns, as comparisons that NaN fails the same way.
+                let fitted = count[j] >= 3 && !(det.abs() < 1e-18) && !(cc >= -MIN_CURVATURE);
+                let (t, sg) = if fitted {
+                    (mean as f32, sigma as f32)
+                } else {
+                    (0.0, f32::NAN)
+                };
+                mc[j] = self.best_k[i0 + j] as f32 + t;
+                sc[j] = sg;
+            }
+        }
+    }
+
     /// The samples (offset, F) around pixel i's argmax, and how many.
     #[inline]
     fn window(&self, i: usize) -> ([(f32, f32); 16], usize) {
@@ -789,6 +874,63 @@ mod window_tests {
                 format!("{:?}", cplain.fit(i)),
                 format!("{:?}", cfast.fit(i))
             );
+        }
+    }
+
+    #[test]
+    fn lane_fit_equals_the_per_pixel_fit_bit_for_bit() {
+        // Stacks of 1 to 7 steps (so windows lack samples at either end), peaked curves with
+        // noise (concave fits), flat and rising ones, zeros, NaN and infinities; a width that
+        // leaves a partial lane, and a start inside the plane.
+        let (w, h) = (21, 5);
+        let mut rng = crate::test_rng::Lcg(23);
+        let mut rnd = || rng.next();
+        for steps in 1..=7 {
+            let mut t = CurveTracker::<2>::new(w, h);
+            let centres: Vec<f32> = (0..w * h).map(|_| rnd() * 8.0 - 1.0).collect();
+            let kinds: Vec<u32> = (0..w * h).map(|_| (rnd() * 10.0) as u32).collect();
+            for k in 0..steps {
+                let f = Plane::from_vec(
+                    w,
+                    h,
+                    (0..w * h)
+                        .map(|i| {
+                            let d = k as f32 - centres[i];
+                            match (kinds[i], (rnd() * 30.0) as u32) {
+                                (_, 0) => f32::NAN,
+                                (_, 1) => f32::INFINITY,
+                                (_, 2) => f32::NEG_INFINITY,
+                                (0, _) => 0.0,
+                                (1, _) => 0.25,
+                                (2, _) => k as f32,
+                                _ => (-d * d / 3.0).exp() * 5.0 + rnd() * 0.3,
+                            }
+                        })
+                        .collect(),
+                );
+                t.update(&f, |_| {});
+            }
+            for start in [0, 3] {
+                let len = w * h - start;
+                let (mut means, mut sigmas) = (vec![0f32; len], vec![0f32; len]);
+                t.fit_mean_sigma_into(start, &mut means, &mut sigmas);
+                let mut fitted = 0;
+                for j in 0..len {
+                    let (m, s) = t.fit_mean_sigma(start + j);
+                    assert_eq!(
+                        (means[j].to_bits(), sigmas[j].to_bits()),
+                        (m.to_bits(), s.to_bits()),
+                        "steps {steps}, pixel {}: lanes ({}, {}), plain ({m}, {s})",
+                        start + j,
+                        means[j],
+                        sigmas[j]
+                    );
+                    fitted += s.is_finite() as usize;
+                }
+                if steps >= 3 {
+                    assert!(fitted > len / 4, "{fitted} of {len} concave fits");
+                }
+            }
         }
     }
 

@@ -1334,34 +1334,39 @@ fn dual_pipeline(
     let t = Instant::now();
     drop(aperture_best);
     // Straight into the two maps: no pair vector (192 MB at 24 MP) and no second pass.
+    // Per row: the fit in lanes (fit_mean_sigma_into), then the credibility per pixel.
     let (mut initial, mut credibility) = (vec![0f32; npx], vec![0f32; npx]);
     initial
-        .par_iter_mut()
-        .zip(credibility.par_iter_mut())
+        .par_chunks_mut(w)
+        .zip(credibility.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(i, (out_mean, out_credibility))| {
-            let (fit_mean, fit_sigma) = tracker.fit_mean_sigma(i);
-            let credibility = if m >= 3 {
-                // No per-pixel allocation: the apertures' argmax read in place, twice.
-                let ks = || aperture_k.iter().map(|k| k[i] as f32);
-                let mean = ks().sum::<f32>() / m as f32;
-                (ks().map(|k| (k - mean).powi(2)).sum::<f32>() / (m - 1) as f32).sqrt()
-            } else {
-                let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
-                let sigma = if fit_sigma.is_finite() {
-                    fit_sigma
+        .for_each_init(Vec::new, |sigmas, (y, (mean_row, cred_row))| {
+            sigmas.resize(w, 0f32);
+            tracker.fit_mean_sigma_into(y * w, mean_row, sigmas);
+            for x in 0..w {
+                let i = y * w + x;
+                let (fit_mean, fit_sigma) = (mean_row[x], sigmas[x]);
+                let credibility = if m >= 3 {
+                    // No per-pixel allocation: the apertures' argmax read in place, twice.
+                    let ks = || aperture_k.iter().map(|k| k[i] as f32);
+                    let mean = ks().sum::<f32>() / m as f32;
+                    (ks().map(|k| (k - mean).powi(2)).sum::<f32>() / (m - 1) as f32).sqrt()
                 } else {
-                    n as f32
+                    let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
+                    let sigma = if fit_sigma.is_finite() {
+                        fit_sigma
+                    } else {
+                        n as f32
+                    };
+                    sigma / contrast
                 };
-                sigma / contrast
-            };
-            let mean = if params.gaussian_fit {
-                fit_mean
-            } else {
-                tracker.best_k[i] as f32
-            };
-            *out_mean = mean;
-            *out_credibility = credibility;
+                mean_row[x] = if params.gaussian_fit {
+                    fit_mean
+                } else {
+                    tracker.best_k[i] as f32
+                };
+                cred_row[x] = credibility;
+            }
         });
     drop(tracker);
     let initial = Plane::from_vec(w, h, initial);
