@@ -1,8 +1,9 @@
 //! `dualbracket bench`: the whole-process benchmark of issue 4. It renders (or reuses)
 //! simulated stacks, measures the decode floor on the same files (every frame decoded to
-//! luma, frames in parallel), then runs `dualbracket depth` as a child process several times
-//! and prints wall time (min/median/max), CPU time, peak resident memory and time per
-//! megapixel-frame, plus the ratio to the decode floor.
+//! luma, frames in parallel; and, where libjpeg-turbo's `djpeg` is installed, the issue's
+//! own floor: `djpeg -grayscale` of every frame over the cores), then runs `dualbracket depth`
+//! as a child process several times and prints wall time (min/median/max), CPU time, peak
+//! resident memory and time per megapixel-frame, plus the ratios to both floors.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -71,6 +72,38 @@ fn decode_floor(stack: &Path) -> Result<f64> {
     Ok(t.elapsed().as_secs_f64())
 }
 
+/// The issue's own floor: libjpeg-turbo's `djpeg -grayscale` of every frame, one process a
+/// frame, frames in parallel over the cores. None where djpeg is not installed
+/// (`apt-get install libjpeg-turbo-progs`) or a frame is not a JPEG.
+fn djpeg_floor(stack: &Path) -> Result<Option<f64>> {
+    if Command::new("djpeg").arg("-version").output().is_err() {
+        return Ok(None);
+    }
+    let st = dualbracket_io::Stack::open(stack)?;
+    let jpeg = |p: &Path| {
+        p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+    };
+    let paths: Vec<PathBuf> = st.frames.iter().map(|f| f.path.clone()).collect();
+    if !paths.iter().all(|p| jpeg(p)) {
+        return Ok(None);
+    }
+    let t = Instant::now();
+    paths.par_iter().try_for_each(|p| {
+        let status = Command::new("djpeg")
+            .args(["-grayscale", "-outfile", "/dev/null"])
+            .arg(p)
+            .status()
+            .with_context(|| format!("running djpeg on {}", p.display()))?;
+        if !status.success() {
+            bail!("djpeg failed on {}", p.display());
+        }
+        Ok(())
+    })?;
+    Ok(Some(t.elapsed().as_secs_f64()))
+}
+
 struct Run {
     wall: f64,
     cpu: f64,
@@ -115,16 +148,18 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
     let exe = std::env::current_exe().context("locating the dualbracket binary")?;
     dualbracket_io::write::ensure_dir(dir)?;
     println!(
-        "{:<22} {:>6} {:>6} {:>9} {:>24} {:>8} {:>9} {:>10} {:>7}",
+        "{:<22} {:>6} {:>6} {:>9} {:>8} {:>24} {:>8} {:>9} {:>10} {:>7} {:>7}",
         "case",
         "frames",
         "MP",
         "decode s",
+        "djpeg s",
         "depth wall s min/med/max",
         "CPU s",
         "peak MB",
         "ms/MP-frame",
-        "x floor"
+        "x floor",
+        "x djpeg"
     );
     for case in cases {
         let stack = dir.join(case.name());
@@ -138,6 +173,14 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
             .map(|_| decode_floor(&stack))
             .collect::<Result<_>>()?;
         let (_, floor, _) = stats3(&mut floors);
+        let mut djpeg: Vec<f64> = (0..repeats)
+            .map(|_| djpeg_floor(&stack))
+            .collect::<Result<Option<_>>>()?
+            .unwrap_or_default();
+        let djpeg = (!djpeg.is_empty()).then(|| stats3(&mut djpeg).1);
+        let or_dash = |v: Option<f64>, digits: usize| {
+            v.map_or("-".to_string(), |v| format!("{v:.digits$}"))
+        };
         let out = dir.join(format!("{}_out", case.name()));
         let runs: Vec<Run> = (0..repeats)
             .map(|_| run_depth(&exe, &stack, &out, extra))
@@ -148,18 +191,20 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
         let rss = runs.iter().map(|r| r.rss_mb).fold(0.0, f64::max);
         let per = 1000.0 * med / (case.frames() as f64 * case.megapixels());
         println!(
-            "{:<22} {:>6} {:>6.2} {:>9.3} {:>8.3}/{:>6.3}/{:>7.3} {:>8.2} {:>9.1} {:>10.2} {:>7.2}",
+            "{:<22} {:>6} {:>6.2} {:>9.3} {:>8} {:>8.3}/{:>6.3}/{:>7.3} {:>8.2} {:>9.1} {:>10.2} {:>7.2} {:>7}",
             case.name(),
             case.frames(),
             case.megapixels(),
             floor,
+            or_dash(djpeg, 3),
             lo,
             med,
             hi,
             cpu,
             rss,
             per,
-            med / floor
+            med / floor,
+            or_dash(djpeg.map(|d| med / d), 2)
         );
     }
     enfuse_side_by_side(dir, cases)
