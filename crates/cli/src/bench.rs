@@ -65,11 +65,18 @@ pub fn self_stats() -> (f64, u64) {
 fn decode_floor(stack: &Path) -> Result<f64> {
     let st = dualbracket_io::Stack::open(stack)?;
     let paths: Vec<PathBuf> = st.frames.iter().map(|f| f.path.clone()).collect();
+    use dualbracket_core::buffers;
+    // Frame buffers go back to the pool, as in `depth`: the floor is the decoding, not the
+    // page faults of a fresh plane per frame (~30 % more at 24 MP).
     let t = Instant::now();
-    paths
-        .par_iter()
-        .try_for_each(|p| dualbracket_io::decode::decode_frame(p, false).map(|_| ()))?;
-    Ok(t.elapsed().as_secs_f64())
+    paths.par_iter().try_for_each(|p| {
+        let frame = dualbracket_io::decode::decode_frame(p, false)?;
+        buffers::give_f32(frame.luma.data);
+        anyhow::Ok(())
+    })?;
+    let s = t.elapsed().as_secs_f64();
+    buffers::clear();
+    Ok(s)
 }
 
 /// The issue's own floor: libjpeg-turbo's `djpeg -grayscale` of every frame, one process a
