@@ -185,9 +185,8 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
             .collect::<Result<Option<_>>>()?
             .unwrap_or_default();
         let djpeg = (!djpeg.is_empty()).then(|| stats3(&mut djpeg).1);
-        let or_dash = |v: Option<f64>, digits: usize| {
-            v.map_or("-".to_string(), |v| format!("{v:.digits$}"))
-        };
+        let or_dash =
+            |v: Option<f64>, digits: usize| v.map_or("-".to_string(), |v| format!("{v:.digits$}"));
         let out = dir.join(format!("{}_out", case.name()));
         let runs: Vec<Run> = (0..repeats)
             .map(|_| run_depth(&exe, &stack, &out, extra))

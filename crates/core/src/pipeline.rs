@@ -944,85 +944,149 @@ struct PlainStep {
 /// One pass of a plain focus stack's `steps` (consecutive, in order) over the rows of the
 /// curve tracker: per row, each step's measure row in the reference geometry feeds the
 /// tracker while the row's state is in cache, and a pixel whose curve peaks anew takes that
-/// step's colour (every pixel at step 0, so that a curve that never rises above −∞ or NaN
-/// still gets one). The same state and colours as feeding the steps one pass each.
+/// step as its source frame (every pixel at step 0, so that a curve that never rises above
+/// −∞ or NaN still has one). Its colour is gathered later ([`gather_colour`]), once the
+/// source has stood for a while. The same state and sources as feeding the steps one pass
+/// each.
 fn plain_steps_pass(
     steps: &[PlainStep],
     tracker: &mut CurveTracker<FIT_HALF>,
-    aif: &mut RgbImage,
     source_frame: &mut [u32],
 ) {
-    let w = aif.width;
+    let w = tracker.width;
     #[derive(Default)]
     struct Scratch {
         warped: Vec<f32>,
         warp: Vec<f32>,
         values: Vec<f32>,
-        // Per step: the pixels that peaked anew, its colour row blended vertically, and
-        // whether that row is blended yet (at the first pixel that needs it).
-        peaked: Vec<Vec<bool>>,
-        rgb_rows: Vec<Vec<f32>>,
-        blended: Vec<bool>,
+        peaked: Vec<bool>,
     }
     tracker
         .par_rows()
-        .zip(aif.data.par_chunks_mut(3 * w))
         .zip(source_frame.par_chunks_mut(w))
         .enumerate()
-        .for_each_init(
-            Scratch::default,
-            |s, (y, ((mut curve, aif_row), src_row))| {
-                let Scratch {
-                    warped,
-                    warp,
-                    values,
-                    peaked,
-                    rgb_rows,
-                    blended,
-                } = s;
-                peaked.resize_with(steps.len(), Vec::new);
-                rgb_rows.resize_with(steps.len(), Vec::new);
-                blended.clear();
-                blended.resize(steps.len(), false);
-                for (st, peaked) in steps.iter().zip(peaked.iter_mut()) {
-                    let row = reference_row(&st.measure, st.sampler.as_ref(), y, warped, warp);
-                    values.clear();
-                    values.extend(row.iter().map(|&v| st.weight * v));
-                    peaked.resize(w, false);
-                    curve.step_row(values, peaked);
+        .for_each_init(Scratch::default, |s, (y, (mut curve, src_row))| {
+            let Scratch {
+                warped,
+                warp,
+                values,
+                peaked,
+            } = s;
+            for st in steps {
+                let row = reference_row(&st.measure, st.sampler.as_ref(), y, warped, warp);
+                values.clear();
+                values.extend(row.iter().map(|&v| st.weight * v));
+                peaked.resize(w, false);
+                curve.step_row(values, peaked);
+                // The frame index k·m + a, with m = 1; the pass's last step wins.
+                let (k, all) = (st.k as u32, st.k == 0);
+                for (f, &p) in src_row.iter_mut().zip(peaked.iter()) {
+                    *f = if p || all { k } else { *f };
                 }
-                for x in 0..w {
-                    // The pass's last step where the curve peaked anew.
-                    let Some(j) = (0..steps.len())
-                        .rev()
-                        .find(|&j| peaked[j][x] || steps[j].k == 0)
-                    else {
-                        continue;
-                    };
-                    let st = &steps[j];
-                    if let Some(rgb) = &st.colour {
-                        let c = match &st.sampler {
-                            Some(sm) => {
-                                if !blended[j] {
-                                    sm.rgb_row(rgb, y, &mut rgb_rows[j]);
-                                    blended[j] = true;
-                                }
-                                sm.rgb_at(&rgb_rows[j], x)
-                            }
-                            None => {
-                                let i = 3 * (y * w + x);
-                                [rgb.data[i], rgb.data[i + 1], rgb.data[i + 2]]
-                            }
-                        };
-                        aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
-                    }
-                    // The frame index k·m + a, with m = 1.
-                    src_row[x] = st.k as u32;
-                }
-            },
-        );
+            }
+        });
     for _ in steps {
         tracker.finish_step();
+    }
+}
+
+/// A plain focus stack's step once its measure has fed the tracker: its colour, kept until
+/// [`gather_colour`] takes it.
+struct HeldColour {
+    k: usize,
+    colour: Option<RgbImage>,
+    sampler: Option<Resampler>,
+}
+
+/// The all-in-focus colour of the pixels whose source frame is still `held`'s step: its
+/// colour in the reference geometry. A pixel's source changes only when its curve peaks
+/// anew, so gathering a step's colour when it leaves the window of [`HELD_STEPS`] (and every
+/// held step at the end) gives each pixel the colour of its final source, as gathering at
+/// every new peak would, but a rising curve's colour is no longer gathered at every step.
+fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32]) {
+    let Some(rgb) = &held.colour else {
+        return;
+    };
+    let w = aif.width;
+    let k = held.k as u32;
+    aif.data
+        .par_chunks_mut(3 * w)
+        .zip(source_frame.par_chunks(w))
+        .enumerate()
+        .for_each_init(Vec::new, |rgb_row, (y, (aif_row, src_row))| {
+            // The warped colour row is blended vertically once, at its first pixel needed.
+            let mut blended = false;
+            for (x, _) in src_row.iter().enumerate().filter(|(_, &f)| f == k) {
+                let c = match &held.sampler {
+                    Some(sm) => {
+                        if !blended {
+                            sm.rgb_row(rgb, y, rgb_row);
+                            blended = true;
+                        }
+                        sm.rgb_at(rgb_row, x)
+                    }
+                    None => {
+                        let i = 3 * (y * w + x);
+                        [rgb.data[i], rgb.data[i + 1], rgb.data[i + 2]]
+                    }
+                };
+                aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
+            }
+        });
+}
+
+/// Steps of a plain focus stack whose colour is held after their pass before it is
+/// gathered: a pixel whose curve peaks anew within them takes the later step's colour
+/// without gathering the earlier one. Each held step costs a frame's colour (72 MB at 24 MP).
+const HELD_STEPS: usize = 2;
+
+/// Feeds a plain focus stack's steps: two a pass (see [`plain_steps_pass`]), their colours
+/// held for [`HELD_STEPS`] and then gathered ([`gather_colour`]).
+struct PlainFeed {
+    /// The first step of a pass, waiting for the second.
+    pending: Option<PlainStep>,
+    held: std::collections::VecDeque<HeldColour>,
+}
+
+impl PlainFeed {
+    fn new() -> Self {
+        PlainFeed {
+            pending: None,
+            held: std::collections::VecDeque::with_capacity(HELD_STEPS + 2),
+        }
+    }
+
+    /// Feeds `step`; `last`: the stack's last step, after which every colour is gathered.
+    fn push(
+        &mut self,
+        step: PlainStep,
+        last: bool,
+        tracker: &mut CurveTracker<FIT_HALF>,
+        aif: &mut RgbImage,
+        source_frame: &mut [u32],
+    ) {
+        if self.pending.is_none() && !last {
+            self.pending = Some(step);
+            return;
+        }
+        let steps: Vec<PlainStep> = self.pending.take().into_iter().chain([step]).collect();
+        plain_steps_pass(&steps, tracker, source_frame);
+        for st in steps {
+            buffers::give_f32(st.measure.data);
+            self.held.push_back(HeldColour {
+                k: st.k,
+                colour: st.colour,
+                sampler: st.sampler,
+            });
+        }
+        let keep = if last { 0 } else { HELD_STEPS };
+        while self.held.len() > keep {
+            let h = self.held.pop_front().expect("a held step");
+            gather_colour(&h, aif, source_frame);
+            if let Some(rgb) = h.colour {
+                buffers::give_u8(rgb.data);
+            }
+        }
     }
 }
 
@@ -1097,8 +1161,8 @@ fn dual_pipeline(
     let mut aperture_best = vec![vec![f32::NEG_INFINITY; step_px]; m];
     let mut aperture_k = vec![vec![0u16; step_px]; m];
     let aligning = registration.is_some();
-    // A plain focus stack's step waiting for the next one (see plain_steps_pass).
-    let mut pending: Option<PlainStep> = None;
+    // A plain focus stack's steps between the frames and the tracker (see PlainFeed).
+    let mut plain = PlainFeed::new();
     let narrowest = |a: usize| a + 1 == m;
     let exposure_factors = stream_frames(
         source,
@@ -1156,8 +1220,8 @@ fn dual_pipeline(
             if m == 1 {
                 // A plain focus stack: its steps feed the tracker two at a time, in one pass
                 // over the tracker's state (36 bytes a pixel, read and written once a pass), so
-                // that at large frames that memory traffic is halved. The first step of a pair
-                // waits here, with its colour and its warp.
+                // that at large frames that memory traffic is halved; their colours are
+                // gathered a few steps later, once per source that stands (PlainFeed).
                 let step = PlainStep {
                     k,
                     measure: f,
@@ -1167,18 +1231,7 @@ fn dual_pipeline(
                     sampler: step_sampler.take(),
                     weight: wa,
                 };
-                if pending.is_none() && k + 1 < n {
-                    pending = Some(step);
-                    return;
-                }
-                let steps: Vec<PlainStep> = pending.take().into_iter().chain([step]).collect();
-                plain_steps_pass(&steps, &mut tracker, &mut aif, &mut source_frame);
-                for st in steps {
-                    buffers::give_f32(st.measure.data);
-                    if let Some(rgb) = st.colour {
-                        buffers::give_u8(rgb.data);
-                    }
-                }
+                plain.push(step, k + 1 == n, &mut tracker, &mut aif, &mut source_frame);
                 return;
             }
             step_luma[a] = luma;
@@ -1598,69 +1651,101 @@ mod plain_pass_tests {
     use super::*;
     use crate::test_rng::Lcg;
 
-    /// Steps fed in pairs (the pipeline's plain focus stacks) leave the same tracker, colours
-    /// and source frames as the steps fed one pass each, with and without a warp, for an odd
-    /// number of steps (the last one alone), NaN and −∞ measures included.
+    /// The plain feed (steps in pairs, colours gathered HELD_STEPS later) leaves the same
+    /// tracker, colours and source frames as a plain per-pixel reference that feeds one step
+    /// at a time and samples a pixel's colour at each new peak, with and without a warp, for
+    /// step counts that leave a pair short, NaN and −∞ measures included.
     #[test]
-    fn pairs_of_steps_equal_one_step_a_pass() {
-        let (w, h, n) = (23, 17, 7);
-        let mut rng = Lcg(5);
-        let steps: Vec<PlainStep> = (0..n)
-            .map(|k| {
-                let measure = (0..w * h)
-                    .map(|_| match (rng.next() * 30.0) as u32 {
-                        0 => f32::NAN,
-                        1 => f32::NEG_INFINITY,
-                        _ => (rng.next() * 5.0).floor(),
+    fn the_plain_feed_equals_one_step_at_a_time() {
+        let (w, h) = (23, 17);
+        for n in [1, 2, 5, 7] {
+            let mut rng = Lcg(5 + n as u64);
+            let make = |rng: &mut Lcg| -> Vec<PlainStep> {
+                (0..n)
+                    .map(|k| {
+                        let measure = (0..w * h)
+                            .map(|_| match (rng.next() * 30.0) as u32 {
+                                0 => f32::NAN,
+                                1 => f32::NEG_INFINITY,
+                                _ => (rng.next() * 5.0).floor(),
+                            })
+                            .collect();
+                        let colour = (0..3 * w * h).map(|_| (rng.next() * 255.0) as u8).collect();
+                        let sampler = (k % 3 != 1).then(|| {
+                            let s = Similarity {
+                                scale: 1.0 + 0.01 * k as f64,
+                                tx: 0.3 * k as f64,
+                                ty: -0.2,
+                            };
+                            Resampler::new(w, h, &s)
+                        });
+                        PlainStep {
+                            k,
+                            measure: Plane::from_vec(w, h, measure),
+                            colour: Some(RgbImage::from_vec(w, h, colour)),
+                            sampler,
+                            weight: 0.5 + k as f32,
+                        }
+                    })
+                    .collect()
+            };
+            let steps = make(&mut rng);
+            // The reference: per step, the measure warped pixel by pixel, the per-pixel
+            // tracker update, and at each new peak (and everywhere at step 0) the pixel's
+            // source and its bilinear colour.
+            let mut t1 = CurveTracker::<FIT_HALF>::new(w, h);
+            let mut a1 = RgbImage::new(w, h);
+            let mut s1 = vec![u32::MAX; w * h];
+            for st in &steps {
+                let warped: Vec<f32> = (0..w * h)
+                    .map(|i| {
+                        let v = match &st.sampler {
+                            Some(sm) => sm.sample(&st.measure, i % w, i / w),
+                            None => st.measure.data[i],
+                        };
+                        st.weight * v
                     })
                     .collect();
-                let colour = (0..3 * w * h).map(|_| (rng.next() * 255.0) as u8).collect();
-                let sampler = (k % 3 != 1).then(|| {
-                    let s = Similarity {
-                        scale: 1.0 + 0.01 * k as f64,
-                        tx: 0.3 * k as f64,
-                        ty: -0.2,
+                let mut peaked = vec![st.k == 0; w * h];
+                t1.update(&Plane::from_vec(w, h, warped), |i| peaked[i] = true);
+                let rgb = st.colour.as_ref().unwrap();
+                for i in (0..w * h).filter(|&i| peaked[i]) {
+                    s1[i] = st.k as u32;
+                    let (x, y) = (i % w, i / w);
+                    let c = match &st.sampler {
+                        Some(sm) => sm.sample_rgb(rgb, x, y),
+                        None => rgb.data[3 * i..3 * i + 3].try_into().unwrap(),
                     };
-                    Resampler::new(w, h, &s)
-                });
-                PlainStep {
-                    k,
-                    measure: Plane::from_vec(w, h, measure),
-                    colour: Some(RgbImage::from_vec(w, h, colour)),
-                    sampler,
-                    weight: 0.5 + k as f32,
+                    a1.data[3 * i..3 * i + 3].copy_from_slice(&c);
                 }
-            })
-            .collect();
-        let run = |group: usize| {
-            let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
-            let mut aif = RgbImage::new(w, h);
-            let mut source = vec![u32::MAX; w * h];
-            for chunk in steps.chunks(group) {
-                plain_steps_pass(chunk, &mut tracker, &mut aif, &mut source);
             }
-            (tracker, aif, source)
-        };
-        let (t1, a1, s1) = run(1);
-        let (t2, a2, s2) = run(2);
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        let flat = |v: &[[f32; FIT_HALF]]| bits(&v.concat());
-        assert_eq!(t1.steps_seen, n);
-        assert_eq!(t2.steps_seen, n);
-        assert_eq!(t1.best_k, t2.best_k);
-        assert_eq!(bits(&t1.best), bits(&t2.best));
-        assert_eq!(bits(&t1.sum), bits(&t2.sum));
-        assert_eq!(flat(&t1.before), flat(&t2.before));
-        assert_eq!(flat(&t1.after), flat(&t2.after));
-        assert_eq!(flat(&t1.recent), flat(&t2.recent));
-        assert_eq!(a1.data, a2.data);
-        assert_eq!(s1, s2);
-        // Every pixel got a colour from some step, and its source is the step of its peak
-        // wherever the curve has one above −∞.
-        assert!(s1.iter().all(|&k| (k as usize) < n));
-        for i in 0..w * h {
-            if t1.best[i] > f32::NEG_INFINITY {
-                assert_eq!(s1[i], t1.best_k[i], "pixel {i}");
+            let mut t2 = CurveTracker::<FIT_HALF>::new(w, h);
+            let mut a2 = RgbImage::new(w, h);
+            let mut s2 = vec![u32::MAX; w * h];
+            let mut feed = PlainFeed::new();
+            for st in make(&mut Lcg(5 + n as u64)) {
+                let last = st.k + 1 == n;
+                feed.push(st, last, &mut t2, &mut a2, &mut s2);
+            }
+            assert!(feed.pending.is_none() && feed.held.is_empty());
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let flat = |v: &[[f32; FIT_HALF]]| bits(&v.concat());
+            assert_eq!((t1.steps_seen, t2.steps_seen), (n, n));
+            assert_eq!(t1.best_k, t2.best_k);
+            assert_eq!(bits(&t1.best), bits(&t2.best));
+            assert_eq!(bits(&t1.sum), bits(&t2.sum));
+            assert_eq!(flat(&t1.before), flat(&t2.before));
+            assert_eq!(flat(&t1.after), flat(&t2.after));
+            assert_eq!(flat(&t1.recent), flat(&t2.recent));
+            assert_eq!(s1, s2, "{n} steps: source frames");
+            assert_eq!(a1.data, a2.data, "{n} steps: colours");
+            // Every pixel has a source, the step of its peak wherever the curve has one
+            // above −∞.
+            assert!(s1.iter().all(|&k| (k as usize) < n));
+            for i in 0..w * h {
+                if t1.best[i] > f32::NEG_INFINITY {
+                    assert_eq!(s1[i], t1.best_k[i], "pixel {i}");
+                }
             }
         }
     }
