@@ -647,12 +647,15 @@ impl<const HALF: usize> CurveTracker<HALF> {
                 s => (s / 2) as f64,
             }
         };
+        // Per slot and lane: F (0 where missing) and ln F (0 where missing); made once, and
+        // only the window's slots reset per lane group.
+        let mut f = [[0f32; L]; 16];
+        let mut logs = [[0f64; L]; 16];
         for (c, (mc, sc)) in means.chunks_mut(L).zip(sigmas.chunks_mut(L)).enumerate() {
             let i0 = start + c * L;
             let lanes = mc.len();
-            // Per slot and lane: F (0 where missing) and ln F (0 where missing).
-            let mut f = [[0f32; L]; 16];
-            let mut logs = [[0f64; L]; 16];
+            f[..slots].fill([0f32; L]);
+            logs[..slots].fill([0f64; L]);
             let mut count = [0u32; L];
             for j in 0..lanes {
                 let i = i0 + j;
@@ -674,43 +677,54 @@ impl<const HALF: usize> CurveTracker<HALF> {
                     }
                 }
             }
-            for j in 0..lanes {
-                let peak = (0..slots).map(|s| f[s][j]).fold(0f32, f32::max).max(1e-30) as f64;
-                let inv_peak = 1.0 / peak;
-                let (mut sm, mut r) = ([0f64; 5], [0f64; 3]);
-                for s in 0..slots {
-                    let (t, fv, l) = (offset(s), f[s][j] as f64 * inv_peak, logs[s][j]);
-                    let wgt = fv * fv;
+            // Element-wise over the 8 lanes (the unused ones compute on zeros), each
+            // operation its own loop so that it vectorises; per lane the same operations in
+            // the same order as the scalar fit.
+            let mut inv_peak = [0f64; L];
+            for (j, ip) in inv_peak.iter_mut().enumerate() {
+                let peak = (0..slots).map(|s| f[s][j]).fold(0f32, f32::max).max(1e-30);
+                *ip = 1.0 / peak as f64;
+            }
+            let (mut sm, mut r) = ([[0f64; L]; 5], [[0f64; L]; 3]);
+            for s in 0..slots {
+                let t = offset(s);
+                for j in 0..L {
+                    let fv = f[s][j] as f64 * inv_peak[j];
+                    let (wgt, l) = (fv * fv, logs[s][j]);
                     let mut tp = 1.0;
                     for q in sm.iter_mut() {
-                        *q += wgt * tp;
+                        q[j] += wgt * tp;
                         tp *= t;
                     }
-                    r[0] += wgt * l;
-                    r[1] += wgt * l * t;
-                    r[2] += wgt * l * t * t;
+                    r[0][j] += wgt * l;
+                    r[1][j] += wgt * l * t;
+                    r[2][j] += wgt * l * t * t;
                 }
-                let c00 = sm[2] * sm[4] - sm[3] * sm[3];
-                let c01 = sm[2] * sm[3] - sm[1] * sm[4];
-                let c02 = sm[1] * sm[3] - sm[2] * sm[2];
-                let det = sm[0] * c00 + sm[1] * c01 + sm[2] * c02;
+            }
+            let (mut t_out, mut s_out) = ([0f32; L], [0f32; L]);
+            for j in 0..L {
+                let s = |q: usize| sm[q][j];
+                let c00 = s(2) * s(4) - s(3) * s(3);
+                let c01 = s(2) * s(3) - s(1) * s(4);
+                let c02 = s(1) * s(3) - s(2) * s(2);
+                let det = s(0) * c00 + s(1) * c01 + s(2) * c02;
                 let inv_det = 1.0 / det;
-                let c11 = sm[0] * sm[4] - sm[2] * sm[2];
-                let c12 = sm[1] * sm[2] - sm[0] * sm[3];
-                let c22 = sm[0] * sm[2] - sm[1] * sm[1];
-                let b = (c01 * r[0] + c11 * r[1] + c12 * r[2]) * inv_det;
-                let cc = (c02 * r[0] + c12 * r[1] + c22 * r[2]) * inv_det;
+                let c11 = s(0) * s(4) - s(2) * s(2);
+                let c12 = s(1) * s(2) - s(0) * s(3);
+                let c22 = s(0) * s(2) - s(1) * s(1);
+                let (r0, r1, r2) = (r[0][j], r[1][j], r[2][j]);
+                let b = (c01 * r0 + c11 * r1 + c12 * r2) * inv_det;
+                let cc = (c02 * r0 + c12 * r1 + c22 * r2) * inv_det;
                 let mean = (-b / (2.0 * cc)).clamp(-1.0, 1.0);
                 let sigma = (-1.0 / (2.0 * cc)).sqrt();
                 // The scalar fit's early returns, as comparisons that NaN fails the same way.
                 let fitted = count[j] >= 3 && !(det.abs() < 1e-18) && !(cc >= -MIN_CURVATURE);
-                let (t, sg) = if fitted {
-                    (mean as f32, sigma as f32)
-                } else {
-                    (0.0, f32::NAN)
-                };
-                mc[j] = self.best_k[i0 + j] as f32 + t;
-                sc[j] = sg;
+                t_out[j] = if fitted { mean as f32 } else { 0.0 };
+                s_out[j] = if fitted { sigma as f32 } else { f32::NAN };
+            }
+            for j in 0..lanes {
+                mc[j] = self.best_k[i0 + j] as f32 + t_out[j];
+                sc[j] = s_out[j];
             }
         }
     }
