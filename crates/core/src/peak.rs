@@ -634,6 +634,8 @@ impl<const HALF: usize> CurveTracker<HALF> {
     /// bit, into `means` and `sigmas`: in lanes of 8 pixels, each window's samples in fixed
     /// slots (a missing sample weighs 0 and adds exact zeros to every sum), every early
     /// return a select, so that the lanes run without branches.
+    // `!(a < b)` on purpose: NaN must fail each test as the scalar fit's early returns do.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn fit_mean_sigma_into(&self, start: usize, means: &mut [f32], sigmas: &mut [f32]) {
         assert_eq!(means.len(), sigmas.len(), "one σ per mean");
         const L: usize = 8;
