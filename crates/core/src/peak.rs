@@ -401,26 +401,37 @@ fn step_lanes<const HALF: usize, const N: usize>(
     let (v, best, best_k, sum) = (&v[..N], &mut best[..N], &mut best_k[..N], &mut sum[..N]);
     let (before, after, recent) = (&mut before[..N], &mut after[..N], &mut recent[..N]);
     let peaked = &mut peaked[..N];
+    // Field by field over the lanes, each a loop of its own (so that it vectorises, the
+    // interleaved [f32; HALF] fields included); per pixel the same reads and writes, in the
+    // same order of dependence, as curve_step.
+    let (mut up, mut d) = ([0u32; N], [0u32; N]);
     for x in 0..N {
-        let vx = v[x];
-        sum[x] += vx;
-        let up = ((vx > best[x]) as u32).wrapping_neg();
+        sum[x] += v[x];
+        up[x] = ((v[x] > best[x]) as u32).wrapping_neg();
         // Steps since the peak so far (k ≥ best_k always); only read where not up.
-        let d = k.wrapping_sub(best_k[x]);
-        for j in 0..HALF {
-            let here = ((d == j as u32 + 1) as u32).wrapping_neg();
-            after[x][j] = select(up, f32::NAN, select(here, vx, after[x][j]));
-            before[x][j] = select(up, recent[x][j], before[x][j]);
+        d[x] = k.wrapping_sub(best_k[x]);
+    }
+    for j in 0..HALF {
+        for x in 0..N {
+            let here = ((d[x] == j as u32 + 1) as u32).wrapping_neg();
+            after[x][j] = select(up[x], f32::NAN, select(here, v[x], after[x][j]));
+            before[x][j] = select(up[x], recent[x][j], before[x][j]);
         }
-        best[x] = select(up, vx, best[x]);
-        best_k[x] = (k & up) | (best_k[x] & !up);
-        for j in (1..HALF).rev() {
+    }
+    for x in 0..N {
+        best[x] = select(up[x], v[x], best[x]);
+        best_k[x] = (k & up[x]) | (best_k[x] & !up[x]);
+        peaked[x] = up[x] != 0;
+    }
+    for j in (1..HALF).rev() {
+        for x in 0..N {
             recent[x][j] = recent[x][j - 1];
         }
-        if HALF > 0 {
-            recent[x][0] = vx;
+    }
+    if HALF > 0 {
+        for x in 0..N {
+            recent[x][0] = v[x];
         }
-        peaked[x] = up != 0;
     }
 }
 
