@@ -1004,7 +1004,10 @@ struct HeldColour {
 /// held step at the end) gives each pixel the colour of its final source, as gathering at
 /// every new peak would, but a rising curve's colour is no longer gathered at every step.
 fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32]) {
+    // Every plain step has a colour (a source without one gives its grey as RGB), so a
+    // pixel's last gather is its final source's.
     let Some(rgb) = &held.colour else {
+        debug_assert!(false, "a plain step without colour");
         return;
     };
     let w = aif.width;

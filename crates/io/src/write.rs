@@ -59,15 +59,19 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
 /// 32-bit float single-channel TIFF (uncompressed), encoded straight into the file: no copy
 /// of the image in memory (96 MB at 24 MP).
 pub fn write_tiff_f32(path: &Path, plane: &Plane) -> Result<(), IoError> {
+    // The file's own failures (a full disk) stay I/O errors; the rest are the encoder's.
+    let error = |e: tiff::TiffError| match e {
+        tiff::TiffError::IoError(e) => IoError::io(path, e),
+        e => IoError::encode(path, e.to_string()),
+    };
     atomic_write(path, |w| {
-        let mut enc =
-            tiff::encoder::TiffEncoder::new(w).map_err(|e| IoError::encode(path, e.to_string()))?;
+        let mut enc = tiff::encoder::TiffEncoder::new(w).map_err(error)?;
         enc.write_image::<tiff::encoder::colortype::Gray32Float>(
             plane.width as u32,
             plane.height as u32,
             &plane.data,
         )
-        .map_err(|e| IoError::encode(path, e.to_string()))
+        .map_err(error)
     })
 }
 
