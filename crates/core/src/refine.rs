@@ -135,16 +135,26 @@ fn median_by_select(samples: &mut [(f32, f32)]) -> Option<f32> {
 /// how many there are and their weight (f64, exact: see [`median_by_sort`]).
 #[inline(always)]
 fn partition(part: &mut [(f32, f32)], first: impl Fn(f32) -> bool) -> (usize, f64) {
-    let (mut store, mut weight) = (0usize, 0f64);
+    let mut store = 0usize;
     for i in 0..part.len() {
         let e = part[i];
         let take = first(e.0);
         part[i] = part[store];
         part[store] = e;
-        weight += if take { e.1 as f64 } else { 0.0 };
         store += take as usize;
     }
-    (store, weight)
+    // The moved samples' weight, summed afterwards over four lanes: the sums are exact (see
+    // median_by_sort), so their order does not matter, and the partition's loop no longer
+    // waits on a chain of f64 additions.
+    let mut acc = [0f64; 4];
+    let lanes = part[..store].chunks_exact(4);
+    let tail: f64 = lanes.remainder().iter().map(|e| e.1 as f64).sum();
+    for c in lanes {
+        for j in 0..4 {
+            acc[j] += c[j].1 as f64;
+        }
+    }
+    (store, (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail)
 }
 
 /// The sample offsets of one axis: −radius..=radius in steps of `stride`.
