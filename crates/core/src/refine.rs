@@ -98,7 +98,7 @@ fn scan(sorted: &[(f32, f32)], mut acc: f64, half: f64) -> Option<f32> {
 /// are branch-free (Lomuto with an unconditional swap, the store index advanced by the
 /// comparison), since the comparisons with the pivot are unpredictable.
 fn median_by_select(samples: &mut [(f32, f32)]) -> Option<f32> {
-    let total: f64 = samples.iter().map(|s| s.1 as f64).sum();
+    let total = weight_sum(samples);
     if !(total > 0.0) {
         return None;
     }
@@ -143,18 +143,25 @@ fn partition(part: &mut [(f32, f32)], first: impl Fn(f32) -> bool) -> (usize, f6
         part[store] = e;
         store += take as usize;
     }
-    // The moved samples' weight, summed afterwards over four lanes: the sums are exact (see
-    // median_by_sort), so their order does not matter, and the partition's loop no longer
-    // waits on a chain of f64 additions.
+    // The moved samples' weight, summed afterwards (weight_sum), so that the partition's loop
+    // does not wait on a chain of f64 additions.
+    (store, weight_sum(&part[..store]))
+}
+
+/// Σ of the samples' weights in f64, over four lanes: the sums are exact (see
+/// [`median_by_sort`]), so their order does not matter, and four chains of additions run
+/// side by side instead of one.
+#[inline]
+fn weight_sum(samples: &[(f32, f32)]) -> f64 {
     let mut acc = [0f64; 4];
-    let lanes = part[..store].chunks_exact(4);
+    let lanes = samples.chunks_exact(4);
     let tail: f64 = lanes.remainder().iter().map(|e| e.1 as f64).sum();
     for c in lanes {
         for j in 0..4 {
             acc[j] += c[j].1 as f64;
         }
     }
-    (store, (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail)
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// The sample offsets of one axis: −radius..=radius in steps of `stride`.
