@@ -10,6 +10,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use dualbracket_core::buffers;
 use rayon::prelude::*;
 
 /// One benchmark configuration.
@@ -62,12 +63,16 @@ pub fn self_stats() -> (f64, u64) {
     (cpu, rss)
 }
 
-fn decode_floor(stack: &Path) -> Result<f64> {
+/// The frames of the stack in `stack`, in its order.
+fn frame_paths(stack: &Path) -> Result<Vec<PathBuf>> {
     let st = dualbracket_io::Stack::open(stack)?;
-    let paths: Vec<PathBuf> = st.frames.iter().map(|f| f.path.clone()).collect();
-    use dualbracket_core::buffers;
-    // Frame buffers go back to the pool, as in `depth`: the floor is the decoding, not the
-    // page faults of a fresh plane per frame (~30 % more at 24 MP).
+    Ok(st.frames.iter().map(|f| f.path.clone()).collect())
+}
+
+/// Every frame decoded to luma, frames in parallel. The frame buffers go back to the pool,
+/// as in `depth`: the floor is the decoding, not the page faults of a fresh plane per frame
+/// (~30 % more at 24 MP).
+fn decode_floor(paths: &[PathBuf]) -> Result<f64> {
     let t = Instant::now();
     paths.par_iter().try_for_each(|p| {
         let frame = dualbracket_io::decode::decode_frame(p, false)?;
@@ -79,20 +84,19 @@ fn decode_floor(stack: &Path) -> Result<f64> {
     Ok(s)
 }
 
-/// The issue's own floor: libjpeg-turbo's `djpeg -grayscale` of every frame, one process a
-/// frame, frames in parallel over the cores. None where djpeg is not installed
-/// (`apt-get install libjpeg-turbo-progs`) or a frame is not a JPEG.
-fn djpeg_floor(stack: &Path) -> Result<Option<f64>> {
-    if Command::new("djpeg").arg("-version").output().is_err() {
-        return Ok(None);
-    }
-    let st = dualbracket_io::Stack::open(stack)?;
+/// Whether libjpeg-turbo's `djpeg` is installed (`apt-get install libjpeg-turbo-progs`).
+fn have_djpeg() -> bool {
+    Command::new("djpeg").arg("-version").output().is_ok()
+}
+
+/// The issue's own floor: `djpeg -grayscale` of every frame, one process a frame, frames in
+/// parallel over the cores. None where a frame is not a JPEG.
+fn djpeg_floor(paths: &[PathBuf]) -> Result<Option<f64>> {
     let jpeg = |p: &Path| {
         p.extension()
             .and_then(|e| e.to_str())
             .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
     };
-    let paths: Vec<PathBuf> = st.frames.iter().map(|f| f.path.clone()).collect();
     if !paths.iter().all(|p| jpeg(p)) {
         return Ok(None);
     }
@@ -153,6 +157,7 @@ fn stats3(v: &mut [f64]) -> (f64, f64, f64) {
 /// Runs the benchmark over `cases`, `repeats` times each, with extra `depth` arguments.
 pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Result<()> {
     let exe = std::env::current_exe().context("locating the dualbracket binary")?;
+    let djpeg_installed = have_djpeg();
     dualbracket_io::write::ensure_dir(dir)?;
     println!(
         "{:<22} {:>6} {:>6} {:>9} {:>8} {:>24} {:>8} {:>9} {:>10} {:>7} {:>7}",
@@ -176,14 +181,19 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
             eprintln!("bench: rendering {} ...", case.name());
             render(&stack, case, 1)?;
         }
+        let paths = frame_paths(&stack)?;
         let mut floors: Vec<f64> = (0..repeats)
-            .map(|_| decode_floor(&stack))
+            .map(|_| decode_floor(&paths))
             .collect::<Result<_>>()?;
         let (_, floor, _) = stats3(&mut floors);
-        let mut djpeg: Vec<f64> = (0..repeats)
-            .map(|_| djpeg_floor(&stack))
-            .collect::<Result<Option<_>>>()?
-            .unwrap_or_default();
+        let mut djpeg: Vec<f64> = if djpeg_installed {
+            (0..repeats)
+                .map(|_| djpeg_floor(&paths))
+                .collect::<Result<Option<_>>>()?
+                .unwrap_or_default()
+        } else {
+            Vec::new()
+        };
         let djpeg = (!djpeg.is_empty()).then(|| stats3(&mut djpeg).1);
         let or_dash =
             |v: Option<f64>, digits: usize| v.map_or("-".to_string(), |v| format!("{v:.digits$}"));
