@@ -79,10 +79,15 @@ fn kernels(c: &mut Criterion) {
     let y = luma();
     let radius = dualbracket_core::focus_measure::auto_radius(W, H);
     c.bench_function("focus measure LAPM r3 720x480", |b| {
-        b.iter(|| focus_measure(black_box(&y), Operator::ModifiedLaplacian, radius))
+        // The output goes back to the pool as in the pipeline, so that the figure is the
+        // kernel's, not the page faults of a fresh plane per call.
+        b.iter(|| {
+            let f = focus_measure(black_box(&y), Operator::ModifiedLaplacian, radius);
+            dualbracket_core::buffers::give_f32(f.data)
+        })
     });
     c.bench_function("box mean r3 720x480", |b| {
-        b.iter(|| box_mean(black_box(&y), radius))
+        b.iter(|| dualbracket_core::buffers::give_f32(box_mean(black_box(&y), radius).data))
     });
     let s = Similarity {
         scale: 1.004,

@@ -215,7 +215,7 @@ mod tests {
         // several vertical bands, degenerate sides, and windows wider than the frame.
         for (w, h, radii) in [
             (23, 17, &[1usize, 2, 4][..]),
-            (157, 141, &[1, 3, 7][..]),
+            (157, 141, &[1, 3, 6, 7][..]),
             (1, 9, &[1, 3][..]),
             (9, 1, &[2][..]),
             (40, 6, &[25][..]),
@@ -395,6 +395,9 @@ pub fn box_mean_of_rows(
     radius: usize,
     row: impl Fn(usize, &mut [f32]) + Sync,
 ) -> Plane {
+    if radius > 0 && w > 0 && h > 0 && radius <= DIRECT_MAX_RADIUS {
+        return box_mean_direct(w, h, radius, row);
+    }
     // Both planes are written in full: pooled buffers need no zeroing.
     let mut tmp = crate::buffers::take_f32(w * h);
     if radius == 0 || w == 0 || h == 0 {
@@ -427,6 +430,88 @@ pub fn box_mean_of_rows(
         .for_each(|(b, chunk)| column_window_means(&tmp, w, h, b * band, radius, inv, chunk));
     crate::buffers::give_f32(tmp);
     Plane::from_vec(w, h, out)
+}
+
+/// Windows up to this radius are summed directly ([`box_mean_direct`]), wider ones by
+/// running sums.
+const DIRECT_MAX_RADIUS: usize = 6;
+
+/// [`box_mean_of_rows`] for small windows: each window summed outright, in f32 (the samples
+/// are added in order, no running sum that could carry a large value's rounding into a flat
+/// neighbourhood), so both passes are plain adds of shifted rows that vectorise.
+///
+/// Bands of output rows run in parallel; each computes the horizontal sums of the rows its
+/// windows read (its own and `radius` above and below, mirrored at the borders) into a
+/// buffer of its own that stays in cache, then adds them up vertically. No intermediate
+/// plane; the rows shared by two bands are computed by both.
+fn box_mean_direct(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32]) + Sync) -> Plane {
+    let d = 2 * r + 1;
+    let scale = 1.0 / (d * d) as f32;
+    let band = (8 * d).max(32);
+    let mut out = crate::buffers::take_f32(w * h);
+    out.par_chunks_mut(band * w).enumerate().for_each_init(
+        || (Vec::new(), Vec::new()),
+        |(pad, sums): &mut (Vec<f32>, Vec<f32>), (b, chunk)| {
+            let (y0, rows) = (b * band, chunk.len() / w);
+            // pad[r + x] = row(x) for x in −r .. w + r, mirrored outside the row.
+            pad.resize(w + 2 * r, 0.0);
+            sums.resize((rows + 2 * r) * w, 0.0);
+            for (j, s) in sums.chunks_exact_mut(w).enumerate() {
+                row(
+                    mirror((y0 + j) as isize - r as isize, h),
+                    &mut pad[r..r + w],
+                );
+                for i in 0..r {
+                    pad[i] = pad[r + mirror(i as isize - r as isize, w)];
+                    pad[r + w + i] = pad[r + mirror((w + i) as isize, w)];
+                }
+                window_sums(pad, 1, d, 1.0, s);
+            }
+            for (t, o) in chunk.chunks_exact_mut(w).enumerate() {
+                window_sums(&sums[t * w..], w, d, scale, o);
+            }
+        },
+    );
+    Plane::from_vec(w, h, out)
+}
+
+/// out[x] = scale · Σ_{t < d} src[t · stride + x], the samples added in order of t: the
+/// horizontal sums of a padded row (stride 1) or the vertical sums of consecutive rows
+/// (stride w). Lanes of 32 keep their sums in registers over the d samples; a row that is
+/// not a whole number of lanes ends with one that overlaps the one before (its pixels get
+/// the same sums again).
+#[inline]
+fn window_sums(src: &[f32], stride: usize, d: usize, scale: f32, out: &mut [f32]) {
+    const L: usize = 32;
+    let n = out.len();
+    let lane = |x: usize, out: &mut [f32]| {
+        let mut acc = [0f32; L];
+        for t in 0..d {
+            let s = &src[t * stride + x..][..L];
+            for j in 0..L {
+                acc[j] += s[j];
+            }
+        }
+        for (o, a) in out[x..x + L].iter_mut().zip(acc) {
+            *o = a * scale;
+        }
+    };
+    if n < L {
+        for x in 0..n {
+            let mut acc = 0f32;
+            for t in 0..d {
+                acc += src[t * stride + x];
+            }
+            out[x] = acc * scale;
+        }
+        return;
+    }
+    for x in (0..n - L + 1).step_by(L) {
+        lane(x, out);
+    }
+    if !n.is_multiple_of(L) {
+        lane(n - L, out);
+    }
 }
 
 /// Independent running sums per row in [`box_mean`] (four: [`row_window_means`] names them).
