@@ -4,7 +4,9 @@
 //! median also runs on a smooth two-plane scene, closer to a measured map.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use dualbracket_core::align::{downscale, warp, AlignParams, Similarity, StepRegistration};
+use dualbracket_core::align::{
+    downscale, warp, AlignParams, Resampler, Similarity, StepRegistration,
+};
 use dualbracket_core::focus_measure::{box_mean, focus_measure, Operator};
 use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::inpaint::{edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams};
@@ -97,6 +99,28 @@ fn kernels(c: &mut Criterion) {
     c.bench_function("warp (similarity) 720x480", |b| {
         b.iter(|| warp(black_box(&y), &s))
     });
+    // The focus pass's warp of a measure into the reference geometry, row by row into
+    // reused buffers (the last step of the demo's breathing shrinks the frame by ~7 %).
+    let shrink = Similarity {
+        scale: 0.93,
+        tx: 0.0,
+        ty: 0.0,
+    };
+    for (name, sim) in [("0.93", shrink), ("1.004", s)] {
+        let sampler = Resampler::new(W, H, &sim);
+        let (mut row, mut scratch) = (vec![0f32; W], Vec::new());
+        c.bench_function(
+            &format!("measure rows warped (scale {name}) 720x480"),
+            |b| {
+                b.iter(|| {
+                    for yy in 0..H {
+                        sampler.row(black_box(&y), yy, &mut scratch, &mut row);
+                    }
+                    row[0]
+                })
+            },
+        );
+    }
     // One focus step's registration as the pipeline runs it: the narrowest aperture's luma at
     // half size (360 x 240), against step 0 and the previous step.
     let small = downscale(&y, 1);

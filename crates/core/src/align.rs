@@ -150,13 +150,48 @@ pub fn warp(frame: &Plane, s: &Similarity) -> Plane {
 pub struct Resampler {
     xs: Vec<Tap>,
     ys: Vec<Tap>,
+    /// The row taps as runs of columns whose two taps are the column shifted by fixed
+    /// offsets ([`Resampler::row`] reads them as shifted slices, no gather).
+    runs: Vec<Run>,
+    /// Each column's weight of its second tap (xs' f, contiguous).
+    fx: Vec<f32>,
+}
+
+/// Columns start..end, whose taps are x + d0 and x + d1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Run {
+    start: usize,
+    end: usize,
+    d0: isize,
+    d1: isize,
+}
+
+/// The runs of [`Resampler::runs`] for the taps `xs`.
+fn tap_runs(xs: &[Tap]) -> Vec<Run> {
+    let mut runs: Vec<Run> = Vec::new();
+    for (x, t) in xs.iter().enumerate() {
+        let (d0, d1) = (t.i0 as isize - x as isize, t.i1 as isize - x as isize);
+        match runs.last_mut() {
+            Some(r) if r.d0 == d0 && r.d1 == d1 => r.end = x + 1,
+            _ => runs.push(Run {
+                start: x,
+                end: x + 1,
+                d0,
+                d1,
+            }),
+        }
+    }
+    runs
 }
 
 impl Resampler {
     pub fn new(width: usize, height: usize, s: &Similarity) -> Self {
         let (cx, cy) = centre(width, height);
+        let xs = axis_taps(width, cx, s.scale, s.tx);
         Resampler {
-            xs: axis_taps(width, cx, s.scale, s.tx),
+            runs: tap_runs(&xs),
+            fx: xs.iter().map(|t| t.f).collect(),
+            xs,
             ys: axis_taps(height, cy, s.scale, s.ty),
         }
     }
@@ -181,9 +216,15 @@ impl Resampler {
         scratch.clear();
         scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| a + (b - a) * fy));
         let v = &scratch[..];
-        for (o, t) in out.iter_mut().zip(&self.xs) {
-            let (x0, x1, fx) = t.get();
-            *o = v[x0] + (v[x1] - v[x0]) * fx;
+        // Along a run both taps are shifted slices of the blended row: the loop vectorises.
+        let shifted = |x: usize, d: isize| x.wrapping_add_signed(d);
+        for r in &self.runs {
+            let (s, e) = (r.start, r.end);
+            let p = &v[shifted(s, r.d0)..shifted(e, r.d0)];
+            let q = &v[shifted(s, r.d1)..shifted(e, r.d1)];
+            for (((o, &p), &q), &f) in out[s..e].iter_mut().zip(p).zip(q).zip(&self.fx[s..e]) {
+                *o = p + (q - p) * f;
+            }
         }
     }
 
@@ -728,35 +769,43 @@ mod tests {
             let b = (v * 255.0) as u8;
             rgb.data[3 * i..3 * i + 3].copy_from_slice(&[b, b / 2, 255 - b]);
         }
-        let s = Similarity {
-            scale: 0.9713,
-            tx: 1.37,
-            ty: -2.6,
-        };
-        let (cx, cy) = centre(61, 37);
-        let fast = warp(&frame, &s);
-        let fast_rgb = warp_rgb(&rgb, &s);
-        let resampler = Resampler::new(61, 37, &s);
-        for y in 0..37 {
-            for x in 0..61 {
-                let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
-                assert!((fast.at(x, y) - bilinear(&frame, sx, sy)).abs() < 1e-5);
-                assert_eq!(resampler.sample(&frame, x, y), fast.at(x, y));
-                assert_eq!(
-                    resampler.sample_rgb(&rgb, x, y),
-                    fast_rgb.data[3 * (y * 61 + x)..3 * (y * 61 + x) + 3]
-                );
-                let sx = sx.clamp(0.0, 60.0);
-                let sy = sy.clamp(0.0, 36.0);
-                let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
-                let (x1, y1) = ((x0 + 1).min(60), (y0 + 1).min(36));
-                let (fx, fy) = (sx - x0 as f64, sy - y0 as f64);
-                for c in 0..3 {
-                    let p = |xx: usize, yy: usize| rgb.data[3 * (yy * 61 + xx) + c] as f64;
-                    let v = (p(x0, y0) * (1.0 - fx) + p(x1, y0) * fx) * (1.0 - fy)
-                        + (p(x0, y1) * (1.0 - fx) + p(x1, y1) * fx) * fy;
-                    let got = fast_rgb.data[3 * (y * 61 + x) + c] as f64;
-                    assert!((got - v).abs() <= 1.0, "({x},{y},{c}): {got} vs {v}");
+        // Shrinking and growing (runs of a few columns, and long ones near scale 1), pure
+        // shifts, and shifts past the border (clamped taps).
+        for s in [
+            (0.9713, 1.37, -2.6),
+            (0.93, 0.0, 0.0),
+            (1.004, 0.7, -0.3),
+            (1.07, -3.2, 1.1),
+            (1.0, 0.25, 0.0),
+            (1.0, 70.0, -50.0),
+        ]
+        .map(|(scale, tx, ty)| Similarity { scale, tx, ty })
+        {
+            let (cx, cy) = centre(61, 37);
+            let fast = warp(&frame, &s);
+            let fast_rgb = warp_rgb(&rgb, &s);
+            let resampler = Resampler::new(61, 37, &s);
+            for y in 0..37 {
+                for x in 0..61 {
+                    let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
+                    assert!((fast.at(x, y) - bilinear(&frame, sx, sy)).abs() < 1e-5);
+                    assert_eq!(resampler.sample(&frame, x, y), fast.at(x, y));
+                    assert_eq!(
+                        resampler.sample_rgb(&rgb, x, y),
+                        fast_rgb.data[3 * (y * 61 + x)..3 * (y * 61 + x) + 3]
+                    );
+                    let sx = sx.clamp(0.0, 60.0);
+                    let sy = sy.clamp(0.0, 36.0);
+                    let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+                    let (x1, y1) = ((x0 + 1).min(60), (y0 + 1).min(36));
+                    let (fx, fy) = (sx - x0 as f64, sy - y0 as f64);
+                    for c in 0..3 {
+                        let p = |xx: usize, yy: usize| rgb.data[3 * (yy * 61 + xx) + c] as f64;
+                        let v = (p(x0, y0) * (1.0 - fx) + p(x1, y0) * fx) * (1.0 - fy)
+                            + (p(x0, y1) * (1.0 - fx) + p(x1, y1) * fx) * fy;
+                        let got = fast_rgb.data[3 * (y * 61 + x) + c] as f64;
+                        assert!((got - v).abs() <= 1.0, "({x},{y},{c}): {got} vs {v}");
+                    }
                 }
             }
         }
