@@ -730,6 +730,17 @@ fn depth_command(
     }
     let inputs: Vec<PathBuf> = stack.frames.iter().map(|f| f.path.clone()).collect();
     outputs::prepare_out_dir(out, force, &inputs)?;
+    // The sampled focus curves are the report's (its pixel inspector): without it, none.
+    let unreported;
+    let params = if sheet {
+        params
+    } else {
+        unreported = DepthParams {
+            inspect_samples: 0,
+            ..params.clone()
+        };
+        &unreported
+    };
     let result = estimate_depth(&stack, params, bars)?;
     let intrinsics = intrinsics_of(&stack);
     let (_, notes) = outputs::write_depth_outputs(out, &result, intrinsics)?;

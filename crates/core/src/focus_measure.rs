@@ -372,8 +372,10 @@ mod tests {
     }
 }
 
-/// Mean over a (2·radius+1)² window with mirrored borders, by running sums (O(1) per pixel,
-/// independent of the radius). Accumulates in f64 so long rows do not drift.
+/// Mean over a (2·radius+1)² window with mirrored borders. Windows up to
+/// [`DIRECT_MAX_RADIUS`] are summed outright ([`box_mean_direct`]); wider ones by running
+/// sums (O(1) per pixel, independent of the radius), accumulated in f64 so long rows do not
+/// drift.
 ///
 /// A running sum is one long dependency chain, so each row is cut into [`SEGMENTS`]
 /// segments whose sums run interleaved (independent chains the core overlaps), over a copy
