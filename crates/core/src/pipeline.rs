@@ -929,6 +929,45 @@ fn reference_row<'a>(
     }
 }
 
+/// Row y of a colour frame in the reference geometry, pixel by pixel (the colour's
+/// [`reference_row`], for the few pixels that take it): a warped row is blended vertically
+/// into the caller's scratch once, at the first pixel asked for.
+struct ColourRow<'a> {
+    rgb: &'a RgbImage,
+    sampler: Option<&'a Resampler>,
+    y: usize,
+    blended: bool,
+}
+
+impl<'a> ColourRow<'a> {
+    fn new(rgb: &'a RgbImage, sampler: Option<&'a Resampler>, y: usize) -> Self {
+        ColourRow {
+            rgb,
+            sampler,
+            y,
+            blended: false,
+        }
+    }
+
+    /// Pixel x; `scratch` holds the blended row between the calls of one row.
+    #[inline]
+    fn at(&mut self, x: usize, scratch: &mut Vec<f32>) -> [u8; 3] {
+        match self.sampler {
+            Some(sm) => {
+                if !self.blended {
+                    sm.rgb_row(self.rgb, self.y, scratch);
+                    self.blended = true;
+                }
+                sm.rgb_at(scratch, x)
+            }
+            None => {
+                let i = 3 * (self.y * self.rgb.width + x);
+                [self.rgb.data[i], self.rgb.data[i + 1], self.rgb.data[i + 2]]
+            }
+        }
+    }
+}
+
 /// One step of a plain focus stack (one aperture), as [`plain_steps_pass`] feeds it.
 struct PlainStep {
     k: usize,
@@ -1017,23 +1056,9 @@ fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32]) {
         .zip(source_frame.par_chunks(w))
         .enumerate()
         .for_each_init(Vec::new, |rgb_row, (y, (aif_row, src_row))| {
-            // The warped colour row is blended vertically once, at its first pixel needed.
-            let mut blended = false;
+            let mut colour = ColourRow::new(rgb, held.sampler.as_ref(), y);
             for (x, _) in src_row.iter().enumerate().filter(|(_, &f)| f == k) {
-                let c = match &held.sampler {
-                    Some(sm) => {
-                        if !blended {
-                            sm.rgb_row(rgb, y, rgb_row);
-                            blended = true;
-                        }
-                        sm.rgb_at(rgb_row, x)
-                    }
-                    None => {
-                        let i = 3 * (y * w + x);
-                        [rgb.data[i], rgb.data[i + 1], rgb.data[i + 2]]
-                    }
-                };
-                aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
             }
         });
 }
@@ -1288,9 +1313,9 @@ fn dual_pipeline(
                     // pixels where it peaks anew flagged.
                     peaked.resize(w, false);
                     curve.step_row(comb, peaked);
-                    // The warped colour row is blended vertically once, at its first pixel
-                    // needed.
-                    let mut blended = false;
+                    let mut colour = chroma
+                        .as_ref()
+                        .map(|rgb| ColourRow::new(rgb, sampler.as_ref(), y));
                     for x in 0..w {
                         // Where the curve peaks anew, and everywhere at the first step (so
                         // that a pixel whose curve never rises above −∞ or NaN still gets a
@@ -1300,18 +1325,8 @@ fn dual_pipeline(
                         }
                         let sa = best_a[x] as usize;
                         let i = y * w + x;
-                        if let Some(rgb) = chroma {
-                            let c = match sampler {
-                                Some(sm) => {
-                                    if !blended {
-                                        sm.rgb_row(rgb, y, rgb_row);
-                                        blended = true;
-                                    }
-                                    sm.rgb_at(rgb_row, x)
-                                }
-                                None => [rgb.data[3 * i], rgb.data[3 * i + 1], rgb.data[3 * i + 2]],
-                            };
-                            aif_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                        if let Some(colour) = colour.as_mut() {
+                            aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
                         }
                         l_row[x] = match (&lumas[sa], sampler) {
                             (Some(luma), Some(sm)) => sm.sample(luma, x, y),
