@@ -11,7 +11,6 @@ use dualbracket_core::inspect::{BEYOND, NEARER};
 use dualbracket_core::DepthResult;
 use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
 use dualbracket_report::{report_html, ReportContext};
-use rayon::prelude::*;
 
 /// Contracted output names.
 pub const FOCUS_INDEX: &str = "focus_index.tiff";
@@ -224,10 +223,21 @@ pub fn write_depth_outputs<'a>(
         ),
     }
     let written: Vec<PathBuf> = tasks.iter().map(|(name, _)| out.join(name)).collect();
-    let results: Vec<Result<Option<String>>> = tasks
-        .into_par_iter()
-        .map(|(name, write)| write(&out.join(name)))
-        .collect();
+    // A thread per file rather than the cores' pool: each file ends with an fsync that waits
+    // on the disk, and the other files' encoding goes on meanwhile.
+    let results: Vec<Result<Option<String>>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = tasks
+            .into_iter()
+            .map(|(name, write)| {
+                let path = out.join(name);
+                scope.spawn(move || write(&path))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
     let mut written_notes = Vec::new();
     for res in results {
         if let Some(note) = res? {

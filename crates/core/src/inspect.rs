@@ -7,8 +7,10 @@
 //! show a pixel's whole surface without keeping the focus volume: at most `max_samples`
 //! pixels × N × M values.
 
+use rayon::prelude::*;
+
 use crate::image::Plane;
-use crate::optics::{hyperfocal_m, index_to_distance_m};
+use crate::optics::{hyperfocal_m, FocusScale};
 use crate::peak::{gaussian_fit_window, GaussianFit};
 
 /// Focus-measure values of a regular grid of sample pixels, every focus step and aperture.
@@ -187,7 +189,9 @@ pub fn range_mask(
 ) -> Vec<u8> {
     let last = n_focus.saturating_sub(1) as f32;
     let hyperfocal = far.map(|f| f.hyperfocal_m());
+    let scale = distances_m.map(FocusScale::new);
     (0..final_index.len())
+        .into_par_iter()
         .map(|i| {
             let d = final_index.data[i];
             if !d.is_finite() {
@@ -201,8 +205,8 @@ pub fn range_mask(
             if d >= last - END_MARGIN || (measured && v >= last) {
                 return BEYOND;
             }
-            if let (Some(dist), Some(h)) = (distances_m, hyperfocal) {
-                if index_to_distance_m(d as f64, dist) > h {
+            if let (Some(scale), Some(h)) = (&scale, hyperfocal) {
+                if scale.distance_m(d as f64) > h {
                     return BEYOND;
                 }
             }

@@ -56,6 +56,35 @@ pub fn focus_distances_m(near_m: f64, far_m: f64, n: usize) -> Vec<f64> {
 /// it extrapolates linearly in dioptres; a non-positive dioptre value (beyond infinity)
 /// gives `f64::INFINITY`.
 pub fn index_to_distance_m(index: f64, distances_m: &[f64]) -> f64 {
+    dioptre_interpolation(index, distances_m, |k| 1.0 / distances_m[k])
+}
+
+/// [`index_to_distance_m`] for many pixels: the steps' dioptres are computed once, the same
+/// values bit for bit.
+#[derive(Clone, Debug)]
+pub struct FocusScale {
+    distances_m: Vec<f64>,
+    dioptres: Vec<f64>,
+}
+
+impl FocusScale {
+    pub fn new(distances_m: &[f64]) -> Self {
+        FocusScale {
+            distances_m: distances_m.to_vec(),
+            dioptres: distances_m.iter().map(|&s| 1.0 / s).collect(),
+        }
+    }
+
+    /// [`index_to_distance_m`]`(index, distances_m)`.
+    #[inline]
+    pub fn distance_m(&self, index: f64) -> f64 {
+        dioptre_interpolation(index, &self.distances_m, |k| self.dioptres[k])
+    }
+}
+
+/// The body of [`index_to_distance_m`], with step k's dioptres given by `dioptre(k)`.
+#[inline]
+fn dioptre_interpolation(index: f64, distances_m: &[f64], dioptre: impl Fn(usize) -> f64) -> f64 {
     let n = distances_m.len();
     if n == 0 || !index.is_finite() {
         return f64::NAN;
@@ -65,8 +94,8 @@ pub fn index_to_distance_m(index: f64, distances_m: &[f64]) -> f64 {
     }
     let k0 = (index.floor().max(0.0) as usize).min(n - 2);
     let t = index - k0 as f64;
-    let d0 = 1.0 / distances_m[k0];
-    let d1 = 1.0 / distances_m[k0 + 1];
+    let d0 = dioptre(k0);
+    let d1 = dioptre(k0 + 1);
     let d = d0 + (d1 - d0) * t;
     if d <= 0.0 {
         f64::INFINITY
@@ -102,6 +131,42 @@ pub fn distance_to_index(distance_m: f64, distances_m: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn focus_scale_equals_the_per_pixel_conversion_bit_for_bit() {
+        for distances in [
+            focus_distances_m(0.3, 8.0, 34),
+            vec![0.5, 0.7, 1.2, 9.0],
+            vec![2.0],
+            vec![],
+        ] {
+            let scale = FocusScale::new(&distances);
+            for i in -40..400 {
+                let index = i as f64 * 0.0917;
+                let (a, b) = (
+                    scale.distance_m(index),
+                    index_to_distance_m(index, &distances),
+                );
+                assert!(
+                    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                    "{index}"
+                );
+            }
+            for index in [f64::NAN, f64::INFINITY, -1e9, 1e9] {
+                let (a, b) = (
+                    scale.distance_m(index),
+                    index_to_distance_m(index, &distances),
+                );
+                assert!(
+                    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                    "{index}"
+                );
+            }
+        }
+        // A step past infinity in dioptres.
+        let d = [1.0, 4.0];
+        assert_eq!(FocusScale::new(&d).distance_m(1.6), f64::INFINITY);
+    }
 
     #[test]
     fn thin_lens_and_blur() {

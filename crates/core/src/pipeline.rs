@@ -25,7 +25,7 @@ use crate::inpaint::{
 };
 use crate::inspect::{range_mask, FarLimit, FocusSamples, IN_RANGE};
 use crate::luminance::{luma_rgb8, mean_luma, normalisation_factor, scale_in_place};
-use crate::optics::{index_to_distance_m, COC_APS_C_M};
+use crate::optics::{FocusScale, COC_APS_C_M};
 use crate::peak::{CurveRow, CurveTracker, PeakTracker};
 use crate::refine::{weighted_median, MedianParams};
 use crate::source::{FrameSource, SourceError};
@@ -467,22 +467,22 @@ fn metres(
     };
     let range = range_mask(initial, focus_index, unreliable, n, dist.as_deref(), far);
     let depth = dist.map(|dist| {
-        Plane::from_vec(
-            focus_index.width,
-            focus_index.height,
-            focus_index
-                .data
-                .iter()
-                .zip(&range)
-                .map(|(&d, &r)| {
-                    if r == IN_RANGE {
-                        index_to_distance_m(d as f64, &dist) as f32
+        let scale = FocusScale::new(&dist);
+        // Every pixel is written: a pooled buffer will do.
+        let mut data = buffers::take_f32(focus_index.len());
+        data.par_chunks_mut(focus_index.width.max(1))
+            .zip(focus_index.data.par_chunks(focus_index.width.max(1)))
+            .zip(range.par_chunks(focus_index.width.max(1)))
+            .for_each(|((out, index), range)| {
+                for ((o, &d), &r) in out.iter_mut().zip(index).zip(range) {
+                    *o = if r == IN_RANGE {
+                        scale.distance_m(d as f64) as f32
                     } else {
                         f32::NAN
-                    }
-                })
-                .collect(),
-        )
+                    };
+                }
+            });
+        Plane::from_vec(focus_index.width, focus_index.height, data)
     });
     (depth, range)
 }
@@ -766,7 +766,8 @@ fn upsample_bilinear(low: &Plane, factor: usize, w: usize, h: usize) -> Plane {
         (i0, (i0 + 1).min(n - 1), (v - i0 as f64) as f32)
     };
     let xs: Vec<_> = (0..w).map(|x| tap(x, factor, lw)).collect();
-    let mut out = vec![0f32; w * h];
+    // Every pixel is written: a pooled buffer will do.
+    let mut out = buffers::take_f32(w * h);
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let (y0, y1, ty) = tap(y, factor, lh);
         let (r0, r1) = (
@@ -1406,7 +1407,8 @@ fn dual_pipeline(
     drop(aperture_best);
     // Straight into the two maps: no pair vector (192 MB at 24 MP) and no second pass.
     // Per row: the fit in lanes (fit_mean_sigma_into), then the credibility per pixel.
-    let (mut initial, mut credibility) = (vec![0f32; npx], vec![0f32; npx]);
+    // Both written in full: the pooled planes of the pass will do (no fresh pages).
+    let (mut initial, mut credibility) = (buffers::take_f32(npx), buffers::take_f32(npx));
     initial
         .par_chunks_mut(w)
         .zip(credibility.par_chunks_mut(w))
@@ -1471,18 +1473,20 @@ fn dual_pipeline(
         rof.lambda = 1.0 / (2.0 * params.beta);
     }
     // Data confidence: none where unreliable, else growing as the credibility improves.
-    let confidence: Vec<f32> = credibility
-        .data
-        .iter()
-        .zip(&unreliable)
-        .map(|(&c, &u)| {
-            if u {
-                0.0
-            } else {
-                (params.confidence_gain / (c + 0.05)).min(1e3)
+    let mut confidence = buffers::take_f32(npx);
+    confidence
+        .par_chunks_mut(w)
+        .zip(credibility.data.par_chunks(w))
+        .zip(unreliable.par_chunks(w))
+        .for_each(|((out, cred), unrel)| {
+            for ((o, &c), &u) in out.iter_mut().zip(cred).zip(unrel) {
+                *o = if u {
+                    0.0
+                } else {
+                    (params.confidence_gain / (c + 0.05)).min(1e3)
+                };
             }
-        })
-        .collect();
+        });
     // The edges of textureless regions are measured again on the working grid, just before
     // the regularisation.
     let mut edges = None;

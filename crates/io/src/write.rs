@@ -75,27 +75,40 @@ pub fn write_tiff_f32(path: &Path, plane: &Plane) -> Result<(), IoError> {
     })
 }
 
-fn png_bytes(
+/// Encodes a PNG of `data` (whole rows of samples) into `out`. The fast compression
+/// (fdeflate) needs the whole image at once: the png crate's stream writer would deflate row
+/// by row with zlib's level 1, three times slower.
+fn encode_png<W: Write>(
     path: &Path,
-    width: usize,
-    height: usize,
+    out: W,
+    (width, height): (usize, usize),
     color: png::ColorType,
     depth: png::BitDepth,
     data: &[u8],
-) -> Result<Vec<u8>, IoError> {
-    let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, width as u32, height as u32);
-        enc.set_color(color);
-        enc.set_depth(depth);
-        enc.set_compression(png::Compression::Fast);
-        let mut w = enc
-            .write_header()
-            .map_err(|e| IoError::encode(path, e.to_string()))?;
-        w.write_image_data(data)
-            .map_err(|e| IoError::encode(path, e.to_string()))?;
-    }
-    Ok(out)
+) -> Result<(), IoError> {
+    let encode = |e: png::EncodingError| match e {
+        png::EncodingError::IoError(e) => IoError::io(path, e),
+        e => IoError::encode(path, e.to_string()),
+    };
+    let mut enc = png::Encoder::new(out, width as u32, height as u32);
+    enc.set_color(color);
+    enc.set_depth(depth);
+    enc.set_compression(png::Compression::Fast);
+    let mut w = enc.write_header().map_err(encode)?;
+    w.write_image_data(data).map_err(encode)?;
+    w.finish().map_err(encode)
+}
+
+/// A PNG of `data` written atomically to `path`, encoded straight into the file (no encoded
+/// copy in memory).
+fn write_png(
+    path: &Path,
+    size: (usize, usize),
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<(), IoError> {
+    atomic_write(path, |w| encode_png(path, w, size, color, depth, data))
 }
 
 /// 16-bit greyscale PNG (big-endian samples as PNG requires).
@@ -106,19 +119,14 @@ pub fn write_png_gray16(
     data: &[u16],
 ) -> Result<(), IoError> {
     assert_eq!(data.len(), width * height);
-    let mut bytes = Vec::with_capacity(data.len() * 2);
-    for &v in data {
-        bytes.extend_from_slice(&v.to_be_bytes());
-    }
-    let png = png_bytes(
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+    write_png(
         path,
-        width,
-        height,
+        (width, height),
         png::ColorType::Grayscale,
         png::BitDepth::Sixteen,
         &bytes,
-    )?;
-    write_bytes(path, &png)
+    )
 }
 
 /// 8-bit greyscale PNG.
@@ -129,32 +137,38 @@ pub fn write_png_gray8(
     data: &[u8],
 ) -> Result<(), IoError> {
     assert_eq!(data.len(), width * height);
-    let png = png_bytes(
+    write_png(
         path,
-        width,
-        height,
+        (width, height),
         png::ColorType::Grayscale,
         png::BitDepth::Eight,
         data,
-    )?;
-    write_bytes(path, &png)
+    )
 }
 
 /// 8-bit RGB PNG.
 pub fn write_png_rgb8(path: &Path, image: &RgbImage) -> Result<(), IoError> {
-    write_bytes(path, &png_rgb8_bytes(path, image)?)
-}
-
-/// 8-bit RGB PNG in memory (for pages that embed it); `path` names it in errors.
-pub fn png_rgb8_bytes(path: &Path, image: &RgbImage) -> Result<Vec<u8>, IoError> {
-    png_bytes(
+    write_png(
         path,
-        image.width,
-        image.height,
+        (image.width, image.height),
         png::ColorType::Rgb,
         png::BitDepth::Eight,
         &image.data,
     )
+}
+
+/// 8-bit RGB PNG in memory (for pages that embed it); `path` names it in errors.
+pub fn png_rgb8_bytes(path: &Path, image: &RgbImage) -> Result<Vec<u8>, IoError> {
+    let mut out = Vec::new();
+    encode_png(
+        path,
+        &mut out,
+        (image.width, image.height),
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+        &image.data,
+    )?;
+    Ok(out)
 }
 
 /// Baseline JPEG, 4:2:0, `quality` 1..=100.
