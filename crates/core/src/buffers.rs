@@ -94,6 +94,17 @@ pub fn give_u8(v: Vec<u8>) {
     U8.give(v)
 }
 
+/// `len` copies of `value`, every element written now, for state that is read before it
+/// is written. A zeroed `vec!` is calloc'd: its pages map the shared zero page on their first
+/// read and are copied on their first write, two faults a page and a TLB shootdown across
+/// the threads (5 % of the CPU at 24 MP for the curve tracker alone); written here, each page
+/// faults once.
+pub fn filled<T: Clone>(len: usize, value: T) -> Vec<T> {
+    let mut v = Vec::with_capacity(len);
+    v.resize(len, value);
+    v
+}
+
 /// Frees every pooled buffer.
 pub fn clear() {
     F32.clear();

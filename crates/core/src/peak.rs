@@ -84,7 +84,7 @@ impl PeakTracker {
             height,
             steps_seen: 0,
             best: vec![f32::NEG_INFINITY; n],
-            best_k: vec![0; n],
+            best_k: crate::buffers::filled(n, 0),
             before: vec![f32::NAN; n],
             after: vec![f32::NAN; n],
             last: vec![f32::NAN; n],
@@ -538,11 +538,12 @@ impl<const HALF: usize> CurveTracker<HALF> {
             height,
             steps_seen: 0,
             best: vec![f32::NEG_INFINITY; n],
-            best_k: vec![0; n],
+            // Read before written: filled, not calloc'd (see buffers::filled).
+            best_k: crate::buffers::filled(n, 0),
             before: vec![[f32::NAN; HALF]; n],
             after: vec![[f32::NAN; HALF]; n],
             recent: vec![[f32::NAN; HALF]; n],
-            sum: vec![0.0; n],
+            sum: crate::buffers::filled(n, 0.0),
         }
     }
 

@@ -1168,14 +1168,15 @@ fn dual_pipeline(
     // The per-step state exists with several apertures only: with one, the step's curve is
     // its frame's measure, and its best aperture that one.
     let step_px = if m > 1 { npx } else { 0 };
-    let mut combined = vec![0f32; step_px];
+    // The state read before it is written is filled, not calloc'd (see buffers::filled).
+    let mut combined = buffers::filled(step_px, 0f32);
     let mut step_best = vec![f32::NEG_INFINITY; step_px];
     // Per pixel, the aperture with the largest measure at the current focus step. The step's
     // (normalised) luma planes are kept until its last aperture, when the pixels whose curve
     // peaks anew take their luma from that aperture's frame (once per pixel and step at most)
     // and their chroma from the step's narrowest aperture, the one frame of the step decoded
     // in colour (all_in_focus::luma_with_chroma).
-    let mut step_a = vec![0u16; step_px];
+    let mut step_a = buffers::filled(step_px, 0u16);
     let mut step_luma: Vec<Option<Plane>> = (0..m).map(|_| None).collect();
     let mut step_colour: Option<RgbImage> = None;
     let mut seen_in_step = 0usize;
@@ -1183,12 +1184,12 @@ fn dual_pipeline(
     // Per pixel, the luma its colour gets at the end (NaN: its colour's own, the narrowest
     // aperture's); only with several apertures.
     let mut aif_luma = (m > 1).then(|| vec![f32::NAN; npx]);
-    let mut source_frame = vec![0u32; npx];
+    let mut source_frame = buffers::filled(npx, 0u32);
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
     // Per aperture, the running argmax only (6 bytes a pixel): its spread across apertures is
     // the thesis's dual-bracketing credibility, cheap enough to keep.
     let mut aperture_best = vec![vec![f32::NEG_INFINITY; step_px]; m];
-    let mut aperture_k = vec![vec![0u16; step_px]; m];
+    let mut aperture_k: Vec<Vec<u16>> = (0..m).map(|_| buffers::filled(step_px, 0)).collect();
     let aligning = registration.is_some();
     // A plain focus stack's steps between the frames and the tracker (see PlainFeed).
     let mut plain = PlainFeed::new();
@@ -1372,6 +1373,11 @@ fn dual_pipeline(
     )?;
     // The all-in-focus colours: each pixel's chroma (its step's narrowest aperture, scaled by
     // that frame's exposure factor) with its luma (all_in_focus::luma_with_chroma).
+    // Per source frame, the exposure factor of its step's narrowest aperture (no division
+    // per pixel).
+    let chroma_factor: Vec<f32> = (0..n * m)
+        .map(|f| exposure_factors[f / m * m + m - 1])
+        .collect();
     aif.data
         .par_chunks_mut(3 * w)
         .enumerate()
@@ -1379,8 +1385,7 @@ fn dual_pipeline(
             for x in 0..w {
                 let i = y * w + x;
                 let c: [u8; 3] = row[3 * x..3 * x + 3].try_into().unwrap();
-                let narrow = source_frame[i] as usize / m * m + m - 1;
-                let factor = exposure_factors[narrow];
+                let factor = chroma_factor[source_frame[i] as usize];
                 let l = match &aif_luma {
                     Some(l) if !l[i].is_nan() => l[i],
                     _ => luma_rgb8(c[0], c[1], c[2]) * factor,
