@@ -380,14 +380,30 @@ enum Samples {
 
 /// Converts interleaved samples with `channels` per pixel (1 grey, 2 grey+alpha, 3 RGB,
 /// 4 RGBA; alpha ignored) to a frame.
-/// [`luma_rgb8`] over packed RGB, sixteen pixels at a time: the channels are first split into
-/// three arrays, so that the arithmetic runs on whole vectors (the same operations in the
-/// same order, so the same values as pixel by pixel).
+/// [`luma_rgb8`] over packed RGB, the same values as pixel by pixel: eight pixels at a time
+/// with AVX2 where the CPU has it ([`rgb_to_luma_avx2`]), the rest in blocks
+/// ([`rgb_to_luma_blocks`]).
 fn rgb_to_luma(rgb: &[u8]) -> Vec<f32> {
-    const B: usize = 16;
     let n = rgb.len() / 3;
     // Written in full, so a recycled frame buffer will do.
     let mut out = buffers::take_f32(n);
+    #[cfg(target_arch = "x86_64")]
+    let done = if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { rgb_to_luma_avx2(rgb, &mut out) }
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
+    rgb_to_luma_blocks(&rgb[3 * done..3 * n], &mut out[done..]);
+    out
+}
+
+/// [`rgb_to_luma`] without SIMD intrinsics: the channels of sixteen pixels split into three
+/// arrays, so that the arithmetic runs on whole vectors.
+fn rgb_to_luma_blocks(rgb: &[u8], out: &mut [f32]) {
+    const B: usize = 16;
     let mut blocks = rgb.chunks_exact(3 * B);
     let mut outs = out.chunks_exact_mut(B);
     for (block, l) in (&mut blocks).zip(&mut outs) {
@@ -408,7 +424,79 @@ fn rgb_to_luma(rgb: &[u8]) -> Vec<f32> {
     {
         *o = luma_rgb8(px[0], px[1], px[2]);
     }
-    out
+}
+
+/// The leading pixels of [`rgb_to_luma`] eight at a time with AVX2: the bytes of pixels 0–3
+/// and 4–7 in the two 128-bit lanes, each channel shuffled into 32-bit slots and converted,
+/// then the same multiplications, additions and division as [`luma_rgb8`] (no fused
+/// multiply-add), so the same values bit for bit. (The compiler's own code for the
+/// stride-3 byte loads is scalar.) Returns how many pixels it wrote; every 16-byte load
+/// stays inside `rgb`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> usize {
+    use std::arch::x86_64::*;
+    let n = out.len().min(rgb.len() / 3);
+    // Byte k of channel c in 32-bit slot k of each lane: byte 3k + c, the rest zeros.
+    let channel = |c: i8| {
+        _mm256_setr_epi8(
+            c,
+            -1,
+            -1,
+            -1,
+            c + 3,
+            -1,
+            -1,
+            -1,
+            c + 6,
+            -1,
+            -1,
+            -1,
+            c + 9,
+            -1,
+            -1,
+            -1,
+            c,
+            -1,
+            -1,
+            -1,
+            c + 3,
+            -1,
+            -1,
+            -1,
+            c + 6,
+            -1,
+            -1,
+            -1,
+            c + 9,
+            -1,
+            -1,
+            -1,
+        )
+    };
+    let (mr, mg, mb) = (channel(0), channel(1), channel(2));
+    let (wr, wg, wb) = (
+        _mm256_set1_ps(W_R),
+        _mm256_set1_ps(W_G),
+        _mm256_set1_ps(W_B),
+    );
+    let scale = _mm256_set1_ps(255.0);
+    let mut i = 0;
+    // Pixels i..i + 8 read bytes 3i .. 3i + 28 (the second load's 16 from 3i + 12).
+    while i + 8 <= n && 3 * i + 28 <= rgb.len() {
+        let p = rgb.as_ptr().add(3 * i);
+        let lo = _mm_loadu_si128(p as *const __m128i);
+        let hi = _mm_loadu_si128(p.add(12) as *const __m128i);
+        let v = _mm256_set_m128i(hi, lo);
+        let r = _mm256_cvtepi32_ps(_mm256_shuffle_epi8(v, mr));
+        let g = _mm256_cvtepi32_ps(_mm256_shuffle_epi8(v, mg));
+        let b = _mm256_cvtepi32_ps(_mm256_shuffle_epi8(v, mb));
+        let rg = _mm256_add_ps(_mm256_mul_ps(wr, r), _mm256_mul_ps(wg, g));
+        let y = _mm256_div_ps(_mm256_add_ps(rg, _mm256_mul_ps(wb, b)), scale);
+        _mm256_storeu_ps(out.as_mut_ptr().add(i), y);
+        i += 8;
+    }
+    i
 }
 
 fn to_frame(
@@ -946,6 +1034,28 @@ mod tests {
             .map(|p| super::luma_rgb8(p[0], p[1], p[2]))
             .collect();
         assert_eq!(super::rgb_to_luma(&rgb), plain);
+        // Every length around the SIMD path's steps and its end condition, both paths.
+        for n in 0..40 {
+            let part = &rgb[..3 * n];
+            let plain: Vec<f32> = part
+                .chunks_exact(3)
+                .map(|p| super::luma_rgb8(p[0], p[1], p[2]))
+                .collect();
+            assert_eq!(super::rgb_to_luma(part), plain, "{n} pixels");
+            let mut blocks = vec![0f32; n];
+            super::rgb_to_luma_blocks(part, &mut blocks);
+            assert_eq!(blocks, plain, "{n} pixels, blocks");
+        }
+        // The extremes of every channel.
+        let corners: Vec<u8> = (0..64u32)
+            .flat_map(|i| [0u8, 1, 128, 254, 255].map(|v| v.wrapping_add(i as u8 * 37)))
+            .collect();
+        let corners = &corners[..corners.len() / 3 * 3];
+        let plain: Vec<f32> = corners
+            .chunks_exact(3)
+            .map(|p| super::luma_rgb8(p[0], p[1], p[2]))
+            .collect();
+        assert_eq!(super::rgb_to_luma(corners), plain);
     }
 
     use super::*;
