@@ -91,6 +91,18 @@ fn kernels(c: &mut Criterion) {
     c.bench_function("box mean r3 720x480", |b| {
         b.iter(|| dualbracket_core::buffers::give_f32(box_mean(black_box(&y), radius).data))
     });
+    // The running-sum path of wide windows (24 MP frames use r = 25), on a 3000×2000 tile
+    // of the luma repeated.
+    let big = Plane::from_vec(
+        3000,
+        2000,
+        (0..3000 * 2000)
+            .map(|i| y.data[(i / 3000 % H) * W + i % 3000 % W])
+            .collect(),
+    );
+    c.bench_function("box mean r25 3000x2000", |b| {
+        b.iter(|| dualbracket_core::buffers::give_f32(box_mean(black_box(&big), 25).data))
+    });
     let s = Similarity {
         scale: 1.004,
         tx: 0.7,

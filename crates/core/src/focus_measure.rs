@@ -157,6 +157,32 @@ pub fn thesis_focus_measure(y: &Plane, params: &FocusMeasureParams) -> Plane {
 mod tests {
     use super::*;
 
+    #[test]
+    fn column_pass_for_avx2_equals_the_plain_one_bit_for_bit() {
+        let mut x = 7u32;
+        let mut rnd = || {
+            x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+            (x >> 8) as f32 / (1 << 24) as f32
+        };
+        for (w, h, r, y0) in [
+            (37usize, 60usize, 7usize, 0usize),
+            (101, 90, 25, 40),
+            (5, 9, 3, 6),
+        ] {
+            // Values over six decades, as focus measures have.
+            let tmp: Vec<f32> = (0..w * h)
+                .map(|_| rnd() * 10f32.powi((rnd() * 6.0) as i32 - 5))
+                .collect();
+            let rows = (h - y0).min(4 * (2 * r + 1));
+            let (mut a, mut b) = (vec![0f32; w * rows], vec![0f32; w * rows]);
+            let inv = 1.0 / (2 * r + 1) as f64;
+            column_window_means(&tmp, w, h, y0, r, inv, &mut a);
+            column_window_means_body(&tmp, w, h, y0, r, inv, &mut b);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{w}x{h} r {r}");
+        }
+    }
+
     fn naive_glv(y: &Plane, window: usize) -> Plane {
         let r = (window / 2) as isize;
         let mut out = Plane::new(y.width, y.height, 0.0);
@@ -573,8 +599,40 @@ fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
     }
 }
 
-/// Rows `y0 ..` of the vertical window mean of `tmp` (w × h) into `chunk`.
+/// Rows `y0 ..` of the vertical window mean of `tmp` (w × h) into `chunk`: compiled for
+/// AVX2 too (four f64 column sums a vector instead of two) and run so where the CPU has it,
+/// the same operations either way (no fused multiply-add), so the same values.
 fn column_window_means(
+    tmp: &[f32],
+    w: usize,
+    h: usize,
+    y0: usize,
+    r: usize,
+    inv: f64,
+    chunk: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(
+            tmp: &[f32],
+            w: usize,
+            h: usize,
+            y0: usize,
+            r: usize,
+            inv: f64,
+            chunk: &mut [f32],
+        ) {
+            column_window_means_body(tmp, w, h, y0, r, inv, chunk)
+        }
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { avx2(tmp, w, h, y0, r, inv, chunk) };
+    }
+    column_window_means_body(tmp, w, h, y0, r, inv, chunk)
+}
+
+#[inline(always)]
+fn column_window_means_body(
     tmp: &[f32],
     w: usize,
     h: usize,
