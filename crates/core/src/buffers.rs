@@ -15,8 +15,9 @@
 
 use std::sync::Mutex;
 
-/// Smaller buffers come and go through the allocator as usual.
-pub const MIN_POOLED_BYTES: usize = 1 << 20;
+/// Smaller buffers come and go through the allocator as usual. (A 720×480 luma-only decode
+/// is 338 KB: fresh from the allocator, zeroed, every frame.)
+pub const MIN_POOLED_BYTES: usize = 128 << 10;
 /// Buffers kept per element type.
 pub const MAX_POOLED: usize = 24;
 /// Bytes kept per element type.
@@ -36,15 +37,26 @@ impl<T: Copy + Default> Pool<T> {
     fn take(&self, len: usize) -> Vec<T> {
         if len * std::mem::size_of::<T>() >= MIN_POOLED_BYTES {
             let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-            if let Some(i) = free.iter().position(|v| v.len() == len) {
-                return free.swap_remove(i);
+            // The smallest buffer that holds `len` without being more than twice as large
+            // (partial decodes ask for fewer rows than a whole frame).
+            let fit = free
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| (len..=2 * len).contains(&v.capacity()))
+                .min_by_key(|(_, v)| v.capacity())
+                .map(|(i, _)| i);
+            if let Some(i) = fit {
+                let mut v = free.swap_remove(i);
+                drop(free);
+                v.resize(len, T::default());
+                return v;
             }
         }
         vec![T::default(); len]
     }
 
     fn give(&self, v: Vec<T>) {
-        let bytes = |v: &Vec<T>| v.len() * std::mem::size_of::<T>();
+        let bytes = |v: &Vec<T>| v.capacity() * std::mem::size_of::<T>();
         if bytes(&v) < MIN_POOLED_BYTES {
             return;
         }
@@ -123,7 +135,8 @@ mod tests {
     // One test touches the global pools, so parallel tests cannot race on them.
     #[test]
     fn reuses_large_buffers_of_the_same_length_and_bounds_what_it_keeps() {
-        let n = MIN_POOLED_BYTES / 4 + 3;
+        // A length no other test's planes come near (the pools are shared with them).
+        let n = (7 << 20) / 4 + 3;
         let mut a = take_f32(n);
         a[0] = 42.0;
         let ptr = a.as_ptr();
@@ -135,11 +148,25 @@ mod tests {
         let z = take_f32_zeroed(n);
         assert_eq!(z.as_ptr(), ptr);
         assert!(z.iter().all(|&v| v == 0.0));
-        // A different length is a fresh buffer; small ones are never kept.
+        // A longer one is a fresh buffer; small ones are never kept.
         let other = take_f32(n + 1);
         assert_ne!(other.as_ptr(), ptr);
         give_f32(other);
         give_f32(z);
+        // A shorter one (down to half) is served by the smallest buffer that holds it.
+        let short = take_f32(n / 2 + 1);
+        assert_eq!(short.len(), n / 2 + 1);
+        assert_eq!(short.as_ptr(), ptr, "the best fit, not the larger n + 1");
+        give_f32(short);
+        let again = take_f32(n);
+        assert_eq!((again.as_ptr(), again.len()), (ptr, n), "grown back to n");
+        give_f32(again);
+        let tiny = take_f32(n / 2 - 1);
+        assert!(
+            tiny.as_ptr() != ptr,
+            "more than twice the length is not lent"
+        );
+        drop(tiny);
         give_f32(vec![1.0; 10]);
         give_u8(vec![1; 10]);
         assert_eq!(held(), (2, 0));
