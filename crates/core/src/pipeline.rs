@@ -1119,6 +1119,38 @@ impl PlainFeed {
     }
 }
 
+/// A value built on a thread of its own (see its use in [`dual_pipeline`]), waited for at its
+/// first use.
+struct Background<T> {
+    handle: Option<std::thread::JoinHandle<T>>,
+    value: Option<T>,
+}
+
+impl<T: Send + 'static> Background<T> {
+    fn spawn(build: impl FnOnce() -> T + Send + 'static) -> Self {
+        Background {
+            handle: Some(std::thread::spawn(build)),
+            value: None,
+        }
+    }
+
+    fn get(&mut self) -> &mut T {
+        if let Some(handle) = self.handle.take() {
+            // A panic while building is the caller's own.
+            let value = handle
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
+            self.value = Some(value);
+        }
+        self.value.as_mut().expect("built")
+    }
+
+    fn into_inner(mut self) -> T {
+        self.get();
+        self.value.take().expect("built")
+    }
+}
+
 /// Half-width of the dual method's Gaussian-fit window (5 samples).
 const FIT_HALF: usize = 2;
 
@@ -1164,7 +1196,14 @@ fn dual_pipeline(
     // One pass: per focus step, the aperture-weighted curve and, per pixel, the luma of the
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
     progress.stage("focus measure", (n * m) as u64);
-    let mut tracker = CurveTracker::<FIT_HALF>::new(w, h);
+    // The curve tracker and the source frames (960 MB at 24 MP, written in full) are built on
+    // a thread of their own while the first frame is read, and taken at their first use.
+    let mut state = Background::spawn(move || {
+        (
+            CurveTracker::<FIT_HALF>::new(w, h),
+            buffers::filled(npx, 0u32),
+        )
+    });
     // The per-step state exists with several apertures only: with one, the step's curve is
     // its frame's measure, and its best aperture that one.
     let step_px = if m > 1 { npx } else { 0 };
@@ -1184,7 +1223,6 @@ fn dual_pipeline(
     // Per pixel, the luma its colour gets at the end (NaN: its colour's own, the narrowest
     // aperture's); only with several apertures.
     let mut aif_luma = (m > 1).then(|| vec![f32::NAN; npx]);
-    let mut source_frame = buffers::filled(npx, 0u32);
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
     // Per aperture, the running argmax only (6 bytes a pixel): its spread across apertures is
     // the thesis's dual-bracketing credibility, cheap enough to keep.
@@ -1261,7 +1299,8 @@ fn dual_pipeline(
                     sampler: step_sampler.take(),
                     weight: wa,
                 };
-                plain.push(step, k + 1 == n, &mut tracker, &mut aif, &mut source_frame);
+                let (tracker, source_frame) = state.get();
+                plain.push(step, k + 1 == n, tracker, &mut aif, source_frame);
                 return;
             }
             step_luma[a] = luma;
@@ -1343,6 +1382,7 @@ fn dual_pipeline(
                 // Several apertures (a plain stack goes through plain_steps_pass): the
                 // step's state and the luma rows with the output rows.
                 let l = aif_luma.as_mut().expect("several apertures keep the lumas");
+                let (tracker, source_frame) = state.get();
                 combined
                     .par_chunks_mut(w)
                     .zip(aperture_best[a].par_chunks_mut(w))
@@ -1371,6 +1411,7 @@ fn dual_pipeline(
             buffers::give_f32(f.data);
         },
     )?;
+    let (tracker, source_frame) = state.into_inner();
     // The all-in-focus colours: each pixel's chroma (its step's narrowest aperture, scaled by
     // that frame's exposure factor) with its luma (all_in_focus::luma_with_chroma).
     // Per source frame, the exposure factor of its step's narrowest aperture (no division
