@@ -89,4 +89,7 @@ impl RgbImage {
 pub struct Frame {
     pub luma: Plane,
     pub rgb: Option<RgbImage>,
+    /// [`mean_luma`](crate::luminance::mean_luma) of `luma`, where the decoder summed it as it
+    /// wrote the plane (None: computed when needed).
+    pub luma_mean: Option<f64>,
 }

@@ -22,21 +22,73 @@ pub fn luma_from_rgb8(rgb: &[u8]) -> Vec<f32> {
 }
 
 /// Mean of a luma plane, accumulated in f64 over eight lanes (so that it vectorises; a
-/// single running sum is a chain of dependent additions, ~4 cycles a pixel).
+/// single running sum is a chain of dependent additions, ~4 cycles a pixel): [`LumaSum`]
+/// over the whole plane.
 pub fn mean_luma(y: &[f32]) -> f64 {
-    if y.is_empty() {
-        return 0.0;
+    let mut sum = LumaSum::new();
+    sum.add(y);
+    sum.mean()
+}
+
+/// [`mean_luma`] accumulated piece by piece, so that a decoder can sum the luma as it writes
+/// it: pixel i goes to lane i mod 8, the last len mod 8 pixels to a tail summed on their own,
+/// the same additions in the same order as over the whole plane, so the same mean bit for bit.
+#[derive(Clone, Copy, Debug)]
+pub struct LumaSum {
+    lanes: [f64; 8],
+    tail: f64,
+    len: usize,
+}
+
+impl Default for LumaSum {
+    fn default() -> Self {
+        Self::new()
     }
-    const L: usize = 8;
-    let mut acc = [0f64; L];
-    let chunks = y.chunks_exact(L);
-    let tail: f64 = chunks.remainder().iter().map(|&v| v as f64).sum();
-    for c in chunks {
-        for j in 0..L {
-            acc[j] += c[j] as f64;
+}
+
+impl LumaSum {
+    pub fn new() -> Self {
+        LumaSum {
+            lanes: [0.0; 8],
+            tail: std::iter::empty::<f64>().sum(),
+            len: 0,
         }
     }
-    (acc.iter().sum::<f64>() + tail) / y.len() as f64
+
+    /// The first `len` pixels (a multiple of 8) already summed into eight lanes, pixel i in
+    /// lane i mod 8, each lane from 0 in pixel order (a vector loop's accumulators).
+    pub fn from_lanes(lanes: [f64; 8], len: usize) -> Self {
+        assert!(len.is_multiple_of(8), "whole lanes only");
+        LumaSum {
+            len,
+            lanes,
+            ..Self::new()
+        }
+    }
+
+    /// The next pixels of the plane, in order; only the last piece may have a length that is
+    /// not a multiple of 8.
+    pub fn add(&mut self, y: &[f32]) {
+        assert!(self.len.is_multiple_of(8), "a piece after the tail");
+        let chunks = y.chunks_exact(8);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for j in 0..8 {
+                self.lanes[j] += c[j] as f64;
+            }
+        }
+        if !rest.is_empty() {
+            self.tail = rest.iter().map(|&v| v as f64).sum();
+        }
+        self.len += y.len();
+    }
+
+    pub fn mean(&self) -> f64 {
+        if self.len == 0 {
+            return 0.0;
+        }
+        (self.lanes.iter().sum::<f64>() + self.tail) / self.len as f64
+    }
 }
 
 /// The factor X = mean(Y_ref) / mean(Y_i) of eq. 17; 1 when the frame is black.
@@ -58,6 +110,37 @@ pub fn scale_in_place(y: &mut [f32], factor: f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn piecewise_sum_equals_the_whole_plane_bit_for_bit() {
+        for n in [0usize, 5, 8, 16, 23, 4099] {
+            let y: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 999.0).collect();
+            let whole = mean_luma(&y);
+            // Pieces of whole lanes, then the rest.
+            for piece in [8usize, 16, 48] {
+                let mut s = LumaSum::new();
+                let full = n / piece * piece;
+                for c in y[..full].chunks(piece) {
+                    s.add(c);
+                }
+                s.add(&y[full..]);
+                assert_eq!(
+                    s.mean().to_bits(),
+                    whole.to_bits(),
+                    "{n} in pieces of {piece}"
+                );
+            }
+            // Lanes summed elsewhere for the first whole lanes.
+            let first = n / 8 * 8 / 2 / 8 * 8;
+            let mut lanes = [0f64; 8];
+            for (i, &v) in y[..first].iter().enumerate() {
+                lanes[i % 8] += v as f64;
+            }
+            let mut s = LumaSum::from_lanes(lanes, first);
+            s.add(&y[first..]);
+            assert_eq!(s.mean().to_bits(), whole.to_bits(), "{n} from lanes");
+        }
+    }
 
     #[test]
     fn mean_luma_matches_the_plain_mean() {

@@ -328,7 +328,11 @@ fn stream_frames<T: Send>(
     let (n, m) = (source.n_focus(), source.n_apertures());
     let mut factors = vec![1f32; n * m];
     let normalise = |mut fr: Frame, reference_mean: Option<f64>| -> (Frame, f32, f64) {
-        let mean = mean_luma(&fr.luma.data);
+        // The decoder's sum where it kept one (the plane is scaled next: it would be stale).
+        let mean = fr
+            .luma_mean
+            .take()
+            .unwrap_or_else(|| mean_luma(&fr.luma.data));
         let factor = match (params.normalise_luminance, reference_mean) {
             (true, Some(r)) => normalisation_factor(r, mean),
             _ => 1.0,

@@ -81,6 +81,7 @@ impl FrameSource for Sweep {
         Ok(Frame {
             luma: Plane::from_vec(w, h, data),
             rgb,
+            luma_mean: None,
         })
     }
 }

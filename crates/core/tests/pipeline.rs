@@ -97,6 +97,7 @@ impl FrameSource for Synthetic {
         Ok(Frame {
             luma: Plane::from_vec(self.w, self.h, data),
             rgb,
+            luma_mean: None,
         })
     }
 }

@@ -51,6 +51,7 @@ impl FrameSource for Random {
         Ok(Frame {
             luma: Plane::from_vec(self.w, self.h, data),
             rgb: None,
+            luma_mean: None,
         })
     }
 }

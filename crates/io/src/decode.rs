@@ -19,7 +19,7 @@ use std::path::Path;
 
 use dualbracket_core::buffers;
 use dualbracket_core::image::{Frame, Plane, RgbImage};
-use dualbracket_core::luminance::{luma_rgb8, W_B, W_G, W_R};
+use dualbracket_core::luminance::{luma_rgb8, LumaSum, W_B, W_G, W_R};
 
 use crate::error::IoError;
 
@@ -383,26 +383,28 @@ enum Samples {
 /// [`luma_rgb8`] over packed RGB, the same values as pixel by pixel: eight pixels at a time
 /// with AVX2 where the CPU has it ([`rgb_to_luma_avx2`]), the rest in blocks
 /// ([`rgb_to_luma_blocks`]).
-fn rgb_to_luma(rgb: &[u8]) -> Vec<f32> {
+/// Also returns the luma's sum ([`LumaSum`]), taken as it is written.
+fn rgb_to_luma(rgb: &[u8]) -> (Vec<f32>, LumaSum) {
     let n = rgb.len() / 3;
     // Written in full, so a recycled frame buffer will do.
     let mut out = buffers::take_f32(n);
     #[cfg(target_arch = "x86_64")]
-    let done = if is_x86_feature_detected!("avx2") {
+    let (done, mut sum) = if is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
-        unsafe { rgb_to_luma_avx2(rgb, &mut out) }
+        let (done, lanes) = unsafe { rgb_to_luma_avx2(rgb, &mut out) };
+        (done, LumaSum::from_lanes(lanes, done))
     } else {
-        0
+        (0, LumaSum::new())
     };
     #[cfg(not(target_arch = "x86_64"))]
-    let done = 0;
-    rgb_to_luma_blocks(&rgb[3 * done..3 * n], &mut out[done..]);
-    out
+    let (done, mut sum) = (0, LumaSum::new());
+    rgb_to_luma_blocks(&rgb[3 * done..3 * n], &mut out[done..], &mut sum);
+    (out, sum)
 }
 
 /// [`rgb_to_luma`] without SIMD intrinsics: the channels of sixteen pixels split into three
 /// arrays, so that the arithmetic runs on whole vectors.
-fn rgb_to_luma_blocks(rgb: &[u8], out: &mut [f32]) {
+fn rgb_to_luma_blocks(rgb: &[u8], out: &mut [f32], sum: &mut LumaSum) {
     const B: usize = 16;
     let mut blocks = rgb.chunks_exact(3 * B);
     let mut outs = out.chunks_exact_mut(B);
@@ -416,25 +418,25 @@ fn rgb_to_luma_blocks(rgb: &[u8], out: &mut [f32]) {
         for i in 0..B {
             l[i] = (W_R * c[0][i] + W_G * c[1][i] + W_B * c[2][i]) / 255.0;
         }
+        sum.add(l);
     }
-    for (o, px) in outs
-        .into_remainder()
-        .iter_mut()
-        .zip(blocks.remainder().chunks_exact(3))
-    {
+    let rest = outs.into_remainder();
+    for (o, px) in rest.iter_mut().zip(blocks.remainder().chunks_exact(3)) {
         *o = luma_rgb8(px[0], px[1], px[2]);
     }
+    sum.add(rest);
 }
 
 /// The leading pixels of [`rgb_to_luma`] eight at a time with AVX2: the bytes of pixels 0–3
 /// and 4–7 in the two 128-bit lanes, each channel shuffled into 32-bit slots and converted,
 /// then the same multiplications, additions and division as [`luma_rgb8`] (no fused
 /// multiply-add), so the same values bit for bit. (The compiler's own code for the
-/// stride-3 byte loads is scalar.) Returns how many pixels it wrote; every 16-byte load
-/// stays inside `rgb`.
+/// stride-3 byte loads is scalar.) Returns how many pixels it wrote (a multiple of 8) and
+/// their sums in f64 per lane (pixel i in lane i mod 8, see [`LumaSum::from_lanes`]); every
+/// 16-byte load stays inside `rgb`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> usize {
+unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> (usize, [f64; 8]) {
     use std::arch::x86_64::*;
     let n = out.len().min(rgb.len() / 3);
     // Byte k of channel c in 32-bit slot k of each lane: byte 3k + c, the rest zeros.
@@ -481,6 +483,7 @@ unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> usize {
         _mm256_set1_ps(W_B),
     );
     let scale = _mm256_set1_ps(255.0);
+    let (mut lo4, mut hi4) = (_mm256_setzero_pd(), _mm256_setzero_pd());
     let mut i = 0;
     // Pixels i..i + 8 read bytes 3i .. 3i + 28 (the second load's 16 from 3i + 12).
     while i + 8 <= n && 3 * i + 28 <= rgb.len() {
@@ -494,9 +497,14 @@ unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> usize {
         let rg = _mm256_add_ps(_mm256_mul_ps(wr, r), _mm256_mul_ps(wg, g));
         let y = _mm256_div_ps(_mm256_add_ps(rg, _mm256_mul_ps(wb, b)), scale);
         _mm256_storeu_ps(out.as_mut_ptr().add(i), y);
+        lo4 = _mm256_add_pd(lo4, _mm256_cvtps_pd(_mm256_castps256_ps128(y)));
+        hi4 = _mm256_add_pd(hi4, _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(y)));
         i += 8;
     }
-    i
+    let mut lanes = [0f64; 8];
+    _mm256_storeu_pd(lanes.as_mut_ptr(), lo4);
+    _mm256_storeu_pd(lanes.as_mut_ptr().add(4), hi4);
+    (i, lanes)
 }
 
 fn to_frame(
@@ -520,6 +528,7 @@ fn to_frame(
         ));
     }
     let colour = channels >= 3;
+    let mut mean = None;
     let mut luma = Vec::with_capacity(n);
     let mut rgb = if want_rgb {
         Vec::with_capacity(3 * n)
@@ -531,7 +540,9 @@ fn to_frame(
         // as the colour image.
         Samples::U8(v) if colour => {
             luma = if channels == 3 {
-                rgb_to_luma(&v[..3 * n])
+                let (luma, sum) = rgb_to_luma(&v[..3 * n]);
+                mean = Some(sum.mean());
+                luma
             } else {
                 v.chunks_exact(channels)
                     .take(n)
@@ -554,9 +565,15 @@ fn to_frame(
         // 8-bit grey (the luma-only JPEG path): one tight, vectorisable pass.
         Samples::U8(v) if channels == 1 => {
             luma = buffers::take_f32(n);
-            for (l, &p) in luma.iter_mut().zip(&v[..n]) {
-                *l = p as f32 / 255.0;
+            // Summed a piece at a time while it is in cache.
+            let mut sum = LumaSum::new();
+            for (l, p) in luma.chunks_mut(4096).zip(v[..n].chunks(4096)) {
+                for (l, &p) in l.iter_mut().zip(p) {
+                    *l = p as f32 / 255.0;
+                }
+                sum.add(l);
             }
+            mean = Some(sum.mean());
             if want_rgb {
                 rgb = v[..n].iter().flat_map(|&p| [p; 3]).collect();
             }
@@ -621,6 +638,7 @@ fn to_frame(
     Ok(Frame {
         luma: Plane::from_vec(width, height, luma),
         rgb: want_rgb.then(|| RgbImage::from_vec(width, height, rgb)),
+        luma_mean: mean,
     })
 }
 
@@ -1033,18 +1051,34 @@ mod tests {
             .chunks_exact(3)
             .map(|p| super::luma_rgb8(p[0], p[1], p[2]))
             .collect();
-        assert_eq!(super::rgb_to_luma(&rgb), plain);
-        // Every length around the SIMD path's steps and its end condition, both paths.
+        let luma_and_mean = |rgb: &[u8]| {
+            let (luma, sum) = super::rgb_to_luma(rgb);
+            (luma, sum.mean().to_bits())
+        };
+        let mean_of = |y: &[f32]| dualbracket_core::luminance::mean_luma(y).to_bits();
+        assert_eq!(luma_and_mean(&rgb), (plain.clone(), mean_of(&plain)));
+        // Every length around the SIMD path's steps and its end condition, both paths, with
+        // the sum taken on the way bit for bit the plane's mean.
         for n in 0..40 {
             let part = &rgb[..3 * n];
             let plain: Vec<f32> = part
                 .chunks_exact(3)
                 .map(|p| super::luma_rgb8(p[0], p[1], p[2]))
                 .collect();
-            assert_eq!(super::rgb_to_luma(part), plain, "{n} pixels");
+            assert_eq!(
+                luma_and_mean(part),
+                (plain.clone(), mean_of(&plain)),
+                "{n} pixels"
+            );
             let mut blocks = vec![0f32; n];
-            super::rgb_to_luma_blocks(part, &mut blocks);
+            let mut sum = super::LumaSum::new();
+            super::rgb_to_luma_blocks(part, &mut blocks, &mut sum);
             assert_eq!(blocks, plain, "{n} pixels, blocks");
+            assert_eq!(
+                sum.mean().to_bits(),
+                mean_of(&plain),
+                "{n} pixels, blocks' sum"
+            );
         }
         // The extremes of every channel.
         let corners: Vec<u8> = (0..64u32)
@@ -1055,7 +1089,31 @@ mod tests {
             .chunks_exact(3)
             .map(|p| super::luma_rgb8(p[0], p[1], p[2]))
             .collect();
-        assert_eq!(super::rgb_to_luma(corners), plain);
+        assert_eq!(luma_and_mean(corners), (plain.clone(), mean_of(&plain)));
+    }
+
+    #[test]
+    fn decoded_frames_carry_their_luma_mean_bit_for_bit() {
+        let mut x = 99u32;
+        let mut rnd = || {
+            x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+            (x >> 24) as u8
+        };
+        let p = Path::new("test");
+        for n in [1usize, 7, 9, 4096 * 2 + 3] {
+            let grey: Vec<u8> = (0..n).map(|_| rnd()).collect();
+            let f = to_frame(p, n, 1, 1, Samples::U8(grey), false).unwrap();
+            assert_eq!(
+                f.luma_mean.map(f64::to_bits),
+                Some(mean_luma(&f.luma.data).to_bits())
+            );
+            let rgb: Vec<u8> = (0..3 * n).map(|_| rnd()).collect();
+            let f = to_frame(p, n, 1, 3, Samples::U8(rgb), true).unwrap();
+            assert_eq!(
+                f.luma_mean.map(f64::to_bits),
+                Some(mean_luma(&f.luma.data).to_bits())
+            );
+        }
     }
 
     use super::*;
