@@ -1123,6 +1123,10 @@ impl PlainFeed {
     }
 }
 
+/// Frames from this size (4 MP: a tracker of 144 MB, mapped rather than taken from the heap)
+/// build the pass's state on a thread of their own.
+const BACKGROUND_MIN_PIXELS: usize = 4_000_000;
+
 /// A value built on a thread of its own (see its use in [`dual_pipeline`]), waited for at its
 /// first use.
 struct Background<T> {
@@ -1135,6 +1139,13 @@ impl<T: Send + 'static> Background<T> {
         Background {
             handle: Some(std::thread::spawn(build)),
             value: None,
+        }
+    }
+
+    fn ready(value: T) -> Self {
+        Background {
+            handle: None,
+            value: Some(value),
         }
     }
 
@@ -1201,13 +1212,20 @@ fn dual_pipeline(
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
     progress.stage("focus measure", (n * m) as u64);
     // The curve tracker and the source frames (960 MB at 24 MP, written in full) are built on
-    // a thread of their own while the first frame is read, and taken at their first use.
-    let mut state = Background::spawn(move || {
+    // a thread of their own while the first frame is read, and taken at their first use;
+    // small ones here (another thread's allocations come from a heap of its own, which the
+    // planes of the pass could not reuse).
+    let build = move || {
         (
             CurveTracker::<FIT_HALF>::new(w, h),
             buffers::filled(npx, 0u32),
         )
-    });
+    };
+    let mut state = if npx >= BACKGROUND_MIN_PIXELS {
+        Background::spawn(build)
+    } else {
+        Background::ready(build())
+    };
     // The per-step state exists with several apertures only: with one, the step's curve is
     // its frame's measure, and its best aperture that one.
     let step_px = if m > 1 { npx } else { 0 };
