@@ -73,8 +73,8 @@ impl LumaSum {
         let chunks = y.chunks_exact(8);
         let rest = chunks.remainder();
         for c in chunks {
-            for j in 0..8 {
-                self.lanes[j] += c[j] as f64;
+            for (lane, &v) in self.lanes.iter_mut().zip(c) {
+                *lane += v as f64;
             }
         }
         if !rest.is_empty() {

@@ -1100,6 +1100,7 @@ mod tests {
             (x >> 24) as u8
         };
         let p = Path::new("test");
+        use dualbracket_core::luminance::mean_luma;
         for n in [1usize, 7, 9, 4096 * 2 + 3] {
             let grey: Vec<u8> = (0..n).map(|_| rnd()).collect();
             let f = to_frame(p, n, 1, 1, Samples::U8(grey), false).unwrap();
