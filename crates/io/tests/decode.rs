@@ -283,8 +283,11 @@ fn recycled_buffers_leave_no_trace_in_a_decoded_frame() {
     for want_rgb in [true, false] {
         buffers::clear();
         let fresh = decode_frame(&p, want_rgb).unwrap();
+        // (A luma-only decode hands its decoder buffer back.)
+        buffers::clear();
         // Garbage of exactly the lengths the decoder and the luma conversion ask for.
-        buffers::give_u8(vec![0xAB; 3 * w * h]);
+        let channels = if want_rgb { 3 } else { 1 };
+        buffers::give_u8(vec![0xAB; channels * w * h]);
         buffers::give_f32(vec![f32::NAN; w * h]);
         assert_eq!(buffers::held(), (1, 1));
         let recycled = decode_frame(&p, want_rgb).unwrap();
@@ -292,6 +295,9 @@ fn recycled_buffers_leave_no_trace_in_a_decoded_frame() {
         if want_rgb {
             assert_eq!(buffers::held().1, 0, "the decoder took the pooled buffer");
             assert_eq!(recycled.rgb.unwrap().data, fresh.rgb.unwrap().data);
+        } else {
+            // The decoder took it and handed it back once converted.
+            assert_eq!(buffers::held().1, 1, "the decoder's grey buffer is back");
         }
         assert_eq!(recycled.luma.data, fresh.luma.data);
     }
