@@ -1434,13 +1434,13 @@ fn dual_pipeline(
         },
     )?;
     let (tracker, source_frame) = state.into_inner();
-    // The all-in-focus colours: each pixel's chroma (its step's narrowest aperture, scaled by
-    // that frame's exposure factor) with its luma (all_in_focus::luma_with_chroma).
     // Per source frame, the exposure factor of its step's narrowest aperture (no division
     // per pixel).
     let chroma_factor: Vec<f32> = (0..n * m)
         .map(|f| exposure_factors[f / m * m + m - 1])
         .collect();
+    // The all-in-focus colours: each pixel's chroma (its step's narrowest aperture, scaled by
+    // that frame's exposure factor) with its luma (all_in_focus::luma_with_chroma).
     aif.data
         .par_chunks_mut(3 * w)
         .enumerate()

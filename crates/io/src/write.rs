@@ -99,8 +99,8 @@ fn encode_png<W: Write>(
     w.finish().map_err(encode)
 }
 
-/// A PNG of `data` written atomically to `path`, encoded straight into the file (no encoded
-/// copy in memory).
+/// A PNG of `data` written atomically to `path`: the encoder writes into the file, with no
+/// copy of the whole file in memory besides the compressed data the encoder itself holds.
 fn write_png(
     path: &Path,
     size: (usize, usize),
@@ -119,7 +119,10 @@ pub fn write_png_gray16(
     data: &[u16],
 ) -> Result<(), IoError> {
     assert_eq!(data.len(), width * height);
-    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+    let mut bytes = Vec::with_capacity(data.len() * 2);
+    for &v in data {
+        bytes.extend_from_slice(&v.to_be_bytes());
+    }
     write_png(
         path,
         (width, height),
