@@ -141,18 +141,8 @@ mod tests {
             vec![],
         ] {
             let scale = FocusScale::new(&distances);
-            for i in -40..400 {
-                let index = i as f64 * 0.0917;
-                let (a, b) = (
-                    scale.distance_m(index),
-                    index_to_distance_m(index, &distances),
-                );
-                assert!(
-                    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
-                    "{index}"
-                );
-            }
-            for index in [f64::NAN, f64::INFINITY, -1e9, 1e9] {
+            let indices = (-40..400).map(|i| i as f64 * 0.0917);
+            for index in indices.chain([f64::NAN, f64::INFINITY, -1e9, 1e9]) {
                 let (a, b) = (
                     scale.distance_m(index),
                     index_to_distance_m(index, &distances),

@@ -441,40 +441,12 @@ unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> (usize, [f64; 8]) {
     let n = out.len().min(rgb.len() / 3);
     // Byte k of channel c in 32-bit slot k of each lane: byte 3k + c, the rest zeros.
     let channel = |c: i8| {
-        _mm256_setr_epi8(
-            c,
-            -1,
-            -1,
-            -1,
-            c + 3,
-            -1,
-            -1,
-            -1,
-            c + 6,
-            -1,
-            -1,
-            -1,
-            c + 9,
-            -1,
-            -1,
-            -1,
-            c,
-            -1,
-            -1,
-            -1,
-            c + 3,
-            -1,
-            -1,
-            -1,
-            c + 6,
-            -1,
-            -1,
-            -1,
-            c + 9,
-            -1,
-            -1,
-            -1,
-        )
+        let mut mask = [-1i8; 32];
+        for k in 0..4 {
+            mask[4 * k] = c + 3 * k as i8;
+            mask[16 + 4 * k] = c + 3 * k as i8;
+        }
+        _mm256_loadu_si256(mask.as_ptr() as *const __m256i)
     };
     let (mr, mg, mb) = (channel(0), channel(1), channel(2));
     let (wr, wg, wb) = (
