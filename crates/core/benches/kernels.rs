@@ -88,6 +88,13 @@ fn kernels(c: &mut Criterion) {
             dualbracket_core::buffers::give_f32(f.data)
         })
     });
+    let (_, guide, _) = depth_and_guide();
+    let all_rows = vec![true; H];
+    c.bench_function("colour response 720x480", |b| {
+        b.iter(|| {
+            dualbracket_core::textureless::colour_response(black_box(&guide), H, 1.1, 1, &all_rows)
+        })
+    });
     c.bench_function("box mean r3 720x480", |b| {
         b.iter(|| dualbracket_core::buffers::give_f32(box_mean(black_box(&y), radius).data))
     });

@@ -117,6 +117,11 @@ pub struct DepthParams {
     /// widest apertures ([`crate::textureless`]), so that they are filled from their own
     /// outline rather than from their neighbours.
     pub region_edges: bool,
+    /// Dual method, frames within `max_regularise_mp`: the widest apertures' responses
+    /// [`region_edges`] reads are made in the focus pass and kept (one plane per focus step)
+    /// when they take at most this many bytes; beyond it (and at larger frames) those frames
+    /// are decoded again after the pass. 0 = always.
+    pub edge_response_budget: usize,
 }
 
 /// Fidelity weight of an inpainted pixel in the weighted ROF (a measured pixel's is ~1).
@@ -149,6 +154,7 @@ impl Default for DepthParams {
             edge_median: true,
             max_regularise_mp: 1.5,
             region_edges: true,
+            edge_response_budget: EDGE_RESPONSE_BUDGET,
             texture_floor: 0.1,
         }
     }
@@ -798,10 +804,66 @@ struct Grid<'a> {
     radius: usize,
 }
 
+/// Per focus step, the sum of its wide apertures' colour responses
+/// ([`crate::textureless::colour_response`]), added in the order of `wide` whatever order
+/// the step's frames come in, so that the sum is the same bit for bit whether the focus pass
+/// made the responses or [`region_edges`] decoded the frames again. (The band's colour-guided
+/// means and the step's warp are linear: the means of the sum are the sum of the means.)
+struct StepResponses {
+    wide: Vec<usize>,
+    pending: Vec<Option<Plane>>,
+}
+
+impl StepResponses {
+    fn new(wide: Vec<usize>) -> Self {
+        let pending = wide.iter().map(|_| None).collect();
+        StepResponses { wide, pending }
+    }
+
+    /// Takes aperture `a`'s response in the current step; the step's sum once every wide
+    /// aperture of it is in.
+    fn push(&mut self, a: usize, response: Plane) -> Option<Plane> {
+        let j = self
+            .wide
+            .iter()
+            .position(|&w| w == a)
+            .expect("a wide aperture's response");
+        self.pending[j] = Some(response);
+        if self.pending.iter().any(Option::is_none) {
+            return None;
+        }
+        let mut planes = self.pending.iter_mut().filter_map(Option::take);
+        let mut sum = planes.next()?;
+        for p in planes {
+            sum.data
+                .par_chunks_mut(1 << 14)
+                .zip(p.data.par_chunks(1 << 14))
+                .for_each(|(s, v)| s.iter_mut().zip(v).for_each(|(s, v)| *s += v));
+            buffers::give_f32(p.data);
+        }
+        Some(sum)
+    }
+}
+
+/// A frame's colour response as [`region_edges`] sums it: of its colour at its exposure
+/// factor `gain`, or (a source without colour) of its luma, already scaled by that factor.
+fn edge_response(fr: &Frame, height: usize, gain: f32, factor: usize, rows: &[bool]) -> Plane {
+    match &fr.rgb {
+        Some(rgb) => colour_response(rgb, height, gain, factor, rows),
+        None => grey_response(&fr.luma, height, 1.0, factor, rows),
+    }
+}
+
+/// Kept responses at most this many bytes by default (one plane per focus step: 47 MB for
+/// 34 steps of 720×480, 188 MB at 1440×960).
+pub const EDGE_RESPONSE_BUDGET: usize = 256 << 20;
+
 /// The re-measurement of textureless regions' edges ([`crate::textureless`]): selects the
-/// band, streams the widest apertures' colour frames once more (each warped by its step's
-/// registration, as in the focus pass), and rewrites the band's data in place. `None` when
-/// there is nothing to measure (no unreliable region).
+/// band and rewrites the band's data in place from each focus step's summed colour response
+/// of the widest apertures ([`StepResponses`]), warped by the step's registration as in the
+/// focus pass. `responses`: those sums, made in the focus pass; `None`: the widest apertures'
+/// colour frames are streamed once more for them. Returns `None` when there is nothing to
+/// measure (no unreliable region).
 #[allow(clippy::too_many_arguments)]
 fn region_edges(
     source: &dyn FrameSource,
@@ -809,6 +871,7 @@ fn region_edges(
     grid: Grid,
     step_warps: &[Option<Similarity>],
     exposure_factors: &[f32],
+    responses: Option<Vec<Plane>>,
     progress: &dyn Progress,
     timings: &mut Vec<(String, f64)>,
 ) -> Result<Option<EdgeReport>, PipelineError> {
@@ -823,9 +886,6 @@ fn region_edges(
     }
     let f_numbers = source.f_numbers();
     let wide = wide_apertures(f_numbers.as_deref(), m, &edge_params);
-    let frames: Vec<(usize, usize)> = (0..n)
-        .flat_map(|k| wide.iter().map(move |&a| (k, a)))
-        .collect();
     let samplers: Vec<Option<Resampler>> = (0..n)
         .map(|k| {
             step_warps
@@ -835,67 +895,91 @@ fn region_edges(
                 .map(|s| Resampler::new(lw, lh, &s.scaled(grid.factor as f64)))
         })
         .collect();
-    // Per step, the grid rows of the frame the band's windows read.
     let band_rows = band.rows();
-    let source_rows: Vec<Vec<bool>> = samplers
-        .iter()
-        .map(|sm| match sm {
-            Some(sm) => {
-                let mut rows = vec![false; lh];
-                for y in (0..lh).filter(|&y| band_rows[y]) {
-                    let (y0, y1) = sm.source_rows(y);
-                    rows[y0] = true;
-                    rows[y1] = true;
-                }
-                rows
-            }
-            None => band_rows.to_vec(),
-        })
-        .collect();
-    progress.stage("textureless edges", frames.len() as u64);
+    // Per band pixel, its curve over the focus steps.
     let mut curves = vec![0f32; band.len() * n];
-    crate::stream::for_each_ordered(
-        frames.len(),
-        params.frames_in_flight,
-        |i| {
-            let (k, a) = frames[i];
-            // Only the rows down to the band's last one are decoded (a JPEG stops there).
-            let need = frame_rows_read(h, grid.factor, &source_rows[k]);
-            let fr = source
-                .load_rows(k, a, true, need)
-                .map_err(PipelineError::Source)?;
-            check_rows(&fr, k, a, (w, h), need)?;
-            let gain = exposure_factors[k * m + a];
-            let response = match &fr.rgb {
-                Some(rgb) => colour_response(rgb, h, gain, grid.factor, &source_rows[k]),
-                None => grey_response(&fr.luma, h, gain, grid.factor, &source_rows[k]),
-            };
-            drop(fr);
-            let response = match &samplers[k] {
-                Some(sm) => {
-                    let mut warped = vec![0f32; lw * lh];
-                    warped
-                        .par_chunks_mut(lw)
-                        .enumerate()
-                        .filter(|(y, _)| band_rows[*y])
-                        .for_each_init(Vec::new, |scratch, (y, row)| {
-                            sm.row(&response, y, scratch, row)
-                        });
-                    Plane::from_vec(lw, lh, warped)
-                }
-                None => response,
-            };
-            Ok(band.guided_means(&response))
-        },
-        |i, values| {
-            let k = frames[i].0;
-            for (curve, v) in curves.chunks_mut(n).zip(values) {
-                curve[k] += v;
+    let mut measure_step = |k: usize, response: Plane| {
+        let response = match &samplers[k] {
+            Some(sm) => {
+                let mut warped = vec![0f32; lw * lh];
+                warped
+                    .par_chunks_mut(lw)
+                    .enumerate()
+                    .filter(|(y, _)| band_rows[*y])
+                    .for_each_init(Vec::new, |scratch, (y, row)| {
+                        sm.row(&response, y, scratch, row)
+                    });
+                buffers::give_f32(response.data);
+                Plane::from_vec(lw, lh, warped)
             }
-            progress.advance(1);
-            Ok(())
-        },
-    )?;
+            None => response,
+        };
+        for (curve, v) in curves.chunks_mut(n).zip(band.guided_means(&response)) {
+            curve[k] = v;
+        }
+        buffers::give_f32(response.data);
+    };
+    match responses {
+        Some(responses) => {
+            assert_eq!(responses.len(), n, "one response per focus step");
+            progress.stage("textureless edges", n as u64);
+            for (k, response) in responses.into_iter().enumerate() {
+                measure_step(k, response);
+                progress.advance(1);
+            }
+        }
+        None => {
+            let frames: Vec<(usize, usize)> = (0..n)
+                .flat_map(|k| wide.iter().map(move |&a| (k, a)))
+                .collect();
+            // Per step, the grid rows of the frame the band's windows read.
+            let source_rows: Vec<Vec<bool>> = samplers
+                .iter()
+                .map(|sm| match sm {
+                    Some(sm) => {
+                        let mut rows = vec![false; lh];
+                        for y in (0..lh).filter(|&y| band_rows[y]) {
+                            let (y0, y1) = sm.source_rows(y);
+                            rows[y0] = true;
+                            rows[y1] = true;
+                        }
+                        rows
+                    }
+                    None => band_rows.to_vec(),
+                })
+                .collect();
+            progress.stage("textureless edges", frames.len() as u64);
+            let mut sums = StepResponses::new(wide.clone());
+            crate::stream::for_each_ordered(
+                frames.len(),
+                params.frames_in_flight,
+                |i| {
+                    let (k, a) = frames[i];
+                    // Only the rows down to the band's last one are decoded (a JPEG stops
+                    // there).
+                    let need = frame_rows_read(h, grid.factor, &source_rows[k]);
+                    let mut fr = source
+                        .load_rows(k, a, true, need)
+                        .map_err(PipelineError::Source)?;
+                    check_rows(&fr, k, a, (w, h), need)?;
+                    let gain = exposure_factors[k * m + a];
+                    if fr.rgb.is_none() {
+                        // As the focus pass sees it.
+                        scale_in_place(&mut fr.luma.data, gain);
+                    }
+                    Ok(edge_response(&fr, h, gain, grid.factor, &source_rows[k]))
+                },
+                |i, response| {
+                    let (k, a) = frames[i];
+                    if let Some(sum) = sums.push(a, response) {
+                        measure_step(k, sum);
+                    }
+                    progress.advance(1);
+                    Ok(())
+                },
+            )?;
+        }
+    }
     progress.finish_stage();
     let report = apply_edges(
         grid.initial,
@@ -908,7 +992,7 @@ fn region_edges(
     );
     timings.push(("textureless edges".to_string(), t.elapsed().as_secs_f64()));
     Ok(Some(EdgeReport {
-        frames: frames.len(),
+        frames: n * wide.len(),
         ..report
     }))
 }
@@ -1254,13 +1338,42 @@ fn dual_pipeline(
     // A plain focus stack's steps between the frames and the tracker (see PlainFeed).
     let mut plain = PlainFeed::new();
     let narrowest = |a: usize| a + 1 == m;
+    // Large frames are regularised at a working resolution (their depth is smooth at the
+    // scale of the focus window anyway), then brought back to full size.
+    let factor = working_factor(w, h, params.max_regularise_mp);
+    let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
+    // The widest apertures, which region_edges measures textureless regions' edges from, are
+    // decoded in colour. At frames within the working resolution their responses are made
+    // here and summed per step (StepResponses) when those sums fit the budget; else
+    // region_edges decodes those frames once more. (Larger frames would pay for the block
+    // means on every frame, 4 % of the pass at 24 MP, whether or not a region turns up.)
+    let edge_wide = if params.region_edges {
+        let f_numbers = source.f_numbers();
+        let edge_params = EdgeParams::for_focus_radius(low_radius);
+        wide_apertures(f_numbers.as_deref(), m, &edge_params)
+    } else {
+        Vec::new()
+    };
+    let mut edge_sums = (!edge_wide.is_empty()
+        && factor == 1
+        && n.saturating_mul(npx * 4) <= params.edge_response_budget)
+        .then(|| StepResponses::new(edge_wide.clone()));
+    let fused_edges = edge_sums.is_some();
+    let all_rows = if fused_edges {
+        vec![true; h]
+    } else {
+        Vec::new()
+    };
+    let mut edge_responses: Vec<Plane> = Vec::new();
     let exposure_factors = stream_frames(
         source,
         params,
-        &|_, a| narrowest(a),
+        &|_, a| narrowest(a) || edge_wide.contains(&a),
         aligning,
         progress,
-        |_, a, fr, factor| {
+        |_, a, mut fr, gain| {
+            let response = (fused_edges && edge_wide.contains(&a))
+                .then(|| edge_response(&fr, h, gain, 1, &all_rows));
             // Measure in the frame's own geometry; the consumer resamples the (smooth,
             // box-filtered) measure into the reference geometry row by row: resampling the
             // image itself would low-pass it by an amount that varies across the frame and
@@ -1273,17 +1386,25 @@ fn dual_pipeline(
                 // A source without colour: its grey, at the frame's own exposure like any
                 // colour (the exposure factor is applied when the image is composed).
                 let rgb = fr.rgb.unwrap_or_else(|| {
-                    let raw = fr.luma.data.iter().map(|&v| v / factor).collect();
+                    let raw = fr.luma.data.iter().map(|&v| v / gain).collect();
                     grey_to_rgb(&Plane::from_vec(w, h, raw))
                 });
                 buffers::give_f32(fr.luma.data);
                 (None, Some(rgb))
             } else {
+                if let Some(rgb) = fr.rgb.take() {
+                    buffers::give_u8(rgb.data);
+                }
                 (Some(fr.luma), None)
             };
-            (f, luma, colour, small)
+            (f, luma, colour, small, response)
         },
-        |k, a, (f, luma, colour, small)| {
+        |k, a, (f, luma, colour, small, response)| {
+            if let (Some(sums), Some(r)) = (edge_sums.as_mut(), response) {
+                if let Some(sum) = sums.push(a, r) {
+                    edge_responses.push(sum);
+                }
+            }
             if let (Some(reg), Some(small)) = (registration.as_mut(), small) {
                 let t = Instant::now();
                 let s = reg.push(small);
@@ -1515,10 +1636,6 @@ fn dual_pipeline(
     let mut unreliable = unreliable_mask(&credibility, params.credibility_threshold);
     // Without the aperture spread a flat, noisy curve can look like a sharp peak: with fewer
     // than three apertures, pixels without texture in the all-in-focus image are unreliable too.
-    // Large frames are regularised at a working resolution (their depth is smooth at the
-    // scale of the focus window anyway), then brought back to full size.
-    let factor = working_factor(w, h, params.max_regularise_mp);
-    let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
     if m < 3 && params.texture_floor > 0.0 {
         // On the working grid, so that the texture is judged at the scale of the focus
         // window at any frame size (and costs little on large frames).
@@ -1558,6 +1675,7 @@ fn dual_pipeline(
     // The edges of textureless regions are measured again on the working grid, just before
     // the regularisation.
     let mut edges = None;
+    let mut edge_responses = fused_edges.then_some(edge_responses);
     let (initial, unreliable, reg) = if factor == 1 {
         let (mut initial, mut confidence) = (initial, confidence);
         if params.region_edges {
@@ -1573,6 +1691,7 @@ fn dual_pipeline(
                 },
                 &step_warps,
                 &exposure_factors,
+                edge_responses.take(),
                 progress,
                 &mut timings,
             )?;
@@ -1614,6 +1733,7 @@ fn dual_pipeline(
                 },
                 &step_warps,
                 &exposure_factors,
+                edge_responses.take(),
                 progress,
                 &mut timings,
             )?;

@@ -29,6 +29,7 @@
 
 use rayon::prelude::*;
 
+use crate::buffers;
 use crate::focus_measure::{box_mean, mirror};
 use crate::image::{Plane, RgbImage};
 use crate::peak::gaussian_fit_mean_sigma;
@@ -472,11 +473,88 @@ pub fn frame_rows_read(height: usize, factor: usize, rows: &[bool]) -> usize {
 /// A sample that converts to f32 (u8 colour, f32 luma).
 trait Sample: Copy + Sync {
     fn f(self) -> f32;
+
+    /// Per sample, ML² = (|2c − l − r| + |2c − u − d|)² of the samples `c` and their
+    /// neighbours left, right, up and down.
+    #[inline(always)]
+    fn ml2(c: &[Self], l: &[Self], r: &[Self], u: &[Self], d: &[Self], out: &mut [f32]) {
+        for (e, ((((&c, &l), &r), &u), &d)) in
+            out.iter_mut().zip(c.iter().zip(l).zip(r).zip(u).zip(d))
+        {
+            let v = 2.0 * c.f();
+            let ml = (v - l.f() - r.f()).abs() + (v - u.f() - d.f()).abs();
+            *e = ml * ml;
+        }
+    }
+
+    /// Adds each row's samples (`C` interleaved channels) to their `factor`-wide block's
+    /// cell of `cells`, rows in order, then pixels left to right.
+    #[inline(always)]
+    fn add_to_blocks<'a, const C: usize>(
+        rows: impl Iterator<Item = &'a [Self]>,
+        factor: usize,
+        cells: &mut [f32],
+    ) where
+        Self: 'a,
+    {
+        for row in rows {
+            for (x, px) in row.chunks_exact(C).enumerate() {
+                let b = C * (x / factor);
+                for c in 0..C {
+                    cells[b + c] += px[c].f();
+                }
+            }
+        }
+    }
 }
 impl Sample for u8 {
+    /// In integers: a block's sum is below 2²⁴ (255 × factor² for factors up to 256), so
+    /// the f32 sums are exact in any order and this is the same value bit for bit.
+    #[inline(always)]
+    fn add_to_blocks<'a, const C: usize>(
+        rows: impl Iterator<Item = &'a [u8]>,
+        factor: usize,
+        cells: &mut [f32],
+    ) {
+        // The rows summed per sample first (contiguous: it vectorises), then each block's
+        // samples of that sum.
+        let mut acc: Vec<u32> = Vec::new();
+        for row in rows {
+            acc.resize(row.len(), 0);
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a += v as u32;
+            }
+        }
+        let span = C * factor;
+        for (cell, block) in cells.chunks_exact_mut(C).zip(acc.chunks(span)) {
+            let mut sum = [0u32; C];
+            for px in block.chunks_exact(C) {
+                for c in 0..C {
+                    sum[c] += px[c];
+                }
+            }
+            for c in 0..C {
+                cell[c] += sum[c] as f32;
+            }
+        }
+    }
+
     #[inline(always)]
     fn f(self) -> f32 {
         self as f32
+    }
+
+    /// In integers: every term is an integer below 2²⁴ (ML ≤ 1020, ML² ≤ 1 040 400), so
+    /// the f32 arithmetic is exact and this is the same value bit for bit, in lanes of i32.
+    #[inline(always)]
+    fn ml2(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
+        let n = out.len();
+        let (c, l, r, u, d) = (&c[..n], &l[..n], &r[..n], &u[..n], &d[..n]);
+        for j in 0..n {
+            let v = 2 * c[j] as i32;
+            let ml = (v - l[j] as i32 - r[j] as i32).abs() + (v - u[j] as i32 - d[j] as i32).abs();
+            out[j] = (ml * ml) as f32;
+        }
     }
 }
 impl Sample for f32 {
@@ -518,14 +596,15 @@ fn ml2_row<const C: usize, T: Sample>(up: &[T], mid: &[T], dn: &[T], out: &mut [
     let mut x0 = 1;
     while x0 + 1 < w {
         let n = B.min(w - 1 - x0);
-        let j0 = C * x0;
-        for (j, e) in e[..n * C].iter_mut().enumerate() {
-            let jj = j0 + j;
-            let v = 2.0 * mid[jj].f();
-            let ml =
-                (v - mid[jj - C].f() - mid[jj + C].f()).abs() + (v - up[jj].f() - dn[jj].f()).abs();
-            *e = ml * ml;
-        }
+        let (j0, len) = (C * x0, n * C);
+        // Sliced once, so that the loop has no bounds checks and vectorises.
+        let (l, c, r) = (
+            &mid[j0 - C..][..len],
+            &mid[j0..][..len],
+            &mid[j0 + C..][..len],
+        );
+        let (u, d) = (&up[j0..][..len], &dn[j0..][..len]);
+        T::ml2(c, l, r, u, d, &mut e[..len]);
         for (t, o) in out[x0..x0 + n].iter_mut().enumerate() {
             let mut s = 0f32;
             for c in 0..C {
@@ -549,7 +628,8 @@ fn response_blocks<'a, const C: usize, T: Sample + 'a>(
     let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
     assert_eq!(rows.len(), lh);
     let g2 = gain * gain;
-    let mut out = vec![0f32; lw * lh];
+    // Every row is written (those not requested with zeros): a pooled buffer will do.
+    let mut out = buffers::take_f32(lw * lh);
     if factor == 1 {
         ml2_rows::<C, T>(&mut out, w, h, rows, g2, &row);
         return Plane::from_vec(w, h, out);
@@ -558,20 +638,15 @@ fn response_blocks<'a, const C: usize, T: Sample + 'a>(
     let need: Vec<bool> = (0..lh)
         .map(|y| (-1..=1).any(|d| rows[mirror(y as isize + d, lh)]))
         .collect();
-    let mut low = vec![0f32; C * lw * lh];
+    // Only the rows needed are written and read: a pooled buffer will do (no fresh pages).
+    let mut low = buffers::take_f32(C * lw * lh);
     low.par_chunks_mut(C * lw)
         .enumerate()
         .filter(|(by, _)| need[*by])
         .for_each(|(by, o)| {
+            o.fill(0.0);
             let (y0, y1) = (by * factor, ((by + 1) * factor).min(h));
-            for y in y0..y1 {
-                for (x, px) in row(y).chunks_exact(C).enumerate() {
-                    let b = C * (x / factor);
-                    for c in 0..C {
-                        o[b + c] += px[c].f();
-                    }
-                }
-            }
+            T::add_to_blocks::<C>((y0..y1).map(&row), factor, o);
             for (bx, cell) in o.chunks_exact_mut(C).enumerate() {
                 let bw = ((bx + 1) * factor).min(w) - bx * factor;
                 let inv = 1.0 / (bw * (y1 - y0)) as f32;
@@ -581,6 +656,7 @@ fn response_blocks<'a, const C: usize, T: Sample + 'a>(
     ml2_rows::<C, f32>(&mut out, lw, lh, rows, g2, &|y| {
         &low[C * lw * y..C * lw * (y + 1)]
     });
+    buffers::give_f32(low);
     Plane::from_vec(lw, lh, out)
 }
 
@@ -594,17 +670,18 @@ fn ml2_rows<'a, const C: usize, T: Sample + 'a>(
     g2: f32,
     row: &(impl Fn(usize) -> &'a [T] + Sync),
 ) {
-    out.par_chunks_mut(w.max(1))
-        .enumerate()
-        .filter(|(y, _)| rows[*y])
-        .for_each(|(y, o)| {
-            let (up, dn) = (
-                row(mirror(y as isize - 1, h)),
-                row(mirror(y as isize + 1, h)),
-            );
-            ml2_row::<C, T>(up, row(y), dn, o);
-            o.iter_mut().for_each(|v| *v *= g2);
-        });
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, o)| {
+        if !rows[y] {
+            o.fill(0.0);
+            return;
+        }
+        let (up, dn) = (
+            row(mirror(y as isize - 1, h)),
+            row(mirror(y as isize + 1, h)),
+        );
+        ml2_row::<C, T>(up, row(y), dn, o);
+        o.iter_mut().for_each(|v| *v *= g2);
+    });
 }
 
 /// A band pixel's focus curve, summarised.
@@ -658,7 +735,8 @@ pub struct EdgeReport {
     pub measured: usize,
     /// Measured pixels that became pixels to fill (the neighbour's edge or texture).
     pub dropped: usize,
-    /// Frames read again.
+    /// The widest apertures' frames measured (their responses made in the focus pass, or
+    /// the frames read again after it).
     pub frames: usize,
 }
 
@@ -805,6 +883,58 @@ mod tests {
             })
             .collect();
         Plane::from_vec(lw, lh, out)
+    }
+
+    /// The integer kernels for 8-bit colour give the f32 kernels' values bit for bit, at
+    /// the extremes of the range too.
+    #[test]
+    fn byte_kernels_equal_the_float_ones() {
+        let mut g = Lcg(5);
+        for len in [0usize, 1, 7, 64, 200] {
+            let v: Vec<Vec<u8>> = (0..5)
+                .map(|s| {
+                    (0..len)
+                        .map(|i| match (i + s) % 7 {
+                            0 => 0,
+                            1 => 255,
+                            _ => (g.next() * 255.0) as u8,
+                        })
+                        .collect()
+                })
+                .collect();
+            let f: Vec<Vec<f32>> = v
+                .iter()
+                .map(|r| r.iter().map(|&b| b as f32).collect())
+                .collect();
+            let (mut a, mut b) = (vec![0f32; len], vec![0f32; len]);
+            u8::ml2(&v[0], &v[1], &v[2], &v[3], &v[4], &mut a);
+            f32::ml2(&f[0], &f[1], &f[2], &f[3], &f[4], &mut b);
+            assert_eq!(a, b, "ML² at length {len}");
+        }
+        for (w, factor) in [(1usize, 1usize), (23, 4), (24, 4), (9, 3), (5, 7)] {
+            let rows: Vec<Vec<u8>> = (0..factor)
+                .map(|y| {
+                    (0..3 * w)
+                        .map(|i| {
+                            if (i + y) % 5 == 0 {
+                                255
+                            } else {
+                                (i * 37 % 256) as u8
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let rows_f: Vec<Vec<f32>> = rows
+                .iter()
+                .map(|r| r.iter().map(|&b| b as f32).collect())
+                .collect();
+            let cells = 3 * w.div_ceil(factor);
+            let (mut a, mut b) = (vec![0f32; cells], vec![0f32; cells]);
+            u8::add_to_blocks::<3>(rows.iter().map(|r| &r[..]), factor, &mut a);
+            f32::add_to_blocks::<3>(rows_f.iter().map(|r| &r[..]), factor, &mut b);
+            assert_eq!(a, b, "block sums {w} px, factor {factor}");
+        }
     }
 
     #[test]

@@ -86,8 +86,9 @@ impl FrameSource for Sweep {
     }
 }
 
-/// Peak heap bytes above what was live before, over one default (dual) run.
-fn peak_of_run(n: usize, m: usize) -> usize {
+/// Peak heap bytes above what was live before, over one default (dual) run; `edge_budget`:
+/// [`DepthParams::edge_response_budget`].
+fn peak_of_run(n: usize, m: usize, edge_budget: usize) -> usize {
     let src = Sweep {
         w: 160,
         h: 120,
@@ -98,6 +99,7 @@ fn peak_of_run(n: usize, m: usize) -> usize {
     // stack on many cores would not fill it).
     let params = DepthParams {
         frames_in_flight: 4,
+        edge_response_budget: edge_budget,
         ..DepthParams::default()
     };
     let before = LIVE.load(Ordering::Relaxed);
@@ -114,11 +116,12 @@ fn peak_heap_does_not_grow_with_the_number_of_frames() {
     let px = 160 * 120;
     // A first run, so that whatever is allocated once per process (the thread pool) is
     // already there.
-    peak_of_run(16, 3);
+    peak_of_run(16, 3, 0);
     for m in [1usize, 3] {
         let (short_n, long_n) = (16usize, 64usize);
-        let short = peak_of_run(short_n, m);
-        let long = peak_of_run(long_n, m);
+        // The textureless-edge pass reading the widest frames again: nothing is kept per frame.
+        let short = peak_of_run(short_n, m, 0);
+        let long = peak_of_run(long_n, m, 0);
         let more_frames = (long_n - short_n) * m;
         // What the result itself carries per frame: the report's sampled focus curves (one
         // f32 per sampled pixel), the exposure factor, alignment and the stream's slot.
@@ -141,5 +144,20 @@ fn peak_heap_does_not_grow_with_the_number_of_frames() {
         );
         // The state is per pixel: a few hundred bytes a pixel (frames in flight included).
         assert!(short < 400 * px, "{m} apertures: {short} B for {px} px");
+        // By default the focus pass keeps one response plane per focus step for that pass
+        // (4 bytes a pixel and step), within the budget, and nothing else per frame.
+        let budget = DepthParams::default().edge_response_budget;
+        let short_kept = peak_of_run(short_n, m, budget);
+        let long_kept = peak_of_run(long_n, m, budget);
+        let kept = (long_n - short_n) * 4 * px;
+        assert!(
+            long_kept <= short_kept + kept + more_frames * per_frame + scheduling,
+            "{m} apertures, responses kept: {short_n} steps peak at {short_kept} B, {long_n} \
+             steps at {long_kept} B"
+        );
+        assert!(
+            long_kept >= long + kept / 2,
+            "{m} apertures: the responses are kept ({long_kept} B against {long} B)"
+        );
     }
 }

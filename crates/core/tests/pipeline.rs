@@ -13,6 +13,9 @@ struct Synthetic {
     n: usize,
     m: usize,
     texture: Vec<f32>,
+    /// A rectangle (x0, y0, x1, y1) of the texture in focus at its own step instead, with a
+    /// 3 px margin: a patch in front of the regions.
+    patch: Option<(usize, usize, usize, usize, f32)>,
     loads: AtomicUsize,
 }
 
@@ -77,12 +80,27 @@ impl FrameSource for Synthetic {
         );
         // Exposure differs per frame: the normalisation must undo it.
         let gain = 1.0 + 0.05 * ((k * 7 + a * 3) % 5) as f32 / 4.0;
+        let patch = self.patch.map(|(x0, y0, x1, y1, kp)| {
+            let blurred = blur(&self.texture, self.w, self.h, scale * (k as f32 - kp).abs());
+            (
+                x0.saturating_sub(3),
+                y0.saturating_sub(3),
+                x1 + 3,
+                y1 + 3,
+                blurred,
+            )
+        });
         let data: Vec<f32> = (0..self.w * self.h)
             .map(|i| {
-                gain * if i % self.w < self.w / 2 {
-                    left[i]
-                } else {
-                    right[i]
+                let (x, y) = (i % self.w, i / self.w);
+                gain * match &patch {
+                    Some((x0, y0, x1, y1, p))
+                        if (*x0..*x1).contains(&x) && (*y0..*y1).contains(&y) =>
+                    {
+                        p[i]
+                    }
+                    _ if x < self.w / 2 => left[i],
+                    _ => right[i],
                 }
             })
             .collect();
@@ -119,6 +137,7 @@ fn source(n: usize, m: usize) -> Synthetic {
         n,
         m,
         texture,
+        patch: None,
         loads: AtomicUsize::new(0),
     }
 }
@@ -202,6 +221,49 @@ fn a_plain_focus_stack_works() {
         (r.focus_index.at(10, 20) - K_LEFT).abs() < 0.6
             && (r.focus_index.at(50, 20) - K_RIGHT).abs() < 0.6
     );
+}
+
+/// The textureless-edge pass gives the same maps bit for bit whether the focus pass kept the
+/// widest apertures' responses or the pass decodes those frames again (a zero budget), and
+/// only the latter loads frames twice.
+#[test]
+fn edge_responses_kept_or_read_again_agree() {
+    for m in [3usize, 1] {
+        let mut src = source(10, m);
+        // A bright flat patch in front, its outline in focus at step 7.5: no texture inside
+        // it in any frame nor in the all-in-focus guide.
+        let (x0, y0, x1, y1) = (6, 10, 26, 30);
+        for y in y0..y1 {
+            for x in x0..x1 {
+                src.texture[y * src.w + x] = 0.95;
+            }
+        }
+        src.patch = Some((x0, y0, x1, y1, 7.5));
+        let kept = estimate_depth(&src, &DepthParams::default(), &NoProgress).unwrap();
+        let loads_kept = src.loads.swap(0, Ordering::Relaxed);
+        let again = DepthParams {
+            edge_response_budget: 0,
+            ..DepthParams::default()
+        };
+        let read = estimate_depth(&src, &again, &NoProgress).unwrap();
+        let loads_read = src.loads.swap(0, Ordering::Relaxed);
+        let (ek, er) = (kept.edges.expect("a band"), read.edges.expect("a band"));
+        assert!(ek.band > 0 && ek.frames > 0, "{m} apertures: {ek:?}");
+        // With three apertures the patch's outline is measured (its own edge kept, the
+        // background's dropped); with one its curves are too flat and the band stays as it was.
+        assert!(m == 1 || ek.measured > 0 && ek.dropped > 0, "{ek:?}");
+        assert_eq!(
+            (ek.band, ek.measured, ek.dropped, ek.frames),
+            (er.band, er.measured, er.dropped, er.frames)
+        );
+        assert_eq!(loads_kept, 10 * m, "each frame once");
+        assert_eq!(loads_read, 10 * m + ek.frames, "the widest frames again");
+        let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&kept.initial), bits(&read.initial), "{m} apertures");
+        assert_eq!(bits(&kept.inpainted), bits(&read.inpainted));
+        assert_eq!(bits(&kept.focus_index), bits(&read.focus_index));
+        assert_eq!(kept.unreliable, read.unreliable);
+    }
 }
 
 #[test]
