@@ -545,16 +545,32 @@ impl Sample for u8 {
     }
 
     /// In integers: every term is an integer below 2²⁴ (ML ≤ 1020, ML² ≤ 1 040 400), so
-    /// the f32 arithmetic is exact and this is the same value bit for bit, in lanes of i32.
+    /// the f32 arithmetic is exact and this is the same value bit for bit, in lanes of i32;
+    /// compiled for AVX2 too (eight lanes a vector instead of four) and run so where the CPU
+    /// has it.
     #[inline(always)]
     fn ml2(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
-        let n = out.len();
-        let (c, l, r, u, d) = (&c[..n], &l[..n], &r[..n], &u[..n], &d[..n]);
-        for j in 0..n {
-            let v = 2 * c[j] as i32;
-            let ml = (v - l[j] as i32 - r[j] as i32).abs() + (v - u[j] as i32 - d[j] as i32).abs();
-            out[j] = (ml * ml) as f32;
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") {
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
+                ml2_u8_body(c, l, r, u, d, out)
+            }
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { avx2(c, l, r, u, d, out) };
         }
+        ml2_u8_body(c, l, r, u, d, out)
+    }
+}
+
+#[inline(always)]
+fn ml2_u8_body(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
+    let n = out.len();
+    let (c, l, r, u, d) = (&c[..n], &l[..n], &r[..n], &u[..n], &d[..n]);
+    for j in 0..n {
+        let v = 2 * c[j] as i32;
+        let ml = (v - l[j] as i32 - r[j] as i32).abs() + (v - u[j] as i32 - d[j] as i32).abs();
+        out[j] = (ml * ml) as f32;
     }
 }
 impl Sample for f32 {
@@ -910,6 +926,9 @@ mod tests {
             u8::ml2(&v[0], &v[1], &v[2], &v[3], &v[4], &mut a);
             f32::ml2(&f[0], &f[1], &f[2], &f[3], &f[4], &mut b);
             assert_eq!(a, b, "ML² at length {len}");
+            // The portable body too (the call above takes AVX2 where the CPU has it).
+            ml2_u8_body(&v[0], &v[1], &v[2], &v[3], &v[4], &mut a);
+            assert_eq!(a, b, "portable ML² at length {len}");
         }
         for (w, factor) in [(1usize, 1usize), (23, 4), (24, 4), (9, 3), (5, 7)] {
             let rows: Vec<Vec<u8>> = (0..factor)
