@@ -855,8 +855,9 @@ fn edge_response(fr: &Frame, height: usize, gain: f32, factor: usize, rows: &[bo
 }
 
 /// Kept responses at most this many bytes by default (one plane per focus step: 47 MB for
-/// 34 steps of 720×480, 188 MB at 1440×960).
-pub const EDGE_RESPONSE_BUDGET: usize = 256 << 20;
+/// 34 steps of 720×480). At 1440×960 the 188 MB they would take, fresh pages each, cost
+/// more than decoding the frames again (34 × 1 steps: 2.33 → 2.53 s, same sitting).
+pub const EDGE_RESPONSE_BUDGET: usize = 64 << 20;
 
 /// The re-measurement of textureless regions' edges ([`crate::textureless`]): selects the
 /// band and rewrites the band's data in place from each focus step's summed colour response
