@@ -69,7 +69,7 @@ fn scored(scene: &str, extra: &[&str], without_edges: bool) -> (Scores, Scores, 
 fn desk_full_size_meets_the_goals() {
     let (dual, thesis, no_edges) = scored("desk", &[], true);
     // Goals: ≤ 0.6 steps, ≥ 80 % within one step, ≥ 5× lower error than the thesis method
-    // (measured 0.151, 99.4 %, 3.12 / 0.151 = 20.7×).
+    // (measured 0.149, 99.4 %, 3.12 / 0.149 = 20.9×).
     assert!(dual.mae <= 0.6, "mae {}", dual.mae);
     assert!(dual.within >= 0.8, "within one step {}", dual.within);
     assert!(
@@ -78,8 +78,8 @@ fn desk_full_size_meets_the_goals() {
         dual.mae,
         thesis.mae
     );
-    // Low texture ≤ 1.0 step (measured 0.71; 0.73–0.98 on seeds 2–4): the plain box takes
-    // its depth from its own outline. Without that pass it takes its neighbours' (3.53).
+    // Low texture ≤ 1.0 step (measured 0.69; 0.73–0.99 on seeds 2–4): the plain box takes
+    // its depth from its own outline. Without that pass it takes its neighbours' (3.54).
     let low = dual.low_texture.expect("the desk has a low-texture mask");
     assert!(low <= 1.0, "low-texture mae {low}");
     let without = no_edges.unwrap().low_texture.unwrap();
