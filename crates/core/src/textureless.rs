@@ -905,6 +905,11 @@ mod tests {
     /// the extremes of the range too.
     #[test]
     fn byte_kernels_equal_the_float_ones() {
+        let floats = |rows: &[Vec<u8>]| -> Vec<Vec<f32>> {
+            rows.iter()
+                .map(|r| r.iter().map(|&b| b as f32).collect())
+                .collect()
+        };
         let mut g = Lcg(5);
         for len in [0usize, 1, 7, 64, 200] {
             let v: Vec<Vec<u8>> = (0..5)
@@ -918,10 +923,7 @@ mod tests {
                         .collect()
                 })
                 .collect();
-            let f: Vec<Vec<f32>> = v
-                .iter()
-                .map(|r| r.iter().map(|&b| b as f32).collect())
-                .collect();
+            let f = floats(&v);
             let (mut a, mut b) = (vec![0f32; len], vec![0f32; len]);
             u8::ml2(&v[0], &v[1], &v[2], &v[3], &v[4], &mut a);
             f32::ml2(&f[0], &f[1], &f[2], &f[3], &f[4], &mut b);
@@ -944,10 +946,7 @@ mod tests {
                         .collect()
                 })
                 .collect();
-            let rows_f: Vec<Vec<f32>> = rows
-                .iter()
-                .map(|r| r.iter().map(|&b| b as f32).collect())
-                .collect();
+            let rows_f = floats(&rows);
             let cells = 3 * w.div_ceil(factor);
             let (mut a, mut b) = (vec![0f32; cells], vec![0f32; cells]);
             u8::add_to_blocks::<3>(rows.iter().map(|r| &r[..]), factor, &mut a);
