@@ -208,6 +208,10 @@ pub fn weighted_median(
         .map(|(&v, &ok)| if ok { v } else { f32::NAN })
         .collect();
     let (reach, stride) = (*offs.last().unwrap() as usize, params.stride.max(1));
+    // The colour as three planes too, for the blocks of eight pixels (SampleBlock).
+    let planes: [Vec<u8>; 3] =
+        std::array::from_fn(|c| guide.data.iter().skip(c).step_by(3).copied().collect());
+    let block = SampleBlock::new(&vals, &planes, w, stride, offs.len(), &lut);
     let mut out = values.data.clone();
     out.par_chunks_mut(w.max(1))
         .enumerate()
@@ -215,11 +219,33 @@ pub fn weighted_median(
             let rows: Vec<usize> = offs.iter().map(|&d| clamp(y as isize + d, h)).collect();
             let mut cols = vec![0usize; offs.len()];
             let mut samples = vec![(0f32, 0f32); offs.len() * offs.len()];
-            for (x, o) in row.iter_mut().enumerate() {
+            let mut lanes = block.as_ref().map(|b| b.buffers());
+            let mut x = 0;
+            while x < w {
                 let i = y * w + x;
+                // Eight pixels inside the image at once, where the CPU can.
+                if let (Some(b), Some(lanes)) = (&block, lanes.as_mut()) {
+                    if x >= reach && x + LANES + reach <= w {
+                        if valid[i..i + LANES].iter().any(|&v| v) {
+                            let counts = b.gather(&rows, x - reach, i, lanes);
+                            for (j, (lane, &n)) in lanes.iter_mut().zip(&counts).enumerate() {
+                                if valid[i + j] {
+                                    if let Some(m) = median_by_select(&mut lane[..n]) {
+                                        row[x + j] = m;
+                                    }
+                                }
+                            }
+                        }
+                        x += LANES;
+                        continue;
+                    }
+                }
+                let o = &mut row[x];
+                x += 1;
                 if !valid[i] {
                     continue;
                 }
+                let x = x - 1;
                 // Column offsets: a plain run inside the image, clamped near its sides.
                 if x >= reach && x + reach < w {
                     for (k, c) in cols.iter_mut().enumerate() {
@@ -254,6 +280,132 @@ pub fn weighted_median(
             }
         });
     Plane::from_vec(w, h, out)
+}
+
+/// Pixels whose samples [`SampleBlock`] gathers at once.
+const LANES: usize = 8;
+
+/// The samples of eight neighbouring pixels inside the image, gathered at once with AVX2:
+/// sample (row, column k) of pixel x + j lies at column x − reach + k·stride + j, so the
+/// eight pixels' samples are eight consecutive pixels, loaded, weighted and tested as one
+/// vector. Each pixel keeps its samples in its own buffer in the scalar loop's order, the
+/// same values and weights (the same table, the exact integer distance).
+struct SampleBlock<'a> {
+    vals: &'a [f32],
+    planes: &'a [Vec<u8>; 3],
+    width: usize,
+    stride: usize,
+    per_axis: usize,
+    lut: &'a [f32],
+}
+
+impl<'a> SampleBlock<'a> {
+    /// None where the CPU has no AVX2.
+    #[allow(unused_variables)]
+    fn new(
+        vals: &'a [f32],
+        planes: &'a [Vec<u8>; 3],
+        width: usize,
+        stride: usize,
+        per_axis: usize,
+        lut: &'a [f32],
+    ) -> Option<Self> {
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") {
+            return Some(SampleBlock {
+                vals,
+                planes,
+                width,
+                stride,
+                per_axis,
+                lut,
+            });
+        }
+        None
+    }
+
+    /// One sample buffer a lane.
+    fn buffers(&self) -> [Vec<(f32, f32)>; LANES] {
+        std::array::from_fn(|_| vec![(0f32, 0f32); self.per_axis * self.per_axis])
+    }
+
+    /// The kept samples of pixels `centre`..`centre` + 8 (indices into the image), whose
+    /// first sample column is `first_col`, on the sample rows `rows`: into `lanes`, with
+    /// their counts. The caller guarantees every sampled column lies inside the image.
+    #[allow(unused_variables)]
+    fn gather(
+        &self,
+        rows: &[usize],
+        first_col: usize,
+        centre: usize,
+        lanes: &mut [Vec<(f32, f32)>; LANES],
+    ) -> [usize; LANES] {
+        let w = self.width;
+        let last = first_col + (self.per_axis - 1) * self.stride + LANES;
+        assert!(last <= w && rows.iter().all(|&r| (r + 1) * w <= self.vals.len()));
+        assert!(centre + LANES <= self.vals.len());
+        assert!(lanes.iter().all(|l| l.len() >= rows.len() * self.per_axis));
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: built only where the CPU has AVX2 (new); every load stays inside the
+        // planes and every store inside the lanes (the asserts above).
+        unsafe {
+            return self.gather_avx2(rows, first_col, centre, lanes);
+        }
+        #[allow(unreachable_code)]
+        {
+            unreachable!("SampleBlock is only built with AVX2")
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn gather_avx2(
+        &self,
+        rows: &[usize],
+        first_col: usize,
+        centre: usize,
+        lanes: &mut [Vec<(f32, f32)>; LANES],
+    ) -> [usize; LANES] {
+        use std::arch::x86_64::*;
+        let w = self.width;
+        let load8 = |p: &[u8], at: usize| {
+            _mm256_cvtepu8_epi32(_mm_loadl_epi64(p.as_ptr().add(at) as *const __m128i))
+        };
+        let [pr, pg, pb] = self.planes;
+        let (cr, cg, cb) = (load8(pr, centre), load8(pg, centre), load8(pb, centre));
+        let beyond = _mm256_set1_epi32(self.lut.len() as i32 - 1);
+        let zero = _mm256_setzero_ps();
+        let mut counts = [0usize; LANES];
+        let (mut tv, mut tw) = ([0f32; LANES], [0f32; LANES]);
+        let out: [*mut (f32, f32); LANES] = std::array::from_fn(|j| lanes[j].as_mut_ptr());
+        for &yy in rows {
+            for k in 0..self.per_axis {
+                let at = yy * w + first_col + k * self.stride;
+                let v = _mm256_loadu_ps(self.vals.as_ptr().add(at));
+                let dr = _mm256_sub_epi32(cr, load8(pr, at));
+                let dg = _mm256_sub_epi32(cg, load8(pg, at));
+                let db = _mm256_sub_epi32(cb, load8(pb, at));
+                let d2 = _mm256_add_epi32(
+                    _mm256_add_epi32(_mm256_mullo_epi32(dr, dr), _mm256_mullo_epi32(dg, dg)),
+                    _mm256_mullo_epi32(db, db),
+                );
+                let idx = _mm256_min_epi32(d2, beyond);
+                let wt = _mm256_i32gather_ps::<4>(self.lut.as_ptr(), idx);
+                let keep = _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(wt, zero),
+                    _mm256_cmp_ps::<_CMP_ORD_Q>(v, v),
+                );
+                let bits = _mm256_movemask_ps(keep) as u32;
+                _mm256_storeu_ps(tv.as_mut_ptr(), v);
+                _mm256_storeu_ps(tw.as_mut_ptr(), wt);
+                for j in 0..LANES {
+                    *out[j].add(counts[j]) = (tv[j], tw[j]);
+                    counts[j] += ((bits >> j) & 1) as usize;
+                }
+            }
+        }
+        counts
+    }
 }
 
 /// [`weighted_median`] written plainly (every sample, weights computed directly), for tests.
@@ -328,6 +480,33 @@ mod tests {
                 }
             }
             assert!(fast.data.iter().zip(&values.data).any(|(a, b)| a != b));
+        }
+    }
+
+    /// Wide enough for many blocks of eight pixels inside the image (SampleBlock), with
+    /// whole blocks unmeasured and colours that cut some weights to 0 and keep others.
+    #[test]
+    fn blocks_of_eight_equal_the_plain_median() {
+        let (w, h) = (131, 29);
+        let mut rng = Lcg(19);
+        let values = Plane::from_vec(w, h, (0..w * h).map(|_| 40.0 * rng.next()).collect());
+        let valid: Vec<bool> = (0..w * h)
+            .map(|i| (i % w) / 8 != 5 && rng.next() > 0.15)
+            .collect();
+        let mut guide = RgbImage::new(w, h);
+        for v in guide.data.iter_mut() {
+            *v = (rng.next() * 6.0).floor() as u8 * 9 + (rng.next() * 3.0) as u8;
+        }
+        for params in [
+            MedianParams::for_focus_radius(1),
+            MedianParams::for_focus_radius(3),
+            MedianParams::for_focus_radius(6),
+        ] {
+            let fast = weighted_median(&values, &valid, &guide, &params);
+            let plain = weighted_median_plain(&values, &valid, &guide, &params);
+            assert_eq!(fast.data, plain.data, "{params:?}");
+            let moved = fast.data.iter().zip(&values.data).filter(|(a, b)| a != b);
+            assert!(moved.count() > w * h / 2, "{params:?}");
         }
     }
 
