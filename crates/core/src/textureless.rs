@@ -402,15 +402,29 @@ impl Band {
                 let mut s = 0f32;
                 let side = 2 * r as usize + 1;
                 if x >= r && x + r < w as isize {
-                    // Interior columns: each window row is one contiguous slice.
+                    // Interior columns: each window row is one contiguous slice, summed in
+                    // eight lanes (a single running sum is a chain of dependent additions
+                    // that does not vectorise), the lanes carried across the rows.
+                    const L: usize = 8;
+                    let (mut lanes, mut tail) = ([0f32; L], [0f32; L]);
                     for (dy, wrow) in (-r..=r).zip(wts.chunks_exact(side)) {
                         let row = &response.data[mirror(y + dy, h) * w..][..w];
                         let row = &row[(x - r) as usize..][..side];
-                        s += wrow
-                            .iter()
-                            .zip(row)
-                            .map(|(&a, b)| a as f32 * b)
-                            .sum::<f32>();
+                        let (wc, rc) = (wrow.chunks_exact(L), row.chunks_exact(L));
+                        for (t, (&a, &b)) in tail
+                            .iter_mut()
+                            .zip(wc.remainder().iter().zip(rc.remainder()))
+                        {
+                            *t += a as f32 * b;
+                        }
+                        for (a, b) in wc.zip(rc) {
+                            for l in 0..L {
+                                lanes[l] += a[l] as f32 * b[l];
+                            }
+                        }
+                    }
+                    for (a, b) in lanes.iter().zip(&tail) {
+                        s += a + b;
                     }
                     return s * inv;
                 }
