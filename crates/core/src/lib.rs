@@ -18,6 +18,7 @@ pub mod optics;
 pub mod peak;
 pub mod pipeline;
 pub mod refine;
+pub mod simd;
 pub mod source;
 pub mod stream;
 #[cfg(test)]

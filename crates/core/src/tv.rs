@@ -343,13 +343,19 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
     (d, report)
 }
 
+crate::avx2_kernel! {
 /// One row of the dual step of [`rof_weighted`]: p ← Π_{|p|≤1}(p + σ∇d̄), with `br` and
 /// `below` rows y and y + 1 of d̄ (`None` on the last row, whose ∂ᵧ is zero, as ∂ₓ is in
 /// the last column). Branch-free over the row, so it vectorises; p stays exactly zero
 /// where the gradient is (the last column of pₓ, the last row of pᵧ), which lets the
 /// divergence use one formula everywhere.
-#[inline]
-fn dual_row(pxr: &mut [f32], pyr: &mut [f32], br: &[f32], below: Option<&[f32]>, sigma: f32) {
+fn dual_row<'a>(
+    pxr: &'a mut [f32],
+    pyr: &'a mut [f32],
+    br: &'a [f32],
+    below: Option<&'a [f32]>,
+    sigma: f32,
+) {
     let w = pxr.len();
     let project = |px: &mut f32, py: &mut f32, gx: f32, gy: f32| {
         let (a, b) = (*px + sigma * gx, *py + sigma * gy);
@@ -385,6 +391,7 @@ fn dual_row(pxr: &mut [f32], pyr: &mut [f32], br: &[f32], below: Option<&[f32]>,
         }
     }
 }
+}
 
 /// The primal step of [`rof_weighted`] at one iteration's step sizes.
 #[derive(Clone, Copy)]
@@ -400,7 +407,6 @@ impl PrimalStep {
     /// of row −1 are zero). Returns max |dₙ₊₁ − dₙ| over the row. Eight lanes of running
     /// maxima keep the loop vectorisable.
     #[allow(clippy::too_many_arguments)]
-    #[inline]
     fn row(
         self,
         dr: &mut [f32],
@@ -411,7 +417,23 @@ impl PrimalStep {
         ur: &[f32],
         cr: &[f32],
     ) -> f32 {
-        let PrimalStep { tau, lambda, theta } = self;
+        primal_row(self, dr, br, pxr, pyr, above, ur, cr)
+    }
+}
+
+crate::avx2_kernel! {
+    /// [`PrimalStep::row`].
+    fn primal_row<'a>(
+        step: PrimalStep,
+        dr: &'a mut [f32],
+        br: &'a mut [f32],
+        pxr: &'a [f32],
+        pyr: &'a [f32],
+        above: &'a [f32],
+        ur: &'a [f32],
+        cr: &'a [f32],
+    ) -> f32 {
+        let PrimalStep { tau, lambda, theta } = step;
         let update = |d: &mut f32, b: &mut f32, div: f32, u: f32, c: f32| -> f32 {
             let k = tau * c / lambda;
             let v = (*d + tau * div + k * u) / (1.0 + k);

@@ -1,0 +1,88 @@
+//! Runtime dispatch to AVX2 for the auto-vectorised kernels.
+//!
+//! The default x86-64 target has only SSE2, so the compiler vectorises the row kernels four
+//! floats wide. A kernel written with [`avx2_kernel!`](crate::avx2_kernel) is compiled twice,
+//! as it is and for AVX2 (eight wide), and runs the AVX2 copy where the CPU has it. The body
+//! is the same source either way, with the same operations in the same order on each element
+//! (Rust never fuses a multiplication and an addition on its own), so the same values bit for
+//! bit; the kernels' tests compare them against their plain versions on whichever path the
+//! test machine takes.
+//!
+//! Call such a kernel inside a rayon task (per row or per chunk): code that the kernel calls
+//! is compiled for AVX2 only where it is inlined into it (`#[inline(always)]` helpers).
+
+/// Whether this CPU has AVX2 (the detection is cached by the standard library).
+#[inline]
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `avx2_kernel! { fn name<'a>(arg: Type, ...) -> Ret { body } }`: a function whose body is
+/// compiled both as it is and for AVX2, and which runs the AVX2 copy where the CPU has it
+/// (see the module doc). Arguments are plain identifiers (rebind them `mut` in the body).
+#[macro_export]
+macro_rules! avx2_kernel {
+    (
+        $(#[$meta:meta])*
+        $vis:vis fn $name:ident $(<$($lt:lifetime),* $(,)?>)? ( $($arg:ident : $ty:ty),* $(,)? )
+        $(-> $ret:ty)? $body:block
+    ) => {
+        $(#[$meta])*
+        $vis fn $name $(<$($lt),*>)? ( $($arg: $ty),* ) $(-> $ret)? {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
+            fn body $(<$($lt),*>)? ( $($arg: $ty),* ) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            if $crate::simd::has_avx2() {
+                #[target_feature(enable = "avx2")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn avx2 $(<$($lt),*>)? ( $($arg: $ty),* ) $(-> $ret)? {
+                    body($($arg),*)
+                }
+                // SAFETY: the CPU has AVX2 (checked just above).
+                return unsafe { avx2($($arg),*) };
+            }
+            body($($arg),*)
+        }
+    };
+}
+
+#[cfg(test)]
+mod tests {
+    crate::avx2_kernel! {
+        /// A reduction in eight lanes and a scaling, as the kernels do.
+        fn scaled_sum<'a>(v: &'a mut [f32], k: f32) -> f32 {
+            let mut lanes = [0f32; 8];
+            for c in v.chunks_exact_mut(8) {
+                for l in 0..8 {
+                    c[l] *= k;
+                    lanes[l] += c[l];
+                }
+            }
+            lanes.iter().sum()
+        }
+    }
+
+    #[test]
+    fn a_kernel_gives_the_values_of_its_plain_body() {
+        let mut v: Vec<f32> = (0..800).map(|i| (i as f32 * 0.37).sin()).collect();
+        let mut w = v.clone();
+        let s = scaled_sum(&mut v, 1.7);
+        let mut lanes = [0f32; 8];
+        for c in w.chunks_exact_mut(8) {
+            for l in 0..8 {
+                c[l] *= 1.7;
+                lanes[l] += c[l];
+            }
+        }
+        assert_eq!(s.to_bits(), lanes.iter().sum::<f32>().to_bits());
+        assert_eq!(v, w);
+    }
+}
