@@ -157,6 +157,26 @@ pub fn thesis_focus_measure(y: &Plane, params: &FocusMeasureParams) -> Plane {
 mod tests {
     use super::*;
 
+    /// The whole measure, every operator, both box-sum paths (direct and running sums):
+    /// the AVX2 copies of its kernels give the baseline's bits.
+    #[test]
+    fn avx2_kernels_give_the_baseline_bits() {
+        let y = pseudo_random_plane(97, 61, 5);
+        let bits = |p: &Plane| p.data.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        for op in [
+            Operator::ModifiedLaplacian,
+            Operator::SumModifiedLaplacian,
+            Operator::Tenengrad,
+            Operator::GrayLevelVariance,
+        ] {
+            for radius in [1, 3, 6, 7, 25] {
+                let fast = focus_measure(&y, op, radius);
+                let plain = crate::simd::plain(|| focus_measure(&y, op, radius));
+                assert_eq!(bits(&fast), bits(&plain), "{op:?} r {radius}");
+            }
+        }
+    }
+
     #[test]
     fn column_pass_for_avx2_equals_the_plain_one_bit_for_bit() {
         let mut x = 7u32;
@@ -177,7 +197,7 @@ mod tests {
             let (mut a, mut b) = (vec![0f32; w * rows], vec![0f32; w * rows]);
             let inv = 1.0 / (2 * r + 1) as f64;
             column_window_means(&tmp, w, h, y0, r, inv, &mut a);
-            column_window_means_body(&tmp, w, h, y0, r, inv, &mut b);
+            crate::simd::plain(|| column_window_means(&tmp, w, h, y0, r, inv, &mut b));
             let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a), bits(&b), "{w}x{h} r {r}");
         }
@@ -503,12 +523,12 @@ fn box_mean_direct(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32])
     Plane::from_vec(w, h, out)
 }
 
+crate::avx2_kernel! {
 /// out[x] = scale · Σ_{t < d} src[t · stride + x], the samples added in order of t: the
 /// horizontal sums of a padded row (stride 1) or the vertical sums of consecutive rows
 /// (stride w). Lanes of 32 keep their sums in registers over the d samples; a row that is
 /// not a whole number of lanes ends with one that overlaps the one before (its pixels get
 /// the same sums again).
-#[inline]
 fn window_sums(src: &[f32], stride: usize, d: usize, scale: f32, out: &mut [f32]) {
     const L: usize = 32;
     let n = out.len();
@@ -541,6 +561,7 @@ fn window_sums(src: &[f32], stride: usize, d: usize, scale: f32, out: &mut [f32]
         lane(n - L, out);
     }
 }
+}
 
 /// Independent running sums per row in [`box_mean`] (four: [`row_window_means`] names them).
 const SEGMENTS: usize = 4;
@@ -551,6 +572,7 @@ const _: () = assert!(
 /// Rows per band of [`box_mean`]'s vertical pass (at least four windows).
 const BAND_ROWS: usize = 32;
 
+crate::avx2_kernel! {
 /// out[x] = mean of row[x − r ..= x + r] with `pad[r + x]` = row(x) for x in −r ..= w + r.
 fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
     let w = out.len();
@@ -598,41 +620,12 @@ fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
         s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
     }
 }
-
-/// Rows `y0 ..` of the vertical window mean of `tmp` (w × h) into `chunk`: compiled for
-/// AVX2 too (four f64 column sums a vector instead of two) and run so where the CPU has it,
-/// the same operations either way (no fused multiply-add), so the same values.
-fn column_window_means(
-    tmp: &[f32],
-    w: usize,
-    h: usize,
-    y0: usize,
-    r: usize,
-    inv: f64,
-    chunk: &mut [f32],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2") {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2(
-            tmp: &[f32],
-            w: usize,
-            h: usize,
-            y0: usize,
-            r: usize,
-            inv: f64,
-            chunk: &mut [f32],
-        ) {
-            column_window_means_body(tmp, w, h, y0, r, inv, chunk)
-        }
-        // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { avx2(tmp, w, h, y0, r, inv, chunk) };
-    }
-    column_window_means_body(tmp, w, h, y0, r, inv, chunk)
 }
 
-#[inline(always)]
-fn column_window_means_body(
+crate::avx2_kernel! {
+/// Rows `y0 ..` of the vertical window mean of `tmp` (w × h) into `chunk` (AVX2: four f64
+/// column sums a vector instead of two).
+fn column_window_means(
     tmp: &[f32],
     w: usize,
     h: usize,
@@ -660,6 +653,7 @@ fn column_window_means_body(
             *a += p as f64 - q as f64;
         }
     }
+}
 }
 
 /// Focus-measure operators (Pertuz et al. 2013 names), each aggregated by a box mean.
@@ -715,6 +709,7 @@ pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
     Plane::from_vec(w, h, out)
 }
 
+crate::avx2_kernel! {
 /// Row `yy` of [`pointwise_response`] into `o` (GLV's response is Y itself).
 fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
     let (w, h) = (y.width, y.height);
@@ -801,6 +796,7 @@ fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
             }
         }
     }
+}
 }
 
 /// A focus measure: `op` aggregated by a box mean of the given radius. The response is

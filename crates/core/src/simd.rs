@@ -11,9 +11,35 @@
 //! Call such a kernel inside a rayon task (per row or per chunk): code that the kernel calls
 //! is compiled for AVX2 only where it is inlined into it (`#[inline(always)]` helpers).
 
+#[cfg(test)]
+thread_local! {
+    /// Set by [`plain`]: kernels on this thread take their baseline copy.
+    static PLAIN: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with every kernel it calls on this thread, and in a pool of one thread its
+/// rayon tasks, taking the baseline (SSE2) copy: for tests that compare the two copies.
+#[cfg(test)]
+pub fn plain<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a one-thread pool");
+    pool.install(|| {
+        PLAIN.with(|p| p.set(true));
+        let r = f();
+        PLAIN.with(|p| p.set(false));
+        r
+    })
+}
+
 /// Whether this CPU has AVX2 (the detection is cached by the standard library).
 #[inline]
 pub fn has_avx2() -> bool {
+    #[cfg(test)]
+    if PLAIN.with(|p| p.get()) {
+        return false;
+    }
     #[cfg(target_arch = "x86_64")]
     {
         is_x86_feature_detected!("avx2")
@@ -71,18 +97,19 @@ mod tests {
     }
 
     #[test]
+    fn plain_runs_the_baseline_copy_on_its_thread_only() {
+        assert!(!super::plain(super::has_avx2));
+        #[cfg(target_arch = "x86_64")]
+        assert_eq!(super::has_avx2(), is_x86_feature_detected!("avx2"));
+    }
+
+    #[test]
     fn a_kernel_gives_the_values_of_its_plain_body() {
         let mut v: Vec<f32> = (0..800).map(|i| (i as f32 * 0.37).sin()).collect();
         let mut w = v.clone();
         let s = scaled_sum(&mut v, 1.7);
-        let mut lanes = [0f32; 8];
-        for c in w.chunks_exact_mut(8) {
-            for l in 0..8 {
-                c[l] *= 1.7;
-                lanes[l] += c[l];
-            }
-        }
-        assert_eq!(s.to_bits(), lanes.iter().sum::<f32>().to_bits());
+        let t = super::plain(|| scaled_sum(&mut w, 1.7));
+        assert_eq!(s.to_bits(), t.to_bits());
         assert_eq!(v, w);
     }
 }

@@ -693,6 +693,29 @@ mod tests {
     }
 
     #[test]
+    fn avx2_rows_give_the_baseline_bits() {
+        let mut rng = crate::test_rng::Lcg(5);
+        let (w, h) = (53, 21);
+        let u = Plane::from_vec(w, h, (0..w * h).map(|_| 20.0 * rng.next()).collect());
+        let c: Vec<f32> = (0..w * h).map(|_| 0.25 + rng.next()).collect();
+        let params = RofParams {
+            lambda: 0.7,
+            tau: 0.25,
+            tolerance: 1e-4,
+            max_iterations: 200,
+        };
+        let (a, ra) = rof_weighted(&u, &c, &params);
+        let (b, rb) = crate::simd::plain(|| rof_weighted(&u, &c, &params));
+        assert_eq!(ra, rb);
+        assert!(ra.iterations > 20, "{ra:?}");
+        assert!(a
+            .data
+            .iter()
+            .zip(&b.data)
+            .all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+
+    #[test]
     fn weighted_rof_with_unit_weights_is_rof() {
         let u = noisy_steps(48, 32);
         let params = RofParams {
