@@ -455,17 +455,24 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
     /// The row then expects the next step: a caller may feed several steps to a row while it
     /// is in cache, and then calls [`CurveTracker::finish_step`] once per step.
     pub fn step_row(&mut self, values: &[f32], peaked: &mut [bool]) {
+        step_row(self, values, peaked)
+    }
+}
+
+crate::avx2_kernel! {
+    /// [`CurveRow::step_row`].
+    fn step_row[const HALF: usize](row: &mut CurveRow<'_, HALF>, values: &[f32], peaked: &mut [bool]) {
         let n = values.len();
-        let k = self.k;
+        let k = row.k;
         let (best, best_k, sum) = (
-            &mut self.best[..n],
-            &mut self.best_k[..n],
-            &mut self.sum[..n],
+            &mut row.best[..n],
+            &mut row.best_k[..n],
+            &mut row.sum[..n],
         );
         let (before, after, recent) = (
-            &mut self.before[..n],
-            &mut self.after[..n],
-            &mut self.recent[..n],
+            &mut row.before[..n],
+            &mut row.after[..n],
+            &mut row.recent[..n],
         );
         let peaked = &mut peaked[..n];
         // Lanes of 8 pixels, every field a bitwise select on the lane's mask (so the lanes
@@ -507,8 +514,113 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
                 &mut p1[one(x)],
             );
         }
-        self.k += 1;
+        row.k += 1;
     }
+}
+
+crate::avx2_kernel! {
+    /// [`CurveTracker::fit_mean_sigma_into`].
+    // `!(a < b)` on purpose: NaN must fail each test as the scalar fit's early returns do.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    fn fit_mean_sigma_into[const HALF: usize](
+        tracker: &CurveTracker<HALF>,
+        start: usize,
+        means: &mut [f32],
+        sigmas: &mut [f32],
+    ) {
+        assert_eq!(means.len(), sigmas.len(), "one σ per mean");
+        const L: usize = 8;
+        // The window's slots in fit order: the argmax, then per j before and after.
+        let slots = 2 * HALF + 1;
+        assert!(slots <= 16, "windows of at most 16 samples");
+        let offset = |s: usize| -> f64 {
+            match s {
+                0 => 0.0,
+                s if s % 2 == 1 => -(s.div_ceil(2) as f64),
+                s => (s / 2) as f64,
+            }
+        };
+        // Per slot and lane: F (0 where missing) and ln F (0 where missing); made once, and
+        // only the window's slots reset per lane group.
+        let mut f = [[0f32; L]; 16];
+        let mut logs = [[0f64; L]; 16];
+        for (c, (mc, sc)) in means.chunks_mut(L).zip(sigmas.chunks_mut(L)).enumerate() {
+            let i0 = start + c * L;
+            let lanes = mc.len();
+            f[..slots].fill([0f32; L]);
+            logs[..slots].fill([0f64; L]);
+            let mut count = [0u32; L];
+            for j in 0..lanes {
+                let i = i0 + j;
+                // The argmax is always a sample (as in the window); the others where seen.
+                let mut put = |s: usize, v: f32| {
+                    f[s][j] = v;
+                    logs[s][j] = (v + LN_EPSILON as f32).ln() as f64;
+                    count[j] += 1;
+                };
+                put(0, tracker.best[i]);
+                for h in 0..HALF {
+                    for (s, v) in [
+                        (2 * h + 1, tracker.before[i][h]),
+                        (2 * h + 2, tracker.after[i][h]),
+                    ] {
+                        if !v.is_nan() {
+                            put(s, v);
+                        }
+                    }
+                }
+            }
+            // Element-wise over the 8 lanes (the unused ones compute on zeros), each
+            // operation its own loop so that it vectorises; per lane the same operations in
+            // the same order as the scalar fit.
+            let mut inv_peak = [0f64; L];
+            for (j, ip) in inv_peak.iter_mut().enumerate() {
+                let peak = (0..slots).map(|s| f[s][j]).fold(0f32, f32::max).max(1e-30);
+                *ip = 1.0 / peak as f64;
+            }
+            let (mut sm, mut r) = ([[0f64; L]; 5], [[0f64; L]; 3]);
+            for s in 0..slots {
+                let t = offset(s);
+                for j in 0..L {
+                    let fv = f[s][j] as f64 * inv_peak[j];
+                    let (wgt, l) = (fv * fv, logs[s][j]);
+                    let mut tp = 1.0;
+                    for q in sm.iter_mut() {
+                        q[j] += wgt * tp;
+                        tp *= t;
+                    }
+                    r[0][j] += wgt * l;
+                    r[1][j] += wgt * l * t;
+                    r[2][j] += wgt * l * t * t;
+                }
+            }
+            let (mut t_out, mut s_out) = ([0f32; L], [0f32; L]);
+            for j in 0..L {
+                let s = |q: usize| sm[q][j];
+                let c00 = s(2) * s(4) - s(3) * s(3);
+                let c01 = s(2) * s(3) - s(1) * s(4);
+                let c02 = s(1) * s(3) - s(2) * s(2);
+                let det = s(0) * c00 + s(1) * c01 + s(2) * c02;
+                let inv_det = 1.0 / det;
+                let c11 = s(0) * s(4) - s(2) * s(2);
+                let c12 = s(1) * s(2) - s(0) * s(3);
+                let c22 = s(0) * s(2) - s(1) * s(1);
+                let (r0, r1, r2) = (r[0][j], r[1][j], r[2][j]);
+                let b = (c01 * r0 + c11 * r1 + c12 * r2) * inv_det;
+                let cc = (c02 * r0 + c12 * r1 + c22 * r2) * inv_det;
+                let mean = (-b / (2.0 * cc)).clamp(-1.0, 1.0);
+                let sigma = (-1.0 / (2.0 * cc)).sqrt();
+                // The scalar fit's early returns, as comparisons that NaN fails the same way.
+                let fitted = count[j] >= 3 && !(det.abs() < 1e-18) && !(cc >= -MIN_CURVATURE);
+                t_out[j] = if fitted { mean as f32 } else { 0.0 };
+                s_out[j] = if fitted { sigma as f32 } else { f32::NAN };
+            }
+            for j in 0..lanes {
+                mc[j] = tracker.best_k[i0 + j] as f32 + t_out[j];
+                sc[j] = s_out[j];
+            }
+        }
+        }
 }
 
 /// Running per-pixel state for a windowed Gaussian fit of one focus curve: the argmax, the
@@ -649,98 +761,7 @@ impl<const HALF: usize> CurveTracker<HALF> {
     // `!(a < b)` on purpose: NaN must fail each test as the scalar fit's early returns do.
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn fit_mean_sigma_into(&self, start: usize, means: &mut [f32], sigmas: &mut [f32]) {
-        assert_eq!(means.len(), sigmas.len(), "one σ per mean");
-        const L: usize = 8;
-        // The window's slots in fit order: the argmax, then per j before and after.
-        let slots = 2 * HALF + 1;
-        assert!(slots <= 16, "windows of at most 16 samples");
-        let offset = |s: usize| -> f64 {
-            match s {
-                0 => 0.0,
-                s if s % 2 == 1 => -(s.div_ceil(2) as f64),
-                s => (s / 2) as f64,
-            }
-        };
-        // Per slot and lane: F (0 where missing) and ln F (0 where missing); made once, and
-        // only the window's slots reset per lane group.
-        let mut f = [[0f32; L]; 16];
-        let mut logs = [[0f64; L]; 16];
-        for (c, (mc, sc)) in means.chunks_mut(L).zip(sigmas.chunks_mut(L)).enumerate() {
-            let i0 = start + c * L;
-            let lanes = mc.len();
-            f[..slots].fill([0f32; L]);
-            logs[..slots].fill([0f64; L]);
-            let mut count = [0u32; L];
-            for j in 0..lanes {
-                let i = i0 + j;
-                // The argmax is always a sample (as in the window); the others where seen.
-                let mut put = |s: usize, v: f32| {
-                    f[s][j] = v;
-                    logs[s][j] = (v + LN_EPSILON as f32).ln() as f64;
-                    count[j] += 1;
-                };
-                put(0, self.best[i]);
-                for h in 0..HALF {
-                    for (s, v) in [
-                        (2 * h + 1, self.before[i][h]),
-                        (2 * h + 2, self.after[i][h]),
-                    ] {
-                        if !v.is_nan() {
-                            put(s, v);
-                        }
-                    }
-                }
-            }
-            // Element-wise over the 8 lanes (the unused ones compute on zeros), each
-            // operation its own loop so that it vectorises; per lane the same operations in
-            // the same order as the scalar fit.
-            let mut inv_peak = [0f64; L];
-            for (j, ip) in inv_peak.iter_mut().enumerate() {
-                let peak = (0..slots).map(|s| f[s][j]).fold(0f32, f32::max).max(1e-30);
-                *ip = 1.0 / peak as f64;
-            }
-            let (mut sm, mut r) = ([[0f64; L]; 5], [[0f64; L]; 3]);
-            for s in 0..slots {
-                let t = offset(s);
-                for j in 0..L {
-                    let fv = f[s][j] as f64 * inv_peak[j];
-                    let (wgt, l) = (fv * fv, logs[s][j]);
-                    let mut tp = 1.0;
-                    for q in sm.iter_mut() {
-                        q[j] += wgt * tp;
-                        tp *= t;
-                    }
-                    r[0][j] += wgt * l;
-                    r[1][j] += wgt * l * t;
-                    r[2][j] += wgt * l * t * t;
-                }
-            }
-            let (mut t_out, mut s_out) = ([0f32; L], [0f32; L]);
-            for j in 0..L {
-                let s = |q: usize| sm[q][j];
-                let c00 = s(2) * s(4) - s(3) * s(3);
-                let c01 = s(2) * s(3) - s(1) * s(4);
-                let c02 = s(1) * s(3) - s(2) * s(2);
-                let det = s(0) * c00 + s(1) * c01 + s(2) * c02;
-                let inv_det = 1.0 / det;
-                let c11 = s(0) * s(4) - s(2) * s(2);
-                let c12 = s(1) * s(2) - s(0) * s(3);
-                let c22 = s(0) * s(2) - s(1) * s(1);
-                let (r0, r1, r2) = (r[0][j], r[1][j], r[2][j]);
-                let b = (c01 * r0 + c11 * r1 + c12 * r2) * inv_det;
-                let cc = (c02 * r0 + c12 * r1 + c22 * r2) * inv_det;
-                let mean = (-b / (2.0 * cc)).clamp(-1.0, 1.0);
-                let sigma = (-1.0 / (2.0 * cc)).sqrt();
-                // The scalar fit's early returns, as comparisons that NaN fails the same way.
-                let fitted = count[j] >= 3 && !(det.abs() < 1e-18) && !(cc >= -MIN_CURVATURE);
-                t_out[j] = if fitted { mean as f32 } else { 0.0 };
-                s_out[j] = if fitted { sigma as f32 } else { f32::NAN };
-            }
-            for j in 0..lanes {
-                mc[j] = self.best_k[i0 + j] as f32 + t_out[j];
-                sc[j] = s_out[j];
-            }
-        }
+        fit_mean_sigma_into(self, start, means, sigmas)
     }
 
     /// The samples (offset, F) around pixel i's argmax, and how many.
@@ -888,7 +909,11 @@ mod window_tests {
                 }
             }
         }
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let bits = |v: &[f32]| {
+            v.iter()
+                .map(|&x| crate::simd::value_bits(x))
+                .collect::<Vec<_>>()
+        };
         assert_eq!(plain.best_k, fast.best_k);
         assert_eq!(bits(&plain.before), bits(&fast.before));
         assert_eq!(bits(&plain.after), bits(&fast.after));
@@ -946,8 +971,11 @@ mod window_tests {
                 for j in 0..len {
                     let (m, s) = t.fit_mean_sigma(start + j);
                     assert_eq!(
-                        (means[j].to_bits(), sigmas[j].to_bits()),
-                        (m.to_bits(), s.to_bits()),
+                        (
+                            crate::simd::value_bits(means[j]),
+                            crate::simd::value_bits(sigmas[j])
+                        ),
+                        (crate::simd::value_bits(m), crate::simd::value_bits(s)),
                         "steps {steps}, pixel {}: lanes ({}, {}), plain ({m}, {s})",
                         start + j,
                         means[j],

@@ -1939,7 +1939,11 @@ mod plain_pass_tests {
                 feed.push(st, last, &mut t2, &mut a2, &mut s2);
             }
             assert!(feed.pending.is_none() && feed.held.is_empty());
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let bits = |v: &[f32]| {
+                v.iter()
+                    .map(|&x| crate::simd::value_bits(x))
+                    .collect::<Vec<_>>()
+            };
             let flat = |v: &[[f32; FIT_HALF]]| bits(&v.concat());
             assert_eq!((t1.steps_seen, t2.steps_seen), (n, n));
             assert_eq!(t1.best_k, t2.best_k);

@@ -50,26 +50,39 @@ pub fn has_avx2() -> bool {
     }
 }
 
-/// `avx2_kernel! { fn name<'a>(arg: Type, ...) -> Ret { body } }`: a function whose body is
+/// The bits of `v`, every NaN as the same one: Rust leaves the sign and payload of a NaN
+/// result unspecified, and the compiler's two copies of a kernel may differ there, so tests
+/// of "the same values bit for bit" compare these.
+pub fn value_bits(v: f32) -> u32 {
+    if v.is_nan() {
+        f32::NAN.to_bits()
+    } else {
+        v.to_bits()
+    }
+}
+
+/// `avx2_kernel! { fn name(arg: Type, ...) -> Ret { body } }`: a function whose body is
 /// compiled both as it is and for AVX2, and which runs the AVX2 copy where the CPU has it
-/// (see the module doc). Arguments are plain identifiers (rebind them `mut` in the body).
+/// (see the module doc). Generic parameters go in brackets, `fn name[const N: usize](...)`,
+/// and must follow from the arguments' types. Arguments are plain identifiers (rebind them
+/// `mut` in the body).
 #[macro_export]
 macro_rules! avx2_kernel {
     (
         $(#[$meta:meta])*
-        $vis:vis fn $name:ident $(<$($lt:lifetime),* $(,)?>)? ( $($arg:ident : $ty:ty),* $(,)? )
+        $vis:vis fn $name:ident $([$($gen:tt)*])? ( $($arg:ident : $ty:ty),* $(,)? )
         $(-> $ret:ty)? $body:block
     ) => {
         $(#[$meta])*
-        $vis fn $name $(<$($lt),*>)? ( $($arg: $ty),* ) $(-> $ret)? {
+        $vis fn $name $(<$($gen)*>)? ( $($arg: $ty),* ) $(-> $ret)? {
             #[inline(always)]
             #[allow(clippy::too_many_arguments)]
-            fn body $(<$($lt),*>)? ( $($arg: $ty),* ) $(-> $ret)? $body
+            fn body $(<$($gen)*>)? ( $($arg: $ty),* ) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             if $crate::simd::has_avx2() {
                 #[target_feature(enable = "avx2")]
                 #[allow(clippy::too_many_arguments)]
-                unsafe fn avx2 $(<$($lt),*>)? ( $($arg: $ty),* ) $(-> $ret)? {
+                unsafe fn avx2 $(<$($gen)*>)? ( $($arg: $ty),* ) $(-> $ret)? {
                     body($($arg),*)
                 }
                 // SAFETY: the CPU has AVX2 (checked just above).
@@ -84,7 +97,7 @@ macro_rules! avx2_kernel {
 mod tests {
     crate::avx2_kernel! {
         /// A reduction in eight lanes and a scaling, as the kernels do.
-        fn scaled_sum<'a>(v: &'a mut [f32], k: f32) -> f32 {
+        fn scaled_sum(v: &mut [f32], k: f32) -> f32 {
             let mut lanes = [0f32; 8];
             for c in v.chunks_exact_mut(8) {
                 for l in 0..8 {

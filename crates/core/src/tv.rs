@@ -349,11 +349,11 @@ crate::avx2_kernel! {
 /// the last column). Branch-free over the row, so it vectorises; p stays exactly zero
 /// where the gradient is (the last column of pₓ, the last row of pᵧ), which lets the
 /// divergence use one formula everywhere.
-fn dual_row<'a>(
-    pxr: &'a mut [f32],
-    pyr: &'a mut [f32],
-    br: &'a [f32],
-    below: Option<&'a [f32]>,
+fn dual_row(
+    pxr: &mut [f32],
+    pyr: &mut [f32],
+    br: &[f32],
+    below: Option<&[f32]>,
     sigma: f32,
 ) {
     let w = pxr.len();
@@ -423,15 +423,15 @@ impl PrimalStep {
 
 crate::avx2_kernel! {
     /// [`PrimalStep::row`].
-    fn primal_row<'a>(
+    fn primal_row(
         step: PrimalStep,
-        dr: &'a mut [f32],
-        br: &'a mut [f32],
-        pxr: &'a [f32],
-        pyr: &'a [f32],
-        above: &'a [f32],
-        ur: &'a [f32],
-        cr: &'a [f32],
+        dr: &mut [f32],
+        br: &mut [f32],
+        pxr: &[f32],
+        pyr: &[f32],
+        above: &[f32],
+        ur: &[f32],
+        cr: &[f32],
     ) -> f32 {
         let PrimalStep { tau, lambda, theta } = step;
         let update = |d: &mut f32, b: &mut f32, div: f32, u: f32, c: f32| -> f32 {
