@@ -207,25 +207,7 @@ impl Resampler {
     /// same arithmetic as [`Resampler::sample`], so the two agree bit for bit.
     #[inline]
     pub fn row(&self, frame: &Plane, y: usize, scratch: &mut Vec<f32>, out: &mut [f32]) {
-        let w = frame.width;
-        let (y0, y1, fy) = self.ys[y].get();
-        let (r0, r1) = (
-            &frame.data[y0 * w..(y0 + 1) * w],
-            &frame.data[y1 * w..(y1 + 1) * w],
-        );
-        scratch.clear();
-        scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| a + (b - a) * fy));
-        let v = &scratch[..];
-        // Along a run both taps are shifted slices of the blended row: the loop vectorises.
-        let shifted = |x: usize, d: isize| x.wrapping_add_signed(d);
-        for r in &self.runs {
-            let (s, e) = (r.start, r.end);
-            let p = &v[shifted(s, r.d0)..shifted(e, r.d0)];
-            let q = &v[shifted(s, r.d1)..shifted(e, r.d1)];
-            for (((o, &p), &q), &f) in out[s..e].iter_mut().zip(p).zip(q).zip(&self.fx[s..e]) {
-                *o = p + (q - p) * f;
-            }
-        }
+        resample_row(self, frame, y, scratch, out)
     }
 
     /// [`warp`]`(frame)` at one pixel.
@@ -246,17 +228,7 @@ impl Resampler {
     /// source rows blended into `scratch` (3 floats a pixel), for [`Resampler::rgb_at`].
     #[inline]
     pub fn rgb_row(&self, frame: &RgbImage, y: usize, scratch: &mut Vec<f32>) {
-        let w3 = 3 * frame.width;
-        let (y0, y1, fy) = self.ys[y].get();
-        let (r0, r1) = (
-            &frame.data[y0 * w3..(y0 + 1) * w3],
-            &frame.data[y1 * w3..(y1 + 1) * w3],
-        );
-        scratch.clear();
-        scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| {
-            let (a, b) = (a as f32, b as f32);
-            a + (b - a) * fy
-        }));
+        resample_rgb_row(self, frame, y, scratch)
     }
 
     /// Pixel x of the warped row whose [`Resampler::rgb_row`] is `row`; equal to
@@ -284,6 +256,48 @@ impl Resampler {
             })
         };
         lerp_rgb(&v(x0), &v(x1), fx)
+    }
+}
+
+crate::avx2_kernel! {
+    /// [`Resampler::row`].
+    fn resample_row(rs: &Resampler, frame: &Plane, y: usize, scratch: &mut Vec<f32>, out: &mut [f32]) {
+        let w = frame.width;
+        let (y0, y1, fy) = rs.ys[y].get();
+        let (r0, r1) = (
+            &frame.data[y0 * w..(y0 + 1) * w],
+            &frame.data[y1 * w..(y1 + 1) * w],
+        );
+        scratch.clear();
+        scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| a + (b - a) * fy));
+        let v = &scratch[..];
+        // Along a run both taps are shifted slices of the blended row: the loop vectorises.
+        let shifted = |x: usize, d: isize| x.wrapping_add_signed(d);
+        for r in &rs.runs {
+            let (s, e) = (r.start, r.end);
+            let p = &v[shifted(s, r.d0)..shifted(e, r.d0)];
+            let q = &v[shifted(s, r.d1)..shifted(e, r.d1)];
+            for (((o, &p), &q), &f) in out[s..e].iter_mut().zip(p).zip(q).zip(&rs.fx[s..e]) {
+                *o = p + (q - p) * f;
+            }
+        }
+    }
+}
+
+crate::avx2_kernel! {
+    /// [`Resampler::rgb_row`].
+    fn resample_rgb_row(rs: &Resampler, frame: &RgbImage, y: usize, scratch: &mut Vec<f32>) {
+        let w3 = 3 * frame.width;
+        let (y0, y1, fy) = rs.ys[y].get();
+        let (r0, r1) = (
+            &frame.data[y0 * w3..(y0 + 1) * w3],
+            &frame.data[y1 * w3..(y1 + 1) * w3],
+        );
+        scratch.clear();
+        scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| {
+            let (a, b) = (a as f32, b as f32);
+            a + (b - a) * fy
+        }));
     }
 }
 

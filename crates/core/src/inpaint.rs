@@ -470,14 +470,7 @@ fn solve_level(
             .zip(p.par_chunks(CHUNK))
             .zip(ap.par_chunks(CHUNK))
             .zip(inv_diag.par_chunks(CHUNK))
-            .map(|(((((x, r), z), p), ap), d)| {
-                for j in 0..x.len() {
-                    x[j] += step * p[j];
-                    r[j] -= step * ap[j];
-                    z[j] = r[j] * d[j];
-                }
-                (dot_f64(r, r), dot_f64(r, z))
-            })
+            .map(|(((((x, r), z), p), ap), d)| cg_update(step, x, r, z, p, ap, d))
             .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
         iterations += 1;
         rel = rr.sqrt() / b_norm;
@@ -487,11 +480,34 @@ fn solve_level(
     (x, iterations, rel)
 }
 
+crate::avx2_kernel! {
+    /// One chunk of CG's second pass: x += step·p, r −= step·Ap, z = r / diag; returns
+    /// (r·r, r·z).
+    fn cg_update(
+        step: f32,
+        x: &mut [f32],
+        r: &mut [f32],
+        z: &mut [f32],
+        p: &[f32],
+        ap: &[f32],
+        inv_diag: &[f32],
+    ) -> (f64, f64) {
+        let n = x.len();
+        let (r, z, p, ap, inv_diag) = (&mut r[..n], &mut z[..n], &p[..n], &ap[..n], &inv_diag[..n]);
+        for j in 0..n {
+            x[j] += step * p[j];
+            r[j] -= step * ap[j];
+            z[j] = r[j] * inv_diag[j];
+        }
+        (dot_f64(r, r), dot_f64(r, z))
+    }
+}
+
 /// Elements per task of the elementwise CG passes.
 const CHUNK: usize = 4096;
 
+crate::avx2_kernel! {
 /// Σ a·b in f64, over eight lanes (so it vectorises; the lanes are summed at the end).
-#[inline]
 fn dot_f64(a: &[f32], b: &[f32]) -> f64 {
     const L: usize = 8;
     let mut acc = [0f64; L];
@@ -504,6 +520,7 @@ fn dot_f64(a: &[f32], b: &[f32]) -> f64 {
     }
     let tail: f64 = ra.iter().zip(rb).map(|(&x, &y)| x as f64 * y as f64).sum();
     acc.iter().sum::<f64>() + tail
+}
 }
 
 /// The fill's operator diag(c) + α L_w: the diagonal, and the link weights to the right
@@ -556,10 +573,24 @@ impl Operator<'_> {
         tmp: &mut Vec<f32>,
         out: &mut [f32],
     ) {
-        let (w, h) = (self.w, self.h);
+        apply_row_with(self, row, fill, s, tmp, out)
+    }
+}
+
+crate::avx2_kernel! {
+    /// [`Operator::apply_row_with`].
+    fn apply_row_with[F: Fn(usize, &mut Vec<f32>)](
+        op: &Operator<'_>,
+        row: usize,
+        fill: F,
+        s: &mut RowScratch,
+        tmp: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        let (w, h) = (op.w, op.h);
         let o = row * w;
         fill(row, &mut s.mid);
-        let (diag, wr) = (&self.diag[o..o + w], &self.wr[o..o + w]);
+        let (diag, wr) = (&op.diag[o..o + w], &op.wr[o..o + w]);
         let mid = &s.mid[..w];
         // The diagonal and the row's own links.
         for c in 0..w {
@@ -575,7 +606,7 @@ impl Operator<'_> {
         if row > 0 {
             fill(row - 1, tmp);
             std::mem::swap(&mut s.up, tmp);
-            let wu = &self.wd[o - w..o];
+            let wu = &op.wd[o - w..o];
             for ((o, &u), &wt) in out.iter_mut().zip(&s.up[..w]).zip(wu) {
                 *o -= wt * u;
             }
@@ -583,7 +614,7 @@ impl Operator<'_> {
         if row + 1 < h {
             fill(row + 1, tmp);
             std::mem::swap(&mut s.down, tmp);
-            let wd = &self.wd[o..o + w];
+            let wd = &op.wd[o..o + w];
             for ((o, &d), &wt) in out.iter_mut().zip(&s.down[..w]).zip(wd) {
                 *o -= wt * d;
             }
@@ -708,6 +739,50 @@ mod edge_aware_tests {
             },
         );
         assert!((u.at(19, 5) - 2.0).abs() > 1.0);
+    }
+
+    /// The operator rows, dot products and updates compiled for AVX2 give the baseline's
+    /// bits (both in one thread: the parallel sums' grouping follows the thread count).
+    #[test]
+    fn avx2_kernels_give_the_baseline_bits() {
+        let (w, h) = (300, 37);
+        let f = Plane::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| ((i % w) as f32 / 30.0).sin() * 3.0 + 5.0)
+                .collect(),
+        );
+        let mut guide = RgbImage::new(w, h);
+        for i in 0..w * h {
+            let v = if (i % w) < 150 { 60 } else { 190 } + (i % 7) as u8;
+            guide.data[3 * i..3 * i + 3].copy_from_slice(&[v, v / 2, v]);
+        }
+        let conf: Vec<f32> = (0..w * h)
+            .map(|i| {
+                if (i % w) % 50 < 30 {
+                    0.5 + (i % 3) as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let params = EdgeAwareParams::default();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let (fast, rf) = one.install(|| edge_aware_fill(&f, &conf, &guide, &params));
+        let (plain, rp) = crate::simd::plain(|| edge_aware_fill(&f, &conf, &guide, &params));
+        assert_eq!(rf, rp);
+        assert!(rf.iterations > 5, "{rf:?}");
+        let bits = |p: &Plane| {
+            p.data
+                .iter()
+                .map(|&v| crate::simd::value_bits(v))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&fast), bits(&plain));
     }
 
     #[test]
