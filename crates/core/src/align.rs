@@ -328,6 +328,7 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
     RgbImage::from_vec(w, h, out)
 }
 
+crate::avx2_kernel! {
 /// Halves an image by 2×2 box averaging (odd last row/column dropped).
 pub fn half(p: &Plane) -> Plane {
     let (w, h) = (p.width / 2, p.height / 2);
@@ -348,6 +349,7 @@ pub fn half(p: &Plane) -> Plane {
         }
     }
     Plane::from_vec(w, h, out)
+}
 }
 
 /// Downscales by 2^levels.

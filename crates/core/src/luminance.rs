@@ -70,13 +70,8 @@ impl LumaSum {
     /// not a multiple of 8.
     pub fn add(&mut self, y: &[f32]) {
         assert!(self.len.is_multiple_of(8), "a piece after the tail");
-        let chunks = y.chunks_exact(8);
-        let rest = chunks.remainder();
-        for c in chunks {
-            for (lane, &v) in self.lanes.iter_mut().zip(c) {
-                *lane += v as f64;
-            }
-        }
+        add_to_lanes(&mut self.lanes, y);
+        let rest = y.chunks_exact(8).remainder();
         if !rest.is_empty() {
             self.tail = rest.iter().map(|&v| v as f64).sum();
         }
@@ -88,6 +83,17 @@ impl LumaSum {
             return 0.0;
         }
         (self.lanes.iter().sum::<f64>() + self.tail) / self.len as f64
+    }
+}
+
+crate::avx2_kernel! {
+    /// [`LumaSum::add`]'s whole lanes: pixel i of `y` into lane i mod 8.
+    fn add_to_lanes(lanes: &mut [f64; 8], y: &[f32]) {
+        for c in y.chunks_exact(8) {
+            for (lane, &v) in lanes.iter_mut().zip(c) {
+                *lane += v as f64;
+            }
+        }
     }
 }
 

@@ -399,36 +399,11 @@ impl Band {
             .zip(&self.inv_sums)
             .map(|((&p, wts), &inv)| {
                 let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
-                let mut s = 0f32;
-                let side = 2 * r as usize + 1;
                 if x >= r && x + r < w as isize {
-                    // Interior columns: each window row is one contiguous slice, summed in
-                    // eight lanes (a single running sum is a chain of dependent additions
-                    // that does not vectorise), the lanes carried across the rows.
-                    const L: usize = 8;
-                    let (mut lanes, mut tail) = ([0f32; L], [0f32; L]);
-                    for (dy, wrow) in (-r..=r).zip(wts.chunks_exact(side)) {
-                        let row = &response.data[mirror(y + dy, h) * w..][..w];
-                        let row = &row[(x - r) as usize..][..side];
-                        let (wc, rc) = (wrow.chunks_exact(L), row.chunks_exact(L));
-                        for (t, (&a, &b)) in tail
-                            .iter_mut()
-                            .zip(wc.remainder().iter().zip(rc.remainder()))
-                        {
-                            *t += a as f32 * b;
-                        }
-                        for (a, b) in wc.zip(rc) {
-                            for l in 0..L {
-                                lanes[l] += a[l] as f32 * b[l];
-                            }
-                        }
-                    }
-                    for (a, b) in lanes.iter().zip(&tail) {
-                        s += a + b;
-                    }
-                    return s * inv;
+                    let (x, r) = (x as usize, r as usize);
+                    return interior_window_sum(wts, &response.data, w, h, x, y, r) * inv;
                 }
-                let mut t = 0;
+                let (mut s, mut t) = (0f32, 0);
                 for dy in -r..=r {
                     let row = &response.data[mirror(y + dy, h) * w..][..w];
                     for dx in -r..=r {
@@ -439,6 +414,47 @@ impl Band {
                 s * inv
             })
             .collect()
+    }
+}
+
+crate::avx2_kernel! {
+    /// Σ of `wts` (row-major, (2r+1)² of them) times the window of `response` (w × h)
+    /// around (x, y), for x at least r from both sides: each window row is one contiguous
+    /// slice, summed in eight lanes (a single running sum is a chain of dependent additions
+    /// that does not vectorise), the lanes carried across the rows.
+    fn interior_window_sum(
+        wts: &[u8],
+        response: &[f32],
+        w: usize,
+        h: usize,
+        x: usize,
+        y: isize,
+        r: usize,
+    ) -> f32 {
+        const L: usize = 8;
+        let side = 2 * r + 1;
+        let (mut lanes, mut tail) = ([0f32; L], [0f32; L]);
+        for (dy, wrow) in (-(r as isize)..=r as isize).zip(wts.chunks_exact(side)) {
+            let row = &response[mirror(y + dy, h) * w..][..w];
+            let row = &row[x - r..][..side];
+            let (wc, rc) = (wrow.chunks_exact(L), row.chunks_exact(L));
+            for (t, (&a, &b)) in tail
+                .iter_mut()
+                .zip(wc.remainder().iter().zip(rc.remainder()))
+            {
+                *t += a as f32 * b;
+            }
+            for (a, b) in wc.zip(rc) {
+                for l in 0..L {
+                    lanes[l] += a[l] as f32 * b[l];
+                }
+            }
+        }
+        let mut s = 0f32;
+        for (a, b) in lanes.iter().zip(&tail) {
+            s += a + b;
+        }
+        s
     }
 }
 
@@ -1012,25 +1028,40 @@ mod tests {
 
     #[test]
     fn guided_means_match_the_plain_window_sum() {
-        let (w, h) = (19usize, 13usize);
+        // Small windows (all in the lanes' tail) and wide ones (whole lanes), near the
+        // borders (mirrored) and inside.
+        for (w, h, focus_radius) in [(19usize, 13usize, 1usize), (61, 41, 4)] {
+            guided_means_case(w, h, focus_radius);
+        }
+    }
+
+    fn guided_means_case(w: usize, h: usize, focus_radius: usize) {
         let guide = noise_rgb(w, h, 3);
         let mut g = Lcg(11);
         let response = Plane::from_vec(w, h, (0..w * h).map(|_| g.next()).collect());
         // Unreliable: a block touching the border, so that band windows are mirrored.
+        let b = 9.max(6 * focus_radius);
         let confidence: Vec<f32> = (0..w * h)
-            .map(|i| if i % w < 9 && i / w < 9 { 0.0 } else { 1.0 })
+            .map(|i| if i % w < b && i / w < b { 0.0 } else { 1.0 })
             .collect();
         // (A noise guide is all texture: every region counts here.)
         let params = EdgeParams {
             min_share: 0.0,
             max_region_texture: f32::INFINITY,
-            ..EdgeParams::for_focus_radius(1)
+            ..EdgeParams::for_focus_radius(focus_radius)
         };
         let band = Band::select(&confidence, &guide, &params);
         assert!(!band.is_empty());
         let kernel = ColourKernel::new(params.colour_sigma);
         let r = params.radius as isize;
         let means = band.guided_means(&response);
+        let plain = crate::simd::plain(|| band.guided_means(&response));
+        let bits = |v: &[f32]| {
+            v.iter()
+                .map(|&x| crate::simd::value_bits(x))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&means), bits(&plain), "AVX2 and baseline copies");
         for (&p, &m) in band.pixels.iter().zip(&means) {
             let (x, y) = ((p as usize % w) as isize, (p as usize / w) as isize);
             let c = &guide.data[3 * p as usize..3 * p as usize + 3];

@@ -479,6 +479,15 @@ unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> (usize, [f64; 8]) {
     (i, lanes)
 }
 
+dualbracket_core::avx2_kernel! {
+    /// 8-bit grey to luma in [0, 1].
+    fn grey_to_luma(grey: &[u8], luma: &mut [f32]) {
+        for (l, &p) in luma.iter_mut().zip(grey) {
+            *l = p as f32 / 255.0;
+        }
+    }
+}
+
 fn to_frame(
     path: &Path,
     width: usize,
@@ -540,9 +549,7 @@ fn to_frame(
             // Summed a piece at a time while it is in cache.
             let mut sum = LumaSum::new();
             for (l, p) in luma.chunks_mut(4096).zip(v[..n].chunks(4096)) {
-                for (l, &p) in l.iter_mut().zip(p) {
-                    *l = p as f32 / 255.0;
-                }
+                grey_to_luma(p, l);
                 sum.add(l);
             }
             mean = Some(sum.mean());
