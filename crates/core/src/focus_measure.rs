@@ -532,7 +532,10 @@ crate::avx2_kernel! {
 fn window_sums(src: &[f32], stride: usize, d: usize, scale: f32, out: &mut [f32]) {
     const L: usize = 32;
     let n = out.len();
-    let lane = |x: usize, out: &mut [f32]| {
+    // A nested function, not a closure: a closure is compiled apart from the kernel (for
+    // the baseline target, not AVX2) unless the compiler happens to inline it.
+    #[inline(always)]
+    fn lane(src: &[f32], stride: usize, d: usize, scale: f32, x: usize, out: &mut [f32]) {
         let mut acc = [0f32; L];
         for t in 0..d {
             let s = &src[t * stride + x..][..L];
@@ -543,7 +546,7 @@ fn window_sums(src: &[f32], stride: usize, d: usize, scale: f32, out: &mut [f32]
         for (o, a) in out[x..x + L].iter_mut().zip(acc) {
             *o = a * scale;
         }
-    };
+    }
     if n < L {
         for x in 0..n {
             let mut acc = 0f32;
@@ -555,10 +558,10 @@ fn window_sums(src: &[f32], stride: usize, d: usize, scale: f32, out: &mut [f32]
         return;
     }
     for x in (0..n - L + 1).step_by(L) {
-        lane(x, out);
+        lane(src, stride, d, scale, x, out);
     }
     if !n.is_multiple_of(L) {
-        lane(n - L, out);
+        lane(src, stride, d, scale, n - L, out);
     }
 }
 }

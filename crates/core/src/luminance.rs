@@ -106,11 +106,13 @@ pub fn normalisation_factor(reference_mean: f64, frame_mean: f64) -> f32 {
     }
 }
 
+crate::avx2_kernel! {
 /// Y_i ← Y_i · factor.
 pub fn scale_in_place(y: &mut [f32], factor: f32) {
     if factor != 1.0 {
         y.iter_mut().for_each(|v| *v *= factor);
     }
+}
 }
 
 #[cfg(test)]
