@@ -1158,19 +1158,22 @@ fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32]) {
 /// without gathering the earlier one. Each held step costs a frame's colour (72 MB at 24 MP).
 const HELD_STEPS: usize = 2;
 
+/// Steps of a plain focus stack fed to the tracker in one pass over its state.
+const STEPS_PER_PASS: usize = 4;
+
 /// Feeds a plain focus stack's steps: two a pass (see [`plain_steps_pass`]), their colours
 /// held for [`HELD_STEPS`] and then gathered ([`gather_colour`]).
 struct PlainFeed {
-    /// The first step of a pass, waiting for the second.
-    pending: Option<PlainStep>,
+    /// The first steps of a pass, waiting for the rest.
+    pending: Vec<PlainStep>,
     held: std::collections::VecDeque<HeldColour>,
 }
 
 impl PlainFeed {
     fn new() -> Self {
         PlainFeed {
-            pending: None,
-            held: std::collections::VecDeque::with_capacity(HELD_STEPS + 2),
+            pending: Vec::with_capacity(STEPS_PER_PASS),
+            held: std::collections::VecDeque::with_capacity(HELD_STEPS + STEPS_PER_PASS),
         }
     }
 
@@ -1183,11 +1186,12 @@ impl PlainFeed {
         aif: &mut RgbImage,
         source_frame: &mut [u32],
     ) {
-        if self.pending.is_none() && !last {
-            self.pending = Some(step);
+        if self.pending.len() + 1 < STEPS_PER_PASS && !last {
+            self.pending.push(step);
             return;
         }
-        let steps: Vec<PlainStep> = self.pending.take().into_iter().chain([step]).collect();
+        let mut steps = std::mem::take(&mut self.pending);
+        steps.push(step);
         plain_steps_pass(&steps, tracker, source_frame);
         for st in steps {
             buffers::give_f32(st.measure.data);
@@ -1869,7 +1873,7 @@ mod plain_pass_tests {
     #[test]
     fn the_plain_feed_equals_one_step_at_a_time() {
         let (w, h) = (23, 17);
-        for n in [1, 2, 5, 7] {
+        for n in [1, 2, 4, 5, 7, 9] {
             let mut rng = Lcg(5 + n as u64);
             let make = |rng: &mut Lcg| -> Vec<PlainStep> {
                 (0..n)
@@ -1938,7 +1942,7 @@ mod plain_pass_tests {
                 let last = st.k + 1 == n;
                 feed.push(st, last, &mut t2, &mut a2, &mut s2);
             }
-            assert!(feed.pending.is_none() && feed.held.is_empty());
+            assert!(feed.pending.is_empty() && feed.held.is_empty());
             let bits = |v: &[f32]| {
                 v.iter()
                     .map(|&x| crate::simd::value_bits(x))
