@@ -1161,7 +1161,7 @@ const HELD_STEPS: usize = 2;
 /// Steps of a plain focus stack fed to the tracker in one pass over its state.
 const STEPS_PER_PASS: usize = 4;
 
-/// Feeds a plain focus stack's steps: two a pass (see [`plain_steps_pass`]), their colours
+/// Feeds a plain focus stack's steps: [`STEPS_PER_PASS`] a pass (see [`plain_steps_pass`]), their colours
 /// held for [`HELD_STEPS`] and then gathered ([`gather_colour`]).
 struct PlainFeed {
     /// The first steps of a pass, waiting for the rest.
@@ -1434,9 +1434,9 @@ fn dual_pipeline(
             }
             let wa = weights[a];
             if m == 1 {
-                // A plain focus stack: its steps feed the tracker two at a time, in one pass
+                // A plain focus stack: its steps feed the tracker four at a time, in one pass
                 // over the tracker's state (36 bytes a pixel, read and written once a pass), so
-                // that at large frames that memory traffic is halved; their colours are
+                // that at large frames that memory traffic is a quarter; their colours are
                 // gathered a few steps later, once per source that stands (PlainFeed).
                 let step = PlainStep {
                     k,
