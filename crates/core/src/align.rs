@@ -328,8 +328,8 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
     RgbImage::from_vec(w, h, out)
 }
 
-crate::avx2_kernel! {
-/// Halves an image by 2×2 box averaging (odd last row/column dropped).
+/// Halves an image by 2×2 box averaging (odd last row/column dropped). Not compiled for AVX2
+/// (see [`crate::simd`]): eight-wide it was no faster (720×480: 0.076 ms against 0.063–0.070).
 pub fn half(p: &Plane) -> Plane {
     let (w, h) = (p.width / 2, p.height / 2);
     // Written in full: a pooled buffer will do (at 24 MP the first level is 24 MB a frame).
@@ -349,7 +349,6 @@ pub fn half(p: &Plane) -> Plane {
         }
     }
     Plane::from_vec(w, h, out)
-}
 }
 
 /// Downscales by 2^levels.

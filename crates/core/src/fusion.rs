@@ -43,13 +43,15 @@ pub fn fuse(mus: &[Plane], weights: &[f32]) -> Plane {
     Plane::from_vec(w, h, out)
 }
 
-crate::avx2_kernel! {
 /// One row of one aperture's focus measure folded into the dual method's per-step state:
 /// `combined += w_a · v` (the aperture-weighted curve, DESIGN.md §3), the aperture's running
 /// argmax over focus steps (`ap_best`, `ap_k`: the thesis's credibility spread), and the
 /// step's best aperture (`step_best`, `step_a`: where the all-in-focus colour comes from).
-/// Selects without branches, so the row vectorises; a NaN measure changes no maximum.
+/// Selects without branches, so the row vectorises; a NaN measure changes no maximum. Not
+/// compiled for AVX2 (see [`crate::simd`]): eight-wide it took 3× as long (720×480, one
+/// thread: 0.76–0.94 ms against 0.24–0.25 ms), the u16 selects mixed with f32 lanes.
 #[allow(clippy::too_many_arguments)]
+#[inline]
 pub fn fold_aperture_row(
     row: &[f32],
     weight: f32,
@@ -111,7 +113,6 @@ pub fn fold_aperture_row(
         (&mut ap_best[r.clone()], &mut ap_k[r.clone()]),
         (&mut step_best[r.clone()], &mut step_a[r]),
     );
-}
 }
 
 #[cfg(test)]

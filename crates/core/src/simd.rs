@@ -9,7 +9,14 @@
 //! test machine takes.
 //!
 //! Call such a kernel inside a rayon task (per row or per chunk): code that the kernel calls
-//! is compiled for AVX2 only where it is inlined into it (`#[inline(always)]` helpers).
+//! is compiled for AVX2 only where it is inlined into it (`#[inline(always)]` helpers and
+//! nested functions; a closure is compiled apart unless the compiler inlines it).
+//!
+//! Wider is not always faster: each kernel was timed both ways (one thread, alternating).
+//! TV's rows, the focus measure's, the resampler's, the lane fit and the luma sums gained
+//! (TV 1.78 → 0.80 ns a pixel and iteration at 720×480); the aperture fold took 3× as long
+//! and the curve tracker's step 8–10 % longer (u16 selects mixed with f32 lanes, interleaved
+//! `[f32; HALF]` fields), and the pyramid's halving gained nothing, so those stay as they are.
 
 #[cfg(test)]
 thread_local! {
