@@ -423,6 +423,7 @@ impl PrimalStep {
 
 crate::avx2_kernel! {
     /// [`PrimalStep::row`].
+    #[allow(clippy::too_many_arguments)]
     fn primal_row(
         step: PrimalStep,
         dr: &mut [f32],
