@@ -454,66 +454,65 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
     /// mispredictions or index checks.
     /// The row then expects the next step: a caller may feed several steps to a row while it
     /// is in cache, and then calls [`CurveTracker::finish_step`] once per step.
+    /// Not compiled for AVX2 (see [`crate::simd`]): eight-wide it ran
+    /// 8–10 % slower (criterion `curve tracker update 720x480`, alternating: 435–505 µs against
+    /// 520–575 µs), the interleaved `[f32; HALF]` fields costing more shuffles than the wider
+    /// vectors save.
     pub fn step_row(&mut self, values: &[f32], peaked: &mut [bool]) {
-        step_row(self, values, peaked)
-    }
-}
-
-/// [`CurveRow::step_row`]. Not compiled for AVX2 (see [`crate::simd`]): eight-wide it ran
-/// 8–10 % slower (criterion `curve tracker update 720x480`, alternating: 435–505 µs against
-/// 520–575 µs), the interleaved `[f32; HALF]` fields costing more shuffles than the wider
-/// vectors save.
-#[inline]
-fn step_row<const HALF: usize>(row: &mut CurveRow<'_, HALF>, values: &[f32], peaked: &mut [bool]) {
-    let n = values.len();
-    let k = row.k;
-    let (best, best_k, sum) = (&mut row.best[..n], &mut row.best_k[..n], &mut row.sum[..n]);
-    let (before, after, recent) = (
-        &mut row.before[..n],
-        &mut row.after[..n],
-        &mut row.recent[..n],
-    );
-    let peaked = &mut peaked[..n];
-    // Lanes of 8 pixels, every field a bitwise select on the lane's mask (so the lanes
-    // vectorise), then the rest of the row the same way.
-    const L: usize = 8;
-    let full = n - n % L;
-    let (v0, v1) = values.split_at(full);
-    let (b0, b1) = best.split_at_mut(full);
-    let (k0, k1) = best_k.split_at_mut(full);
-    let (s0, s1) = sum.split_at_mut(full);
-    let (bf0, bf1) = before.split_at_mut(full);
-    let (af0, af1) = after.split_at_mut(full);
-    let (r0, r1) = recent.split_at_mut(full);
-    let (p0, p1) = peaked.split_at_mut(full);
-    for (((((((v, b), bk), s), bf), af), r), p) in v0
-        .chunks_exact(L)
-        .zip(b0.chunks_exact_mut(L))
-        .zip(k0.chunks_exact_mut(L))
-        .zip(s0.chunks_exact_mut(L))
-        .zip(bf0.chunks_exact_mut(L))
-        .zip(af0.chunks_exact_mut(L))
-        .zip(r0.chunks_exact_mut(L))
-        .zip(p0.chunks_exact_mut(L))
-    {
-        step_lanes::<HALF, L>(k, v, b, bk, s, bf, af, r, p);
-    }
-    let m = n - full;
-    for x in 0..m {
-        let one = |x: usize| x..x + 1;
-        step_lanes::<HALF, 1>(
-            k,
-            &v1[one(x)],
-            &mut b1[one(x)],
-            &mut k1[one(x)],
-            &mut s1[one(x)],
-            &mut bf1[one(x)],
-            &mut af1[one(x)],
-            &mut r1[one(x)],
-            &mut p1[one(x)],
+        let n = values.len();
+        let k = self.k;
+        let (best, best_k, sum) = (
+            &mut self.best[..n],
+            &mut self.best_k[..n],
+            &mut self.sum[..n],
         );
+        let (before, after, recent) = (
+            &mut self.before[..n],
+            &mut self.after[..n],
+            &mut self.recent[..n],
+        );
+        let peaked = &mut peaked[..n];
+        // Lanes of 8 pixels, every field a bitwise select on the lane's mask (so the lanes
+        // vectorise), then the rest of the row the same way.
+        const L: usize = 8;
+        let full = n - n % L;
+        let (v0, v1) = values.split_at(full);
+        let (b0, b1) = best.split_at_mut(full);
+        let (k0, k1) = best_k.split_at_mut(full);
+        let (s0, s1) = sum.split_at_mut(full);
+        let (bf0, bf1) = before.split_at_mut(full);
+        let (af0, af1) = after.split_at_mut(full);
+        let (r0, r1) = recent.split_at_mut(full);
+        let (p0, p1) = peaked.split_at_mut(full);
+        for (((((((v, b), bk), s), bf), af), r), p) in v0
+            .chunks_exact(L)
+            .zip(b0.chunks_exact_mut(L))
+            .zip(k0.chunks_exact_mut(L))
+            .zip(s0.chunks_exact_mut(L))
+            .zip(bf0.chunks_exact_mut(L))
+            .zip(af0.chunks_exact_mut(L))
+            .zip(r0.chunks_exact_mut(L))
+            .zip(p0.chunks_exact_mut(L))
+        {
+            step_lanes::<HALF, L>(k, v, b, bk, s, bf, af, r, p);
+        }
+        let m = n - full;
+        for x in 0..m {
+            let one = |x: usize| x..x + 1;
+            step_lanes::<HALF, 1>(
+                k,
+                &v1[one(x)],
+                &mut b1[one(x)],
+                &mut k1[one(x)],
+                &mut s1[one(x)],
+                &mut bf1[one(x)],
+                &mut af1[one(x)],
+                &mut r1[one(x)],
+                &mut p1[one(x)],
+            );
+        }
+        self.k += 1;
     }
-    row.k += 1;
 }
 
 crate::avx2_kernel! {

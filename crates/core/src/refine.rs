@@ -240,20 +240,20 @@ pub fn weighted_median(
                         continue;
                     }
                 }
-                let o = &mut row[x];
+                // One pixel at a time: near the sides, or without AVX2.
+                let px = x;
                 x += 1;
                 if !valid[i] {
                     continue;
                 }
-                let x = x - 1;
                 // Column offsets: a plain run inside the image, clamped near its sides.
-                if x >= reach && x + reach < w {
+                if px >= reach && px + reach < w {
                     for (k, c) in cols.iter_mut().enumerate() {
-                        *c = x - reach + k * stride;
+                        *c = px - reach + k * stride;
                     }
                 } else {
                     for (c, &d) in cols.iter_mut().zip(&offs) {
-                        *c = clamp(x as isize + d, w);
+                        *c = clamp(px as isize + d, w);
                     }
                 }
                 let c = colour[i];
@@ -275,7 +275,7 @@ pub fn weighted_median(
                     }
                 }
                 if let Some(m) = median_by_select(&mut samples[..n]) {
-                    *o = m;
+                    row[px] = m;
                 }
             }
         });
@@ -345,16 +345,14 @@ impl<'a> SampleBlock<'a> {
         assert!(last <= w && rows.iter().all(|&r| (r + 1) * w <= self.vals.len()));
         assert!(centre + LANES <= self.vals.len());
         assert!(lanes.iter().all(|l| l.len() >= rows.len() * self.per_axis));
-        #[cfg(target_arch = "x86_64")]
         // SAFETY: built only where the CPU has AVX2 (new); every load stays inside the
         // planes and every store inside the lanes (the asserts above).
+        #[cfg(target_arch = "x86_64")]
         unsafe {
-            return self.gather_avx2(rows, first_col, centre, lanes);
+            self.gather_avx2(rows, first_col, centre, lanes)
         }
-        #[allow(unreachable_code)]
-        {
-            unreachable!("SampleBlock is only built with AVX2")
-        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("SampleBlock is only built with AVX2")
     }
 
     #[cfg(target_arch = "x86_64")]

@@ -315,7 +315,8 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
                     &zeros
                 };
                 let step = PrimalStep { tau, lambda, theta };
-                step.row(
+                primal_row(
+                    step,
                     dr,
                     br,
                     &px[r.clone()],
@@ -393,7 +394,7 @@ fn dual_row(
 }
 }
 
-/// The primal step of [`rof_weighted`] at one iteration's step sizes.
+/// The primal step of [`rof_weighted`] at one iteration's step sizes ([`primal_row`]).
 #[derive(Clone, Copy)]
 struct PrimalStep {
     tau: f32,
@@ -401,28 +402,11 @@ struct PrimalStep {
     theta: f32,
 }
 
-impl PrimalStep {
+crate::avx2_kernel! {
     /// dₙ₊₁ = (dₙ + τ div p + (τc/λ) u) / (1 + τc/λ) and d̄ = dₙ₊₁ + θ(dₙ₊₁ − dₙ) over one
     /// row, with div p = ∂ₓ⁻pₓ + ∂ᵧ⁻pᵧ by backward differences (pₓ of column −1 and `above`
     /// of row −1 are zero). Returns max |dₙ₊₁ − dₙ| over the row. Eight lanes of running
     /// maxima keep the loop vectorisable.
-    #[allow(clippy::too_many_arguments)]
-    fn row(
-        self,
-        dr: &mut [f32],
-        br: &mut [f32],
-        pxr: &[f32],
-        pyr: &[f32],
-        above: &[f32],
-        ur: &[f32],
-        cr: &[f32],
-    ) -> f32 {
-        primal_row(self, dr, br, pxr, pyr, above, ur, cr)
-    }
-}
-
-crate::avx2_kernel! {
-    /// [`PrimalStep::row`].
     #[allow(clippy::too_many_arguments)]
     fn primal_row(
         step: PrimalStep,
