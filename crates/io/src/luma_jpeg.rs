@@ -1,0 +1,929 @@
+//! A JPEG decoder for the luma of the common file: sequential Huffman (baseline or extended),
+//! 8-bit, grey or three components in one interleaved scan, the luma at the full sampling,
+//! restart intervals allowed. Everything else (progressive, arithmetic, 12-bit, CMYK, a scan
+//! per component, corrupt or truncated data) is left to zune-jpeg ([`Skip`]), which also
+//! keeps the last word on every error message.
+//!
+//! Why a decoder of our own: the luma of the frames other than each step's narrowest aperture
+//! is all the pipeline reads of them, and their entropy decoding was a third of the whole
+//! process's CPU. Two things make this one faster than a byte-at-a-time bit reader:
+//!
+//! - The scan's entropy-coded data is first copied without its stuffed zero bytes, split at
+//!   the restart markers (one `memchr` pass). The bit reader then refills 56 bits at a time
+//!   with one unaligned big-endian load and no per-byte test ("variant 4" of F. Giesen's
+//!   "Reading bits in far too many ways").
+//! - The chroma blocks are only walked through (their symbols decoded, never stored,
+//!   dequantised or transformed).
+//!
+//! The inverse DCT is zune-jpeg's integer transform (stb_image's, after the IJG's islow),
+//! computed column-wise on eight lanes in both passes so that it vectorises; the output is
+//! the same as zune-jpeg's luma byte for byte (tests compare the two on every sampling,
+//! restart interval, odd size and the real stacks in `shared/data`).
+
+/// Why a file was left to the general decoder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Skip {
+    /// A feature this decoder does not handle.
+    Unsupported(&'static str),
+    /// Data that does not decode (the general decoder then says what is wrong).
+    Corrupt(&'static str),
+}
+
+/// The decoded luma: `width`×`height` bytes, row by row.
+#[derive(Debug)]
+pub(crate) struct LumaImage {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Vec<u8>,
+}
+
+/// Bits of a code looked up in one table read.
+const FAST_BITS: u32 = 10;
+const FAST_SIZE: usize = 1 << FAST_BITS;
+
+/// The zeros an end of block skips: past any position in the block.
+const END_OF_BLOCK: u32 = 64;
+
+/// [`UNZIGZAG`] extended past the block: positions 64.. (an end of block, a run of zeros
+/// past the end) store into the scratch slot 64.
+const UNZIGZAG_PAST: [u8; 128] = {
+    let mut t = [64u8; 128];
+    let mut k = 0;
+    while k < 64 {
+        t[k] = UNZIGZAG[k];
+        k += 1;
+    }
+    t
+};
+
+/// Natural (row-major) index of the k-th coefficient in zigzag order.
+const UNZIGZAG: [u8; 64] = [
+    0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27,
+    20, 13, 6, 7, 14, 21, 28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22, 15, 23, 30, 37, 44, 51, 58,
+    59, 52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55, 62, 63,
+];
+
+/// A Huffman table, canonical codes decoded by lookup.
+struct Huffman {
+    /// The next FAST_BITS bits → (code length << 8) | symbol; 0 where the code is longer.
+    fast: Box<[u16; FAST_SIZE]>,
+    /// For AC tables, the next FAST_BITS bits → a whole coefficient when its code and its
+    /// value bits fit: (value << 16) | (zeros skipped << 8) | (code + value length); 0
+    /// otherwise. An end of block skips [`END_OF_BLOCK`] and a run of 16 zeros stores a zero
+    /// 15 on, so that the decode loop has one path.
+    ac: Box<[i32; FAST_SIZE]>,
+    /// Per code length l (1..=16): one past the largest code of that length, left-justified
+    /// to 16 bits; index 17 is a sentinel.
+    maxcode: [u32; 18],
+    /// Per length: index in `symbols` of its first code minus that code.
+    delta: [i32; 17],
+    symbols: [u8; 256],
+    count: usize,
+}
+
+/// The value of `size` JPEG magnitude bits `v` (size ≥ 1): negative when the top bit is 0.
+#[inline(always)]
+fn extend(v: i32, size: u32) -> i32 {
+    v - ((((v >> (size - 1)) & 1) ^ 1) * ((1 << size) - 1))
+}
+
+impl Huffman {
+    /// From a DHT table's 16 code counts and its symbols.
+    fn new(counts: &[u8; 16], symbols: &[u8]) -> Result<Self, Skip> {
+        let total: usize = counts.iter().map(|&c| c as usize).sum();
+        if total > 256 || total != symbols.len() {
+            return Err(Skip::Corrupt("Huffman table size"));
+        }
+        let mut t = Huffman {
+            fast: Box::new([0; FAST_SIZE]),
+            ac: Box::new([0; FAST_SIZE]),
+            maxcode: [0; 18],
+            delta: [0; 17],
+            symbols: [0; 256],
+            count: total,
+        };
+        t.symbols[..total].copy_from_slice(symbols);
+        let (mut code, mut k) = (0u32, 0usize);
+        for l in 1..=16u32 {
+            t.delta[l as usize] = k as i32 - code as i32;
+            for _ in 0..counts[l as usize - 1] {
+                if code >= 1 << l {
+                    return Err(Skip::Corrupt("Huffman table overfull"));
+                }
+                if l <= FAST_BITS {
+                    let shift = FAST_BITS - l;
+                    for j in 0..1u32 << shift {
+                        t.fast[((code << shift) | j) as usize] = ((l << 8) | symbols[k] as u32) as u16;
+                    }
+                }
+                code += 1;
+                k += 1;
+            }
+            t.maxcode[l as usize] = code << (16 - l);
+            code <<= 1;
+        }
+        t.maxcode[17] = u32::MAX;
+        // Whole coefficients: a code, then its value bits, within FAST_BITS; and the end of
+        // block (a skip to past the block) and the run of 16 zeros (a zero stored 15 on).
+        for (i, &f) in t.fast.iter().enumerate() {
+            if f == 0 {
+                continue;
+            }
+            let (len, sym) = ((f >> 8) as u32, (f & 0xFF) as u32);
+            let (run, size) = (sym >> 4, sym & 15);
+            let (skip, value) = match (run, size) {
+                (15, 0) => (15, 0),
+                (_, 0) => (END_OF_BLOCK, 0),
+                _ if len + size <= FAST_BITS => {
+                    let bits = ((i as u32) >> (FAST_BITS - len - size)) & ((1 << size) - 1);
+                    (run, extend(bits as i32, size))
+                }
+                _ => continue,
+            };
+            t.ac[i] = (value << 16) | ((skip as i32) << 8) | (len + size) as i32;
+        }
+        Ok(t)
+    }
+}
+
+/// MSB-first bit reader over unstuffed entropy-coded data followed by at least 8 bytes of
+/// padding: refills to 56..=63 bits with one 8-byte load.
+struct Bits<'a> {
+    data: &'a [u8],
+    /// The next byte not yet in `buf`.
+    pos: usize,
+    /// The top `count` bits are the stream's next bits; the rest are zero.
+    buf: u64,
+    count: u32,
+    /// Whether a refill ran past the data (then it reads zeros).
+    overrun: bool,
+}
+
+impl<'a> Bits<'a> {
+    fn new(data: &'a [u8]) -> Self {
+        Bits {
+            data,
+            pos: 0,
+            buf: 0,
+            count: 0,
+            overrun: false,
+        }
+    }
+
+    /// Bits read from the data so far.
+    fn consumed_bits(&self) -> usize {
+        8 * self.pos - self.count as usize
+    }
+}
+
+/// A block's DC and AC coefficients: stored dequantised into `block` (natural order) when
+/// `STORE`, else only read past. Returns whether an AC coefficient was stored. The reader's
+/// state lives in locals for the block (the compiler keeps them in registers).
+#[inline(always)]
+fn decode_block<const STORE: bool>(
+    r: &mut Bits,
+    dc: &Huffman,
+    ac: &Huffman,
+    q: &[i32; 65],
+    pred: &mut i32,
+    block: &mut [i32; 65],
+) -> Result<bool, Skip> {
+    let data = r.data;
+    let (mut buf, mut count, mut pos) = (r.buf, r.count, r.pos);
+    let mut overrun = false;
+    macro_rules! refill {
+        () => {
+            match data.get(pos..pos + 8) {
+                Some(b) => {
+                    buf |= u64::from_be_bytes(b.try_into().unwrap()) >> count;
+                    pos += ((63 - count) >> 3) as usize;
+                }
+                None => overrun = true,
+            }
+            count |= 56;
+        };
+    }
+    macro_rules! peek {
+        ($n:expr) => {
+            (buf >> (64 - $n)) as u32
+        };
+    }
+    macro_rules! consume {
+        ($n:expr) => {
+            buf <<= $n;
+            count -= $n;
+        };
+    }
+    macro_rules! symbol {
+        ($h:expr) => {{
+            let f = $h.fast[peek!(FAST_BITS) as usize];
+            if f != 0 {
+                consume!((f >> 8) as u32);
+                (f & 0xFF) as u32
+            } else {
+                let (sym, len) = long_code($h, peek!(16))?;
+                consume!(len);
+                sym
+            }
+        }};
+    }
+    refill!();
+    let s = symbol!(dc);
+    if s > 11 {
+        return Err(Skip::Corrupt("DC size"));
+    }
+    if s > 0 {
+        let v = extend(peek!(s) as i32, s);
+        consume!(s);
+        *pred = pred.wrapping_add(v);
+    }
+    if STORE {
+        block[0] = pred.wrapping_mul(q[0]);
+    }
+    let mut any = 0i32;
+    let mut k = 1usize;
+    // One AC symbol and its value bits: at most 26 bits (a 16-bit code, 10 value bits), so
+    // two fit in one refill, and the first one in what the DC left (at most 27 taken).
+    macro_rules! ac_step {
+        () => {
+            let e = ac.ac[peek!(FAST_BITS) as usize];
+            let (skip, value) = if e != 0 {
+                consume!((e & 0xFF) as u32);
+                (((e >> 8) & 0xFF) as usize, e >> 16)
+            } else {
+                let sym = symbol!(ac);
+                let (run, size) = ((sym >> 4) as usize, sym & 15);
+                match size {
+                    0 if run == 15 => (15, 0),
+                    0 => (END_OF_BLOCK as usize, 0),
+                    11.. => return Err(Skip::Corrupt("AC size")),
+                    _ => {
+                        let v = extend(peek!(size) as i32, size);
+                        consume!(size);
+                        (run, v)
+                    }
+                }
+            };
+            k += skip;
+            if STORE {
+                let z = UNZIGZAG_PAST[k] as usize;
+                block[z] = value.wrapping_mul(q[z]);
+                any |= value;
+            }
+            k += 1;
+            if k >= 64 {
+                break;
+            }
+        };
+    }
+    loop {
+        ac_step!();
+        refill!();
+        ac_step!();
+    }
+    r.buf = buf;
+    r.count = count;
+    r.pos = pos;
+    r.overrun |= overrun;
+    Ok(any != 0)
+}
+
+/// A code longer than FAST_BITS from the next 16 bits: its symbol and length.
+#[cold]
+fn long_code(h: &Huffman, c: u32) -> Result<(u32, u32), Skip> {
+    let mut l = FAST_BITS as usize + 1;
+    while l <= 16 && c >= h.maxcode[l] {
+        l += 1;
+    }
+    if l > 16 {
+        return Err(Skip::Corrupt("bad Huffman code"));
+    }
+    let i = (c >> (16 - l)) as i32 + h.delta[l];
+    if i < 0 || i as usize >= h.count {
+        return Err(Skip::Corrupt("bad Huffman code"));
+    }
+    Ok((h.symbols[i as usize] as u32, l as u32))
+}
+
+/// Rounding and level shift of the second pass: 0.5 at the final scale, plus 128 (the
+/// first pass keeps 2 extra bits, the constants 12, the two passes' √8 each 1.5).
+const PASS2_BIAS: i32 = 512 + 65536 + (128 << 17);
+
+/// One 1-D pass of the integer IDCT, one lane per column: row r of `v` holds frequency r of
+/// eight columns, row y of the result their sample y, `bias` added and shifted by `shift`.
+/// (zune-jpeg's and stb_image's fixed-point constants, 12 fractional bits.)
+#[inline(always)]
+fn idct_pass(v: &[[i32; 8]; 8], bias: i32, shift: u32) -> [[i32; 8]; 8] {
+    let mut out = [[0i32; 8]; 8];
+    for c in 0..8 {
+        let (p2, p3) = (v[2][c], v[6][c]);
+        let p1 = p2.wrapping_add(p3).wrapping_mul(2217);
+        let t2 = p1.wrapping_add(p3.wrapping_mul(-7567));
+        let t3 = p1.wrapping_add(p2.wrapping_mul(3135));
+        let t0 = v[0][c].wrapping_add(v[4][c]) << 12;
+        let t1 = v[0][c].wrapping_sub(v[4][c]) << 12;
+        let x0 = t0.wrapping_add(t3).wrapping_add(bias);
+        let x3 = t0.wrapping_sub(t3).wrapping_add(bias);
+        let x1 = t1.wrapping_add(t2).wrapping_add(bias);
+        let x2 = t1.wrapping_sub(t2).wrapping_add(bias);
+        let (o0, o1, o2, o3) = (v[7][c], v[5][c], v[3][c], v[1][c]);
+        let q3 = o0.wrapping_add(o2);
+        let q4 = o1.wrapping_add(o3);
+        let q1 = o0.wrapping_add(o3);
+        let q2 = o1.wrapping_add(o2);
+        let q5 = q3.wrapping_add(q4).wrapping_mul(4816);
+        let q1 = q5.wrapping_add(q1.wrapping_mul(-3685));
+        let q2 = q5.wrapping_add(q2.wrapping_mul(-10497));
+        let q3 = q3.wrapping_mul(-8034);
+        let q4 = q4.wrapping_mul(-1597);
+        let e3 = o3.wrapping_mul(6149).wrapping_add(q1.wrapping_add(q4));
+        let e2 = o2.wrapping_mul(12586).wrapping_add(q2.wrapping_add(q3));
+        let e1 = o1.wrapping_mul(8410).wrapping_add(q2.wrapping_add(q4));
+        let e0 = o0.wrapping_mul(1223).wrapping_add(q1.wrapping_add(q3));
+        out[0][c] = x0.wrapping_add(e3) >> shift;
+        out[1][c] = x1.wrapping_add(e2) >> shift;
+        out[2][c] = x2.wrapping_add(e1) >> shift;
+        out[3][c] = x3.wrapping_add(e0) >> shift;
+        out[4][c] = x3.wrapping_sub(e0) >> shift;
+        out[5][c] = x2.wrapping_sub(e1) >> shift;
+        out[6][c] = x1.wrapping_sub(e2) >> shift;
+        out[7][c] = x0.wrapping_sub(e3) >> shift;
+    }
+    out
+}
+
+#[inline(always)]
+fn transpose(m: &[[i32; 8]; 8]) -> [[i32; 8]; 8] {
+    let mut t = [[0i32; 8]; 8];
+    for (y, row) in m.iter().enumerate() {
+        for (x, &v) in row.iter().enumerate() {
+            t[x][y] = v;
+        }
+    }
+    t
+}
+
+/// The 8×8 samples of dequantised `block` into `out` (row stride `stride`); `ac` false: its
+/// AC coefficients are all zero.
+#[inline(always)]
+fn idct_block(block: &[i32; 65], ac: bool, out: &mut [u8], stride: usize) {
+    if !ac {
+        let v = (block[0].wrapping_add(4 + 1024) >> 3).clamp(0, 255) as u8;
+        for y in 0..8 {
+            out[y * stride..y * stride + 8].fill(v);
+        }
+        return;
+    }
+    let mut v = [[0i32; 8]; 8];
+    for (r, row) in v.iter_mut().enumerate() {
+        row.copy_from_slice(&block[8 * r..8 * r + 8]);
+    }
+    // Columns, then (transposed) rows; the result is transposed back.
+    let cols = idct_pass(&v, 512, 10);
+    let rows = idct_pass(&transpose(&cols), PASS2_BIAS, 17);
+    let px = transpose(&rows);
+    for (y, row) in px.iter().enumerate() {
+        let o = &mut out[y * stride..y * stride + 8];
+        for x in 0..8 {
+            o[x] = row[x].clamp(0, 255) as u8;
+        }
+    }
+}
+
+/// A frame component.
+#[derive(Clone, Copy, Debug)]
+struct Component {
+    id: u8,
+    h: usize,
+    v: usize,
+    tq: usize,
+}
+
+/// What the scan decode needs, once the headers are read.
+struct Scan<'a> {
+    width: usize,
+    height: usize,
+    /// Per scan component: its frame component's index, its DC and AC tables.
+    comps: Vec<(usize, &'a Huffman, &'a Huffman)>,
+    frame: Vec<Component>,
+    /// The luma's table, natural order, and a zero for the scratch slot.
+    quant: [i32; 65],
+    restart: usize,
+}
+
+fn be16(b: &[u8]) -> usize {
+    u16::from_be_bytes([b[0], b[1]]) as usize
+}
+
+/// The luma of a JPEG held in `data`, or why it is left to the general decoder.
+pub(crate) fn decode_luma(data: &[u8]) -> Result<LumaImage, Skip> {
+    decode_luma_with(data, true)
+}
+
+/// [`decode_luma`], with the AVX2 build where the CPU has it when `avx2`.
+fn decode_luma_with(data: &[u8], avx2: bool) -> Result<LumaImage, Skip> {
+    if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
+        return Err(Skip::Corrupt("no start-of-image marker"));
+    }
+    let mut quant: [Option<[i32; 65]>; 4] = [None; 4];
+    let mut dc: [Option<Huffman>; 4] = [None, None, None, None];
+    let mut ac: [Option<Huffman>; 4] = [None, None, None, None];
+    let mut frame: Option<(usize, usize, Vec<Component>)> = None;
+    let mut restart = 0usize;
+    let mut pos = 2usize;
+    loop {
+        if pos + 4 > data.len() {
+            return Err(Skip::Corrupt("no scan"));
+        }
+        if data[pos] != 0xFF {
+            return Err(Skip::Corrupt("expected a marker"));
+        }
+        let marker = data[pos + 1];
+        if marker == 0xFF {
+            pos += 1;
+            continue;
+        }
+        if matches!(marker, 0x01 | 0xD0..=0xD8) {
+            pos += 2;
+            continue;
+        }
+        let len = be16(&data[pos + 2..]);
+        let seg = data
+            .get(pos + 4..pos + 2 + len.max(2))
+            .ok_or(Skip::Corrupt("segment past the end"))?;
+        match marker {
+            0xDB => {
+                let mut s = seg;
+                while !s.is_empty() {
+                    let (p, t) = ((s[0] >> 4) as usize, (s[0] & 15) as usize);
+                    let n = if p == 0 { 64 } else { 128 };
+                    if t > 3 || p > 1 || s.len() < 1 + n {
+                        return Err(Skip::Corrupt("quantisation table"));
+                    }
+                    let mut q = [0i32; 65];
+                    for k in 0..64 {
+                        let v = if p == 0 {
+                            s[1 + k] as i32
+                        } else {
+                            be16(&s[1 + 2 * k..]) as i32
+                        };
+                        q[UNZIGZAG[k] as usize] = v;
+                    }
+                    quant[t] = Some(q);
+                    s = &s[1 + n..];
+                }
+            }
+            0xC4 => {
+                let mut s = seg;
+                while !s.is_empty() {
+                    if s.len() < 17 {
+                        return Err(Skip::Corrupt("Huffman table"));
+                    }
+                    let (class, t) = (s[0] >> 4, (s[0] & 15) as usize);
+                    let counts: [u8; 16] = s[1..17].try_into().unwrap();
+                    let n: usize = counts.iter().map(|&c| c as usize).sum();
+                    if t > 3 || class > 1 || s.len() < 17 + n {
+                        return Err(Skip::Corrupt("Huffman table"));
+                    }
+                    let table = Huffman::new(&counts, &s[17..17 + n])?;
+                    if class == 0 {
+                        dc[t] = Some(table);
+                    } else {
+                        ac[t] = Some(table);
+                    }
+                    s = &s[17 + n..];
+                }
+            }
+            0xC0 | 0xC1 => {
+                if seg.len() < 6 || seg[0] != 8 {
+                    return Err(Skip::Unsupported("not 8-bit"));
+                }
+                let (height, width, n) = (be16(&seg[1..]), be16(&seg[3..]), seg[5] as usize);
+                if !(n == 1 || n == 3) || seg.len() < 6 + 3 * n {
+                    return Err(Skip::Unsupported("not grey or three components"));
+                }
+                if width == 0 || height == 0 {
+                    return Err(Skip::Unsupported("height in a DNL marker"));
+                }
+                let comps: Vec<Component> = seg[6..6 + 3 * n]
+                    .chunks_exact(3)
+                    .map(|c| Component {
+                        id: c[0],
+                        h: (c[1] >> 4) as usize,
+                        v: (c[1] & 15) as usize,
+                        tq: c[2] as usize,
+                    })
+                    .collect();
+                if comps
+                    .iter()
+                    .any(|c| !(1..=2).contains(&c.h) || !(1..=2).contains(&c.v) || c.tq > 3)
+                {
+                    return Err(Skip::Unsupported("sampling factors"));
+                }
+                frame = Some((width, height, comps));
+            }
+            0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => {
+                return Err(Skip::Unsupported("not sequential Huffman"));
+            }
+            0xDD => {
+                if seg.len() < 2 {
+                    return Err(Skip::Corrupt("restart interval"));
+                }
+                restart = be16(seg);
+            }
+            0xD9 => return Err(Skip::Corrupt("end of image before a scan")),
+            0xDA => {
+                let (width, height, comps) = frame.ok_or(Skip::Corrupt("scan before the frame"))?;
+                let ns = *seg.first().ok_or(Skip::Corrupt("scan header"))? as usize;
+                if ns != comps.len() || seg.len() < 1 + 2 * ns + 3 {
+                    return Err(Skip::Unsupported("a scan per component"));
+                }
+                let tail = &seg[1 + 2 * ns..];
+                if tail[0] != 0 || tail[1] != 63 || tail[2] != 0 {
+                    return Err(Skip::Unsupported("spectral selection"));
+                }
+                let mut scan_comps = Vec::with_capacity(ns);
+                for c in seg[1..1 + 2 * ns].chunks_exact(2) {
+                    let i = comps
+                        .iter()
+                        .position(|f| f.id == c[0])
+                        .ok_or(Skip::Corrupt("scan component"))?;
+                    if scan_comps.iter().any(|&(j, _, _)| j == i) {
+                        return Err(Skip::Corrupt("scan component twice"));
+                    }
+                    let (td, ta) = ((c[1] >> 4) as usize, (c[1] & 15) as usize);
+                    let d = dc.get(td).and_then(Option::as_ref);
+                    let a = ac.get(ta).and_then(Option::as_ref);
+                    let (Some(d), Some(a)) = (d, a) else {
+                        return Err(Skip::Corrupt("missing Huffman table"));
+                    };
+                    scan_comps.push((i, d, a));
+                }
+                let luma = comps[0];
+                let (hmax, vmax) = (
+                    comps.iter().map(|c| c.h).max().unwrap(),
+                    comps.iter().map(|c| c.v).max().unwrap(),
+                );
+                if comps.len() > 1 && (luma.h != hmax || luma.v != vmax) {
+                    return Err(Skip::Unsupported("luma subsampled"));
+                }
+                let q = quant[luma.tq].ok_or(Skip::Corrupt("missing quantisation table"))?;
+                let scan = Scan {
+                    width,
+                    height,
+                    comps: scan_comps,
+                    frame: comps,
+                    quant: q,
+                    restart,
+                };
+                return decode_scan(&scan, &data[pos + 2 + len..], avx2);
+            }
+            _ => {}
+        }
+        pos += 2 + len;
+    }
+}
+
+/// Extra zero bytes after the unstuffed data: a refill reads 8 bytes from up to 8 bytes
+/// past the last one consumed.
+const PADDING: usize = 32;
+
+/// The entropy-coded data from `data` on, unstuffed, as restart intervals: (start, length)
+/// in the returned buffer. Ends at the first marker other than a restart, which must be the
+/// end of image.
+fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Vec<(usize, usize)>), Skip> {
+    let mut out = Vec::with_capacity(data.len() + PADDING);
+    let mut intervals = Vec::new();
+    let mut start = 0usize;
+    let mut pos = 0usize;
+    loop {
+        let Some(i) = memchr::memchr(0xFF, &data[pos..]) else {
+            return Err(Skip::Corrupt("truncated scan"));
+        };
+        out.extend_from_slice(&data[pos..pos + i]);
+        pos += i;
+        match data.get(pos + 1) {
+            Some(0x00) => {
+                out.push(0xFF);
+                pos += 2;
+            }
+            // Fill bytes before a marker.
+            Some(0xFF) => pos += 1,
+            Some(0xD0..=0xD7) => {
+                intervals.push((start, out.len() - start));
+                start = out.len();
+                pos += 2;
+            }
+            Some(0xD9) => {
+                intervals.push((start, out.len() - start));
+                out.resize(out.len() + PADDING, 0);
+                return Ok((out, intervals));
+            }
+            Some(_) => return Err(Skip::Unsupported("more than one scan")),
+            None => return Err(Skip::Corrupt("truncated scan")),
+        }
+    }
+}
+
+fn decode_scan(scan: &Scan, entropy: &[u8], avx2: bool) -> Result<LumaImage, Skip> {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 && is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { decode_scan_avx2(scan, entropy) };
+    }
+    decode_scan_body(scan, entropy)
+}
+
+/// [`decode_scan_body`] compiled for AVX2 (the IDCT's lanes are eight wide).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn decode_scan_avx2(scan: &Scan, entropy: &[u8]) -> Result<LumaImage, Skip> {
+    decode_scan_body(scan, entropy)
+}
+
+#[inline(always)]
+fn decode_scan_body(scan: &Scan, entropy: &[u8]) -> Result<LumaImage, Skip> {
+    let (clean, intervals) = unstuff(entropy)?;
+    let grey = scan.frame.len() == 1;
+    let (hmax, vmax) = if grey {
+        (1, 1)
+    } else {
+        (scan.frame[0].h, scan.frame[0].v)
+    };
+    let (mw, mh) = (8 * hmax, 8 * vmax);
+    let (mcux, mcuy) = (scan.width.div_ceil(mw), scan.height.div_ceil(mh));
+    let total = mcux * mcuy;
+    let per = if scan.restart == 0 {
+        total
+    } else {
+        scan.restart
+    };
+    if intervals.len() < total.div_ceil(per) {
+        return Err(Skip::Corrupt("restart markers missing"));
+    }
+    // The luma at whole MCUs; cropped at the end.
+    let stride = mcux * mw;
+    let mut plane = dualbracket_core::buffers::take_u8(stride * mcuy * mh);
+    // Coefficients in natural order, and the scratch slot (always reset).
+    let mut block = [0i32; 65];
+    // Per scan component, its blocks in an MCU.
+    let layout: Vec<(usize, usize)> = scan
+        .comps
+        .iter()
+        .map(|&(i, _, _)| {
+            if grey {
+                (1, 1)
+            } else {
+                (scan.frame[i].h, scan.frame[i].v)
+            }
+        })
+        .collect();
+    let mut preds = vec![0i32; scan.comps.len()];
+    for (n, &(start, len)) in intervals.iter().enumerate().take(total.div_ceil(per)) {
+        let mut r = Bits::new(&clean[start..]);
+        preds.fill(0);
+        for mcu in n * per..((n + 1) * per).min(total) {
+            let (mx, my) = (mcu % mcux, mcu / mcux);
+            for (j, &(i, d, a)) in scan.comps.iter().enumerate() {
+                let (bh, bv) = layout[j];
+                for by in 0..bv {
+                    for bx in 0..bh {
+                        if i == 0 {
+                            let any = decode_block::<true>(
+                                &mut r,
+                                d,
+                                a,
+                                &scan.quant,
+                                &mut preds[j],
+                                &mut block,
+                            )?;
+                            let (y, x) = (my * mh + 8 * by, mx * mw + 8 * bx);
+                            idct_block(&block, any, &mut plane[y * stride + x..], stride);
+                            block = [0; 65];
+                        } else {
+                            decode_block::<false>(
+                                &mut r,
+                                d,
+                                a,
+                                &scan.quant,
+                                &mut preds[j],
+                                &mut block,
+                            )?;
+                        }
+                    }
+                }
+            }
+            if r.overrun {
+                return Err(Skip::Corrupt("truncated scan"));
+            }
+        }
+        if r.consumed_bits() > 8 * len {
+            return Err(Skip::Corrupt("truncated scan"));
+        }
+    }
+    let (w, h) = (scan.width, scan.height);
+    let pixels = if stride == w {
+        plane.truncate(w * h);
+        plane
+    } else {
+        let mut out = dualbracket_core::buffers::take_u8(w * h);
+        for (o, row) in out.chunks_exact_mut(w).zip(plane.chunks_exact(stride)) {
+            o.copy_from_slice(&row[..w]);
+        }
+        dualbracket_core::buffers::give_u8(plane);
+        out
+    };
+    Ok(LumaImage {
+        width: w,
+        height: h,
+        pixels,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jpeg_encoder::SamplingFactor as S;
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+
+    /// zune-jpeg's luma of `data`.
+    fn zune_luma(data: &[u8]) -> Vec<u8> {
+        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
+        zune_jpeg::JpegDecoder::new_with_options(data, opts)
+            .decode()
+            .unwrap()
+    }
+
+    /// Texture, sharp edges and flat patches (whose blocks carry a DC only).
+    fn image(w: usize, h: usize, seed: u32) -> Vec<u8> {
+        let mut x = seed;
+        (0..3 * w * h)
+            .map(|i| {
+                x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+                let (px, py) = (i / 3 % w, i / 3 / w);
+                if (px / 16 + py / 16) % 3 == 0 {
+                    (60 + 40 * (i % 3)) as u8
+                } else if (px / 5) % 2 == 0 {
+                    ((px * 7 + py * 3 + i % 3 * 50) as u32 + (x >> 26)) as u8
+                } else {
+                    (x >> 24) as u8
+                }
+            })
+            .collect()
+    }
+
+    fn encode(w: usize, h: usize, sampling: Option<S>, restart: u16, quality: u8) -> Vec<u8> {
+        let rgb = image(w, h, (w * 31 + h) as u32);
+        let mut out = Vec::new();
+        let mut enc = jpeg_encoder::Encoder::new(&mut out, quality);
+        enc.set_restart_interval(restart);
+        match sampling {
+            Some(s) => {
+                enc.set_sampling_factor(s);
+                enc.encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+                    .unwrap();
+            }
+            None => {
+                let grey: Vec<u8> = rgb.iter().step_by(3).copied().collect();
+                enc.encode(&grey, w as u16, h as u16, jpeg_encoder::ColorType::Luma)
+                    .unwrap();
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn unzigzag_walks_the_antidiagonals() {
+        // Anti-diagonal d = x + y, walked upwards (x rising) when d is even... as JPEG's
+        // zigzag: down-left on odd diagonals, up-right on even ones.
+        let mut order: Vec<usize> = Vec::new();
+        for d in 0..15usize {
+            let cells: Vec<usize> = (0..8)
+                .filter_map(|y: usize| d.checked_sub(y).filter(|&x| x < 8).map(|x| y * 8 + x))
+                .collect();
+            if d % 2 == 0 {
+                order.extend(cells.iter().rev());
+            } else {
+                order.extend(cells.iter());
+            }
+        }
+        let table: Vec<usize> = UNZIGZAG.iter().map(|&z| z as usize).collect();
+        assert_eq!(table, order);
+        assert!(UNZIGZAG_PAST[64..].iter().all(|&z| z == 64));
+    }
+
+    #[test]
+    fn equals_zune_jpeg_on_every_sampling_restart_interval_size_and_quality() {
+        let mut cases = 0;
+        for (w, h) in [(1, 1), (7, 5), (16, 16), (37, 23), (53, 97), (130, 67)] {
+            for sampling in [None, Some(S::R_4_4_4), Some(S::R_4_2_2), Some(S::R_4_2_0), Some(S::R_4_4_0)] {
+                for restart in [0u16, 1, 3] {
+                    for quality in [30u8, 90, 100] {
+                        let data = encode(w, h, sampling, restart, quality);
+                        let got = decode_luma(&data).unwrap_or_else(|e| {
+                            panic!("{w}x{h} {sampling:?} ri {restart} q {quality}: {e:?}")
+                        });
+                        assert_eq!((got.width, got.height), (w, h));
+                        assert!(
+                            got.pixels == zune_luma(&data),
+                            "{w}x{h} {sampling:?} ri {restart} q {quality}"
+                        );
+                        cases += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(cases, 6 * 5 * 3 * 3);
+    }
+
+    #[test]
+    fn the_plain_build_gives_the_avx2_build_s_bytes() {
+        for (sampling, quality) in [(Some(S::R_4_2_0), 95u8), (Some(S::R_4_4_4), 100), (None, 50)] {
+            let data = encode(203, 77, sampling, 2, quality);
+            let plain = decode_luma_with(&data, false).unwrap();
+            let fast = decode_luma_with(&data, true).unwrap();
+            assert_eq!(plain.pixels, fast.pixels);
+            assert_eq!(plain.pixels, zune_luma(&data));
+        }
+    }
+
+    #[test]
+    fn the_real_stacks_decode_as_zune_jpeg_decodes_them() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+        let mut checked = 0;
+        for dir in ["focus-stack-pcb", "phone-balls-unaligned", "pixel5-metric"] {
+            let Ok(entries) = std::fs::read_dir(root.join(dir)) else {
+                continue;
+            };
+            let mut files: Vec<_> = entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.extension()
+                        .is_some_and(|x| x.eq_ignore_ascii_case("jpg"))
+                })
+                .collect();
+            files.sort();
+            for f in files.iter().take(2) {
+                let data = std::fs::read(f).unwrap();
+                match decode_luma(&data) {
+                    Ok(img) => {
+                        assert!(img.pixels == zune_luma(&data), "{}", f.display());
+                        checked += 1;
+                    }
+                    // A kind of file this decoder leaves to zune-jpeg is fine; a real
+                    // camera file it calls corrupt is not.
+                    Err(Skip::Unsupported(_)) => {}
+                    Err(e) => panic!("{}: {e:?}", f.display()),
+                }
+            }
+        }
+        eprintln!("{checked} real frames equal zune-jpeg's");
+    }
+
+    #[test]
+    fn other_kinds_are_left_to_the_general_decoder() {
+        let rgb = image(40, 24, 5);
+        let mut progressive = Vec::new();
+        let mut enc = jpeg_encoder::Encoder::new(&mut progressive, 90);
+        enc.set_progressive(true);
+        enc.encode(&rgb, 40, 24, jpeg_encoder::ColorType::Rgb).unwrap();
+        assert!(matches!(decode_luma(&progressive), Err(Skip::Unsupported(_))));
+        // Horizontal chroma factor 4 (luma at 4 × 1): sampling factors above 2.
+        let data = encode(40, 24, Some(S::R_4_1_1), 0, 90);
+        assert!(matches!(decode_luma(&data), Err(Skip::Unsupported(_))));
+        // Truncated: no end of image, or the scan cut short.
+        let whole = encode(64, 48, Some(S::R_4_2_0), 0, 90);
+        for cut in [whole.len() - 2, whole.len() / 2, whole.len() - 40] {
+            assert!(matches!(decode_luma(&whole[..cut]), Err(Skip::Corrupt(_))), "{cut}");
+        }
+        // Restart markers missing.
+        let data = encode(64, 48, Some(S::R_4_2_0), 1, 90);
+        let first = data
+            .windows(2)
+            .position(|w| w[0] == 0xFF && (0xD0..=0xD7).contains(&w[1]))
+            .unwrap();
+        let mut cut = data[..first].to_vec();
+        cut.extend_from_slice(&[0xFF, 0xD9]);
+        assert!(matches!(decode_luma(&cut), Err(Skip::Corrupt(_))));
+    }
+
+    #[test]
+    fn damaged_scans_never_panic() {
+        let whole = encode(96, 64, Some(S::R_4_2_0), 0, 90);
+        let scan = whole.windows(2).rposition(|w| w == [0xFF, 0xDA]).unwrap() + 20;
+        let mut x = 7u32;
+        for _ in 0..300 {
+            let mut data = whole.clone();
+            for _ in 0..4 {
+                x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+                let i = scan + (x as usize >> 8) % (data.len() - 2 - scan);
+                data[i] = (x >> 3) as u8;
+            }
+            // Either a result of the right size or a reason; never a panic.
+            if let Ok(img) = decode_luma(&data) {
+                assert_eq!(img.pixels.len(), 96 * 64);
+            }
+        }
+    }
+}
