@@ -1,5 +1,5 @@
 //! Decoding one 720 × 480 JPEG frame (quality 90, 4:2:0, as a camera writes it), luma only
-//! and with colour: `cargo bench -p dualbracket-io`. This is the floor that the whole depth
+//! (our own decoder, and zune-jpeg's for comparison) and with colour: `cargo bench -p dualbracket-io`. This is the floor that the whole depth
 //! run is measured against (`dualbracket bench`).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -27,6 +27,18 @@ fn decode(c: &mut Criterion) {
         .unwrap();
     c.bench_function("decode JPEG 720x480 luma", |b| {
         b.iter(|| decode_frame(black_box(&path), false).unwrap())
+    });
+    // The same luma from zune-jpeg, which decodes every other kind of file (the luma above
+    // is our own decoder's, src/luma_jpeg.rs).
+    let data = std::fs::read(&path).unwrap();
+    c.bench_function("decode JPEG 720x480 luma, zune-jpeg", |b| {
+        use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
+        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
+        b.iter(|| {
+            zune_jpeg::JpegDecoder::new_with_options(black_box(data.as_slice()), opts)
+                .decode()
+                .unwrap()
+        })
     });
     c.bench_function("decode JPEG 720x480 luma + colour", |b| {
         b.iter(|| decode_frame(black_box(&path), true).unwrap())

@@ -655,16 +655,24 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
         // is the grey repeated).
         let luma_only = matches!(input, Some(ColorSpace::Luma))
             || (!want_rgb && matches!(input, Some(ColorSpace::YCbCr)));
-        // The luma alone: our own decoder where the file is of the common kind (it leaves
-        // the others, and every error, to zune-jpeg).
-        if luma_only {
-            if let Ok(img) = crate::luma_jpeg::decode_luma(&data) {
-                if (img.width, img.height) == (w, h) && jpeg_is_complete(&data) {
-                    let frame = to_frame(path, w, h, 1, Samples::U8(img.pixels), want_rgb)?;
-                    return Ok((frame, full_height.unwrap_or(h)));
-                }
-                buffers::give_u8(img.pixels);
+        // Our own decoder where the file is of the common kind: the luma alone, or the
+        // colour where the chroma is at full resolution (it leaves the others, and every
+        // error, to zune-jpeg).
+        let ours = if luma_only {
+            crate::luma_jpeg::decode_luma(&data)
+        } else if matches!(input, Some(ColorSpace::YCbCr)) {
+            crate::luma_jpeg::decode_rgb(&data)
+        } else {
+            Err(crate::luma_jpeg::Skip::Unsupported("colour space"))
+        };
+        if let Ok(img) = ours {
+            let channels = if luma_only { 1 } else { 3 };
+            if (img.width, img.height, img.channels) == (w, h, channels) && jpeg_is_complete(&data)
+            {
+                let frame = to_frame(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?;
+                return Ok((frame, full_height.unwrap_or(h)));
             }
+            buffers::give_u8(img.pixels);
         }
         let out = if luma_only {
             ColorSpace::Luma

@@ -29,11 +29,13 @@ pub(crate) enum Skip {
     Corrupt(&'static str),
 }
 
-/// The decoded luma: `width`×`height` bytes, row by row.
+/// A decoded image: `width`×`height` pixels of `channels` bytes (1: the luma, or a grey
+/// image's grey; 3: RGB), row by row.
 #[derive(Debug)]
-pub(crate) struct LumaImage {
+pub(crate) struct Decoded {
     pub width: usize,
     pub height: usize,
+    pub channels: usize,
     pub pixels: Vec<u8>,
 }
 
@@ -58,9 +60,9 @@ const UNZIGZAG_PAST: [u8; 128] = {
 
 /// Natural (row-major) index of the k-th coefficient in zigzag order.
 const UNZIGZAG: [u8; 64] = [
-    0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27,
-    20, 13, 6, 7, 14, 21, 28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22, 15, 23, 30, 37, 44, 51, 58,
-    59, 52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55, 62, 63,
+    0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27, 20,
+    13, 6, 7, 14, 21, 28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22, 15, 23, 30, 37, 44, 51, 58, 59,
+    52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55, 62, 63,
 ];
 
 /// A Huffman table, canonical codes decoded by lookup.
@@ -113,7 +115,8 @@ impl Huffman {
                 if l <= FAST_BITS {
                     let shift = FAST_BITS - l;
                     for j in 0..1u32 << shift {
-                        t.fast[((code << shift) | j) as usize] = ((l << 8) | symbols[k] as u32) as u16;
+                        t.fast[((code << shift) | j) as usize] =
+                            ((l << 8) | symbols[k] as u32) as u16;
                     }
                 }
                 code += 1;
@@ -390,6 +393,125 @@ fn idct_block(block: &[i32; 65], ac: bool, out: &mut [u8], stride: usize) {
     }
 }
 
+/// [`idct_block`] of a block with AC coefficients, with AVX2 intrinsics: the same
+/// operations on the same lanes ([`idct_pass`]), the transposes by unpacks and lane swaps,
+/// the clamp by saturating packs (i32 → i16 → u8 clamps to 0..=255 as `clamp` does).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn idct_block_avx2(block: &[i32; 65], out: &mut [u8], stride: usize) {
+    use std::arch::x86_64::*;
+    assert!(out.len() >= 7 * stride + 8);
+    #[inline(always)]
+    unsafe fn pass<const SHIFT: i32>(v: [__m256i; 8], bias: i32) -> [__m256i; 8] {
+        let k = _mm256_set1_epi32;
+        let (add, sub, mul) = (_mm256_add_epi32, _mm256_sub_epi32, _mm256_mullo_epi32);
+        let bias = k(bias);
+        let p1 = mul(add(v[2], v[6]), k(2217));
+        let t2 = add(p1, mul(v[6], k(-7567)));
+        let t3 = add(p1, mul(v[2], k(3135)));
+        let t0 = _mm256_slli_epi32::<12>(add(v[0], v[4]));
+        let t1 = _mm256_slli_epi32::<12>(sub(v[0], v[4]));
+        let x0 = add(add(t0, t3), bias);
+        let x3 = add(sub(t0, t3), bias);
+        let x1 = add(add(t1, t2), bias);
+        let x2 = add(sub(t1, t2), bias);
+        let (o0, o1, o2, o3) = (v[7], v[5], v[3], v[1]);
+        let q3 = add(o0, o2);
+        let q4 = add(o1, o3);
+        let q1 = add(o0, o3);
+        let q2 = add(o1, o2);
+        let q5 = mul(add(q3, q4), k(4816));
+        let q1 = add(q5, mul(q1, k(-3685)));
+        let q2 = add(q5, mul(q2, k(-10497)));
+        let q3 = mul(q3, k(-8034));
+        let q4 = mul(q4, k(-1597));
+        let e3 = add(mul(o3, k(6149)), add(q1, q4));
+        let e2 = add(mul(o2, k(12586)), add(q2, q3));
+        let e1 = add(mul(o1, k(8410)), add(q2, q4));
+        let e0 = add(mul(o0, k(1223)), add(q1, q3));
+        let sh = |a| _mm256_srai_epi32::<SHIFT>(a);
+        [
+            sh(add(x0, e3)),
+            sh(add(x1, e2)),
+            sh(add(x2, e1)),
+            sh(add(x3, e0)),
+            sh(sub(x3, e0)),
+            sh(sub(x2, e1)),
+            sh(sub(x1, e2)),
+            sh(sub(x0, e3)),
+        ]
+    }
+    #[inline(always)]
+    unsafe fn transpose(r: [__m256i; 8]) -> [__m256i; 8] {
+        let t = [
+            _mm256_unpacklo_epi32(r[0], r[1]),
+            _mm256_unpackhi_epi32(r[0], r[1]),
+            _mm256_unpacklo_epi32(r[2], r[3]),
+            _mm256_unpackhi_epi32(r[2], r[3]),
+            _mm256_unpacklo_epi32(r[4], r[5]),
+            _mm256_unpackhi_epi32(r[4], r[5]),
+            _mm256_unpacklo_epi32(r[6], r[7]),
+            _mm256_unpackhi_epi32(r[6], r[7]),
+        ];
+        let u = [
+            _mm256_unpacklo_epi64(t[0], t[2]),
+            _mm256_unpackhi_epi64(t[0], t[2]),
+            _mm256_unpacklo_epi64(t[1], t[3]),
+            _mm256_unpackhi_epi64(t[1], t[3]),
+            _mm256_unpacklo_epi64(t[4], t[6]),
+            _mm256_unpackhi_epi64(t[4], t[6]),
+            _mm256_unpacklo_epi64(t[5], t[7]),
+            _mm256_unpackhi_epi64(t[5], t[7]),
+        ];
+        [
+            _mm256_permute2x128_si256::<0x20>(u[0], u[4]),
+            _mm256_permute2x128_si256::<0x20>(u[1], u[5]),
+            _mm256_permute2x128_si256::<0x20>(u[2], u[6]),
+            _mm256_permute2x128_si256::<0x20>(u[3], u[7]),
+            _mm256_permute2x128_si256::<0x31>(u[0], u[4]),
+            _mm256_permute2x128_si256::<0x31>(u[1], u[5]),
+            _mm256_permute2x128_si256::<0x31>(u[2], u[6]),
+            _mm256_permute2x128_si256::<0x31>(u[3], u[7]),
+        ]
+    }
+    let ld = |r: usize| _mm256_loadu_si256(block.as_ptr().add(8 * r) as *const __m256i);
+    let v = [ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6), ld(7)];
+    let cols = pass::<10>(v, 512);
+    let px = transpose(pass::<17>(transpose(cols), PASS2_BIAS));
+    // Rows 4g..4g + 4 as bytes: per 128-bit lane, four rows' first (then last) four pixels;
+    // the permute puts each row's eight together.
+    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+    for g in 0..2 {
+        let a = _mm256_packs_epi32(px[4 * g], px[4 * g + 1]);
+        let b = _mm256_packs_epi32(px[4 * g + 2], px[4 * g + 3]);
+        let bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(a, b), order);
+        let lo = _mm256_castsi256_si128(bytes);
+        let hi = _mm256_extracti128_si256::<1>(bytes);
+        let p = out.as_mut_ptr().add(4 * g * stride);
+        _mm_storel_epi64(p as *mut __m128i, lo);
+        _mm_storel_epi64(p.add(stride) as *mut __m128i, _mm_unpackhi_epi64(lo, lo));
+        _mm_storel_epi64(p.add(2 * stride) as *mut __m128i, hi);
+        _mm_storel_epi64(
+            p.add(3 * stride) as *mut __m128i,
+            _mm_unpackhi_epi64(hi, hi),
+        );
+    }
+}
+
+/// A row of YCbCr to RGB, as zune-jpeg converts it (BT.601 full range, 14-bit fixed point,
+/// rounded by 0.4999, clamped), so that the same file gives the same colours either way.
+#[inline(always)]
+fn ycbcr_row(y: &[u8], cb: &[u8], cr: &[u8], out: &mut [u8]) {
+    const RND: i32 = (1 << 13) - 1;
+    for (((&y, &cb), &cr), px) in y.iter().zip(cb).zip(cr).zip(out.chunks_exact_mut(3)) {
+        let (y0, cb, cr) = (y as i32 * 16384 + RND, cb as i32 - 128, cr as i32 - 128);
+        px[0] = ((y0 + cr * 22970) >> 14).clamp(0, 255) as u8;
+        px[1] = ((y0 - cr * 11700 - cb * 5638) >> 14).clamp(0, 255) as u8;
+        px[2] = ((y0 + cb * 29032) >> 14).clamp(0, 255) as u8;
+    }
+}
+
 /// A frame component.
 #[derive(Clone, Copy, Debug)]
 struct Component {
@@ -406,8 +528,10 @@ struct Scan<'a> {
     /// Per scan component: its frame component's index, its DC and AC tables.
     comps: Vec<(usize, &'a Huffman, &'a Huffman)>,
     frame: Vec<Component>,
-    /// The luma's table, natural order, and a zero for the scratch slot.
-    quant: [i32; 65],
+    /// Per frame component, its table (natural order, and a zero for the scratch slot).
+    quant: Vec<[i32; 65]>,
+    /// Whether the chroma is decoded too, into RGB (three components at full sampling).
+    colour: bool,
     restart: usize,
 }
 
@@ -416,12 +540,19 @@ fn be16(b: &[u8]) -> usize {
 }
 
 /// The luma of a JPEG held in `data`, or why it is left to the general decoder.
-pub(crate) fn decode_luma(data: &[u8]) -> Result<LumaImage, Skip> {
-    decode_luma_with(data, true)
+pub(crate) fn decode_luma(data: &[u8]) -> Result<Decoded, Skip> {
+    decode_with(data, false, true)
 }
 
-/// [`decode_luma`], with the AVX2 build where the CPU has it when `avx2`.
-fn decode_luma_with(data: &[u8], avx2: bool) -> Result<LumaImage, Skip> {
+/// The RGB of a JPEG held in `data` whose chroma is not subsampled (a grey JPEG: its grey,
+/// one channel), or why it is left to the general decoder.
+pub(crate) fn decode_rgb(data: &[u8]) -> Result<Decoded, Skip> {
+    decode_with(data, true, true)
+}
+
+/// [`decode_luma`] or (`colour`) [`decode_rgb`], with the AVX2 build where the CPU has it
+/// when `avx2`.
+fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err(Skip::Corrupt("no start-of-image marker"));
     }
@@ -567,13 +698,22 @@ fn decode_luma_with(data: &[u8], avx2: bool) -> Result<LumaImage, Skip> {
                 if comps.len() > 1 && (luma.h != hmax || luma.v != vmax) {
                     return Err(Skip::Unsupported("luma subsampled"));
                 }
-                let q = quant[luma.tq].ok_or(Skip::Corrupt("missing quantisation table"))?;
+                let colour = colour && comps.len() == 3;
+                if colour && comps.iter().any(|c| (c.h, c.v) != (luma.h, luma.v)) {
+                    return Err(Skip::Unsupported("subsampled chroma"));
+                }
+                let used = if colour { comps.len() } else { 1 };
+                let q = comps[..used]
+                    .iter()
+                    .map(|c| quant[c.tq].ok_or(Skip::Corrupt("missing quantisation table")))
+                    .collect::<Result<Vec<_>, _>>()?;
                 let scan = Scan {
                     width,
                     height,
                     comps: scan_comps,
                     frame: comps,
                     quant: q,
+                    colour,
                     restart,
                 };
                 return decode_scan(&scan, &data[pos + 2 + len..], avx2);
@@ -625,24 +765,24 @@ fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Vec<(usize, usize)>), Skip> {
     }
 }
 
-fn decode_scan(scan: &Scan, entropy: &[u8], avx2: bool) -> Result<LumaImage, Skip> {
+fn decode_scan(scan: &Scan, entropy: &[u8], avx2: bool) -> Result<Decoded, Skip> {
     #[cfg(target_arch = "x86_64")]
     if avx2 && is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
         return unsafe { decode_scan_avx2(scan, entropy) };
     }
-    decode_scan_body(scan, entropy)
+    decode_scan_body::<false>(scan, entropy)
 }
 
 /// [`decode_scan_body`] compiled for AVX2 (the IDCT's lanes are eight wide).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn decode_scan_avx2(scan: &Scan, entropy: &[u8]) -> Result<LumaImage, Skip> {
-    decode_scan_body(scan, entropy)
+unsafe fn decode_scan_avx2(scan: &Scan, entropy: &[u8]) -> Result<Decoded, Skip> {
+    decode_scan_body::<true>(scan, entropy)
 }
 
 #[inline(always)]
-fn decode_scan_body(scan: &Scan, entropy: &[u8]) -> Result<LumaImage, Skip> {
+fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Decoded, Skip> {
     let (clean, intervals) = unstuff(entropy)?;
     let grey = scan.frame.len() == 1;
     let (hmax, vmax) = if grey {
@@ -661,9 +801,13 @@ fn decode_scan_body(scan: &Scan, entropy: &[u8]) -> Result<LumaImage, Skip> {
     if intervals.len() < total.div_ceil(per) {
         return Err(Skip::Corrupt("restart markers missing"));
     }
-    // The luma at whole MCUs; cropped at the end.
+    // The stored components at whole MCUs (all three at the luma's sampling, or the luma
+    // alone); cropped at the end.
     let stride = mcux * mw;
-    let mut plane = dualbracket_core::buffers::take_u8(stride * mcuy * mh);
+    let stored = scan.quant.len();
+    let mut planes: Vec<Vec<u8>> = (0..stored)
+        .map(|_| dualbracket_core::buffers::take_u8(stride * mcuy * mh))
+        .collect();
     // Coefficients in natural order, and the scratch slot (always reset).
     let mut block = [0i32; 65];
     // Per scan component, its blocks in an MCU.
@@ -688,24 +832,34 @@ fn decode_scan_body(scan: &Scan, entropy: &[u8]) -> Result<LumaImage, Skip> {
                 let (bh, bv) = layout[j];
                 for by in 0..bv {
                     for bx in 0..bh {
-                        if i == 0 {
+                        if i < stored {
                             let any = decode_block::<true>(
                                 &mut r,
                                 d,
                                 a,
-                                &scan.quant,
+                                &scan.quant[i],
                                 &mut preds[j],
                                 &mut block,
                             )?;
                             let (y, x) = (my * mh + 8 * by, mx * mw + 8 * bx);
-                            idct_block(&block, any, &mut plane[y * stride + x..], stride);
+                            let out = &mut planes[i][y * stride + x..];
+                            #[cfg(target_arch = "x86_64")]
+                            if AVX2 && any {
+                                // SAFETY: AVX2 is only asked for where the CPU has it
+                                // (decode_scan); the block's 8 rows lie within `out`.
+                                unsafe { idct_block_avx2(&block, out, stride) };
+                            } else {
+                                idct_block(&block, any, out, stride);
+                            }
+                            #[cfg(not(target_arch = "x86_64"))]
+                            idct_block(&block, any, out, stride);
                             block = [0; 65];
                         } else {
                             decode_block::<false>(
                                 &mut r,
                                 d,
                                 a,
-                                &scan.quant,
+                                &scan.quant[0],
                                 &mut preds[j],
                                 &mut block,
                             )?;
@@ -722,20 +876,39 @@ fn decode_scan_body(scan: &Scan, entropy: &[u8]) -> Result<LumaImage, Skip> {
         }
     }
     let (w, h) = (scan.width, scan.height);
-    let pixels = if stride == w {
-        plane.truncate(w * h);
-        plane
-    } else {
-        let mut out = dualbracket_core::buffers::take_u8(w * h);
-        for (o, row) in out.chunks_exact_mut(w).zip(plane.chunks_exact(stride)) {
-            o.copy_from_slice(&row[..w]);
+    let pixels = if scan.colour {
+        let mut rgb = dualbracket_core::buffers::take_u8(3 * w * h);
+        for (y, out) in rgb.chunks_exact_mut(3 * w).enumerate() {
+            let row = y * stride..y * stride + w;
+            let (yy, cb, cr) = (
+                &planes[0][row.clone()],
+                &planes[1][row.clone()],
+                &planes[2][row],
+            );
+            ycbcr_row(yy, cb, cr, out);
         }
-        dualbracket_core::buffers::give_u8(plane);
-        out
+        for p in planes {
+            dualbracket_core::buffers::give_u8(p);
+        }
+        rgb
+    } else {
+        let mut plane = planes.pop().expect("the luma");
+        if stride == w {
+            plane.truncate(w * h);
+            plane
+        } else {
+            let mut out = dualbracket_core::buffers::take_u8(w * h);
+            for (o, row) in out.chunks_exact_mut(w).zip(plane.chunks_exact(stride)) {
+                o.copy_from_slice(&row[..w]);
+            }
+            dualbracket_core::buffers::give_u8(plane);
+            out
+        }
     };
-    Ok(LumaImage {
+    Ok(Decoded {
         width: w,
         height: h,
+        channels: if scan.colour { 3 } else { 1 },
         pixels,
     })
 }
@@ -750,6 +923,14 @@ mod tests {
     /// zune-jpeg's luma of `data`.
     fn zune_luma(data: &[u8]) -> Vec<u8> {
         let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
+        zune_jpeg::JpegDecoder::new_with_options(data, opts)
+            .decode()
+            .unwrap()
+    }
+
+    /// zune-jpeg's RGB of `data`.
+    fn zune_rgb(data: &[u8]) -> Vec<u8> {
+        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
         zune_jpeg::JpegDecoder::new_with_options(data, opts)
             .decode()
             .unwrap()
@@ -817,7 +998,13 @@ mod tests {
     fn equals_zune_jpeg_on_every_sampling_restart_interval_size_and_quality() {
         let mut cases = 0;
         for (w, h) in [(1, 1), (7, 5), (16, 16), (37, 23), (53, 97), (130, 67)] {
-            for sampling in [None, Some(S::R_4_4_4), Some(S::R_4_2_2), Some(S::R_4_2_0), Some(S::R_4_4_0)] {
+            for sampling in [
+                None,
+                Some(S::R_4_4_4),
+                Some(S::R_4_2_2),
+                Some(S::R_4_2_0),
+                Some(S::R_4_4_0),
+            ] {
                 for restart in [0u16, 1, 3] {
                     for quality in [30u8, 90, 100] {
                         let data = encode(w, h, sampling, restart, quality);
@@ -829,6 +1016,20 @@ mod tests {
                             got.pixels == zune_luma(&data),
                             "{w}x{h} {sampling:?} ri {restart} q {quality}"
                         );
+                        // The colour where the chroma is not subsampled (a grey image: its
+                        // grey); the others are zune-jpeg's.
+                        match (sampling, decode_rgb(&data)) {
+                            (None, Ok(grey)) => assert_eq!(grey.pixels, got.pixels),
+                            (Some(S::R_4_4_4), Ok(rgb)) => {
+                                assert_eq!(rgb.channels, 3);
+                                assert!(
+                                    rgb.pixels == zune_rgb(&data),
+                                    "{w}x{h} RGB ri {restart} q {quality}"
+                                );
+                            }
+                            (Some(_), Err(Skip::Unsupported(_))) => {}
+                            (s, r) => panic!("{s:?}: {:?}", r.map(|d| d.channels)),
+                        }
                         cases += 1;
                     }
                 }
@@ -839,12 +1040,22 @@ mod tests {
 
     #[test]
     fn the_plain_build_gives_the_avx2_build_s_bytes() {
-        for (sampling, quality) in [(Some(S::R_4_2_0), 95u8), (Some(S::R_4_4_4), 100), (None, 50)] {
+        for (sampling, quality) in [
+            (Some(S::R_4_2_0), 95u8),
+            (Some(S::R_4_4_4), 100),
+            (None, 50),
+        ] {
             let data = encode(203, 77, sampling, 2, quality);
-            let plain = decode_luma_with(&data, false).unwrap();
-            let fast = decode_luma_with(&data, true).unwrap();
+            let plain = decode_with(&data, false, false).unwrap();
+            let fast = decode_with(&data, false, true).unwrap();
             assert_eq!(plain.pixels, fast.pixels);
             assert_eq!(plain.pixels, zune_luma(&data));
+            if sampling == Some(S::R_4_4_4) {
+                let plain = decode_with(&data, true, false).unwrap();
+                let fast = decode_with(&data, true, true).unwrap();
+                assert_eq!(plain.pixels, fast.pixels);
+                assert_eq!(plain.pixels, zune_rgb(&data));
+            }
         }
     }
 
@@ -858,14 +1069,16 @@ mod tests {
             };
             let mut files: Vec<_> = entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.extension()
-                        .is_some_and(|x| x.eq_ignore_ascii_case("jpg"))
-                })
+                .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("jpg")))
                 .collect();
             files.sort();
             for f in files.iter().take(2) {
                 let data = std::fs::read(f).unwrap();
+                match decode_rgb(&data) {
+                    Ok(img) => assert!(img.pixels == zune_rgb(&data), "{}", f.display()),
+                    Err(Skip::Unsupported(_)) => {}
+                    Err(e) => panic!("{}: {e:?}", f.display()),
+                }
                 match decode_luma(&data) {
                     Ok(img) => {
                         assert!(img.pixels == zune_luma(&data), "{}", f.display());
@@ -887,15 +1100,22 @@ mod tests {
         let mut progressive = Vec::new();
         let mut enc = jpeg_encoder::Encoder::new(&mut progressive, 90);
         enc.set_progressive(true);
-        enc.encode(&rgb, 40, 24, jpeg_encoder::ColorType::Rgb).unwrap();
-        assert!(matches!(decode_luma(&progressive), Err(Skip::Unsupported(_))));
+        enc.encode(&rgb, 40, 24, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        assert!(matches!(
+            decode_luma(&progressive),
+            Err(Skip::Unsupported(_))
+        ));
         // Horizontal chroma factor 4 (luma at 4 × 1): sampling factors above 2.
         let data = encode(40, 24, Some(S::R_4_1_1), 0, 90);
         assert!(matches!(decode_luma(&data), Err(Skip::Unsupported(_))));
         // Truncated: no end of image, or the scan cut short.
         let whole = encode(64, 48, Some(S::R_4_2_0), 0, 90);
         for cut in [whole.len() - 2, whole.len() / 2, whole.len() - 40] {
-            assert!(matches!(decode_luma(&whole[..cut]), Err(Skip::Corrupt(_))), "{cut}");
+            assert!(
+                matches!(decode_luma(&whole[..cut]), Err(Skip::Corrupt(_))),
+                "{cut}"
+            );
         }
         // Restart markers missing.
         let data = encode(64, 48, Some(S::R_4_2_0), 1, 90);
