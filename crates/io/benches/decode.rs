@@ -29,7 +29,7 @@ fn decode(c: &mut Criterion) {
         b.iter(|| decode_frame(black_box(&path), false).unwrap())
     });
     // The same luma from zune-jpeg, which decodes every other kind of file (the luma above
-    // is our own decoder's, src/luma_jpeg.rs).
+    // is our own decoder's, src/jpeg.rs).
     let data = std::fs::read(&path).unwrap();
     c.bench_function("decode JPEG 720x480 luma, zune-jpeg", |b| {
         use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};

@@ -1,4 +1,5 @@
-//! Frame decoding: JPEG (zune-jpeg), PNG 8/16-bit (png) and TIFF 8/16-bit integer or
+//! Frame decoding: JPEG (our own decoder for the common sequential file, [`crate::jpeg`],
+//! zune-jpeg for the rest), PNG 8/16-bit (png) and TIFF 8/16-bit integer or
 //! 32-bit float (tiff) into a [`Frame`] whose luma is Y = 0.299 R + 0.587 G + 0.114 B with
 //! channels scaled to [0, 1] (8-bit ÷ 255, 16-bit ÷ 65535; grey frames as they are, float
 //! grey unscaled), plus the 8-bit RGB when asked (16-bit → 8-bit by rounding v/257). The
@@ -659,11 +660,11 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
         // colour where the chroma is at full resolution (it leaves the others, and every
         // error, to zune-jpeg).
         let ours = if luma_only {
-            crate::luma_jpeg::decode_luma(&data)
+            crate::jpeg::decode_luma(&data)
         } else if matches!(input, Some(ColorSpace::YCbCr)) {
-            crate::luma_jpeg::decode_rgb(&data)
+            crate::jpeg::decode_rgb(&data)
         } else {
-            Err(crate::luma_jpeg::Skip::Unsupported("colour space"))
+            Err(crate::jpeg::Skip::Unsupported("colour space"))
         };
         if let Ok(img) = ours {
             let channels = if luma_only { 1 } else { 3 };

@@ -20,7 +20,7 @@ pub mod error;
 pub mod exif;
 pub mod export;
 pub mod lightfield;
-mod luma_jpeg;
+mod jpeg;
 pub mod manifest;
 pub mod stack;
 pub mod write;

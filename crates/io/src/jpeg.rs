@@ -1,24 +1,29 @@
-//! A JPEG decoder for the luma of the common file: sequential Huffman (baseline or extended),
-//! 8-bit, grey or three components in one interleaved scan, the luma at the full sampling,
-//! restart intervals allowed. Everything else (progressive, arithmetic, 12-bit, CMYK, a scan
-//! per component, corrupt or truncated data) is left to zune-jpeg ([`Skip`]), which also
-//! keeps the last word on every error message.
+//! A JPEG decoder for the common file: sequential Huffman (baseline or extended), 8-bit,
+//! grey or three components in one interleaved scan, restart intervals allowed. It gives the
+//! luma of any such file, and the RGB of those whose chroma is at full resolution (4:4:4).
+//! Everything else (progressive, arithmetic, 12-bit, CMYK, a scan per component, subsampled
+//! colour, corrupt or truncated data) is left to zune-jpeg ([`Skip`]), which also keeps the
+//! last word on every error message.
 //!
-//! Why a decoder of our own: the luma of the frames other than each step's narrowest aperture
-//! is all the pipeline reads of them, and their entropy decoding was a third of the whole
-//! process's CPU. Two things make this one faster than a byte-at-a-time bit reader:
+//! Why a decoder of our own: entropy decoding was a third of the whole process's CPU on a
+//! dual bracketing, and most frames are only read for their luma. Three things make this
+//! one faster than zune-jpeg's byte-at-a-time bit reader (0.6× its time for the luma, 0.7×
+//! for the colour, on the bench's frames):
 //!
 //! - The scan's entropy-coded data is first copied without its stuffed zero bytes, split at
 //!   the restart markers (one `memchr` pass). The bit reader then refills 56 bits at a time
 //!   with one unaligned big-endian load and no per-byte test ("variant 4" of F. Giesen's
-//!   "Reading bits in far too many ways").
-//! - The chroma blocks are only walked through (their symbols decoded, never stored,
-//!   dequantised or transformed).
+//!   "Reading bits in far too many ways"), and two AC symbols share a refill.
+//! - One table read gives a whole AC coefficient (run, value, length) when its code and
+//!   value bits fit in 10 bits, and an end of block or a run of zeros takes the same path.
+//! - For the luma alone, the chroma blocks are only walked through (their symbols decoded,
+//!   never stored, dequantised or transformed).
 //!
 //! The inverse DCT is zune-jpeg's integer transform (stb_image's, after the IJG's islow),
-//! computed column-wise on eight lanes in both passes so that it vectorises; the output is
-//! the same as zune-jpeg's luma byte for byte (tests compare the two on every sampling,
-//! restart interval, odd size and the real stacks in `shared/data`).
+//! column-wise on eight lanes in both passes (AVX2 intrinsics where the CPU has them), and
+//! the colour conversion is zune-jpeg's fixed-point BT.601: the output is zune-jpeg's byte
+//! for byte. Tests compare the two on every sampling, restart interval, odd size and
+//! quality, and on the real stacks in `shared/data`.
 
 /// Why a file was left to the general decoder.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -801,13 +806,15 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     if intervals.len() < total.div_ceil(per) {
         return Err(Skip::Corrupt("restart markers missing"));
     }
-    // The stored components at whole MCUs (all three at the luma's sampling, or the luma
-    // alone); cropped at the end.
+    // The stored components (all three at the luma's sampling, or the luma alone), one MCU
+    // row at a time, then written out (cropped, converted to RGB) row by row.
     let stride = mcux * mw;
     let stored = scan.quant.len();
-    let mut planes: Vec<Vec<u8>> = (0..stored)
-        .map(|_| dualbracket_core::buffers::take_u8(stride * mcuy * mh))
-        .collect();
+    let mut bands: Vec<Vec<u8>> = (0..stored).map(|_| vec![0u8; stride * mh]).collect();
+    let (w, h) = (scan.width, scan.height);
+    let channels = if scan.colour { 3 } else { 1 };
+    // Written in full, so a recycled buffer will do.
+    let mut pixels = dualbracket_core::buffers::take_u8(channels * w * h);
     // Coefficients in natural order, and the scratch slot (always reset).
     let mut block = [0i32; 65];
     // Per scan component, its blocks in an MCU.
@@ -823,92 +830,84 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
         })
         .collect();
     let mut preds = vec![0i32; scan.comps.len()];
-    for (n, &(start, len)) in intervals.iter().enumerate().take(total.div_ceil(per)) {
-        let mut r = Bits::new(&clean[start..]);
-        preds.fill(0);
-        for mcu in n * per..((n + 1) * per).min(total) {
-            let (mx, my) = (mcu % mcux, mcu / mcux);
-            for (j, &(i, d, a)) in scan.comps.iter().enumerate() {
-                let (bh, bv) = layout[j];
-                for by in 0..bv {
-                    for bx in 0..bh {
-                        if i < stored {
-                            let any = decode_block::<true>(
-                                &mut r,
-                                d,
-                                a,
-                                &scan.quant[i],
-                                &mut preds[j],
-                                &mut block,
-                            )?;
-                            let (y, x) = (my * mh + 8 * by, mx * mw + 8 * bx);
-                            let out = &mut planes[i][y * stride + x..];
-                            #[cfg(target_arch = "x86_64")]
-                            if AVX2 && any {
-                                // SAFETY: AVX2 is only asked for where the CPU has it
-                                // (decode_scan); the block's 8 rows lie within `out`.
-                                unsafe { idct_block_avx2(&block, out, stride) };
-                            } else {
-                                idct_block(&block, any, out, stride);
-                            }
-                            #[cfg(not(target_arch = "x86_64"))]
-                            idct_block(&block, any, out, stride);
-                            block = [0; 65];
+    let mut r = Bits::new(&clean[intervals[0].0..]);
+    for mcu in 0..total {
+        if mcu % per == 0 && mcu > 0 {
+            // The next restart interval: the last one must have held what was read of it.
+            let n = mcu / per;
+            if r.consumed_bits() > 8 * intervals[n - 1].1 {
+                return Err(Skip::Corrupt("truncated scan"));
+            }
+            r = Bits::new(&clean[intervals[n].0..]);
+            preds.fill(0);
+        }
+        let (mx, my) = (mcu % mcux, mcu / mcux);
+        for (j, &(i, d, a)) in scan.comps.iter().enumerate() {
+            let (bh, bv) = layout[j];
+            for by in 0..bv {
+                for bx in 0..bh {
+                    if i < stored {
+                        let any = decode_block::<true>(
+                            &mut r,
+                            d,
+                            a,
+                            &scan.quant[i],
+                            &mut preds[j],
+                            &mut block,
+                        )?;
+                        let out = &mut bands[i][8 * by * stride + mx * mw + 8 * bx..];
+                        #[cfg(target_arch = "x86_64")]
+                        if AVX2 && any {
+                            // SAFETY: AVX2 is only asked for where the CPU has it
+                            // (decode_scan); the block's 8 rows lie within `out`.
+                            unsafe { idct_block_avx2(&block, out, stride) };
                         } else {
-                            decode_block::<false>(
-                                &mut r,
-                                d,
-                                a,
-                                &scan.quant[0],
-                                &mut preds[j],
-                                &mut block,
-                            )?;
+                            idct_block(&block, any, out, stride);
                         }
+                        #[cfg(not(target_arch = "x86_64"))]
+                        idct_block(&block, any, out, stride);
+                        block = [0; 65];
+                    } else {
+                        decode_block::<false>(
+                            &mut r,
+                            d,
+                            a,
+                            &scan.quant[0],
+                            &mut preds[j],
+                            &mut block,
+                        )?;
                     }
                 }
             }
-            if r.overrun {
-                return Err(Skip::Corrupt("truncated scan"));
-            }
         }
-        if r.consumed_bits() > 8 * len {
+        if r.overrun {
             return Err(Skip::Corrupt("truncated scan"));
         }
-    }
-    let (w, h) = (scan.width, scan.height);
-    let pixels = if scan.colour {
-        let mut rgb = dualbracket_core::buffers::take_u8(3 * w * h);
-        for (y, out) in rgb.chunks_exact_mut(3 * w).enumerate() {
-            let row = y * stride..y * stride + w;
-            let (yy, cb, cr) = (
-                &planes[0][row.clone()],
-                &planes[1][row.clone()],
-                &planes[2][row],
-            );
-            ycbcr_row(yy, cb, cr, out);
-        }
-        for p in planes {
-            dualbracket_core::buffers::give_u8(p);
-        }
-        rgb
-    } else {
-        let mut plane = planes.pop().expect("the luma");
-        if stride == w {
-            plane.truncate(w * h);
-            plane
-        } else {
-            let mut out = dualbracket_core::buffers::take_u8(w * h);
-            for (o, row) in out.chunks_exact_mut(w).zip(plane.chunks_exact(stride)) {
-                o.copy_from_slice(&row[..w]);
+        if mx + 1 == mcux {
+            // The MCU row's image rows.
+            for dy in 0..mh.min(h - my * mh) {
+                let (y, row) = (my * mh + dy, dy * stride..dy * stride + w);
+                let out = &mut pixels[channels * w * y..channels * w * (y + 1)];
+                if scan.colour {
+                    let (yy, cb, cr) = (
+                        &bands[0][row.clone()],
+                        &bands[1][row.clone()],
+                        &bands[2][row],
+                    );
+                    ycbcr_row(yy, cb, cr, out);
+                } else {
+                    out.copy_from_slice(&bands[0][row]);
+                }
             }
-            dualbracket_core::buffers::give_u8(plane);
-            out
         }
-    };
+    }
+    if r.consumed_bits() > 8 * intervals[(total - 1) / per].1 {
+        return Err(Skip::Corrupt("truncated scan"));
+    }
     Ok(Decoded {
         width: w,
         height: h,
-        channels: if scan.colour { 3 } else { 1 },
+        channels,
         pixels,
     })
 }
