@@ -43,6 +43,15 @@ fn decode(c: &mut Criterion) {
     c.bench_function("decode JPEG 720x480 luma + colour", |b| {
         b.iter(|| decode_frame(black_box(&path), true).unwrap())
     });
+    c.bench_function("decode JPEG 720x480 colour, zune-jpeg", |b| {
+        use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
+        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+        b.iter(|| {
+            zune_jpeg::JpegDecoder::new_with_options(black_box(data.as_slice()), opts)
+                .decode()
+                .unwrap()
+        })
+    });
 }
 
 criterion_group! {

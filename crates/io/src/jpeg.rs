@@ -1,9 +1,9 @@
 //! A JPEG decoder for the common file: sequential Huffman (baseline or extended), 8-bit,
-//! grey or three components in one interleaved scan, restart intervals allowed. It gives the
-//! luma of any such file, and the RGB of those whose chroma is at full resolution (4:4:4).
-//! Everything else (progressive, arithmetic, 12-bit, CMYK, a scan per component, subsampled
-//! colour, corrupt or truncated data) is left to zune-jpeg ([`Skip`]), which also keeps the
-//! last word on every error message.
+//! grey or three components in one interleaved scan, restart intervals allowed, the chroma
+//! at full resolution or halved across, down or both (4:4:4, 4:2:2, 4:4:0, 4:2:0). It gives
+//! the luma, or the RGB. Everything else (progressive, arithmetic, 12-bit, CMYK, a scan per
+//! component, other sampling factors, corrupt or truncated data) is left to zune-jpeg
+//! ([`Skip`]), which also keeps the last word on every error message.
 //!
 //! Why a decoder of our own: entropy decoding was a third of the whole process's CPU on a
 //! dual bracketing, and most frames are only read for their luma. Three things make this
@@ -20,9 +20,9 @@
 //!   never stored, dequantised or transformed).
 //!
 //! The inverse DCT is zune-jpeg's integer transform (stb_image's, after the IJG's islow),
-//! column-wise on eight lanes in both passes (AVX2 intrinsics where the CPU has them), and
-//! the colour conversion is zune-jpeg's fixed-point BT.601: the output is zune-jpeg's byte
-//! for byte. Tests compare the two on every sampling, restart interval, odd size and
+//! column-wise on eight lanes in both passes (AVX2 intrinsics where the CPU has them); the
+//! chroma upsampling is zune-jpeg's ([`Upsampled`]) and the colour conversion its
+//! fixed-point BT.601: the output is zune-jpeg's byte for byte. Tests compare the two on every sampling, restart interval, odd size and
 //! quality, and on the real stacks in `shared/data`.
 
 /// Why a file was left to the general decoder.
@@ -517,6 +517,111 @@ fn ycbcr_row(y: &[u8], cb: &[u8], cr: &[u8], out: &mut [u8]) {
     }
 }
 
+/// A chroma row brought to the luma's sampling, as zune-jpeg upsamples ("fancy", the IJG's
+/// triangle filter): down, each output row ¾ its chroma row and ¼ the row above (for the
+/// upper one) or below (the lower one), the plane's edge rows their own neighbours; across,
+/// each output pixel ¾ its chroma pixel and ¼ the left or right one, rounded, the first and
+/// last pixels their chroma pixel's (and the second last zune-jpeg's ¾ of the second last
+/// chroma pixel and ¼ of the last). Rounded after each direction, on the padded row.
+struct Upsampled {
+    down: Vec<u8>,
+    across: [Vec<u8>; 2],
+}
+
+impl Upsampled {
+    fn new(width: usize) -> Self {
+        Upsampled {
+            down: vec![0; width],
+            across: [vec![0; width], vec![0; width]],
+        }
+    }
+}
+
+/// `row` blended ¾ : ¼ with `near` into `out`.
+#[inline(always)]
+fn blend_down(row: &[u8], near: &[u8], out: &mut [u8]) {
+    for ((o, &c), &n) in out.iter_mut().zip(row).zip(near) {
+        *o = ((3 * c as u16 + n as u16 + 2) >> 2) as u8;
+    }
+}
+
+/// `row` (n ≥ 2 pixels) upsampled twice across into `out` (2n pixels).
+#[inline(always)]
+fn double_across(row: &[u8], out: &mut [u8]) {
+    let n = row.len();
+    let t = |a: u8, b: u8| ((3 * a as u16 + b as u16 + 2) >> 2) as u8;
+    out[0] = row[0];
+    out[1] = t(row[0], row[1]);
+    for i in 1..n - 1 {
+        out[2 * i] = t(row[i], row[i - 1]);
+        out[2 * i + 1] = t(row[i], row[i + 1]);
+    }
+    out[2 * n - 2] = t(row[n - 2], row[n - 1]);
+    out[2 * n - 1] = row[n - 1];
+}
+
+/// The image rows of MCU row `my` from its bands (luma, Cb, Cr; each `geometry` = (row
+/// stride, rows)), the chroma rows `above` (the previous band's last) and `below` (the next
+/// band's first) where the chroma is halved down, into RGB `pixels`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn write_colour_band(
+    bands: &[Vec<u8>],
+    above: Option<&Vec<Vec<u8>>>,
+    below: Option<&Vec<Vec<u8>>>,
+    geometry: &[(usize, usize)],
+    mh: usize,
+    my: usize,
+    (w, h): (usize, usize),
+    up: &mut Upsampled,
+    pixels: &mut [u8],
+) {
+    let (ys, _) = geometry[0];
+    let (cs, crows) = geometry[1];
+    let (fh, fv) = (ys / cs, mh / crows);
+    for dy in 0..mh.min(h - my * mh) {
+        let y = my * mh + dy;
+        let out = &mut pixels[3 * w * y..3 * w * (y + 1)];
+        let luma = &bands[0][dy * ys..][..w];
+        let ci = dy / fv;
+        if (fh, fv) == (1, 1) {
+            let row = |c: usize| &bands[c][ci * cs..][..w];
+            ycbcr_row(luma, row(1), row(2), out);
+            continue;
+        }
+        let Upsampled { down, across } = &mut *up;
+        for (c, wide) in across.iter_mut().enumerate() {
+            let band = &bands[1 + c];
+            let row = &band[ci * cs..(ci + 1) * cs];
+            let v: &[u8] = if fv == 2 {
+                let near = if dy % 2 == 0 {
+                    match (ci, above) {
+                        (0, Some(a)) => &a[1 + c][..],
+                        (0, None) => row,
+                        _ => &band[(ci - 1) * cs..ci * cs],
+                    }
+                } else {
+                    match (ci + 1 == crows, below) {
+                        (true, Some(b)) => &b[1 + c][..cs],
+                        (true, None) => row,
+                        _ => &band[(ci + 1) * cs..(ci + 2) * cs],
+                    }
+                };
+                blend_down(row, near, &mut down[..cs]);
+                &down[..cs]
+            } else {
+                row
+            };
+            if fh == 2 {
+                double_across(v, &mut wide[..2 * cs]);
+            } else {
+                wide[..w].copy_from_slice(&v[..w]);
+            }
+        }
+        ycbcr_row(luma, &across[0][..w], &across[1][..w], out);
+    }
+}
+
 /// A frame component.
 #[derive(Clone, Copy, Debug)]
 struct Component {
@@ -704,8 +809,17 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                     return Err(Skip::Unsupported("luma subsampled"));
                 }
                 let colour = colour && comps.len() == 3;
-                if colour && comps.iter().any(|c| (c.h, c.v) != (luma.h, luma.v)) {
-                    return Err(Skip::Unsupported("subsampled chroma"));
+                // The chroma at the luma's sampling or at half of it across, down or both,
+                // both chroma components alike.
+                let (c1, c2) = (comps.get(1), comps.get(2));
+                if colour
+                    && !(c1.map(|c| (c.h, c.v)) == c2.map(|c| (c.h, c.v))
+                        && c1.is_some_and(|c| {
+                            (luma.h == c.h || luma.h == 2 * c.h)
+                                && (luma.v == c.v || luma.v == 2 * c.v)
+                        }))
+                {
+                    return Err(Skip::Unsupported("chroma sampling"));
                 }
                 let used = if colour { comps.len() } else { 1 };
                 let q = comps[..used]
@@ -806,13 +920,39 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     if intervals.len() < total.div_ceil(per) {
         return Err(Skip::Corrupt("restart markers missing"));
     }
-    // The stored components (all three at the luma's sampling, or the luma alone), one MCU
-    // row at a time, then written out (cropped, converted to RGB) row by row.
-    let stride = mcux * mw;
+    // The stored components (the three, or the luma alone), one MCU row at a time into a
+    // band per component, then written out (cropped, upsampled, converted to RGB) row by
+    // row. Where the chroma is halved down, a band's rows are written once the next band
+    // is decoded (its last rows blend the next band's first chroma row).
     let stored = scan.quant.len();
-    let mut bands: Vec<Vec<u8>> = (0..stored).map(|_| vec![0u8; stride * mh]).collect();
     let (w, h) = (scan.width, scan.height);
+    let geometry: Vec<(usize, usize)> = (0..stored)
+        .map(|i| {
+            let c = scan.frame[i];
+            if grey {
+                (8 * mcux, 8)
+            } else {
+                (8 * c.h * mcux, 8 * c.v)
+            }
+        })
+        .collect();
+    let band = |i: usize| vec![0u8; geometry[i].0 * geometry[i].1];
+    let mut bands: Vec<Vec<u8>> = (0..stored).map(band).collect();
     let channels = if scan.colour { 3 } else { 1 };
+    let halved_down = scan.colour && geometry[1].1 < mh;
+    // The band before the current one (written when the current one is complete), and the
+    // last chroma row of the band before that.
+    let mut previous: Vec<Vec<u8>> = if halved_down {
+        (0..stored).map(band).collect()
+    } else {
+        Vec::new()
+    };
+    let mut above: Vec<Vec<u8>> = if halved_down {
+        (0..stored).map(|i| vec![0u8; geometry[i].0]).collect()
+    } else {
+        Vec::new()
+    };
+    let mut scratch = Upsampled::new(8 * mcux * hmax);
     // Written in full, so a recycled buffer will do.
     let mut pixels = dualbracket_core::buffers::take_u8(channels * w * h);
     // Coefficients in natural order, and the scratch slot (always reset).
@@ -855,7 +995,8 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
                             &mut preds[j],
                             &mut block,
                         )?;
-                        let out = &mut bands[i][8 * by * stride + mx * mw + 8 * bx..];
+                        let stride = geometry[i].0;
+                        let out = &mut bands[i][8 * by * stride + 8 * (mx * bh + bx)..];
                         #[cfg(target_arch = "x86_64")]
                         if AVX2 && any {
                             // SAFETY: AVX2 is only asked for where the CPU has it
@@ -883,23 +1024,63 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
         if r.overrun {
             return Err(Skip::Corrupt("truncated scan"));
         }
-        if mx + 1 == mcux {
-            // The MCU row's image rows.
+        if mx + 1 != mcux {
+            continue;
+        }
+        // The MCU row is complete.
+        if !scan.colour {
+            let stride = geometry[0].0;
             for dy in 0..mh.min(h - my * mh) {
-                let (y, row) = (my * mh + dy, dy * stride..dy * stride + w);
-                let out = &mut pixels[channels * w * y..channels * w * (y + 1)];
-                if scan.colour {
-                    let (yy, cb, cr) = (
-                        &bands[0][row.clone()],
-                        &bands[1][row.clone()],
-                        &bands[2][row],
-                    );
-                    ycbcr_row(yy, cb, cr, out);
-                } else {
-                    out.copy_from_slice(&bands[0][row]);
+                let y = my * mh + dy;
+                pixels[w * y..w * (y + 1)].copy_from_slice(&bands[0][dy * stride..][..w]);
+            }
+        } else if !halved_down {
+            write_colour_band(
+                &bands,
+                None,
+                None,
+                &geometry,
+                mh,
+                my,
+                (w, h),
+                &mut scratch,
+                &mut pixels,
+            );
+        } else {
+            if my > 0 {
+                let (up, down) = ((my > 1).then_some(&above), Some(&bands));
+                write_colour_band(
+                    &previous,
+                    up,
+                    down,
+                    &geometry,
+                    mh,
+                    my - 1,
+                    (w, h),
+                    &mut scratch,
+                    &mut pixels,
+                );
+                for i in 0..stored {
+                    let (stride, rows) = geometry[i];
+                    above[i].copy_from_slice(&previous[i][(rows - 1) * stride..]);
                 }
             }
+            std::mem::swap(&mut previous, &mut bands);
         }
+    }
+    if halved_down {
+        let up = (mcuy > 1).then_some(&above);
+        write_colour_band(
+            &previous,
+            up,
+            None,
+            &geometry,
+            mh,
+            mcuy - 1,
+            (w, h),
+            &mut scratch,
+            &mut pixels,
+        );
     }
     if r.consumed_bits() > 8 * intervals[(total - 1) / per].1 {
         return Err(Skip::Corrupt("truncated scan"));
@@ -1015,18 +1196,23 @@ mod tests {
                             got.pixels == zune_luma(&data),
                             "{w}x{h} {sampling:?} ri {restart} q {quality}"
                         );
-                        // The colour where the chroma is not subsampled (a grey image: its
-                        // grey); the others are zune-jpeg's.
+                        // The colour (a grey image: its grey).
                         match (sampling, decode_rgb(&data)) {
                             (None, Ok(grey)) => assert_eq!(grey.pixels, got.pixels),
-                            (Some(S::R_4_4_4), Ok(rgb)) => {
+                            (Some(s), Ok(rgb)) => {
                                 assert_eq!(rgb.channels, 3);
-                                assert!(
-                                    rgb.pixels == zune_rgb(&data),
-                                    "{w}x{h} RGB ri {restart} q {quality}"
-                                );
+                                let want = zune_rgb(&data);
+                                if rgb.pixels != want {
+                                    let bad = rgb
+                                        .pixels
+                                        .iter()
+                                        .zip(&want)
+                                        .position(|(a, b)| a != b)
+                                        .unwrap();
+                                    panic!("{w}x{h} {s:?} RGB ri {restart} q {quality}: first difference at pixel {} ({}, {}) channel {}: {} vs {}",
+                                        bad / 3, bad / 3 % w, bad / 3 / w, bad % 3, rgb.pixels[bad], want[bad]);
+                                }
                             }
-                            (Some(_), Err(Skip::Unsupported(_))) => {}
                             (s, r) => panic!("{s:?}: {:?}", r.map(|d| d.channels)),
                         }
                         cases += 1;
@@ -1049,7 +1235,7 @@ mod tests {
             let fast = decode_with(&data, false, true).unwrap();
             assert_eq!(plain.pixels, fast.pixels);
             assert_eq!(plain.pixels, zune_luma(&data));
-            if sampling == Some(S::R_4_4_4) {
+            if sampling.is_some() {
                 let plain = decode_with(&data, true, false).unwrap();
                 let fast = decode_with(&data, true, true).unwrap();
                 assert_eq!(plain.pixels, fast.pixels);
