@@ -847,10 +847,12 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
 /// past the last one consumed.
 const PADDING: usize = 32;
 
-/// The entropy-coded data from `data` on, unstuffed, as restart intervals: (start, length)
-/// in the returned buffer. Ends at the first marker other than a restart, which must be the
-/// end of image.
-fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Vec<(usize, usize)>), Skip> {
+/// Restart intervals in the unstuffed data: (start, length), bytes.
+type Intervals = Vec<(usize, usize)>;
+
+/// The entropy-coded data from `data` on, unstuffed, and its restart intervals. Ends at the
+/// first marker other than a restart, which must be the end of image.
+fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Intervals), Skip> {
     let mut out = Vec::with_capacity(data.len() + PADDING);
     let mut intervals = Vec::new();
     let mut start = 0usize;
