@@ -482,46 +482,38 @@ pub fn estimate_on_pyramids(
         let (cx, cy) = centre(w, h);
         let margin = 2.0;
         for _ in 0..params.max_iterations {
-            // Without rotation x′ depends on x only and y′ on y only: bilinear taps per axis,
-            // `None` where the sample falls within `margin` of the border.
-            let xs = inner_taps(w, cx, sl.scale, sl.tx, margin);
-            let ys = inner_taps(h, cy, sl.scale, sl.ty, margin);
+            // Without rotation x′ depends on x only and y′ on y only: the moving level and its
+            // gradients are resampled a row at a time (Resampler::row, vectorised), and only
+            // the samples at least `margin` inside the border count (weight 1, else 0).
+            let valid = |n: usize, c: f64, scale: f64, shift: f64| -> Vec<bool> {
+                inner_taps(n, c, scale, shift, margin)
+                    .iter()
+                    .map(Option::is_some)
+                    .collect()
+            };
+            let weight: Vec<f32> = valid(w, cx, sl.scale, sl.tx)
+                .iter()
+                .enumerate()
+                .map(|(x, &v)| if v && x > 0 && x + 1 < w { 1.0 } else { 0.0 })
+                .collect();
+            let rows_valid = valid(h, cy, sl.scale, sl.ty);
+            let rs = Resampler::new(w, h, &sl);
+            let xc: Vec<f32> = (0..w).map(|x| (x as f64 - cx) as f32).collect();
             // Normal equations of the 3 parameters (scale, tx, ty), accumulated per row.
             let acc = (1..h - 1)
                 .into_par_iter()
-                .map(|y| {
-                    let mut hm = [0f64; 6];
-                    let mut b = [0f64; 3];
-                    let Some((y0, fy)) = ys[y] else {
-                        return (hm, b);
-                    };
-                    let row = |p: &Plane, x0: usize, fx: f32| {
-                        let i = y0 * w + x0;
-                        let a = p.data[i] + (p.data[i + 1] - p.data[i]) * fx;
-                        let c = p.data[i + w] + (p.data[i + w + 1] - p.data[i + w]) * fx;
-                        (a + (c - a) * fy) as f64
-                    };
-                    for x in 1..w - 1 {
-                        let Some((x0, fx)) = xs[x] else {
-                            continue;
-                        };
-                        let v = row(m, x0, fx);
-                        let gx = row(mgx, x0, fx);
-                        let gy = row(mgy, x0, fx);
-                        let e = v - r.data[y * w + x] as f64;
-                        let j = [gx * (x as f64 - cx) + gy * (y as f64 - cy), gx, gy];
-                        hm[0] += j[0] * j[0];
-                        hm[1] += j[0] * j[1];
-                        hm[2] += j[0] * j[2];
-                        hm[3] += j[1] * j[1];
-                        hm[4] += j[1] * j[2];
-                        hm[5] += j[2] * j[2];
-                        for q in 0..3 {
-                            b[q] += j[q] * e;
-                        }
-                    }
-                    (hm, b)
-                })
+                .filter(|&y| rows_valid[y])
+                .map_init(
+                    || (Vec::new(), vec![0f32; w], vec![0f32; w], vec![0f32; w]),
+                    |(scratch, v, gx, gy), y| {
+                        rs.row(m, y, scratch, v);
+                        rs.row(mgx, y, scratch, gx);
+                        rs.row(mgy, y, scratch, gy);
+                        let r_row = &r.data[y * w..(y + 1) * w];
+                        let yc = (y as f64 - cy) as f32;
+                        normal_equations_row(v, gx, gy, r_row, &xc, yc, &weight)
+                    },
+                )
                 .reduce(
                     || ([0f64; 6], [0f64; 3]),
                     |(mut a, mut b), (c, d)| {
@@ -559,6 +551,57 @@ pub fn estimate_on_pyramids(
         s = sl.scaled(1.0 / f);
     }
     s
+}
+
+crate::avx2_kernel! {
+    /// One row's terms of the Gauss–Newton normal equations for (scale, tx, ty): per pixel
+    /// the residual e = v − r and the Jacobian j = (gx·xc + gy·yc, gx, gy), weighted, summed
+    /// in eight f32 lanes (the row's pixels) and returned in f64 as (JᵀJ's upper triangle,
+    /// Jᵀe).
+    fn normal_equations_row(
+        v: &[f32],
+        gx: &[f32],
+        gy: &[f32],
+        r: &[f32],
+        xc: &[f32],
+        yc: f32,
+        weight: &[f32],
+    ) -> ([f64; 6], [f64; 3]) {
+        const L: usize = 8;
+        let mut sums = [[0f32; L]; 9];
+        let n = v.len();
+        #[inline(always)]
+        #[allow(clippy::too_many_arguments)]
+        fn lane(s: &mut [[f32; 8]; 9], l: usize, v: f32, gx: f32, gy: f32, r: f32, xc: f32, yc: f32, wt: f32) {
+            let e = (v - r) * wt;
+            let j0 = (gx * xc + gy * yc) * wt;
+            let (j1, j2) = (gx * wt, gy * wt);
+            s[0][l] += j0 * j0;
+            s[1][l] += j0 * j1;
+            s[2][l] += j0 * j2;
+            s[3][l] += j1 * j1;
+            s[4][l] += j1 * j2;
+            s[5][l] += j2 * j2;
+            s[6][l] += j0 * e;
+            s[7][l] += j1 * e;
+            s[8][l] += j2 * e;
+        }
+        let whole = n / L * L;
+        for x0 in (0..whole).step_by(L) {
+            for l in 0..L {
+                let x = x0 + l;
+                lane(&mut sums, l, v[x], gx[x], gy[x], r[x], xc[x], yc, weight[x]);
+            }
+        }
+        for x in whole..n {
+            lane(&mut sums, 0, v[x], gx[x], gy[x], r[x], xc[x], yc, weight[x]);
+        }
+        let total = |k: usize| sums[k].iter().map(|&s| s as f64).sum::<f64>();
+        (
+            [total(0), total(1), total(2), total(3), total(4), total(5)],
+            [total(6), total(7), total(8)],
+        )
+    }
 }
 
 /// Central-difference gradients (one-sided at the borders).
