@@ -719,6 +719,43 @@ mod tests {
     use super::*;
 
     #[test]
+    fn normal_equations_rows_equal_the_plain_sums() {
+        let mut rng = crate::test_rng::Lcg(5);
+        for n in [1usize, 7, 8, 9, 45, 360] {
+            let mut row = || -> Vec<f32> { (0..n).map(|_| rng.next() - 0.5).collect() };
+            let (v, gx, gy, r) = (row(), row(), row(), row());
+            let xc: Vec<f32> = (0..n).map(|x| x as f32 - n as f32 / 2.0).collect();
+            let weight: Vec<f32> = (0..n).map(|x| if x % 5 == 2 { 0.0 } else { 1.0 }).collect();
+            let yc = -3.25f32;
+            let got = normal_equations_row(&v, &gx, &gy, &r, &xc, yc, &weight);
+            let plain =
+                crate::simd::plain(|| normal_equations_row(&v, &gx, &gy, &r, &xc, yc, &weight));
+            assert_eq!(got, plain, "{n}: the AVX2 copy and the plain one");
+            // The definition, in f64 pixel by pixel.
+            let (mut hm, mut b) = ([0f64; 6], [0f64; 3]);
+            for x in 0..n {
+                if weight[x] == 0.0 {
+                    continue;
+                }
+                let (gx, gy) = (gx[x] as f64, gy[x] as f64);
+                let e = v[x] as f64 - r[x] as f64;
+                let j = [gx * xc[x] as f64 + gy * yc as f64, gx, gy];
+                let mut k = 0;
+                for p in 0..3 {
+                    for q in p..3 {
+                        hm[k] += j[p] * j[q];
+                        k += 1;
+                    }
+                    b[p] += j[p] * e;
+                }
+            }
+            for (g, w) in got.0.iter().chain(&got.1).zip(hm.iter().chain(&b)) {
+                assert!((g - w).abs() <= 1e-5 * (1.0 + w.abs()), "{n}: {g} vs {w}");
+            }
+        }
+    }
+
+    #[test]
     fn half_and_downscale_match_the_plain_block_mean_on_odd_sizes() {
         let mut rng = crate::test_rng::Lcg(11);
         for (w, h) in [(37, 23), (64, 48), (9, 2), (1, 5)] {
