@@ -173,6 +173,7 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
         "x floor",
         "x djpeg"
     );
+    let mut medians: Vec<(Case, f64)> = Vec::new();
     for case in cases {
         let stack = dir.join(case.name());
         if !stack.join("bracket.json").exists() && case.megapixels() > TILE_ABOVE_MP {
@@ -222,8 +223,64 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
             med / floor,
             or_dash(djpeg.map(|d| med / d), 2)
         );
+        medians.push((case.clone(), med));
     }
+    print_marginal(&medians);
     enfuse_side_by_side(dir, cases)
+}
+
+/// The cost of a frame apart from each run's fixed part: per resolution with several frame
+/// counts, the least-squares line wall = fixed + per-frame × frames over the cases' median
+/// walls, the per-frame term in ms per megapixel-frame, and the same slope between each
+/// pair of consecutive frame counts (flat when the cost is linear in frames).
+fn print_marginal(medians: &[(Case, f64)]) {
+    let mut sizes: Vec<(usize, usize)> = medians.iter().map(|(c, _)| (c.width, c.height)).collect();
+    sizes.sort();
+    sizes.dedup();
+    let mut header = false;
+    for (w, h) in sizes {
+        let mut pts: Vec<(f64, f64)> = medians
+            .iter()
+            .filter(|(c, _)| (c.width, c.height) == (w, h))
+            .map(|(c, t)| (c.frames() as f64, *t))
+            .collect();
+        if pts.len() < 2 {
+            continue;
+        }
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mp = (w * h) as f64 / 1e6;
+        let n = pts.len() as f64;
+        let (mx, my) = (
+            pts.iter().map(|p| p.0).sum::<f64>() / n,
+            pts.iter().map(|p| p.1).sum::<f64>() / n,
+        );
+        let sxy: f64 = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+        let sxx: f64 = pts.iter().map(|p| (p.0 - mx).powi(2)).sum();
+        let slope = sxy / sxx;
+        let fixed = my - slope * mx;
+        let steps: Vec<String> = pts
+            .windows(2)
+            .map(|p| {
+                let per = 1000.0 * (p[1].1 - p[0].1) / ((p[1].0 - p[0].0) * mp);
+                format!("{}->{}: {per:.2}", p[0].0, p[1].0)
+            })
+            .collect();
+        if !header {
+            println!("\nper added frame (median walls; wall = fixed + per-frame x frames)");
+            println!(
+                "{:<12} {:>9} {:>18}  between consecutive frame counts, ms/MP-frame",
+                "size", "fixed s", "per-frame ms/MP"
+            );
+            header = true;
+        }
+        println!(
+            "{:<12} {:>9.3} {:>18.2}  {}",
+            format!("{w}x{h}"),
+            fixed,
+            1000.0 * slope / mp,
+            steps.join("  ")
+        );
+    }
 }
 
 /// Renders `case`'s bracketing at 1/`shrink` of its width and height into `stack`.
