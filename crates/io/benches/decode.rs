@@ -3,6 +3,7 @@
 //! run is measured against (`dualbracket bench`).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use dualbracket_core::buffers;
 use dualbracket_io::decode::decode_frame;
 
 fn decode(c: &mut Criterion) {
@@ -25,33 +26,35 @@ fn decode(c: &mut Criterion) {
         .unwrap()
         .encode(&rgb, w, h, jpeg_encoder::ColorType::Rgb)
         .unwrap();
-    c.bench_function("decode JPEG 720x480 luma", |b| {
-        b.iter(|| decode_frame(black_box(&path), false).unwrap())
-    });
-    // The same luma from zune-jpeg, which decodes every other kind of file (the luma above
-    // is our own decoder's, src/jpeg.rs).
+    // As the pipeline decodes: the frame's buffers handed back for the next frame. Ours
+    // (src/jpeg.rs) includes reading the file and converting to f32 luma; zune-jpeg's is its
+    // decode alone, into a buffer kept between runs.
     let data = std::fs::read(&path).unwrap();
-    c.bench_function("decode JPEG 720x480 luma, zune-jpeg", |b| {
-        use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
-        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
+    c.bench_function("decode JPEG 720x480 luma", |b| {
         b.iter(|| {
-            zune_jpeg::JpegDecoder::new_with_options(black_box(data.as_slice()), opts)
-                .decode()
-                .unwrap()
+            let f = decode_frame(black_box(&path), false).unwrap();
+            buffers::give_f32(f.luma.data);
         })
     });
     c.bench_function("decode JPEG 720x480 luma + colour", |b| {
-        b.iter(|| decode_frame(black_box(&path), true).unwrap())
-    });
-    c.bench_function("decode JPEG 720x480 colour, zune-jpeg", |b| {
-        use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
-        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
         b.iter(|| {
-            zune_jpeg::JpegDecoder::new_with_options(black_box(data.as_slice()), opts)
-                .decode()
-                .unwrap()
+            let f = decode_frame(black_box(&path), true).unwrap();
+            buffers::give_f32(f.luma.data);
+            buffers::give_u8(f.rgb.unwrap().data);
         })
     });
+    use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
+    for (name, space) in [("luma", ColorSpace::Luma), ("colour", ColorSpace::RGB)] {
+        let opts = DecoderOptions::default().jpeg_set_out_colorspace(space);
+        let mut out = vec![0u8; 720 * 480 * space.num_components()];
+        c.bench_function(&format!("decode JPEG 720x480 {name}, zune-jpeg"), |b| {
+            b.iter(|| {
+                zune_jpeg::JpegDecoder::new_with_options(black_box(data.as_slice()), opts)
+                    .decode_into(&mut out)
+                    .unwrap()
+            })
+        });
+    }
 }
 
 criterion_group! {
