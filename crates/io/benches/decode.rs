@@ -1,6 +1,7 @@
 //! Decoding one 720 × 480 JPEG frame (quality 90, 4:2:0, as a camera writes it), luma only
-//! (our own decoder, and zune-jpeg's for comparison) and with colour: `cargo bench -p dualbracket-io`. This is the floor that the whole depth
-//! run is measured against (`dualbracket bench`).
+//! and with colour, by our own decoder (`src/jpeg.rs`) and by zune-jpeg for comparison:
+//! `cargo bench -p dualbracket-io`. This is the floor that the whole depth run is measured
+//! against (`dualbracket bench`).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dualbracket_core::buffers;
