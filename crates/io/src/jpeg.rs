@@ -1281,6 +1281,76 @@ mod tests {
         eprintln!("{checked} real frames equal zune-jpeg's");
     }
 
+    /// Files written by libjpeg-turbo's `cjpeg` (optimised Huffman tables with long codes,
+    /// restart intervals in rows and blocks, every sampling it writes, 16-bit quantisation
+    /// tables at quality 10, grey): the same bytes as zune-jpeg's. Skipped (with a note)
+    /// where `cjpeg` is not installed, unless `DUALBRACKET_REQUIRE_CJPEG` is set (CI).
+    #[test]
+    fn libjpeg_turbo_files_decode_as_zune_jpeg_decodes_them() {
+        use std::process::Command;
+        if Command::new("cjpeg").arg("-version").output().is_err() {
+            assert!(
+                std::env::var_os("DUALBRACKET_REQUIRE_CJPEG").is_none(),
+                "cjpeg (libjpeg-turbo-progs) is required here"
+            );
+            eprintln!("note: cjpeg not installed; libjpeg-turbo's files not checked");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let mut checked = 0;
+        for (w, h) in [(97usize, 61usize), (256, 128)] {
+            let rgb = image(w, h, 77);
+            let ppm = dir.path().join(format!("in{w}.ppm"));
+            let mut bytes = format!("P6\n{w} {h}\n255\n").into_bytes();
+            bytes.extend_from_slice(&rgb);
+            std::fs::write(&ppm, bytes).unwrap();
+            let options: &[&[&str]] = &[
+                &["-quality", "95"],
+                &["-quality", "100", "-optimize"],
+                &["-quality", "10", "-optimize"],
+                &["-quality", "90", "-sample", "2x1", "-restart", "1"],
+                &["-quality", "90", "-sample", "1x2", "-restart", "5B"],
+                &[
+                    "-quality",
+                    "90",
+                    "-sample",
+                    "2x2",
+                    "-optimize",
+                    "-restart",
+                    "2",
+                ],
+                &["-quality", "90", "-sample", "1x1", "-dct", "float"],
+                &["-quality", "85", "-grayscale", "-optimize"],
+                &["-quality", "97", "-baseline", "-smooth", "10"],
+            ];
+            for opts in options {
+                let out = Command::new("cjpeg")
+                    .args(*opts)
+                    .arg(&ppm)
+                    .output()
+                    .unwrap();
+                assert!(out.status.success(), "cjpeg {opts:?}");
+                let data = out.stdout;
+                let luma = decode_luma(&data).unwrap_or_else(|e| panic!("{opts:?}: {e:?}"));
+                assert!(luma.pixels == zune_luma(&data), "{w}x{h} {opts:?}: luma");
+                let rgb = decode_rgb(&data).unwrap_or_else(|e| panic!("{opts:?}: {e:?}"));
+                if rgb.channels == 3 {
+                    assert!(rgb.pixels == zune_rgb(&data), "{w}x{h} {opts:?}: RGB");
+                }
+                checked += 1;
+            }
+            // Progressive and arithmetic files go to zune-jpeg.
+            for opts in [["-progressive"], ["-arithmetic"]] {
+                let out = Command::new("cjpeg").args(opts).arg(&ppm).output().unwrap();
+                assert!(matches!(
+                    decode_luma(&out.stdout),
+                    Err(Skip::Unsupported(_))
+                ));
+            }
+        }
+        assert_eq!(checked, 18);
+    }
+
     #[test]
     fn other_kinds_are_left_to_the_general_decoder() {
         let rgb = image(40, 24, 5);
