@@ -93,59 +93,75 @@ fn scan(sorted: &[(f32, f32)], mut acc: f64, half: f64) -> Option<f32> {
     sorted.last().map(|s| s.0)
 }
 
-/// [`median_by_sort`] by selection: partitions around a median-of-three pivot, keeping the
-/// side that holds the half-weight point, sorting only the last few samples. The partitions
-/// are branch-free (Lomuto with an unconditional swap, the store index advanced by the
-/// comparison), since the comparisons with the pivot are unpredictable.
+/// [`median_by_sort`] by selection: around a median-of-three pivot, the weights below and at
+/// the pivot are summed (one pass, no branches), and only the side that holds the
+/// half-weight point is kept, compacted in place (a second pass, the store index advanced
+/// by the comparison, since the comparisons with the pivot are unpredictable); the last few
+/// samples are sorted. The answer is the same as sorting's whatever the pivots.
 fn median_by_select(samples: &mut [(f32, f32)]) -> Option<f32> {
     let total = weight_sum(samples);
     if !(total > 0.0) {
         return None;
     }
     let half = 0.5 * total;
-    let (mut lo, mut hi) = (0usize, samples.len());
-    // The weight of the samples before `lo`, all smaller than those in lo..hi.
+    let mut n = samples.len();
+    // The weight of the samples dropped below the kept ones (all smaller than those).
     let mut below = 0.0f64;
     loop {
-        let part = &mut samples[lo..hi];
-        if part.len() <= 12 {
+        let part = &mut samples[..n];
+        if n <= 12 {
             part.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-            return scan(part, below, half).or(Some(part[part.len() - 1].0));
+            return scan(part, below, half).or(Some(part[n - 1].0));
         }
-        let (a, b, c) = (part[0].0, part[part.len() / 2].0, part[part.len() - 1].0);
+        let (a, b, c) = (part[0].0, part[n / 2].0, part[n - 1].0);
         let pivot = a.max(b).min(a.min(b).max(c));
-        // [< pivot | ≥ pivot], and the weight below the pivot.
-        let (lt, w_lt) = partition(part, |v| v < pivot);
-        if below + w_lt >= half {
-            hi = lo + lt;
-            continue;
-        }
-        // [== pivot | > pivot] within the rest (the pivot itself is there, so both steps
-        // shrink the range).
-        let (eq, w_eq) = partition(&mut part[lt..], |v| v <= pivot);
-        if below + w_lt + w_eq >= half {
+        let (w_lt, w_eq) = weights_around(part, pivot);
+        n = if below + w_lt >= half {
+            keep(part, |v| v < pivot)
+        } else if below + w_lt + w_eq >= half {
             return Some(pivot);
-        }
-        below += w_lt + w_eq;
-        lo += lt + eq;
+        } else {
+            below += w_lt + w_eq;
+            keep(part, |v| v > pivot)
+        };
     }
 }
 
-/// Moves the samples whose value satisfies `first` to the front, without branches; returns
-/// how many there are and their weight (f64, exact: see [`median_by_sort`]).
+/// The weights (f64, exact: see [`median_by_sort`]) of the samples below `pivot` and equal
+/// to it, in four lanes of each.
 #[inline(always)]
-fn partition(part: &mut [(f32, f32)], first: impl Fn(f32) -> bool) -> (usize, f64) {
+fn weights_around(part: &[(f32, f32)], pivot: f32) -> (f64, f64) {
+    let (mut lt, mut eq) = ([0f64; 4], [0f64; 4]);
+    let lanes = part.chunks_exact(4);
+    let rest = lanes.remainder();
+    for c in lanes {
+        for j in 0..4 {
+            let (v, w) = (c[j].0, c[j].1 as f64);
+            lt[j] += if v < pivot { w } else { 0.0 };
+            eq[j] += if v == pivot { w } else { 0.0 };
+        }
+    }
+    for (j, &(v, w)) in rest.iter().enumerate() {
+        lt[j] += if v < pivot { w as f64 } else { 0.0 };
+        eq[j] += if v == pivot { w as f64 } else { 0.0 };
+    }
+    (
+        (lt[0] + lt[1]) + (lt[2] + lt[3]),
+        (eq[0] + eq[1]) + (eq[2] + eq[3]),
+    )
+}
+
+/// Moves the samples whose value satisfies `kept` to the front, in order, without
+/// branches; returns how many there are (the rest of `part` is left as it was).
+#[inline(always)]
+fn keep(part: &mut [(f32, f32)], kept: impl Fn(f32) -> bool) -> usize {
     let mut store = 0usize;
     for i in 0..part.len() {
         let e = part[i];
-        let take = first(e.0);
-        part[i] = part[store];
         part[store] = e;
-        store += take as usize;
+        store += kept(e.0) as usize;
     }
-    // The moved samples' weight, summed afterwards (weight_sum), so that the partition's loop
-    // does not wait on a chain of f64 additions.
-    (store, weight_sum(&part[..store]))
+    store
 }
 
 /// Σ of the samples' weights in f64, over four lanes: the sums are exact (see
