@@ -657,8 +657,7 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
         let luma_only = matches!(input, Some(ColorSpace::Luma))
             || (!want_rgb && matches!(input, Some(ColorSpace::YCbCr)));
         // Our own decoder where the file is of the common kind: the luma alone, or the
-        // colour where the chroma is at full resolution (it leaves the others, and every
-        // error, to zune-jpeg).
+        // colour (it leaves the other kinds, and every error, to zune-jpeg).
         let ours = if luma_only {
             crate::jpeg::decode_luma(&data)
         } else if matches!(input, Some(ColorSpace::YCbCr)) {

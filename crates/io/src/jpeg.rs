@@ -640,7 +640,7 @@ struct Scan<'a> {
     frame: Vec<Component>,
     /// Per frame component, its table (natural order, and a zero for the scratch slot).
     quant: Vec<[i32; 65]>,
-    /// Whether the chroma is decoded too, into RGB (three components at full sampling).
+    /// Whether the chroma is decoded too, into RGB (three components).
     colour: bool,
     restart: usize,
 }
@@ -654,8 +654,8 @@ pub(crate) fn decode_luma(data: &[u8]) -> Result<Decoded, Skip> {
     decode_with(data, false, true)
 }
 
-/// The RGB of a JPEG held in `data` whose chroma is not subsampled (a grey JPEG: its grey,
-/// one channel), or why it is left to the general decoder.
+/// The RGB of a JPEG held in `data` (a grey JPEG: its grey, one channel), or why it is left
+/// to the general decoder.
 pub(crate) fn decode_rgb(data: &[u8]) -> Result<Decoded, Skip> {
     decode_with(data, true, true)
 }
