@@ -22,8 +22,9 @@
 //! The inverse DCT is zune-jpeg's integer transform (stb_image's, after the IJG's islow),
 //! column-wise on eight lanes in both passes (AVX2 intrinsics where the CPU has them); the
 //! chroma upsampling is zune-jpeg's ([`Upsampled`]) and the colour conversion its
-//! fixed-point BT.601: the output is zune-jpeg's byte for byte. Tests compare the two on every sampling, restart interval, odd size and
-//! quality, and on the real stacks in `shared/data`.
+//! fixed-point BT.601: the output is zune-jpeg's byte for byte. Tests compare the two on
+//! every sampling, restart interval, odd size and quality, on libjpeg-turbo's files, and on
+//! the real stacks in `shared/data`.
 
 /// Why a file was left to the general decoder.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
