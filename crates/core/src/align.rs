@@ -107,24 +107,13 @@ impl Tap {
     }
 }
 
-/// Per output coordinate along one axis, the lower bilinear tap and its weight for the
-/// sample at centre + scale·(i − centre) + shift, or `None` within `margin` of the border
-/// (margin ≥ 1, so the upper tap i0 + 1 is always inside).
-fn inner_taps(
-    n: usize,
-    centre: f64,
-    scale: f64,
-    shift: f64,
-    margin: f64,
-) -> Vec<Option<(usize, f32)>> {
+/// Per output coordinate along one axis, whether the sample at centre + scale·(i − centre)
+/// + shift lies at least `margin` inside the border.
+fn inside_margin(n: usize, centre: f64, scale: f64, shift: f64, margin: f64) -> Vec<bool> {
     (0..n)
         .map(|i| {
             let v = centre + scale * (i as f64 - centre) + shift;
-            if v < margin || v > (n - 1) as f64 - margin {
-                return None;
-            }
-            let i0 = v.floor() as usize;
-            Some((i0, (v - i0 as f64) as f32))
+            v >= margin && v <= (n - 1) as f64 - margin
         })
         .collect()
 }
@@ -485,18 +474,12 @@ pub fn estimate_on_pyramids(
             // Without rotation x′ depends on x only and y′ on y only: the moving level and its
             // gradients are resampled a row at a time (Resampler::row, vectorised), and only
             // the samples at least `margin` inside the border count (weight 1, else 0).
-            let valid = |n: usize, c: f64, scale: f64, shift: f64| -> Vec<bool> {
-                inner_taps(n, c, scale, shift, margin)
-                    .iter()
-                    .map(Option::is_some)
-                    .collect()
-            };
-            let weight: Vec<f32> = valid(w, cx, sl.scale, sl.tx)
+            let weight: Vec<f32> = inside_margin(w, cx, sl.scale, sl.tx, margin)
                 .iter()
                 .enumerate()
                 .map(|(x, &v)| if v && x > 0 && x + 1 < w { 1.0 } else { 0.0 })
                 .collect();
-            let rows_valid = valid(h, cy, sl.scale, sl.ty);
+            let rows_valid = inside_margin(h, cy, sl.scale, sl.ty, margin);
             let rs = Resampler::new(w, h, &sl);
             let xc: Vec<f32> = (0..w).map(|x| (x as f64 - cx) as f32).collect();
             // Normal equations of the 3 parameters (scale, tx, ty), accumulated per row.

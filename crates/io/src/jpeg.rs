@@ -52,6 +52,17 @@ const FAST_SIZE: usize = 1 << FAST_BITS;
 /// The zeros an end of block skips: past any position in the block.
 const END_OF_BLOCK: u32 = 64;
 
+/// The zeros an AC symbol of size 0 skips: 15 before the zero it stores for a run of 16
+/// (run 15), past the block for an end of block (any other run).
+#[inline(always)]
+fn zero_run_skip(run: u32) -> u32 {
+    if run == 15 {
+        15
+    } else {
+        END_OF_BLOCK
+    }
+}
+
 /// [`UNZIGZAG`] extended past the block: positions 64.. (an end of block, a run of zeros
 /// past the end) store into the scratch slot 64.
 const UNZIGZAG_PAST: [u8; 128] = {
@@ -140,9 +151,8 @@ impl Huffman {
             }
             let (len, sym) = ((f >> 8) as u32, (f & 0xFF) as u32);
             let (run, size) = (sym >> 4, sym & 15);
-            let (skip, value) = match (run, size) {
-                (15, 0) => (15, 0),
-                (_, 0) => (END_OF_BLOCK, 0),
+            let (skip, value) = match size {
+                0 => (zero_run_skip(run), 0),
                 _ if len + size <= FAST_BITS => {
                     let bits = ((i as u32) >> (FAST_BITS - len - size)) & ((1 << size) - 1);
                     (run, extend(bits as i32, size))
@@ -261,15 +271,14 @@ fn decode_block<const STORE: bool>(
                 (((e >> 8) & 0xFF) as usize, e >> 16)
             } else {
                 let sym = symbol!(ac);
-                let (run, size) = ((sym >> 4) as usize, sym & 15);
+                let (run, size) = (sym >> 4, sym & 15);
                 match size {
-                    0 if run == 15 => (15, 0),
-                    0 => (END_OF_BLOCK as usize, 0),
+                    0 => (zero_run_skip(run) as usize, 0),
                     11.. => return Err(Skip::Corrupt("AC size")),
                     _ => {
                         let v = extend(peek!(size) as i32, size);
                         consume!(size);
-                        (run, v)
+                        (run as usize, v)
                     }
                 }
             };
@@ -906,12 +915,17 @@ unsafe fn decode_scan_avx2(scan: &Scan, entropy: &[u8]) -> Result<Decoded, Skip>
 #[inline(always)]
 fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Decoded, Skip> {
     let (clean, intervals) = unstuff(entropy)?;
+    // A frame component's sampling factors (a grey image's one component: one block an MCU,
+    // whatever its header says); the luma's are the largest.
     let grey = scan.frame.len() == 1;
-    let (hmax, vmax) = if grey {
-        (1, 1)
-    } else {
-        (scan.frame[0].h, scan.frame[0].v)
+    let factors = |i: usize| {
+        if grey {
+            (1, 1)
+        } else {
+            (scan.frame[i].h, scan.frame[i].v)
+        }
     };
+    let (hmax, vmax) = factors(0);
     let (mw, mh) = (8 * hmax, 8 * vmax);
     let (mcux, mcuy) = (scan.width.div_ceil(mw), scan.height.div_ceil(mh));
     let total = mcux * mcuy;
@@ -931,12 +945,8 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     let (w, h) = (scan.width, scan.height);
     let geometry: Vec<(usize, usize)> = (0..stored)
         .map(|i| {
-            let c = scan.frame[i];
-            if grey {
-                (8 * mcux, 8)
-            } else {
-                (8 * c.h * mcux, 8 * c.v)
-            }
+            let (ch, cv) = factors(i);
+            (8 * ch * mcux, 8 * cv)
         })
         .collect();
     let band = |i: usize| vec![0u8; geometry[i].0 * geometry[i].1];
@@ -944,14 +954,16 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     let channels = if scan.colour { 3 } else { 1 };
     let halved_down = scan.colour && geometry[1].1 < mh;
     // The band before the current one (written when the current one is complete), and the
-    // last chroma row of the band before that.
+    // last chroma rows of the band before that (index 0, the luma, unused).
     let mut previous: Vec<Vec<u8>> = if halved_down {
         (0..stored).map(band).collect()
     } else {
         Vec::new()
     };
     let mut above: Vec<Vec<u8>> = if halved_down {
-        (0..stored).map(|i| vec![0u8; geometry[i].0]).collect()
+        (0..stored)
+            .map(|i| vec![0u8; if i == 0 { 0 } else { geometry[i].0 }])
+            .collect()
     } else {
         Vec::new()
     };
@@ -961,17 +973,7 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     // Coefficients in natural order, and the scratch slot (always reset).
     let mut block = [0i32; 65];
     // Per scan component, its blocks in an MCU.
-    let layout: Vec<(usize, usize)> = scan
-        .comps
-        .iter()
-        .map(|&(i, _, _)| {
-            if grey {
-                (1, 1)
-            } else {
-                (scan.frame[i].h, scan.frame[i].v)
-            }
-        })
-        .collect();
+    let layout: Vec<(usize, usize)> = scan.comps.iter().map(|&(i, _, _)| factors(i)).collect();
     let mut preds = vec![0i32; scan.comps.len()];
     let mut r = Bits::new(&clean[intervals[0].0..]);
     for mcu in 0..total {
@@ -1063,7 +1065,7 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
                     &mut scratch,
                     &mut pixels,
                 );
-                for i in 0..stored {
+                for i in 1..stored {
                     let (stride, rows) = geometry[i];
                     above[i].copy_from_slice(&previous[i][(rows - 1) * stride..]);
                 }
