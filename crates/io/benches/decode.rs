@@ -44,6 +44,22 @@ fn decode(c: &mut Criterion) {
             buffers::give_u8(f.rgb.unwrap().data);
         })
     });
+    // A camera's frame of your own, if given (e.g. one of `dualbracket bench`'s stacks):
+    // DUALBRACKET_DECODE_FILE=path cargo bench -p dualbracket-io -- file
+    if let Some(own) = std::env::var_os("DUALBRACKET_DECODE_FILE") {
+        let own = std::path::PathBuf::from(own);
+        for (name, colour) in [("luma", false), ("luma + colour", true)] {
+            c.bench_function(&format!("decode JPEG file {name}"), |b| {
+                b.iter(|| {
+                    let f = decode_frame(black_box(&own), colour).unwrap();
+                    buffers::give_f32(f.luma.data);
+                    if let Some(rgb) = f.rgb {
+                        buffers::give_u8(rgb.data);
+                    }
+                })
+            });
+        }
+    }
     use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
     for (name, space) in [("luma", ColorSpace::Luma), ("colour", ColorSpace::RGB)] {
         let opts = DecoderOptions::default().jpeg_set_out_colorspace(space);

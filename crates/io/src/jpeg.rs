@@ -86,11 +86,12 @@ const UNZIGZAG: [u8; 64] = [
 struct Huffman {
     /// The next FAST_BITS bits → (code length << 8) | symbol; 0 where the code is longer.
     fast: Box<[u16; FAST_SIZE]>,
-    /// For AC tables, the next FAST_BITS bits → a whole coefficient when its code and its
-    /// value bits fit: (value << 16) | (zeros skipped << 8) | (code + value length); 0
-    /// otherwise. An end of block skips [`END_OF_BLOCK`] and a run of 16 zeros stores a zero
-    /// 15 on, so that the decode loop has one path.
-    ac: Box<[i32; FAST_SIZE]>,
+    /// For an AC table, the next FAST_BITS bits → the whole coefficients they hold, one or
+    /// two ([`Pair`]); 0 where not even the first one fits. An end of block skips
+    /// [`END_OF_BLOCK`] and a run of 16 zeros stores a zero 15 on, so that the decode loop
+    /// has one path. (A DC code is looked up in `fast`, then its value bits read: a table
+    /// of whole DC differences measured no faster.)
+    whole: Box<[u64; FAST_SIZE]>,
     /// Per code length l (1..=16): one past the largest code of that length, left-justified
     /// to 16 bits; index 17 is a sentinel.
     maxcode: [u32; 18],
@@ -106,16 +107,36 @@ fn extend(v: i32, size: u32) -> i32 {
     v - ((((v >> (size - 1)) & 1) ^ 1) * ((1 << size) - 1))
 }
 
+/// The packing of [`Huffman::ac`]'s entries, one u64: bits 0..8 the bits the entry's
+/// coefficients take, 8..16 those the first one takes, 16..24 and 24..32 the zeros each
+/// skips, 32..48 and 48..64 their values (i16). Without a second coefficient its length,
+/// skip and value are 0.
+struct Pair;
+
+impl Pair {
+    /// From (zeros skipped, value, bits) of the first coefficient and maybe a second.
+    fn pack(first: (u32, i32, u32), second: Option<(u32, i32, u32)>) -> u64 {
+        let (s2, v2, l2) = second.unwrap_or((0, 0, 0));
+        let (s1, v1, l1) = first;
+        (l1 + l2) as u64
+            | (l1 as u64) << 8
+            | (s1 as u64) << 16
+            | (s2 as u64) << 24
+            | (v1 as i16 as u16 as u64) << 32
+            | (v2 as i16 as u16 as u64) << 48
+    }
+}
+
 impl Huffman {
-    /// From a DHT table's 16 code counts and its symbols.
-    fn new(counts: &[u8; 16], symbols: &[u8]) -> Result<Self, Skip> {
+    /// From a DHT table's 16 code counts and its symbols, an AC table's (`ac`) or a DC one's.
+    fn new(counts: &[u8; 16], symbols: &[u8], ac: bool) -> Result<Self, Skip> {
         let total: usize = counts.iter().map(|&c| c as usize).sum();
         if total > 256 || total != symbols.len() {
             return Err(Skip::Corrupt("Huffman table size"));
         }
         let mut t = Huffman {
             fast: Box::new([0; FAST_SIZE]),
-            ac: Box::new([0; FAST_SIZE]),
+            whole: Box::new([0; FAST_SIZE]),
             maxcode: [0; 18],
             delta: [0; 17],
             symbols: [0; 256],
@@ -143,23 +164,36 @@ impl Huffman {
             code <<= 1;
         }
         t.maxcode[17] = u32::MAX;
+        if !ac {
+            return Ok(t);
+        }
         // Whole coefficients: a code, then its value bits, within FAST_BITS; and the end of
         // block (a skip to past the block) and the run of 16 zeros (a zero stored 15 on).
+        let mut single = [None; FAST_SIZE];
         for (i, &f) in t.fast.iter().enumerate() {
             if f == 0 {
                 continue;
             }
             let (len, sym) = ((f >> 8) as u32, (f & 0xFF) as u32);
             let (run, size) = (sym >> 4, sym & 15);
-            let (skip, value) = match size {
-                0 => (zero_run_skip(run), 0),
+            single[i] = match size {
+                0 => Some((zero_run_skip(run), 0, len)),
                 _ if len + size <= FAST_BITS => {
                     let bits = ((i as u32) >> (FAST_BITS - len - size)) & ((1 << size) - 1);
-                    (run, extend(bits as i32, size))
+                    Some((run, extend(bits as i32, size), len + size))
                 }
-                _ => continue,
+                _ => None,
             };
-            t.ac[i] = (value << 16) | ((skip as i32) << 8) | (len + size) as i32;
+        }
+        // A second one where the bits left after the first hold it whole (never after an
+        // end of block: what follows it is the next block's).
+        for i in 0..FAST_SIZE {
+            let Some(first) = single[i] else { continue };
+            let second = (first.0 != END_OF_BLOCK && first.2 < FAST_BITS)
+                .then(|| single[(i << first.2) & (FAST_SIZE - 1)])
+                .flatten()
+                .filter(|s| s.2 <= FAST_BITS - first.2);
+            t.whole[i] = Pair::pack(first, second);
         }
         Ok(t)
     }
@@ -196,14 +230,15 @@ impl<'a> Bits<'a> {
 }
 
 /// A block's DC and AC coefficients: stored dequantised into `block` (natural order) when
-/// `STORE`, else only read past. Returns whether an AC coefficient was stored. The reader's
-/// state lives in locals for the block (the compiler keeps them in registers).
+/// `STORE`, else only read past; `q` is the quantisation table in zigzag order (a zero past
+/// the block). Returns whether an AC coefficient was stored. The reader's state lives in
+/// locals for the block (the compiler keeps them in registers).
 #[inline(always)]
 fn decode_block<const STORE: bool>(
     r: &mut Bits,
     dc: &Huffman,
     ac: &Huffman,
-    q: &[i32; 65],
+    q: &[i32; 128],
     pred: &mut i32,
     block: &mut [i32; 65],
 ) -> Result<bool, Skip> {
@@ -261,18 +296,43 @@ fn decode_block<const STORE: bool>(
     }
     let mut any = 0i32;
     let mut k = 1usize;
-    // One AC symbol and its value bits: at most 26 bits (a 16-bit code, 10 value bits), so
-    // two fit in one refill, and the first one in what the DC left (at most 27 taken).
+    // The coefficient `value` after `skip` zeros (any k past the block stores into the
+    // scratch slot; the dequantisation's load does not wait on the position's).
+    macro_rules! put {
+        ($skip:expr, $value:expr) => {
+            k += $skip;
+            if STORE {
+                let value: i32 = $value;
+                block[UNZIGZAG_PAST[k] as usize] = value.wrapping_mul(q[k]);
+                any |= value;
+            }
+        };
+    }
+    // One or two AC coefficients from one table read, else one AC symbol and its value
+    // bits: at most 26 bits (a 16-bit code, 10 value bits), so two steps fit in one refill,
+    // and the first one in what the DC left (at most 27 taken).
     macro_rules! ac_step {
         () => {
-            let e = ac.ac[peek!(FAST_BITS) as usize];
-            let (skip, value) = if e != 0 {
+            let e = ac.whole[peek!(FAST_BITS) as usize];
+            if e != 0 {
+                let (b0, c0) = (buf, count);
                 consume!((e & 0xFF) as u32);
-                (((e >> 8) & 0xFF) as usize, e >> 16)
+                put!(((e >> 16) & 0xFF) as usize, (e >> 32) as i16 as i32);
+                k += 1;
+                if k >= 64 {
+                    // The block ended at the first coefficient: only its bits are taken.
+                    let l1 = ((e >> 8) & 0xFF) as u32;
+                    buf = b0 << l1;
+                    count = c0 - l1;
+                    break;
+                }
+                // Without a second coefficient: a zero stored where the next one will go.
+                put!(((e >> 24) & 0xFF) as usize, (e >> 48) as i16 as i32);
+                k += ((e & 0xFF) != ((e >> 8) & 0xFF)) as usize;
             } else {
                 let sym = symbol!(ac);
                 let (run, size) = (sym >> 4, sym & 15);
-                match size {
+                let (skip, value) = match size {
                     0 => (zero_run_skip(run) as usize, 0),
                     11.. => return Err(Skip::Corrupt("AC size")),
                     _ => {
@@ -280,15 +340,10 @@ fn decode_block<const STORE: bool>(
                         consume!(size);
                         (run as usize, v)
                     }
-                }
-            };
-            k += skip;
-            if STORE {
-                let z = UNZIGZAG_PAST[k] as usize;
-                block[z] = value.wrapping_mul(q[z]);
-                any |= value;
+                };
+                put!(skip, value);
+                k += 1;
             }
-            k += 1;
             if k >= 64 {
                 break;
             }
@@ -648,8 +703,8 @@ struct Scan<'a> {
     /// Per scan component: its frame component's index, its DC and AC tables.
     comps: Vec<(usize, &'a Huffman, &'a Huffman)>,
     frame: Vec<Component>,
-    /// Per frame component, its table (natural order, and a zero for the scratch slot).
-    quant: Vec<[i32; 65]>,
+    /// Per frame component, its table in zigzag order (zeros past the block).
+    quant: Vec<[i32; 128]>,
     /// Whether the chroma is decoded too, into RGB (three components).
     colour: bool,
     restart: usize,
@@ -676,7 +731,7 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err(Skip::Corrupt("no start-of-image marker"));
     }
-    let mut quant: [Option<[i32; 65]>; 4] = [None; 4];
+    let mut quant: [Option<[i32; 128]>; 4] = [None; 4];
     let mut dc: [Option<Huffman>; 4] = [None, None, None, None];
     let mut ac: [Option<Huffman>; 4] = [None, None, None, None];
     let mut frame: Option<(usize, usize, Vec<Component>)> = None;
@@ -711,14 +766,14 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                     if t > 3 || p > 1 || s.len() < 1 + n {
                         return Err(Skip::Corrupt("quantisation table"));
                     }
-                    let mut q = [0i32; 65];
-                    for k in 0..64 {
-                        let v = if p == 0 {
+                    // In the table's own (zigzag) order.
+                    let mut q = [0i32; 128];
+                    for (k, v) in q[..64].iter_mut().enumerate() {
+                        *v = if p == 0 {
                             s[1 + k] as i32
                         } else {
                             be16(&s[1 + 2 * k..]) as i32
                         };
-                        q[UNZIGZAG[k] as usize] = v;
                     }
                     quant[t] = Some(q);
                     s = &s[1 + n..];
@@ -736,7 +791,7 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                     if t > 3 || class > 1 || s.len() < 17 + n {
                         return Err(Skip::Corrupt("Huffman table"));
                     }
-                    let table = Huffman::new(&counts, &s[17..17 + n])?;
+                    let table = Huffman::new(&counts, &s[17..17 + n], class == 1)?;
                     if class == 0 {
                         dc[t] = Some(table);
                     } else {
@@ -1157,6 +1212,78 @@ mod tests {
             }
         }
         out
+    }
+
+    /// Each AC table's entries against decoding the same bits one code at a time: the
+    /// first coefficient always, the second wherever it fits whole in what is left (and
+    /// never after an end of block).
+    #[test]
+    fn whole_coefficient_entries_decode_as_the_codes_one_at_a_time() {
+        let data = encode(64, 64, Some(S::R_4_4_4), 0, 90);
+        let mut tables = 0;
+        let mut pos = 2;
+        while data[pos + 1] != 0xDA {
+            let len = be16(&data[pos + 2..]);
+            let mut s = &data[pos + 4..pos + 2 + len];
+            while data[pos + 1] == 0xC4 && !s.is_empty() {
+                let counts: [u8; 16] = s[1..17].try_into().unwrap();
+                let n: usize = counts.iter().map(|&c| c as usize).sum();
+                if s[0] >> 4 == 1 {
+                    let t = Huffman::new(&counts, &s[17..17 + n], true).unwrap();
+                    check_entries(&t);
+                    tables += 1;
+                }
+                s = &s[17 + n..];
+            }
+            pos += 2 + len;
+        }
+        assert_eq!(tables, 2, "the luma's and the chroma's AC tables");
+    }
+
+    /// One code and its value bits at the top of `bits` (FAST_BITS wide): (skip, value,
+    /// bits taken), if they fit.
+    fn one_code(t: &Huffman, bits: u32, avail: u32) -> Option<(u32, i32, u32)> {
+        let f = t.fast[((bits << (FAST_BITS - avail)) & (FAST_SIZE as u32 - 1)) as usize];
+        let (len, sym) = ((f >> 8) as u32, (f & 0xFF) as u32);
+        if f == 0 || len > avail {
+            return None;
+        }
+        let (run, size) = (sym >> 4, sym & 15);
+        if size == 0 {
+            return Some((if run == 15 { 15 } else { END_OF_BLOCK }, 0, len));
+        }
+        if len + size > avail {
+            return None;
+        }
+        let v = (bits >> (avail - len - size)) & ((1 << size) - 1);
+        Some((run, extend(v as i32, size), len + size))
+    }
+
+    fn check_entries(t: &Huffman) {
+        let (mut singles, mut pairs) = (0, 0);
+        for i in 0..FAST_SIZE as u32 {
+            let e = t.whole[i as usize];
+            let first = one_code(t, i, FAST_BITS);
+            let Some(first) = first else {
+                assert_eq!(e, 0, "entry {i:#b}: no whole first coefficient");
+                continue;
+            };
+            let left = FAST_BITS - first.2;
+            let second = (first.0 != END_OF_BLOCK && left > 0)
+                .then(|| one_code(t, i & ((1 << left) - 1), left))
+                .flatten();
+            let field = |shift: u32| (e >> shift) & 0xFF;
+            assert_eq!(field(8) as u32, first.2, "entry {i:#b}");
+            assert_eq!(field(16) as u32, first.0, "entry {i:#b}");
+            assert_eq!((e >> 32) as i16 as i32, first.1, "entry {i:#b}");
+            let (s2, v2, l2) = second.unwrap_or((0, 0, 0));
+            assert_eq!(field(0) as u32, first.2 + l2, "entry {i:#b}");
+            assert_eq!(field(24) as u32, s2, "entry {i:#b}");
+            assert_eq!((e >> 48) as i16 as i32, v2, "entry {i:#b}");
+            singles += 1;
+            pairs += second.is_some() as usize;
+        }
+        assert!(singles > 0 && pairs > 0, "{singles} entries, {pairs} pairs");
     }
 
     #[test]
