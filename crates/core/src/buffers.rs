@@ -110,12 +110,31 @@ pub fn give_u8(v: Vec<u8>) {
 /// is written. A zeroed `vec!` is calloc'd: its pages map the shared zero page on their first
 /// read and are copied on their first write, two faults a page and a TLB shootdown across
 /// the threads (5 % of the CPU at 24 MP for the curve tracker alone); written here, each page
-/// faults once.
-pub fn filled<T: Clone>(len: usize, value: T) -> Vec<T> {
+/// faults once. From [`PARALLEL_FILL_BYTES`] on, pieces are written across the cores: the
+/// faults of a run's state (40 MB for 34 × 10 frames of 720×480) would otherwise hold up
+/// its start on one core.
+pub fn filled<T: Copy + Send + Sync>(len: usize, value: T) -> Vec<T> {
     let mut v = Vec::with_capacity(len);
-    v.resize(len, value);
+    let size = std::mem::size_of::<T>().max(1);
+    if len.saturating_mul(size) < PARALLEL_FILL_BYTES {
+        v.resize(len, value);
+        return v;
+    }
+    use rayon::prelude::*;
+    v.spare_capacity_mut()[..len]
+        .par_chunks_mut((PARALLEL_FILL_BYTES / 4 / size).max(1))
+        .for_each(|piece| {
+            for e in piece {
+                e.write(value);
+            }
+        });
+    // SAFETY: the first `len` elements were all written just above.
+    unsafe { v.set_len(len) };
     v
 }
+
+/// See [`filled`].
+pub const PARALLEL_FILL_BYTES: usize = 256 << 10;
 
 /// Frees every pooled buffer.
 pub fn clear() {
@@ -131,6 +150,20 @@ pub fn held() -> (usize, usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn filled_across_the_cores_equals_a_plain_fill() {
+        for len in [
+            0,
+            1,
+            1000,
+            PARALLEL_FILL_BYTES / 4 - 1,
+            3 * PARALLEL_FILL_BYTES + 7,
+        ] {
+            assert_eq!(filled(len, -2.5f32), vec![-2.5f32; len], "{len}");
+            assert_eq!(filled(len, [1u16, 9]), vec![[1u16, 9]; len], "{len}");
+        }
+    }
 
     // One test touches the global pools, so parallel tests cannot race on them.
     #[test]

@@ -646,12 +646,13 @@ impl<const HALF: usize> CurveTracker<HALF> {
             width,
             height,
             steps_seen: 0,
-            best: vec![f32::NEG_INFINITY; n],
-            // Read before written: filled, not calloc'd (see buffers::filled).
+            // Written across the cores (see buffers::filled); the zeros too, so that they
+            // are not calloc'd.
+            best: crate::buffers::filled(n, f32::NEG_INFINITY),
             best_k: crate::buffers::filled(n, 0),
-            before: vec![[f32::NAN; HALF]; n],
-            after: vec![[f32::NAN; HALF]; n],
-            recent: vec![[f32::NAN; HALF]; n],
+            before: crate::buffers::filled(n, [f32::NAN; HALF]),
+            after: crate::buffers::filled(n, [f32::NAN; HALF]),
+            recent: crate::buffers::filled(n, [f32::NAN; HALF]),
             sum: crate::buffers::filled(n, 0.0),
         }
     }

@@ -1320,7 +1320,7 @@ fn dual_pipeline(
     let step_px = if m > 1 { npx } else { 0 };
     // The state read before it is written is filled, not calloc'd (see buffers::filled).
     let mut combined = buffers::filled(step_px, 0f32);
-    let mut step_best = vec![f32::NEG_INFINITY; step_px];
+    let mut step_best = buffers::filled(step_px, f32::NEG_INFINITY);
     // Per pixel, the aperture with the largest measure at the current focus step. The step's
     // (normalised) luma planes are kept until its last aperture, when the pixels whose curve
     // peaks anew take their luma from that aperture's frame (once per pixel and step at most)
@@ -1333,11 +1333,13 @@ fn dual_pipeline(
     let mut aif = RgbImage::new(w, h);
     // Per pixel, the luma its colour gets at the end (NaN: its colour's own, the narrowest
     // aperture's); only with several apertures.
-    let mut aif_luma = (m > 1).then(|| vec![f32::NAN; npx]);
+    let mut aif_luma = (m > 1).then(|| buffers::filled(npx, f32::NAN));
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
     // Per aperture, the running argmax only (6 bytes a pixel): its spread across apertures is
     // the thesis's dual-bracketing credibility, cheap enough to keep.
-    let mut aperture_best = vec![vec![f32::NEG_INFINITY; step_px]; m];
+    let mut aperture_best: Vec<Vec<f32>> = (0..m)
+        .map(|_| buffers::filled(step_px, f32::NEG_INFINITY))
+        .collect();
     let mut aperture_k: Vec<Vec<u16>> = (0..m).map(|_| buffers::filled(step_px, 0)).collect();
     let aligning = registration.is_some();
     // A plain focus stack's steps between the frames and the tracker (see PlainFeed).
