@@ -283,6 +283,7 @@ pub fn edge_aware_fill(
     assert_eq!(confidence.len(), w * h);
     assert_eq!((guide.width, guide.height), (w, h));
     let guide_f32: Vec<[f32; 3]> = (0..w * h)
+        .into_par_iter()
         .map(|i| {
             [
                 guide.data[3 * i] as f32,
@@ -366,10 +367,12 @@ fn solve_level(
         }
         let (coarse, _, _) = solve_level(&cf, &cc, &cg, cw, ch, params, true);
         (0..n)
+            .into_par_iter()
             .map(|i| coarse[((i / w) / 2).min(ch - 1) * cw + ((i % w) / 2).min(cw - 1)])
             .collect()
     } else {
         (0..n)
+            .into_par_iter()
             .map(|i| if conf[i] > 0.0 { f[i] } else { mean })
             .collect()
     };
@@ -400,7 +403,7 @@ fn solve_level(
             d
         })
         .collect();
-    let b: Vec<f32> = (0..n).map(|i| conf[i] * f[i]).collect();
+    let b: Vec<f32> = (0..n).into_par_iter().map(|i| conf[i] * f[i]).collect();
     let ops = Operator {
         w,
         h,
@@ -423,10 +426,10 @@ fn solve_level(
     };
     let b_norm = dot(&b, &b).sqrt().max(1e-30);
     let inv_diag: Vec<f32> = diag
-        .iter()
+        .par_iter()
         .map(|&d| if d > 0.0 { 1.0 / d } else { 1.0 })
         .collect();
-    let mut z: Vec<f32> = r.iter().zip(&inv_diag).map(|(&r, &d)| r * d).collect();
+    let mut z: Vec<f32> = r.par_iter().zip(&inv_diag).map(|(&r, &d)| r * d).collect();
     let mut rz = dot(&r, &z);
     let mut rel = dot(&r, &r).sqrt() / b_norm;
     // Jacobi-preconditioned CG in two fused passes an iteration: (1) the new search direction

@@ -214,19 +214,19 @@ pub fn weighted_median(
     // Per pixel, its colour and its value, NaN where not valid (one load tells both).
     let colour: Vec<[i16; 4]> = guide
         .data
-        .chunks_exact(3)
+        .par_chunks_exact(3)
         .map(|c| [c[0] as i16, c[1] as i16, c[2] as i16, 0])
         .collect();
     let vals: Vec<f32> = values
         .data
-        .iter()
+        .par_iter()
         .zip(valid)
         .map(|(&v, &ok)| if ok { v } else { f32::NAN })
         .collect();
     let (reach, stride) = (*offs.last().unwrap() as usize, params.stride.max(1));
     // The colour as three planes too, for the blocks of eight pixels (SampleBlock).
     let planes: [Vec<u8>; 3] =
-        std::array::from_fn(|c| guide.data.iter().skip(c).step_by(3).copied().collect());
+        std::array::from_fn(|c| guide.data.par_chunks_exact(3).map(|px| px[c]).collect());
     let block = SampleBlock::new(&vals, &planes, w, stride, offs.len(), &lut);
     let mut out = values.data.clone();
     out.par_chunks_mut(w.max(1))

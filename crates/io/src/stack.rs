@@ -478,9 +478,17 @@ fn check_sizes(dir: &Path, frames: &[StackFrame]) -> Result<(usize, usize), IoEr
     let first = frames
         .first()
         .ok_or_else(|| IoError::stack(dir, "no frames"))?;
-    let size = read_dimensions(&first.path)?;
-    for f in &frames[1..] {
-        let s = read_dimensions(&f.path)?;
+    // Every header read across the cores (a stack is hundreds of files); the first problem
+    // in the frames' order is the one reported.
+    use rayon::prelude::*;
+    let sizes: Vec<Result<(usize, usize), IoError>> = frames
+        .par_iter()
+        .map(|f| read_dimensions(&f.path))
+        .collect();
+    let mut sizes = sizes.into_iter();
+    let size = sizes.next().expect("at least the first frame")?;
+    for (f, s) in frames[1..].iter().zip(sizes) {
+        let s = s?;
         if s != size {
             return Err(IoError::stack(
                 dir,
