@@ -15,7 +15,11 @@
 //!   with one unaligned big-endian load and no per-byte test ("variant 4" of F. Giesen's
 //!   "Reading bits in far too many ways"), and two AC symbols share a refill.
 //! - One table read gives a whole AC coefficient (run, value, length) when its code and
-//!   value bits fit in 10 bits, and an end of block or a run of zeros takes the same path.
+//!   value bits fit in 10 bits, and the next one too when it fits in the bits left (a
+//!   quarter fewer reads than coefficients on the bench's frames); an end of block or a run
+//!   of zeros takes the same path. (Tables of 9 or 11 bits, whole DC differences, and a
+//!   several-coefficient table for the chroma blocks that are only read past measured no
+//!   faster.)
 //! - For the luma alone, the chroma blocks are only walked through (their symbols decoded,
 //!   never stored, dequantised or transformed).
 //!
