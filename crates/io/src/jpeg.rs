@@ -111,7 +111,7 @@ fn extend(v: i32, size: u32) -> i32 {
     v - ((((v >> (size - 1)) & 1) ^ 1) * ((1 << size) - 1))
 }
 
-/// The packing of [`Huffman::ac`]'s entries, one u64: bits 0..8 the bits the entry's
+/// The packing of [`Huffman::whole`]'s entries, one u64: bits 0..8 the bits the entry's
 /// coefficients take, 8..16 those the first one takes, 16..24 and 24..32 the zeros each
 /// skips, 32..48 and 48..64 their values (i16). Without a second coefficient its length,
 /// skip and value are 0.
