@@ -31,27 +31,12 @@ fn decode(c: &mut Criterion) {
     // (src/jpeg.rs) includes reading the file and converting to f32 luma; zune-jpeg's is its
     // decode alone, into a buffer kept between runs.
     let data = std::fs::read(&path).unwrap();
-    c.bench_function("decode JPEG 720x480 luma", |b| {
-        b.iter(|| {
-            let f = decode_frame(black_box(&path), false).unwrap();
-            buffers::give_f32(f.luma.data);
-        })
-    });
-    c.bench_function("decode JPEG 720x480 luma + colour", |b| {
-        b.iter(|| {
-            let f = decode_frame(black_box(&path), true).unwrap();
-            buffers::give_f32(f.luma.data);
-            buffers::give_u8(f.rgb.unwrap().data);
-        })
-    });
-    // A camera's frame of your own, if given (e.g. one of `dualbracket bench`'s stacks):
-    // DUALBRACKET_DECODE_FILE=path cargo bench -p dualbracket-io -- file
-    if let Some(own) = std::env::var_os("DUALBRACKET_DECODE_FILE") {
-        let own = std::path::PathBuf::from(own);
+    // Ours on `file`, luma only and with colour, under `label`.
+    let ours = |c: &mut Criterion, label: &str, file: &std::path::Path| {
         for (name, colour) in [("luma", false), ("luma + colour", true)] {
-            c.bench_function(&format!("decode JPEG file {name}"), |b| {
+            c.bench_function(&format!("decode JPEG {label} {name}"), |b| {
                 b.iter(|| {
-                    let f = decode_frame(black_box(&own), colour).unwrap();
+                    let f = decode_frame(black_box(file), colour).unwrap();
                     buffers::give_f32(f.luma.data);
                     if let Some(rgb) = f.rgb {
                         buffers::give_u8(rgb.data);
@@ -59,6 +44,12 @@ fn decode(c: &mut Criterion) {
                 })
             });
         }
+    };
+    ours(c, "720x480", &path);
+    // A camera's frame of your own, if given (e.g. one of `dualbracket bench`'s stacks):
+    // DUALBRACKET_DECODE_FILE=path cargo bench -p dualbracket-io -- file
+    if let Some(own) = std::env::var_os("DUALBRACKET_DECODE_FILE") {
+        ours(c, "file", std::path::Path::new(&own));
     }
     use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
     for (name, space) in [("luma", ColorSpace::Luma), ("colour", ColorSpace::RGB)] {
