@@ -553,31 +553,55 @@ crate::avx2_kernel! {
         const L: usize = 8;
         let mut sums = [[0f32; L]; 9];
         let n = v.len();
-        #[inline(always)]
-        #[allow(clippy::too_many_arguments)]
-        fn lane(s: &mut [[f32; 8]; 9], l: usize, v: f32, gx: f32, gy: f32, r: f32, xc: f32, yc: f32, wt: f32) {
-            let e = (v - r) * wt;
-            let j0 = (gx * xc + gy * yc) * wt;
-            let (j1, j2) = (gx * wt, gy * wt);
-            s[0][l] += j0 * j0;
-            s[1][l] += j0 * j1;
-            s[2][l] += j0 * j2;
-            s[3][l] += j1 * j1;
-            s[4][l] += j1 * j2;
-            s[5][l] += j2 * j2;
-            s[6][l] += j0 * e;
-            s[7][l] += j1 * e;
-            s[8][l] += j2 * e;
-        }
+        let (r, xc, weight, gx, gy) = (&r[..n], &xc[..n], &weight[..n], &gx[..n], &gy[..n]);
+        // Whole lanes of 8 pixels: each term its own loop over the lane, on chunks of equal
+        // length, so that it vectorises (the sums stay in registers); per lane the same
+        // operations in the same order as the pixel by pixel tail below.
         let whole = n / L * L;
-        for x0 in (0..whole).step_by(L) {
+        for (((((vc, gxc), gyc), rc), xcc), wc) in v[..whole]
+            .chunks_exact(L)
+            .zip(gx[..whole].chunks_exact(L))
+            .zip(gy[..whole].chunks_exact(L))
+            .zip(r[..whole].chunks_exact(L))
+            .zip(xc[..whole].chunks_exact(L))
+            .zip(weight[..whole].chunks_exact(L))
+        {
+            let (mut e, mut j0, mut j1, mut j2) = ([0f32; L], [0f32; L], [0f32; L], [0f32; L]);
             for l in 0..L {
-                let x = x0 + l;
-                lane(&mut sums, l, v[x], gx[x], gy[x], r[x], xc[x], yc, weight[x]);
+                e[l] = (vc[l] - rc[l]) * wc[l];
+                j0[l] = (gxc[l] * xcc[l] + gyc[l] * yc) * wc[l];
+                j1[l] = gxc[l] * wc[l];
+                j2[l] = gyc[l] * wc[l];
+            }
+            for (k, (p, q)) in [
+                (&j0, &j0),
+                (&j0, &j1),
+                (&j0, &j2),
+                (&j1, &j1),
+                (&j1, &j2),
+                (&j2, &j2),
+                (&j0, &e),
+                (&j1, &e),
+                (&j2, &e),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                for l in 0..L {
+                    sums[k][l] += p[l] * q[l];
+                }
             }
         }
         for x in whole..n {
-            lane(&mut sums, 0, v[x], gx[x], gy[x], r[x], xc[x], yc, weight[x]);
+            let e = (v[x] - r[x]) * weight[x];
+            let j0 = (gx[x] * xc[x] + gy[x] * yc) * weight[x];
+            let (j1, j2) = (gx[x] * weight[x], gy[x] * weight[x]);
+            for (k, t) in [j0 * j0, j0 * j1, j0 * j2, j1 * j1, j1 * j2, j2 * j2, j0 * e, j1 * e, j2 * e]
+                .into_iter()
+                .enumerate()
+            {
+                sums[k][0] += t;
+            }
         }
         let total = |k: usize| sums[k].iter().map(|&s| s as f64).sum::<f64>();
         (
