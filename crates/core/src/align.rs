@@ -144,6 +144,65 @@ pub struct Resampler {
     runs: Vec<Run>,
     /// Each column's weight of its second tap (xs' f, contiguous).
     fx: Vec<f32>,
+    /// The row taps per block of 8 columns as two permutations of 8 consecutive samples
+    /// (what the AVX2 row reads: two loads and two permutes a block, whatever the scale).
+    blocks: Vec<Block>,
+    /// Rows are sampled by blocks (with AVX2): the runs are short. Long runs (scales near 1)
+    /// vectorise as they are, and faster (720×480 rows at scale 1.004: 88 µs by runs, 105
+    /// by blocks; at 0.93, 14-column runs: 222 against 103).
+    by_blocks: bool,
+}
+
+/// Columns 8b .. 8b + 8: their first taps are `p + ip[l]`, their second `q + iq[l]`, each
+/// within 8 consecutive samples of the row; `p == u32::MAX` where they are not (scales over
+/// 1 that spread the block's taps more widely, clamped borders), and the block is sampled
+/// column by column.
+#[derive(Clone, Copy, Debug)]
+struct Block {
+    p: u32,
+    q: u32,
+    /// Both permutations are the identity (the block lies within a run): plain loads.
+    shifted: bool,
+    ip: [u32; 8],
+    iq: [u32; 8],
+}
+
+/// Rows whose runs are shorter than this on average are sampled by [`Block`]s.
+const MIN_MEAN_RUN: usize = 48;
+
+/// The [`Block`]s of the taps `xs`, for a row of `xs.len()` samples.
+fn tap_blocks(xs: &[Tap]) -> Vec<Block> {
+    let n = xs.len();
+    xs.chunks_exact(8)
+        .map(|c| {
+            let window = |tap: fn(&Tap) -> u32| -> Option<(u32, [u32; 8])> {
+                let base = c.iter().map(tap).min()?;
+                let offsets: [u32; 8] = std::array::from_fn(|l| tap(&c[l]) - base);
+                (offsets.iter().all(|&o| o < 8) && base as usize + 8 <= n)
+                    .then_some((base, offsets))
+            };
+            match (window(|t| t.i0), window(|t| t.i1)) {
+                (Some((p, ip)), Some((q, iq))) => {
+                    let identity: [u32; 8] = std::array::from_fn(|l| l as u32);
+                    let shifted = ip == identity && iq == identity;
+                    Block {
+                        p,
+                        q,
+                        shifted,
+                        ip,
+                        iq,
+                    }
+                }
+                _ => Block {
+                    p: u32::MAX,
+                    q: 0,
+                    shifted: false,
+                    ip: [0; 8],
+                    iq: [0; 8],
+                },
+            }
+        })
+        .collect()
 }
 
 /// Columns start..end, whose taps are x + d0 and x + d1.
@@ -177,9 +236,12 @@ impl Resampler {
     pub fn new(width: usize, height: usize, s: &Similarity) -> Self {
         let (cx, cy) = centre(width, height);
         let xs = axis_taps(width, cx, s.scale, s.tx);
+        let runs = tap_runs(&xs);
         Resampler {
-            runs: tap_runs(&xs),
+            by_blocks: runs.len() * MIN_MEAN_RUN > width,
+            runs,
             fx: xs.iter().map(|t| t.f).collect(),
+            blocks: tap_blocks(&xs),
             xs,
             ys: axis_taps(height, cy, s.scale, s.ty),
         }
@@ -248,28 +310,88 @@ impl Resampler {
     }
 }
 
-crate::avx2_kernel! {
-    /// [`Resampler::row`].
-    fn resample_row(rs: &Resampler, frame: &Plane, y: usize, scratch: &mut Vec<f32>, out: &mut [f32]) {
-        let w = frame.width;
-        let (y0, y1, fy) = rs.ys[y].get();
-        let (r0, r1) = (
-            &frame.data[y0 * w..(y0 + 1) * w],
-            &frame.data[y1 * w..(y1 + 1) * w],
-        );
-        scratch.clear();
-        scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| a + (b - a) * fy));
-        let v = &scratch[..];
-        // Along a run both taps are shifted slices of the blended row: the loop vectorises.
-        let shifted = |x: usize, d: isize| x.wrapping_add_signed(d);
-        for r in &rs.runs {
-            let (s, e) = (r.start, r.end);
-            let p = &v[shifted(s, r.d0)..shifted(e, r.d0)];
-            let q = &v[shifted(s, r.d1)..shifted(e, r.d1)];
-            for (((o, &p), &q), &f) in out[s..e].iter_mut().zip(p).zip(q).zip(&rs.fx[s..e]) {
-                *o = p + (q - p) * f;
-            }
+/// [`Resampler::row`]: with AVX2 by [`Block`]s, else by runs.
+#[inline]
+fn resample_row(rs: &Resampler, frame: &Plane, y: usize, scratch: &mut Vec<f32>, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if rs.by_blocks && crate::simd::has_avx2() {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { resample_row_avx2(rs, frame, y, scratch, out) };
+    }
+    blend_rows(rs, frame, y, scratch);
+    // Along a run both taps are shifted slices of the blended row: the loop vectorises.
+    let v = &scratch[..];
+    let shifted = |x: usize, d: isize| x.wrapping_add_signed(d);
+    for r in &rs.runs {
+        let (s, e) = (r.start, r.end);
+        let p = &v[shifted(s, r.d0)..shifted(e, r.d0)];
+        let q = &v[shifted(s, r.d1)..shifted(e, r.d1)];
+        for (((o, &p), &q), &f) in out[s..e].iter_mut().zip(p).zip(q).zip(&rs.fx[s..e]) {
+            *o = p + (q - p) * f;
         }
+    }
+}
+
+/// The vertical half of [`Resampler::row`]: row y's two source rows blended into `scratch`.
+#[inline(always)]
+fn blend_rows(rs: &Resampler, frame: &Plane, y: usize, scratch: &mut Vec<f32>) {
+    let w = frame.width;
+    let (y0, y1, fy) = rs.ys[y].get();
+    let (r0, r1) = (
+        &frame.data[y0 * w..(y0 + 1) * w],
+        &frame.data[y1 * w..(y1 + 1) * w],
+    );
+    scratch.clear();
+    scratch.extend(r0.iter().zip(r1).map(|(&a, &b)| a + (b - a) * fy));
+}
+
+/// [`resample_row`] with AVX2: the horizontal taps of 8 columns by two permutes of the
+/// blended row ([`Block`]). A scale away from 1 cuts the runs short (at 0.93 a run is 14
+/// columns), which the runs' loop then spends mostly in its scalar remainders.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn resample_row_avx2(
+    rs: &Resampler,
+    frame: &Plane,
+    y: usize,
+    scratch: &mut Vec<f32>,
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    blend_rows(rs, frame, y, scratch);
+    let (v, w) = (&scratch[..], frame.width);
+    assert!(out.len() >= w && rs.fx.len() == w && rs.blocks.len() == w / 8);
+    let column = |x: usize| {
+        let (i0, i1, f) = rs.xs[x].get();
+        let (p, q) = (v[i0], v[i1]);
+        p + (q - p) * f
+    };
+    for (b, blk) in rs.blocks.iter().enumerate() {
+        let x = 8 * b;
+        if blk.p == u32::MAX {
+            for x in x..x + 8 {
+                out[x] = column(x);
+            }
+            continue;
+        }
+        // SAFETY: a block's windows lie within the row (p + 8 ≤ w and q + 8 ≤ w, tap_blocks),
+        // and its columns x .. x + 8 within `out` and `fx` (8 · blocks ≤ w, asserted above).
+        unsafe {
+            let (mut p, mut q) = (
+                _mm256_loadu_ps(v.as_ptr().add(blk.p as usize)),
+                _mm256_loadu_ps(v.as_ptr().add(blk.q as usize)),
+            );
+            if !blk.shifted {
+                p = _mm256_permutevar8x32_ps(p, _mm256_loadu_si256(blk.ip.as_ptr().cast()));
+                q = _mm256_permutevar8x32_ps(q, _mm256_loadu_si256(blk.iq.as_ptr().cast()));
+            }
+            let f = _mm256_loadu_ps(rs.fx.as_ptr().add(x));
+            let o = _mm256_add_ps(p, _mm256_mul_ps(_mm256_sub_ps(q, p), f));
+            _mm256_storeu_ps(out.as_mut_ptr().add(x), o);
+        }
+    }
+    for x in 8 * rs.blocks.len()..w {
+        out[x] = column(x);
     }
 }
 
@@ -362,26 +484,62 @@ pub fn levels_for(width: usize, max_width: usize) -> usize {
     l
 }
 
+/// [1 2 1]/4 separable, borders clamped: rows, then columns.
 fn smooth(p: &Plane) -> Plane {
-    // [1 2 1]/4 separable, clamped borders.
     let (w, h) = (p.width, p.height);
     let mut tmp = vec![0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let l = p.data[y * w + x.saturating_sub(1)];
-            let r = p.data[y * w + (x + 1).min(w - 1)];
-            tmp[y * w + x] = 0.25 * l + 0.5 * p.data[y * w + x] + 0.25 * r;
-        }
+    for (o, row) in tmp
+        .chunks_exact_mut(w.max(1))
+        .zip(p.data.chunks_exact(w.max(1)))
+    {
+        smooth_row(row, o);
     }
     let mut out = vec![0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let u = tmp[y.saturating_sub(1) * w + x];
-            let d = tmp[(y + 1).min(h - 1) * w + x];
-            out[y * w + x] = 0.25 * u + 0.5 * tmp[y * w + x] + 0.25 * d;
-        }
+    for (y, o) in out.chunks_exact_mut(w.max(1)).enumerate() {
+        let row = |y: usize| &tmp[y * w..(y + 1) * w];
+        let (u, d) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        weigh_121(row(u), row(y), row(d), o);
     }
     Plane::from_vec(w, h, out)
+}
+
+/// The [1 2 1]/4 weighting, in the order every smoothing sums it.
+#[inline(always)]
+fn w121(l: f32, c: f32, r: f32) -> f32 {
+    0.25 * l + 0.5 * c + 0.25 * r
+}
+
+crate::avx2_kernel! {
+    /// out = [1 2 1]/4 of `src` along the row, the border samples clamped: the interior as
+    /// three shifted slices (so that it vectorises), the two ends apart.
+    fn smooth_row(src: &[f32], out: &mut [f32]) {
+        let w = src.len();
+        if w < 3 {
+            for x in 0..w {
+                out[x] = w121(src[x.saturating_sub(1)], src[x], src[(x + 1).min(w - 1)]);
+            }
+            return;
+        }
+        out[0] = w121(src[0], src[0], src[1]);
+        for (((o, &l), &c), &r) in out[1..w - 1]
+            .iter_mut()
+            .zip(&src[..w - 2])
+            .zip(&src[1..w - 1])
+            .zip(&src[2..])
+        {
+            *o = w121(l, c, r);
+        }
+        out[w - 1] = w121(src[w - 2], src[w - 1], src[w - 1]);
+    }
+}
+
+crate::avx2_kernel! {
+    /// out = [1 2 1]/4 of three rows, element by element.
+    fn weigh_121(u: &[f32], c: &[f32], d: &[f32], out: &mut [f32]) {
+        for (((o, &u), &c), &d) in out.iter_mut().zip(u).zip(c).zip(d) {
+            *o = w121(u, c, d);
+        }
+    }
 }
 
 /// Controls of the estimator.
@@ -616,15 +774,43 @@ fn gradients(p: &Plane) -> (Plane, Plane) {
     let (w, h) = (p.width, p.height);
     let mut gx = vec![0f32; w * h];
     let mut gy = vec![0f32; w * h];
+    let row = |y: usize| &p.data[y * w..(y + 1) * w];
     for y in 0..h {
-        for x in 0..w {
-            let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let (u, d) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            gx[y * w + x] = (p.data[y * w + r] - p.data[y * w + l]) / (r - l).max(1) as f32;
-            gy[y * w + x] = (p.data[d * w + x] - p.data[u * w + x]) / (d - u).max(1) as f32;
-        }
+        let (u, d) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        let o = y * w..(y + 1) * w;
+        gradient_rows(
+            row(y),
+            row(u),
+            row(d),
+            (d - u).max(1) as f32,
+            &mut gx[o.clone()],
+            &mut gy[o],
+        );
     }
     (Plane::from_vec(w, h, gx), Plane::from_vec(w, h, gy))
+}
+
+crate::avx2_kernel! {
+    /// One row of [`gradients`]: along the row (x ± 1, one-sided at its ends) and across it
+    /// (`down − up` over `span`, their distance), the interior as shifted slices.
+    fn gradient_rows(row: &[f32], up: &[f32], down: &[f32], span: f32, gx: &mut [f32], gy: &mut [f32]) {
+        let w = row.len();
+        for ((g, &d), &u) in gy.iter_mut().zip(down).zip(up) {
+            *g = (d - u) / span;
+        }
+        if w < 3 {
+            for x in 0..w {
+                let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                gx[x] = (row[r] - row[l]) / (r - l).max(1) as f32;
+            }
+            return;
+        }
+        gx[0] = (row[1] - row[0]) / 1.0;
+        for ((g, &l), &r) in gx[1..w - 1].iter_mut().zip(&row[..w - 2]).zip(&row[2..]) {
+            *g = (r - l) / 2.0;
+        }
+        gx[w - 1] = (row[w - 1] - row[w - 2]) / 1.0;
+    }
 }
 
 fn solve3(m: [[f64; 3]; 3], r: [f64; 3]) -> Option<[f64; 3]> {
@@ -762,6 +948,55 @@ mod tests {
         }
     }
 
+    /// The smoothing and gradients pixel by pixel, as first written (index clamping in the
+    /// loop).
+    fn plain_smooth_and_gradients(p: &Plane) -> (Plane, Plane, Plane) {
+        let (w, h) = (p.width, p.height);
+        let at = |q: &[f32], x: usize, y: usize| q[y * w + x];
+        let mut tmp = vec![0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                tmp[y * w + x] =
+                    0.25 * at(&p.data, l, y) + 0.5 * at(&p.data, x, y) + 0.25 * at(&p.data, r, y);
+            }
+        }
+        let (mut out, mut gx, mut gy) = (vec![0f32; w * h], vec![0f32; w * h], vec![0f32; w * h]);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, d) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                out[y * w + x] =
+                    0.25 * at(&tmp, x, u) + 0.5 * at(&tmp, x, y) + 0.25 * at(&tmp, x, d);
+                let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                gx[y * w + x] = (at(&p.data, r, y) - at(&p.data, l, y)) / (r - l).max(1) as f32;
+                gy[y * w + x] = (at(&p.data, x, d) - at(&p.data, x, u)) / (d - u).max(1) as f32;
+            }
+        }
+        let plane = |v| Plane::from_vec(w, h, v);
+        (plane(out), plane(gx), plane(gy))
+    }
+
+    #[test]
+    fn smoothing_and_gradients_equal_the_pixel_by_pixel_definition() {
+        let mut rng = crate::test_rng::Lcg(17);
+        for (w, h) in [(1, 1), (1, 4), (2, 3), (3, 1), (3, 3), (37, 23), (64, 48)] {
+            let p = Plane::from_vec(w, h, (0..w * h).map(|_| rng.next() * 100.0).collect());
+            let (s, gx, gy) = plain_smooth_and_gradients(&p);
+            let bits = |q: &Plane| q.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            let (fast_gx, fast_gy) = gradients(&p);
+            assert_eq!(bits(&smooth(&p)), bits(&s), "{w}x{h} smooth");
+            assert_eq!(bits(&fast_gx), bits(&gx), "{w}x{h} gx");
+            assert_eq!(bits(&fast_gy), bits(&gy), "{w}x{h} gy");
+            let plain = crate::simd::plain(|| (smooth(&p), gradients(&p)));
+            assert_eq!(bits(&plain.0), bits(&s), "{w}x{h} plain smooth");
+            assert_eq!(
+                (bits(&plain.1 .0), bits(&plain.1 .1)),
+                (bits(&gx), bits(&gy)),
+                "{w}x{h} plain gradients"
+            );
+        }
+    }
+
     #[test]
     fn half_and_downscale_match_the_plain_block_mean_on_odd_sizes() {
         let mut rng = crate::test_rng::Lcg(11);
@@ -880,13 +1115,33 @@ mod tests {
             (1.07, -3.2, 1.1),
             (1.0, 0.25, 0.0),
             (1.0, 70.0, -50.0),
+            (0.5, 3.0, 1.0),
+            (1.3, -1.5, 0.5),
         ]
         .map(|(scale, tx, ty)| Similarity { scale, tx, ty })
         {
+            // The AVX2 rows (by blocks) and the plain ones (by runs), bit for bit.
+            let plain = crate::simd::plain(|| warp(&frame, &s));
+            let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&warp(&frame, &s)), bits(&plain), "{s:?}");
             let (cx, cy) = centre(61, 37);
             let fast = warp(&frame, &s);
             let fast_rgb = warp_rgb(&rgb, &s);
-            let resampler = Resampler::new(61, 37, &s);
+            let mut resampler = Resampler::new(61, 37, &s);
+            // Both ways of sampling rows, whichever the runs choose.
+            for by_blocks in [false, true] {
+                resampler.by_blocks = by_blocks;
+                let mut row = vec![0f32; 61];
+                let mut scratch = Vec::new();
+                for y in 0..37 {
+                    resampler.row(&frame, y, &mut scratch, &mut row);
+                    assert_eq!(row, fast.data[y * 61..(y + 1) * 61], "{s:?} {by_blocks}");
+                }
+            }
+            let permuted = resampler.blocks.iter().filter(|b| b.p != u32::MAX).count();
+            if s.scale <= 1.0 && s.tx.abs() < 10.0 {
+                assert!(permuted >= 5, "{s:?}: {permuted} of 7 blocks by permutes");
+            }
             for y in 0..37 {
                 for x in 0..61 {
                     let (sx, sy) = s.apply(x as f64, y as f64, cx, cy);
