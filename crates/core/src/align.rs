@@ -369,8 +369,8 @@ unsafe fn resample_row_avx2(
     for (b, blk) in rs.blocks.iter().enumerate() {
         let x = 8 * b;
         if blk.p == u32::MAX {
-            for x in x..x + 8 {
-                out[x] = column(x);
+            for (j, o) in out[x..x + 8].iter_mut().enumerate() {
+                *o = column(x + j);
             }
             continue;
         }
@@ -390,8 +390,9 @@ unsafe fn resample_row_avx2(
             _mm256_storeu_ps(out.as_mut_ptr().add(x), o);
         }
     }
-    for x in 8 * rs.blocks.len()..w {
-        out[x] = column(x);
+    let done = 8 * rs.blocks.len();
+    for (j, o) in out[done..w].iter_mut().enumerate() {
+        *o = column(done + j);
     }
 }
 
@@ -799,9 +800,9 @@ crate::avx2_kernel! {
             *g = (d - u) / span;
         }
         if w < 3 {
-            for x in 0..w {
+            for (x, g) in gx[..w].iter_mut().enumerate() {
                 let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
-                gx[x] = (row[r] - row[l]) / (r - l).max(1) as f32;
+                *g = (row[r] - row[l]) / (r - l).max(1) as f32;
             }
             return;
         }
