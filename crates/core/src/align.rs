@@ -318,16 +318,29 @@ fn resample_row(rs: &Resampler, frame: &Plane, y: usize, scratch: &mut Vec<f32>,
         // SAFETY: the CPU has AVX2 (checked just above).
         return unsafe { resample_row_avx2(rs, frame, y, scratch, out) };
     }
-    blend_rows(rs, frame, y, scratch);
-    // Along a run both taps are shifted slices of the blended row: the loop vectorises.
-    let v = &scratch[..];
-    let shifted = |x: usize, d: isize| x.wrapping_add_signed(d);
-    for r in &rs.runs {
-        let (s, e) = (r.start, r.end);
-        let p = &v[shifted(s, r.d0)..shifted(e, r.d0)];
-        let q = &v[shifted(s, r.d1)..shifted(e, r.d1)];
-        for (((o, &p), &q), &f) in out[s..e].iter_mut().zip(p).zip(q).zip(&rs.fx[s..e]) {
-            *o = p + (q - p) * f;
+    resample_row_by_runs(rs, frame, y, scratch, out)
+}
+
+crate::avx2_kernel! {
+    /// [`resample_row`] by runs.
+    fn resample_row_by_runs(
+        rs: &Resampler,
+        frame: &Plane,
+        y: usize,
+        scratch: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        blend_rows(rs, frame, y, scratch);
+        // Along a run both taps are shifted slices of the blended row: the loop vectorises.
+        let v = &scratch[..];
+        let shifted = |x: usize, d: isize| x.wrapping_add_signed(d);
+        for r in &rs.runs {
+            let (s, e) = (r.start, r.end);
+            let p = &v[shifted(s, r.d0)..shifted(e, r.d0)];
+            let q = &v[shifted(s, r.d1)..shifted(e, r.d1)];
+            for (((o, &p), &q), &f) in out[s..e].iter_mut().zip(p).zip(q).zip(&rs.fx[s..e]) {
+                *o = p + (q - p) * f;
+            }
         }
     }
 }
