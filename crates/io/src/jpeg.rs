@@ -1380,6 +1380,48 @@ mod tests {
         }
     }
 
+    /// The AVX2 block transform against the plain one, bit for bit: whole blocks, blocks
+    /// within their top-left 4 × 4 (a defocused frame's), and such blocks with one
+    /// coefficient outside it; values up to the extremes of 12-bit coefficients times 8-bit
+    /// steps (where the sums wrap, in both alike).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_block_transform_equals_the_plain_one() {
+        if !is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = |m: i32| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed % (2 * m as u64 + 1)) as i32 - m
+        };
+        for case in 0..3000 {
+            let mut block = [0i32; 65];
+            let reach = [8, 4, 4][case % 3];
+            let m = [50, 1000, 2047 * 255][case / 3 % 3];
+            for r in 0..reach {
+                for c in 0..reach {
+                    block[8 * r + c] = next(m);
+                }
+            }
+            if case % 3 == 2 {
+                let (r, c) = if case % 2 == 0 {
+                    (4 + case % 4, case % 8)
+                } else {
+                    (case % 4, 4 + case % 4)
+                };
+                block[8 * r + c] = next(m).max(1);
+            }
+            let (mut plain, mut fast) = ([0u8; 64], [0u8; 64]);
+            idct_block(&block, true, &mut plain, 8);
+            // SAFETY: AVX2 was checked above; the output is 8 rows of 8.
+            unsafe { idct_block_avx2(&block, &mut fast, 8) };
+            assert_eq!(plain, fast, "case {case}: {:?}", &block[..64]);
+        }
+    }
+
     #[test]
     fn the_real_stacks_decode_as_zune_jpeg_decodes_them() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
