@@ -5,7 +5,10 @@
 //! measure and its intermediate, the step's curve). Allocations that large bypass the heap
 //! and are mapped anew each time, and the page faults (with the zeroing and cgroup
 //! accounting behind them) cost ~20 % of the CPU time at 24 MP. The stages that own such
-//! buffers hand them back here when done; the next frame takes them again.
+//! buffers hand them back here when done; the next frame takes them again. A buffer the
+//! pool does not hold yet, and the state [`filled`] writes, are faulted in by one call each
+//! ([`populate`]) rather than a page at a time: 741 k page faults a 24 MP run before, 182 k
+//! after.
 //!
 //! The pool only keeps buffers of at least [`MIN_POOLED_BYTES`], at most [`MAX_POOLED`] of
 //! each element type and [`MAX_POOLED_BYTES`] in all, so it never holds more than the
@@ -52,7 +55,11 @@ impl<T: Copy + Default> Pool<T> {
                 return v;
             }
         }
-        vec![T::default(); len]
+        let mut v = vec![T::default(); len];
+        if len * std::mem::size_of::<T>() >= MIN_POOLED_BYTES {
+            populate(v.as_mut_ptr(), len);
+        }
+        v
     }
 
     fn give(&self, v: Vec<T>) {
@@ -124,6 +131,7 @@ pub fn filled<T: Copy + Send + Sync>(len: usize, value: T) -> Vec<T> {
     v.spare_capacity_mut()[..len]
         .par_chunks_mut((PARALLEL_FILL_BYTES / 4 / size).max(1))
         .for_each(|piece| {
+            populate(piece.as_mut_ptr(), piece.len());
             for e in piece {
                 e.write(value);
             }
@@ -135,6 +143,35 @@ pub fn filled<T: Copy + Send + Sync>(len: usize, value: T) -> Vec<T> {
 
 /// See [`filled`].
 pub const PARALLEL_FILL_BYTES: usize = 256 << 10;
+
+/// Faults in the whole pages of the `len` elements at `ptr` (memory the caller owns, not yet
+/// touched) with one `madvise(MADV_POPULATE_WRITE)`, rather than one page fault a page as
+/// they are first written. The contents do not change (fresh pages are zero either way).
+/// In this VM a page fault costs about as much as zeroing the page it maps: first-touching
+/// 96 MB took 73–79 ms by faults and 45 ms populated. Kernels without the call (before
+/// Linux 5.14) refuse it, and the pages fault as before.
+fn populate<T>(ptr: *mut T, len: usize) {
+    let bytes = len.saturating_mul(std::mem::size_of::<T>());
+    #[cfg(target_os = "linux")]
+    {
+        const PAGE: usize = 4096;
+        let start = (ptr as usize).next_multiple_of(PAGE);
+        let end = (ptr as usize + bytes) / PAGE * PAGE;
+        if end > start {
+            // SAFETY: [start, end) lies within the caller's allocation, and populating its
+            // pages for writing leaves their contents as they are.
+            unsafe {
+                libc::madvise(
+                    start as *mut libc::c_void,
+                    end - start,
+                    libc::MADV_POPULATE_WRITE,
+                );
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = ptr;
+}
 
 /// Frees every pooled buffer.
 pub fn clear() {
@@ -163,6 +200,20 @@ mod tests {
             assert_eq!(filled(len, -2.5f32), vec![-2.5f32; len], "{len}");
             assert_eq!(filled(len, [1u16, 9]), vec![[1u16, 9]; len], "{len}");
         }
+    }
+
+    #[test]
+    fn populating_leaves_the_contents_as_they_are() {
+        // Touched pages, an unaligned start and end, fresh zeroed pages, a tiny range.
+        let mut v: Vec<u32> = (0..(3 << 18) + 5).map(|i| i as u32 ^ 0xa5a5).collect();
+        populate(v[3..].as_mut_ptr(), v.len() - 7);
+        assert!(v.iter().enumerate().all(|(i, &x)| x == i as u32 ^ 0xa5a5));
+        let mut z = vec![0f32; 5 << 20];
+        populate(z.as_mut_ptr(), z.len());
+        assert!(z.iter().all(|&x| x == 0.0));
+        let mut one = [7u8; 3];
+        populate(one.as_mut_ptr(), 3);
+        assert_eq!(one, [7; 3]);
     }
 
     // One test touches the global pools, so parallel tests cannot race on them.
