@@ -7,7 +7,7 @@
 //! accounting behind them) cost ~20 % of the CPU time at 24 MP. The stages that own such
 //! buffers hand them back here when done; the next frame takes them again. A buffer the
 //! pool does not hold yet, and the state [`filled`] writes, are faulted in by one call each
-//! ([`populate`]) rather than a page at a time: 741 k page faults a 24 MP run before, 182 k
+//! (`populate`) rather than a page at a time: 741 k page faults a 24 MP run before, 182 k
 //! after.
 //!
 //! The pool only keeps buffers of at least [`MIN_POOLED_BYTES`], at most [`MAX_POOLED`] of
