@@ -55,11 +55,7 @@ impl<T: Copy + Default> Pool<T> {
                 return v;
             }
         }
-        let mut v = vec![T::default(); len];
-        if len * std::mem::size_of::<T>() >= MIN_POOLED_BYTES {
-            populate(v.as_mut_ptr(), len);
-        }
-        v
+        fresh(len)
     }
 
     fn give(&self, v: Vec<T>) {
@@ -82,6 +78,32 @@ impl<T: Copy + Default> Pool<T> {
         self.free.lock().unwrap_or_else(|e| e.into_inner()).len()
     }
 }
+
+/// A new buffer of `len` defaults (zeros, for the pooled types), faulted in by
+/// [`populate`] when large. Below [`MMAP_MIN_BYTES`] the allocator may hand back heap memory
+/// that calloc zeroes with a memset, which would fault the pages one by one before any
+/// populate: such buffers are populated first and zeroed after. Larger ones are mapped
+/// fresh (zero already, no memset), so they are populated as they are.
+fn fresh<T: Copy + Default>(len: usize) -> Vec<T> {
+    let bytes = len.saturating_mul(std::mem::size_of::<T>());
+    if bytes < MIN_POOLED_BYTES {
+        return vec![T::default(); len];
+    }
+    if bytes >= MMAP_MIN_BYTES {
+        let mut v = vec![T::default(); len];
+        populate(v.as_mut_ptr(), len);
+        return v;
+    }
+    let mut v = Vec::with_capacity(len);
+    populate(v.spare_capacity_mut().as_mut_ptr(), len);
+    v.resize(len, T::default());
+    v
+}
+
+/// glibc's largest threshold for mapping an allocation rather than taking it from the heap
+/// (`DEFAULT_MMAP_THRESHOLD_MAX` on 64-bit systems): allocations at least this large are
+/// always mapped.
+const MMAP_MIN_BYTES: usize = 32 << 20;
 
 static F32: Pool<f32> = Pool::new();
 static U8: Pool<u8> = Pool::new();
@@ -171,6 +193,23 @@ fn populate<T>(ptr: *mut T, len: usize) {
     }
     #[cfg(not(target_os = "linux"))]
     let _ = ptr;
+}
+
+thread_local! {
+    static SCRATCH: std::cell::Cell<(Vec<f32>, Vec<f32>)> = const {
+        std::cell::Cell::new((Vec::new(), Vec::new()))
+    };
+}
+
+/// Runs `f` with two scratch vectors of this thread, kept from one call to the next (their
+/// lengths and contents are what the last user left: resize, and write before reading), so
+/// that a kernel's per-task scratch is not allocated, zeroed and faulted in anew at every
+/// call. A nested call (a task stolen while `f` waits) gets new empty ones.
+pub fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R) -> R {
+    let (mut a, mut b) = SCRATCH.with(|s| s.take());
+    let r = f(&mut a, &mut b);
+    SCRATCH.with(|s| s.set((a, b)));
+    r
 }
 
 /// Frees every pooled buffer.

@@ -497,29 +497,31 @@ fn box_mean_direct(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32])
     let scale = 1.0 / (d * d) as f32;
     let band = (8 * d).max(32);
     let mut out = crate::buffers::take_f32(w * h);
-    out.par_chunks_mut(band * w).enumerate().for_each_init(
-        || (Vec::new(), Vec::new()),
-        |(pad, sums): &mut (Vec<f32>, Vec<f32>), (b, chunk)| {
-            let (y0, rows) = (b * band, chunk.len() / w);
-            // pad[r + x] = row(x) for x in −r .. w + r, mirrored outside the row.
-            pad.resize(w + 2 * r, 0.0);
-            sums.resize((rows + 2 * r) * w, 0.0);
-            for (j, s) in sums.chunks_exact_mut(w).enumerate() {
-                row(
-                    mirror((y0 + j) as isize - r as isize, h),
-                    &mut pad[r..r + w],
-                );
-                for i in 0..r {
-                    pad[i] = pad[r + mirror(i as isize - r as isize, w)];
-                    pad[r + w + i] = pad[r + mirror((w + i) as isize, w)];
+    out.par_chunks_mut(band * w)
+        .enumerate()
+        .for_each(|(b, chunk)| {
+            // The band's scratch, this thread's from one frame to the next (no fresh pages).
+            crate::buffers::with_scratch(|pad, sums| {
+                let (y0, rows) = (b * band, chunk.len() / w);
+                // pad[r + x] = row(x) for x in −r .. w + r, mirrored outside the row.
+                pad.resize(w + 2 * r, 0.0);
+                sums.resize((rows + 2 * r) * w, 0.0);
+                for (j, s) in sums.chunks_exact_mut(w).enumerate() {
+                    row(
+                        mirror((y0 + j) as isize - r as isize, h),
+                        &mut pad[r..r + w],
+                    );
+                    for i in 0..r {
+                        pad[i] = pad[r + mirror(i as isize - r as isize, w)];
+                        pad[r + w + i] = pad[r + mirror((w + i) as isize, w)];
+                    }
+                    window_sums(pad, 1, d, 1.0, s);
                 }
-                window_sums(pad, 1, d, 1.0, s);
-            }
-            for (t, o) in chunk.chunks_exact_mut(w).enumerate() {
-                window_sums(&sums[t * w..], w, d, scale, o);
-            }
-        },
-    );
+                for (t, o) in chunk.chunks_exact_mut(w).enumerate() {
+                    window_sums(&sums[t * w..], w, d, scale, o);
+                }
+            })
+        });
     Plane::from_vec(w, h, out)
 }
 
