@@ -511,11 +511,14 @@ fn to_frame(
     }
     let colour = channels >= 3;
     let mut mean = None;
-    let mut luma = Vec::with_capacity(n);
-    let mut rgb = if want_rgb {
-        Vec::with_capacity(3 * n)
-    } else {
-        Vec::new()
+    // Reserved only by the paths that push into them: the common ones take buffers of their
+    // own (a reservation they replaced was a 96 + 72 MB mapping a 24 MP frame, never used).
+    let (mut luma, mut rgb) = (Vec::new(), Vec::new());
+    let reserve = |luma: &mut Vec<f32>, rgb: &mut Vec<u8>| {
+        luma.reserve_exact(n);
+        if want_rgb {
+            rgb.reserve_exact(3 * n);
+        }
     };
     match samples {
         // The common case (8-bit colour): luma in one tight pass, the decoder's buffer kept
@@ -560,6 +563,7 @@ fn to_frame(
             buffers::give_u8(v);
         }
         Samples::U8(v) => {
+            reserve(&mut luma, &mut rgb);
             for px in v.chunks_exact(channels).take(n) {
                 if colour {
                     let (r, g, b) = (px[0] as f32, px[1] as f32, px[2] as f32);
@@ -576,6 +580,7 @@ fn to_frame(
             }
         }
         Samples::U16(v) => {
+            reserve(&mut luma, &mut rgb);
             let to8 = |s: u16| ((s as u32 + 128) / 257) as u8;
             for px in v.chunks_exact(channels).take(n) {
                 if colour {
@@ -593,6 +598,7 @@ fn to_frame(
             }
         }
         Samples::F32(v) => {
+            reserve(&mut luma, &mut rgb);
             let to8 = |s: f32| {
                 if s.is_finite() {
                     (s.clamp(0.0, 1.0) * 255.0).round() as u8
