@@ -7,8 +7,8 @@
 //! accounting behind them) cost ~20 % of the CPU time at 24 MP. The stages that own such
 //! buffers hand them back here when done; the next frame takes them again. A buffer the
 //! pool does not hold yet, and the state [`filled`] writes, are faulted in by one call each
-//! (`populate`) rather than a page at a time: 741 k page faults a 24 MP run before, 182 k
-//! after.
+//! (`populate`) rather than a page at a time: 741 k page-fault exceptions a 24 MP run
+//! before, 182 k after.
 //!
 //! The pool only keeps buffers of at least [`MIN_POOLED_BYTES`], at most [`MAX_POOLED`] of
 //! each element type and [`MAX_POOLED_BYTES`] in all, so it never holds more than the
@@ -169,9 +169,10 @@ pub const PARALLEL_FILL_BYTES: usize = 256 << 10;
 /// Faults in the whole pages of the `len` elements at `ptr` (memory the caller owns, not yet
 /// touched) with one `madvise(MADV_POPULATE_WRITE)`, rather than one page fault a page as
 /// they are first written. The contents do not change (fresh pages are zero either way).
-/// In this VM a page fault costs about as much as zeroing the page it maps: first-touching
-/// 96 MB took 73–79 ms by faults and 45 ms populated. Kernels without the call (before
-/// Linux 5.14) refuse it, and the pages fault as before.
+/// The kernel still maps and zeroes every page; what it saves is the exception a page, which
+/// in this VM cost 0.3 ms a MB: first-touching 96 MB took 73–79 ms by faults and 45 ms
+/// populated. Kernels without the call (before Linux 5.14) refuse it, and the pages fault
+/// as before.
 fn populate<T>(ptr: *mut T, len: usize) {
     let bytes = len.saturating_mul(std::mem::size_of::<T>());
     #[cfg(target_os = "linux")]
