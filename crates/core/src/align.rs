@@ -373,7 +373,8 @@ unsafe fn resample_row_avx2(
     use std::arch::x86_64::*;
     blend_rows(rs, frame, y, scratch);
     let (v, w) = (&scratch[..], frame.width);
-    assert!(out.len() >= w && rs.fx.len() == w && rs.blocks.len() == w / 8);
+    // The resampler's width is the frame's: the blocks' loads stay within the blended row.
+    assert!(out.len() >= w && rs.xs.len() == w && rs.fx.len() == w && rs.blocks.len() == w / 8);
     let column = |x: usize| {
         let (i0, i1, f) = rs.xs[x].get();
         let (p, q) = (v[i0], v[i1]);
@@ -387,8 +388,9 @@ unsafe fn resample_row_avx2(
             }
             continue;
         }
-        // SAFETY: a block's windows lie within the row (p + 8 ≤ w and q + 8 ≤ w, tap_blocks),
-        // and its columns x .. x + 8 within `out` and `fx` (8 · blocks ≤ w, asserted above).
+        // SAFETY: a block's windows lie within the row (p + 8 ≤ xs.len() = w and q + 8 ≤ w,
+        // tap_blocks, asserted above), and its columns x .. x + 8 within `out` and `fx`
+        // (8 · blocks ≤ w).
         unsafe {
             let (mut p, mut q) = (
                 _mm256_loadu_ps(v.as_ptr().add(blk.p as usize)),
