@@ -174,10 +174,10 @@ pub const PARALLEL_FILL_BYTES: usize = 256 << 10;
 /// populated. Kernels without the call (before Linux 5.14) refuse it, and the pages fault
 /// as before.
 fn populate<T>(ptr: *mut T, len: usize) {
-    let bytes = len.saturating_mul(std::mem::size_of::<T>());
     #[cfg(target_os = "linux")]
     {
         const PAGE: usize = 4096;
+        let bytes = len.saturating_mul(std::mem::size_of::<T>());
         let start = (ptr as usize).next_multiple_of(PAGE);
         let end = (ptr as usize + bytes) / PAGE * PAGE;
         if end > start {
@@ -193,7 +193,7 @@ fn populate<T>(ptr: *mut T, len: usize) {
         }
     }
     #[cfg(not(target_os = "linux"))]
-    let _ = ptr;
+    let _ = (ptr, len);
 }
 
 thread_local! {

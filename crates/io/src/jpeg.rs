@@ -91,7 +91,7 @@ struct Huffman {
     /// The next FAST_BITS bits → (code length << 8) | symbol; 0 where the code is longer.
     fast: Box<[u16; FAST_SIZE]>,
     /// For an AC table, the next FAST_BITS bits → the whole coefficients they hold, one or
-    /// two ([`Pair`]); 0 where not even the first one fits. An end of block skips
+    /// two ([`pack_pair`]); 0 where not even the first one fits. An end of block skips
     /// [`END_OF_BLOCK`] and a run of 16 zeros stores a zero 15 on, so that the decode loop
     /// has one path. (A DC code is looked up in `fast`, then its value bits read: a table
     /// of whole DC differences measured no faster.)
@@ -114,21 +114,17 @@ fn extend(v: i32, size: u32) -> i32 {
 /// The packing of [`Huffman::whole`]'s entries, one u64: bits 0..8 the bits the entry's
 /// coefficients take, 8..16 those the first one takes, 16..24 and 24..32 the zeros each
 /// skips, 32..48 and 48..64 their values (i16). Without a second coefficient its length,
-/// skip and value are 0.
-struct Pair;
-
-impl Pair {
-    /// From (zeros skipped, value, bits) of the first coefficient and maybe a second.
-    fn pack(first: (u32, i32, u32), second: Option<(u32, i32, u32)>) -> u64 {
-        let (s2, v2, l2) = second.unwrap_or((0, 0, 0));
-        let (s1, v1, l1) = first;
-        (l1 + l2) as u64
-            | (l1 as u64) << 8
-            | (s1 as u64) << 16
-            | (s2 as u64) << 24
-            | (v1 as i16 as u16 as u64) << 32
-            | (v2 as i16 as u16 as u64) << 48
-    }
+/// skip and value are 0. From (zeros skipped, value, bits) of the first coefficient and
+/// maybe a second.
+fn pack_pair(first: (u32, i32, u32), second: Option<(u32, i32, u32)>) -> u64 {
+    let (s2, v2, l2) = second.unwrap_or((0, 0, 0));
+    let (s1, v1, l1) = first;
+    (l1 + l2) as u64
+        | (l1 as u64) << 8
+        | (s1 as u64) << 16
+        | (s2 as u64) << 24
+        | (v1 as i16 as u16 as u64) << 32
+        | (v2 as i16 as u16 as u64) << 48
 }
 
 impl Huffman {
@@ -197,7 +193,7 @@ impl Huffman {
                 .then(|| single[(i << first.2) & (FAST_SIZE - 1)])
                 .flatten()
                 .filter(|s| s.2 <= FAST_BITS - first.2);
-            t.whole[i] = Pair::pack(first, second);
+            t.whole[i] = pack_pair(first, second);
         }
         Ok(t)
     }
