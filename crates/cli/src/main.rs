@@ -741,10 +741,14 @@ fn depth_command(
         };
         &unreported
     };
+    let t_depth = Instant::now();
     let result = estimate_depth(&stack, params, bars)?;
+    let depth_s = t_depth.elapsed().as_secs_f64();
     let intrinsics = intrinsics_of(&stack);
+    let t_out = Instant::now();
     let (_, notes) = outputs::write_depth_outputs(out, &result, intrinsics)?;
-    let mut summary = summarise(&result, t0.elapsed().as_secs_f64());
+    let outputs_s = t_out.elapsed().as_secs_f64();
+    let mut summary = summarise(&result, depth_s, outputs_s, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack_dir.display()));
     summary.extend(notes);
     if sheet {
@@ -846,7 +850,9 @@ fn report_context<'a>(
     }
 }
 
-fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
+/// The summary of a run: `depth_s` in the pipeline, `outputs_s` writing the files, `wall_s`
+/// in all so far.
+fn summarise(r: &DepthResult, depth_s: f64, outputs_s: f64, wall_s: f64) -> Vec<String> {
     let share =
         r.unreliable.iter().filter(|&&u| u).count() as f64 / r.unreliable.len().max(1) as f64;
     let mut l = vec![
@@ -902,9 +908,15 @@ fn summarise(r: &DepthResult, wall_s: f64) -> Vec<String> {
             last.scale, last.tx, last.ty
         ));
     }
+    let staged: f64 = r.timings.iter().map(|(_, s)| s).sum();
     for (stage, s) in &r.timings {
         l.push(format!("  {stage}: {s:.2} s"));
     }
+    l.push(format!(
+        "  other pipeline work: {:.2} s",
+        (depth_s - staged).max(0.0)
+    ));
+    l.push(format!("  writing the outputs: {outputs_s:.2} s"));
     l.push(format!("wall time: {wall_s:.2} s"));
     l
 }

@@ -8,6 +8,7 @@ use dualbracket_core::align::{
     downscale, warp, AlignParams, Resampler, Similarity, StepRegistration,
 };
 use dualbracket_core::focus_measure::{box_mean, focus_measure, Operator};
+use dualbracket_core::fusion::fold_aperture_row;
 use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::inpaint::{edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams};
 use dualbracket_core::peak::CurveTracker;
@@ -152,6 +153,28 @@ fn kernels(c: &mut Criterion) {
         })
     });
     let f = focus_measure(&y, Operator::ModifiedLaplacian, radius);
+    // One aperture's measure folded into the step state, row by row on one thread.
+    let (mut comb, mut ap_best, mut ap_k) =
+        (vec![0f32; W * H], vec![0f32; W * H], vec![0u16; W * H]);
+    let (mut step_best, mut step_a) = (vec![0f32; W * H], vec![0u16; W * H]);
+    c.bench_function("aperture fold 720x480", |b| {
+        b.iter(|| {
+            for (y, row) in f.data.chunks(W).enumerate() {
+                let r = y * W..(y + 1) * W;
+                fold_aperture_row(
+                    black_box(row),
+                    0.5,
+                    3,
+                    1,
+                    &mut comb[r.clone()],
+                    &mut ap_best[r.clone()],
+                    &mut ap_k[r.clone()],
+                    &mut step_best[r.clone()],
+                    &mut step_a[r],
+                );
+            }
+        })
+    });
     let mut tracker = CurveTracker::<2>::new(W, H);
     c.bench_function("curve tracker update 720x480", |b| {
         b.iter(|| tracker.update_parallel(black_box(&f)))

@@ -70,8 +70,9 @@ impl<T: Copy + Default> Pool<T> {
         }
     }
 
-    fn clear(&self) {
-        self.free.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    /// Empties the pool, handing back what it held.
+    fn take_all(&self) -> Vec<Vec<T>> {
+        std::mem::take(&mut *self.free.lock().unwrap_or_else(|e| e.into_inner()))
     }
 
     fn held(&self) -> usize {
@@ -213,10 +214,32 @@ pub fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R) -> R {
     r
 }
 
-/// Frees every pooled buffer.
+/// Frees every pooled buffer (the pool is empty when this returns; at 24 MP the unmapping is
+/// done on a thread of its own, see [`drop_large`]).
 pub fn clear() {
-    F32.clear();
-    U8.clear();
+    let (f, u) = (F32.take_all(), U8.take_all());
+    let bytes = f.iter().map(|v| 4 * v.capacity()).sum::<usize>()
+        + u.iter().map(Vec::capacity).sum::<usize>();
+    drop_large((f, u), bytes);
+}
+
+/// From this size a value is dropped by [`drop_large`] on a thread of its own.
+pub const BACKGROUND_DROP_BYTES: usize = 64 << 20;
+
+/// Drops `value`, which holds `bytes` of memory: from [`BACKGROUND_DROP_BYTES`] on a thread
+/// of its own, so that the work after it goes on meanwhile. Unmapping memory costs the kernel
+/// about as much as mapping it: 70–80 ms for the 864 MB of a 24 MP run's curve state, and as
+/// much again for the pool at the end of the run. (If no thread can be started, it is dropped
+/// here.)
+pub fn drop_large<T: Send + 'static>(value: T, bytes: usize) {
+    if bytes < BACKGROUND_DROP_BYTES {
+        drop(value);
+        return;
+    }
+    // A failed spawn drops the closure, and the value with it.
+    let _ = std::thread::Builder::new()
+        .name("dualbracket-free".into())
+        .spawn(move || drop(value));
 }
 
 /// Buffers held now (f32, u8).

@@ -47,9 +47,9 @@ pub fn fuse(mus: &[Plane], weights: &[f32]) -> Plane {
 /// `combined += w_a · v` (the aperture-weighted curve, DESIGN.md §3), the aperture's running
 /// argmax over focus steps (`ap_best`, `ap_k`: the thesis's credibility spread), and the
 /// step's best aperture (`step_best`, `step_a`: where the all-in-focus colour comes from).
-/// Selects without branches, so the row vectorises; a NaN measure changes no maximum. Not
-/// compiled for AVX2 (see [`crate::simd`]): eight-wide it took 3× as long (720×480, one
-/// thread: 0.76–0.94 ms against 0.24–0.25 ms), the u16 selects mixed with f32 lanes.
+/// Selects without branches, so the row vectorises; a NaN measure changes no maximum. With
+/// AVX2, eight pixels at a time by intrinsics ([`fold_lanes_avx2`]): the same row compiled
+/// for AVX2 by [`crate::avx2_kernel`] took 3× as long (the u16 selects mixed with f32 lanes).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn fold_aperture_row(
@@ -93,7 +93,26 @@ pub fn fold_aperture_row(
     // both is not inlined per call and the fixed-width lanes then lose their vectorisation
     // (measured: +0.5 s of CPU on 340 frames).
     let full = n - n % L;
-    for i in (0..full).step_by(L) {
+    #[cfg(target_arch = "x86_64")]
+    let start = if crate::simd::has_avx2() {
+        // SAFETY: the CPU has AVX2 (checked just above); every slice is `n` long.
+        unsafe {
+            fold_lanes_avx2(
+                &row[..full],
+                weight,
+                (k, a),
+                combined,
+                (ap_best, ap_k),
+                (step_best, step_a),
+            )
+        };
+        full
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let start = 0;
+    for i in (start..full).step_by(L) {
         let r = i..i + L;
         lanes(
             &row[r.clone()],
@@ -113,6 +132,61 @@ pub fn fold_aperture_row(
         (&mut ap_best[r.clone()], &mut ap_k[r.clone()]),
         (&mut step_best[r.clone()], &mut step_a[r]),
     );
+}
+
+/// [`fold_aperture_row`]'s whole lanes of eight with AVX2, `row.len()` a multiple of 8 and
+/// the state slices at least as long: the same operations per pixel (a multiplication, then
+/// an addition; `>` false for NaN), the u16 selects on the f32 comparison's mask packed to 16
+/// bits. The maxima are `vmaxps(v, best)`, which is `v > best ? v : best` to the bit (NaN and
+/// signed zeros included): written as a select, the compiler makes it a masked store, which
+/// on this AMD EPYC took the fold from 140 to 370 µs a 720×480 frame.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn fold_lanes_avx2(
+    row: &[f32],
+    weight: f32,
+    (k, a): (u16, u16),
+    comb: &mut [f32],
+    (ap_best, ap_k): (&mut [f32], &mut [u16]),
+    (step_best, step_a): (&mut [f32], &mut [u16]),
+) {
+    use std::arch::x86_64::*;
+    let n = row.len();
+    assert!(n % 8 == 0);
+    assert!(comb.len() >= n && ap_best.len() >= n && ap_k.len() >= n);
+    assert!(step_best.len() >= n && step_a.len() >= n);
+    let wv = _mm256_set1_ps(weight);
+    let (kv, av) = (_mm_set1_epi16(k as i16), _mm_set1_epi16(a as i16));
+    // The comparison's eight 32-bit lanes as eight 16-bit ones, in order (packing works per
+    // 128-bit half, so the halves' results are brought together after).
+    #[inline(always)]
+    unsafe fn mask16(m: __m256) -> __m128i {
+        let p = _mm256_packs_epi32(_mm256_castps_si256(m), _mm256_castps_si256(m));
+        _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b1000>(p))
+    }
+    let mut i = 0;
+    while i < n {
+        // SAFETY (the loads and stores): i + 8 <= n, within every slice (asserted above).
+        let v = _mm256_loadu_ps(row.as_ptr().add(i));
+        let c = _mm256_loadu_ps(comb.as_ptr().add(i));
+        _mm256_storeu_ps(
+            comb.as_mut_ptr().add(i),
+            _mm256_add_ps(c, _mm256_mul_ps(wv, v)),
+        );
+        let b = _mm256_loadu_ps(ap_best.as_ptr().add(i));
+        let up = _mm256_cmp_ps::<_CMP_GT_OQ>(v, b);
+        _mm256_storeu_ps(ap_best.as_mut_ptr().add(i), _mm256_max_ps(v, b));
+        let g = _mm_loadu_si128(ap_k.as_ptr().add(i) as *const __m128i);
+        let g = _mm_blendv_epi8(g, kv, mask16(up));
+        _mm_storeu_si128(ap_k.as_mut_ptr().add(i) as *mut __m128i, g);
+        let b = _mm256_loadu_ps(step_best.as_ptr().add(i));
+        let up = _mm256_cmp_ps::<_CMP_GT_OQ>(v, b);
+        _mm256_storeu_ps(step_best.as_mut_ptr().add(i), _mm256_max_ps(v, b));
+        let g = _mm_loadu_si128(step_a.as_ptr().add(i) as *const __m128i);
+        let g = _mm_blendv_epi8(g, av, mask16(up));
+        _mm_storeu_si128(step_a.as_mut_ptr().add(i) as *mut __m128i, g);
+        i += 8;
+    }
 }
 
 #[cfg(test)]
@@ -158,8 +232,14 @@ mod tests {
         }
     }
 
+    /// Both copies: the AVX2 lanes where the CPU has them, and the baseline ones.
     #[test]
     fn fast_row_fold_equals_the_plain_one() {
+        fast_row_fold_equals_the_plain_one_here();
+        crate::simd::plain(fast_row_fold_equals_the_plain_one_here);
+    }
+
+    fn fast_row_fold_equals_the_plain_one_here() {
         let mut rng = crate::test_rng::Lcg(7);
         let mut rnd = || rng.next();
         for n in [1usize, 7, 16, 33, 720] {

@@ -609,8 +609,11 @@ crate::avx2_kernel! {
                 let sigma = (-1.0 / (2.0 * cc)).sqrt();
                 // The scalar fit's early returns, as comparisons that NaN fails the same way.
                 let fitted = count[j] >= 3 && !(det.abs() < 1e-18) && !(cc >= -MIN_CURVATURE);
-                t_out[j] = if fitted { mean as f32 } else { 0.0 };
-                s_out[j] = if fitted { sigma as f32 } else { f32::NAN };
+                // As bitwise selects: written as branches, the AVX2 copy stored them with
+                // masked stores, which are slow on AMD's cores.
+                let fit = (fitted as u32).wrapping_neg();
+                t_out[j] = select(fit, mean as f32, 0.0);
+                s_out[j] = select(fit, sigma as f32, f32::NAN);
             }
             for j in 0..lanes {
                 mc[j] = tracker.best_k[i0 + j] as f32 + t_out[j];
@@ -780,6 +783,12 @@ impl<const HALF: usize> CurveTracker<HALF> {
             }
         }
         (samples, n)
+    }
+
+    /// The bytes of its per-pixel state.
+    pub fn state_bytes(&self) -> usize {
+        let n = self.width * self.height;
+        n * (3 * std::mem::size_of::<f32>() + 3 * std::mem::size_of::<[f32; HALF]>())
     }
 
     /// Peak-to-mean ratio of the curve at pixel i (≥ 1; ≈ 1 for a flat, textureless curve).

@@ -1637,7 +1637,9 @@ fn dual_pipeline(
                 cred_row[x] = credibility;
             }
         });
-    drop(tracker);
+    // Unmapped while the work below goes on (70–80 ms at 24 MP).
+    let bytes = tracker.state_bytes();
+    buffers::drop_large(tracker, bytes);
     let initial = Plane::from_vec(w, h, initial);
     let credibility = Plane::from_vec(w, h, credibility);
     let mut unreliable = unreliable_mask(&credibility, params.credibility_threshold);

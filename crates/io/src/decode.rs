@@ -489,6 +489,33 @@ dualbracket_core::avx2_kernel! {
     }
 }
 
+/// 8-bit grey (or a JPEG's Y component) as luma in [0, 1], and the luma's mean.
+fn grey_plane_to_luma(grey: &[u8]) -> (Vec<f32>, f64) {
+    // Written in full, so a recycled frame buffer will do.
+    let mut luma = buffers::take_f32(grey.len());
+    // Summed a piece at a time while it is in cache.
+    let mut sum = LumaSum::new();
+    for (l, p) in luma.chunks_mut(4096).zip(grey.chunks(4096)) {
+        grey_to_luma(p, l);
+        sum.add(l);
+    }
+    (luma, sum.mean())
+}
+
+/// A colour JPEG decoded by our own decoder: its RGB kept as the colour image, its luminance
+/// the file's own Y component (`y`), as the luma-only decode of the same file gives it. (Y is
+/// BT.601's weighted sum of the RGB it was coded from; the weighted sum of the decoded RGB
+/// differs from it by the rounding and clamping of the colour conversion.)
+fn colour_jpeg_frame(width: usize, height: usize, rgb: Vec<u8>, y: Vec<u8>) -> Frame {
+    let (luma, mean) = grey_plane_to_luma(&y);
+    buffers::give_u8(y);
+    Frame {
+        luma: Plane::from_vec(width, height, luma),
+        rgb: Some(RgbImage::from_vec(width, height, rgb)),
+        luma_mean: Some(mean),
+    }
+}
+
 fn to_frame(
     path: &Path,
     width: usize,
@@ -549,14 +576,8 @@ fn to_frame(
         }
         // 8-bit grey (the luma-only JPEG path): one tight, vectorisable pass.
         Samples::U8(v) if channels == 1 => {
-            luma = buffers::take_f32(n);
-            // Summed a piece at a time while it is in cache.
-            let mut sum = LumaSum::new();
-            for (l, p) in luma.chunks_mut(4096).zip(v[..n].chunks(4096)) {
-                grey_to_luma(p, l);
-                sum.add(l);
-            }
-            mean = Some(sum.mean());
+            let (l, m) = grey_plane_to_luma(&v[..n]);
+            (luma, mean) = (l, Some(m));
             if want_rgb {
                 rgb = v[..n].iter().flat_map(|&p| [p; 3]).collect();
             }
@@ -675,10 +696,18 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
             let channels = if luma_only { 1 } else { 3 };
             if (img.width, img.height, img.channels) == (w, h, channels) && jpeg_is_complete(&data)
             {
-                let frame = to_frame(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?;
+                let frame = match img.luma {
+                    Some(y) if want_rgb && y.len() == w * h && img.pixels.len() == 3 * w * h => {
+                        colour_jpeg_frame(w, h, img.pixels, y)
+                    }
+                    _ => to_frame(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?,
+                };
                 return Ok((frame, full_height.unwrap_or(h)));
             }
             buffers::give_u8(img.pixels);
+            if let Some(y) = img.luma {
+                buffers::give_u8(y);
+            }
         }
         let out = if luma_only {
             ColorSpace::Luma
@@ -1118,6 +1147,57 @@ mod tests {
                 f.luma_mean.map(f64::to_bits),
                 Some(mean_luma(&f.luma.data).to_bits())
             );
+        }
+    }
+
+    /// A colour JPEG's luminance is its Y component whether or not its colour is decoded, so
+    /// that the frames of one stack decoded either way have the same luma for the same file.
+    #[test]
+    fn a_colour_decode_has_the_luma_of_the_luma_only_decode() {
+        use jpeg_encoder::SamplingFactor as S;
+        use zune_jpeg::zune_core::{colorspace::ColorSpace, options::DecoderOptions};
+        let dir = tempfile::tempdir().unwrap();
+        for (w, h) in [(53u16, 97u16), (16, 8), (1, 1), (120, 33)] {
+            for sampling in [S::F_1_1, S::F_2_1, S::F_2_2, S::F_1_2] {
+                for restart_interval in [0, 3] {
+                    let coding = Coding {
+                        progressive: false,
+                        sampling: Some(sampling),
+                        restart_interval,
+                        mcu_rows: 0,
+                    };
+                    let path = dir.path().join(format!("c{w}x{h}.jpg"));
+                    write_jpeg(&path, w, h, coding);
+                    let grey = decode_frame(&path, false).unwrap();
+                    let colour = decode_frame(&path, true).unwrap();
+                    let what = format!("{w}x{h} {sampling:?} restart {restart_interval}");
+                    assert_eq!(grey.luma.data, colour.luma.data, "{what}");
+                    assert_eq!(
+                        grey.luma_mean.map(f64::to_bits),
+                        colour.luma_mean.map(f64::to_bits),
+                        "{what}"
+                    );
+                    assert_eq!(
+                        colour.luma_mean.map(f64::to_bits),
+                        Some(dualbracket_core::luminance::mean_luma(&colour.luma.data).to_bits()),
+                        "{what}"
+                    );
+                    // The colour is the general decoder's, and the luma its Y.
+                    let data = std::fs::read(&path).unwrap();
+                    let decode = |space: ColorSpace| {
+                        let opts = DecoderOptions::default().jpeg_set_out_colorspace(space);
+                        zune_jpeg::JpegDecoder::new_with_options(data.as_slice(), opts)
+                            .decode()
+                            .unwrap()
+                    };
+                    assert_eq!(colour.rgb.unwrap().data, decode(ColorSpace::RGB), "{what}");
+                    let y: Vec<f32> = decode(ColorSpace::Luma)
+                        .iter()
+                        .map(|&p| p as f32 / 255.0)
+                        .collect();
+                    assert_eq!(colour.luma.data, y, "{what}");
+                }
+            }
         }
     }
 

@@ -47,6 +47,9 @@ pub(crate) struct Decoded {
     pub height: usize,
     pub channels: usize,
     pub pixels: Vec<u8>,
+    /// With RGB `pixels`: the file's own luma (its Y component, `width`×`height` bytes), the
+    /// same bytes as [`decode_luma`] gives.
+    pub luma: Option<Vec<u8>>,
 }
 
 /// Bits of a code looked up in one table read.
@@ -627,7 +630,8 @@ fn double_across(row: &[u8], out: &mut [u8]) {
 
 /// The image rows of MCU row `my` from its bands (luma, Cb, Cr; each `geometry` = (row
 /// stride, rows)), the chroma rows `above` (the previous band's last) and `below` (the next
-/// band's first) where the chroma is halved down, into RGB `pixels`.
+/// band's first) where the chroma is halved down, into RGB `pixels`, and the luma rows into
+/// `luma_out` (`w` bytes a row).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn write_colour_band(
@@ -640,6 +644,7 @@ fn write_colour_band(
     (w, h): (usize, usize),
     up: &mut Upsampled,
     pixels: &mut [u8],
+    luma_out: &mut [u8],
 ) {
     let (ys, _) = geometry[0];
     let (cs, crows) = geometry[1];
@@ -648,6 +653,7 @@ fn write_colour_band(
         let y = my * mh + dy;
         let out = &mut pixels[3 * w * y..3 * w * (y + 1)];
         let luma = &bands[0][dy * ys..][..w];
+        luma_out[w * y..w * (y + 1)].copy_from_slice(luma);
         let ci = dy / fv;
         if (fh, fv) == (1, 1) {
             let row = |c: usize| &bands[c][ci * cs..][..w];
@@ -1025,6 +1031,12 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     let mut scratch = Upsampled::new(8 * mcux * hmax);
     // Written in full, so a recycled buffer will do.
     let mut pixels = dualbracket_core::buffers::take_u8(channels * w * h);
+    // The luma beside the colour (for the frame's luminance), also written in full.
+    let mut luma = if scan.colour {
+        dualbracket_core::buffers::take_u8(w * h)
+    } else {
+        Vec::new()
+    };
     // Coefficients in natural order, and the scratch slot (always reset).
     let mut block = [0i32; 65];
     // Per scan component, its blocks in an MCU.
@@ -1105,6 +1117,7 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
                 (w, h),
                 &mut scratch,
                 &mut pixels,
+                &mut luma,
             );
         } else {
             if my > 0 {
@@ -1119,6 +1132,7 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
                     (w, h),
                     &mut scratch,
                     &mut pixels,
+                    &mut luma,
                 );
                 for i in 1..stored {
                     let (stride, rows) = geometry[i];
@@ -1140,6 +1154,7 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
             (w, h),
             &mut scratch,
             &mut pixels,
+            &mut luma,
         );
     }
     if r.consumed_bits() > 8 * intervals[(total - 1) / per].1 {
@@ -1150,6 +1165,7 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
         height: h,
         channels,
         pixels,
+        luma: scan.colour.then_some(luma),
     })
 }
 

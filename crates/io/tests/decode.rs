@@ -257,17 +257,24 @@ fn jpeg_round_trip_within_tolerance() {
         .sum::<f64>()
         / img.data.len() as f64;
     assert!(mad < 3.0, "JPEG MAD {mad}");
-    // The luma-only path (decoder's Y) agrees with the RGB path's BT.601 luma.
+    // Both paths take the file's Y as the luma: the same values with or without colour,
+    // and within rounding of the BT.601 luma of the decoded colour.
     let y = decode_frame(&p, false).unwrap();
     assert!(y.rgb.is_none());
-    let d: f64 = y
-        .luma
+    assert_eq!(y.luma.data, f.luma.data);
+    let d: f64 = rgb
         .data
-        .iter()
+        .chunks_exact(3)
         .zip(&f.luma.data)
-        .map(|(&a, &b)| (a as f64 - b as f64).abs())
+        .map(|(c, &l)| {
+            let l601 = (0.299 * c[0] as f64 + 0.587 * c[1] as f64 + 0.114 * c[2] as f64) / 255.0;
+            (l601 - l as f64).abs()
+        })
         .fold(0.0, f64::max);
-    assert!(d < 0.02, "luma paths differ by {d}");
+    assert!(
+        d < 0.02,
+        "luma and the decoded colour's BT.601 luma differ by {d}"
+    );
 }
 
 /// Decoding into recycled frame buffers (dualbracket_core::buffers) gives exactly what
@@ -285,19 +292,24 @@ fn recycled_buffers_leave_no_trace_in_a_decoded_frame() {
         let fresh = decode_frame(&p, want_rgb).unwrap();
         // (A luma-only decode hands its decoder buffer back.)
         buffers::clear();
-        // Garbage of exactly the lengths the decoder and the luma conversion ask for.
-        let channels = if want_rgb { 3 } else { 1 };
-        buffers::give_u8(vec![0xAB; channels * w * h]);
+        // Garbage of exactly the lengths the decoder (its grey or luma, and its colour)
+        // and the luma conversion ask for.
+        buffers::give_u8(vec![0xAB; w * h]);
+        if want_rgb {
+            buffers::give_u8(vec![0xCD; 3 * w * h]);
+        }
         buffers::give_f32(vec![f32::NAN; w * h]);
-        assert_eq!(buffers::held(), (1, 1));
+        assert_eq!(buffers::held(), (1, 1 + want_rgb as usize));
         let recycled = decode_frame(&p, want_rgb).unwrap();
         assert_eq!(buffers::held().0, 0, "the luma took the pooled buffer");
+        // The decoder took them, and handed its grey or luma back once converted.
+        assert_eq!(
+            buffers::held().1,
+            1,
+            "the decoder's grey or luma buffer is back"
+        );
         if want_rgb {
-            assert_eq!(buffers::held().1, 0, "the decoder took the pooled buffer");
             assert_eq!(recycled.rgb.unwrap().data, fresh.rgb.unwrap().data);
-        } else {
-            // The decoder took it and handed it back once converted.
-            assert_eq!(buffers::held().1, 1, "the decoder's grey buffer is back");
         }
         assert_eq!(recycled.luma.data, fresh.luma.data);
     }
