@@ -1103,10 +1103,17 @@ fn plain_steps_pass(
             } = s;
             for st in steps {
                 let row = reference_row(&st.measure, st.sampler.as_ref(), y, warped, warp);
-                values.clear();
-                values.extend(row.iter().map(|&v| st.weight * v));
+                // The weight is 1 for the widest aperture (the thesis's 1/a), and 1 · v is v
+                // to the bit: the row as it is.
+                let row = if st.weight == 1.0 {
+                    row
+                } else {
+                    values.clear();
+                    values.extend(row.iter().map(|&v| st.weight * v));
+                    &values[..]
+                };
                 peaked.resize(w, false);
-                curve.step_row(values, peaked);
+                curve.step_row(row, peaked);
                 // The frame index k·m + a, with m = 1; the pass's last step wins.
                 let (k, all) = (st.k as u32, st.k == 0);
                 for (f, &p) in src_row.iter_mut().zip(peaked.iter()) {
