@@ -741,13 +741,27 @@ fn depth_command(
         };
         &unreported
     };
-    let t_depth = Instant::now();
-    let result = estimate_depth(&stack, params, bars)?;
-    let depth_s = t_depth.elapsed().as_secs_f64();
+    // Every file into a staging folder, moved to its name once all are written; those final
+    // before the run ends are written meanwhile.
+    let staging = outputs::Staging::new(out)?;
     let intrinsics = intrinsics_of(&stack);
-    let t_out = Instant::now();
-    let (_, notes) = outputs::write_depth_outputs(out, &result, intrinsics)?;
-    let outputs_s = t_out.elapsed().as_secs_f64();
+    let (result, notes, depth_s, outputs_s) = std::thread::scope(|scope| -> Result<_> {
+        let early = outputs::EarlyOutputs {
+            inner: bars,
+            scope,
+            dir: staging.dir(),
+            started: Default::default(),
+        };
+        let t_depth = Instant::now();
+        let result = estimate_depth(&stack, params, &early)?;
+        let depth_s = t_depth.elapsed().as_secs_f64();
+        let t_out = Instant::now();
+        let early_files = early.finish()?;
+        let (_, notes) =
+            outputs::write_depth_outputs(staging.dir(), &result, intrinsics, &early_files)?;
+        Ok((result, notes, depth_s, t_out.elapsed().as_secs_f64()))
+    })?;
+    staging.commit()?;
     let mut summary = summarise(&result, depth_s, outputs_s, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack_dir.display()));
     summary.extend(notes);

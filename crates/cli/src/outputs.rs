@@ -2,13 +2,20 @@
 //! atomically, plus the contact sheet and a self-contained report page. An existing output
 //! folder is only written into with `--force`, and never where an output would replace an
 //! input frame.
+//!
+//! A run's files are written into a hidden staging folder inside the output folder and moved
+//! to their names together once every one is written ([`Staging`]): a run that fails leaves
+//! the folder's earlier results as they were. The files that are final before the run ends
+//! (the all-in-focus image, the source frames, the confidence) are written while the
+//! regularisation runs ([`EarlyOutputs`]).
 
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
 use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::inspect::{BEYOND, NEARER};
-use dualbracket_core::DepthResult;
+use dualbracket_core::{DepthResult, Progress, Ready};
 use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
 use dualbracket_report::{report_html, ReportContext};
 
@@ -87,6 +94,127 @@ pub fn prepare_out_dir(out: &Path, force: bool, inputs: &[PathBuf]) -> Result<()
     Ok(())
 }
 
+/// A run's output files until they are all written: a hidden folder inside the output
+/// folder, whose files [`Staging::commit`] moves to their names (a rename each, on the same
+/// file system). Dropped without a commit, it is removed with whatever it holds.
+pub struct Staging {
+    dir: tempfile::TempDir,
+    out: PathBuf,
+}
+
+impl Staging {
+    pub fn new(out: &Path) -> Result<Self> {
+        let dir = tempfile::Builder::new()
+            .prefix(".dualbracket-staging-")
+            .tempdir_in(out)
+            .with_context(|| format!("{}: creating a staging folder", out.display()))?;
+        Ok(Staging {
+            dir,
+            out: out.to_path_buf(),
+        })
+    }
+
+    /// Where the files are written.
+    pub fn dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// Moves every staged file to its name in the output folder (replacing an earlier run's),
+    /// then removes the staging folder.
+    pub fn commit(self) -> Result<()> {
+        let entries =
+            std::fs::read_dir(self.dir()).with_context(|| self.dir().display().to_string())?;
+        for entry in entries {
+            let entry = entry.with_context(|| self.dir().display().to_string())?;
+            let to = self.out.join(entry.file_name());
+            std::fs::rename(entry.path(), &to).with_context(|| format!("{}", to.display()))?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes the parts of the result that are final before the run ends ([`Ready`]) into the
+/// staging folder, each on a thread of its own, while the pipeline goes on; forwards the
+/// progress to `inner`. The pipeline's copies are taken as they come (the pipeline goes on
+/// changing nothing it handed over, but its values are borrowed only for the call).
+pub struct EarlyOutputs<'scope, 'env> {
+    pub inner: &'env dyn Progress,
+    pub scope: &'scope std::thread::Scope<'scope, 'env>,
+    pub dir: &'env Path,
+    /// The files under way: their names and threads.
+    pub started: Mutex<
+        Vec<(
+            &'static str,
+            std::thread::ScopedJoinHandle<'scope, Result<()>>,
+        )>,
+    >,
+}
+
+impl<'scope, 'env> EarlyOutputs<'scope, 'env> {
+    fn start(&self, name: &'static str, write: impl FnOnce(&Path) -> Result<()> + Send + 'scope) {
+        let path = self.dir.join(name);
+        let handle = self.scope.spawn(move || write(&path));
+        self.started
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push((name, handle));
+    }
+
+    /// Waits for the files under way; returns their names, or the first failure.
+    pub fn finish(self) -> Result<Vec<&'static str>> {
+        let started = self.started.into_inner().unwrap_or_else(|e| e.into_inner());
+        let mut names = Vec::new();
+        for (name, handle) in started {
+            handle
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p))?;
+            names.push(name);
+        }
+        Ok(names)
+    }
+}
+
+impl Progress for EarlyOutputs<'_, '_> {
+    fn stage(&self, name: &str, total: u64) {
+        self.inner.stage(name, total)
+    }
+    fn advance(&self, n: u64) {
+        self.inner.advance(n)
+    }
+    fn finish_stage(&self) {
+        self.inner.finish_stage()
+    }
+    fn ready(&self, part: Ready<'_>) {
+        match part {
+            Ready::AllInFocus {
+                image,
+                source_frame,
+            } => {
+                let image = image.clone();
+                let (w, h) = (image.width, image.height);
+                self.start(ALL_IN_FOCUS, move |p| Ok(write::write_png_rgb8(p, &image)?));
+                let source = source_frame_u16(source_frame);
+                self.start(SOURCE_FRAME, move |p| {
+                    Ok(write::write_png_gray16(p, w, h, &source)?)
+                });
+            }
+            Ready::Credibility(plane) => {
+                let plane = plane.clone();
+                self.start(CONFIDENCE, move |p| Ok(write::write_tiff_f32(p, &plane)?));
+            }
+            _ => {}
+        }
+    }
+}
+
+/// The source frame of each pixel as the 16-bit PNG holds it (saturated).
+fn source_frame_u16(source: &[u32]) -> Vec<u16> {
+    source
+        .iter()
+        .map(|&f| f.min(u16::MAX as u32) as u16)
+        .collect()
+}
+
 /// Metres → 16-bit millimetres, 0 = no value.
 pub fn depth_to_mm(depth_m: &Plane) -> Vec<u16> {
     depth_m
@@ -120,13 +248,15 @@ type WriteTaskFn<'a> = Box<dyn FnOnce(&Path) -> Result<Option<String>> + Send + 
 /// One output file: its name and the closure that writes it.
 type WriteTask<'a> = (&'static str, WriteTaskFn<'a>);
 
-/// Writes every contracted file for `result` into `out`, and the 3D exports when the depth
-/// is metric and `intrinsics` are known; returns the files and notes for the summary. The
-/// files are independent and written in parallel (each atomically).
+/// Writes every contracted file for `result` into `out` but those named in `written` (already
+/// there), and the 3D exports when the depth is metric and `intrinsics` are known; returns the
+/// files and notes for the summary. The files are independent and written in parallel (each
+/// atomically).
 pub fn write_depth_outputs<'a>(
     out: &Path,
     r: &'a DepthResult,
     intrinsics: Option<Intrinsics>,
+    written: &[&str],
 ) -> Result<(Vec<PathBuf>, Vec<String>)> {
     let (w, h) = (r.width, r.height);
     // The two shapes most files take: a float map as TIFF, a per-pixel code as 8-bit PNG.
@@ -159,12 +289,7 @@ pub fn write_depth_outputs<'a>(
         (
             SOURCE_FRAME,
             Box::new(move |p| {
-                let source: Vec<u16> = r
-                    .source_frame
-                    .iter()
-                    .map(|&f| f.min(u16::MAX as u32) as u16)
-                    .collect();
-                write::write_png_gray16(p, w, h, &source)?;
+                write::write_png_gray16(p, w, h, &source_frame_u16(&r.source_frame))?;
                 Ok(None)
             }),
         ),
@@ -222,7 +347,8 @@ pub fn write_depth_outputs<'a>(
                 .into(),
         ),
     }
-    let written: Vec<PathBuf> = tasks.iter().map(|(name, _)| out.join(name)).collect();
+    let files: Vec<PathBuf> = tasks.iter().map(|(name, _)| out.join(name)).collect();
+    tasks.retain(|(name, _)| !written.contains(name));
     // A thread per file rather than the cores' pool: each file ends with an fsync that waits
     // on the disk, and the other files' encoding goes on meanwhile.
     let results: Vec<Result<Option<String>>> = std::thread::scope(|scope| {
@@ -245,7 +371,7 @@ pub fn write_depth_outputs<'a>(
         }
     }
     written_notes.extend(notes);
-    Ok((written, written_notes))
+    Ok((files, written_notes))
 }
 
 /// Writes the contact sheet PNG (when given) and the self-contained `report.html`.

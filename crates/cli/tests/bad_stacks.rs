@@ -178,3 +178,68 @@ fn every_bad_stack_fails_cleanly_naming_the_file() {
         report.join("\n")
     );
 }
+
+/// The files in `dir` (name and bytes), sorted by name.
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            let name = e.file_name().to_string_lossy().to_string();
+            let bytes = if e.path().is_file() {
+                std::fs::read(e.path()).unwrap()
+            } else {
+                Vec::new()
+            };
+            (name, bytes)
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// A run's files are staged and moved to their names only once all are written: a forced
+/// run that fails part-way (here in the focus pass, its staging folder made) leaves the
+/// folder's earlier results byte for byte as they were, and no run, failed or not, leaves its
+/// staging folder behind.
+#[test]
+fn a_failed_forced_run_keeps_the_earlier_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let stack = tmp.path().join("stack");
+    simulate_small("desk", &stack, (96, 64), (6, 2));
+    let out = tmp.path().join("out");
+    run_ok(&["depth", s(&stack), "--out", s(&out), "--no-sheet"]);
+    let before = files(&out);
+    assert!(before.iter().any(|(n, _)| n == "all_in_focus.png"));
+    assert!(
+        !before.iter().any(|(n, _)| n.starts_with('.')),
+        "a staging folder or temporary file is left: {:?}",
+        before.iter().map(|(n, _)| n).collect::<Vec<_>>()
+    );
+    // The last frame cut short: the run fails in the focus pass, after the first frames.
+    let mut frames: Vec<_> = std::fs::read_dir(&stack)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .collect();
+    frames.sort();
+    let last = frames.last().unwrap();
+    let bytes = std::fs::read(last).unwrap();
+    write_bytes(last, &bytes[..bytes.len() / 2]).unwrap();
+    let res = run(&[
+        "depth",
+        s(&stack),
+        "--out",
+        s(&out),
+        "--no-sheet",
+        "--force",
+    ]);
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert_eq!(res.status.code(), Some(1), "{err}");
+    let name = last.file_name().unwrap().to_string_lossy();
+    assert!(
+        err.contains(name.as_ref()),
+        "the error does not name {name}: {err}"
+    );
+    assert!(files(&out) == before, "the earlier results changed");
+}

@@ -27,5 +27,5 @@ pub mod textureless;
 pub mod tv;
 
 pub use pipeline::{
-    estimate_depth, DepthParams, DepthResult, Method, NoProgress, PipelineError, Progress,
+    estimate_depth, DepthParams, DepthResult, Method, NoProgress, PipelineError, Progress, Ready,
 };

@@ -188,6 +188,24 @@ pub trait Progress: Sync {
     fn stage(&self, _name: &str, _total: u64) {}
     fn advance(&self, _n: u64) {}
     fn finish_stage(&self) {}
+    /// A part of the result that is final before the run ends (the same values the
+    /// [`DepthResult`] will hold), so that a caller can start writing it out while the rest
+    /// is computed. Called on the pipeline's thread: copy what is kept.
+    fn ready(&self, _part: Ready<'_>) {}
+}
+
+/// Parts of the result handed to [`Progress::ready`] as soon as they are final.
+#[derive(Clone, Copy, Debug)]
+#[non_exhaustive]
+pub enum Ready<'a> {
+    /// After the focus pass: [`DepthResult::all_in_focus`] and
+    /// [`DepthResult::source_frame`].
+    AllInFocus {
+        image: &'a RgbImage,
+        source_frame: &'a [u32],
+    },
+    /// After the fit: [`DepthResult::credibility`].
+    Credibility(&'a Plane),
 }
 
 /// Reports nothing.
@@ -1592,6 +1610,10 @@ fn dual_pipeline(
             }
         });
     drop(aif_luma);
+    progress.ready(Ready::AllInFocus {
+        image: &aif,
+        source_frame: &source_frame,
+    });
     let (alignment, alignment_px) = if aligning {
         timings.push(("alignment (in the focus pass)".to_string(), align_s));
         (Some(alignment), Some(alignment_px))
@@ -1649,6 +1671,7 @@ fn dual_pipeline(
     buffers::drop_large(tracker, bytes);
     let initial = Plane::from_vec(w, h, initial);
     let credibility = Plane::from_vec(w, h, credibility);
+    progress.ready(Ready::Credibility(&credibility));
     let mut unreliable = unreliable_mask(&credibility, params.credibility_threshold);
     // Without the aperture spread a flat, noisy curve can look like a sharp peak: with fewer
     // than three apertures, pixels without texture in the all-in-focus image are unreliable too.

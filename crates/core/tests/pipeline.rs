@@ -299,3 +299,43 @@ fn rejects_a_single_focus_step() {
     let src = source(1, 2);
     assert!(estimate_depth(&src, &DepthParams::default(), &NoProgress).is_err());
 }
+
+/// What [`Progress::ready`] hands over before the run ends is what the result then holds:
+/// the all-in-focus image and source frames after the pass, the credibility after the fit,
+/// each once, in that order (plain stacks and dual bracketings).
+#[test]
+fn parts_handed_over_early_are_the_result_s() {
+    use dualbracket_core::image::{Plane, RgbImage};
+    use dualbracket_core::{Progress, Ready};
+    use std::sync::Mutex;
+    #[derive(Default)]
+    struct Keep {
+        parts: Mutex<Vec<(&'static str, Option<RgbImage>, Vec<u32>, Option<Plane>)>>,
+    }
+    impl Progress for Keep {
+        fn ready(&self, part: Ready<'_>) {
+            let kept = match part {
+                Ready::AllInFocus {
+                    image,
+                    source_frame,
+                } => ("all in focus", Some(image.clone()), source_frame.to_vec(), None),
+                Ready::Credibility(c) => ("credibility", None, Vec::new(), Some(c.clone())),
+                _ => return,
+            };
+            self.parts.lock().unwrap().push(kept);
+        }
+    }
+    for (n, m) in [(6, 1), (6, 3)] {
+        let keep = Keep::default();
+        let r = estimate_depth(&source(n, m), &DepthParams::default(), &keep).unwrap();
+        let parts = keep.parts.into_inner().unwrap();
+        let names: Vec<&str> = parts.iter().map(|p| p.0).collect();
+        assert_eq!(names, ["all in focus", "credibility"], "{n}x{m}");
+        let aif = parts[0].1.as_ref().unwrap();
+        assert_eq!(aif.data, r.all_in_focus.data, "{n}x{m}: all-in-focus");
+        assert_eq!(parts[0].2, r.source_frame, "{n}x{m}: source frames");
+        let c = parts[1].3.as_ref().unwrap();
+        let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(c), bits(&r.credibility), "{n}x{m}: credibility");
+    }
+}
