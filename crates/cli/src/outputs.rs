@@ -153,7 +153,10 @@ pub struct EarlyOutputs<'scope, 'env> {
 impl<'scope, 'env> EarlyOutputs<'scope, 'env> {
     fn start(&self, name: &'static str, write: impl FnOnce(&Path) -> Result<()> + Send + 'scope) {
         let path = self.dir.join(name);
-        let handle = self.scope.spawn(move || write(&path));
+        let handle = self.scope.spawn(move || {
+            lower_priority();
+            write(&path)
+        });
         self.started
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -204,6 +207,18 @@ impl Progress for EarlyOutputs<'_, '_> {
             }
             _ => {}
         }
+    }
+}
+
+/// Lowers the calling thread's scheduling priority (nice 10), so that an early output's
+/// encoding takes the cores where the pipeline leaves them idle rather than slowing it down.
+/// (On Linux a thread has a nice value of its own.) Elsewhere, and where refused, nothing.
+fn lower_priority() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: a plain system call on the calling thread (who = 0); failure only leaves the
+    // priority as it was.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, 10);
     }
 }
 

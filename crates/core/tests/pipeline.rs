@@ -318,7 +318,12 @@ fn parts_handed_over_early_are_the_result_s() {
                 Ready::AllInFocus {
                     image,
                     source_frame,
-                } => ("all in focus", Some(image.clone()), source_frame.to_vec(), None),
+                } => (
+                    "all in focus",
+                    Some(image.clone()),
+                    source_frame.to_vec(),
+                    None,
+                ),
                 Ready::Credibility(c) => ("credibility", None, Vec::new(), Some(c.clone())),
                 _ => return,
             };
