@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
+use dualbracket_core::buffers;
 use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::inspect::{BEYOND, NEARER};
 use dualbracket_core::{DepthResult, Progress, Ready};
@@ -135,8 +136,10 @@ impl Staging {
 
 /// Writes the parts of the result that are final before the run ends ([`Ready`]) into the
 /// staging folder, each on a thread of its own, while the pipeline goes on; forwards the
-/// progress to `inner`. The pipeline's copies are taken as they come (the pipeline goes on
-/// changing nothing it handed over, but its values are borrowed only for the call).
+/// progress to `inner`. The parts are borrowed only for the call, so they are copied, into
+/// frame buffers the pass has left in the pool (`dualbracket_core::buffers`): the copies take
+/// no memory that the run had not already taken (fresh ones raised the peak at 24 MP from
+/// 2.67 to 2.93 GB).
 pub struct EarlyOutputs<'scope, 'env> {
     pub inner: &'env dyn Progress,
     pub scope: &'scope std::thread::Scope<'scope, 'env>,
@@ -193,7 +196,9 @@ impl Progress for EarlyOutputs<'_, '_> {
                 image,
                 source_frame,
             } => {
-                let image = image.clone();
+                let mut data = buffers::take_u8(image.data.len());
+                data.copy_from_slice(&image.data);
+                let image = RgbImage::from_vec(image.width, image.height, data);
                 let (w, h) = (image.width, image.height);
                 self.start(ALL_IN_FOCUS, move |p| Ok(write::write_png_rgb8(p, &image)?));
                 let source = source_frame_u16(source_frame);
@@ -202,7 +207,9 @@ impl Progress for EarlyOutputs<'_, '_> {
                 });
             }
             Ready::Credibility(plane) => {
-                let plane = plane.clone();
+                let mut data = buffers::take_f32(plane.data.len());
+                data.copy_from_slice(&plane.data);
+                let plane = Plane::from_vec(plane.width, plane.height, data);
                 self.start(CONFIDENCE, move |p| Ok(write::write_tiff_f32(p, &plane)?));
             }
             _ => {}

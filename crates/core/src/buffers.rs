@@ -223,6 +223,14 @@ pub fn clear() {
     drop_large((f, u), bytes);
 }
 
+/// Frees the pooled byte buffers alone (decoded colour), as [`clear`] does: for when the
+/// frames have been decoded but the run goes on with float planes.
+pub fn clear_u8() {
+    let u = U8.take_all();
+    let bytes = u.iter().map(Vec::capacity).sum::<usize>();
+    drop_large(u, bytes);
+}
+
 /// From this size a value is dropped by [`drop_large`] on a thread of its own.
 pub const BACKGROUND_DROP_BYTES: usize = 64 << 20;
 

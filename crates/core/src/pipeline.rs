@@ -1614,6 +1614,10 @@ fn dual_pipeline(
         image: &aif,
         source_frame: &source_frame,
     });
+    // The frames' colour buffers are not needed after the pass (a large frame decoded again
+    // for the textureless pass takes a new one): 0.5 GB less held at 24 MP while the
+    // regularisation runs and the outputs are written.
+    buffers::clear_u8();
     let (alignment, alignment_px) = if aligning {
         timings.push(("alignment (in the focus pass)".to_string(), align_s));
         (Some(alignment), Some(alignment_px))
