@@ -134,6 +134,12 @@ impl Staging {
     }
 }
 
+/// An early output under way: its name and the thread writing it.
+pub type Started<'scope> = (
+    &'static str,
+    std::thread::ScopedJoinHandle<'scope, Result<()>>,
+);
+
 /// Writes the parts of the result that are final before the run ends ([`Ready`]) into the
 /// staging folder, each on a thread of its own, while the pipeline goes on; forwards the
 /// progress to `inner`. The parts are borrowed only for the call, so they are copied, into
@@ -145,12 +151,7 @@ pub struct EarlyOutputs<'scope, 'env> {
     pub scope: &'scope std::thread::Scope<'scope, 'env>,
     pub dir: &'env Path,
     /// The files under way: their names and threads.
-    pub started: Mutex<
-        Vec<(
-            &'static str,
-            std::thread::ScopedJoinHandle<'scope, Result<()>>,
-        )>,
-    >,
+    pub started: Mutex<Vec<Started<'scope>>>,
 }
 
 impl<'scope, 'env> EarlyOutputs<'scope, 'env> {

@@ -152,7 +152,7 @@ unsafe fn fold_lanes_avx2(
 ) {
     use std::arch::x86_64::*;
     let n = row.len();
-    assert!(n % 8 == 0);
+    assert!(n.is_multiple_of(8));
     assert!(comb.len() >= n && ap_best.len() >= n && ap_k.len() >= n);
     assert!(step_best.len() >= n && step_a.len() >= n);
     let wv = _mm256_set1_ps(weight);
