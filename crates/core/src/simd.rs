@@ -14,9 +14,12 @@
 //!
 //! Wider is not always faster: each kernel was timed both ways (one thread, alternating).
 //! TV's rows, the focus measure's, the resampler's, the lane fit and the luma sums gained
-//! (TV 1.78 → 0.80 ns a pixel and iteration at 720×480); the aperture fold took 3× as long
-//! and the curve tracker's step 8–10 % longer (u16 selects mixed with f32 lanes, interleaved
-//! `[f32; HALF]` fields), and the pyramid's halving gained nothing, so those stay as they are.
+//! (TV 1.78 → 0.80 ns a pixel and iteration at 720×480); the curve tracker's step took 8–10 %
+//! longer (interleaved `[f32; HALF]` fields) and the pyramid's halving gained nothing, so those
+//! stay as they are. The aperture fold took 3× as long: the compiler made its selects masked
+//! stores (`vmaskmovps`), which are slow on AMD's cores; it now has intrinsics of its own
+//! (`fusion::fold_lanes_avx2`, with `vmaxps`). A kernel's AVX2 copy should be checked for
+//! masked stores (`objdump -d`); a select written as bit operations avoids them.
 
 #[cfg(test)]
 thread_local! {
