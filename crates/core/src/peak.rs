@@ -454,10 +454,10 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
     /// mispredictions or index checks.
     /// The row then expects the next step: a caller may feed several steps to a row while it
     /// is in cache, and then calls [`CurveTracker::finish_step`] once per step.
-    /// Not compiled for AVX2 (see [`crate::simd`]): eight-wide it ran
-    /// 8–10 % slower (criterion `curve tracker update 720x480`, alternating: 435–505 µs against
-    /// 520–575 µs), the interleaved `[f32; HALF]` fields costing more shuffles than the wider
-    /// vectors save.
+    /// With AVX2 and HALF = 2 (the pipeline's), whole lanes of eight by intrinsics
+    /// ([`step_lanes_half2_avx2`]): criterion `curve tracker update 720x480`, 3 rounds
+    /// alternating, 430–496 → 240–271 µs. (The same source compiled for AVX2 ran 8–10 %
+    /// slower: the compiler made its selects masked stores, slow on AMD's cores.)
     pub fn step_row(&mut self, values: &[f32], peaked: &mut [bool]) {
         let n = values.len();
         let k = self.k;
@@ -484,6 +484,31 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
         let (af0, af1) = after.split_at_mut(full);
         let (r0, r1) = recent.split_at_mut(full);
         let (p0, p1) = peaked.split_at_mut(full);
+        #[cfg(target_arch = "x86_64")]
+        let (v0, b0, k0, s0, bf0, af0, r0, p0) = if HALF == 2 && crate::simd::has_avx2() {
+            // The [f32; 2] fields as plain floats, two a pixel.
+            let flat = |f: &mut [[f32; HALF]]| {
+                // SAFETY: [f32; HALF] is HALF contiguous f32s.
+                unsafe {
+                    std::slice::from_raw_parts_mut(f.as_mut_ptr() as *mut f32, f.len() * HALF)
+                }
+            };
+            // SAFETY: the CPU has AVX2 (checked just above); every slice holds `full` pixels.
+            unsafe { step_lanes_half2_avx2(k, v0, b0, k0, s0, flat(bf0), flat(af0), flat(r0), p0) };
+            let e = full..full;
+            (
+                &v0[e.clone()],
+                &mut b0[e.clone()],
+                &mut k0[e.clone()],
+                &mut s0[e.clone()],
+                &mut bf0[e.clone()],
+                &mut af0[e.clone()],
+                &mut r0[e.clone()],
+                &mut p0[e],
+            )
+        } else {
+            (v0, b0, k0, s0, bf0, af0, r0, p0)
+        };
         for (((((((v, b), bk), s), bf), af), r), p) in v0
             .chunks_exact(L)
             .zip(b0.chunks_exact_mut(L))
@@ -512,6 +537,101 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
             );
         }
         self.k += 1;
+    }
+}
+
+/// `v` through an empty `asm!`: the compiler no longer knows the value, so a blend of it with
+/// another that is stored back where it was loaded stays a blend and a store. (Seeing the
+/// blend's other side is the loaded value, it would make a masked store of it, which on AMD's
+/// cores is slow: the fold compiled for AVX2 took 2.5× as long that way.)
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn opaque(v: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    let mut v = v;
+    std::arch::asm!("/* {0} */", inout(ymm_reg) v, options(pure, nomem, nostack, preserves_flags));
+    v
+}
+
+/// [`step_lanes`] with HALF = 2 on whole lanes of eight pixels with AVX2: `v.len()` pixels (a
+/// multiple of 8), the `[f32; 2]` fields as two floats a pixel (`before`, `after`, `recent`:
+/// 2·`v.len()` each). The same operations per pixel, each select a blend of the same values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn step_lanes_half2_avx2(
+    k: u32,
+    v: &[f32],
+    best: &mut [f32],
+    best_k: &mut [u32],
+    sum: &mut [f32],
+    before: &mut [f32],
+    after: &mut [f32],
+    recent: &mut [f32],
+    peaked: &mut [bool],
+) {
+    use std::arch::x86_64::*;
+    let n = v.len();
+    assert!(n.is_multiple_of(8));
+    assert!(best.len() >= n && best_k.len() >= n && sum.len() >= n && peaked.len() >= n);
+    assert!(before.len() >= 2 * n && after.len() >= 2 * n && recent.len() >= 2 * n);
+    let kv = _mm256_set1_epi32(k as i32);
+    let nan = _mm256_set1_ps(f32::NAN);
+    // Pixel p's lane twice, for the two floats of its [f32; 2], in the first four pixels'
+    // half and the last four's.
+    let (lo, hi) = (
+        _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3),
+        _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7),
+    );
+    // j + 1 for each float of a pixel's pair.
+    let steps = _mm256_setr_epi32(1, 2, 1, 2, 1, 2, 1, 2);
+    let mut i = 0;
+    while i < n {
+        // SAFETY (every load and store): pixels i..i + 8 and floats 2i..2i + 16, within the
+        // slices (asserted above).
+        let vv = _mm256_loadu_ps(v.as_ptr().add(i));
+        let b = _mm256_loadu_ps(best.as_ptr().add(i));
+        let s = _mm256_loadu_ps(sum.as_ptr().add(i));
+        _mm256_storeu_ps(sum.as_mut_ptr().add(i), _mm256_add_ps(s, vv));
+        let up = _mm256_cmp_ps::<_CMP_GT_OQ>(vv, b);
+        let bk = _mm256_loadu_si256(best_k.as_ptr().add(i) as *const __m256i);
+        let d = _mm256_sub_epi32(kv, bk);
+        // best: v > best ? v : best, which vmaxps is to the bit.
+        _mm256_storeu_ps(best.as_mut_ptr().add(i), _mm256_max_ps(vv, b));
+        let bk = _mm256_castps_si256(opaque(_mm256_castsi256_ps(bk)));
+        let nk = _mm256_castps_si256(_mm256_blendv_ps(
+            _mm256_castsi256_ps(bk),
+            _mm256_castsi256_ps(kv),
+            up,
+        ));
+        _mm256_storeu_si256(best_k.as_mut_ptr().add(i) as *mut __m256i, nk);
+        // The flags: the comparison's lanes narrowed to bytes of 0 or 1.
+        let m = _mm256_packs_epi32(_mm256_castps_si256(up), _mm256_castps_si256(up));
+        let m16 = _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b1000>(m));
+        let m8 = _mm_and_si128(_mm_packs_epi16(m16, m16), _mm_set1_epi8(1));
+        _mm_storel_epi64(peaked.as_mut_ptr().add(i) as *mut __m128i, m8);
+        for (half, idx) in [(0usize, lo), (1, hi)] {
+            let at = 2 * i + 8 * half;
+            let up2 = _mm256_permutevar8x32_ps(up, idx);
+            let v2 = _mm256_permutevar8x32_ps(vv, idx);
+            let here = _mm256_castsi256_ps(_mm256_cmpeq_epi32(
+                _mm256_permutevar8x32_epi32(d, idx),
+                steps,
+            ));
+            let a = opaque(_mm256_loadu_ps(after.as_ptr().add(at)));
+            let a = _mm256_blendv_ps(_mm256_blendv_ps(a, v2, here), nan, up2);
+            _mm256_storeu_ps(after.as_mut_ptr().add(at), a);
+            let r = _mm256_loadu_ps(recent.as_ptr().add(at));
+            let bf = opaque(_mm256_loadu_ps(before.as_ptr().add(at)));
+            _mm256_storeu_ps(before.as_mut_ptr().add(at), _mm256_blendv_ps(bf, r, up2));
+            // recent becomes [v, recent[0]] per pixel.
+            let shifted = _mm256_moveldup_ps(r);
+            _mm256_storeu_ps(
+                recent.as_mut_ptr().add(at),
+                _mm256_blend_ps::<0b0101_0101>(shifted, v2),
+            );
+        }
+        i += 8;
     }
 }
 
@@ -863,8 +983,14 @@ mod window_tests {
         }
     }
 
+    /// Both copies of the row step: the AVX2 lanes where the CPU has them, and the baseline.
     #[test]
     fn parallel_updates_equal_the_plain_ones() {
+        parallel_updates_equal_the_plain_ones_here();
+        crate::simd::plain(parallel_updates_equal_the_plain_ones_here);
+    }
+
+    fn parallel_updates_equal_the_plain_ones_here() {
         let (w, h) = (37, 23);
         let mut rng = crate::test_rng::Lcg(11);
         let mut rnd = || rng.next();
