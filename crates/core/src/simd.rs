@@ -20,7 +20,7 @@
 //! are slow on AMD's cores. Both now have intrinsics of their own (`fusion::fold_lanes_avx2`,
 //! `peak::step_lanes_half2_avx2`), whose maxima are `vmaxps` and whose other selects blend a
 //! value the compiler cannot see through (an empty `asm!`). A kernel's AVX2 copy should be
-//! checked for masked stores (`objdump -d`); bit operations alone do not avoid them.
+//! checked for masked stores (`objdump -d`); bit operations alone do not always avoid them.
 
 #[cfg(test)]
 thread_local! {
