@@ -495,6 +495,7 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
             };
             // SAFETY: the CPU has AVX2 (checked just above); every slice holds `full` pixels.
             unsafe { step_lanes_half2_avx2(k, v0, b0, k0, s0, flat(bf0), flat(af0), flat(r0), p0) };
+            // Every whole lane done: nothing left for the loop below.
             let e = full..full;
             (
                 &v0[e.clone()],
