@@ -64,7 +64,7 @@ impl<T: Copy + Default> Pool<T> {
             return;
         }
         let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        let held: usize = free.iter().map(bytes).sum();
+        let held = capacity_bytes(&free);
         if free.len() < MAX_POOLED && held + bytes(&v) <= MAX_POOLED_BYTES {
             free.push(v);
         }
@@ -218,16 +218,23 @@ pub fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R) -> R {
 /// done on a thread of its own, see [`drop_large`]).
 pub fn clear() {
     let (f, u) = (F32.take_all(), U8.take_all());
-    let bytes = f.iter().map(|v| 4 * v.capacity()).sum::<usize>()
-        + u.iter().map(Vec::capacity).sum::<usize>();
+    let bytes = capacity_bytes(&f) + capacity_bytes(&u);
     drop_large((f, u), bytes);
+}
+
+/// The bytes that `buffers` hold.
+fn capacity_bytes<T>(buffers: &[Vec<T>]) -> usize {
+    buffers
+        .iter()
+        .map(|v| v.capacity() * std::mem::size_of::<T>())
+        .sum()
 }
 
 /// Frees the pooled byte buffers alone (decoded colour), as [`clear`] does: for when the
 /// frames have been decoded but the run goes on with float planes.
 pub fn clear_u8() {
     let u = U8.take_all();
-    let bytes = u.iter().map(Vec::capacity).sum::<usize>();
+    let bytes = capacity_bytes(&u);
     drop_large(u, bytes);
 }
 

@@ -157,12 +157,16 @@ unsafe fn fold_lanes_avx2(
     assert!(step_best.len() >= n && step_a.len() >= n);
     let wv = _mm256_set1_ps(weight);
     let (kv, av) = (_mm_set1_epi16(k as i16), _mm_set1_epi16(a as i16));
-    // The comparison's eight 32-bit lanes as eight 16-bit ones, in order (packing works per
-    // 128-bit half, so the halves' results are brought together after).
+    // A running maximum of `v` at `best` and its argument at `arg` (`value` where v is above).
+    // SAFETY: eight f32 at `best` and eight u16 at `arg`, the caller's.
     #[inline(always)]
-    unsafe fn mask16(m: __m256) -> __m128i {
-        let p = _mm256_packs_epi32(_mm256_castps_si256(m), _mm256_castps_si256(m));
-        _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b1000>(p))
+    unsafe fn running_max(v: __m256, best: *mut f32, arg: *mut u16, value: __m128i) {
+        let b = _mm256_loadu_ps(best);
+        let up = _mm256_cmp_ps::<_CMP_GT_OQ>(v, b);
+        _mm256_storeu_ps(best, _mm256_max_ps(v, b));
+        let g = _mm_loadu_si128(arg as *const __m128i);
+        let g = _mm_blendv_epi8(g, value, crate::simd::mask_to_i16(up));
+        _mm_storeu_si128(arg as *mut __m128i, g);
     }
     let mut i = 0;
     while i < n {
@@ -173,18 +177,13 @@ unsafe fn fold_lanes_avx2(
             comb.as_mut_ptr().add(i),
             _mm256_add_ps(c, _mm256_mul_ps(wv, v)),
         );
-        let b = _mm256_loadu_ps(ap_best.as_ptr().add(i));
-        let up = _mm256_cmp_ps::<_CMP_GT_OQ>(v, b);
-        _mm256_storeu_ps(ap_best.as_mut_ptr().add(i), _mm256_max_ps(v, b));
-        let g = _mm_loadu_si128(ap_k.as_ptr().add(i) as *const __m128i);
-        let g = _mm_blendv_epi8(g, kv, mask16(up));
-        _mm_storeu_si128(ap_k.as_mut_ptr().add(i) as *mut __m128i, g);
-        let b = _mm256_loadu_ps(step_best.as_ptr().add(i));
-        let up = _mm256_cmp_ps::<_CMP_GT_OQ>(v, b);
-        _mm256_storeu_ps(step_best.as_mut_ptr().add(i), _mm256_max_ps(v, b));
-        let g = _mm_loadu_si128(step_a.as_ptr().add(i) as *const __m128i);
-        let g = _mm_blendv_epi8(g, av, mask16(up));
-        _mm_storeu_si128(step_a.as_mut_ptr().add(i) as *mut __m128i, g);
+        running_max(v, ap_best.as_mut_ptr().add(i), ap_k.as_mut_ptr().add(i), kv);
+        running_max(
+            v,
+            step_best.as_mut_ptr().add(i),
+            step_a.as_mut_ptr().add(i),
+            av,
+        );
         i += 8;
     }
 }

@@ -485,7 +485,7 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
         let (r0, r1) = recent.split_at_mut(full);
         let (p0, p1) = peaked.split_at_mut(full);
         #[cfg(target_arch = "x86_64")]
-        let (v0, b0, k0, s0, bf0, af0, r0, p0) = if HALF == 2 && crate::simd::has_avx2() {
+        let start = if HALF == 2 && crate::simd::has_avx2() {
             // The [f32; 2] fields as plain floats, two a pixel.
             let flat = |f: &mut [[f32; HALF]]| {
                 // SAFETY: [f32; HALF] is HALF contiguous f32s.
@@ -493,32 +493,24 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
                     std::slice::from_raw_parts_mut(f.as_mut_ptr() as *mut f32, f.len() * HALF)
                 }
             };
+            let (bf, af, r) = (flat(&mut bf0[..]), flat(&mut af0[..]), flat(&mut r0[..]));
             // SAFETY: the CPU has AVX2 (checked just above); every slice holds `full` pixels.
-            unsafe { step_lanes_half2_avx2(k, v0, b0, k0, s0, flat(bf0), flat(af0), flat(r0), p0) };
-            // Every whole lane done: nothing left for the loop below.
-            let e = full..full;
-            (
-                &v0[e.clone()],
-                &mut b0[e.clone()],
-                &mut k0[e.clone()],
-                &mut s0[e.clone()],
-                &mut bf0[e.clone()],
-                &mut af0[e.clone()],
-                &mut r0[e.clone()],
-                &mut p0[e],
-            )
+            unsafe { step_lanes_half2_avx2(k, v0, b0, k0, s0, bf, af, r, p0) };
+            full
         } else {
-            (v0, b0, k0, s0, bf0, af0, r0, p0)
+            0
         };
-        for (((((((v, b), bk), s), bf), af), r), p) in v0
+        #[cfg(not(target_arch = "x86_64"))]
+        let start = 0;
+        for (((((((v, b), bk), s), bf), af), r), p) in v0[start..]
             .chunks_exact(L)
-            .zip(b0.chunks_exact_mut(L))
-            .zip(k0.chunks_exact_mut(L))
-            .zip(s0.chunks_exact_mut(L))
-            .zip(bf0.chunks_exact_mut(L))
-            .zip(af0.chunks_exact_mut(L))
-            .zip(r0.chunks_exact_mut(L))
-            .zip(p0.chunks_exact_mut(L))
+            .zip(b0[start..].chunks_exact_mut(L))
+            .zip(k0[start..].chunks_exact_mut(L))
+            .zip(s0[start..].chunks_exact_mut(L))
+            .zip(bf0[start..].chunks_exact_mut(L))
+            .zip(af0[start..].chunks_exact_mut(L))
+            .zip(r0[start..].chunks_exact_mut(L))
+            .zip(p0[start..].chunks_exact_mut(L))
         {
             step_lanes::<HALF, L>(k, v, b, bk, s, bf, af, r, p);
         }
@@ -539,19 +531,6 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
         }
         self.k += 1;
     }
-}
-
-/// `v` through an empty `asm!`: the compiler no longer knows the value, so a blend of it with
-/// another that is stored back where it was loaded stays a blend and a store. (Seeing the
-/// blend's other side is the loaded value, it would make a masked store of it, which on AMD's
-/// cores is slow: the fold compiled for AVX2 took 2.5× as long that way.)
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-unsafe fn opaque(v: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
-    let mut v = v;
-    std::arch::asm!("/* {0} */", inout(ymm_reg) v, options(pure, nomem, nostack, preserves_flags));
-    v
 }
 
 /// [`step_lanes`] with HALF = 2 on whole lanes of eight pixels with AVX2: `v.len()` pixels (a
@@ -599,7 +578,7 @@ unsafe fn step_lanes_half2_avx2(
         let d = _mm256_sub_epi32(kv, bk);
         // best: v > best ? v : best, which vmaxps is to the bit.
         _mm256_storeu_ps(best.as_mut_ptr().add(i), _mm256_max_ps(vv, b));
-        let bk = _mm256_castps_si256(opaque(_mm256_castsi256_ps(bk)));
+        let bk = _mm256_castps_si256(crate::simd::opaque(_mm256_castsi256_ps(bk)));
         let nk = _mm256_castps_si256(_mm256_blendv_ps(
             _mm256_castsi256_ps(bk),
             _mm256_castsi256_ps(kv),
@@ -607,8 +586,7 @@ unsafe fn step_lanes_half2_avx2(
         ));
         _mm256_storeu_si256(best_k.as_mut_ptr().add(i) as *mut __m256i, nk);
         // The flags: the comparison's lanes narrowed to bytes of 0 or 1.
-        let m = _mm256_packs_epi32(_mm256_castps_si256(up), _mm256_castps_si256(up));
-        let m16 = _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b1000>(m));
+        let m16 = crate::simd::mask_to_i16(up);
         let m8 = _mm_and_si128(_mm_packs_epi16(m16, m16), _mm_set1_epi8(1));
         _mm_storel_epi64(peaked.as_mut_ptr().add(i) as *mut __m128i, m8);
         for (half, idx) in [(0usize, lo), (1, hi)] {
@@ -619,11 +597,11 @@ unsafe fn step_lanes_half2_avx2(
                 _mm256_permutevar8x32_epi32(d, idx),
                 steps,
             ));
-            let a = opaque(_mm256_loadu_ps(after.as_ptr().add(at)));
+            let a = crate::simd::opaque(_mm256_loadu_ps(after.as_ptr().add(at)));
             let a = _mm256_blendv_ps(_mm256_blendv_ps(a, v2, here), nan, up2);
             _mm256_storeu_ps(after.as_mut_ptr().add(at), a);
             let r = _mm256_loadu_ps(recent.as_ptr().add(at));
-            let bf = opaque(_mm256_loadu_ps(before.as_ptr().add(at)));
+            let bf = crate::simd::opaque(_mm256_loadu_ps(before.as_ptr().add(at)));
             _mm256_storeu_ps(before.as_mut_ptr().add(at), _mm256_blendv_ps(bf, r, up2));
             // recent becomes [v, recent[0]] per pixel.
             let shifted = _mm256_moveldup_ps(r);

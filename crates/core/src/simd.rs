@@ -61,6 +61,31 @@ pub fn has_avx2() -> bool {
     }
 }
 
+/// A comparison's eight 32-bit lane masks as eight 16-bit ones, in order (packing works per
+/// 128-bit half, so the halves' results are brought together after). For intrinsics kernels
+/// that select u16 or byte lanes on an f32 comparison.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) unsafe fn mask_to_i16(m: std::arch::x86_64::__m256) -> std::arch::x86_64::__m128i {
+    use std::arch::x86_64::*;
+    let p = _mm256_packs_epi32(_mm256_castps_si256(m), _mm256_castps_si256(m));
+    _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b1000>(p))
+}
+
+/// `v` through an empty `asm!`: the compiler no longer knows the value, so a blend of it with
+/// another that is stored back where it was loaded stays a blend and a store. (Seeing the
+/// blend's other side is the loaded value, it would make a masked store of it, slow on AMD's
+/// cores; see the module doc.)
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) unsafe fn opaque(v: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    let mut v = v;
+    std::arch::asm!("/* {0} */", inout(ymm_reg) v, options(pure, nomem, nostack, preserves_flags));
+    v
+}
+
 /// The bits of `v`, every NaN as the same one: Rust leaves the sign and payload of a NaN
 /// result unspecified, and the compiler's two copies of a kernel may differ there, so tests
 /// of "the same values bit for bit" compare these.
