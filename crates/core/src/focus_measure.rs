@@ -177,29 +177,63 @@ mod tests {
         }
     }
 
+    /// The running-sum box mean as two passes over whole planes: every row's horizontal
+    /// means, then per band of rows the column running sums down that plane.
+    fn two_pass_box_mean(f: &Plane, r: usize) -> Plane {
+        let (w, h) = (f.width, f.height);
+        let inv = 1.0 / (2 * r + 1) as f64;
+        let mut means = vec![0f32; w * h];
+        let mut pad = vec![0f32; w + 2 * r + 1];
+        for y in 0..h {
+            for (i, p) in pad.iter_mut().enumerate() {
+                *p = f.at(mirror(i as isize - r as isize, w), y);
+            }
+            row_window_means(&pad, r, inv, &mut means[y * w..(y + 1) * w]);
+        }
+        let row = |y: isize| &means[mirror(y, h) * w..][..w];
+        let (band, ri) = (column_band(r), r as isize);
+        let mut out = vec![0f32; w * h];
+        for y0 in (0..h).step_by(band) {
+            let mut acc = vec![0f64; w];
+            for d in -ri..=ri {
+                for (a, &v) in acc.iter_mut().zip(row(y0 as isize + d)) {
+                    *a += v as f64;
+                }
+            }
+            for y in y0..(y0 + band).min(h) {
+                let (add, sub) = (row(y as isize + ri + 1), row(y as isize - ri));
+                for x in 0..w {
+                    out[y * w + x] = (acc[x] * inv) as f32;
+                    acc[x] += add[x] as f64 - sub[x] as f64;
+                }
+            }
+        }
+        Plane::from_vec(w, h, out)
+    }
+
     #[test]
-    fn column_pass_for_avx2_equals_the_plain_one_bit_for_bit() {
-        let mut x = 7u32;
-        let mut rnd = || {
-            x = x.wrapping_mul(1664525).wrapping_add(1013904223);
-            (x >> 8) as f32 / (1 << 24) as f32
-        };
-        for (w, h, r, y0) in [
-            (37usize, 60usize, 7usize, 0usize),
-            (101, 90, 25, 40),
-            (5, 9, 3, 6),
+    fn running_box_mean_equals_two_passes_over_planes_bit_for_bit() {
+        // One band; several bands in one piece and across pieces (h = 600 at r = 7: bands of
+        // 60 rows); a last band cut short; frames shorter than the window (mirrored rows).
+        for (w, h, r) in [
+            (37usize, 60usize, 7usize),
+            (41, 600, 7),
+            (29, 997, 9),
+            (101, 290, 25),
+            (13, 5, 8),
+            (3, 31, 7),
         ] {
             // Values over six decades, as focus measures have.
-            let tmp: Vec<f32> = (0..w * h)
-                .map(|_| rnd() * 10f32.powi((rnd() * 6.0) as i32 - 5))
+            let mut rng = crate::test_rng::Lcg(w as u64 * 31 + h as u64);
+            let data = (0..w * h)
+                .map(|_| rng.next() * 10f32.powi((rng.next() * 6.0) as i32 - 5))
                 .collect();
-            let rows = (h - y0).min(4 * (2 * r + 1));
-            let (mut a, mut b) = (vec![0f32; w * rows], vec![0f32; w * rows]);
-            let inv = 1.0 / (2 * r + 1) as f64;
-            column_window_means(&tmp, w, h, y0, r, inv, &mut a);
-            crate::simd::plain(|| column_window_means(&tmp, w, h, y0, r, inv, &mut b));
-            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&a), bits(&b), "{w}x{h} r {r}");
+            let f = Plane::from_vec(w, h, data);
+            let plain = two_pass_box_mean(&f, r);
+            let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&box_mean(&f, r)), bits(&plain), "{w}x{h} r {r}");
+            let baseline = crate::simd::plain(|| box_mean(&f, r));
+            assert_eq!(bits(&baseline), bits(&plain), "{w}x{h} r {r}, baseline");
         }
     }
 
@@ -425,9 +459,9 @@ mod tests {
 ///
 /// A running sum is one long dependency chain, so each row is cut into [`SEGMENTS`]
 /// segments whose sums run interleaved (independent chains the core overlaps), over a copy
-/// of the row padded by mirroring (no index mapping in the loop). The vertical pass runs in
-/// bands of rows in parallel, each band's column sums started afresh; within a band the
-/// loop over a row vectorises.
+/// of the row padded by mirroring (no index mapping in the loop). The vertical pass runs
+/// down bands of rows, each band's column sums started afresh, with the horizontal means in
+/// a ring of rows ([`box_mean_running`]); its loop over a row vectorises.
 pub fn box_mean(f: &Plane, radius: usize) -> Plane {
     let w = f.width;
     box_mean_of_rows(w, f.height, radius, |y, o| {
@@ -435,8 +469,8 @@ pub fn box_mean(f: &Plane, radius: usize) -> Plane {
     })
 }
 
-/// [`box_mean`] of the w × h plane whose row y `row(y, out)` writes (each row once, in
-/// parallel), without that plane ever existing.
+/// [`box_mean`] of the w × h plane whose row y `row(y, out)` writes (in parallel, and a row
+/// near a band's edge more than once), without that plane ever existing.
 pub fn box_mean_of_rows(
     w: usize,
     h: usize,
@@ -446,38 +480,126 @@ pub fn box_mean_of_rows(
     if radius > 0 && w > 0 && h > 0 && radius <= DIRECT_MAX_RADIUS {
         return box_mean_direct(w, h, radius, row);
     }
-    // Both planes are written in full: pooled buffers need no zeroing.
-    let mut tmp = crate::buffers::take_f32(w * h);
     if radius == 0 || w == 0 || h == 0 {
-        tmp.par_chunks_mut(w.max(1))
+        // Written in full: a pooled buffer needs no zeroing.
+        let mut out = crate::buffers::take_f32(w * h);
+        out.par_chunks_mut(w.max(1))
             .enumerate()
             .for_each(|(y, o)| row(y, o));
-        return Plane::from_vec(w, h, tmp);
+        return Plane::from_vec(w, h, out);
     }
-    let r = radius;
-    let inv = 1.0 / (2 * radius + 1) as f64;
-    tmp.par_chunks_mut(w)
-        .enumerate()
-        .for_each_init(Vec::new, |pad: &mut Vec<f32>, (y, out)| {
-            // pad[r + x] = row(x) for x in −r ..= w + r, mirrored outside the row.
-            pad.clear();
-            pad.resize(w + 2 * r + 1, 0.0);
-            row(y, &mut pad[r..r + w]);
-            for i in 0..r {
-                pad[i] = pad[r + mirror(i as isize - r as isize, w)];
-            }
-            for x in w..w + r + 1 {
-                pad[r + x] = pad[r + mirror(x as isize, w)];
-            }
-            row_window_means(pad, r, inv, out)
-        });
+    box_mean_running(w, h, radius, row)
+}
+
+/// [`box_mean_of_rows`] for wide windows, by running sums: per row the horizontal window
+/// means ([`row_window_means`]), and down the columns a running f64 sum of those rows,
+/// started afresh at every band of [`column_band`] rows (so that its rounding does not run
+/// on over the whole frame).
+///
+/// Pieces of whole bands run in parallel. Each keeps the horizontal means of the rows its
+/// column sums still need in a ring of `2r + 2` rows (1.2 MB for 6000-pixel rows at r = 25,
+/// within a core's cache), so no plane of them is ever written and read back; the `2r`
+/// rows a piece reads above its first band are computed by both pieces that read them.
+fn box_mean_running(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32]) + Sync) -> Plane {
+    let inv = 1.0 / (2 * r + 1) as f64;
+    let band = column_band(r);
+    // A few pieces a thread, so that the threads' shares even out.
+    let bands = h.div_ceil(band);
+    let piece = bands.div_ceil(4 * rayon::current_num_threads()).max(1) * band;
+    let slots = 2 * r + 2;
+    #[derive(Default)]
+    struct Scratch {
+        pad: Vec<f32>,
+        ring: Vec<f32>,
+        acc: Vec<f64>,
+    }
+    // Written in full: a pooled buffer needs no zeroing.
     let mut out = crate::buffers::take_f32(w * h);
-    let band = BAND_ROWS.max(4 * (2 * radius + 1));
-    out.par_chunks_mut(band * w)
+    out.par_chunks_mut(piece * w)
         .enumerate()
-        .for_each(|(b, chunk)| column_window_means(&tmp, w, h, b * band, radius, inv, chunk));
-    crate::buffers::give_f32(tmp);
+        .for_each_init(Scratch::default, |s, (p, chunk)| {
+            let Scratch { pad, ring, acc } = s;
+            pad.resize(w + 2 * r + 1, 0.0);
+            ring.resize(slots * w, 0.0);
+            acc.resize(w, 0.0);
+            let slot = |v: isize| v.rem_euclid(slots as isize) as usize * w;
+            // The horizontal means of (mirrored) row v into its slot of the ring.
+            let mut horizontal = |ring: &mut [f32], v: isize| {
+                // pad[r + x] = row(x) for x in −r ..= w + r, mirrored outside the row.
+                row(mirror(v, h), &mut pad[r..r + w]);
+                for i in 0..r {
+                    pad[i] = pad[r + mirror(i as isize - r as isize, w)];
+                }
+                for x in w..w + r + 1 {
+                    pad[r + x] = pad[r + mirror(x as isize, w)];
+                }
+                let at = slot(v);
+                row_window_means(pad, r, inv, &mut ring[at..at + w]);
+            };
+            let (p0, ri, rows) = (p * piece, r as isize, chunk.len() / w);
+            // The next row whose horizontal means the ring does not hold yet.
+            let mut next = p0 as isize - ri;
+            for (j, o) in chunk.chunks_exact_mut(w).enumerate() {
+                let y = (p0 + j) as isize;
+                if (p0 + j) % band == 0 {
+                    while next <= y + ri {
+                        horizontal(ring, next);
+                        next += 1;
+                    }
+                    acc.fill(0.0);
+                    for d in -ri..=ri {
+                        let at = slot(y + d);
+                        column_add(acc, &ring[at..at + w]);
+                    }
+                }
+                if (p0 + j + 1) % band == 0 || j + 1 == rows {
+                    // The band's last row: its sum goes no further.
+                    column_scale(acc, inv, o);
+                    continue;
+                }
+                // Row y + r + 1 takes the slot of row y − r − 1, which no sum needs any more.
+                horizontal(ring, y + ri + 1);
+                next = y + ri + 2;
+                let (add, sub) = (slot(y + ri + 1), slot(y - ri));
+                column_step(acc, &ring[add..add + w], &ring[sub..sub + w], inv, o);
+            }
+        });
     Plane::from_vec(w, h, out)
+}
+
+/// Rows a column running sum of [`box_mean_running`] runs over before it is started afresh
+/// (at least four windows).
+fn column_band(r: usize) -> usize {
+    BAND_ROWS.max(4 * (2 * r + 1))
+}
+
+crate::avx2_kernel! {
+/// acc[x] += row[x], in f64.
+fn column_add(acc: &mut [f64], row: &[f32]) {
+    for (a, &v) in acc.iter_mut().zip(row) {
+        *a += v as f64;
+    }
+}
+}
+
+crate::avx2_kernel! {
+/// out[x] = acc[x] · inv.
+fn column_scale(acc: &[f64], inv: f64, out: &mut [f32]) {
+    for (o, &a) in out.iter_mut().zip(acc) {
+        *o = (a * inv) as f32;
+    }
+}
+}
+
+crate::avx2_kernel! {
+/// One row of a column running sum: out[x] = acc[x] · inv, then the sum moves down a row,
+/// taking in `add` and letting go of `sub` (AVX2: four f64 sums a vector instead of two).
+fn column_step(acc: &mut [f64], add: &[f32], sub: &[f32], inv: f64, out: &mut [f32]) {
+    for (((o, a), &p), &q) in out.iter_mut().zip(acc.iter_mut()).zip(add).zip(sub) {
+        *o = (*a * inv) as f32;
+        *a += p as f64 - q as f64;
+    }
+}
 }
 
 /// Windows up to this radius are summed directly ([`box_mean_direct`]), wider ones by
@@ -623,40 +745,6 @@ fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
     for x in SEGMENTS * seg..w {
         out[x] = (s * inv) as f32;
         s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
-    }
-}
-}
-
-crate::avx2_kernel! {
-/// Rows `y0 ..` of the vertical window mean of `tmp` (w × h) into `chunk` (AVX2: four f64
-/// column sums a vector instead of two).
-fn column_window_means(
-    tmp: &[f32],
-    w: usize,
-    h: usize,
-    y0: usize,
-    r: usize,
-    inv: f64,
-    chunk: &mut [f32],
-) {
-    let row = |y: isize| -> &[f32] {
-        let m = mirror(y, h);
-        &tmp[m * w..(m + 1) * w]
-    };
-    let ri = r as isize;
-    let mut acc = vec![0f64; w];
-    for d in -ri..=ri {
-        for (a, &v) in acc.iter_mut().zip(row(y0 as isize + d)) {
-            *a += v as f64;
-        }
-    }
-    for (j, o) in chunk.chunks_exact_mut(w).enumerate() {
-        let y = (y0 + j) as isize;
-        let (add, sub) = (row(y + ri + 1), row(y - ri));
-        for (((o, a), &p), &q) in o.iter_mut().zip(acc.iter_mut()).zip(add).zip(sub) {
-            *o = (*a * inv) as f32;
-            *a += p as f64 - q as f64;
-        }
     }
 }
 }
