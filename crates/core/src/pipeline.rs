@@ -82,7 +82,7 @@ pub struct DepthParams {
     /// Step 6 solver.
     pub inpaint: InpaintParams,
     /// Frames measured but not yet consumed, at most (bounded memory: this many focus-measure
-    /// planes in flight).
+    /// planes in flight). Large frames have fewer (see [`IN_FLIGHT_BYTES`]).
     pub frames_in_flight: usize,
     /// Dual method: focus operator and window radius (`None` = [`auto_radius`]).
     pub operator: Operator,
@@ -337,8 +337,8 @@ fn check_rows(
 /// Streams every frame once in focus-major order ([`frame_order`]): the reference frame
 /// (0, 0) first (its mean luma normalises the others), then the rest measured in parallel by
 /// `map` and handed to `consume` strictly in order ([`crate::stream::for_each_ordered`]),
-/// with at most `frames_in_flight` frames measured but not yet consumed. Returns the
-/// per-frame normalisation factors.
+/// with at most `frames_in_flight` frames measured but not yet consumed ([`in_flight`]).
+/// Returns the per-frame normalisation factors.
 fn stream_frames<T: Send>(
     source: &dyn FrameSource,
     params: &DepthParams,
@@ -375,7 +375,7 @@ fn stream_frames<T: Send>(
     let order = &order[1..];
     crate::stream::for_each_ordered(
         order.len(),
-        params.frames_in_flight,
+        in_flight(params.frames_in_flight, size),
         |i| {
             let (k, a) = order[i];
             let fr = source
@@ -394,6 +394,20 @@ fn stream_frames<T: Send>(
         },
     )?;
     Ok(factors)
+}
+
+/// What the frames measured but not yet consumed may hold in all (a frame: its focus
+/// measure and its colour, 7 bytes a pixel), unless that is fewer frames than threads.
+pub const IN_FLIGHT_BYTES: usize = 256 << 20;
+
+/// Frames of `size` measured but not yet consumed, at most: `frames_in_flight`, fewer where
+/// they would hold more than [`IN_FLIGHT_BYTES`], and not fewer than the threads (each
+/// decodes one). At 24 MP, 2 on 2 cores instead of 4, which in 3 + 3 runs alternating took
+/// the peak from 2520–2591 MB to 2385 MB, and the CPU time from 16.4–16.8 s to 15.9–16.0 s.
+fn in_flight(frames_in_flight: usize, (w, h): (usize, usize)) -> usize {
+    let frame_bytes = (w * h).saturating_mul(7).max(1);
+    let threads = rayon::current_num_threads().max(1);
+    frames_in_flight.min((IN_FLIGHT_BYTES / frame_bytes).max(threads))
 }
 
 /// The order frames are streamed in: focus-major, (0, 0) first; with `narrowest_first`
@@ -1172,8 +1186,17 @@ fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32]) {
         .enumerate()
         .for_each_init(Vec::new, |rgb_row, (y, (aif_row, src_row))| {
             let mut colour = ColourRow::new(rgb, held.sampler.as_ref(), y);
-            for (x, _) in src_row.iter().enumerate().filter(|(_, &f)| f == k) {
-                aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
+            // A step is the source of a few pixels of a row, in runs: pieces of the row
+            // without one are passed over by a compare that vectorises.
+            const PIECE: usize = 32;
+            for (p, piece) in src_row.chunks(PIECE).enumerate() {
+                if !piece.iter().fold(false, |any, &f| any | (f == k)) {
+                    continue;
+                }
+                for (i, _) in piece.iter().enumerate().filter(|(_, &f)| f == k) {
+                    let x = p * PIECE + i;
+                    aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
+                }
             }
         });
 }
@@ -1832,6 +1855,20 @@ fn dual_pipeline(
 #[cfg(test)]
 mod working_resolution_tests {
     use super::*;
+
+    #[test]
+    fn large_frames_have_fewer_in_flight_but_one_a_thread() {
+        let threads = rayon::current_num_threads().max(1);
+        // 720×480 and 1440×960 frames: as asked.
+        assert_eq!(in_flight(8, (720, 480)), 8);
+        assert_eq!(in_flight(4, (1440, 960)), 4);
+        // 24 MP: 168 MB a frame, more than the budget: one a thread (never more than asked).
+        assert_eq!(in_flight(4, (6000, 4000)), threads.min(4));
+        assert_eq!(in_flight(1, (6000, 4000)), 1);
+        // In between, what fits the budget.
+        let fits = IN_FLIGHT_BYTES / (2000 * 1000 * 7);
+        assert_eq!(in_flight(100, (2000, 1000)), fits.max(threads));
+    }
 
     #[test]
     fn working_factor_brings_frames_within_the_budget() {
