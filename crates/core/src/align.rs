@@ -11,7 +11,7 @@
 
 use rayon::prelude::*;
 
-use crate::image::{Plane, RgbImage};
+use crate::image::{LumaCodes, Plane, RgbImage};
 
 /// x_frame = c + scale · (x_ref − c) + (tx, ty).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -469,13 +469,48 @@ pub fn half(p: &Plane) -> Plane {
             .zip(p.data.chunks_exact(2 * p.width))
         {
             let (r0, r1) = rows.split_at(p.width);
-            let pairs = r0.chunks_exact(2).zip(r1.chunks_exact(2));
-            for (v, (a, b)) in o.iter_mut().zip(pairs) {
-                *v = 0.25 * (a[0] + a[1] + b[0] + b[1]);
-            }
+            half_row(r0, r1, o);
         }
     }
     Plane::from_vec(w, h, out)
+}
+
+/// One row of [`half`] from the two source rows it averages.
+#[inline]
+fn half_row(r0: &[f32], r1: &[f32], o: &mut [f32]) {
+    let pairs = r0.chunks_exact(2).zip(r1.chunks_exact(2));
+    for (v, (a, b)) in o.iter_mut().zip(pairs) {
+        *v = 0.25 * (a[0] + a[1] + b[0] + b[1]);
+    }
+}
+
+/// [`half`] of the luma that `codes` code, times `scale`, with no plane of that luma: the
+/// same bits as `half(&codes.to_plane(scale))`.
+pub fn half_of_codes(codes: &LumaCodes, scale: f32) -> Plane {
+    let (w, h) = (codes.width / 2, codes.height / 2);
+    let mut out = crate::buffers::take_f32(w * h);
+    if w > 0 {
+        let (mut r0, mut r1) = (vec![0f32; codes.width], vec![0f32; codes.width]);
+        for (y, o) in out.chunks_exact_mut(w).enumerate() {
+            codes.row_into(2 * y, scale, &mut r0);
+            codes.row_into(2 * y + 1, scale, &mut r1);
+            half_row(&r0, &r1, o);
+        }
+    }
+    Plane::from_vec(w, h, out)
+}
+
+/// [`downscale`] of the luma that `codes` code, times `scale`: the first level from the
+/// codes ([`half_of_codes`]).
+pub fn downscale_codes(codes: &LumaCodes, scale: f32, levels: usize) -> Plane {
+    match levels {
+        0 => codes.to_plane(scale),
+        _ => (1..levels).fold(half_of_codes(codes, scale), |acc, _| {
+            let next = half(&acc);
+            crate::buffers::give_f32(acc.data);
+            next
+        }),
+    }
 }
 
 /// Downscales by 2^levels.
@@ -1032,6 +1067,29 @@ mod tests {
             assert_eq!(downscale(&p, 1).data, got.data);
             if w >= 4 && h >= 4 {
                 assert_eq!(downscale(&p, 2).data, half(&got).data);
+            }
+        }
+    }
+
+    /// The pyramid of a coded luma is the pyramid of its plane, to the bit.
+    #[test]
+    fn downscaling_codes_equals_downscaling_their_plane() {
+        for (w, h) in [(37usize, 23usize), (64, 48), (9, 2), (1, 5), (301, 77)] {
+            let data = (0..w * h).map(|i| (i * 131 % 256) as u8).collect();
+            let codes = LumaCodes::from_vec(w, h, data);
+            for scale in [1.0f32, 1.07] {
+                let plane = codes.to_plane(scale);
+                let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                for levels in 0..4 {
+                    if (w >> levels) == 0 || (h >> levels) == 0 {
+                        continue;
+                    }
+                    assert_eq!(
+                        bits(&downscale_codes(&codes, scale, levels)),
+                        bits(&downscale(&plane, levels)),
+                        "{w}x{h} × {scale}, {levels} levels"
+                    );
+                }
             }
         }
     }

@@ -7,7 +7,7 @@
 
 use rayon::prelude::*;
 
-use crate::image::Plane;
+use crate::image::{LumaCodes, Plane};
 
 /// Symmetric (half-sample) reflection of `i` into 0..n.
 #[inline]
@@ -209,6 +209,39 @@ mod tests {
             }
         }
         Plane::from_vec(w, h, out)
+    }
+
+    /// The measure from a coded luma, read row by row, is the measure of its plane, to the
+    /// bit: every operator, both box-sum paths and no box, frames of one row or column and
+    /// of several pieces, with and without a normalisation factor, in both kernel copies.
+    #[test]
+    fn the_measure_of_codes_is_the_measure_of_their_plane() {
+        for (w, h) in [(61usize, 43usize), (1, 7), (7, 1), (2, 2), (37, 700)] {
+            let mut rng = crate::test_rng::Lcg((w * h) as u64);
+            let data = (0..w * h).map(|_| (rng.next() * 256.0) as u8).collect();
+            let codes = LumaCodes::from_vec(w, h, data);
+            for scale in [1.0f32, 0.913] {
+                let plane = codes.to_plane(scale);
+                for op in [
+                    Operator::ModifiedLaplacian,
+                    Operator::SumModifiedLaplacian,
+                    Operator::Tenengrad,
+                    Operator::GrayLevelVariance,
+                ] {
+                    for radius in [0usize, 1, 3, 7, 25] {
+                        let bits =
+                            |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                        let of_plane = bits(&focus_measure(&plane, op, radius));
+                        let of_codes = bits(&focus_measure_of_codes(&codes, scale, op, radius));
+                        assert_eq!(of_codes, of_plane, "{op:?} {w}x{h} r {radius} × {scale}");
+                        let baseline = crate::simd::plain(|| {
+                            focus_measure_of_codes(&codes, scale, op, radius)
+                        });
+                        assert_eq!(bits(&baseline), of_plane, "{op:?} {w}x{h} r {radius}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
@@ -477,18 +510,31 @@ pub fn box_mean_of_rows(
     radius: usize,
     row: impl Fn(usize, &mut [f32]) + Sync,
 ) -> Plane {
+    box_mean_of_row_streams(w, h, radius, || &row)
+}
+
+/// [`box_mean_of_rows`] whose rows come from streams: each piece of the work the box mean
+/// runs in parallel takes a stream of its own (`stream()`) and asks it for rows mostly in
+/// order, so that a stream can keep what the next row shares with the last ones (the rows
+/// of a 3 × 3 response, say).
+pub fn box_mean_of_row_streams<R: FnMut(usize, &mut [f32])>(
+    w: usize,
+    h: usize,
+    radius: usize,
+    stream: impl Fn() -> R + Sync,
+) -> Plane {
     if radius > 0 && w > 0 && h > 0 && radius <= DIRECT_MAX_RADIUS {
-        return box_mean_direct(w, h, radius, row);
+        return box_mean_direct(w, h, radius, stream);
     }
     if radius == 0 || w == 0 || h == 0 {
         // Written in full: a pooled buffer needs no zeroing.
         let mut out = crate::buffers::take_f32(w * h);
         out.par_chunks_mut(w.max(1))
             .enumerate()
-            .for_each(|(y, o)| row(y, o));
+            .for_each_init(&stream, |row, (y, o)| row(y, o));
         return Plane::from_vec(w, h, out);
     }
-    box_mean_running(w, h, radius, row)
+    box_mean_running(w, h, radius, stream)
 }
 
 /// [`box_mean_of_rows`] for wide windows, by running sums: per row the horizontal window
@@ -500,7 +546,12 @@ pub fn box_mean_of_rows(
 /// column sums still need in a ring of `2r + 2` rows (1.2 MB for 6000-pixel rows at r = 25,
 /// within a core's cache), so no plane of them is ever written and read back; the `2r`
 /// rows a piece reads above its first band are computed by both pieces that read them.
-fn box_mean_running(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32]) + Sync) -> Plane {
+fn box_mean_running<R: FnMut(usize, &mut [f32])>(
+    w: usize,
+    h: usize,
+    r: usize,
+    stream: impl Fn() -> R + Sync,
+) -> Plane {
     let inv = 1.0 / (2 * r + 1) as f64;
     let band = column_band(r);
     // A few pieces a thread, so that the threads' shares even out.
@@ -519,6 +570,7 @@ fn box_mean_running(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32]
         .enumerate()
         .for_each_init(Scratch::default, |s, (p, chunk)| {
             let Scratch { pad, ring, acc } = s;
+            let mut row = stream();
             pad.resize(w + 2 * r + 1, 0.0);
             ring.resize(slots * w, 0.0);
             acc.resize(w, 0.0);
@@ -614,7 +666,12 @@ const DIRECT_MAX_RADIUS: usize = 6;
 /// windows read (its own and `radius` above and below, mirrored at the borders) into a
 /// buffer of its own that stays in cache, then adds them up vertically. No intermediate
 /// plane; the rows shared by two bands are computed by both.
-fn box_mean_direct(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32]) + Sync) -> Plane {
+fn box_mean_direct<R: FnMut(usize, &mut [f32])>(
+    w: usize,
+    h: usize,
+    r: usize,
+    stream: impl Fn() -> R + Sync,
+) -> Plane {
     let d = 2 * r + 1;
     let scale = 1.0 / (d * d) as f32;
     let band = (8 * d).max(32);
@@ -624,6 +681,7 @@ fn box_mean_direct(w: usize, h: usize, r: usize, row: impl Fn(usize, &mut [f32])
         .for_each(|(b, chunk)| {
             // The band's scratch, this thread's from one frame to the next (no fresh pages).
             crate::buffers::with_scratch(|pad, sums| {
+                let mut row = stream();
                 let (y0, rows) = (b * band, chunk.len() / w);
                 // pad[r + x] = row(x) for x in −r .. w + r, mirrored outside the row.
                 pad.resize(w + 2 * r, 0.0);
@@ -802,7 +860,6 @@ pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
     Plane::from_vec(w, h, out)
 }
 
-crate::avx2_kernel! {
 /// Row `yy` of [`pointwise_response`] into `o` (GLV's response is Y itself).
 fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
     let (w, h) = (y.width, y.height);
@@ -810,6 +867,20 @@ fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
         let r = mirror(r, h);
         &y.data[r * w..(r + 1) * w]
     };
+    response_of_rows(
+        row(yy as isize - 1),
+        row(yy as isize),
+        row(yy as isize + 1),
+        op,
+        o,
+    );
+}
+
+crate::avx2_kernel! {
+/// The response of row c, with u the row above and d the row below it (mirrored at the
+/// frame's top and bottom), into `o`.
+fn response_of_rows(u: &[f32], c: &[f32], d: &[f32], op: Operator, o: &mut [f32]) {
+    let w = o.len();
     // Column x's left and right neighbours, mirrored at the borders.
     let (left, right) = (
         |x: usize| if x == 0 { mirror(-1, w) } else { x - 1 },
@@ -821,7 +892,6 @@ fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
             }
         },
     );
-    let (u, c, d) = (row(yy as isize - 1), row(yy as isize), row(yy as isize + 1));
     match op {
         Operator::GrayLevelVariance => o.copy_from_slice(c),
         Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
@@ -895,13 +965,48 @@ fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
 /// A focus measure: `op` aggregated by a box mean of the given radius. The response is
 /// computed row by row straight into the box mean's horizontal pass, never as a plane.
 pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
-    let (w, h) = (y.width, y.height);
+    let w = y.width;
+    measure_with(
+        (w, y.height),
+        op,
+        radius,
+        |yy, o| o.copy_from_slice(&y.data[yy * w..(yy + 1) * w]),
+        || |yy, o: &mut [f32]| response_row(y, op, yy, o),
+    )
+}
+
+/// [`focus_measure`] of the luma that `codes` code, times `scale` (the frame's
+/// normalisation), with no luma plane: the rows are converted as the box mean reads them.
+/// The same bits as the measure of [`LumaCodes::to_plane`]`(scale)`.
+pub fn focus_measure_of_codes(codes: &LumaCodes, scale: f32, op: Operator, radius: usize) -> Plane {
+    measure_with(
+        (codes.width, codes.height),
+        op,
+        radius,
+        |yy, o| codes.row_into(yy, scale, o),
+        || {
+            let mut rows = CodedRows::new(codes, scale);
+            move |yy, o: &mut [f32]| rows.response(op, yy, o)
+        },
+    )
+}
+
+/// The focus measure of a w × h luma whose row y `luma_row` writes, and whose response
+/// rows the streams from `responses` write (see [`box_mean_of_row_streams`]).
+fn measure_with<R: FnMut(usize, &mut [f32])>(
+    (w, h): (usize, usize),
+    op: Operator,
+    radius: usize,
+    luma_row: impl Fn(usize, &mut [f32]) + Sync,
+    responses: impl Fn() -> R + Sync,
+) -> Plane {
     match op {
         Operator::GrayLevelVariance => {
-            let mean = box_mean(y, radius);
+            let mean = box_mean_of_rows(w, h, radius, &luma_row);
             let mean_sq = box_mean_of_rows(w, h, radius, |yy, o| {
-                for (o, &v) in o.iter_mut().zip(&y.data[yy * w..(yy + 1) * w]) {
-                    *o = v * v;
+                luma_row(yy, o);
+                for v in o.iter_mut() {
+                    *v = *v * *v;
                 }
             });
             let data = mean_sq
@@ -912,6 +1017,48 @@ pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
                 .collect();
             Plane::from_vec(w, h, data)
         }
-        _ => box_mean_of_rows(w, h, radius, |yy, o| response_row(y, op, yy, o)),
+        _ => box_mean_of_row_streams(w, h, radius, responses),
+    }
+}
+
+/// A coded luma's rows ([`LumaCodes`]) as a stream of response rows reads them: the last
+/// three converted rows are kept, so that going down the frame converts each row once.
+struct CodedRows<'a> {
+    codes: &'a LumaCodes,
+    scale: f32,
+    rows: [Vec<f32>; 3],
+    /// The source row each slot holds (`usize::MAX`: none yet).
+    held: [usize; 3],
+}
+
+impl<'a> CodedRows<'a> {
+    fn new(codes: &'a LumaCodes, scale: f32) -> Self {
+        let w = codes.width;
+        CodedRows {
+            codes,
+            scale,
+            rows: [vec![0.0; w], vec![0.0; w], vec![0.0; w]],
+            held: [usize::MAX; 3],
+        }
+    }
+
+    /// Response row `yy` into `o`, as [`response_row`] gives it from the luma plane.
+    fn response(&mut self, op: Operator, yy: usize, o: &mut [f32]) {
+        let h = self.codes.height;
+        let want = [mirror(yy as isize - 1, h), yy, mirror(yy as isize + 1, h)];
+        for &y in &want {
+            if !self.held.contains(&y) {
+                // A slot whose row this response does not read (three slots, at most two of
+                // them holding rows it reads while one is missing).
+                let slot = (0..3)
+                    .find(|&i| !want.contains(&self.held[i]))
+                    .expect("a free slot");
+                self.codes.row_into(y, self.scale, &mut self.rows[slot]);
+                self.held[slot] = y;
+            }
+        }
+        let at = |y: usize| self.held.iter().position(|&r| r == y).expect("held");
+        let (u, c, d) = (at(want[0]), at(want[1]), at(want[2]));
+        response_of_rows(&self.rows[u], &self.rows[c], &self.rows[d], op, o);
     }
 }

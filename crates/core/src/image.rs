@@ -87,9 +87,130 @@ impl RgbImage {
 /// 0.299 R + 0.587 G + 0.114 B, grey frames as they are) and, when asked for, the colour.
 #[derive(Clone, Debug)]
 pub struct Frame {
+    /// The luma; empty (0 × 0) where `codes` holds it instead.
     pub luma: Plane,
     pub rgb: Option<RgbImage>,
     /// [`mean_luma`](crate::luminance::mean_luma) of `luma`, where the decoder summed it as it
-    /// wrote the plane (None: computed when needed).
+    /// wrote the plane (None: computed when needed); with `codes`, of the luma they code.
     pub luma_mean: Option<f64>,
+    /// The luma as the 8-bit codes it was decoded from, where the caller asked for them
+    /// ([`FrameSource::load_coded`](crate::source::FrameSource::load_coded)) and the source
+    /// has them: the luma is `code / 255`, and `luma` is empty. A quarter of the plane's
+    /// bytes, and one pass over them less where the consumer computes with the luma row by
+    /// row ([`LumaCodes::row_into`]).
+    pub codes: Option<LumaCodes>,
+}
+
+impl Frame {
+    /// A frame whose luma is the plane `luma`.
+    pub fn new(luma: Plane, rgb: Option<RgbImage>, luma_mean: Option<f64>) -> Self {
+        Frame {
+            luma,
+            rgb,
+            luma_mean,
+            codes: None,
+        }
+    }
+
+    /// (width, height), of the plane or of the codes.
+    pub fn size(&self) -> (usize, usize) {
+        match &self.codes {
+            Some(c) => (c.width, c.height),
+            None => (self.luma.width, self.luma.height),
+        }
+    }
+
+    /// Makes `luma` the plane, from the codes scaled by `scale` where the frame has them
+    /// (their buffer goes back to the pool); a frame with its plane is left as it is.
+    pub fn into_plane(&mut self, scale: f32) {
+        if let Some(codes) = self.codes.take() {
+            self.luma = codes.to_plane(scale);
+            crate::buffers::give_u8(codes.data);
+        }
+    }
+}
+
+/// A frame's luma as 8-bit codes (see [`Frame::codes`]): luma = code / 255.
+#[derive(Clone, Debug)]
+pub struct LumaCodes {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<u8>,
+}
+
+impl LumaCodes {
+    pub fn from_vec(width: usize, height: usize, data: Vec<u8>) -> Self {
+        assert_eq!(data.len(), width * height, "codes data length");
+        LumaCodes {
+            width,
+            height,
+            data,
+        }
+    }
+
+    /// Row y as luma times `scale`: the bits of converting the code (`code / 255`) and then
+    /// scaling the plane by `scale`, as a decoder and the luminance normalisation do.
+    pub fn row_into(&self, y: usize, scale: f32, out: &mut [f32]) {
+        let w = self.width;
+        codes_to_luma(&self.data[y * w..(y + 1) * w], scale, out);
+    }
+
+    /// The luma plane times `scale` (a pooled buffer, written in full).
+    pub fn to_plane(&self, scale: f32) -> Plane {
+        use rayon::prelude::*;
+        let mut out = crate::buffers::take_f32(self.data.len());
+        out.par_chunks_mut(1 << 16)
+            .zip(self.data.par_chunks(1 << 16))
+            .for_each(|(o, c)| codes_to_luma(c, scale, o));
+        Plane::from_vec(self.width, self.height, out)
+    }
+}
+
+crate::avx2_kernel! {
+/// out[i] = codes[i] / 255 · scale (two roundings, in that order: the decoder's conversion,
+/// then the normalisation's scaling; · 1 changes no bit).
+pub fn codes_to_luma(codes: &[u8], scale: f32, out: &mut [f32]) {
+    for (o, &c) in out.iter_mut().zip(codes) {
+        *o = c as f32 / 255.0 * scale;
+    }
+}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Codes to luma is the decoder's conversion (code / 255) and then the normalisation's
+    /// scaling (`luminance::scale_in_place`), to the bit, row by row and as a plane, in both
+    /// kernel copies; a frame made a plane from its codes has that plane.
+    #[test]
+    fn codes_give_the_converted_and_scaled_luma() {
+        let (w, h) = (300, 7);
+        let data: Vec<u8> = (0..w * h).map(|i| (i * 37 % 256) as u8).collect();
+        let codes = LumaCodes::from_vec(w, h, data.clone());
+        for scale in [1.0f32, 0.87, 1.31] {
+            let mut two_steps: Vec<f32> = data.iter().map(|&c| c as f32 / 255.0).collect();
+            crate::luminance::scale_in_place(&mut two_steps, scale);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&codes.to_plane(scale).data), bits(&two_steps));
+            let mut row = vec![0f32; w];
+            for y in 0..h {
+                codes.row_into(y, scale, &mut row);
+                assert_eq!(bits(&row), bits(&two_steps[y * w..(y + 1) * w]));
+                crate::simd::plain(|| codes.row_into(y, scale, &mut row));
+                assert_eq!(bits(&row), bits(&two_steps[y * w..(y + 1) * w]));
+            }
+            let mut frame = Frame {
+                luma: Plane::new(0, 0, 0.0),
+                rgb: None,
+                luma_mean: None,
+                codes: Some(codes.clone()),
+            };
+            assert_eq!(frame.size(), (w, h));
+            frame.into_plane(scale);
+            assert!(frame.codes.is_none());
+            assert_eq!(bits(&frame.luma.data), bits(&two_steps));
+            assert_eq!(frame.size(), (w, h));
+        }
+    }
 }

@@ -10,13 +10,15 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::align::{
-    downscale, lens_model_scales, levels_for, AlignParams, Resampler, Similarity, StepRegistration,
+    downscale, downscale_codes, lens_model_scales, levels_for, AlignParams, Resampler, Similarity,
+    StepRegistration,
 };
 use crate::all_in_focus::{grey_to_rgb, luma_with_chroma, AllInFocus};
 use crate::buffers;
 use crate::credibility::{aperture_spread, unreliable_mask};
 use crate::focus_measure::{
-    auto_radius, focus_measure, thesis_focus_measure, FocusMeasureParams, Operator,
+    auto_radius, focus_measure, focus_measure_of_codes, thesis_focus_measure, FocusMeasureParams,
+    Operator,
 };
 use crate::fusion::{fold_aperture_row, fuse, ApertureWeights};
 use crate::image::{Frame, Plane, RgbImage};
@@ -320,7 +322,7 @@ fn check_rows(
     (w, h): (usize, usize),
     rows: usize,
 ) -> Result<(), PipelineError> {
-    let (fw, fh) = (fr.luma.width, fr.luma.height);
+    let (fw, fh) = fr.size();
     if fw != w || !(rows.min(h)..=h).contains(&fh) {
         let part = if rows < h {
             format!(" (its first {rows} rows at least)")
@@ -342,6 +344,7 @@ fn check_rows(
 fn stream_frames<T: Send>(
     source: &dyn FrameSource,
     params: &DepthParams,
+    coded: bool,
     want_rgb: &(dyn Fn(usize, usize) -> bool + Sync),
     narrowest_first: bool,
     progress: &dyn Progress,
@@ -353,20 +356,34 @@ fn stream_frames<T: Send>(
     let mut factors = vec![1f32; n * m];
     let normalise = |mut fr: Frame, reference_mean: Option<f64>| -> (Frame, f32, f64) {
         // The decoder's sum where it kept one (the plane is scaled next: it would be stale).
-        let mean = fr
-            .luma_mean
-            .take()
-            .unwrap_or_else(|| mean_luma(&fr.luma.data));
+        let mean = fr.luma_mean.take().unwrap_or_else(|| match &fr.codes {
+            Some(c) => {
+                let plane = c.to_plane(1.0);
+                let mean = mean_luma(&plane.data);
+                buffers::give_f32(plane.data);
+                mean
+            }
+            None => mean_luma(&fr.luma.data),
+        });
         let factor = match (params.normalise_luminance, reference_mean) {
             (true, Some(r)) => normalisation_factor(r, mean),
             _ => 1.0,
         };
-        scale_in_place(&mut fr.luma.data, factor);
+        // Codes stay as they are: their consumer scales the luma by the factor `map` is given.
+        if fr.codes.is_none() {
+            scale_in_place(&mut fr.luma.data, factor);
+        }
         (fr, factor, mean)
     };
-    let first = source
-        .load(0, 0, want_rgb(0, 0))
-        .map_err(PipelineError::Source)?;
+    let load = |k: usize, a: usize| {
+        if coded {
+            source.load_coded(k, a, want_rgb(k, a))
+        } else {
+            source.load(k, a, want_rgb(k, a))
+        }
+        .map_err(PipelineError::Source)
+    };
+    let first = load(0, 0)?;
     check_size(&first, 0, 0, size)?;
     let (first, _, reference_mean) = normalise(first, None);
     consume(0, 0, map(0, 0, first, 1.0));
@@ -378,9 +395,7 @@ fn stream_frames<T: Send>(
         in_flight(params.frames_in_flight, size),
         |i| {
             let (k, a) = order[i];
-            let fr = source
-                .load(k, a, want_rgb(k, a))
-                .map_err(PipelineError::Source)?;
+            let fr = load(k, a)?;
             check_size(&fr, k, a, size)?;
             let (fr, factor, _) = normalise(fr, Some(reference_mean));
             Ok((map(k, a, fr, factor), factor))
@@ -547,6 +562,7 @@ fn thesis_pipeline(
     let factors = stream_frames(
         source,
         params,
+        false,
         &|_, _| false,
         false,
         progress,
@@ -1423,18 +1439,34 @@ fn dual_pipeline(
     let exposure_factors = stream_frames(
         source,
         params,
+        true,
         &|_, a| narrowest(a) || edge_wide.contains(&a),
         aligning,
         progress,
         |_, a, mut fr, gain| {
+            // A colour frame of a step's narrowest aperture gives its luma to its measure and
+            // its registration only, which read it from the codes row by row (no plane of
+            // it, 96 MB a frame at 24 MP); every other frame has its luma plane.
+            let from_codes = fr.codes.is_some() && narrowest(a) && fr.rgb.is_some();
+            if !from_codes {
+                fr.into_plane(gain);
+            }
             let response = (fused_edges && edge_wide.contains(&a))
                 .then(|| edge_response(&fr, h, gain, 1, &all_rows));
             // Measure in the frame's own geometry; the consumer resamples the (smooth,
             // box-filtered) measure into the reference geometry row by row: resampling the
             // image itself would low-pass it by an amount that varies across the frame and
             // bias the measure. The colour is sampled only where a pixel needs it.
-            let f = focus_measure(&fr.luma, params.operator, radius);
-            let small = (aligning && narrowest(a)).then(|| downscale(&fr.luma, levels));
+            let (f, small) = match &fr.codes {
+                Some(c) => (
+                    focus_measure_of_codes(c, gain, params.operator, radius),
+                    (aligning && narrowest(a)).then(|| downscale_codes(c, gain, levels)),
+                ),
+                None => (
+                    focus_measure(&fr.luma, params.operator, radius),
+                    (aligning && narrowest(a)).then(|| downscale(&fr.luma, levels)),
+                ),
+            };
             // The narrowest aperture carries its colour (its luma follows from it), the
             // others their luma: one plane per frame in flight, as before.
             let (luma, colour) = if narrowest(a) {
@@ -1445,6 +1477,9 @@ fn dual_pipeline(
                     grey_to_rgb(&Plane::from_vec(w, h, raw))
                 });
                 buffers::give_f32(fr.luma.data);
+                if let Some(c) = fr.codes {
+                    buffers::give_u8(c.data);
+                }
                 (None, Some(rgb))
             } else {
                 if let Some(rgb) = fr.rgb.take() {

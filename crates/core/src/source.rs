@@ -32,6 +32,17 @@ pub trait FrameSource: Sync {
     ) -> Result<Frame, SourceError> {
         self.load(focus_index, aperture_index, want_rgb)
     }
+    /// [`FrameSource::load`] for a caller that takes the luma as 8-bit codes
+    /// ([`Frame::codes`](crate::image::Frame::codes)) where the source decodes it from them;
+    /// any other source returns the plane as `load` does.
+    fn load_coded(
+        &self,
+        focus_index: usize,
+        aperture_index: usize,
+        want_rgb: bool,
+    ) -> Result<Frame, SourceError> {
+        self.load(focus_index, aperture_index, want_rgb)
+    }
     /// Focus distance of each step in metres, when known.
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         None
@@ -87,6 +98,10 @@ impl FrameSource for Subset<'_> {
     }
     fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
         self.inner.load(self.focus[k], self.apertures[a], want_rgb)
+    }
+    fn load_coded(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        self.inner
+            .load_coded(self.focus[k], self.apertures[a], want_rgb)
     }
     fn load_rows(
         &self,

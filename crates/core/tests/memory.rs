@@ -82,6 +82,7 @@ impl FrameSource for Sweep {
             luma: Plane::from_vec(w, h, data),
             rgb,
             luma_mean: None,
+            codes: None,
         })
     }
 }

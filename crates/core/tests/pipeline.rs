@@ -2,7 +2,7 @@
 //! per region (a Gaussian-blurred noise texture, blur growing with |k − k₀| and with the
 //! aperture), independent of the simulator crate.
 
-use dualbracket_core::image::{Frame, Plane, RgbImage};
+use dualbracket_core::image::{Frame, LumaCodes, Plane, RgbImage};
 use dualbracket_core::source::{FrameSource, SourceError};
 use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -17,6 +17,9 @@ struct Synthetic {
     /// 3 px margin: a patch in front of the regions.
     patch: Option<(usize, usize, usize, usize, f32)>,
     loads: AtomicUsize,
+    /// Frames whose luma is 8-bit codes (luma = code / 255), handed over as codes to a
+    /// caller that asks for them (`load_coded`).
+    quantised: bool,
 }
 
 const K_LEFT: f32 = 2.3;
@@ -112,11 +115,52 @@ impl FrameSource for Synthetic {
             }
             img
         });
+        if self.quantised {
+            let codes = data
+                .iter()
+                .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect();
+            let codes = LumaCodes::from_vec(self.w, self.h, codes);
+            return Ok(Frame::new(codes.to_plane(1.0), rgb, None));
+        }
         Ok(Frame {
             luma: Plane::from_vec(self.w, self.h, data),
             rgb,
             luma_mean: None,
+            codes: None,
         })
+    }
+    fn load_coded(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        let mut frame = self.load(k, a, want_rgb)?;
+        if self.quantised {
+            let codes = frame
+                .luma
+                .data
+                .iter()
+                .map(|&v| (v * 255.0).round() as u8)
+                .collect();
+            frame.codes = Some(LumaCodes::from_vec(self.w, self.h, codes));
+            frame.luma = Plane::new(0, 0, 0.0);
+        }
+        Ok(frame)
+    }
+}
+
+/// A source's frames with their luma planes only (no `load_coded` of its own).
+struct Planes<'a>(&'a Synthetic);
+
+impl FrameSource for Planes<'_> {
+    fn size(&self) -> (usize, usize) {
+        self.0.size()
+    }
+    fn n_focus(&self) -> usize {
+        self.0.n
+    }
+    fn n_apertures(&self) -> usize {
+        self.0.m
+    }
+    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        self.0.load(k, a, want_rgb)
     }
 }
 
@@ -139,6 +183,7 @@ fn source(n: usize, m: usize) -> Synthetic {
         texture,
         patch: None,
         loads: AtomicUsize::new(0),
+        quantised: false,
     }
 }
 
@@ -221,6 +266,39 @@ fn a_plain_focus_stack_works() {
         (r.focus_index.at(10, 20) - K_LEFT).abs() < 0.6
             && (r.focus_index.at(50, 20) - K_RIGHT).abs() < 0.6
     );
+}
+
+/// A source that hands its frames' luma over as 8-bit codes gives the results it gives with
+/// luma planes, bit for bit: plain and dual stacks, with and without alignment.
+#[test]
+fn codes_and_planes_give_the_same_results() {
+    for (m, align) in [(1usize, true), (1, false), (3, true)] {
+        let mut src = source(10, m);
+        src.quantised = true;
+        let params = DepthParams {
+            align,
+            ..DepthParams::default()
+        };
+        let coded = estimate_depth(&src, &params, &NoProgress).unwrap();
+        let planes = estimate_depth(&Planes(&src), &params, &NoProgress).unwrap();
+        let what = format!("{m} apertures, align {align}");
+        // The values that differ in bits, counted (a whole map is too long to print).
+        let differ = |a: &Plane, b: &Plane| {
+            (a.data.iter().zip(&b.data))
+                .filter(|(x, y)| x.to_bits() != y.to_bits())
+                .count()
+        };
+        assert_eq!(differ(&coded.initial, &planes.initial), 0, "{what}");
+        assert_eq!(differ(&coded.credibility, &planes.credibility), 0, "{what}");
+        assert_eq!(differ(&coded.focus_index, &planes.focus_index), 0, "{what}");
+        assert!(
+            coded.all_in_focus.data == planes.all_in_focus.data,
+            "{what}"
+        );
+        assert!(coded.source_frame == planes.source_frame, "{what}");
+        assert_eq!(coded.exposure_factors, planes.exposure_factors, "{what}");
+        assert!(coded.unreliable == planes.unreliable, "{what}");
+    }
 }
 
 /// The textureless-edge pass gives the same maps bit for bit whether the focus pass kept the

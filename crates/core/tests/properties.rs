@@ -52,6 +52,7 @@ impl FrameSource for Random {
             luma: Plane::from_vec(self.w, self.h, data),
             rgb: None,
             luma_mean: None,
+            codes: None,
         })
     }
 }

@@ -19,7 +19,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
 use dualbracket_core::buffers;
-use dualbracket_core::image::{Frame, Plane, RgbImage};
+use dualbracket_core::image::{codes_to_luma, Frame, LumaCodes, Plane, RgbImage};
 use dualbracket_core::luminance::{luma_rgb8, LumaSum, W_B, W_G, W_R};
 
 use crate::error::IoError;
@@ -312,12 +312,27 @@ pub fn decode_frame_rows(
     want_rgb: bool,
     rows: usize,
 ) -> Result<(Frame, usize), IoError> {
+    decode_frame_with(path, want_rgb, rows, false)
+}
+
+/// [`decode_frame`] that keeps the luma as its 8-bit codes ([`Frame::codes`]) where it is
+/// decoded from them (an 8-bit JPEG's Y or grey); other images have their plane.
+pub fn decode_frame_coded(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
+    decode_frame_with(path, want_rgb, usize::MAX, true).map(|(frame, _)| frame)
+}
+
+fn decode_frame_with(
+    path: &Path,
+    want_rgb: bool,
+    rows: usize,
+    keep_codes: bool,
+) -> Result<(Frame, usize), IoError> {
     let whole = |frame: Frame| {
-        let h = frame.luma.height;
+        let h = frame.size().1;
         (frame, h)
     };
     match detect_format(path)? {
-        ImageFormat::Jpeg => decode_jpeg(path, want_rgb, rows),
+        ImageFormat::Jpeg => decode_jpeg(path, want_rgb, rows, keep_codes),
         ImageFormat::Png => decode_png(path, want_rgb).map(whole),
         ImageFormat::Tiff => decode_tiff(path, want_rgb).map(whole),
     }
@@ -480,15 +495,6 @@ unsafe fn rgb_to_luma_avx2(rgb: &[u8], out: &mut [f32]) -> (usize, [f64; 8]) {
     (i, lanes)
 }
 
-dualbracket_core::avx2_kernel! {
-    /// 8-bit grey to luma in [0, 1].
-    fn grey_to_luma(grey: &[u8], luma: &mut [f32]) {
-        for (l, &p) in luma.iter_mut().zip(grey) {
-            *l = p as f32 / 255.0;
-        }
-    }
-}
-
 /// 8-bit grey (or a JPEG's Y component) as luma in [0, 1], and the luma's mean.
 fn grey_plane_to_luma(grey: &[u8]) -> (Vec<f32>, f64) {
     // Written in full, so a recycled frame buffer will do.
@@ -496,10 +502,35 @@ fn grey_plane_to_luma(grey: &[u8]) -> (Vec<f32>, f64) {
     // Summed a piece at a time while it is in cache.
     let mut sum = LumaSum::new();
     for (l, p) in luma.chunks_mut(4096).zip(grey.chunks(4096)) {
-        grey_to_luma(p, l);
+        codes_to_luma(p, 1.0, l);
         sum.add(l);
     }
     (luma, sum.mean())
+}
+
+/// The mean of the luma 8-bit grey codes stand for: [`grey_plane_to_luma`]'s mean, to the
+/// bit (the same pieces, summed in the same order), with no plane written.
+fn codes_mean(grey: &[u8]) -> f64 {
+    let mut sum = LumaSum::new();
+    let mut piece = [0f32; 4096];
+    for p in grey.chunks(4096) {
+        let l = &mut piece[..p.len()];
+        codes_to_luma(p, 1.0, l);
+        sum.add(l);
+    }
+    sum.mean()
+}
+
+/// A frame whose luma is kept as its 8-bit codes ([`Frame::codes`]), with its colour.
+fn coded_frame(width: usize, height: usize, mut codes: Vec<u8>, rgb: Option<Vec<u8>>) -> Frame {
+    codes.truncate(width * height);
+    let mean = codes_mean(&codes);
+    Frame {
+        luma: Plane::new(0, 0, 0.0),
+        rgb: rgb.map(|rgb| RgbImage::from_vec(width, height, rgb)),
+        luma_mean: Some(mean),
+        codes: Some(LumaCodes::from_vec(width, height, codes)),
+    }
 }
 
 /// A colour JPEG decoded by our own decoder: its RGB kept as the colour image, its luminance
@@ -513,6 +544,7 @@ fn colour_jpeg_frame(width: usize, height: usize, rgb: Vec<u8>, y: Vec<u8>) -> F
         luma: Plane::from_vec(width, height, luma),
         rgb: Some(RgbImage::from_vec(width, height, rgb)),
         luma_mean: Some(mean),
+        codes: None,
     }
 }
 
@@ -646,10 +678,16 @@ fn to_frame(
         luma: Plane::from_vec(width, height, luma),
         rgb: want_rgb.then(|| RgbImage::from_vec(width, height, rgb)),
         luma_mean: mean,
+        codes: None,
     })
 }
 
-fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize), IoError> {
+fn decode_jpeg(
+    path: &Path,
+    want_rgb: bool,
+    rows: usize,
+    keep_codes: bool,
+) -> Result<(Frame, usize), IoError> {
     use zune_jpeg::zune_core::colorspace::ColorSpace;
     use zune_jpeg::zune_core::options::DecoderOptions;
     let mut data = read_capped(path)?;
@@ -698,7 +736,14 @@ fn decode_jpeg(path: &Path, want_rgb: bool, rows: usize) -> Result<(Frame, usize
             {
                 let frame = match img.luma {
                     Some(y) if want_rgb && y.len() == w * h && img.pixels.len() == 3 * w * h => {
-                        colour_jpeg_frame(w, h, img.pixels, y)
+                        if keep_codes {
+                            coded_frame(w, h, y, Some(img.pixels))
+                        } else {
+                            colour_jpeg_frame(w, h, img.pixels, y)
+                        }
+                    }
+                    None if keep_codes && luma_only && !want_rgb && img.pixels.len() >= w * h => {
+                        coded_frame(w, h, img.pixels, None)
                     }
                     _ => to_frame(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?,
                 };

@@ -25,7 +25,9 @@ pub mod manifest;
 pub mod stack;
 pub mod write;
 
-pub use decode::{decode_frame, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32};
+pub use decode::{
+    decode_frame, decode_frame_coded, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32,
+};
 pub use error::IoError;
 pub use exif::{read_exif, ExifInfo};
 pub use export::{write_glb_mesh, write_ply_point_cloud, Intrinsics};

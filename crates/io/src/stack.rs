@@ -20,7 +20,7 @@ use std::path::{Component, Path, PathBuf};
 use dualbracket_core::image::Frame;
 use dualbracket_core::source::{FrameSource, SourceError};
 
-use crate::decode::{decode_frame_rows, read_dimensions};
+use crate::decode::{decode_frame_coded, decode_frame_rows, read_dimensions};
 use crate::error::IoError;
 use crate::exif::{read_exif, ExifInfo};
 use crate::manifest::{FrameEntry, GroundTruth, Manifest};
@@ -135,7 +135,33 @@ impl Stack {
         want_rgb: bool,
         rows: usize,
     ) -> Result<Frame, IoError> {
-        let f = self.frame(focus_index, aperture_index).ok_or_else(|| {
+        let f = self.frame_entry(focus_index, aperture_index)?;
+        let (frame, full_height) = decode_frame_rows(&f.path, want_rgb, rows)?;
+        self.check_frame_size(&f.path, frame.size().0, full_height)?;
+        Ok(frame)
+    }
+
+    /// [`Stack::load_frame`] keeping the luma as its 8-bit codes where it has them
+    /// ([`decode_frame_coded`]).
+    pub fn load_frame_coded(
+        &self,
+        focus_index: usize,
+        aperture_index: usize,
+        want_rgb: bool,
+    ) -> Result<Frame, IoError> {
+        let f = self.frame_entry(focus_index, aperture_index)?;
+        let frame = decode_frame_coded(&f.path, want_rgb)?;
+        let (w, h) = frame.size();
+        self.check_frame_size(&f.path, w, h)?;
+        Ok(frame)
+    }
+
+    fn frame_entry(
+        &self,
+        focus_index: usize,
+        aperture_index: usize,
+    ) -> Result<&StackFrame, IoError> {
+        self.frame(focus_index, aperture_index).ok_or_else(|| {
             IoError::stack(
                 &self.dir,
                 format!(
@@ -143,18 +169,20 @@ impl Stack {
                     self.n_focus, self.n_apertures
                 ),
             )
-        })?;
-        let (frame, full_height) = decode_frame_rows(&f.path, want_rgb, rows)?;
-        if (frame.luma.width, full_height) != (self.width, self.height) {
+        })
+    }
+
+    fn check_frame_size(&self, path: &Path, width: usize, height: usize) -> Result<(), IoError> {
+        if (width, height) != (self.width, self.height) {
             return Err(IoError::stack(
-                &f.path,
+                path,
                 format!(
-                    "frame is {}×{} but the stack is {}×{}",
-                    frame.luma.width, full_height, self.width, self.height
+                    "frame is {width}×{height} but the stack is {}×{}",
+                    self.width, self.height
                 ),
             ));
         }
-        Ok(frame)
+        Ok(())
     }
 }
 
@@ -185,6 +213,15 @@ impl FrameSource for Stack {
         rows: usize,
     ) -> Result<Frame, SourceError> {
         self.load_frame_rows(focus_index, aperture_index, want_rgb, rows)
+            .map_err(|e| Box::new(e) as SourceError)
+    }
+    fn load_coded(
+        &self,
+        focus_index: usize,
+        aperture_index: usize,
+        want_rgb: bool,
+    ) -> Result<Frame, SourceError> {
+        self.load_frame_coded(focus_index, aperture_index, want_rgb)
             .map_err(|e| Box::new(e) as SourceError)
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {

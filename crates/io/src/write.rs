@@ -174,7 +174,8 @@ pub fn png_rgb8_bytes(path: &Path, image: &RgbImage) -> Result<Vec<u8>, IoError>
     Ok(out)
 }
 
-/// Baseline JPEG, 4:2:0, `quality` 1..=100.
+/// Baseline JPEG, `quality` 1..=100: chroma 4:4:4 from quality 90 up, 4:2:0 below (the
+/// encoder's default).
 pub fn write_jpeg_rgb8(path: &Path, image: &RgbImage, quality: u8) -> Result<(), IoError> {
     let mut out = Vec::new();
     let enc = jpeg_encoder::Encoder::new(&mut out, quality.clamp(1, 100));

@@ -8,7 +8,8 @@ use dualbracket_io::write::{
     write_bytes, write_jpeg_rgb8, write_png_gray16, write_png_gray8, write_png_rgb8, write_tiff_f32,
 };
 use dualbracket_io::{
-    decode_frame, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32, IoError,
+    decode_frame, decode_frame_coded, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32,
+    IoError,
 };
 
 fn luma(r: u8, g: u8, b: u8) -> f32 {
@@ -274,6 +275,49 @@ fn jpeg_round_trip_within_tolerance() {
     assert!(
         d < 0.02,
         "luma and the decoded colour's BT.601 luma differ by {d}"
+    );
+}
+
+/// A frame decoded with its luma kept as codes has the luma plane, mean and colour of the
+/// plain decode, to the bit, for colour and luma-only decodes of JPEGs (of colours and of
+/// greys); an image that is not a JPEG has its plane either way.
+#[test]
+fn coded_frames_carry_the_luma_of_the_plain_decode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let colour = tmp.path().join("c.jpg");
+    // Odd sizes: partial MCUs.
+    write_jpeg_rgb8(&colour, &smooth_rgb(203, 117), 90).unwrap();
+    let grey = tmp.path().join("g.jpg");
+    let mut g = smooth_rgb(97, 61);
+    for px in g.data.chunks_exact_mut(3) {
+        (px[1], px[2]) = (px[0], px[0]);
+    }
+    write_jpeg_rgb8(&grey, &g, 90).unwrap();
+    let png = tmp.path().join("p.png");
+    write_png_rgb8(&png, &smooth_rgb(31, 17)).unwrap();
+    for path in [&colour, &grey] {
+        for want_rgb in [true, false] {
+            let plain = decode_frame(path, want_rgb).unwrap();
+            let mut coded = decode_frame_coded(path, want_rgb).unwrap();
+            assert_eq!(coded.size(), (plain.luma.width, plain.luma.height));
+            assert_eq!(coded.luma_mean, plain.luma_mean, "{path:?} {want_rgb}");
+            assert_eq!(
+                coded.rgb.as_ref().map(|c| &c.data),
+                plain.rgb.as_ref().map(|c| &c.data)
+            );
+            // Both decodes of a YCbCr JPEG have the Y codes.
+            assert!(coded.codes.is_some(), "{path:?} {want_rgb}");
+            coded.into_plane(1.0);
+            let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&coded.luma), bits(&plain.luma), "{path:?} {want_rgb}");
+            assert!(coded.codes.is_none());
+        }
+    }
+    let coded = decode_frame_coded(&png, false).unwrap();
+    assert!(coded.codes.is_none());
+    assert_eq!(
+        coded.luma.data,
+        decode_frame(&png, false).unwrap().luma.data
     );
 }
 
