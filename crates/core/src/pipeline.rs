@@ -1120,16 +1120,12 @@ struct PlainStep {
 
 /// One pass of a plain focus stack's `steps` (consecutive, in order) over the rows of the
 /// curve tracker: per row, each step's measure row in the reference geometry feeds the
-/// tracker while the row's state is in cache, and a pixel whose curve peaks anew takes that
-/// step as its source frame (every pixel at step 0, so that a curve that never rises above
-/// −∞ or NaN still has one). Its colour is gathered later ([`gather_colour`]), once the
-/// source has stood for a while. The same state and sources as feeding the steps one pass
-/// each.
-fn plain_steps_pass(
-    steps: &[PlainStep],
-    tracker: &mut CurveTracker<FIT_HALF>,
-    source_frame: &mut [u32],
-) {
+/// tracker while the row's state is in cache. A pixel's source frame is the step of its
+/// curve's peak, the tracker's `best_k` (with one aperture the frame index k·m + a is k; a
+/// curve that never rises above −∞ or NaN keeps step 0, as every pixel starts). Its colour
+/// is gathered later ([`gather_colour`]), once the source has stood for a while. The same
+/// state as feeding the steps one pass each.
+fn plain_steps_pass(steps: &[PlainStep], tracker: &mut CurveTracker<FIT_HALF>) {
     let w = tracker.width;
     #[derive(Default)]
     struct Scratch {
@@ -1140,9 +1136,8 @@ fn plain_steps_pass(
     }
     tracker
         .par_rows()
-        .zip(source_frame.par_chunks_mut(w))
         .enumerate()
-        .for_each_init(Scratch::default, |s, (y, (mut curve, src_row))| {
+        .for_each_init(Scratch::default, |s, (y, mut curve)| {
             let Scratch {
                 warped,
                 warp,
@@ -1162,11 +1157,6 @@ fn plain_steps_pass(
                 };
                 peaked.resize(w, false);
                 curve.step_row(row, peaked);
-                // The frame index k·m + a, with m = 1; the pass's last step wins.
-                let (k, all) = (st.k as u32, st.k == 0);
-                for (f, &p) in src_row.iter_mut().zip(peaked.iter()) {
-                    *f = if p || all { k } else { *f };
-                }
             }
         });
     for _ in steps {
@@ -1248,7 +1238,6 @@ impl PlainFeed {
         last: bool,
         tracker: &mut CurveTracker<FIT_HALF>,
         aif: &mut RgbImage,
-        source_frame: &mut [u32],
     ) {
         if self.pending.len() + 1 < STEPS_PER_PASS && !last {
             self.pending.push(step);
@@ -1256,7 +1245,7 @@ impl PlainFeed {
         }
         let mut steps = std::mem::take(&mut self.pending);
         steps.push(step);
-        plain_steps_pass(&steps, tracker, source_frame);
+        plain_steps_pass(&steps, tracker);
         for st in steps {
             buffers::give_f32(st.measure.data);
             self.held.push_back(HeldColour {
@@ -1268,7 +1257,7 @@ impl PlainFeed {
         let keep = if last { 0 } else { HELD_STEPS };
         while self.held.len() > keep {
             let h = self.held.pop_front().expect("a held step");
-            gather_colour(&h, aif, source_frame);
+            gather_colour(&h, aif, &tracker.best_k);
             if let Some(rgb) = h.colour {
                 buffers::give_u8(rgb.data);
             }
@@ -1364,14 +1353,16 @@ fn dual_pipeline(
     // One pass: per focus step, the aperture-weighted curve and, per pixel, the luma of the
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
     progress.stage("focus measure", (n * m) as u64);
-    // The curve tracker and the source frames (960 MB at 24 MP, written in full) are built on
-    // a thread of their own while the first frame is read, and taken at their first use;
-    // small ones here (another thread's allocations come from a heap of its own, which the
-    // planes of the pass could not reuse).
+    // The curve tracker and the source frames (960 MB at 24 MP with several apertures, written
+    // in full) are built on a thread of their own while the first frame is read, and taken at
+    // their first use; small ones here (another thread's allocations come from a heap of its
+    // own, which the planes of the pass could not reuse). A plain stack's source frames are
+    // its tracker's peaks, copied once after the pass.
+    let source_px = if m > 1 { npx } else { 0 };
     let build = move || {
         (
             CurveTracker::<FIT_HALF>::new(w, h),
-            buffers::filled(npx, 0u32),
+            buffers::filled(source_px, 0u32),
         )
     };
     let mut state = if npx >= BACKGROUND_MIN_PIXELS {
@@ -1532,8 +1523,8 @@ fn dual_pipeline(
                     sampler: step_sampler.take(),
                     weight: wa,
                 };
-                let (tracker, source_frame) = state.get();
-                plain.push(step, k + 1 == n, tracker, &mut aif, source_frame);
+                let (tracker, _) = state.get();
+                plain.push(step, k + 1 == n, tracker, &mut aif);
                 return;
             }
             step_luma[a] = luma;
@@ -1644,7 +1635,11 @@ fn dual_pipeline(
             buffers::give_f32(f.data);
         },
     )?;
-    let (tracker, source_frame) = state.into_inner();
+    let (tracker, mut source_frame) = state.into_inner();
+    if m == 1 {
+        // A plain stack's source frames are its curves' peaks (see plain_steps_pass).
+        source_frame = tracker.best_k.clone();
+    }
     // Per source frame, the exposure factor of its step's narrowest aperture (no division
     // per pixel).
     let chroma_factor: Vec<f32> = (0..n * m)
@@ -2046,11 +2041,10 @@ mod plain_pass_tests {
             }
             let mut t2 = CurveTracker::<FIT_HALF>::new(w, h);
             let mut a2 = RgbImage::new(w, h);
-            let mut s2 = vec![u32::MAX; w * h];
             let mut feed = PlainFeed::new();
             for st in make(&mut Lcg(5 + n as u64)) {
                 let last = st.k + 1 == n;
-                feed.push(st, last, &mut t2, &mut a2, &mut s2);
+                feed.push(st, last, &mut t2, &mut a2);
             }
             assert!(feed.pending.is_empty() && feed.held.is_empty());
             let bits = |v: &[f32]| {
@@ -2066,7 +2060,8 @@ mod plain_pass_tests {
             assert_eq!(flat(&t1.before), flat(&t2.before));
             assert_eq!(flat(&t1.after), flat(&t2.after));
             assert_eq!(flat(&t1.recent), flat(&t2.recent));
-            assert_eq!(s1, s2, "{n} steps: source frames");
+            // The source frames are the curves' peaks.
+            assert_eq!(s1, t2.best_k, "{n} steps: source frames");
             assert_eq!(a1.data, a2.data, "{n} steps: colours");
             // Every pixel has a source, the step of its peak wherever the curve has one
             // above −∞.
