@@ -244,6 +244,32 @@ mod tests {
         }
     }
 
+    /// A row's window means with AVX2 (the segments' sums in the lanes of a vector) are the
+    /// baseline's, to the bit: rows whose segments are and are not a multiple of 4 long, and
+    /// windows the segments hold or do not.
+    #[test]
+    fn row_window_means_in_lanes_equal_the_plain_ones() {
+        let mut rng = crate::test_rng::Lcg(3);
+        for (w, r) in [
+            (64usize, 7usize),
+            (203, 7),
+            (1001, 25),
+            (6000, 25),
+            (417, 30),
+            (90, 25),
+        ] {
+            let pad: Vec<f32> = (0..w + 2 * r + 1)
+                .map(|_| rng.next() * 10f32.powi((rng.next() * 6.0) as i32 - 5))
+                .collect();
+            let inv = 1.0 / (2 * r + 1) as f64;
+            let (mut fast, mut plain) = (vec![0f32; w], vec![0f32; w]);
+            row_window_means(&pad, r, inv, &mut fast);
+            crate::simd::plain(|| row_window_means(&pad, r, inv, &mut plain));
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&plain), "{w} px, r {r}");
+        }
+    }
+
     #[test]
     fn running_box_mean_equals_two_passes_over_planes_bit_for_bit() {
         // One band; several bands in one piece and across pieces (h = 600 at r = 7: bands of
@@ -787,8 +813,29 @@ fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
     let enter = |q: usize| &pad[q * seg + d..(q + 1) * seg + d];
     let (l0, l1, l2, l3) = (leave(0), leave(1), leave(2), leave(3));
     let (e0, e1, e2, e3) = (enter(0), enter(1), enter(2), enter(3));
+    // With AVX2 the four sums run as the lanes of one vector, four samples at a time
+    // ([`segment_sums_avx2`]); the rest of each segment as it is below.
+    #[cfg(target_arch = "x86_64")]
+    let start = if crate::simd::has_avx2() {
+        let n = seg - seg % 4;
+        // SAFETY: the CPU has AVX2 (checked just above); every slice holds `seg` ≥ n samples.
+        unsafe {
+            segment_sums_avx2(
+                [e0, e1, e2, e3],
+                [l0, l1, l2, l3],
+                [&mut o0[..n], &mut o1[..n], &mut o2[..n], &mut o3[..n]],
+                &mut sums,
+                inv,
+            )
+        };
+        n
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let start = 0;
     let [mut s0, mut s1, mut s2, mut s3] = sums;
-    for t in 0..seg {
+    for t in start..seg {
         o0[t] = (s0 * inv) as f32;
         s0 += e0[t] as f64 - l0[t] as f64;
         o1[t] = (s1 * inv) as f32;
@@ -805,6 +852,65 @@ fn row_window_means(pad: &[f32], r: usize, inv: f64, out: &mut [f32]) {
         s += pad[x + 2 * r + 1] as f64 - pad[x] as f64;
     }
 }
+}
+
+/// [`row_window_means`]'s four running sums over the first `out[q].len()` samples of their
+/// segments (a multiple of 4, the same for all four), with AVX2: the four sums are the lanes
+/// of one vector of f64, and four consecutive samples of each segment are loaded at once and
+/// transposed into four vectors of one sample of every segment. Per sum the same operations
+/// in the same order as the scalar loop (output, then the sample entering less the one
+/// leaving), so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn segment_sums_avx2(
+    enter: [&[f32]; 4],
+    leave: [&[f32]; 4],
+    out: [&mut [f32]; 4],
+    sums: &mut [f64; 4],
+    inv: f64,
+) {
+    use std::arch::x86_64::*;
+    let n = out[0].len();
+    assert!(n.is_multiple_of(4));
+    assert!((0..4).all(|q| out[q].len() == n && enter[q].len() >= n && leave[q].len() >= n));
+    // Rows a0..a3 (four samples of each segment) into columns (one sample of each).
+    #[inline(always)]
+    unsafe fn transpose(a: [__m128; 4]) -> [__m128; 4] {
+        let (t0, t1) = (_mm_unpacklo_ps(a[0], a[1]), _mm_unpackhi_ps(a[0], a[1]));
+        let (t2, t3) = (_mm_unpacklo_ps(a[2], a[3]), _mm_unpackhi_ps(a[2], a[3]));
+        [
+            _mm_movelh_ps(t0, t2),
+            _mm_movehl_ps(t2, t0),
+            _mm_movelh_ps(t1, t3),
+            _mm_movehl_ps(t3, t1),
+        ]
+    }
+    let mut s = _mm256_loadu_pd(sums.as_ptr());
+    let invv = _mm256_set1_pd(inv);
+    let [o0, o1, o2, o3] = out;
+    for t in (0..n).step_by(4) {
+        let load = |v: &[&[f32]; 4]| {
+            transpose([
+                _mm_loadu_ps(v[0][t..t + 4].as_ptr()),
+                _mm_loadu_ps(v[1][t..t + 4].as_ptr()),
+                _mm_loadu_ps(v[2][t..t + 4].as_ptr()),
+                _mm_loadu_ps(v[3][t..t + 4].as_ptr()),
+            ])
+        };
+        let (e, l) = (load(&enter), load(&leave));
+        let mut o = [_mm_setzero_ps(); 4];
+        for j in 0..4 {
+            o[j] = _mm256_cvtpd_ps(_mm256_mul_pd(s, invv));
+            let step = _mm256_sub_pd(_mm256_cvtps_pd(e[j]), _mm256_cvtps_pd(l[j]));
+            s = _mm256_add_pd(s, step);
+        }
+        let o = transpose(o);
+        _mm_storeu_ps(o0[t..t + 4].as_mut_ptr(), o[0]);
+        _mm_storeu_ps(o1[t..t + 4].as_mut_ptr(), o[1]);
+        _mm_storeu_ps(o2[t..t + 4].as_mut_ptr(), o[2]);
+        _mm_storeu_ps(o3[t..t + 4].as_mut_ptr(), o[3]);
+    }
+    _mm256_storeu_pd(sums.as_mut_ptr(), s);
 }
 
 /// Focus-measure operators (Pertuz et al. 2013 names), each aggregated by a box mean.
