@@ -340,7 +340,10 @@ fn check_rows(
 /// (0, 0) first (its mean luma normalises the others), then the rest measured in parallel by
 /// `map` and handed to `consume` strictly in order ([`crate::stream::for_each_ordered`]),
 /// with at most `frames_in_flight` frames measured but not yet consumed ([`in_flight`]).
-/// Returns the per-frame normalisation factors.
+/// With `coded`, frames are loaded by [`FrameSource::load_coded`] and their codes left
+/// unscaled: `map` gets the factor they are to be scaled by. Returns the per-frame
+/// normalisation factors.
+#[allow(clippy::too_many_arguments)]
 fn stream_frames<T: Send>(
     source: &dyn FrameSource,
     params: &DepthParams,
