@@ -1638,11 +1638,14 @@ fn dual_pipeline(
             buffers::give_f32(f.data);
         },
     )?;
-    let (tracker, mut source_frame) = state.into_inner();
-    if m == 1 {
-        // A plain stack's source frames are its curves' peaks (see plain_steps_pass).
-        source_frame = tracker.best_k.clone();
-    }
+    let (mut tracker, mut source_frame) = state.into_inner();
+    // A plain stack's source frames are its curves' peaks (see plain_steps_pass), taken
+    // from the tracker once the fit has read them.
+    let sources: &[u32] = if m == 1 {
+        &tracker.best_k
+    } else {
+        &source_frame
+    };
     // Per source frame, the exposure factor of its step's narrowest aperture (no division
     // per pixel).
     let chroma_factor: Vec<f32> = (0..n * m)
@@ -1657,7 +1660,7 @@ fn dual_pipeline(
             for x in 0..w {
                 let i = y * w + x;
                 let c: [u8; 3] = row[3 * x..3 * x + 3].try_into().unwrap();
-                let factor = chroma_factor[source_frame[i] as usize];
+                let factor = chroma_factor[sources[i] as usize];
                 let l = match &aif_luma {
                     Some(l) if !l[i].is_nan() => l[i],
                     _ => luma_rgb8(c[0], c[1], c[2]) * factor,
@@ -1668,7 +1671,7 @@ fn dual_pipeline(
     drop(aif_luma);
     progress.ready(Ready::AllInFocus {
         image: &aif,
-        source_frame: &source_frame,
+        source_frame: sources,
     });
     // The frames' colour buffers are not needed after the pass (a large frame decoded again
     // for the textureless pass takes a new one): 0.5 GB less held at 24 MP while the
@@ -1727,6 +1730,9 @@ fn dual_pipeline(
             }
         });
     // Unmapped while the work below goes on (70–80 ms at 24 MP).
+    if m == 1 {
+        source_frame = std::mem::take(&mut tracker.best_k);
+    }
     let bytes = tracker.state_bytes();
     buffers::drop_large(tracker, bytes);
     let initial = Plane::from_vec(w, h, initial);
