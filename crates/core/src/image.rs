@@ -122,7 +122,7 @@ impl Frame {
 
     /// Makes `luma` the plane, from the codes scaled by `scale` where the frame has them
     /// (their buffer goes back to the pool); a frame with its plane is left as it is.
-    pub fn into_plane(&mut self, scale: f32) {
+    pub fn ensure_plane(&mut self, scale: f32) {
         if let Some(codes) = self.codes.take() {
             self.luma = codes.to_plane(scale);
             crate::buffers::give_u8(codes.data);
@@ -207,7 +207,7 @@ mod tests {
                 codes: Some(codes.clone()),
             };
             assert_eq!(frame.size(), (w, h));
-            frame.into_plane(scale);
+            frame.ensure_plane(scale);
             assert!(frame.codes.is_none());
             assert_eq!(bits(&frame.luma.data), bits(&two_steps));
             assert_eq!(frame.size(), (w, h));

@@ -1360,7 +1360,7 @@ fn dual_pipeline(
     // in full) are built on a thread of their own while the first frame is read, and taken at
     // their first use; small ones here (another thread's allocations come from a heap of its
     // own, which the planes of the pass could not reuse). A plain stack's source frames are
-    // its tracker's peaks, copied once after the pass.
+    // its tracker's peaks, taken from it after the fit.
     let source_px = if m > 1 { npx } else { 0 };
     let build = move || {
         (
@@ -1443,7 +1443,7 @@ fn dual_pipeline(
             // it, 96 MB a frame at 24 MP); every other frame has its luma plane.
             let from_codes = fr.codes.is_some() && narrowest(a) && fr.rgb.is_some();
             if !from_codes {
-                fr.into_plane(gain);
+                fr.ensure_plane(gain);
             }
             let response = (fused_edges && edge_wide.contains(&a))
                 .then(|| edge_response(&fr, h, gain, 1, &all_rows));

@@ -307,7 +307,7 @@ fn coded_frames_carry_the_luma_of_the_plain_decode() {
             );
             // Both decodes of a YCbCr JPEG have the Y codes.
             assert!(coded.codes.is_some(), "{path:?} {want_rgb}");
-            coded.into_plane(1.0);
+            coded.ensure_plane(1.0);
             let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&coded.luma), bits(&plain.luma), "{path:?} {want_rgb}");
             assert!(coded.codes.is_none());
