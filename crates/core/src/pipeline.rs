@@ -1296,6 +1296,10 @@ impl<T: Send + 'static> Background<T> {
 
     fn get(&mut self) -> &mut T {
         if let Some(handle) = self.handle.take() {
+            // The build writes its state across the pool's threads: a worker that waits for
+            // it runs the pool's work meanwhile rather than leaving its core idle, and blocks
+            // only once there is none (or off the pool).
+            while !handle.is_finished() && rayon::yield_now() == Some(rayon::Yield::Executed) {}
             // A panic while building is the caller's own.
             let value = handle
                 .join()
