@@ -250,6 +250,9 @@ pub fn weighted_rof_energy(d: &Plane, u: &Plane, weights: &[f32], lambda: f32) -
     total_variation(d) + fid / (2.0 * lambda as f64)
 }
 
+/// Rows a band of [`rof_weighted`]'s sweep holds.
+const TV_BAND_ROWS: usize = 32;
+
 /// Pixel-weighted ROF, min_d TV(d) + Σ cᵢ (dᵢ − uᵢ)² / (2λ) with cᵢ ≥ 0, by Chambolle and
 /// Pock's (2011) primal–dual algorithm (σ = τ = 1/√8 at the start, so στ‖∇‖² ≤ 1):
 /// p ← Π_{|p|≤1}(p + σ∇d̄), dₙ₊₁ = (dₙ + τ div p + (τcᵢ/λ) uᵢ) / (1 + τcᵢ/λ),
@@ -290,41 +293,99 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
     // p_y of the row above the first: the zero flux of the adjoint.
     let zeros = vec![0f32; w];
     let mut window_change = 0f32;
+    // The iteration runs as one sweep down each band of rows (in parallel): the dual step
+    // of row y + 1, then the primal step of row y, whose divergence needs p of rows y and
+    // y − 1, so that each row's p and d̄ are still in cache when the primal step reads them
+    // (one pass over the state an iteration instead of two). A band's dual step of its last
+    // row needs d̄ of the next band's first row, and its first primal step p of the row above
+    // it, as they were before the iteration: copied first (the other bands' sweeps overwrite
+    // them), and that row's dual step done again on the copies. The same operations on the
+    // same values as the dual step over every row and then the primal step.
+    let band = TV_BAND_ROWS.min(h);
+    let bands = h.div_ceil(band);
+    // Per band: d̄ of the row above it and of the row below it, p of the row above it.
+    let mut halo = vec![0f32; 4 * w * bands];
     for it in 1..=params.max_iterations {
-        // Dual ascent on p with the forward-difference gradient of d̄, then projection.
-        px.par_chunks_mut(w)
-            .zip(py.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(y, (pxr, pyr))| {
-                let below = (y + 1 < h).then(|| &bar[(y + 1) * w..(y + 2) * w]);
-                dual_row(pxr, pyr, &bar[y * w..(y + 1) * w], below, sigma);
-            });
-        // Primal descent with the divergence (the negative adjoint), prox of the weighted
-        // fidelity, over-relaxation.
+        for (b, hb) in halo.chunks_exact_mut(4 * w).enumerate() {
+            let (y0, y1) = (b * band, ((b + 1) * band).min(h));
+            let (bar_above, rest) = hb.split_at_mut(w);
+            let (bar_below, rest) = rest.split_at_mut(w);
+            let (px_above, py_above) = rest.split_at_mut(w);
+            if y0 > 0 {
+                let r = (y0 - 1) * w..y0 * w;
+                bar_above.copy_from_slice(&bar[r.clone()]);
+                px_above.copy_from_slice(&px[r.clone()]);
+                py_above.copy_from_slice(&py[r]);
+            }
+            if y1 < h {
+                bar_below.copy_from_slice(&bar[y1 * w..(y1 + 1) * w]);
+            }
+        }
         let theta = 1.0 / (1.0 + 2.0 * gamma * tau).sqrt();
+        let step = PrimalStep { tau, lambda, theta };
         let change = d
             .data
-            .par_chunks_mut(w)
-            .zip(bar.par_chunks_mut(w))
+            .par_chunks_mut(band * w)
+            .zip(bar.par_chunks_mut(band * w))
+            .zip(px.par_chunks_mut(band * w))
+            .zip(py.par_chunks_mut(band * w))
+            .zip(halo.par_chunks_mut(4 * w))
             .enumerate()
-            .map(|(y, (dr, br))| {
-                let r = y * w..(y + 1) * w;
-                let above = if y > 0 {
-                    &py[(y - 1) * w..y * w]
+            .map(|(b, ((((dr, br), pxr), pyr), hb))| {
+                let (y0, rows) = (b * band, dr.len() / w);
+                let last_band = y0 + rows == h;
+                let (bar_above, rest) = hb.split_at_mut(w);
+                let (bar_below, rest) = rest.split_at_mut(w);
+                let (px_above, py_above) = rest.split_at_mut(w);
+                // p of the row above, this iteration: its dual step again, on the copies.
+                if y0 > 0 {
+                    dual_row(px_above, py_above, bar_above, Some(&br[..w]), sigma);
                 } else {
-                    &zeros
+                    py_above.copy_from_slice(&zeros);
+                }
+                // d̄ of row j + 1 of the band (as before this iteration), if any.
+                let dual = |j: usize, pxr: &mut [f32], pyr: &mut [f32], br: &[f32]| {
+                    let below = if j + 1 < rows {
+                        Some(&br[(j + 1) * w..(j + 2) * w])
+                    } else if !last_band {
+                        Some(&bar_below[..])
+                    } else {
+                        None
+                    };
+                    dual_row(
+                        &mut pxr[j * w..(j + 1) * w],
+                        &mut pyr[j * w..(j + 1) * w],
+                        &br[j * w..(j + 1) * w],
+                        below,
+                        sigma,
+                    );
                 };
-                let step = PrimalStep { tau, lambda, theta };
-                primal_row(
-                    step,
-                    dr,
-                    br,
-                    &px[r.clone()],
-                    &py[r.clone()],
-                    above,
-                    &u.data[r.clone()],
-                    &weights[r],
-                )
+                dual(0, pxr, pyr, br);
+                let mut change = 0f32;
+                for j in 0..rows {
+                    if j + 1 < rows {
+                        dual(j + 1, pxr, pyr, br);
+                    }
+                    let y = y0 + j;
+                    let r = y * w..(y + 1) * w;
+                    let above = if j > 0 {
+                        &pyr[(j - 1) * w..j * w]
+                    } else {
+                        &py_above[..]
+                    };
+                    let c = primal_row(
+                        step,
+                        &mut dr[j * w..(j + 1) * w],
+                        &mut br[j * w..(j + 1) * w],
+                        &pxr[j * w..(j + 1) * w],
+                        &pyr[j * w..(j + 1) * w],
+                        above,
+                        &u.data[r.clone()],
+                        &weights[r],
+                    );
+                    change = change.max(c);
+                }
+                change
             })
             .reduce(|| 0f32, f32::max);
         tau *= theta;
@@ -643,7 +704,20 @@ mod tests {
     fn fast_weighted_rof_equals_the_plain_one() {
         let mut rng = crate::test_rng::Lcg(99);
         let mut next = || rng.next();
-        for &(w, h) in &[(37, 23), (1, 9), (9, 1), (2, 2), (64, 3)] {
+        // Frames of one band of the sweep and of several (32 rows a band), a last band of
+        // one row, bands of one column.
+        for &(w, h) in &[
+            (37, 23),
+            (1, 9),
+            (9, 1),
+            (2, 2),
+            (64, 3),
+            (29, 97),
+            (17, 65),
+            (1, 70),
+            (41, 32),
+            (23, 33),
+        ] {
             let u = Plane::from_vec(w, h, (0..w * h).map(|_| 20.0 * next()).collect());
             // Some zero weights (free pixels): the unaccelerated branch.
             let c: Vec<f32> = (0..w * h)
