@@ -155,6 +155,22 @@ impl LumaCodes {
         codes_to_luma(&self.data[y * w..(y + 1) * w], scale, out);
     }
 
+    /// The mean of the luma the codes stand for: [`mean_luma`](crate::luminance::mean_luma)
+    /// of [`LumaCodes::to_plane`]`(1.0)` to the bit (converted and summed a piece at a time
+    /// in cache, [`LumaSum`](crate::luminance::LumaSum)), with no plane written.
+    pub fn mean(&self) -> f64 {
+        // A multiple of 8: every piece but the last fills whole lanes of the sum.
+        const PIECE: usize = 4096;
+        let mut sum = crate::luminance::LumaSum::new();
+        let mut piece = [0f32; PIECE];
+        for c in self.data.chunks(PIECE) {
+            let l = &mut piece[..c.len()];
+            codes_to_luma(c, 1.0, l);
+            sum.add(l);
+        }
+        sum.mean()
+    }
+
     /// The luma plane times `scale` (a pooled buffer, written in full).
     pub fn to_plane(&self, scale: f32) -> Plane {
         use rayon::prelude::*;
@@ -193,6 +209,10 @@ mod tests {
             crate::luminance::scale_in_place(&mut two_steps, scale);
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&codes.to_plane(scale).data), bits(&two_steps));
+            assert_eq!(
+                codes.mean().to_bits(),
+                crate::luminance::mean_luma(&codes.to_plane(1.0).data).to_bits()
+            );
             let mut row = vec![0f32; w];
             for y in 0..h {
                 codes.row_into(y, scale, &mut row);

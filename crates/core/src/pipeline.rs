@@ -360,12 +360,7 @@ fn stream_frames<T: Send>(
     let normalise = |mut fr: Frame, reference_mean: Option<f64>| -> (Frame, f32, f64) {
         // The decoder's sum where it kept one (the plane is scaled next: it would be stale).
         let mean = fr.luma_mean.take().unwrap_or_else(|| match &fr.codes {
-            Some(c) => {
-                let plane = c.to_plane(1.0);
-                let mean = mean_luma(&plane.data);
-                buffers::give_f32(plane.data);
-                mean
-            }
+            Some(c) => c.mean(),
             None => mean_luma(&fr.luma.data),
         });
         let factor = match (params.normalise_luminance, reference_mean) {

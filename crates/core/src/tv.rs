@@ -338,11 +338,12 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
                 let (bar_below, rest) = rest.split_at_mut(w);
                 let (px_above, py_above) = rest.split_at_mut(w);
                 // p of the row above, this iteration: its dual step again, on the copies.
-                if y0 > 0 {
+                let py_above: &[f32] = if y0 > 0 {
                     dual_row(px_above, py_above, bar_above, Some(&br[..w]), sigma);
+                    py_above
                 } else {
-                    py_above.copy_from_slice(&zeros);
-                }
+                    &zeros
+                };
                 // d̄ of row j + 1 of the band (as before this iteration), if any.
                 let dual = |j: usize, pxr: &mut [f32], pyr: &mut [f32], br: &[f32]| {
                     let below = if j + 1 < rows {
@@ -371,7 +372,7 @@ pub fn rof_weighted(u: &Plane, weights: &[f32], params: &RofParams) -> (Plane, R
                     let above = if j > 0 {
                         &pyr[(j - 1) * w..j * w]
                     } else {
-                        &py_above[..]
+                        py_above
                     };
                     let c = primal_row(
                         step,

@@ -508,28 +508,16 @@ fn grey_plane_to_luma(grey: &[u8]) -> (Vec<f32>, f64) {
     (luma, sum.mean())
 }
 
-/// The mean of the luma 8-bit grey codes stand for: [`grey_plane_to_luma`]'s mean, to the
-/// bit (the same pieces, summed in the same order), with no plane written.
-fn codes_mean(grey: &[u8]) -> f64 {
-    let mut sum = LumaSum::new();
-    let mut piece = [0f32; 4096];
-    for p in grey.chunks(4096) {
-        let l = &mut piece[..p.len()];
-        codes_to_luma(p, 1.0, l);
-        sum.add(l);
-    }
-    sum.mean()
-}
-
 /// A frame whose luma is kept as its 8-bit codes ([`Frame::codes`]), with its colour.
 fn coded_frame(width: usize, height: usize, mut codes: Vec<u8>, rgb: Option<Vec<u8>>) -> Frame {
     codes.truncate(width * height);
-    let mean = codes_mean(&codes);
+    let codes = LumaCodes::from_vec(width, height, codes);
     Frame {
         luma: Plane::new(0, 0, 0.0),
         rgb: rgb.map(|rgb| RgbImage::from_vec(width, height, rgb)),
-        luma_mean: Some(mean),
-        codes: Some(LumaCodes::from_vec(width, height, codes)),
+        // The same bits as grey_plane_to_luma's mean (the same pieces, in the same order).
+        luma_mean: Some(codes.mean()),
+        codes: Some(codes),
     }
 }
 
@@ -540,12 +528,11 @@ fn coded_frame(width: usize, height: usize, mut codes: Vec<u8>, rgb: Option<Vec<
 fn colour_jpeg_frame(width: usize, height: usize, rgb: Vec<u8>, y: Vec<u8>) -> Frame {
     let (luma, mean) = grey_plane_to_luma(&y);
     buffers::give_u8(y);
-    Frame {
-        luma: Plane::from_vec(width, height, luma),
-        rgb: Some(RgbImage::from_vec(width, height, rgb)),
-        luma_mean: Some(mean),
-        codes: None,
-    }
+    Frame::new(
+        Plane::from_vec(width, height, luma),
+        Some(RgbImage::from_vec(width, height, rgb)),
+        Some(mean),
+    )
 }
 
 fn to_frame(
