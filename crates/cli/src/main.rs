@@ -312,6 +312,11 @@ struct ParamArgs {
     /// Dual method: focus-measure window radius in px (default: scales with the frame size).
     #[arg(long)]
     radius: Option<usize>,
+    /// Dual method: follow the focus curves at every Nth pixel of every Nth row, each pixel
+    /// taking its block's depth and source frame (default: 1 up to a radius of 19 px, 2 from
+    /// 20, so 2 at 24 MP, 3 from 30).
+    #[arg(long)]
+    measure_stride: Option<usize>,
     /// Gray-level-variance window (odd).
     #[arg(long, default_value_t = 3)]
     window: usize,
@@ -384,6 +389,9 @@ impl ParamArgs {
             Method::Thesis => 1.0,
             Method::Dual => DUAL_THRESHOLD,
         });
+        if self.measure_stride == Some(0) {
+            bail!("--measure-stride must be at least 1");
+        }
         if !(threshold > 0.0) || !(self.beta > 0.0) || !(self.tau > 0.0) {
             bail!("--threshold, --beta and --tau must be positive");
         }
@@ -416,6 +424,7 @@ impl ParamArgs {
             lambda: self.lambda,
             operator,
             radius: self.radius,
+            measure_stride: self.measure_stride,
             align: !self.no_align,
             edge_median: !self.no_median,
             region_edges: !self.no_textureless_edges,

@@ -56,3 +56,64 @@ fn recovers_the_simulated_magnification_and_improves_depth() {
     eprintln!("mae with alignment {a:.3} steps, without {u:.3}");
     assert!(a < u, "alignment must improve depth: {a} vs {u}");
 }
+
+/// Following the focus curves on a coarser grid (DepthParams::measure_stride) while the
+/// breathing is registered, both for a dual bracketing and for its widest aperture alone as
+/// a plain stack (at f/22 alone nearly every pixel is unreliable, and filled): the grid's
+/// warps put each block where the frame's own warp puts its pixels, every pixel of a block
+/// takes the block's source frame and credibility, and depth stays within 0.05 steps of the
+/// full grid's, though this small frame's window (r = 2) is the narrowest there is. (With
+/// the grid's measures left unwarped the dual mean error is 0.249 steps against 0.170.)
+#[test]
+fn a_coarser_measure_grid_keeps_depth_under_breathing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("stack");
+    let mut config = dualbracket_sim::SimConfig::default();
+    config.camera.width = 360;
+    config.camera.height = 240;
+    config.bracket.n_focus = 12;
+    config.bracket.f_numbers = dualbracket_sim::canon_f_numbers(3);
+    dualbracket_sim::write_stack(&dir, &config, None).unwrap();
+    let stack = Stack::open(&dir).unwrap();
+    let gt_index = dualbracket_io::decode::read_tiff_f32(&dir.join("gt_focus_index.tiff")).unwrap();
+    let plain = dualbracket_core::source::Subset {
+        inner: &stack,
+        focus: (0..stack.n_focus).collect(),
+        apertures: vec![0],
+    };
+    let sources: [(&str, &dyn dualbracket_core::source::FrameSource); 2] =
+        [("dual", &stack), ("plain", &plain)];
+    for (what, source) in sources {
+        let run = |stride| {
+            let params = DepthParams {
+                measure_stride: Some(stride),
+                ..DepthParams::default()
+            };
+            estimate_depth(source, &params, &NoProgress).unwrap()
+        };
+        let mae = |r: &dualbracket_core::DepthResult| {
+            dualbracket_core::metrics::step_metrics(&r.focus_index, &gt_index, None, 0).mae_steps
+        };
+        let full = run(1);
+        assert!(full.alignment_px.unwrap() >= dualbracket_core::pipeline::MIN_ALIGN_PX);
+        for stride in [2usize, 3] {
+            let coarse = run(stride);
+            let (f, c) = (mae(&full), mae(&coarse));
+            eprintln!("{what}: mae on every pixel {f:.3} steps, at stride {stride} {c:.3}");
+            assert!(c < f + 0.05, "{what}, stride {stride}: {c} against {f}");
+            let w = coarse.width;
+            for (i, &src) in coarse.source_frame.iter().enumerate() {
+                let (x, y) = (i % w, i / w);
+                let corner = (y / stride * stride) * w + x / stride * stride;
+                assert_eq!(
+                    src, coarse.source_frame[corner],
+                    "{what} s {stride} ({x}, {y})"
+                );
+                assert_eq!(
+                    coarse.credibility.data[i].to_bits(),
+                    coarse.credibility.data[corner].to_bits()
+                );
+            }
+        }
+    }
+}

@@ -11,6 +11,7 @@
 
 use rayon::prelude::*;
 
+use crate::focus_measure::SampleGrid;
 use crate::image::{LumaCodes, Plane, RgbImage};
 
 /// x_frame = c + scale · (x_ref − c) + (tx, ty).
@@ -43,6 +44,25 @@ impl Similarity {
             scale: self.scale,
             tx: self.tx / factor,
             ty: self.ty / factor,
+        }
+    }
+
+    /// The same transform of a `width` × `height` frame on the points of `grid` (its
+    /// coordinates: point i at pixel `grid.at(i)`), about the grid's own centre, as
+    /// [`Resampler::new`] takes it for a plane of the grid's size.
+    pub fn on_grid(&self, grid: &SampleGrid) -> Similarity {
+        let s = grid.stride as f64;
+        let o = ((grid.stride - 1) / 2) as f64;
+        let (cx, cy) = centre(grid.width, grid.height);
+        let (gx, gy) = centre(grid.cols(), grid.rows());
+        // x_frame = c + a (p − c) + t at p = s g + o is, in grid coordinates (x − o) / s,
+        // c' + a (g − c') + t / s about c' = (c − o) / s; about the grid's centre the
+        // translation takes (1 − a)(c' − centre) more.
+        let t = |t: f64, c: f64, g: f64| t / s + (1.0 - self.scale) * ((c - o) / s - g);
+        Similarity {
+            scale: self.scale,
+            tx: t(self.tx, cx, gx),
+            ty: t(self.ty, cy, gy),
         }
     }
 
@@ -961,6 +981,36 @@ impl StepRegistration {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A similarity on a grid moves each grid point where the similarity moves its pixel,
+    /// in grid coordinates: interior points, strides 1 to 4, odd and even frame sizes.
+    #[test]
+    fn a_similarity_on_a_grid_moves_its_points_as_their_pixels() {
+        let sim = Similarity {
+            scale: 0.9931,
+            tx: 3.7,
+            ty: -2.25,
+        };
+        for (w, h) in [(6000usize, 4000usize), (721, 481), (64, 9)] {
+            for stride in 1..=4 {
+                let grid = SampleGrid::new(w, h, stride);
+                let on = sim.on_grid(&grid);
+                let (cx, cy) = centre(w, h);
+                let (gx, gy) = centre(grid.cols(), grid.rows());
+                let o = ((stride - 1) / 2) as f64;
+                for (i, j) in [(0usize, 0usize), (1, 1), (grid.cols() / 2, grid.rows() / 2)] {
+                    let (px, py) = (grid.at(i, w) as f64, grid.at(j, h) as f64);
+                    let (fx, fy) = sim.apply(px, py, cx, cy);
+                    let (ex, ey) = ((fx - o) / stride as f64, (fy - o) / stride as f64);
+                    let (qx, qy) = on.apply(i as f64, j as f64, gx, gy);
+                    assert!(
+                        (qx - ex).abs() < 1e-9 && (qy - ey).abs() < 1e-9,
+                        "{w}x{h} s {stride}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn normal_equations_rows_equal_the_plain_sums() {

@@ -244,6 +244,95 @@ mod tests {
         }
     }
 
+    /// On a coarser grid the measure is the full measure at the grid's points, to the bit:
+    /// every operator, both box-sum paths and no box, strides that do and do not divide the
+    /// frame (partial blocks at the right and bottom), frames of several pieces and bands,
+    /// from a plane and from codes.
+    #[test]
+    fn the_measure_on_a_grid_is_the_full_measure_at_its_points() {
+        let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for (w, h) in [
+            (61usize, 43usize),
+            (1, 7),
+            (7, 1),
+            (2, 2),
+            (37, 700),
+            (250, 411),
+        ] {
+            let mut rng = crate::test_rng::Lcg((w * h + 1) as u64);
+            let data = (0..w * h).map(|_| (rng.next() * 256.0) as u8).collect();
+            let codes = LumaCodes::from_vec(w, h, data);
+            let plane = codes.to_plane(0.913);
+            for op in [
+                Operator::ModifiedLaplacian,
+                Operator::GrayLevelVariance,
+                Operator::Tenengrad,
+            ] {
+                for radius in [0usize, 3, 7, 25] {
+                    let full = focus_measure(&plane, op, radius);
+                    for stride in [1usize, 2, 3, 4] {
+                        let grid = SampleGrid::new(w, h, stride);
+                        let want = grid.sample_plane(&full);
+                        assert_eq!((want.width, want.height), (grid.cols(), grid.rows()));
+                        let of_plane = focus_measure_on_grid(&plane, op, radius, grid);
+                        assert_eq!(
+                            bits(&of_plane),
+                            bits(&want),
+                            "{op:?} {w}x{h} r {radius} s {stride}"
+                        );
+                        let of_codes =
+                            focus_measure_of_codes_on_grid(&codes, 0.913, op, radius, grid);
+                        assert_eq!(
+                            bits(&of_codes),
+                            bits(&want),
+                            "{op:?} {w}x{h} r {radius} s {stride}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A grid's points lie in their blocks (at the block's centre where the block is whole
+    /// and odd), every pixel expands from the point of its block, and a grid of stride 1 is
+    /// the frame itself.
+    #[test]
+    fn grid_points_sample_their_blocks_and_expand_back_over_them() {
+        let g = SampleGrid::new(7, 5, 3);
+        assert_eq!((g.cols(), g.rows()), (3, 2));
+        assert_eq!(
+            (0..3).map(|i| g.at(i, 7)).collect::<Vec<_>>(),
+            vec![1, 4, 6]
+        );
+        assert_eq!((0..2).map(|j| g.at(j, 5)).collect::<Vec<_>>(), vec![1, 4]);
+        let g2 = SampleGrid::new(6, 4, 2);
+        assert_eq!(
+            (0..3).map(|i| g2.at(i, 6)).collect::<Vec<_>>(),
+            vec![0, 2, 4]
+        );
+        for (w, h, s) in [(7usize, 5usize, 3usize), (6, 4, 2), (9, 9, 1), (1, 1, 4)] {
+            let g = SampleGrid::new(w, h, s);
+            let values: Vec<u32> = (0..g.len() as u32).collect();
+            let mut out = vec![u32::MAX; w * h];
+            g.expand_into(&values, &mut out);
+            for y in 0..h {
+                for x in 0..w {
+                    let i = out[y * w + x] as usize;
+                    let (gi, gj) = (i % g.cols(), i / g.cols());
+                    assert_eq!((gi, gj), (x / s, y / s), "{w}x{h} s {s} at ({x}, {y})");
+                    assert_eq!(i, g.index(x, y));
+                    // The point its block is sampled at lies in that block.
+                    assert_eq!(g.cell(g.at(gi, w)), gi);
+                    assert_eq!(g.cell(g.at(gj, h)), gj);
+                }
+            }
+        }
+        let p = pseudo_random_plane(9, 7, 2);
+        assert_eq!(SampleGrid::full(9, 7).sample_plane(&p).data, p.data);
+        assert_eq!(SampleGrid::for_radius(6000, 4000, 25).stride, 2);
+        assert_eq!(SampleGrid::for_radius(720, 480, 3).stride, 1);
+    }
+
     /// A row's window means with AVX2 (the segments' sums in the lanes of a vector) are the
     /// baseline's, to the bit: rows whose segments are and are not a multiple of 4 long, and
     /// windows the segments hold or do not.
@@ -549,10 +638,29 @@ pub fn box_mean_of_row_streams<R: FnMut(usize, &mut [f32])>(
     radius: usize,
     stream: impl Fn() -> R + Sync,
 ) -> Plane {
+    box_mean_on_grid(SampleGrid::full(w, h), radius, stream)
+}
+
+/// [`box_mean_of_row_streams`] at the points of `grid` only: the plane of
+/// [`SampleGrid::sample_plane`] of the full box mean, bit for bit.
+pub fn box_mean_on_grid<R: FnMut(usize, &mut [f32])>(
+    grid: SampleGrid,
+    radius: usize,
+    stream: impl Fn() -> R + Sync,
+) -> Plane {
+    let (w, h) = (grid.width, grid.height);
+    if grid.stride > 1 && (radius <= DIRECT_MAX_RADIUS || w == 0 || h == 0) {
+        // Narrow windows are measured on the full grid (the default grid is the full one
+        // there; see SampleGrid::for_radius).
+        return grid.sample_plane(&box_mean_on_grid(SampleGrid::full(w, h), radius, stream));
+    }
     if radius > 0 && w > 0 && h > 0 && radius <= DIRECT_MAX_RADIUS {
         return box_mean_direct(w, h, radius, stream);
     }
     if radius == 0 || w == 0 || h == 0 {
+        if grid.stride > 1 {
+            return grid.sample_plane(&box_mean_on_grid(SampleGrid::full(w, h), 0, stream));
+        }
         // Written in full: a pooled buffer needs no zeroing.
         let mut out = crate::buffers::take_f32(w * h);
         out.par_chunks_mut(w.max(1))
@@ -560,10 +668,126 @@ pub fn box_mean_of_row_streams<R: FnMut(usize, &mut [f32])>(
             .for_each_init(&stream, |row, (y, o)| row(y, o));
         return Plane::from_vec(w, h, out);
     }
-    box_mean_running(w, h, radius, stream)
+    box_mean_running(grid, radius, stream)
 }
 
-/// [`box_mean_of_rows`] for wide windows, by running sums: per row the horizontal window
+/// Where a measure is evaluated: the centre of each `stride` × `stride` block of a
+/// `width` × `height` frame (of its first half, for an even stride; the blocks at the right
+/// and bottom may be partial and are sampled within the frame). Stride 1 is every pixel.
+///
+/// A wide focus window's measure is smooth at the scale of the window, so its curves and
+/// their peaks need not be followed at every pixel: at 24 MP (r = 25, a 51-pixel window)
+/// every second pixel of every second row still samples each window 25 times across.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SampleGrid {
+    pub width: usize,
+    pub height: usize,
+    pub stride: usize,
+}
+
+impl SampleGrid {
+    /// Every pixel.
+    pub fn full(width: usize, height: usize) -> Self {
+        SampleGrid {
+            width,
+            height,
+            stride: 1,
+        }
+    }
+
+    pub fn new(width: usize, height: usize, stride: usize) -> Self {
+        SampleGrid {
+            width,
+            height,
+            stride: stride.max(1),
+        }
+    }
+
+    /// The default grid of a window of radius `r`: a stride of one per [`RADIUS_PER_STRIDE`]
+    /// pixels of radius (every pixel below that).
+    pub fn for_radius(width: usize, height: usize, r: usize) -> Self {
+        Self::new(width, height, r / RADIUS_PER_STRIDE)
+    }
+
+    /// Grid points across.
+    pub fn cols(&self) -> usize {
+        self.width.div_ceil(self.stride)
+    }
+
+    /// Grid points down.
+    pub fn rows(&self) -> usize {
+        self.height.div_ceil(self.stride)
+    }
+
+    /// Grid points.
+    pub fn len(&self) -> usize {
+        self.cols() * self.rows()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The pixel of an axis of `n` pixels that grid point `i` samples.
+    #[inline]
+    pub fn at(&self, i: usize, n: usize) -> usize {
+        (self.stride * i + (self.stride - 1) / 2).min(n.saturating_sub(1))
+    }
+
+    /// The grid point whose block holds pixel `x` (of either axis).
+    #[inline]
+    pub fn cell(&self, x: usize) -> usize {
+        x / self.stride
+    }
+
+    /// The grid point whose block holds pixel (x, y), as an index into a grid plane.
+    #[inline]
+    pub fn index(&self, x: usize, y: usize) -> usize {
+        self.cell(y) * self.cols() + self.cell(x)
+    }
+
+    /// `full` (the frame's size) at the grid points.
+    pub fn sample_plane(&self, full: &Plane) -> Plane {
+        assert_eq!((full.width, full.height), (self.width, self.height));
+        if self.stride == 1 {
+            return full.clone();
+        }
+        let (gw, gh) = (self.cols(), self.rows());
+        let mut data = Vec::with_capacity(gw * gh);
+        for j in 0..gh {
+            let row = &full.data[self.at(j, self.height) * self.width..];
+            data.extend((0..gw).map(|i| row[self.at(i, self.width)]));
+        }
+        Plane::from_vec(gw, gh, data)
+    }
+
+    /// A grid plane's values at every pixel of the frame, each pixel its block's value
+    /// (row by row in parallel, into `out`: `width` × `height`).
+    pub fn expand_into<T: Copy + Send + Sync>(&self, grid: &[T], out: &mut [T]) {
+        let (w, gw) = (self.width, self.cols());
+        assert_eq!(grid.len(), self.len());
+        assert_eq!(out.len(), w * self.height);
+        if w == 0 {
+            return;
+        }
+        let s = self.stride;
+        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let g = &grid[self.cell(y) * gw..][..gw];
+            if s == 1 {
+                row.copy_from_slice(g);
+                return;
+            }
+            for (block, &v) in row.chunks_mut(s).zip(g) {
+                block.fill(v);
+            }
+        });
+    }
+}
+
+/// See [`SampleGrid::for_radius`].
+pub const RADIUS_PER_STRIDE: usize = 10;
+
+/// [`box_mean_on_grid`] for wide windows, by running sums: per row the horizontal window
 /// means ([`row_window_means`]), and down the columns a running f64 sum of those rows,
 /// started afresh at every band of [`column_band`] rows (so that its rounding does not run
 /// on over the whole frame).
@@ -572,35 +796,54 @@ pub fn box_mean_of_row_streams<R: FnMut(usize, &mut [f32])>(
 /// column sums still need in a ring of `2r + 2` rows (1.2 MB for 6000-pixel rows at r = 25,
 /// within a core's cache), so no plane of them is ever written and read back; the `2r`
 /// rows a piece reads above its first band are computed by both pieces that read them.
+/// On a coarser grid the ring keeps the grid's columns only, and only the grid's rows are
+/// written out; every row still enters the column sums, at the same band starts, so each
+/// value is the full measure's to the bit.
 fn box_mean_running<R: FnMut(usize, &mut [f32])>(
-    w: usize,
-    h: usize,
+    grid: SampleGrid,
     r: usize,
     stream: impl Fn() -> R + Sync,
 ) -> Plane {
+    let (w, h, s) = (grid.width, grid.height, grid.stride);
+    let (gw, gh) = (grid.cols(), grid.rows());
     let inv = 1.0 / (2 * r + 1) as f64;
     let band = column_band(r);
-    // A few pieces a thread, so that the threads' shares even out.
+    // A few pieces a thread, so that the threads' shares even out; whole bands, and a whole
+    // number of grid rows.
     let bands = h.div_ceil(band);
-    let piece = bands.div_ceil(4 * rayon::current_num_threads()).max(1) * band;
+    let piece = bands.div_ceil(4 * rayon::current_num_threads()).max(1) * band * s;
     let slots = 2 * r + 2;
+    // The columns the grid samples: from the first, every s-th, to the last.
+    let (first, last) = (grid.at(0, w), grid.at(gw - 1, w));
     #[derive(Default)]
     struct Scratch {
         pad: Vec<f32>,
+        means: Vec<f32>,
         ring: Vec<f32>,
         acc: Vec<f64>,
+        skipped: Vec<f32>,
     }
     // Written in full: a pooled buffer needs no zeroing.
-    let mut out = crate::buffers::take_f32(w * h);
-    out.par_chunks_mut(piece * w)
+    let mut out = crate::buffers::take_f32(gw * gh);
+    out.par_chunks_mut((piece / s) * gw)
         .enumerate()
-        .for_each_init(Scratch::default, |s, (p, chunk)| {
-            let Scratch { pad, ring, acc } = s;
+        .for_each_init(Scratch::default, |sc, (p, chunk)| {
+            let Scratch {
+                pad,
+                means,
+                ring,
+                acc,
+                skipped,
+            } = sc;
             let mut row = stream();
             pad.resize(w + 2 * r + 1, 0.0);
-            ring.resize(slots * w, 0.0);
-            acc.resize(w, 0.0);
-            let slot = |v: isize| v.rem_euclid(slots as isize) as usize * w;
+            ring.resize(slots * gw, 0.0);
+            acc.resize(gw, 0.0);
+            if s > 1 {
+                means.resize(w, 0.0);
+                skipped.resize(gw, 0.0);
+            }
+            let slot = |v: isize| v.rem_euclid(slots as isize) as usize * gw;
             // The horizontal means of (mirrored) row v into its slot of the ring.
             let mut horizontal = |ring: &mut [f32], v: isize| {
                 // pad[r + x] = row(x) for x in −r ..= w + r, mirrored outside the row.
@@ -612,14 +855,35 @@ fn box_mean_running<R: FnMut(usize, &mut [f32])>(
                     pad[r + x] = pad[r + mirror(x as isize, w)];
                 }
                 let at = slot(v);
-                row_window_means(pad, r, inv, &mut ring[at..at + w]);
+                if s == 1 {
+                    row_window_means(pad, r, inv, &mut ring[at..at + gw]);
+                } else {
+                    row_window_means(pad, r, inv, means);
+                    // Every s-th from the first point's, then the last point's (which the
+                    // frame's edge may have moved in).
+                    let dst = &mut ring[at..at + gw];
+                    for (o, &v) in dst.iter_mut().zip(means[first..].iter().step_by(s)) {
+                        *o = v;
+                    }
+                    dst[gw - 1] = means[last];
+                }
             };
-            let (p0, ri, rows) = (p * piece, r as isize, chunk.len() / w);
+            let p0 = p * piece;
+            let (ri, end) = (r as isize, (p0 + piece).min(h));
+            // The grid row that full row y is written to, if any.
+            let grid_row = |y: usize| {
+                let j = grid.cell(y);
+                (grid.at(j, h) == y).then(|| j - p0 / s)
+            };
             // The next row whose horizontal means the ring does not hold yet.
             let mut next = p0 as isize - ri;
-            for (j, o) in chunk.chunks_exact_mut(w).enumerate() {
-                let y = (p0 + j) as isize;
-                if (p0 + j) % band == 0 {
+            for yu in p0..end {
+                let y = yu as isize;
+                let o = match grid_row(yu) {
+                    Some(j) => &mut chunk[j * gw..(j + 1) * gw],
+                    None => &mut skipped[..],
+                };
+                if yu % band == 0 {
                     while next <= y + ri {
                         horizontal(ring, next);
                         next += 1;
@@ -627,10 +891,10 @@ fn box_mean_running<R: FnMut(usize, &mut [f32])>(
                     acc.fill(0.0);
                     for d in -ri..=ri {
                         let at = slot(y + d);
-                        column_add(acc, &ring[at..at + w]);
+                        column_add(acc, &ring[at..at + gw]);
                     }
                 }
-                if (p0 + j + 1) % band == 0 || j + 1 == rows {
+                if (yu + 1) % band == 0 || yu + 1 == end {
                     // The band's last row: its sum goes no further.
                     column_scale(acc, inv, o);
                     continue;
@@ -639,10 +903,10 @@ fn box_mean_running<R: FnMut(usize, &mut [f32])>(
                 horizontal(ring, y + ri + 1);
                 next = y + ri + 2;
                 let (add, sub) = (slot(y + ri + 1), slot(y - ri));
-                column_step(acc, &ring[add..add + w], &ring[sub..sub + w], inv, o);
+                column_step(acc, &ring[add..add + gw], &ring[sub..sub + gw], inv, o);
             }
         });
-    Plane::from_vec(w, h, out)
+    Plane::from_vec(gw, gh, out)
 }
 
 /// Rows a column running sum of [`box_mean_running`] runs over before it is started afresh
@@ -1071,9 +1335,16 @@ fn response_of_rows(u: &[f32], c: &[f32], d: &[f32], op: Operator, o: &mut [f32]
 /// A focus measure: `op` aggregated by a box mean of the given radius. The response is
 /// computed row by row straight into the box mean's horizontal pass, never as a plane.
 pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
+    focus_measure_on_grid(y, op, radius, SampleGrid::full(y.width, y.height))
+}
+
+/// [`focus_measure`] at the points of `grid` only (a plane of its size): the full measure's
+/// values there, bit for bit.
+pub fn focus_measure_on_grid(y: &Plane, op: Operator, radius: usize, grid: SampleGrid) -> Plane {
+    assert_eq!((grid.width, grid.height), (y.width, y.height), "grid size");
     let w = y.width;
     measure_with(
-        (w, y.height),
+        grid,
         op,
         radius,
         |yy, o| o.copy_from_slice(&y.data[yy * w..(yy + 1) * w]),
@@ -1085,8 +1356,25 @@ pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
 /// normalisation), with no luma plane: the rows are converted as the box mean reads them.
 /// The same bits as the measure of [`LumaCodes::to_plane`]`(scale)`.
 pub fn focus_measure_of_codes(codes: &LumaCodes, scale: f32, op: Operator, radius: usize) -> Plane {
-    measure_with(
+    let grid = SampleGrid::full(codes.width, codes.height);
+    focus_measure_of_codes_on_grid(codes, scale, op, radius, grid)
+}
+
+/// [`focus_measure_of_codes`] at the points of `grid` only, as [`focus_measure_on_grid`].
+pub fn focus_measure_of_codes_on_grid(
+    codes: &LumaCodes,
+    scale: f32,
+    op: Operator,
+    radius: usize,
+    grid: SampleGrid,
+) -> Plane {
+    assert_eq!(
+        (grid.width, grid.height),
         (codes.width, codes.height),
+        "grid size"
+    );
+    measure_with(
+        grid,
         op,
         radius,
         |yy, o| codes.row_into(yy, scale, o),
@@ -1097,10 +1385,10 @@ pub fn focus_measure_of_codes(codes: &LumaCodes, scale: f32, op: Operator, radiu
     )
 }
 
-/// The focus measure of a w × h luma whose row y `luma_row` writes, and whose response
-/// rows the streams from `responses` write (see [`box_mean_of_row_streams`]).
+/// The focus measure at the points of `grid` of a luma whose row y `luma_row` writes, and
+/// whose response rows the streams from `responses` write (see [`box_mean_of_row_streams`]).
 fn measure_with<R: FnMut(usize, &mut [f32])>(
-    (w, h): (usize, usize),
+    grid: SampleGrid,
     op: Operator,
     radius: usize,
     luma_row: impl Fn(usize, &mut [f32]) + Sync,
@@ -1108,22 +1396,23 @@ fn measure_with<R: FnMut(usize, &mut [f32])>(
 ) -> Plane {
     match op {
         Operator::GrayLevelVariance => {
-            let mean = box_mean_of_rows(w, h, radius, &luma_row);
-            let mean_sq = box_mean_of_rows(w, h, radius, |yy, o| {
+            let mean = box_mean_on_grid(grid, radius, || &luma_row);
+            let square = |yy: usize, o: &mut [f32]| {
                 luma_row(yy, o);
                 for v in o.iter_mut() {
                     *v = *v * *v;
                 }
-            });
+            };
+            let mean_sq = box_mean_on_grid(grid, radius, || square);
             let data = mean_sq
                 .data
                 .iter()
                 .zip(&mean.data)
                 .map(|(s, m)| (s - m * m).max(0.0))
                 .collect();
-            Plane::from_vec(w, h, data)
+            Plane::from_vec(mean.width, mean.height, data)
         }
-        _ => box_mean_of_row_streams(w, h, radius, responses),
+        _ => box_mean_on_grid(grid, radius, responses),
     }
 }
 

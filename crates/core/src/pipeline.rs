@@ -17,8 +17,8 @@ use crate::all_in_focus::{grey_to_rgb, luma_with_chroma, AllInFocus};
 use crate::buffers;
 use crate::credibility::{aperture_spread, unreliable_mask};
 use crate::focus_measure::{
-    auto_radius, focus_measure, focus_measure_of_codes, thesis_focus_measure, FocusMeasureParams,
-    Operator,
+    auto_radius, focus_measure_of_codes_on_grid, focus_measure_on_grid, thesis_focus_measure,
+    FocusMeasureParams, Operator, SampleGrid,
 };
 use crate::fusion::{fold_aperture_row, fuse, ApertureWeights};
 use crate::image::{Frame, Plane, RgbImage};
@@ -89,6 +89,12 @@ pub struct DepthParams {
     /// Dual method: focus operator and window radius (`None` = [`auto_radius`]).
     pub operator: Operator,
     pub radius: Option<usize>,
+    /// Dual method: the focus curves are followed at every `stride`-th pixel of every
+    /// `stride`-th row ([`SampleGrid`]; `None` = [`SampleGrid::for_radius`]: every pixel up
+    /// to a radius of 19, every second one from 20, so at 24 MP's radius of 25, every third
+    /// from 30). Each pixel takes its depth, credibility and source frame from the point of
+    /// its block.
+    pub measure_stride: Option<usize>,
     /// Dual method: register the focus steps against focus breathing.
     pub align: bool,
     /// Dual method: edge-aware fill, and the data confidence per unit of credibility.
@@ -146,6 +152,7 @@ impl Default for DepthParams {
             frames_in_flight: 2 * rayon::current_num_threads().max(1),
             operator: Operator::ModifiedLaplacian,
             radius: None,
+            measure_stride: None,
             align: true,
             edge_aware: EdgeAwareParams::default(),
             confidence_gain: 1.0,
@@ -1110,8 +1117,10 @@ struct PlainStep {
     /// The frame's focus measure, in its own geometry.
     measure: Plane,
     colour: Option<RgbImage>,
-    /// Into the reference geometry (None: used as it is).
+    /// Into the reference geometry (None: used as it is): the colour's, at every pixel.
     sampler: Option<Resampler>,
+    /// The measure's, on the measure's grid (None: the colour's, or used as it is).
+    grid_sampler: Option<Resampler>,
     /// The aperture's weight.
     weight: f32,
 }
@@ -1143,7 +1152,8 @@ fn plain_steps_pass(steps: &[PlainStep], tracker: &mut CurveTracker<FIT_HALF>) {
                 peaked,
             } = s;
             for st in steps {
-                let row = reference_row(&st.measure, st.sampler.as_ref(), y, warped, warp);
+                let sampler = st.grid_sampler.as_ref().or(st.sampler.as_ref());
+                let row = reference_row(&st.measure, sampler, y, warped, warp);
                 // The weight is 1 for the widest aperture (the thesis's 1/a), and 1 · v is v
                 // to the bit: the row as it is.
                 let row = if st.weight == 1.0 {
@@ -1175,20 +1185,20 @@ struct HeldColour {
 /// anew, so gathering a step's colour when it leaves the window of [`HELD_STEPS`] (and every
 /// held step at the end) gives each pixel the colour of its final source, as gathering at
 /// every new peak would, but a rising curve's colour is no longer gathered at every step.
-fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32]) {
+fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32], grid: SampleGrid) {
     // Every plain step has a colour (a source without one gives its grey as RGB), so a
     // pixel's last gather is its final source's.
     let Some(rgb) = &held.colour else {
         debug_assert!(false, "a plain step without colour");
         return;
     };
-    let w = aif.width;
+    let (w, gw, s) = (aif.width, grid.cols(), grid.stride);
     let k = held.k as u32;
     aif.data
         .par_chunks_mut(3 * w)
-        .zip(source_frame.par_chunks(w))
         .enumerate()
-        .for_each_init(Vec::new, |rgb_row, (y, (aif_row, src_row))| {
+        .for_each_init(Vec::new, |rgb_row, (y, aif_row)| {
+            let src_row = &source_frame[grid.cell(y) * gw..][..gw];
             let mut colour = ColourRow::new(rgb, held.sampler.as_ref(), y);
             // A step is the source of a few pixels of a row, in runs: pieces of the row
             // without one are passed over by a compare that vectorises.
@@ -1198,8 +1208,11 @@ fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32]) {
                     continue;
                 }
                 for (i, _) in piece.iter().enumerate().filter(|(_, &f)| f == k) {
-                    let x = p * PIECE + i;
-                    aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
+                    // The pixels of the grid point's block in this row.
+                    let x0 = (p * PIECE + i) * s;
+                    for x in x0..(x0 + s).min(w) {
+                        aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
+                    }
                 }
             }
         });
@@ -1236,6 +1249,7 @@ impl PlainFeed {
         last: bool,
         tracker: &mut CurveTracker<FIT_HALF>,
         aif: &mut RgbImage,
+        grid: SampleGrid,
     ) {
         if self.pending.len() + 1 < STEPS_PER_PASS && !last {
             self.pending.push(step);
@@ -1255,7 +1269,7 @@ impl PlainFeed {
         let keep = if last { 0 } else { HELD_STEPS };
         while self.held.len() > keep {
             let h = self.held.pop_front().expect("a held step");
-            gather_colour(&h, aif, &tracker.best_k);
+            gather_colour(&h, aif, &tracker.best_k, grid);
             if let Some(rgb) = h.colour {
                 buffers::give_u8(rgb.data);
             }
@@ -1326,6 +1340,13 @@ fn dual_pipeline(
     let weights = params.weights.weights(m);
     let mut timings = Vec::new();
     let t0 = Instant::now();
+    // Where the focus curves are followed (see DepthParams::measure_stride); the state of
+    // the pass is the grid's size, the images it gathers the frame's.
+    let grid = match params.measure_stride {
+        Some(stride) => SampleGrid::new(w, h, stride),
+        None => SampleGrid::for_radius(w, h, radius),
+    };
+    let (gw, gh, gpx, s) = (grid.cols(), grid.rows(), grid.len(), grid.stride);
 
     // Alignment streams with the frames: each focus step's narrowest aperture comes first
     // (after the reference frame), is registered to step 0 at a reduced resolution, and its
@@ -1349,8 +1370,10 @@ fn dual_pipeline(
     let (cx, cy) = crate::align::centre(w, h);
     let corner = cx.hypot(cy);
     let scale_up = (1usize << levels) as f64;
-    // The current step's resampler (None: its frames are used as they are).
+    // The current step's resampler (None: its frames are used as they are), and its
+    // measure's on a coarser grid.
     let mut step_sampler: Option<Resampler> = None;
+    let mut step_grid_sampler: Option<Resampler> = None;
 
     // One pass: per focus step, the aperture-weighted curve and, per pixel, the luma of the
     // aperture with the largest measure; at the step's last aperture the curve feeds the tracker.
@@ -1360,10 +1383,10 @@ fn dual_pipeline(
     // their first use; small ones here (another thread's allocations come from a heap of its
     // own, which the planes of the pass could not reuse). A plain stack's source frames are
     // its tracker's peaks, taken from it after the fit.
-    let source_px = if m > 1 { npx } else { 0 };
+    let source_px = if m > 1 { gpx } else { 0 };
     let build = move || {
         (
-            CurveTracker::<FIT_HALF>::new(w, h),
+            CurveTracker::<FIT_HALF>::new(gw, gh),
             buffers::filled(source_px, 0u32),
         )
     };
@@ -1374,7 +1397,7 @@ fn dual_pipeline(
     };
     // The per-step state exists with several apertures only: with one, the step's curve is
     // its frame's measure, and its best aperture that one.
-    let step_px = if m > 1 { npx } else { 0 };
+    let step_px = if m > 1 { gpx } else { 0 };
     // The state read before it is written is filled, not calloc'd (see buffers::filled).
     let mut combined = buffers::filled(step_px, 0f32);
     let mut step_best = buffers::filled(step_px, f32::NEG_INFINITY);
@@ -1452,11 +1475,11 @@ fn dual_pipeline(
             // bias the measure. The colour is sampled only where a pixel needs it.
             let (f, small) = match &fr.codes {
                 Some(c) => (
-                    focus_measure_of_codes(c, gain, params.operator, radius),
+                    focus_measure_of_codes_on_grid(c, gain, params.operator, radius, grid),
                     (aligning && narrowest(a)).then(|| downscale_codes(c, gain, levels)),
                 ),
                 None => (
-                    focus_measure(&fr.luma, params.operator, radius),
+                    focus_measure_on_grid(&fr.luma, params.operator, radius, grid),
                     (aligning && narrowest(a)).then(|| downscale(&fr.luma, levels)),
                 ),
             };
@@ -1501,14 +1524,19 @@ fn dual_pipeline(
                 let px = (s.scale - 1.0).abs() * corner + s.tx.hypot(s.ty);
                 alignment_px = alignment_px.max(px);
                 step_sampler = (px >= MIN_ALIGN_PX).then(|| Resampler::new(w, h, &s));
+                step_grid_sampler = (px >= MIN_ALIGN_PX && grid.stride > 1)
+                    .then(|| Resampler::new(gw, gh, &s.on_grid(&grid)));
                 step_warps.push((px >= MIN_ALIGN_PX).then_some(s));
                 alignment.push(s);
                 align_s += t.elapsed().as_secs_f64();
             }
             let sampler = &step_sampler;
-            match sampler {
-                Some(sm) => samples.record_by(k, a, |x, y| sm.sample(&f, x, y)),
-                None => samples.record(k, a, &f),
+            // The measure's own sampler: the frame's, or its grid's.
+            match step_grid_sampler.as_ref().or(sampler.as_ref()) {
+                Some(sm) => {
+                    samples.record_by(k, a, |x, y| sm.sample(&f, grid.cell(x), grid.cell(y)))
+                }
+                None => samples.record_by(k, a, |x, y| f.data[grid.index(x, y)]),
             }
             let wa = weights[a];
             if m == 1 {
@@ -1523,10 +1551,11 @@ fn dual_pipeline(
                     // With one aperture every frame is its step's first and sets its own
                     // sampler (when aligning), so the step takes it.
                     sampler: step_sampler.take(),
+                    grid_sampler: step_grid_sampler.take(),
                     weight: wa,
                 };
                 let (tracker, _) = state.get();
-                plain.push(step, k + 1 == n, tracker, &mut aif);
+                plain.push(step, k + 1 == n, tracker, &mut aif, grid);
                 return;
             }
             step_luma[a] = luma;
@@ -1536,17 +1565,18 @@ fn dual_pipeline(
             seen_in_step += 1;
             if seen_in_step < m {
                 // Row-parallel: every row's state is its own.
+                let measure_sampler = step_grid_sampler.as_ref().or(sampler.as_ref());
                 combined
-                    .par_chunks_mut(w)
-                    .zip(aperture_best[a].par_chunks_mut(w))
-                    .zip(aperture_k[a].par_chunks_mut(w))
-                    .zip(step_best.par_chunks_mut(w))
-                    .zip(step_a.par_chunks_mut(w))
+                    .par_chunks_mut(gw)
+                    .zip(aperture_best[a].par_chunks_mut(gw))
+                    .zip(aperture_k[a].par_chunks_mut(gw))
+                    .zip(step_best.par_chunks_mut(gw))
+                    .zip(step_a.par_chunks_mut(gw))
                     .enumerate()
                     .for_each_init(
                         || (Vec::new(), Vec::new()),
                         |(warped, scratch), (y, ((((comb, ap_best), ap_k), best), best_a))| {
-                            let row = reference_row(&f, sampler.as_ref(), y, warped, scratch);
+                            let row = reference_row(&f, measure_sampler, y, warped, scratch);
                             fold_aperture_row(
                                 row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
                             );
@@ -1566,41 +1596,55 @@ fn dual_pipeline(
                     (&'r mut [f32], &'r mut [f32], &'r mut [u16]),
                     (&'r mut [f32], &'r mut [u16]),
                 );
+                let measure_sampler = step_grid_sampler.as_ref().or(sampler.as_ref());
+                // Per grid row j: its state rows, and the rows of the images (aif_rows,
+                // l_rows) that its points' blocks cover.
                 let fused = |(warped, scratch, rgb_row, peaked): &mut RowScratch,
-                             y: usize,
+                             j: usize,
                              ((comb, ap_best, ap_k), (best, best_a)): StepRows<'_>,
                              mut curve: CurveRow<'_, FIT_HALF>,
-                             (aif_row, src_row): (&mut [u8], &mut [u32]),
-                             l_row: &mut [f32]| {
-                    let row = reference_row(&f, sampler.as_ref(), y, warped, scratch);
+                             (aif_rows, src_row): (&mut [u8], &mut [u32]),
+                             l_rows: &mut [f32]| {
+                    let row = reference_row(&f, measure_sampler, j, warped, scratch);
                     fold_aperture_row(
                         row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
                     );
                     // The curve's update, the whole row at once (branch-free), with the
-                    // pixels where it peaks anew flagged.
-                    peaked.resize(w, false);
+                    // points where it peaks anew flagged.
+                    peaked.resize(gw, false);
                     curve.step_row(comb, peaked);
-                    let mut colour = chroma
-                        .as_ref()
-                        .map(|rgb| ColourRow::new(rgb, sampler.as_ref(), y));
-                    for x in 0..w {
+                    for (g, x) in peaked.iter().zip(0..gw) {
                         // Where the curve peaks anew, and everywhere at the first step (so
                         // that a pixel whose curve never rises above −∞ or NaN still gets a
                         // colour: the first step's).
-                        if !peaked[x] && k > 0 {
-                            continue;
+                        if *g || k == 0 {
+                            src_row[x] = (k * m + best_a[x] as usize) as u32;
                         }
-                        let sa = best_a[x] as usize;
-                        let i = y * w + x;
-                        if let Some(colour) = colour.as_mut() {
-                            aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
+                    }
+                    for (dy, (aif_row, l_row)) in aif_rows
+                        .chunks_mut(3 * w)
+                        .zip(l_rows.chunks_mut(w))
+                        .enumerate()
+                    {
+                        let y = j * s + dy;
+                        let mut colour = chroma
+                            .as_ref()
+                            .map(|rgb| ColourRow::new(rgb, sampler.as_ref(), y));
+                        for x in 0..w {
+                            let i = grid.cell(x);
+                            if !peaked[i] && k > 0 {
+                                continue;
+                            }
+                            let sa = best_a[i] as usize;
+                            if let Some(colour) = colour.as_mut() {
+                                aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
+                            }
+                            l_row[x] = match (&lumas[sa], sampler) {
+                                (Some(luma), Some(sm)) => sm.sample(luma, x, y),
+                                (Some(luma), None) => luma.data[y * w + x],
+                                (None, _) => f32::NAN,
+                            };
                         }
-                        l_row[x] = match (&lumas[sa], sampler) {
-                            (Some(luma), Some(sm)) => sm.sample(luma, x, y),
-                            (Some(luma), None) => luma.data[i],
-                            (None, _) => f32::NAN,
-                        };
-                        src_row[x] = (k * m + sa) as u32;
                     }
                     comb.fill(0.0);
                     best.fill(f32::NEG_INFINITY);
@@ -1610,15 +1654,15 @@ fn dual_pipeline(
                 let l = aif_luma.as_mut().expect("several apertures keep the lumas");
                 let (tracker, source_frame) = state.get();
                 combined
-                    .par_chunks_mut(w)
-                    .zip(aperture_best[a].par_chunks_mut(w))
-                    .zip(aperture_k[a].par_chunks_mut(w))
-                    .zip(step_best.par_chunks_mut(w))
-                    .zip(step_a.par_chunks_mut(w))
+                    .par_chunks_mut(gw)
+                    .zip(aperture_best[a].par_chunks_mut(gw))
+                    .zip(aperture_k[a].par_chunks_mut(gw))
+                    .zip(step_best.par_chunks_mut(gw))
+                    .zip(step_a.par_chunks_mut(gw))
                     .zip(tracker.par_rows())
-                    .zip(aif.data.par_chunks_mut(3 * w))
-                    .zip(source_frame.par_chunks_mut(w))
-                    .zip(l.par_chunks_mut(w))
+                    .zip(aif.data.par_chunks_mut(3 * w * s))
+                    .zip(source_frame.par_chunks_mut(gw))
+                    .zip(l.par_chunks_mut(w * s))
                     .enumerate()
                     .for_each_init(
                         RowScratch::default,
@@ -1638,9 +1682,20 @@ fn dual_pipeline(
         },
     )?;
     let (mut tracker, mut source_frame) = state.into_inner();
-    // A plain stack's source frames are its curves' peaks (see plain_steps_pass), taken
-    // from the tracker once the fit has read them.
-    let sources: &[u32] = if m == 1 {
+    // A plain stack's source frames are its curves' peaks (see plain_steps_pass): on the
+    // frame's grid taken from the tracker once the fit has read them, else each pixel its
+    // block's, now.
+    if s > 1 {
+        let on_grid = if m == 1 {
+            &tracker.best_k
+        } else {
+            &source_frame
+        };
+        let mut full = buffers::filled(npx, 0u32);
+        grid.expand_into(on_grid, &mut full);
+        source_frame = full;
+    }
+    let sources: &[u32] = if m == 1 && s == 1 {
         &tracker.best_k
     } else {
         &source_frame
@@ -1695,16 +1750,36 @@ fn dual_pipeline(
     // Straight into the two maps: no pair vector (192 MB at 24 MP) and no second pass.
     // Per row: the fit in lanes (fit_mean_sigma_into), then the credibility per pixel.
     // Both written in full: the pooled planes of the pass will do (no fresh pages).
+    // On a coarser grid, per grid row the fit into scratch rows, then the rows of its
+    // blocks from them.
     let (mut initial, mut credibility) = (buffers::take_f32(npx), buffers::take_f32(npx));
+    #[derive(Default)]
+    struct FitRows {
+        means: Vec<f32>,
+        sigmas: Vec<f32>,
+        creds: Vec<f32>,
+    }
     initial
-        .par_chunks_mut(w)
-        .zip(credibility.par_chunks_mut(w))
+        .par_chunks_mut(w * s)
+        .zip(credibility.par_chunks_mut(w * s))
         .enumerate()
-        .for_each_init(Vec::new, |sigmas, (y, (mean_row, cred_row))| {
-            sigmas.resize(w, 0f32);
-            tracker.fit_mean_sigma_into(y * w, mean_row, sigmas);
-            for x in 0..w {
-                let i = y * w + x;
+        .for_each_init(FitRows::default, |fit, (j, (mean_rows, cred_rows))| {
+            let FitRows {
+                means,
+                sigmas,
+                creds,
+            } = fit;
+            let (mean_row, cred_row) = if s == 1 {
+                (&mut mean_rows[..], &mut cred_rows[..])
+            } else {
+                means.resize(gw, 0f32);
+                creds.resize(gw, 0f32);
+                (&mut means[..], &mut creds[..])
+            };
+            sigmas.resize(gw, 0f32);
+            tracker.fit_mean_sigma_into(j * gw, mean_row, sigmas);
+            for x in 0..gw {
+                let i = j * gw + x;
                 let (fit_mean, fit_sigma) = (mean_row[x], sigmas[x]);
                 let credibility = if m >= 3 {
                     // No per-pixel allocation: the apertures' argmax read in place, twice.
@@ -1727,9 +1802,18 @@ fn dual_pipeline(
                 };
                 cred_row[x] = credibility;
             }
+            if s > 1 {
+                for (out, row) in [(mean_rows, &*means), (cred_rows, &*creds)] {
+                    for out_row in out.chunks_mut(w) {
+                        for (block, &v) in out_row.chunks_mut(s).zip(row) {
+                            block.fill(v);
+                        }
+                    }
+                }
+            }
         });
     // Unmapped while the work below goes on (70–80 ms at 24 MP).
-    if m == 1 {
+    if m == 1 && s == 1 {
         source_frame = std::mem::take(&mut tracker.best_k);
     }
     let bytes = tracker.state_bytes();
@@ -1982,16 +2066,28 @@ mod plain_pass_tests {
     /// The plain feed (steps in pairs, colours gathered HELD_STEPS later) leaves the same
     /// tracker, colours and source frames as a plain per-pixel reference that feeds one step
     /// at a time and samples a pixel's colour at each new peak, with and without a warp, for
-    /// step counts that leave a pair short, NaN and −∞ measures included.
+    /// step counts that leave a pair short, NaN and −∞ measures included; on the full grid
+    /// and on coarser ones (a pixel's source is its block's point's, its colour its own).
     #[test]
     fn the_plain_feed_equals_one_step_at_a_time() {
         let (w, h) = (23, 17);
-        for n in [1, 2, 4, 5, 7, 9] {
+        for (n, stride) in [
+            (1, 1),
+            (2, 1),
+            (4, 1),
+            (5, 1),
+            (7, 1),
+            (9, 1),
+            (5, 2),
+            (9, 3),
+        ] {
+            let grid = SampleGrid::new(w, h, stride);
+            let (gw, gh) = (grid.cols(), grid.rows());
             let mut rng = Lcg(5 + n as u64);
             let make = |rng: &mut Lcg| -> Vec<PlainStep> {
                 (0..n)
                     .map(|k| {
-                        let measure = (0..w * h)
+                        let measure = (0..gw * gh)
                             .map(|_| match (rng.next() * 30.0) as u32 {
                                 0 => f32::NAN,
                                 1 => f32::NEG_INFINITY,
@@ -1999,45 +2095,46 @@ mod plain_pass_tests {
                             })
                             .collect();
                         let colour = (0..3 * w * h).map(|_| (rng.next() * 255.0) as u8).collect();
-                        let sampler = (k % 3 != 1).then(|| {
-                            let s = Similarity {
-                                scale: 1.0 + 0.01 * k as f64,
-                                tx: 0.3 * k as f64,
-                                ty: -0.2,
-                            };
-                            Resampler::new(w, h, &s)
-                        });
+                        let s = Similarity {
+                            scale: 1.0 + 0.01 * k as f64,
+                            tx: 0.3 * k as f64,
+                            ty: -0.2,
+                        };
+                        let warped = k % 3 != 1;
                         PlainStep {
                             k,
-                            measure: Plane::from_vec(w, h, measure),
+                            measure: Plane::from_vec(gw, gh, measure),
                             colour: Some(RgbImage::from_vec(w, h, colour)),
-                            sampler,
+                            sampler: warped.then(|| Resampler::new(w, h, &s)),
+                            grid_sampler: (warped && stride > 1)
+                                .then(|| Resampler::new(gw, gh, &s.on_grid(&grid))),
                             weight: 0.5 + k as f32,
                         }
                     })
                     .collect()
             };
             let steps = make(&mut rng);
-            // The reference: per step, the measure warped pixel by pixel, the per-pixel
-            // tracker update, and at each new peak (and everywhere at step 0) the pixel's
-            // source and its bilinear colour.
-            let mut t1 = CurveTracker::<FIT_HALF>::new(w, h);
+            // The reference: per step, the measure warped point by point, the per-point
+            // tracker update, and at each new peak (and everywhere at step 0) the source
+            // and the bilinear colour of the pixels of the point's block.
+            let mut t1 = CurveTracker::<FIT_HALF>::new(gw, gh);
             let mut a1 = RgbImage::new(w, h);
             let mut s1 = vec![u32::MAX; w * h];
             for st in &steps {
-                let warped: Vec<f32> = (0..w * h)
+                let measure_sampler = st.grid_sampler.as_ref().or(st.sampler.as_ref());
+                let warped: Vec<f32> = (0..gw * gh)
                     .map(|i| {
-                        let v = match &st.sampler {
-                            Some(sm) => sm.sample(&st.measure, i % w, i / w),
+                        let v = match measure_sampler {
+                            Some(sm) => sm.sample(&st.measure, i % gw, i / gw),
                             None => st.measure.data[i],
                         };
                         st.weight * v
                     })
                     .collect();
-                let mut peaked = vec![st.k == 0; w * h];
-                t1.update(&Plane::from_vec(w, h, warped), |i| peaked[i] = true);
+                let mut peaked = vec![st.k == 0; gw * gh];
+                t1.update(&Plane::from_vec(gw, gh, warped), |i| peaked[i] = true);
                 let rgb = st.colour.as_ref().unwrap();
-                for i in (0..w * h).filter(|&i| peaked[i]) {
+                for i in (0..w * h).filter(|&i| peaked[grid.index(i % w, i / w)]) {
                     s1[i] = st.k as u32;
                     let (x, y) = (i % w, i / w);
                     let c = match &st.sampler {
@@ -2047,12 +2144,12 @@ mod plain_pass_tests {
                     a1.data[3 * i..3 * i + 3].copy_from_slice(&c);
                 }
             }
-            let mut t2 = CurveTracker::<FIT_HALF>::new(w, h);
+            let mut t2 = CurveTracker::<FIT_HALF>::new(gw, gh);
             let mut a2 = RgbImage::new(w, h);
             let mut feed = PlainFeed::new();
             for st in make(&mut Lcg(5 + n as u64)) {
                 let last = st.k + 1 == n;
-                feed.push(st, last, &mut t2, &mut a2);
+                feed.push(st, last, &mut t2, &mut a2, grid);
             }
             assert!(feed.pending.is_empty() && feed.held.is_empty());
             let bits = |v: &[f32]| {
@@ -2061,6 +2158,7 @@ mod plain_pass_tests {
                     .collect::<Vec<_>>()
             };
             let flat = |v: &[[f32; FIT_HALF]]| bits(&v.concat());
+            let what = format!("{n} steps, stride {stride}");
             assert_eq!((t1.steps_seen, t2.steps_seen), (n, n));
             assert_eq!(t1.best_k, t2.best_k);
             assert_eq!(bits(&t1.best), bits(&t2.best));
@@ -2068,15 +2166,18 @@ mod plain_pass_tests {
             assert_eq!(flat(&t1.before), flat(&t2.before));
             assert_eq!(flat(&t1.after), flat(&t2.after));
             assert_eq!(flat(&t1.recent), flat(&t2.recent));
-            // The source frames are the curves' peaks.
-            assert_eq!(s1, t2.best_k, "{n} steps: source frames");
-            assert_eq!(a1.data, a2.data, "{n} steps: colours");
+            // The source frames are the curves' peaks, each pixel its block's.
+            let mut s2 = vec![0u32; w * h];
+            grid.expand_into(&t2.best_k, &mut s2);
+            assert_eq!(s1, s2, "{what}: source frames");
+            assert_eq!(a1.data, a2.data, "{what}: colours");
             // Every pixel has a source, the step of its peak wherever the curve has one
             // above −∞.
             assert!(s1.iter().all(|&k| (k as usize) < n));
             for i in 0..w * h {
-                if t1.best[i] > f32::NEG_INFINITY {
-                    assert_eq!(s1[i], t1.best_k[i], "pixel {i}");
+                let g = grid.index(i % w, i / w);
+                if t1.best[g] > f32::NEG_INFINITY {
+                    assert_eq!(s1[i], t1.best_k[g], "{what}: pixel {i}");
                 }
             }
         }
