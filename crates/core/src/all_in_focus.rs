@@ -91,10 +91,98 @@ pub fn luma_with_chroma(luma: f32, rgb: [u8; 3], factor: f32) -> [u8; 3] {
     [r, g, b].map(|c| (c + 0.5).clamp(0.0, 255.0) as u8)
 }
 
+crate::avx2_kernel! {
+/// One row of the dual method's all-in-focus image composed in place: pixel x's colour
+/// (`row[3x..3x + 3]`, 8-bit, from the narrowest aperture of its source frame `sources[x]`)
+/// becomes [`luma_with_chroma`] of it with luma `lumas[x]` where given and not NaN, else its
+/// own luma ([`crate::luminance::luma_rgb8`]) times the factor, and factor
+/// `factors[sources[x]]`. The same operations per pixel, in lanes of 8 (so that they
+/// vectorise), so the same bits.
+pub fn compose_row(row: &mut [u8], sources: &[u32], factors: &[f32], lumas: Option<&[f32]>) {
+    const L: usize = 8;
+    let n = sources.len();
+    let luma_of = |x: usize, c: [u8; 3], f: f32| -> f32 {
+        match lumas {
+            Some(l) if !l[x].is_nan() => l[x],
+            _ => crate::luminance::luma_rgb8(c[0], c[1], c[2]) * f,
+        }
+    };
+    let whole = n / L * L;
+    for x0 in (0..whole).step_by(L) {
+        let px = &mut row[3 * x0..3 * (x0 + L)];
+        let (mut r, mut g, mut b, mut f, mut l) = ([0f32; L], [0f32; L], [0f32; L], [0f32; L], [0f32; L]);
+        for j in 0..L {
+            f[j] = factors[sources[x0 + j] as usize];
+            let c = [px[3 * j], px[3 * j + 1], px[3 * j + 2]];
+            l[j] = luma_of(x0 + j, c, f[j]);
+            (r[j], g[j], b[j]) = (c[0] as f32 * f[j], c[1] as f32 * f[j], c[2] as f32 * f[j]);
+        }
+        for j in 0..L {
+            let y = W_R * r[j] + W_G * g[j] + W_B * b[j];
+            let (dr, db) = (r[j] - y, b[j] - y);
+            let y = 255.0 * l[j];
+            (r[j], b[j]) = (y + dr, y + db);
+            g[j] = (y - W_R * r[j] - W_B * b[j]) / W_G;
+        }
+        for j in 0..L {
+            px[3 * j] = (r[j] + 0.5).clamp(0.0, 255.0) as u8;
+            px[3 * j + 1] = (g[j] + 0.5).clamp(0.0, 255.0) as u8;
+            px[3 * j + 2] = (b[j] + 0.5).clamp(0.0, 255.0) as u8;
+        }
+    }
+    for x in whole..n {
+        let f = factors[sources[x] as usize];
+        let c = [row[3 * x], row[3 * x + 1], row[3 * x + 2]];
+        let out = luma_with_chroma(luma_of(x, c, f), c, f);
+        row[3 * x..3 * x + 3].copy_from_slice(&out);
+    }
+}
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::luminance::luma_rgb8;
+
+    /// A composed row is luma_with_chroma per pixel, to the bit, in both kernel copies:
+    /// with lumas (NaN ones among them) and without, rows that are and are not whole lanes.
+    #[test]
+    fn composed_rows_are_luma_with_chroma_per_pixel() {
+        let mut rng = crate::test_rng::Lcg(11);
+        let factors: Vec<f32> = (0..7).map(|_| 0.8 + 0.4 * rng.next()).collect();
+        for n in [1usize, 7, 8, 9, 45] {
+            let rgb: Vec<u8> = (0..3 * n).map(|_| (rng.next() * 256.0) as u8).collect();
+            let sources: Vec<u32> = (0..n).map(|_| (rng.next() * 7.0) as u32).collect();
+            let lumas: Vec<f32> = (0..n)
+                .map(|i| {
+                    if i % 3 == 0 {
+                        f32::NAN
+                    } else {
+                        1.1 * rng.next()
+                    }
+                })
+                .collect();
+            for with in [None, Some(&lumas[..])] {
+                let want: Vec<u8> = (0..n)
+                    .flat_map(|x| {
+                        let f = factors[sources[x] as usize];
+                        let c = [rgb[3 * x], rgb[3 * x + 1], rgb[3 * x + 2]];
+                        let l = match with {
+                            Some(l) if !l[x].is_nan() => l[x],
+                            _ => luma_rgb8(c[0], c[1], c[2]) * f,
+                        };
+                        luma_with_chroma(l, c, f)
+                    })
+                    .collect();
+                let mut fast = rgb.clone();
+                compose_row(&mut fast, &sources, &factors, with);
+                assert_eq!(fast, want, "{n} px, lumas {}", with.is_some());
+                let mut plain = rgb.clone();
+                crate::simd::plain(|| compose_row(&mut plain, &sources, &factors, with));
+                assert_eq!(plain, want, "{n} px, baseline");
+            }
+        }
+    }
 
     #[test]
     fn picks_the_sharpest_aperture_of_the_rounded_step() {

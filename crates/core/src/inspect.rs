@@ -187,32 +187,65 @@ pub fn range_mask(
     distances_m: Option<&[f64]>,
     far: Option<FarLimit>,
 ) -> Vec<u8> {
+    range_and_depth(initial, final_index, unreliable, n_focus, distances_m, far).0
+}
+
+/// [`range_mask`], and with focus distances the final depth in metres
+/// ([`FocusScale::distance_m`] of the final focus index; NaN out of range): one pass, each
+/// pixel's distance computed once for both.
+pub fn range_and_depth(
+    initial: &Plane,
+    final_index: &Plane,
+    unreliable: &[bool],
+    n_focus: usize,
+    distances_m: Option<&[f64]>,
+    far: Option<FarLimit>,
+) -> (Vec<u8>, Option<Plane>) {
     let last = n_focus.saturating_sub(1) as f32;
     let hyperfocal = far.map(|f| f.hyperfocal_m());
     let scale = distances_m.map(FocusScale::new);
-    (0..final_index.len())
-        .into_par_iter()
-        .map(|i| {
-            let d = final_index.data[i];
-            if !d.is_finite() {
-                return IN_RANGE;
-            }
-            let v = initial.data[i];
-            let measured = !unreliable[i] && v.is_finite();
-            if d <= END_MARGIN || (measured && v <= 0.0) {
-                return NEARER;
-            }
-            if d >= last - END_MARGIN || (measured && v >= last) {
-                return BEYOND;
-            }
-            if let (Some(scale), Some(h)) = (&scale, hyperfocal) {
-                if scale.distance_m(d as f64) > h {
-                    return BEYOND;
+    let (w, h) = (final_index.width, final_index.height);
+    let mut range = vec![IN_RANGE; w * h];
+    // Every pixel is written: a pooled buffer will do.
+    let mut depth = scale.as_ref().map(|_| crate::buffers::take_f32(w * h));
+    let row = w.max(1);
+    let classify = |i: usize| -> (u8, f32) {
+        let d = final_index.data[i];
+        let distance = || scale.as_ref().map_or(f64::NAN, |s| s.distance_m(d as f64));
+        if !d.is_finite() {
+            return (IN_RANGE, distance() as f32);
+        }
+        let v = initial.data[i];
+        let measured = !unreliable[i] && v.is_finite();
+        if d <= END_MARGIN || (measured && v <= 0.0) {
+            return (NEARER, f32::NAN);
+        }
+        if d >= last - END_MARGIN || (measured && v >= last) {
+            return (BEYOND, f32::NAN);
+        }
+        let m = distance();
+        if hyperfocal.is_some_and(|h| scale.is_some() && m > h) {
+            return (BEYOND, f32::NAN);
+        }
+        (IN_RANGE, m as f32)
+    };
+    match depth.as_mut() {
+        Some(depth) => range
+            .par_chunks_mut(row)
+            .zip(depth.par_chunks_mut(row))
+            .enumerate()
+            .for_each(|(y, (r, o))| {
+                for x in 0..r.len() {
+                    (r[x], o[x]) = classify(y * row + x);
                 }
+            }),
+        None => range.par_chunks_mut(row).enumerate().for_each(|(y, r)| {
+            for (x, f) in r.iter_mut().enumerate() {
+                *f = classify(y * row + x).0;
             }
-            IN_RANGE
-        })
-        .collect()
+        }),
+    }
+    (range, depth.map(|d| Plane::from_vec(w, h, d)))
 }
 
 #[cfg(test)]

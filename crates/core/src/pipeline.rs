@@ -13,7 +13,7 @@ use crate::align::{
     downscale, downscale_codes, lens_model_scales, levels_for, AlignParams, Resampler, Similarity,
     StepRegistration,
 };
-use crate::all_in_focus::{grey_to_rgb, luma_with_chroma, AllInFocus};
+use crate::all_in_focus::{compose_row, grey_to_rgb, AllInFocus};
 use crate::buffers;
 use crate::credibility::{aperture_spread, unreliable_mask};
 use crate::focus_measure::{
@@ -25,9 +25,9 @@ use crate::image::{Frame, Plane, RgbImage};
 use crate::inpaint::{
     edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
 };
-use crate::inspect::{range_mask, FarLimit, FocusSamples, IN_RANGE};
-use crate::luminance::{luma_rgb8, mean_luma, normalisation_factor, scale_in_place};
-use crate::optics::{FocusScale, COC_APS_C_M};
+use crate::inspect::{range_and_depth, FarLimit, FocusSamples};
+use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
+use crate::optics::COC_APS_C_M;
 use crate::peak::{CurveRow, CurveTracker, PeakTracker};
 use crate::refine::{weighted_median, MedianParams};
 use crate::source::{FrameSource, SourceError};
@@ -527,25 +527,7 @@ fn metres(
         }),
         _ => None,
     };
-    let range = range_mask(initial, focus_index, unreliable, n, dist.as_deref(), far);
-    let depth = dist.map(|dist| {
-        let scale = FocusScale::new(&dist);
-        // Every pixel is written: a pooled buffer will do.
-        let mut data = buffers::take_f32(focus_index.len());
-        data.par_chunks_mut(focus_index.width.max(1))
-            .zip(focus_index.data.par_chunks(focus_index.width.max(1)))
-            .zip(range.par_chunks(focus_index.width.max(1)))
-            .for_each(|((out, index), range)| {
-                for ((o, &d), &r) in out.iter_mut().zip(index).zip(range) {
-                    *o = if r == IN_RANGE {
-                        scale.distance_m(d as f64) as f32
-                    } else {
-                        f32::NAN
-                    };
-                }
-            });
-        Plane::from_vec(focus_index.width, focus_index.height, data)
-    });
+    let (range, depth) = range_and_depth(initial, focus_index, unreliable, n, dist.as_deref(), far);
     (depth, range)
 }
 
@@ -1711,16 +1693,8 @@ fn dual_pipeline(
         .par_chunks_mut(3 * w)
         .enumerate()
         .for_each(|(y, row)| {
-            for x in 0..w {
-                let i = y * w + x;
-                let c: [u8; 3] = row[3 * x..3 * x + 3].try_into().unwrap();
-                let factor = chroma_factor[sources[i] as usize];
-                let l = match &aif_luma {
-                    Some(l) if !l[i].is_nan() => l[i],
-                    _ => luma_rgb8(c[0], c[1], c[2]) * factor,
-                };
-                row[3 * x..3 * x + 3].copy_from_slice(&luma_with_chroma(l, c, factor));
-            }
+            let lumas = aif_luma.as_ref().map(|l| &l[y * w..(y + 1) * w]);
+            compose_row(row, &sources[y * w..(y + 1) * w], &chroma_factor, lumas);
         });
     drop(aif_luma);
     progress.ready(Ready::AllInFocus {
