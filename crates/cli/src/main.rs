@@ -312,9 +312,9 @@ struct ParamArgs {
     /// Dual method: focus-measure window radius in px (default: scales with the frame size).
     #[arg(long)]
     radius: Option<usize>,
-    /// Dual method: follow the focus curves at every Nth pixel of every Nth row, each pixel
-    /// taking its block's depth and source frame (default: 1 up to a radius of 19 px, 2 from
-    /// 20, so 2 at 24 MP, 3 from 30).
+    /// Dual method: follow the focus curves per block of N x N pixels, each pixel taking its
+    /// block's depth and source frame (default: 1 up to a radius of 19 px, 2 from 20, so 2
+    /// at 24 MP, 3 from 30).
     #[arg(long)]
     measure_stride: Option<usize>,
     /// Gray-level-variance window (odd).

@@ -47,12 +47,12 @@ impl Similarity {
         }
     }
 
-    /// The same transform of a `width` × `height` frame on the points of `grid` (its
-    /// coordinates: point i at pixel `grid.at(i)`), about the grid's own centre, as
-    /// [`Resampler::new`] takes it for a plane of the grid's size.
+    /// The same transform of a `width` × `height` frame on the blocks of `grid` (its
+    /// coordinates: block i centred at pixel s·i + [`SampleGrid::centre_offset`]), about the
+    /// grid's own centre, as [`Resampler::new`] takes it for a plane of the grid's size.
     pub fn on_grid(&self, grid: &SampleGrid) -> Similarity {
         let s = grid.stride as f64;
-        let o = ((grid.stride - 1) / 2) as f64;
+        let o = grid.centre_offset();
         let (cx, cy) = centre(grid.width, grid.height);
         let (gx, gy) = centre(grid.cols(), grid.rows());
         // x_frame = c + a (p − c) + t at p = s g + o is, in grid coordinates (x − o) / s,
@@ -982,8 +982,8 @@ impl StepRegistration {
 mod tests {
     use super::*;
 
-    /// A similarity on a grid moves each grid point where the similarity moves its pixel,
-    /// in grid coordinates: interior points, strides 1 to 4, odd and even frame sizes.
+    /// A similarity on a grid moves each block where the similarity moves its centre, in
+    /// grid coordinates: inner blocks, strides 1 to 4, odd and even frame sizes.
     #[test]
     fn a_similarity_on_a_grid_moves_its_points_as_their_pixels() {
         let sim = Similarity {
@@ -997,9 +997,9 @@ mod tests {
                 let on = sim.on_grid(&grid);
                 let (cx, cy) = centre(w, h);
                 let (gx, gy) = centre(grid.cols(), grid.rows());
-                let o = ((stride - 1) / 2) as f64;
+                let o = grid.centre_offset();
                 for (i, j) in [(0usize, 0usize), (1, 1), (grid.cols() / 2, grid.rows() / 2)] {
-                    let (px, py) = (grid.at(i, w) as f64, grid.at(j, h) as f64);
+                    let (px, py) = ((stride * i) as f64 + o, (stride * j) as f64 + o);
                     let (fx, fy) = sim.apply(px, py, cx, cy);
                     let (ex, ey) = ((fx - o) / stride as f64, (fy - o) / stride as f64);
                     let (qx, qy) = on.apply(i as f64, j as f64, gx, gy);

@@ -244,12 +244,13 @@ mod tests {
         }
     }
 
-    /// On a coarser grid the measure is the full measure at the grid's points, to the bit:
-    /// every operator, both box-sum paths and no box, strides that do and do not divide the
-    /// frame (partial blocks at the right and bottom), frames of several pieces and bands,
-    /// from a plane and from codes.
+    /// On a coarser grid the measure is the window mean, over 2q + 1 blocks each way
+    /// (mirrored at the borders in whole blocks), of the blocks' mean responses, as a plain
+    /// f64 reference computes it: every operator (the variance from the blocks' mean luma and
+    /// luma²), narrow and wide windows, strides that do and do not divide the frame, frames
+    /// of several pieces and bands; from codes the same bits as from their plane.
     #[test]
-    fn the_measure_on_a_grid_is_the_full_measure_at_its_points() {
+    fn the_measure_on_a_grid_is_the_window_mean_of_block_means() {
         let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         for (w, h) in [
             (61usize, 43usize),
@@ -268,48 +269,92 @@ mod tests {
                 Operator::GrayLevelVariance,
                 Operator::Tenengrad,
             ] {
+                // The responses a window averages: the luma and its square for the variance.
+                let responses: Vec<Vec<f64>> = match op {
+                    Operator::GrayLevelVariance => vec![
+                        plane.data.iter().map(|&v| v as f64).collect(),
+                        plane.data.iter().map(|&v| (v * v) as f64).collect(),
+                    ],
+                    _ => vec![pointwise_response(&plane, op)
+                        .data
+                        .iter()
+                        .map(|&v| v as f64)
+                        .collect()],
+                };
                 for radius in [0usize, 3, 7, 25] {
-                    let full = focus_measure(&plane, op, radius);
-                    for stride in [1usize, 2, 3, 4] {
+                    for stride in [2usize, 3, 4] {
                         let grid = SampleGrid::new(w, h, stride);
-                        let want = grid.sample_plane(&full);
-                        assert_eq!((want.width, want.height), (grid.cols(), grid.rows()));
-                        let of_plane = focus_measure_on_grid(&plane, op, radius, grid);
-                        assert_eq!(
-                            bits(&of_plane),
-                            bits(&want),
-                            "{op:?} {w}x{h} r {radius} s {stride}"
-                        );
+                        let (gw, gh, q) = (grid.cols(), grid.rows(), grid.block_radius(radius));
+                        let window = |resp: &[f64]| -> Vec<f64> {
+                            let block = |i: usize, j: usize| {
+                                let (xs, ys) = (
+                                    i * stride..((i + 1) * stride).min(w),
+                                    j * stride..((j + 1) * stride).min(h),
+                                );
+                                let n = (xs.len() * ys.len()) as f64;
+                                ys.flat_map(|y| xs.clone().map(move |x| (x, y)))
+                                    .map(|(x, y)| resp[y * w + x])
+                                    .sum::<f64>()
+                                    / n
+                            };
+                            let (qi, d) = (q as isize, (2 * q + 1) as f64);
+                            (0..gw * gh)
+                                .map(|g| {
+                                    let (i, j) = ((g % gw) as isize, (g / gw) as isize);
+                                    let mut sum = 0.0;
+                                    for dj in -qi..=qi {
+                                        for di in -qi..=qi {
+                                            sum += block(mirror(i + di, gw), mirror(j + dj, gh));
+                                        }
+                                    }
+                                    sum / (d * d)
+                                })
+                                .collect()
+                        };
+                        let want: Vec<f64> = match &responses[..] {
+                            [luma, square] => window(luma)
+                                .iter()
+                                .zip(window(square))
+                                .map(|(m, s)| (s - m * m).max(0.0))
+                                .collect(),
+                            [one] => window(one),
+                            _ => unreachable!(),
+                        };
+                        let got = focus_measure_on_grid(&plane, op, radius, grid);
+                        let what = format!("{op:?} {w}x{h} r {radius} s {stride}");
+                        assert_eq!((got.width, got.height), (gw, gh), "{what}");
+                        let scale = want.iter().fold(1e-3f64, |m, v| m.max(v.abs()));
+                        for (g, (&a, &b)) in got.data.iter().zip(&want).enumerate() {
+                            assert!(
+                                (a as f64 - b).abs() <= 2e-5 * scale,
+                                "{what} at {g}: {a} vs {b}"
+                            );
+                        }
                         let of_codes =
                             focus_measure_of_codes_on_grid(&codes, 0.913, op, radius, grid);
-                        assert_eq!(
-                            bits(&of_codes),
-                            bits(&want),
-                            "{op:?} {w}x{h} r {radius} s {stride}"
-                        );
+                        assert_eq!(bits(&of_codes), bits(&got), "{what}: codes");
+                        let baseline =
+                            crate::simd::plain(|| focus_measure_on_grid(&plane, op, radius, grid));
+                        assert_eq!(bits(&baseline), bits(&got), "{what}: baseline");
                     }
+                    let full = SampleGrid::full(w, h);
+                    assert_eq!(
+                        bits(&focus_measure_on_grid(&plane, op, radius, full)),
+                        bits(&focus_measure(&plane, op, radius))
+                    );
                 }
             }
         }
     }
 
-    /// A grid's points lie in their blocks (at the block's centre where the block is whole
-    /// and odd), every pixel expands from the point of its block, and a grid of stride 1 is
-    /// the frame itself.
+    /// A grid's blocks tile the frame (partial at the right and bottom), every pixel expands
+    /// from its block, and windows in blocks are as wide as the pixel window, or nearly.
     #[test]
-    fn grid_points_sample_their_blocks_and_expand_back_over_them() {
+    fn grid_blocks_tile_the_frame_and_expand_back_over_it() {
         let g = SampleGrid::new(7, 5, 3);
-        assert_eq!((g.cols(), g.rows()), (3, 2));
-        assert_eq!(
-            (0..3).map(|i| g.at(i, 7)).collect::<Vec<_>>(),
-            vec![1, 4, 6]
-        );
-        assert_eq!((0..2).map(|j| g.at(j, 5)).collect::<Vec<_>>(), vec![1, 4]);
-        let g2 = SampleGrid::new(6, 4, 2);
-        assert_eq!(
-            (0..3).map(|i| g2.at(i, 6)).collect::<Vec<_>>(),
-            vec![0, 2, 4]
-        );
+        assert_eq!((g.cols(), g.rows(), g.len()), (3, 2, 6));
+        assert_eq!(g.centre_offset(), 1.0);
+        assert_eq!(SampleGrid::new(6, 4, 2).centre_offset(), 0.5);
         for (w, h, s) in [(7usize, 5usize, 3usize), (6, 4, 2), (9, 9, 1), (1, 1, 4)] {
             let g = SampleGrid::new(w, h, s);
             let values: Vec<u32> = (0..g.len() as u32).collect();
@@ -318,17 +363,19 @@ mod tests {
             for y in 0..h {
                 for x in 0..w {
                     let i = out[y * w + x] as usize;
-                    let (gi, gj) = (i % g.cols(), i / g.cols());
-                    assert_eq!((gi, gj), (x / s, y / s), "{w}x{h} s {s} at ({x}, {y})");
+                    assert_eq!(
+                        (i % g.cols(), i / g.cols()),
+                        (x / s, y / s),
+                        "{w}x{h} s {s} ({x}, {y})"
+                    );
                     assert_eq!(i, g.index(x, y));
-                    // The point its block is sampled at lies in that block.
-                    assert_eq!(g.cell(g.at(gi, w)), gi);
-                    assert_eq!(g.cell(g.at(gj, h)), gj);
                 }
             }
         }
-        let p = pseudo_random_plane(9, 7, 2);
-        assert_eq!(SampleGrid::full(9, 7).sample_plane(&p).data, p.data);
+        let g2 = SampleGrid::new(6000, 4000, 2);
+        assert_eq!(g2.block_radius(25), 12);
+        assert_eq!(SampleGrid::new(10, 10, 3).block_radius(2), 0);
+        assert_eq!(SampleGrid::full(10, 10).block_radius(7), 7);
         assert_eq!(SampleGrid::for_radius(6000, 4000, 25).stride, 2);
         assert_eq!(SampleGrid::for_radius(720, 480, 3).stride, 1);
     }
@@ -638,29 +685,10 @@ pub fn box_mean_of_row_streams<R: FnMut(usize, &mut [f32])>(
     radius: usize,
     stream: impl Fn() -> R + Sync,
 ) -> Plane {
-    box_mean_on_grid(SampleGrid::full(w, h), radius, stream)
-}
-
-/// [`box_mean_of_row_streams`] at the points of `grid` only: the plane of
-/// [`SampleGrid::sample_plane`] of the full box mean, bit for bit.
-pub fn box_mean_on_grid<R: FnMut(usize, &mut [f32])>(
-    grid: SampleGrid,
-    radius: usize,
-    stream: impl Fn() -> R + Sync,
-) -> Plane {
-    let (w, h) = (grid.width, grid.height);
-    if grid.stride > 1 && (radius <= DIRECT_MAX_RADIUS || w == 0 || h == 0) {
-        // Narrow windows are measured on the full grid (the default grid is the full one
-        // there; see SampleGrid::for_radius).
-        return grid.sample_plane(&box_mean_on_grid(SampleGrid::full(w, h), radius, stream));
-    }
     if radius > 0 && w > 0 && h > 0 && radius <= DIRECT_MAX_RADIUS {
         return box_mean_direct(w, h, radius, stream);
     }
     if radius == 0 || w == 0 || h == 0 {
-        if grid.stride > 1 {
-            return grid.sample_plane(&box_mean_on_grid(SampleGrid::full(w, h), 0, stream));
-        }
         // Written in full: a pooled buffer needs no zeroing.
         let mut out = crate::buffers::take_f32(w * h);
         out.par_chunks_mut(w.max(1))
@@ -668,16 +696,99 @@ pub fn box_mean_on_grid<R: FnMut(usize, &mut [f32])>(
             .for_each_init(&stream, |row, (y, o)| row(y, o));
         return Plane::from_vec(w, h, out);
     }
-    box_mean_running(grid, radius, stream)
+    box_mean_running(w, h, radius, stream)
 }
 
-/// Where a measure is evaluated: the centre of each `stride` × `stride` block of a
-/// `width` × `height` frame (of its first half, for an even stride; the blocks at the right
-/// and bottom may be partial and are sampled within the frame). Stride 1 is every pixel.
+/// [`box_mean_of_rows`] for wide windows, by running sums: per row the horizontal window
+/// means ([`row_window_means`]), and down the columns a running f64 sum of those rows,
+/// started afresh at every band of [`column_band`] rows (so that its rounding does not run
+/// on over the whole frame).
+///
+/// Pieces of whole bands run in parallel. Each keeps the horizontal means of the rows its
+/// column sums still need in a ring of `2r + 2` rows (1.2 MB for 6000-pixel rows at r = 25,
+/// within a core's cache), so no plane of them is ever written and read back; the `2r`
+/// rows a piece reads above its first band are computed by both pieces that read them.
+fn box_mean_running<R: FnMut(usize, &mut [f32])>(
+    w: usize,
+    h: usize,
+    r: usize,
+    stream: impl Fn() -> R + Sync,
+) -> Plane {
+    let inv = 1.0 / (2 * r + 1) as f64;
+    let band = column_band(r);
+    // A few pieces a thread, so that the threads' shares even out.
+    let bands = h.div_ceil(band);
+    let piece = bands.div_ceil(4 * rayon::current_num_threads()).max(1) * band;
+    let slots = 2 * r + 2;
+    #[derive(Default)]
+    struct Scratch {
+        pad: Vec<f32>,
+        ring: Vec<f32>,
+        acc: Vec<f64>,
+    }
+    // Written in full: a pooled buffer needs no zeroing.
+    let mut out = crate::buffers::take_f32(w * h);
+    out.par_chunks_mut(piece * w)
+        .enumerate()
+        .for_each_init(Scratch::default, |s, (p, chunk)| {
+            let Scratch { pad, ring, acc } = s;
+            let mut row = stream();
+            pad.resize(w + 2 * r + 1, 0.0);
+            ring.resize(slots * w, 0.0);
+            acc.resize(w, 0.0);
+            let slot = |v: isize| v.rem_euclid(slots as isize) as usize * w;
+            // The horizontal means of (mirrored) row v into its slot of the ring.
+            let mut horizontal = |ring: &mut [f32], v: isize| {
+                // pad[r + x] = row(x) for x in −r ..= w + r, mirrored outside the row.
+                row(mirror(v, h), &mut pad[r..r + w]);
+                for i in 0..r {
+                    pad[i] = pad[r + mirror(i as isize - r as isize, w)];
+                }
+                for x in w..w + r + 1 {
+                    pad[r + x] = pad[r + mirror(x as isize, w)];
+                }
+                let at = slot(v);
+                row_window_means(pad, r, inv, &mut ring[at..at + w]);
+            };
+            let (p0, ri, rows) = (p * piece, r as isize, chunk.len() / w);
+            // The next row whose horizontal means the ring does not hold yet.
+            let mut next = p0 as isize - ri;
+            for (j, o) in chunk.chunks_exact_mut(w).enumerate() {
+                let y = (p0 + j) as isize;
+                if (p0 + j) % band == 0 {
+                    while next <= y + ri {
+                        horizontal(ring, next);
+                        next += 1;
+                    }
+                    acc.fill(0.0);
+                    for d in -ri..=ri {
+                        let at = slot(y + d);
+                        column_add(acc, &ring[at..at + w]);
+                    }
+                }
+                if (p0 + j + 1) % band == 0 || j + 1 == rows {
+                    // The band's last row: its sum goes no further.
+                    column_scale(acc, inv, o);
+                    continue;
+                }
+                // Row y + r + 1 takes the slot of row y − r − 1, which no sum needs any more.
+                horizontal(ring, y + ri + 1);
+                next = y + ri + 2;
+                let (add, sub) = (slot(y + ri + 1), slot(y - ri));
+                column_step(acc, &ring[add..add + w], &ring[sub..sub + w], inv, o);
+            }
+        });
+    Plane::from_vec(w, h, out)
+}
+
+/// Where a measure is evaluated: the `stride` × `stride` blocks of a `width` × `height`
+/// frame (those at the right and bottom may be partial), each measured over the window of
+/// whole blocks about it ([`focus_measure_on_grid`]) and standing at its centre. Stride 1 is
+/// every pixel.
 ///
 /// A wide focus window's measure is smooth at the scale of the window, so its curves and
 /// their peaks need not be followed at every pixel: at 24 MP (r = 25, a 51-pixel window)
-/// every second pixel of every second row still samples each window 25 times across.
+/// blocks of 2 × 2 still sample each window 25 times across.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SampleGrid {
     pub width: usize,
@@ -709,17 +820,17 @@ impl SampleGrid {
         Self::new(width, height, r / RADIUS_PER_STRIDE)
     }
 
-    /// Grid points across.
+    /// Blocks across.
     pub fn cols(&self) -> usize {
         self.width.div_ceil(self.stride)
     }
 
-    /// Grid points down.
+    /// Blocks down.
     pub fn rows(&self) -> usize {
         self.height.div_ceil(self.stride)
     }
 
-    /// Grid points.
+    /// Blocks.
     pub fn len(&self) -> usize {
         self.cols() * self.rows()
     }
@@ -728,37 +839,28 @@ impl SampleGrid {
         self.len() == 0
     }
 
-    /// The pixel of an axis of `n` pixels that grid point `i` samples.
-    #[inline]
-    pub fn at(&self, i: usize, n: usize) -> usize {
-        (self.stride * i + (self.stride - 1) / 2).min(n.saturating_sub(1))
+    /// Where a whole block's point lies from its first pixel, in pixels: its centre.
+    pub fn centre_offset(&self) -> f64 {
+        (self.stride - 1) as f64 / 2.0
     }
 
-    /// The grid point whose block holds pixel `x` (of either axis).
+    /// The window radius, in blocks, closest to a window of radius `r` pixels: 2q + 1 blocks
+    /// span about 2r + 1 pixels (q = 12 blocks of 2 for r = 25: 50 pixels for 51).
+    pub fn block_radius(&self, r: usize) -> usize {
+        let blocks = (2 * r + 1) as f64 / self.stride as f64;
+        ((blocks - 1.0) / 2.0).round().max(0.0) as usize
+    }
+
+    /// The block that holds pixel `x` (of either axis).
     #[inline]
     pub fn cell(&self, x: usize) -> usize {
         x / self.stride
     }
 
-    /// The grid point whose block holds pixel (x, y), as an index into a grid plane.
+    /// The block that holds pixel (x, y), as an index into a grid plane.
     #[inline]
     pub fn index(&self, x: usize, y: usize) -> usize {
         self.cell(y) * self.cols() + self.cell(x)
-    }
-
-    /// `full` (the frame's size) at the grid points.
-    pub fn sample_plane(&self, full: &Plane) -> Plane {
-        assert_eq!((full.width, full.height), (self.width, self.height));
-        if self.stride == 1 {
-            return full.clone();
-        }
-        let (gw, gh) = (self.cols(), self.rows());
-        let mut data = Vec::with_capacity(gw * gh);
-        for j in 0..gh {
-            let row = &full.data[self.at(j, self.height) * self.width..];
-            data.extend((0..gw).map(|i| row[self.at(i, self.width)]));
-        }
-        Plane::from_vec(gw, gh, data)
     }
 
     /// A grid plane's values at every pixel of the frame, each pixel its block's value
@@ -782,132 +884,58 @@ impl SampleGrid {
             }
         });
     }
+
+    /// The stream of the grid's rows of block means of the frame rows that `rows()`'s
+    /// streams give: row j is the mean of every block of frame rows s·j .. s·j + s (fewer at
+    /// the bottom), each block's pixels summed in order, rows first.
+    fn block_rows<'a, R: FnMut(usize, &mut [f32]) + 'a>(
+        &self,
+        rows: impl Fn() -> R + Sync + 'a,
+    ) -> impl Fn() -> Box<dyn FnMut(usize, &mut [f32]) + 'a> + Sync + 'a {
+        let grid = *self;
+        move || {
+            let mut row = rows();
+            let (w, h, s) = (grid.width, grid.height, grid.stride);
+            let (mut line, mut acc) = (vec![0f32; w], vec![0f32; w]);
+            Box::new(move |j: usize, out: &mut [f32]| {
+                let (y0, y1) = (s * j, (s * j + s).min(h));
+                row(y0, &mut acc);
+                for y in y0 + 1..y1 {
+                    row(y, &mut line);
+                    for (a, &v) in acc.iter_mut().zip(&line) {
+                        *a += v;
+                    }
+                }
+                block_means(&acc, s, (y1 - y0) as f32, out);
+            })
+        }
+    }
+}
+
+crate::avx2_kernel! {
+/// out[i] = the sum of `sums[s·i .. s·i + s]` (fewer at the end) over its count times `rows`.
+fn block_means(sums: &[f32], s: usize, rows: f32, out: &mut [f32]) {
+    let whole = sums.len() / s;
+    if s == 2 {
+        let inv = 1.0 / (2.0 * rows);
+        for (o, p) in out.iter_mut().zip(sums.chunks_exact(2)) {
+            *o = (p[0] + p[1]) * inv;
+        }
+    } else {
+        let inv = 1.0 / (s as f32 * rows);
+        for (o, p) in out.iter_mut().zip(sums.chunks_exact(s)) {
+            *o = p.iter().sum::<f32>() * inv;
+        }
+    }
+    if whole < out.len() {
+        let tail = &sums[whole * s..];
+        out[whole] = tail.iter().sum::<f32>() / (tail.len() as f32 * rows);
+    }
+}
 }
 
 /// See [`SampleGrid::for_radius`].
 pub const RADIUS_PER_STRIDE: usize = 10;
-
-/// [`box_mean_on_grid`] for wide windows, by running sums: per row the horizontal window
-/// means ([`row_window_means`]), and down the columns a running f64 sum of those rows,
-/// started afresh at every band of [`column_band`] rows (so that its rounding does not run
-/// on over the whole frame).
-///
-/// Pieces of whole bands run in parallel. Each keeps the horizontal means of the rows its
-/// column sums still need in a ring of `2r + 2` rows (1.2 MB for 6000-pixel rows at r = 25,
-/// within a core's cache), so no plane of them is ever written and read back; the `2r`
-/// rows a piece reads above its first band are computed by both pieces that read them.
-/// On a coarser grid the ring keeps the grid's columns only, and only the grid's rows are
-/// written out; every row still enters the column sums, at the same band starts, so each
-/// value is the full measure's to the bit.
-fn box_mean_running<R: FnMut(usize, &mut [f32])>(
-    grid: SampleGrid,
-    r: usize,
-    stream: impl Fn() -> R + Sync,
-) -> Plane {
-    let (w, h, s) = (grid.width, grid.height, grid.stride);
-    let (gw, gh) = (grid.cols(), grid.rows());
-    let inv = 1.0 / (2 * r + 1) as f64;
-    let band = column_band(r);
-    // A few pieces a thread, so that the threads' shares even out; whole bands, and a whole
-    // number of grid rows.
-    let bands = h.div_ceil(band);
-    let piece = bands.div_ceil(4 * rayon::current_num_threads()).max(1) * band * s;
-    let slots = 2 * r + 2;
-    // The columns the grid samples: from the first, every s-th, to the last.
-    let (first, last) = (grid.at(0, w), grid.at(gw - 1, w));
-    #[derive(Default)]
-    struct Scratch {
-        pad: Vec<f32>,
-        means: Vec<f32>,
-        ring: Vec<f32>,
-        acc: Vec<f64>,
-        skipped: Vec<f32>,
-    }
-    // Written in full: a pooled buffer needs no zeroing.
-    let mut out = crate::buffers::take_f32(gw * gh);
-    out.par_chunks_mut((piece / s) * gw)
-        .enumerate()
-        .for_each_init(Scratch::default, |sc, (p, chunk)| {
-            let Scratch {
-                pad,
-                means,
-                ring,
-                acc,
-                skipped,
-            } = sc;
-            let mut row = stream();
-            pad.resize(w + 2 * r + 1, 0.0);
-            ring.resize(slots * gw, 0.0);
-            acc.resize(gw, 0.0);
-            if s > 1 {
-                means.resize(w, 0.0);
-                skipped.resize(gw, 0.0);
-            }
-            let slot = |v: isize| v.rem_euclid(slots as isize) as usize * gw;
-            // The horizontal means of (mirrored) row v into its slot of the ring.
-            let mut horizontal = |ring: &mut [f32], v: isize| {
-                // pad[r + x] = row(x) for x in −r ..= w + r, mirrored outside the row.
-                row(mirror(v, h), &mut pad[r..r + w]);
-                for i in 0..r {
-                    pad[i] = pad[r + mirror(i as isize - r as isize, w)];
-                }
-                for x in w..w + r + 1 {
-                    pad[r + x] = pad[r + mirror(x as isize, w)];
-                }
-                let at = slot(v);
-                if s == 1 {
-                    row_window_means(pad, r, inv, &mut ring[at..at + gw]);
-                } else {
-                    row_window_means(pad, r, inv, means);
-                    // Every s-th from the first point's, then the last point's (which the
-                    // frame's edge may have moved in).
-                    let dst = &mut ring[at..at + gw];
-                    for (o, &v) in dst.iter_mut().zip(means[first..].iter().step_by(s)) {
-                        *o = v;
-                    }
-                    dst[gw - 1] = means[last];
-                }
-            };
-            let p0 = p * piece;
-            let (ri, end) = (r as isize, (p0 + piece).min(h));
-            // The grid row that full row y is written to, if any.
-            let grid_row = |y: usize| {
-                let j = grid.cell(y);
-                (grid.at(j, h) == y).then(|| j - p0 / s)
-            };
-            // The next row whose horizontal means the ring does not hold yet.
-            let mut next = p0 as isize - ri;
-            for yu in p0..end {
-                let y = yu as isize;
-                let o = match grid_row(yu) {
-                    Some(j) => &mut chunk[j * gw..(j + 1) * gw],
-                    None => &mut skipped[..],
-                };
-                if yu % band == 0 {
-                    while next <= y + ri {
-                        horizontal(ring, next);
-                        next += 1;
-                    }
-                    acc.fill(0.0);
-                    for d in -ri..=ri {
-                        let at = slot(y + d);
-                        column_add(acc, &ring[at..at + gw]);
-                    }
-                }
-                if (yu + 1) % band == 0 || yu + 1 == end {
-                    // The band's last row: its sum goes no further.
-                    column_scale(acc, inv, o);
-                    continue;
-                }
-                // Row y + r + 1 takes the slot of row y − r − 1, which no sum needs any more.
-                horizontal(ring, y + ri + 1);
-                next = y + ri + 2;
-                let (add, sub) = (slot(y + ri + 1), slot(y - ri));
-                column_step(acc, &ring[add..add + gw], &ring[sub..sub + gw], inv, o);
-            }
-        });
-    Plane::from_vec(gw, gh, out)
-}
 
 /// Rows a column running sum of [`box_mean_running`] runs over before it is started afresh
 /// (at least four windows).
@@ -1385,8 +1413,10 @@ pub fn focus_measure_of_codes_on_grid(
     )
 }
 
-/// The focus measure at the points of `grid` of a luma whose row y `luma_row` writes, and
-/// whose response rows the streams from `responses` write (see [`box_mean_of_row_streams`]).
+/// The focus measure on `grid` of a luma whose row y `luma_row` writes, and whose response
+/// rows the streams from `responses` write (see [`box_mean_of_row_streams`]). On a coarser
+/// grid the responses (the luma and its square, for the variance) are averaged over each
+/// block first, and the window is [`SampleGrid::block_radius`] whole blocks.
 fn measure_with<R: FnMut(usize, &mut [f32])>(
     grid: SampleGrid,
     op: Operator,
@@ -1394,25 +1424,38 @@ fn measure_with<R: FnMut(usize, &mut [f32])>(
     luma_row: impl Fn(usize, &mut [f32]) + Sync,
     responses: impl Fn() -> R + Sync,
 ) -> Plane {
+    let (w, h) = (grid.cols(), grid.rows());
+    let r = grid.block_radius(radius);
+    let coarse = grid.stride > 1;
     match op {
         Operator::GrayLevelVariance => {
-            let mean = box_mean_on_grid(grid, radius, || &luma_row);
             let square = |yy: usize, o: &mut [f32]| {
                 luma_row(yy, o);
                 for v in o.iter_mut() {
                     *v = *v * *v;
                 }
             };
-            let mean_sq = box_mean_on_grid(grid, radius, || square);
+            let (mean, mean_sq) = if coarse {
+                (
+                    box_mean_of_row_streams(w, h, r, grid.block_rows(|| &luma_row)),
+                    box_mean_of_row_streams(w, h, r, grid.block_rows(|| square)),
+                )
+            } else {
+                (
+                    box_mean_of_rows(w, h, r, &luma_row),
+                    box_mean_of_rows(w, h, r, square),
+                )
+            };
             let data = mean_sq
                 .data
                 .iter()
                 .zip(&mean.data)
                 .map(|(s, m)| (s - m * m).max(0.0))
                 .collect();
-            Plane::from_vec(mean.width, mean.height, data)
+            Plane::from_vec(w, h, data)
         }
-        _ => box_mean_on_grid(grid, radius, responses),
+        _ if coarse => box_mean_of_row_streams(w, h, r, grid.block_rows(responses)),
+        _ => box_mean_of_row_streams(w, h, r, responses),
     }
 }
 

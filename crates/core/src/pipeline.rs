@@ -89,11 +89,11 @@ pub struct DepthParams {
     /// Dual method: focus operator and window radius (`None` = [`auto_radius`]).
     pub operator: Operator,
     pub radius: Option<usize>,
-    /// Dual method: the focus curves are followed at every `stride`-th pixel of every
-    /// `stride`-th row ([`SampleGrid`]; `None` = [`SampleGrid::for_radius`]: every pixel up
-    /// to a radius of 19, every second one from 20, so at 24 MP's radius of 25, every third
-    /// from 30). Each pixel takes its depth, credibility and source frame from the point of
-    /// its block.
+    /// Dual method: the focus curves are followed per block of `stride` × `stride` pixels
+    /// ([`SampleGrid`]: the block's mean response, windowed over whole blocks; `None` =
+    /// [`SampleGrid::for_radius`]: every pixel up to a radius of 19, blocks of 2 × 2 from 20,
+    /// so at 24 MP's radius of 25, of 3 × 3 from 30). Each pixel takes its depth,
+    /// credibility and source frame from its block; its colour is its own.
     pub measure_stride: Option<usize>,
     /// Dual method: register the focus steps against focus breathing.
     pub align: bool,
