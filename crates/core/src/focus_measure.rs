@@ -891,7 +891,7 @@ impl SampleGrid {
     fn block_rows<'a, R: FnMut(usize, &mut [f32]) + 'a>(
         &self,
         rows: impl Fn() -> R + Sync + 'a,
-    ) -> impl Fn() -> Box<dyn FnMut(usize, &mut [f32]) + 'a> + Sync + 'a {
+    ) -> impl Fn() -> RowStream<'a> + Sync + 'a {
         let grid = *self;
         move || {
             let mut row = rows();
@@ -911,6 +911,9 @@ impl SampleGrid {
         }
     }
 }
+
+/// A stream of rows (see [`box_mean_of_row_streams`]), boxed.
+type RowStream<'a> = Box<dyn FnMut(usize, &mut [f32]) + 'a>;
 
 crate::avx2_kernel! {
 /// out[i] = the sum of `sums[s·i .. s·i + s]` (fewer at the end) over its count times `rows`.
