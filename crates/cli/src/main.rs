@@ -313,8 +313,8 @@ struct ParamArgs {
     #[arg(long)]
     radius: Option<usize>,
     /// Dual method: follow the focus curves per block of N x N pixels, each pixel taking its
-    /// block's depth and source frame (default: 1 up to a radius of 19 px, 2 from 20, so 2
-    /// at 24 MP, 3 from 30).
+    /// block's depth and source frame (default: 1 up to a radius of 15 px, 2 from 16, 3 from
+    /// 24, so 3 at 24 MP).
     #[arg(long)]
     measure_stride: Option<usize>,
     /// Gray-level-variance window (odd).

@@ -376,7 +376,9 @@ mod tests {
         assert_eq!(g2.block_radius(25), 12);
         assert_eq!(SampleGrid::new(10, 10, 3).block_radius(2), 0);
         assert_eq!(SampleGrid::full(10, 10).block_radius(7), 7);
-        assert_eq!(SampleGrid::for_radius(6000, 4000, 25).stride, 2);
+        assert_eq!(SampleGrid::for_radius(6000, 4000, 25).stride, 3);
+        assert_eq!(SampleGrid::new(6000, 4000, 3).block_radius(25), 8);
+        assert_eq!(SampleGrid::for_radius(4000, 3000, 19).stride, 2);
         assert_eq!(SampleGrid::for_radius(720, 480, 3).stride, 1);
     }
 
@@ -788,7 +790,7 @@ fn box_mean_running<R: FnMut(usize, &mut [f32])>(
 ///
 /// A wide focus window's measure is smooth at the scale of the window, so its curves and
 /// their peaks need not be followed at every pixel: at 24 MP (r = 25, a 51-pixel window)
-/// blocks of 2 × 2 still sample each window 25 times across.
+/// blocks of 3 × 3 still sample each window 17 times across.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SampleGrid {
     pub width: usize,
@@ -815,7 +817,7 @@ impl SampleGrid {
     }
 
     /// The default grid of a window of radius `r`: a stride of one per [`RADIUS_PER_STRIDE`]
-    /// pixels of radius (every pixel below that).
+    /// pixels of radius (every pixel below that), so that a window spans at least 16 blocks.
     pub fn for_radius(width: usize, height: usize, r: usize) -> Self {
         Self::new(width, height, r / RADIUS_PER_STRIDE)
     }
@@ -938,7 +940,7 @@ fn block_means(sums: &[f32], s: usize, rows: f32, out: &mut [f32]) {
 }
 
 /// See [`SampleGrid::for_radius`].
-pub const RADIUS_PER_STRIDE: usize = 10;
+pub const RADIUS_PER_STRIDE: usize = 8;
 
 /// Rows a column running sum of [`box_mean_running`] runs over before it is started afresh
 /// (at least four windows).

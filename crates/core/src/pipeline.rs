@@ -91,9 +91,9 @@ pub struct DepthParams {
     pub radius: Option<usize>,
     /// Dual method: the focus curves are followed per block of `stride` × `stride` pixels
     /// ([`SampleGrid`]: the block's mean response, windowed over whole blocks; `None` =
-    /// [`SampleGrid::for_radius`]: every pixel up to a radius of 19, blocks of 2 × 2 from 20,
-    /// so at 24 MP's radius of 25, of 3 × 3 from 30). Each pixel takes its depth,
-    /// credibility and source frame from its block; its colour is its own.
+    /// [`SampleGrid::for_radius`]: every pixel up to a radius of 15, blocks of 2 × 2 from 16
+    /// (12 MP's 19), of 3 × 3 from 24 (24 MP's 25). Each pixel takes its depth, credibility
+    /// and source frame from its block; its colour is its own.
     pub measure_stride: Option<usize>,
     /// Dual method: register the focus steps against focus breathing.
     pub align: bool,
