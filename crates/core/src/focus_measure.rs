@@ -347,6 +347,36 @@ mod tests {
         }
     }
 
+    /// The block means of strides 2 and 3, written out, are the general loop's, to the bit.
+    #[test]
+    fn block_means_of_small_strides_are_the_general_ones() {
+        let mut rng = crate::test_rng::Lcg(17);
+        for s in [2usize, 3] {
+            for n in [1usize, 2, 3, 7, 64, 65] {
+                let sums: Vec<f32> = (0..n).map(|_| 9.0 * rng.next()).collect();
+                let mut fast = vec![0f32; n.div_ceil(s)];
+                block_means(&sums, s, 2.0, &mut fast);
+                let general: Vec<f32> = sums
+                    .chunks(s)
+                    .map(|p| p.iter().sum::<f32>() / (p.len() as f32 * 2.0))
+                    .collect();
+                let whole = n / s;
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                let inv = 1.0 / (s as f32 * 2.0);
+                let scaled: Vec<f32> = sums[..whole * s]
+                    .chunks(s)
+                    .map(|p| p.iter().sum::<f32>() * inv)
+                    .collect();
+                assert_eq!(bits(&fast[..whole]), bits(&scaled), "s {s}, {n} sums");
+                assert_eq!(
+                    bits(&fast[whole..]),
+                    bits(&general[whole..]),
+                    "s {s}, {n} sums: tail"
+                );
+            }
+        }
+    }
+
     /// A grid's blocks tile the frame (partial at the right and bottom), every pixel expands
     /// from its block, and windows in blocks are as wide as the pixel window, or nearly.
     #[test]
@@ -921,10 +951,16 @@ crate::avx2_kernel! {
 /// out[i] = the sum of `sums[s·i .. s·i + s]` (fewer at the end) over its count times `rows`.
 fn block_means(sums: &[f32], s: usize, rows: f32, out: &mut [f32]) {
     let whole = sums.len() / s;
+    // Strides 2 and 3 written out: the sums in the order the general case adds them.
     if s == 2 {
         let inv = 1.0 / (2.0 * rows);
         for (o, p) in out.iter_mut().zip(sums.chunks_exact(2)) {
             *o = (p[0] + p[1]) * inv;
+        }
+    } else if s == 3 {
+        let inv = 1.0 / (3.0 * rows);
+        for (o, p) in out.iter_mut().zip(sums.chunks_exact(3)) {
+            *o = (p[0] + p[1] + p[2]) * inv;
         }
     } else {
         let inv = 1.0 / (s as f32 * rows);

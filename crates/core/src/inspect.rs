@@ -209,43 +209,77 @@ pub fn range_and_depth(
     // Every pixel is written: a pooled buffer will do.
     let mut depth = scale.as_ref().map(|_| crate::buffers::take_f32(w * h));
     let row = w.max(1);
-    let classify = |i: usize| -> (u8, f32) {
-        let d = final_index.data[i];
-        let distance = || scale.as_ref().map_or(f64::NAN, |s| s.distance_m(d as f64));
-        if !d.is_finite() {
-            return (IN_RANGE, distance() as f32);
-        }
-        let v = initial.data[i];
-        let measured = !unreliable[i] && v.is_finite();
-        if d <= END_MARGIN || (measured && v <= 0.0) {
-            return (NEARER, f32::NAN);
-        }
-        if d >= last - END_MARGIN || (measured && v >= last) {
-            return (BEYOND, f32::NAN);
-        }
-        let m = distance();
-        if hyperfocal.is_some_and(|h| scale.is_some() && m > h) {
-            return (BEYOND, f32::NAN);
-        }
-        (IN_RANGE, m as f32)
+    let ends = Ends {
+        last,
+        scale: scale.as_ref(),
+        hyperfocal,
     };
+    let rows = final_index
+        .data
+        .par_chunks(row)
+        .zip(initial.data.par_chunks(row))
+        .zip(unreliable.par_chunks(row));
     match depth.as_mut() {
-        Some(depth) => range
-            .par_chunks_mut(row)
+        Some(depth) => rows
+            .zip(range.par_chunks_mut(row))
             .zip(depth.par_chunks_mut(row))
-            .enumerate()
-            .for_each(|(y, (r, o))| {
-                for x in 0..r.len() {
-                    (r[x], o[x]) = classify(y * row + x);
-                }
-            }),
-        None => range.par_chunks_mut(row).enumerate().for_each(|(y, r)| {
-            for (x, f) in r.iter_mut().enumerate() {
-                *f = classify(y * row + x).0;
-            }
-        }),
+            .for_each(|((((d, v), u), r), o)| classify_row(&ends, d, v, u, r, Some(o))),
+        None => rows
+            .zip(range.par_chunks_mut(row))
+            .for_each(|(((d, v), u), r)| classify_row(&ends, d, v, u, r, None)),
     }
     (range, depth.map(|d| Plane::from_vec(w, h, d)))
+}
+
+/// What [`range_and_depth`] tells the ends of the range by.
+struct Ends<'a> {
+    last: f32,
+    scale: Option<&'a FocusScale>,
+    hyperfocal: Option<f64>,
+}
+
+crate::avx2_kernel! {
+/// One row of [`range_and_depth`]: the flags of final depths `d` (measured `v`, `u`
+/// unreliable) into `range`, and their distances into `depth` when it is given. (With
+/// AVX2 a distance's floor is an instruction, not a call.)
+fn classify_row(
+    ends: &Ends<'_>,
+    d: &[f32],
+    v: &[f32],
+    u: &[bool],
+    range: &mut [u8],
+    depth: Option<&mut [f32]>,
+) {
+    let mut depth = depth;
+    let Ends {
+        last,
+        scale,
+        hyperfocal,
+    } = *ends;
+    for x in 0..d.len() {
+        let di = d[x];
+        let distance = || scale.map_or(f64::NAN, |s| s.distance_m(di as f64));
+        let measured = !u[x] && v[x].is_finite();
+        let (flag, m) = if !di.is_finite() {
+            (IN_RANGE, distance())
+        } else if di <= END_MARGIN || (measured && v[x] <= 0.0) {
+            (NEARER, f64::NAN)
+        } else if di >= last - END_MARGIN || (measured && v[x] >= last) {
+            (BEYOND, f64::NAN)
+        } else {
+            let m = distance();
+            if hyperfocal.is_some_and(|h| scale.is_some() && m > h) {
+                (BEYOND, f64::NAN)
+            } else {
+                (IN_RANGE, m)
+            }
+        };
+        range[x] = flag;
+        if let Some(o) = depth.as_deref_mut() {
+            o[x] = m as f32;
+        }
+    }
+}
 }
 
 #[cfg(test)]
