@@ -63,7 +63,7 @@ fn recovers_the_simulated_magnification_and_improves_depth() {
 /// warps put each block where the frame's own warp puts its pixels, every pixel of a block
 /// takes the block's source frame and credibility, and depth stays within 0.05 steps of the
 /// full grid's, though this small frame's window (r = 2) is the narrowest there is. (With
-/// the grid's measures left unwarped the dual mean error is 0.249 steps against 0.170.)
+/// the grid's measures left unwarped the dual mean error is 0.239 steps against 0.170.)
 #[test]
 fn a_coarser_measure_grid_keeps_depth_under_breathing() {
     let tmp = tempfile::tempdir().unwrap();
