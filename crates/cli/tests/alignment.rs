@@ -5,17 +5,23 @@
 use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 use dualbracket_io::Stack;
 
-#[test]
-fn recovers_the_simulated_magnification_and_improves_depth() {
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("stack");
+/// A simulated 360×240 dual bracketing (12 focus steps × 3 apertures, breathing) written to
+/// `dir`, opened.
+fn breathing_stack(dir: &std::path::Path) -> Stack {
     let mut config = dualbracket_sim::SimConfig::default();
     config.camera.width = 360;
     config.camera.height = 240;
     config.bracket.n_focus = 12;
     config.bracket.f_numbers = dualbracket_sim::canon_f_numbers(3);
-    dualbracket_sim::write_stack(&dir, &config, None).unwrap();
-    let stack = Stack::open(&dir).unwrap();
+    dualbracket_sim::write_stack(dir, &config, None).unwrap();
+    Stack::open(dir).unwrap()
+}
+
+#[test]
+fn recovers_the_simulated_magnification_and_improves_depth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("stack");
+    let stack = breathing_stack(&dir);
     let truth = stack
         .ground_truth
         .as_ref()
@@ -68,13 +74,7 @@ fn recovers_the_simulated_magnification_and_improves_depth() {
 fn a_coarser_measure_grid_keeps_depth_under_breathing() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("stack");
-    let mut config = dualbracket_sim::SimConfig::default();
-    config.camera.width = 360;
-    config.camera.height = 240;
-    config.bracket.n_focus = 12;
-    config.bracket.f_numbers = dualbracket_sim::canon_f_numbers(3);
-    dualbracket_sim::write_stack(&dir, &config, None).unwrap();
-    let stack = Stack::open(&dir).unwrap();
+    let stack = breathing_stack(&dir);
     let gt_index = dualbracket_io::decode::read_tiff_f32(&dir.join("gt_focus_index.tiff")).unwrap();
     let plain = dualbracket_core::source::Subset {
         inner: &stack,
