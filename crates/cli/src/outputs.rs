@@ -19,6 +19,7 @@ use dualbracket_core::inspect::{BEYOND, NEARER};
 use dualbracket_core::{DepthResult, Progress, Ready};
 use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
 use dualbracket_report::{report_html, ReportContext};
+use rayon::prelude::*;
 
 /// Contracted output names.
 pub const FOCUS_INDEX: &str = "focus_index.tiff";
@@ -232,26 +233,43 @@ fn lower_priority() {
 
 /// The source frame of each pixel as the 16-bit PNG holds it (saturated).
 fn source_frame_u16(source: &[u32]) -> Vec<u16> {
-    source
-        .iter()
-        .map(|&f| f.min(u16::MAX as u32) as u16)
-        .collect()
+    map_par(source, |f| f.min(u16::MAX as u32) as u16)
 }
 
-/// Metres → 16-bit millimetres, 0 = no value.
-pub fn depth_to_mm(depth_m: &Plane) -> Vec<u16> {
-    depth_m
-        .data
-        .iter()
-        .map(|&z| {
-            let mm = z as f64 * 1000.0;
-            if mm.is_finite() && mm >= 0.5 && mm <= 65535.0 {
-                mm.round() as u16
-            } else {
-                0
+/// `f` of each element, across the cores in pieces whose loops vectorise (rayon's element-wise
+/// `collect` does not: at 24 MP the outputs' per-pixel maps took 0.1 s of two cores' wall).
+fn map_par<T: Copy + Sync, U: Copy + Default + Send>(v: &[T], f: impl Fn(T) -> U + Sync) -> Vec<U> {
+    const PIECE: usize = 1 << 14;
+    let mut out = vec![U::default(); v.len()];
+    out.par_chunks_mut(PIECE)
+        .zip(v.par_chunks(PIECE))
+        .for_each(|(o, v)| {
+            for (o, &v) in o.iter_mut().zip(v) {
+                *o = f(v);
             }
-        })
-        .collect()
+        });
+    out
+}
+
+/// Metres → 16-bit millimetres, 0 = no value: [`mm_of`] per pixel, across the cores (at
+/// 24 MP it took 0.15 s on one, at the end of the run).
+pub fn depth_to_mm(depth_m: &Plane) -> Vec<u16> {
+    map_par(&depth_m.data, mm_of)
+}
+
+/// One depth in metres as whole millimetres, rounded half away from zero; 0 where it is not
+/// a number or outside 0.5 ..= 65535 mm. Within that range `(mm + 0.5)` truncated is
+/// `mm.round()` to the bit (the sum is exact below 2⁵², and where it crosses a power of two
+/// it rounds to a multiple of that power's ulp, never up to the next integer), without the
+/// libm call `round` is on CPUs before SSE4.1.
+#[inline]
+fn mm_of(z: f32) -> u16 {
+    let mm = z as f64 * 1000.0;
+    if mm.is_finite() && (0.5..=65535.0).contains(&mm) {
+        (mm + 0.5) as u16
+    } else {
+        0
+    }
 }
 
 /// Points of the PLY cloud at most (larger frames are subsampled).
@@ -289,10 +307,9 @@ pub fn write_depth_outputs<'a>(
             Ok(None)
         })
     };
-    let png8 = |code: Box<dyn Fn(usize) -> u8 + Send + 'a>| -> WriteTaskFn<'a> {
+    let png8 = |code: Box<dyn Fn() -> Vec<u8> + Send + 'a>| -> WriteTaskFn<'a> {
         Box::new(move |p| {
-            let v: Vec<u8> = (0..w * h).map(code).collect();
-            write::write_png_gray8(p, w, h, &v)?;
+            write::write_png_gray8(p, w, h, &code())?;
             Ok(None)
         })
     };
@@ -303,7 +320,9 @@ pub fn write_depth_outputs<'a>(
         (CONFIDENCE, tiff(&r.credibility)),
         (
             UNRELIABLE,
-            png8(Box::new(|i| if r.unreliable[i] { 255 } else { 0 })),
+            png8(Box::new(|| {
+                map_par(&r.unreliable, |u| if u { 255 } else { 0 })
+            })),
         ),
         (
             ALL_IN_FOCUS,
@@ -318,10 +337,12 @@ pub fn write_depth_outputs<'a>(
         ),
         (
             OUT_OF_RANGE,
-            png8(Box::new(|i| match r.range[i] {
-                NEARER => 128,
-                BEYOND => 255,
-                _ => 0,
+            png8(Box::new(|| {
+                map_par(&r.range, |c| match c {
+                    NEARER => 128,
+                    BEYOND => 255,
+                    _ => 0,
+                })
             })),
         ),
     ];
@@ -425,5 +446,52 @@ mod tests {
     fn millimetres_with_no_value_as_zero() {
         let p = Plane::from_vec(4, 1, vec![0.25, f32::INFINITY, 70.0, f32::NAN]);
         assert_eq!(depth_to_mm(&p), vec![250, 0, 0, 0]);
+    }
+
+    /// The truncated sum is `round` to the bit: at the ends of the range, at halves and just
+    /// beside them, and on a million random depths of every scale.
+    #[test]
+    fn millimetres_round_as_round_does() {
+        let plain = |z: f32| -> u16 {
+            let mm = z as f64 * 1000.0;
+            if mm.is_finite() && (0.5..=65535.0).contains(&mm) {
+                mm.round() as u16
+            } else {
+                0
+            }
+        };
+        let mut zs: Vec<f32> = vec![
+            0.0,
+            -0.001,
+            0.0005,
+            0.000_499_9,
+            0.0015,
+            0.0025,
+            1.2345,
+            65.535,
+            65.5354,
+            65.536,
+            65.534_5,
+        ];
+        for k in 1..70_000u32 {
+            let z = (k as f32 - 0.5) / 1000.0;
+            zs.extend([
+                z,
+                f32::from_bits(z.to_bits() - 1),
+                f32::from_bits(z.to_bits() + 1),
+            ]);
+        }
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        for _ in 0..1_000_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            // Uniform in log over 1e-5 .. 1e3 m.
+            let t = (state >> 11) as f64 / (1u64 << 53) as f64;
+            zs.push(10f64.powf(-5.0 + 8.0 * t) as f32);
+        }
+        for z in zs {
+            assert_eq!(mm_of(z), plain(z), "{z:e} m");
+        }
     }
 }

@@ -119,10 +119,18 @@ pub fn write_png_gray16(
     data: &[u16],
 ) -> Result<(), IoError> {
     assert_eq!(data.len(), width * height);
-    let mut bytes = Vec::with_capacity(data.len() * 2);
-    for &v in data {
-        bytes.extend_from_slice(&v.to_be_bytes());
-    }
+    use rayon::prelude::*;
+    // Across the cores, in pieces whose loops vectorise (24 MP: 48 MB).
+    const PIECE: usize = 1 << 14;
+    let mut bytes = vec![0u8; data.len() * 2];
+    bytes
+        .par_chunks_mut(2 * PIECE)
+        .zip(data.par_chunks(PIECE))
+        .for_each(|(b, v)| {
+            for (b, &v) in b.chunks_exact_mut(2).zip(v) {
+                b.copy_from_slice(&v.to_be_bytes());
+            }
+        });
     write_png(
         path,
         (width, height),
