@@ -219,14 +219,30 @@ pub fn range_and_depth(
         .par_chunks(row)
         .zip(initial.data.par_chunks(row))
         .zip(unreliable.par_chunks(row));
+    // Per row, the distances of its indices first (FocusScale::distances_m, in lanes), then
+    // the flags.
+    let distances = |d: &[f32], m: &mut Vec<f64>| {
+        m.clear();
+        m.resize(d.len(), f64::NAN);
+        if let Some(s) = &scale {
+            s.distances_m(d, m);
+        }
+    };
     match depth.as_mut() {
         Some(depth) => rows
             .zip(range.par_chunks_mut(row))
             .zip(depth.par_chunks_mut(row))
-            .for_each(|((((d, v), u), r), o)| classify_row(&ends, d, v, u, r, Some(o))),
-        None => rows
-            .zip(range.par_chunks_mut(row))
-            .for_each(|(((d, v), u), r)| classify_row(&ends, d, v, u, r, None)),
+            .for_each_init(Vec::new, |m, ((((d, v), u), r), o)| {
+                distances(d, m);
+                classify_row(&ends, d, v, u, m, r, Some(o))
+            }),
+        None => {
+            rows.zip(range.par_chunks_mut(row))
+                .for_each_init(Vec::new, |m, (((d, v), u), r)| {
+                    distances(d, m);
+                    classify_row(&ends, d, v, u, m, r, None)
+                })
+        }
     }
     (range, depth.map(|d| Plane::from_vec(w, h, d)))
 }
@@ -240,46 +256,66 @@ struct Ends<'a> {
 
 crate::avx2_kernel! {
 /// One row of [`range_and_depth`]: the flags of final depths `d` (measured `v`, `u`
-/// unreliable) into `range`, and their distances into `depth` when it is given. (With
-/// AVX2 a distance's floor is an instruction, not a call.)
+/// unreliable, distances `m`: NaN without focus distances) into `range`, and the distances
+/// in range into `depth` when it is given. Per pixel, in lanes of 8 without branches.
 fn classify_row(
     ends: &Ends<'_>,
     d: &[f32],
     v: &[f32],
     u: &[bool],
+    m: &[f64],
     range: &mut [u8],
     depth: Option<&mut [f32]>,
 ) {
+    const L: usize = 8;
     let mut depth = depth;
-    let Ends {
-        last,
-        scale,
-        hyperfocal,
-    } = *ends;
-    for x in 0..d.len() {
-        let di = d[x];
-        let distance = || scale.map_or(f64::NAN, |s| s.distance_m(di as f64));
-        let measured = !u[x] && v[x].is_finite();
-        let (flag, m) = if !di.is_finite() {
-            (IN_RANGE, distance())
-        } else if di <= END_MARGIN || (measured && v[x] <= 0.0) {
-            (NEARER, f64::NAN)
-        } else if di >= last - END_MARGIN || (measured && v[x] >= last) {
-            (BEYOND, f64::NAN)
-        } else {
-            let m = distance();
-            if hyperfocal.is_some_and(|h| scale.is_some() && m > h) {
-                (BEYOND, f64::NAN)
-            } else {
-                (IN_RANGE, m)
-            }
-        };
+    let n = d.len();
+    let (v, u, m, range) = (&v[..n], &u[..n], &m[..n], &mut range[..n]);
+    let whole = n / L * L;
+    for x0 in (0..whole).step_by(L) {
+        let (mut flag, mut kept) = ([0u8; L], [0f32; L]);
+        for j in 0..L {
+            (flag[j], kept[j]) = classify(ends, d[x0 + j], v[x0 + j], u[x0 + j], m[x0 + j]);
+        }
+        range[x0..x0 + L].copy_from_slice(&flag);
+        if let Some(o) = depth.as_deref_mut() {
+            o[x0..x0 + L].copy_from_slice(&kept);
+        }
+    }
+    for x in whole..n {
+        let (flag, kept) = classify(ends, d[x], v[x], u[x], m[x]);
         range[x] = flag;
         if let Some(o) = depth.as_deref_mut() {
-            o[x] = m as f32;
+            o[x] = kept;
         }
     }
 }
+}
+
+/// One pixel of [`classify_row`], of distance `m`: its flag, and its distance where in range
+/// (else NaN). Every condition is evaluated and combined with `&`/`|`, so that the lanes need
+/// no branch.
+#[inline(always)]
+fn classify(ends: &Ends<'_>, di: f32, v: f32, unreliable: bool, m: f64) -> (u8, f32) {
+    let measured = !unreliable & v.is_finite();
+    let finite = di.is_finite();
+    let nearer = finite & ((di <= END_MARGIN) | (measured & (v <= 0.0)));
+    let beyond =
+        finite & !nearer & ((di >= ends.last - END_MARGIN) | (measured & (v >= ends.last)));
+    let past_hyperfocal = match (ends.hyperfocal, ends.scale) {
+        (Some(h), Some(_)) => m > h,
+        _ => false,
+    };
+    let beyond = beyond | (finite & !nearer & past_hyperfocal);
+    let flag = if nearer {
+        NEARER
+    } else if beyond {
+        BEYOND
+    } else {
+        IN_RANGE
+    };
+    let m = if nearer | beyond { f64::NAN } else { m };
+    (flag, m as f32)
 }
 
 #[cfg(test)]
@@ -368,5 +404,85 @@ mod tests {
             range_mask(&d, &d, &[false, false], 10, Some(&dist), Some(far)),
             vec![IN_RANGE, BEYOND]
         );
+    }
+
+    /// The flags and distances in lanes, both kernel copies, against the rules one pixel at a
+    /// time with [`crate::optics::index_to_distance_m`]: random depths across and past both
+    /// ends, NaN and infinite ones, measured and unreliable pixels, rows of every length.
+    #[test]
+    fn lanes_classify_as_the_rules_per_pixel() {
+        let n = 12usize;
+        let dist: Vec<f64> = crate::optics::focus_distances_m(0.3, 8.0, n);
+        let far = FarLimit {
+            focal_length_m: 0.018,
+            f_number: 3.5,
+            coc_m: crate::optics::COC_APS_C_M,
+        };
+        let h = far.hyperfocal_m();
+        let plain = |di: f32, v: f32, u: bool, scaled: bool, far: bool| -> (u8, f32) {
+            let last = (n - 1) as f32;
+            let measured = !u && v.is_finite();
+            if !di.is_finite() {
+                (IN_RANGE, f32::NAN)
+            } else if di <= END_MARGIN || (measured && v <= 0.0) {
+                (NEARER, f32::NAN)
+            } else if di >= last - END_MARGIN || (measured && v >= last) {
+                (BEYOND, f32::NAN)
+            } else if !scaled {
+                (IN_RANGE, f32::NAN)
+            } else {
+                let m = crate::optics::index_to_distance_m(di as f64, &dist);
+                if far && m > h {
+                    (BEYOND, f32::NAN)
+                } else {
+                    (IN_RANGE, m as f32)
+                }
+            }
+        };
+        let mut rng = crate::test_rng::Lcg(7);
+        for (w, rows) in [(1usize, 3usize), (7, 2), (8, 2), (37, 5), (203, 4)] {
+            let mut value = || -> f32 {
+                match (rng.next() * 20.0) as u32 {
+                    0 => f32::NAN,
+                    1 => f32::INFINITY,
+                    2 => f32::NEG_INFINITY,
+                    3 => 0.25,
+                    _ => rng.next() * 14.0 - 1.5,
+                }
+            };
+            let d: Vec<f32> = (0..w * rows).map(|_| value()).collect();
+            let v: Vec<f32> = (0..w * rows).map(|_| value()).collect();
+            let u: Vec<bool> = (0..w * rows).map(|i| i % 3 == 0).collect();
+            let (dp, vp) = (
+                Plane::from_vec(w, rows, d.clone()),
+                Plane::from_vec(w, rows, v.clone()),
+            );
+            for (scaled, with_far) in [(false, false), (true, false), (true, true)] {
+                let distances = scaled.then_some(&dist[..]);
+                let limit = with_far.then_some(far);
+                let fast = range_and_depth(&vp, &dp, &u, n, distances, limit);
+                let base =
+                    crate::simd::plain(|| range_and_depth(&vp, &dp, &u, n, distances, limit));
+                for (range, depth) in [fast, base] {
+                    assert_eq!(depth.is_some(), scaled);
+                    for i in 0..w * rows {
+                        let (flag, m) = plain(d[i], v[i], u[i], scaled, with_far);
+                        assert_eq!(
+                            range[i], flag,
+                            "pixel {i} of {w}x{rows}: d {} v {}",
+                            d[i], v[i]
+                        );
+                        if let Some(depth) = &depth {
+                            assert_eq!(
+                                depth.data[i].to_bits(),
+                                m.to_bits(),
+                                "pixel {i}: d {}",
+                                d[i]
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 }

@@ -76,14 +76,67 @@ impl FocusScale {
     }
 
     /// [`index_to_distance_m`]`(index, distances_m)`.
-    #[inline]
+    #[inline(always)]
     pub fn distance_m(&self, index: f64) -> f64 {
         dioptre_interpolation(index, &self.distances_m, |k| self.dioptres[k])
+    }
+
+    /// [`FocusScale::distance_m`] of each index (widened to f64), into `out`: with AVX2 four
+    /// at a time (the floor, the steps' dioptres gathered, the division), the same operations
+    /// in the same order, so the same bits.
+    pub fn distances_m(&self, index: &[f32], out: &mut [f64]) {
+        assert_eq!(index.len(), out.len());
+        #[cfg(target_arch = "x86_64")]
+        if self.dioptres.len() >= 2 && crate::simd::has_avx2() {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { self.distances_m_avx2(index, out) };
+            return;
+        }
+        for (o, &i) in out.iter_mut().zip(index) {
+            *o = self.distance_m(i as f64);
+        }
+    }
+
+    /// [`FocusScale::distances_m`] for two steps or more, with AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn distances_m_avx2(&self, index: &[f32], out: &mut [f64]) {
+        use std::arch::x86_64::*;
+        let d = &self.dioptres[..];
+        let n = d.len();
+        debug_assert!(n >= 2 && index.len() == out.len());
+        let whole = index.len() / 4 * 4;
+        let (zero, top) = (_mm256_setzero_pd(), _mm256_set1_pd((n - 2) as f64));
+        let (inf, nan) = (_mm256_set1_pd(f64::INFINITY), _mm256_set1_pd(f64::NAN));
+        let abs = _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX));
+        for x in (0..whole).step_by(4) {
+            // SAFETY: x + 4 ≤ whole ≤ index.len() = out.len(); the steps gathered are k0 and
+            // k0 + 1 with 0 ≤ k0 ≤ n − 2 (the floor clamped to that range before the
+            // conversion; max_pd takes its second operand, 0, for NaN).
+            let idx = _mm256_cvtps_pd(_mm_loadu_ps(index.as_ptr().add(x)));
+            let k = _mm256_min_pd(_mm256_max_pd(_mm256_floor_pd(idx), zero), top);
+            let ki = _mm256_cvttpd_epi32(k);
+            let d0 = _mm256_i32gather_pd::<8>(d.as_ptr(), ki);
+            let d1 = _mm256_i32gather_pd::<8>(d.as_ptr(), _mm_add_epi32(ki, _mm_set1_epi32(1)));
+            let t = _mm256_sub_pd(idx, k);
+            let dd = _mm256_add_pd(d0, _mm256_mul_pd(_mm256_sub_pd(d1, d0), t));
+            let m = _mm256_blendv_pd(
+                _mm256_div_pd(_mm256_set1_pd(1.0), dd),
+                inf,
+                _mm256_cmp_pd::<_CMP_LE_OQ>(dd, zero),
+            );
+            // No distance for an index that is not finite.
+            let finite = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_and_pd(idx, abs), inf);
+            _mm256_storeu_pd(out.as_mut_ptr().add(x), _mm256_blendv_pd(nan, m, finite));
+        }
+        for x in whole..index.len() {
+            out[x] = self.distance_m(index[x] as f64);
+        }
     }
 }
 
 /// The body of [`index_to_distance_m`], with step k's dioptres given by `dioptre(k)`.
-#[inline]
+#[inline(always)]
 fn dioptre_interpolation(index: f64, distances_m: &[f64], dioptre: impl Fn(usize) -> f64) -> f64 {
     let n = distances_m.len();
     if n == 0 || !index.is_finite() {
@@ -191,5 +244,40 @@ mod tests {
         // Interpolation is linear in dioptres, not metres.
         let mid = index_to_distance_m(0.5, &s);
         assert!((1.0 / mid - 0.5 * (1.0 / s[0] + 1.0 / s[1])).abs() < 1e-9);
+    }
+
+    /// Many distances at once, both kernel copies, bit for bit [`FocusScale::distance_m`] of
+    /// each: indices inside, outside and at the ends of the steps, on their floors' edges,
+    /// beyond infinity (a non-positive dioptre value), NaN and infinite; 1, 2 and 12 steps;
+    /// rows of every remainder.
+    #[test]
+    fn distances_at_once_are_each_distance() {
+        let mut rng = crate::test_rng::Lcg(23);
+        for n in [1usize, 2, 12] {
+            // Out to 1 km, so that extrapolating past the far end crosses infinity.
+            let scale = FocusScale::new(&focus_distances_m(0.3, 1000.0, n));
+            for len in [0usize, 3, 4, 9, 257] {
+                let index: Vec<f32> = (0..len)
+                    .map(|i| match i % 9 {
+                        0 => f32::NAN,
+                        1 => [f32::INFINITY, f32::NEG_INFINITY][i % 2],
+                        2 => (i % 13) as f32,
+                        3 => f32::from_bits(((i % 13) as f32).to_bits().wrapping_sub(1)),
+                        _ => rng.next() * 30.0 - 10.0,
+                    })
+                    .collect();
+                let expected: Vec<u64> = index
+                    .iter()
+                    .map(|&i| scale.distance_m(i as f64).to_bits())
+                    .collect();
+                let (mut fast, mut plain) = (vec![0f64; len], vec![0f64; len]);
+                scale.distances_m(&index, &mut fast);
+                crate::simd::plain(|| scale.distances_m(&index, &mut plain));
+                for (got, label) in [(&fast, "fast"), (&plain, "plain")] {
+                    let got: Vec<u64> = got.iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(got, expected, "{label}, {n} steps, {len} indices");
+                }
+            }
+        }
     }
 }
