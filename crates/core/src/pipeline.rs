@@ -388,19 +388,38 @@ fn stream_frames<T: Send>(
         }
         .map_err(PipelineError::Source)
     };
-    let first = load(0, 0)?;
-    check_size(&first, 0, 0, size)?;
-    let (first, _, reference_mean) = normalise(first, None);
-    consume(0, 0, map(0, 0, first, 1.0));
-    progress.advance(1);
     let order = frame_order(n, m, narrowest_first);
     let order = &order[1..];
+    // The reference frame is measured while the next frame decodes (its decoding does not
+    // need the reference's mean, only its normalisation does): at 24 MP one core was
+    // otherwise idle for a frame's decoding at the start.
+    let (first, next) = rayon::join(
+        || -> Result<_, PipelineError> {
+            let first = load(0, 0)?;
+            check_size(&first, 0, 0, size)?;
+            let (first, _, reference_mean) = normalise(first, None);
+            Ok((map(0, 0, first, 1.0), reference_mean))
+        },
+        || order.first().map(|&(k, a)| load(k, a)),
+    );
+    let (first, reference_mean) = first?;
+    consume(0, 0, first);
+    progress.advance(1);
+    let next = std::sync::Mutex::new(next);
     crate::stream::for_each_ordered(
         order.len(),
         in_flight(params.frames_in_flight, size),
         |i| {
             let (k, a) = order[i];
-            let fr = load(k, a)?;
+            let prefetched = if i == 0 {
+                next.lock().unwrap_or_else(|e| e.into_inner()).take()
+            } else {
+                None
+            };
+            let fr = match prefetched {
+                Some(fr) => fr?,
+                None => load(k, a)?,
+            };
             check_size(&fr, k, a, size)?;
             let (fr, factor, _) = normalise(fr, Some(reference_mean));
             Ok((map(k, a, fr, factor), factor))
