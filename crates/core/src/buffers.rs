@@ -92,7 +92,7 @@ fn fresh<T: Copy + Default>(len: usize) -> Vec<T> {
     }
     if bytes >= MMAP_MIN_BYTES {
         let mut v = vec![T::default(); len];
-        populate(v.as_mut_ptr(), len);
+        populate_across_the_cores(v.as_mut_ptr(), len);
         return v;
     }
     let mut v = Vec::with_capacity(len);
@@ -196,6 +196,24 @@ fn populate<T>(ptr: *mut T, len: usize) {
     #[cfg(not(target_os = "linux"))]
     let _ = (ptr, len);
 }
+
+/// [`populate`] in pieces of [`POPULATE_PIECE_BYTES`] across the cores: the kernel maps and
+/// zeroes each piece's pages on the thread that asks, so a large fresh buffer (96 MB at
+/// 24 MP, 45 ms populated on one core) does not hold up the one thread that takes it.
+fn populate_across_the_cores<T>(ptr: *mut T, len: usize) {
+    use rayon::prelude::*;
+    let piece = (POPULATE_PIECE_BYTES / std::mem::size_of::<T>().max(1)).max(1);
+    // Addresses, not pointers, cross the threads; each piece lies within the allocation.
+    let start = ptr as usize;
+    (0..len.div_ceil(piece)).into_par_iter().for_each(|p| {
+        let first = p * piece;
+        let n = piece.min(len - first);
+        populate((start + first * std::mem::size_of::<T>()) as *mut T, n);
+    });
+}
+
+/// See [`populate_across_the_cores`].
+const POPULATE_PIECE_BYTES: usize = 4 << 20;
 
 thread_local! {
     static SCRATCH: std::cell::Cell<(Vec<f32>, Vec<f32>)> = const {
