@@ -820,30 +820,63 @@ impl Downsampled {
 }
 
 /// `low` resampled bilinearly to `w`×`h` from `factor`×`factor` blocks, block centres aligned (the inverse of the block
-/// averaging of [`Downsampled`]), borders clamped.
+/// averaging of [`Downsampled`]), borders clamped: per output pixel
+/// a = r0[x0] + (r0[x1] − r0[x0])·tx, b likewise on r1, a + (b − a)·ty. Each low row's
+/// horizontal taps are computed once, for the `factor` or so output rows that read it (they
+/// were a gather per pixel and row: 0.2 s of CPU for the two planes of a 24 MP run), and each
+/// output row is then one blend of two such rows, the same operations, so the same bits as
+/// [`upsample_bilinear_plain`].
 fn upsample_bilinear(low: &Plane, factor: usize, w: usize, h: usize) -> Plane {
     let (lw, lh) = (low.width, low.height);
-    // Block b covers full pixels b·f .. (b+1)·f; its centre is at (b + ½)·f.
-    let tap = |o: usize, factor: usize, n: usize| {
-        let v = ((o as f64 + 0.5) / factor as f64 - 0.5).clamp(0.0, (n - 1) as f64);
-        let i0 = v.floor() as usize;
-        (i0, (i0 + 1).min(n - 1), (v - i0 as f64) as f32)
-    };
-    let xs: Vec<_> = (0..w).map(|x| tap(x, factor, lw)).collect();
+    let xs: Vec<_> = (0..w).map(|x| upsample_tap(x, factor, lw)).collect();
+    // The low rows' horizontal taps, w wide each.
+    let mut wide = buffers::take_f32(w * lh);
+    wide.par_chunks_mut(w.max(1))
+        .zip(low.data.par_chunks(lw.max(1)))
+        .for_each(|(out, r)| {
+            for (o, &(x0, x1, tx)) in out.iter_mut().zip(&xs) {
+                *o = r[x0] + (r[x1] - r[x0]) * tx;
+            }
+        });
     // Every pixel is written: a pooled buffer will do.
     let mut out = buffers::take_f32(w * h);
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let (y0, y1, ty) = tap(y, factor, lh);
-        let (r0, r1) = (
-            &low.data[y0 * lw..(y0 + 1) * lw],
-            &low.data[y1 * lw..(y1 + 1) * lw],
-        );
-        for (o, &(x0, x1, tx)) in row.iter_mut().zip(&xs) {
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            let (y0, y1, ty) = upsample_tap(y, factor, lh);
+            let (a, b) = (&wide[y0 * w..(y0 + 1) * w], &wide[y1 * w..(y1 + 1) * w]);
+            for ((o, &a), &b) in row.iter_mut().zip(a).zip(b) {
+                *o = a + (b - a) * ty;
+            }
+        });
+    buffers::give_f32(wide);
+    Plane::from_vec(w, h, out)
+}
+
+/// Output coordinate `o` of [`upsample_bilinear`] in a low axis of `n` blocks of `factor`:
+/// its two blocks and the weight of the second. Block b covers full pixels b·f .. (b+1)·f;
+/// its centre is at (b + ½)·f.
+fn upsample_tap(o: usize, factor: usize, n: usize) -> (usize, usize, f32) {
+    let v = ((o as f64 + 0.5) / factor as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+    let i0 = v.floor() as usize;
+    (i0, (i0 + 1).min(n - 1), (v - i0 as f64) as f32)
+}
+
+/// [`upsample_bilinear`] one output pixel at a time, its taps gathered from the low rows.
+#[cfg(test)]
+fn upsample_bilinear_plain(low: &Plane, factor: usize, w: usize, h: usize) -> Plane {
+    let (lw, lh) = (low.width, low.height);
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        let (y0, y1, ty) = upsample_tap(y, factor, lh);
+        let (r0, r1) = (&low.data[y0 * lw..][..lw], &low.data[y1 * lw..][..lw]);
+        for x in 0..w {
+            let (x0, x1, tx) = upsample_tap(x, factor, lw);
             let a = r0[x0] + (r0[x1] - r0[x0]) * tx;
             let b = r1[x0] + (r1[x1] - r1[x0]) * tx;
-            *o = a + (b - a) * ty;
+            out[y * w + x] = a + (b - a) * ty;
         }
-    });
+    }
     Plane::from_vec(w, h, out)
 }
 
@@ -2048,6 +2081,27 @@ mod working_resolution_tests {
             for x in 2..w - 4 {
                 let (a, b) = (up.data[y * w + x], ramp.data[y * w + x]);
                 assert!((a - b).abs() < 1e-4, "({x},{y}): {a} vs {b}");
+            }
+        }
+    }
+
+    /// The row-by-row upsampling equals the per-pixel one bit for bit, at factors 1 to 5 on
+    /// frames whose sides are and are not multiples of the factor, single rows and columns
+    /// included.
+    #[test]
+    fn upsampling_by_rows_equals_per_pixel() {
+        let mut rng = crate::test_rng::Lcg(31);
+        for factor in 1..=5usize {
+            for (w, h) in [(37usize, 22usize), (40, 20), (1, 9), (9, 1), (3, 3)] {
+                let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+                let low =
+                    Plane::from_vec(lw, lh, (0..lw * lh).map(|_| rng.next() * 33.0).collect());
+                let (fast, plain) = (
+                    upsample_bilinear(&low, factor, w, h),
+                    upsample_bilinear_plain(&low, factor, w, h),
+                );
+                let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&plain), "factor {factor}, {w}x{h}");
             }
         }
     }
