@@ -254,10 +254,10 @@ struct Ends<'a> {
     hyperfocal: Option<f64>,
 }
 
-crate::avx2_kernel! {
 /// One row of [`range_and_depth`]: the flags of final depths `d` (measured `v`, `u`
 /// unreliable, distances `m`: NaN without focus distances) into `range`, and the distances
-/// in range into `depth` when it is given. Per pixel, in lanes of 8 without branches.
+/// in range into `depth` when it is given: [`classify`] per pixel, with AVX2 eight at a time
+/// (the same comparisons and conversions, so the same flags and bits).
 fn classify_row(
     ends: &Ends<'_>,
     d: &[f32],
@@ -267,22 +267,16 @@ fn classify_row(
     range: &mut [u8],
     depth: Option<&mut [f32]>,
 ) {
-    const L: usize = 8;
-    let mut depth = depth;
     let n = d.len();
     let (v, u, m, range) = (&v[..n], &u[..n], &m[..n], &mut range[..n]);
-    let whole = n / L * L;
-    for x0 in (0..whole).step_by(L) {
-        let (mut flag, mut kept) = ([0u8; L], [0f32; L]);
-        for j in 0..L {
-            (flag[j], kept[j]) = classify(ends, d[x0 + j], v[x0 + j], u[x0 + j], m[x0 + j]);
-        }
-        range[x0..x0 + L].copy_from_slice(&flag);
-        if let Some(o) = depth.as_deref_mut() {
-            o[x0..x0 + L].copy_from_slice(&kept);
-        }
+    let mut depth = depth.map(|o| &mut o[..n]);
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::has_avx2() {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        done = unsafe { classify_lanes_avx2(ends, d, v, u, m, range, depth.as_deref_mut()) };
     }
-    for x in whole..n {
+    for x in done..n {
         let (flag, kept) = classify(ends, d[x], v[x], u[x], m[x]);
         range[x] = flag;
         if let Some(o) = depth.as_deref_mut() {
@@ -290,11 +284,94 @@ fn classify_row(
         }
     }
 }
+
+/// [`classify_row`]'s whole lanes of 8 with AVX2; returns how many pixels it did. Every
+/// slice is `d`'s length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn classify_lanes_avx2(
+    ends: &Ends<'_>,
+    d: &[f32],
+    v: &[f32],
+    u: &[bool],
+    m: &[f64],
+    range: &mut [u8],
+    mut depth: Option<&mut [f32]>,
+) -> usize {
+    use std::arch::x86_64::*;
+    let whole = d.len() / 8 * 8;
+    let abs = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+    let inf = _mm256_set1_ps(f32::INFINITY);
+    let (zero, near_end) = (_mm256_setzero_ps(), _mm256_set1_ps(END_MARGIN));
+    let (last, far_end) = (
+        _mm256_set1_ps(ends.last),
+        _mm256_set1_ps(ends.last - END_MARGIN),
+    );
+    // Past the hyperfocal distance where both are known (else no distance is: never).
+    let hyperfocal = match (ends.hyperfocal, ends.scale) {
+        (Some(h), Some(_)) => Some(_mm256_set1_pd(h)),
+        _ => None,
+    };
+    let (one, nan) = (_mm256_set1_pd(1.0), _mm256_set1_ps(f32::NAN));
+    for x in (0..whole).step_by(8) {
+        // SAFETY: x + 8 ≤ whole ≤ the length of every slice.
+        let dv = _mm256_loadu_ps(d.as_ptr().add(x));
+        let vv = _mm256_loadu_ps(v.as_ptr().add(x));
+        let ub = _mm256_cvtepu8_epi32(_mm_loadl_epi64(u.as_ptr().add(x).cast()));
+        let reliable = _mm256_castsi256_ps(_mm256_cmpeq_epi32(ub, _mm256_setzero_si256()));
+        let finite_of = |a: __m256| _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(a, abs), inf);
+        let measured = _mm256_and_ps(reliable, finite_of(vv));
+        let finite = finite_of(dv);
+        let nearer = _mm256_and_ps(
+            finite,
+            _mm256_or_ps(
+                _mm256_cmp_ps::<_CMP_LE_OQ>(dv, near_end),
+                _mm256_and_ps(measured, _mm256_cmp_ps::<_CMP_LE_OQ>(vv, zero)),
+            ),
+        );
+        let mut beyond = _mm256_or_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(dv, far_end),
+            _mm256_and_ps(measured, _mm256_cmp_ps::<_CMP_GE_OQ>(vv, last)),
+        );
+        let (m_lo, m_hi) = (
+            _mm256_loadu_pd(m.as_ptr().add(x)),
+            _mm256_loadu_pd(m.as_ptr().add(x + 4)),
+        );
+        if let Some(h) = hyperfocal {
+            // The two halves' masks as 1.0 or 0.0 in f32, then a mask again.
+            let past = _mm256_set_m128(
+                _mm256_cvtpd_ps(_mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(m_hi, h), one)),
+                _mm256_cvtpd_ps(_mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(m_lo, h), one)),
+            );
+            beyond = _mm256_or_ps(beyond, _mm256_cmp_ps::<_CMP_GT_OQ>(past, zero));
+        }
+        let beyond = _mm256_andnot_ps(nearer, _mm256_and_ps(finite, beyond));
+        let flags = _mm256_or_si256(
+            _mm256_and_si256(
+                _mm256_castps_si256(nearer),
+                _mm256_set1_epi32(NEARER as i32),
+            ),
+            _mm256_and_si256(
+                _mm256_castps_si256(beyond),
+                _mm256_set1_epi32(BEYOND as i32),
+            ),
+        );
+        let mut f = [0i32; 8];
+        _mm256_storeu_si256(f.as_mut_ptr().cast(), flags);
+        for (r, &f) in range[x..x + 8].iter_mut().zip(&f) {
+            *r = f as u8;
+        }
+        if let Some(o) = depth.as_deref_mut() {
+            let kept = _mm256_set_m128(_mm256_cvtpd_ps(m_hi), _mm256_cvtpd_ps(m_lo));
+            let out = _mm256_blendv_ps(kept, nan, _mm256_or_ps(nearer, beyond));
+            _mm256_storeu_ps(o.as_mut_ptr().add(x), out);
+        }
+    }
+    whole
 }
 
 /// One pixel of [`classify_row`], of distance `m`: its flag, and its distance where in range
-/// (else NaN). Every condition is evaluated and combined with `&`/`|`, so that the lanes need
-/// no branch.
+/// (else NaN); the rules [`classify_lanes_avx2`] applies eight at a time.
 #[inline(always)]
 fn classify(ends: &Ends<'_>, di: f32, v: f32, unreliable: bool, m: f64) -> (u8, f32) {
     let measured = !unreliable & v.is_finite();
