@@ -199,7 +199,7 @@ impl Progress for EarlyOutputs<'_, '_> {
                 source_frame,
             } => {
                 let mut data = buffers::take_u8(image.data.len());
-                data.copy_from_slice(&image.data);
+                copy_par(&mut data, &image.data);
                 let image = RgbImage::from_vec(image.width, image.height, data);
                 let (w, h) = (image.width, image.height);
                 self.start(ALL_IN_FOCUS, move |p| Ok(write::write_png_rgb8(p, &image)?));
@@ -210,13 +210,21 @@ impl Progress for EarlyOutputs<'_, '_> {
             }
             Ready::Credibility(plane) => {
                 let mut data = buffers::take_f32(plane.data.len());
-                data.copy_from_slice(&plane.data);
+                copy_par(&mut data, &plane.data);
                 let plane = Plane::from_vec(plane.width, plane.height, data);
                 self.start(CONFIDENCE, move |p| Ok(write::write_tiff_f32(p, &plane)?));
             }
             _ => {}
         }
     }
+}
+
+/// `from` into `to`, across the cores (the run waits for these copies: 72 and 96 MB at 24 MP).
+fn copy_par<T: Copy + Send + Sync>(to: &mut [T], from: &[T]) {
+    const PIECE: usize = 1 << 16;
+    to.par_chunks_mut(PIECE)
+        .zip(from.par_chunks(PIECE))
+        .for_each(|(t, f)| t.copy_from_slice(f));
 }
 
 /// Lowers the calling thread's scheduling priority (nice 10), so that an early output's

@@ -24,12 +24,19 @@ pub fn aperture_spread(mus: &[Plane]) -> Plane {
 }
 
 /// Unreliable mask: credibility > threshold (or not finite).
+/// Across the cores, in rows (24 MP: 24 M pixels, at the end of the pass).
 pub fn unreliable_mask(credibility: &Plane, threshold: f32) -> Vec<bool> {
-    credibility
-        .data
-        .iter()
-        .map(|&c| !(c <= threshold))
-        .collect()
+    use rayon::prelude::*;
+    let row = credibility.width.max(1);
+    let mut mask = vec![false; credibility.data.len()];
+    mask.par_chunks_mut(row)
+        .zip(credibility.data.par_chunks(row))
+        .for_each(|(m, c)| {
+            for (m, &c) in m.iter_mut().zip(c) {
+                *m = !(c <= threshold);
+            }
+        });
+    mask
 }
 
 #[cfg(test)]

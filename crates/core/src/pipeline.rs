@@ -1863,8 +1863,12 @@ fn dual_pipeline(
             .enumerate()
             .for_each(|(y, row)| {
                 let t = &texture.data[(y / factor) * lw..][..lw];
-                for (x, u) in row.iter_mut().enumerate() {
-                    *u |= t[x / factor] < floor;
+                // Per working-grid pixel, its run of the row (no division per pixel).
+                for (run, &t) in row.chunks_mut(factor).zip(t) {
+                    let low = t < floor;
+                    for u in run {
+                        *u |= low;
+                    }
                 }
             });
     }
