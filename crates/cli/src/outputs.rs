@@ -13,7 +13,6 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
-use dualbracket_core::buffers;
 use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::inspect::{BEYOND, NEARER};
 use dualbracket_core::{DepthResult, Progress, Ready};
@@ -143,10 +142,8 @@ pub type Started<'scope> = (
 
 /// Writes the parts of the result that are final before the run ends ([`Ready`]) into the
 /// staging folder, each on a thread of its own, while the pipeline goes on; forwards the
-/// progress to `inner`. The parts are borrowed only for the call, so they are copied, into
-/// frame buffers the pass has left in the pool (`dualbracket_core::buffers`): the copies take
-/// no memory that the run had not already taken (fresh ones raised the peak at 24 MP from
-/// 2.67 to 2.93 GB).
+/// progress to `inner`. The images and planes are shared with the pipeline ([`Ready`]): each
+/// thread holds its part until written, with no copy.
 pub struct EarlyOutputs<'scope, 'env> {
     pub inner: &'env dyn Progress,
     pub scope: &'scope std::thread::Scope<'scope, 'env>,
@@ -198,9 +195,6 @@ impl Progress for EarlyOutputs<'_, '_> {
                 image,
                 source_frame,
             } => {
-                let mut data = buffers::take_u8(image.data.len());
-                copy_par(&mut data, &image.data);
-                let image = RgbImage::from_vec(image.width, image.height, data);
                 let (w, h) = (image.width, image.height);
                 self.start(ALL_IN_FOCUS, move |p| Ok(write::write_png_rgb8(p, &image)?));
                 let source = source_frame_u16(source_frame);
@@ -209,22 +203,11 @@ impl Progress for EarlyOutputs<'_, '_> {
                 });
             }
             Ready::Credibility(plane) => {
-                let mut data = buffers::take_f32(plane.data.len());
-                copy_par(&mut data, &plane.data);
-                let plane = Plane::from_vec(plane.width, plane.height, data);
                 self.start(CONFIDENCE, move |p| Ok(write::write_tiff_f32(p, &plane)?));
             }
             _ => {}
         }
     }
-}
-
-/// `from` into `to`, across the cores (the run waits for these copies: 72 and 96 MB at 24 MP).
-fn copy_par<T: Copy + Send + Sync>(to: &mut [T], from: &[T]) {
-    const PIECE: usize = 1 << 16;
-    to.par_chunks_mut(PIECE)
-        .zip(from.par_chunks(PIECE))
-        .for_each(|(t, f)| t.copy_from_slice(f));
 }
 
 /// Lowers the calling thread's scheduling priority (nice 10), so that an early output's

@@ -5,6 +5,7 @@
 //! place in focus order,
 //! so memory is O(apertures × pixels), independent of the number of focus steps.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -203,18 +204,27 @@ pub trait Progress: Sync {
     fn ready(&self, _part: Ready<'_>) {}
 }
 
-/// Parts of the result handed to [`Progress::ready`] as soon as they are final.
-#[derive(Clone, Copy, Debug)]
+/// Parts of the result handed to [`Progress::ready`] as soon as they are final. The large
+/// ones are shared, not copied: a receiver that keeps one (to write it while the run goes
+/// on) drops it when done, and the result then takes it back without a copy (else, still
+/// shared when the run ends, the result gets a copy: at 24 MP these copies were 168 MB of
+/// fresh pages on the way).
+#[derive(Clone, Debug)]
 #[non_exhaustive]
 pub enum Ready<'a> {
     /// After the focus pass: [`DepthResult::all_in_focus`] and
     /// [`DepthResult::source_frame`].
     AllInFocus {
-        image: &'a RgbImage,
+        image: Arc<RgbImage>,
         source_frame: &'a [u32],
     },
     /// After the fit: [`DepthResult::credibility`].
-    Credibility(&'a Plane),
+    Credibility(Arc<Plane>),
+}
+
+/// The value of `shared` once its other holders are gone, else a copy of it.
+fn unshare<T: Clone>(shared: Arc<T>) -> T {
+    Arc::try_unwrap(shared).unwrap_or_else(|still| (*still).clone())
 }
 
 /// Reports nothing.
@@ -1751,8 +1761,9 @@ fn dual_pipeline(
             compose_row(row, &sources[y * w..(y + 1) * w], &chroma_factor, lumas);
         });
     drop(aif_luma);
+    let aif = Arc::new(aif);
     progress.ready(Ready::AllInFocus {
-        image: &aif,
+        image: Arc::clone(&aif),
         source_frame: sources,
     });
     // The frames' colour buffers are not needed after the pass (a large frame decoded again
@@ -1847,8 +1858,8 @@ fn dual_pipeline(
     let bytes = tracker.state_bytes();
     buffers::drop_large(tracker, bytes);
     let initial = Plane::from_vec(w, h, initial);
-    let credibility = Plane::from_vec(w, h, credibility);
-    progress.ready(Ready::Credibility(&credibility));
+    let credibility = Arc::new(Plane::from_vec(w, h, credibility));
+    progress.ready(Ready::Credibility(Arc::clone(&credibility)));
     let mut unreliable = unreliable_mask(&credibility, params.credibility_threshold);
     // Without the aperture spread a flat, noisy curve can look like a sharp peak: with fewer
     // than three apertures, pixels without texture in the all-in-focus image are unreliable too.
@@ -1985,13 +1996,13 @@ fn dual_pipeline(
         n_apertures: m,
         aperture_peaks: Vec::new(),
         initial,
-        credibility,
+        credibility: unshare(credibility),
         unreliable,
         inpainted: reg.inpainted,
         focus_index: reg.focus_index,
         depth_m,
         range,
-        all_in_focus: aif,
+        all_in_focus: unshare(aif),
         source_frame,
         exposure_factors,
         aperture_weights: weights,

@@ -385,40 +385,85 @@ fn rejects_a_single_focus_step() {
 fn parts_handed_over_early_are_the_result_s() {
     use dualbracket_core::image::{Plane, RgbImage};
     use dualbracket_core::{Progress, Ready};
-    use std::sync::Mutex;
+    use std::sync::{Arc, Mutex};
+    /// What was handed over: copies of the contents, and (with `hold`) the shared parts
+    /// themselves, kept past the run.
     #[derive(Default)]
     struct Keep {
+        hold: bool,
         parts: Mutex<Vec<(&'static str, Option<RgbImage>, Vec<u32>, Option<Plane>)>>,
+        held: Mutex<(Option<Arc<RgbImage>>, Option<Arc<Plane>>)>,
+        /// Where the shared image's and plane's data lie.
+        at: Mutex<Vec<usize>>,
     }
     impl Progress for Keep {
         fn ready(&self, part: Ready<'_>) {
+            let mut held = self.held.lock().unwrap();
             let kept = match part {
                 Ready::AllInFocus {
                     image,
                     source_frame,
-                } => (
-                    "all in focus",
-                    Some(image.clone()),
-                    source_frame.to_vec(),
-                    None,
-                ),
-                Ready::Credibility(c) => ("credibility", None, Vec::new(), Some(c.clone())),
+                } => {
+                    self.at.lock().unwrap().push(image.data.as_ptr() as usize);
+                    let kept = (
+                        "all in focus",
+                        Some((*image).clone()),
+                        source_frame.to_vec(),
+                        None,
+                    );
+                    if self.hold {
+                        held.0 = Some(image);
+                    }
+                    kept
+                }
+                Ready::Credibility(c) => {
+                    self.at.lock().unwrap().push(c.data.as_ptr() as usize);
+                    let kept = ("credibility", None, Vec::new(), Some((*c).clone()));
+                    if self.hold {
+                        held.1 = Some(c);
+                    }
+                    kept
+                }
                 _ => return,
             };
             self.parts.lock().unwrap().push(kept);
         }
     }
     for (n, m) in [(6, 1), (6, 3)] {
-        let keep = Keep::default();
-        let r = estimate_depth(&source(n, m), &DepthParams::default(), &keep).unwrap();
-        let parts = keep.parts.into_inner().unwrap();
-        let names: Vec<&str> = parts.iter().map(|p| p.0).collect();
-        assert_eq!(names, ["all in focus", "credibility"], "{n}x{m}");
-        let aif = parts[0].1.as_ref().unwrap();
-        assert_eq!(aif.data, r.all_in_focus.data, "{n}x{m}: all-in-focus");
-        assert_eq!(parts[0].2, r.source_frame, "{n}x{m}: source frames");
-        let c = parts[1].3.as_ref().unwrap();
-        let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(c), bits(&r.credibility), "{n}x{m}: credibility");
+        for hold in [false, true] {
+            let keep = Keep {
+                hold,
+                ..Keep::default()
+            };
+            let r = estimate_depth(&source(n, m), &DepthParams::default(), &keep).unwrap();
+            let parts = keep.parts.into_inner().unwrap();
+            let names: Vec<&str> = parts.iter().map(|p| p.0).collect();
+            assert_eq!(names, ["all in focus", "credibility"], "{n}x{m}");
+            let aif = parts[0].1.as_ref().unwrap();
+            assert_eq!(aif.data, r.all_in_focus.data, "{n}x{m}: all-in-focus");
+            assert_eq!(parts[0].2, r.source_frame, "{n}x{m}: source frames");
+            let c = parts[1].3.as_ref().unwrap();
+            let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(c), bits(&r.credibility), "{n}x{m}: credibility");
+            // Parts still held when the run ends are copied into the result; parts let go
+            // are the result's own memory, with no copy.
+            let own = [
+                r.all_in_focus.data.as_ptr() as usize,
+                r.credibility.data.as_ptr() as usize,
+            ];
+            let at = keep.at.into_inner().unwrap();
+            if hold {
+                assert!(at[0] != own[0] && at[1] != own[1], "{n}x{m}: copies");
+            } else {
+                assert_eq!(at, own, "{n}x{m}: the parts handed over, not copies");
+            }
+            let (image, plane) = keep.held.into_inner().unwrap();
+            assert_eq!(image.is_some(), hold);
+            assert_eq!(plane.is_some(), hold);
+            if let (Some(image), Some(plane)) = (image, plane) {
+                assert_eq!(image.data, r.all_in_focus.data);
+                assert_eq!(bits(&plane), bits(&r.credibility));
+            }
+        }
     }
 }
