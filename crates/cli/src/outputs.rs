@@ -205,6 +205,11 @@ impl Progress for EarlyOutputs<'_, '_> {
             Ready::Credibility(plane) => {
                 self.start(CONFIDENCE, move |p| Ok(write::write_tiff_f32(p, &plane)?));
             }
+            Ready::Initial(plane) => {
+                self.start(INITIAL_INDEX, move |p| {
+                    Ok(write::write_tiff_f32(p, &plane)?)
+                });
+            }
             _ => {}
         }
     }

@@ -220,6 +220,9 @@ pub enum Ready<'a> {
     },
     /// After the fit: [`DepthResult::credibility`].
     Credibility(Arc<Plane>),
+    /// Once final (large frames: after the fit; else after the regularisation's median):
+    /// [`DepthResult::initial`].
+    Initial(Arc<Plane>),
 }
 
 /// The value of `shared` once its other holders are gone, else a copy of it.
@@ -1943,8 +1946,13 @@ fn dual_pipeline(
             progress,
             &mut timings,
         );
+        let initial = Arc::new(initial);
+        progress.ready(Ready::Initial(Arc::clone(&initial)));
         (initial, unreliable, reg)
     } else {
+        // Final already at full size: written while the regularisation runs.
+        let initial = Arc::new(initial);
+        progress.ready(Ready::Initial(Arc::clone(&initial)));
         let t = Instant::now();
         let mut low = Downsampled::new(&initial, &confidence, &aif, factor);
         timings.push((
@@ -1995,7 +2003,7 @@ fn dual_pipeline(
         n_focus: n,
         n_apertures: m,
         aperture_peaks: Vec::new(),
-        initial,
+        initial: unshare(initial),
         credibility: unshare(credibility),
         unreliable,
         inpainted: reg.inpainted,

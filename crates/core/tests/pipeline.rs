@@ -380,7 +380,8 @@ fn rejects_a_single_focus_step() {
 
 /// What [`Progress::ready`] hands over before the run ends is what the result then holds:
 /// the all-in-focus image and source frames after the pass, the credibility after the fit,
-/// each once, in that order (plain stacks and dual bracketings).
+/// the initial map once final, each once, in that order (plain stacks and dual bracketings);
+/// shared, not copied, unless the receiver still holds them when the run ends.
 #[test]
 fn parts_handed_over_early_are_the_result_s() {
     use dualbracket_core::image::{Plane, RgbImage};
@@ -392,14 +393,24 @@ fn parts_handed_over_early_are_the_result_s() {
     struct Keep {
         hold: bool,
         parts: Mutex<Vec<(&'static str, Option<RgbImage>, Vec<u32>, Option<Plane>)>>,
-        held: Mutex<(Option<Arc<RgbImage>>, Option<Arc<Plane>>)>,
+        held: Mutex<(Option<Arc<RgbImage>>, Vec<Arc<Plane>>)>,
         /// Where the shared image's and plane's data lie.
         at: Mutex<Vec<usize>>,
     }
     impl Progress for Keep {
         fn ready(&self, part: Ready<'_>) {
             let mut held = self.held.lock().unwrap();
+            let mut plane = |name: &'static str, c: Arc<Plane>| {
+                self.at.lock().unwrap().push(c.data.as_ptr() as usize);
+                let kept = (name, None, Vec::new(), Some((*c).clone()));
+                if self.hold {
+                    held.1.push(c);
+                }
+                kept
+            };
             let kept = match part {
+                Ready::Credibility(c) => plane("credibility", c),
+                Ready::Initial(c) => plane("initial", c),
                 Ready::AllInFocus {
                     image,
                     source_frame,
@@ -413,14 +424,6 @@ fn parts_handed_over_early_are_the_result_s() {
                     );
                     if self.hold {
                         held.0 = Some(image);
-                    }
-                    kept
-                }
-                Ready::Credibility(c) => {
-                    self.at.lock().unwrap().push(c.data.as_ptr() as usize);
-                    let kept = ("credibility", None, Vec::new(), Some((*c).clone()));
-                    if self.hold {
-                        held.1 = Some(c);
                     }
                     kept
                 }
@@ -438,31 +441,35 @@ fn parts_handed_over_early_are_the_result_s() {
             let r = estimate_depth(&source(n, m), &DepthParams::default(), &keep).unwrap();
             let parts = keep.parts.into_inner().unwrap();
             let names: Vec<&str> = parts.iter().map(|p| p.0).collect();
-            assert_eq!(names, ["all in focus", "credibility"], "{n}x{m}");
+            assert_eq!(names, ["all in focus", "credibility", "initial"], "{n}x{m}");
             let aif = parts[0].1.as_ref().unwrap();
             assert_eq!(aif.data, r.all_in_focus.data, "{n}x{m}: all-in-focus");
             assert_eq!(parts[0].2, r.source_frame, "{n}x{m}: source frames");
             let c = parts[1].3.as_ref().unwrap();
             let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(c), bits(&r.credibility), "{n}x{m}: credibility");
+            let f = parts[2].3.as_ref().unwrap();
+            assert_eq!(bits(f), bits(&r.initial), "{n}x{m}: initial");
             // Parts still held when the run ends are copied into the result; parts let go
             // are the result's own memory, with no copy.
             let own = [
                 r.all_in_focus.data.as_ptr() as usize,
                 r.credibility.data.as_ptr() as usize,
+                r.initial.data.as_ptr() as usize,
             ];
             let at = keep.at.into_inner().unwrap();
             if hold {
-                assert!(at[0] != own[0] && at[1] != own[1], "{n}x{m}: copies");
+                assert!((0..3).all(|i| at[i] != own[i]), "{n}x{m}: copies");
             } else {
                 assert_eq!(at, own, "{n}x{m}: the parts handed over, not copies");
             }
-            let (image, plane) = keep.held.into_inner().unwrap();
+            let (image, planes) = keep.held.into_inner().unwrap();
             assert_eq!(image.is_some(), hold);
-            assert_eq!(plane.is_some(), hold);
-            if let (Some(image), Some(plane)) = (image, plane) {
+            assert_eq!(planes.len(), if hold { 2 } else { 0 });
+            if let Some(image) = image {
                 assert_eq!(image.data, r.all_in_focus.data);
-                assert_eq!(bits(&plane), bits(&r.credibility));
+                assert_eq!(bits(&planes[0]), bits(&r.credibility));
+                assert_eq!(bits(&planes[1]), bits(&r.initial));
             }
         }
     }
