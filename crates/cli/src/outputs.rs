@@ -250,7 +250,21 @@ fn map_par<T: Copy + Sync, U: Copy + Default + Send>(v: &[T], f: impl Fn(T) -> U
 /// Metres → 16-bit millimetres, 0 = no value: [`mm_of`] per pixel, across the cores (at
 /// 24 MP it took 0.15 s on one, at the end of the run).
 pub fn depth_to_mm(depth_m: &Plane) -> Vec<u16> {
-    map_par(&depth_m.data, mm_of)
+    const PIECE: usize = 1 << 14;
+    let mut out = vec![0u16; depth_m.data.len()];
+    out.par_chunks_mut(PIECE)
+        .zip(depth_m.data.par_chunks(PIECE))
+        .for_each(|(o, z)| mm_row(z, o));
+    out
+}
+
+dualbracket_core::avx2_kernel! {
+    /// [`mm_of`] of each of `z` into `out`, without branches (so that it vectorises).
+    fn mm_row(z: &[f32], out: &mut [u16]) {
+        for (o, &z) in out.iter_mut().zip(z) {
+            *o = mm_of(z);
+        }
+    }
 }
 
 /// One depth in metres as whole millimetres, rounded half away from zero; 0 where it is not
@@ -258,14 +272,17 @@ pub fn depth_to_mm(depth_m: &Plane) -> Vec<u16> {
 /// `mm.round()` to the bit (the sum is exact below 2⁵², and where it crosses a power of two
 /// it rounds to a multiple of that power's ulp, never up to the next integer), without the
 /// libm call `round` is on CPUs before SSE4.1.
-#[inline]
+#[inline(always)]
 fn mm_of(z: f32) -> u16 {
     let mm = z as f64 * 1000.0;
-    if mm.is_finite() && (0.5..=65535.0).contains(&mm) {
-        (mm + 0.5) as u16
+    // Not a number and infinities fail the comparisons.
+    let kept = if (0.5..=65535.0).contains(&mm) {
+        mm + 0.5
     } else {
-        0
-    }
+        0.0
+    };
+    // SAFETY: `kept` is 0 or within 1 ..= 65535.5: finite, and its truncation fits in u32.
+    unsafe { kept.to_int_unchecked::<u32>() as u16 }
 }
 
 /// Points of the PLY cloud at most (larger frames are subsampled).
@@ -445,7 +462,7 @@ mod tests {
     }
 
     /// The truncated sum is `round` to the bit: at the ends of the range, at halves and just
-    /// beside them, and on a million random depths of every scale.
+    /// beside them, and on a million random depths of every scale; one at a time and in rows.
     #[test]
     fn millimetres_round_as_round_does() {
         let plain = |z: f32| -> u16 {
@@ -486,8 +503,13 @@ mod tests {
             let t = (state >> 11) as f64 / (1u64 << 53) as f64;
             zs.push(10f64.powf(-5.0 + 8.0 * t) as f32);
         }
-        for z in zs {
+        for &z in &zs {
             assert_eq!(mm_of(z), plain(z), "{z:e} m");
         }
+        // And in rows, as the kernel's copy for this CPU runs them.
+        let n = zs.len();
+        let got = depth_to_mm(&Plane::from_vec(n, 1, zs.clone()));
+        let expected: Vec<u16> = zs.iter().map(|&z| plain(z)).collect();
+        assert_eq!(got, expected);
     }
 }
