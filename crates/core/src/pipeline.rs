@@ -838,7 +838,7 @@ impl Downsampled {
 /// horizontal taps are computed once, for the `factor` or so output rows that read it (they
 /// were a gather per pixel and row: 0.2 s of CPU for the two planes of a 24 MP run), and each
 /// output row is then one blend of two such rows, the same operations, so the same bits as
-/// [`upsample_bilinear_plain`].
+/// the per-pixel version the tests compare it with (`upsample_bilinear_plain`).
 fn upsample_bilinear(low: &Plane, factor: usize, w: usize, h: usize) -> Plane {
     let (lw, lh) = (low.width, low.height);
     let xs: Vec<_> = (0..w).map(|x| upsample_tap(x, factor, lw)).collect();
