@@ -235,27 +235,30 @@ fn source_frame_u16(source: &[u32]) -> Vec<u16> {
 /// `f` of each element, across the cores in pieces whose loops vectorise (rayon's element-wise
 /// `collect` does not: at 24 MP the outputs' per-pixel maps took 0.1 s of two cores' wall).
 fn map_par<T: Copy + Sync, U: Copy + Default + Send>(v: &[T], f: impl Fn(T) -> U + Sync) -> Vec<U> {
+    map_pieces(v, |v, o| {
+        for (o, &v) in o.iter_mut().zip(v) {
+            *o = f(v);
+        }
+    })
+}
+
+/// `piece(input, output)` over pieces of `v` and of a new buffer as long, across the cores.
+fn map_pieces<T: Sync, U: Copy + Default + Send>(
+    v: &[T],
+    piece: impl Fn(&[T], &mut [U]) + Sync,
+) -> Vec<U> {
     const PIECE: usize = 1 << 14;
     let mut out = vec![U::default(); v.len()];
     out.par_chunks_mut(PIECE)
         .zip(v.par_chunks(PIECE))
-        .for_each(|(o, v)| {
-            for (o, &v) in o.iter_mut().zip(v) {
-                *o = f(v);
-            }
-        });
+        .for_each(|(o, v)| piece(v, o));
     out
 }
 
 /// Metres → 16-bit millimetres, 0 = no value: [`mm_of`] per pixel, across the cores (at
 /// 24 MP it took 0.15 s on one, at the end of the run).
 pub fn depth_to_mm(depth_m: &Plane) -> Vec<u16> {
-    const PIECE: usize = 1 << 14;
-    let mut out = vec![0u16; depth_m.data.len()];
-    out.par_chunks_mut(PIECE)
-        .zip(depth_m.data.par_chunks(PIECE))
-        .for_each(|(o, z)| mm_row(z, o));
-    out
+    map_pieces(&depth_m.data, mm_row)
 }
 
 dualbracket_core::avx2_kernel! {
