@@ -117,3 +117,50 @@ fn a_coarser_measure_grid_keeps_depth_under_breathing() {
         }
     }
 }
+
+/// Holding focus steps' frames past their step (`DepthParams::held_steps_budget`: none, one
+/// step, four) and gathering the all-in-focus colour and luma only where a pixel's source
+/// still is one of the held step's frames gives what gathering at every new peak gives, bit
+/// for bit, with the steps warped against breathing, on the full grid and a coarser one.
+#[test]
+fn held_steps_gather_what_every_new_peak_gathers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("stack");
+    let stack = breathing_stack(&dir);
+    let (w, h) = (stack.width, stack.height);
+    let one_step = ((stack.n_apertures - 1) * 4 + 3) * w * h;
+    for stride in [1usize, 2] {
+        let run = |budget| {
+            let params = DepthParams {
+                measure_stride: Some(stride),
+                held_steps_budget: budget,
+                ..DepthParams::default()
+            };
+            estimate_depth(&stack, &params, &NoProgress).unwrap()
+        };
+        let every = run(0);
+        assert!(every.alignment_px.unwrap() >= dualbracket_core::pipeline::MIN_ALIGN_PX);
+        // The sources spread over the steps and apertures, so that gathers overlap.
+        let mut frames = every.source_frame.clone();
+        frames.sort_unstable();
+        frames.dedup();
+        assert!(
+            frames.len() >= 12,
+            "stride {stride}: {} source frames",
+            frames.len()
+        );
+        for budget in [one_step, usize::MAX] {
+            let held = run(budget);
+            let what = format!("stride {stride}, budget {budget}");
+            assert_eq!(every.source_frame, held.source_frame, "{what}");
+            assert!(
+                every.all_in_focus.data == held.all_in_focus.data,
+                "{what}: colour"
+            );
+            let bits = |p: &dualbracket_core::image::Plane| {
+                p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&every.focus_index), bits(&held.focus_index), "{what}");
+        }
+    }
+}

@@ -131,6 +131,11 @@ pub struct DepthParams {
     /// when they take at most this many bytes; beyond it (and at larger frames) those frames
     /// are decoded again after the pass. 0 = always.
     pub edge_response_budget: usize,
+    /// Dual method with several apertures: a focus step's frames (its lumas and its colour)
+    /// are held after the step, for up to four steps within this many bytes, so that the
+    /// all-in-focus colour of a pixel whose curve peaks again meanwhile is gathered once,
+    /// not at every new peak. 0 gathers at every step.
+    pub held_steps_budget: usize,
 }
 
 /// Fidelity weight of an inpainted pixel in the weighted ROF (a measured pixel's is ~1).
@@ -165,6 +170,7 @@ impl Default for DepthParams {
             max_regularise_mp: 1.5,
             region_edges: true,
             edge_response_budget: EDGE_RESPONSE_BUDGET,
+            held_steps_budget: HELD_STEPS_BUDGET,
             texture_floor: 0.1,
         }
     }
@@ -959,6 +965,11 @@ fn edge_response(fr: &Frame, height: usize, gain: f32, factor: usize, rows: &[bo
 /// more than decoding the frames again (34 × 1 steps: 2.33 → 2.53 s, same sitting).
 pub const EDGE_RESPONSE_BUDGET: usize = 64 << 20;
 
+/// Default [`DepthParams::held_steps_budget`]: at 720 × 480 with ten apertures a step is
+/// 15 MB, so one step is held (340 frames: CPU −3 to −6 %; two or four steps, 32 or 64 MB,
+/// gathered no faster and peaked 13 or 38 MB higher).
+pub const HELD_STEPS_BUDGET: usize = 24 << 20;
+
 /// The re-measurement of textureless regions' edges ([`crate::textureless`]): selects the
 /// band and rewrites the band's data in place from each focus step's summed colour response
 /// of the widest apertures ([`StepResponses`]), warped by the step's registration as in the
@@ -1219,50 +1230,98 @@ fn plain_steps_pass(steps: &[PlainStep], tracker: &mut CurveTracker<FIT_HALF>) {
     }
 }
 
-/// A plain focus stack's step once its measure has fed the tracker: its colour, kept until
-/// [`gather_colour`] takes it.
+/// A focus step once its measures have fed the tracker: its colour (a dual bracketing's: its
+/// narrowest aperture's) and, with several apertures, its lumas per aperture (None: the
+/// narrowest, whose luma follows from its colour), kept until [`gather_colour`] takes them.
 struct HeldColour {
     k: usize,
     colour: Option<RgbImage>,
+    lumas: Vec<Option<Plane>>,
     sampler: Option<Resampler>,
 }
 
-/// The all-in-focus colour of the pixels whose source frame is still `held`'s step: its
-/// colour in the reference geometry. A pixel's source changes only when its curve peaks
-/// anew, so gathering a step's colour when it leaves the window of [`HELD_STEPS`] (and every
-/// held step at the end) gives each pixel the colour of its final source, as gathering at
-/// every new peak would, but a rising curve's colour is no longer gathered at every step.
-fn gather_colour(held: &HeldColour, aif: &mut RgbImage, source_frame: &[u32], grid: SampleGrid) {
-    // Every plain step has a colour (a source without one gives its grey as RGB), so a
-    // pixel's last gather is its final source's.
+impl HeldColour {
+    /// Its planes back to the pool.
+    fn give_back(self) {
+        if let Some(rgb) = self.colour {
+            buffers::give_u8(rgb.data);
+        }
+        for luma in self.lumas.into_iter().flatten() {
+            buffers::give_f32(luma.data);
+        }
+    }
+}
+
+/// The all-in-focus colour of the pixels whose source frame is still one of `held`'s step
+/// (frames k·m .. k·m + m − 1 of `m` apertures): its colour in the reference geometry and,
+/// into `luma` (several apertures), their source aperture's luma, NaN for the narrowest's.
+/// A pixel's source changes only when its curve peaks anew, so gathering a step's frames
+/// once they have been held for a few steps (and every held step at the end) gives each
+/// pixel the colour of its final source, as gathering at every new peak would, but a rising
+/// curve's colour is no longer gathered at every step.
+fn gather_colour(
+    held: &HeldColour,
+    aif: &mut RgbImage,
+    luma: Option<&mut [f32]>,
+    source_frame: &[u32],
+    m: usize,
+    grid: SampleGrid,
+) {
+    // Every step has a colour (a source without one gives its grey as RGB), so a pixel's
+    // last gather is its final source's.
     let Some(rgb) = &held.colour else {
-        debug_assert!(false, "a plain step without colour");
+        debug_assert!(false, "a held step without colour");
         return;
     };
     let (w, gw, s) = (aif.width, grid.cols(), grid.stride);
-    let k = held.k as u32;
-    aif.data
-        .par_chunks_mut(3 * w)
-        .enumerate()
-        .for_each_init(Vec::new, |rgb_row, (y, aif_row)| {
+    let (first, m32) = ((held.k * m) as u32, m as u32);
+    let row =
+        |rgb_row: &mut Vec<f32>, y: usize, aif_row: &mut [u8], mut l_row: Option<&mut [f32]>| {
             let src_row = &source_frame[grid.cell(y) * gw..][..gw];
             let mut colour = ColourRow::new(rgb, held.sampler.as_ref(), y);
             // A step is the source of a few pixels of a row, in runs: pieces of the row
             // without one are passed over by a compare that vectorises.
             const PIECE: usize = 32;
             for (p, piece) in src_row.chunks(PIECE).enumerate() {
-                if !piece.iter().fold(false, |any, &f| any | (f == k)) {
+                if !piece
+                    .iter()
+                    .fold(false, |any, &f| any | (f.wrapping_sub(first) < m32))
+                {
                     continue;
                 }
-                for (i, _) in piece.iter().enumerate().filter(|(_, &f)| f == k) {
+                for (i, &f) in piece.iter().enumerate() {
+                    let a = f.wrapping_sub(first) as usize;
+                    if a >= m {
+                        continue;
+                    }
                     // The pixels of the grid point's block in this row.
                     let x0 = (p * PIECE + i) * s;
                     for x in x0..(x0 + s).min(w) {
                         aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
+                        if let Some(l_row) = l_row.as_deref_mut() {
+                            l_row[x] = match (&held.lumas[a], &held.sampler) {
+                                (Some(luma), Some(sm)) => sm.sample(luma, x, y),
+                                (Some(luma), None) => luma.data[y * w + x],
+                                (None, _) => f32::NAN,
+                            };
+                        }
                     }
                 }
             }
-        });
+        };
+    match luma {
+        Some(l) => aif
+            .data
+            .par_chunks_mut(3 * w)
+            .zip(l.par_chunks_mut(w))
+            .enumerate()
+            .for_each_init(Vec::new, |rgb_row, (y, (a, l))| row(rgb_row, y, a, Some(l))),
+        None => aif
+            .data
+            .par_chunks_mut(3 * w)
+            .enumerate()
+            .for_each_init(Vec::new, |rgb_row, (y, a)| row(rgb_row, y, a, None)),
+    }
 }
 
 /// Steps of a plain focus stack whose colour is held after their pass before it is
@@ -1312,16 +1371,15 @@ impl PlainFeed {
             self.held.push_back(HeldColour {
                 k: st.k,
                 colour: st.colour,
+                lumas: Vec::new(),
                 sampler: st.sampler,
             });
         }
         let keep = if last { 0 } else { HELD_STEPS };
         while self.held.len() > keep {
             let h = self.held.pop_front().expect("a held step");
-            gather_colour(&h, aif, &tracker.best_k, grid);
-            if let Some(rgb) = h.colour {
-                buffers::give_u8(rgb.data);
-            }
+            gather_colour(&h, aif, None, &tracker.best_k, 1, grid);
+            h.give_back();
         }
     }
 }
@@ -1451,13 +1509,20 @@ fn dual_pipeline(
     let mut combined = buffers::filled(step_px, 0f32);
     let mut step_best = buffers::filled(step_px, f32::NEG_INFINITY);
     // Per pixel, the aperture with the largest measure at the current focus step. The step's
-    // (normalised) luma planes are kept until its last aperture, when the pixels whose curve
-    // peaks anew take their luma from that aperture's frame (once per pixel and step at most)
-    // and their chroma from the step's narrowest aperture, the one frame of the step decoded
-    // in colour (all_in_focus::luma_with_chroma).
+    // (normalised) luma planes are kept past its last aperture (HeldColour): the pixels whose
+    // source frame is one of the step's take their luma from that frame and their chroma from
+    // the step's narrowest aperture, the one frame of the step decoded in colour
+    // (all_in_focus::luma_with_chroma).
     let mut step_a = buffers::filled(step_px, 0u16);
     let mut step_luma: Vec<Option<Plane>> = (0..m).map(|_| None).collect();
     let mut step_colour: Option<RgbImage> = None;
+    // A step's frames (m − 1 planes of luma and a colour) are held for up to HELD_STEPS steps
+    // within `params.held_steps_budget`, so that a pixel whose curve peaks again within them
+    // is gathered once (see gather_colour).
+    let step_bytes = ((m.max(1) - 1) * 4 + 3) * npx;
+    let steps_held = (params.held_steps_budget / step_bytes.max(1)).min(HELD_STEPS);
+    let mut held_steps: std::collections::VecDeque<HeldColour> =
+        std::collections::VecDeque::with_capacity(steps_held + 1);
     let mut seen_in_step = 0usize;
     let mut aif = RgbImage::new(w, h);
     // Per pixel, the luma its colour gets at the end (NaN: its colour's own, the narrowest
@@ -1632,28 +1697,26 @@ fn dual_pipeline(
                         },
                     );
             } else {
-                // The step's last frame: its fold, the curve's update and the colour of the
-                // pixels where it peaks anew, in one pass over each row (the step's curve
-                // never leaves the cache), which then leaves the row's step state reset.
+                // The step's last frame: its fold and the curve's update in one pass over
+                // each row (the step's curve never leaves the cache), which then leaves the
+                // row's step state reset; where the curve peaks anew, the pixel's source
+                // frame. The step's frames are then held, and their colour gathered once
+                // the sources have stood for a few steps (gather_colour).
                 seen_in_step = 0;
-                let (lumas, chroma) = (&step_luma, &step_colour);
-                // Per row in flight: the warped measure row, the warp's scratch, the blended
-                // colour row, the pixels that peaked anew.
-                type RowScratch = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<bool>);
+                // Per row in flight: the warped measure row, the warp's scratch, the points
+                // that peaked anew.
+                type RowScratch = (Vec<f32>, Vec<f32>, Vec<bool>);
                 // The step's state rows.
                 type StepRows<'r> = (
                     (&'r mut [f32], &'r mut [f32], &'r mut [u16]),
                     (&'r mut [f32], &'r mut [u16]),
                 );
                 let measure_sampler = step_grid_sampler.as_ref().or(sampler.as_ref());
-                // Per grid row j: its state rows, and the rows of the images (aif_rows,
-                // l_rows) that its points' blocks cover.
-                let fused = |(warped, scratch, rgb_row, peaked): &mut RowScratch,
+                let fused = |(warped, scratch, peaked): &mut RowScratch,
                              j: usize,
                              ((comb, ap_best, ap_k), (best, best_a)): StepRows<'_>,
                              mut curve: CurveRow<'_, FIT_HALF>,
-                             (aif_rows, src_row): (&mut [u8], &mut [u32]),
-                             l_rows: &mut [f32]| {
+                             src_row: &mut [u32]| {
                     let row = reference_row(&f, measure_sampler, j, warped, scratch);
                     fold_aperture_row(
                         row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
@@ -1670,37 +1733,9 @@ fn dual_pipeline(
                             src_row[x] = (k * m + best_a[x] as usize) as u32;
                         }
                     }
-                    for (dy, (aif_row, l_row)) in aif_rows
-                        .chunks_mut(3 * w)
-                        .zip(l_rows.chunks_mut(w))
-                        .enumerate()
-                    {
-                        let y = j * s + dy;
-                        let mut colour = chroma
-                            .as_ref()
-                            .map(|rgb| ColourRow::new(rgb, sampler.as_ref(), y));
-                        for x in 0..w {
-                            let i = grid.cell(x);
-                            if !peaked[i] && k > 0 {
-                                continue;
-                            }
-                            let sa = best_a[i] as usize;
-                            if let Some(colour) = colour.as_mut() {
-                                aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
-                            }
-                            l_row[x] = match (&lumas[sa], sampler) {
-                                (Some(luma), Some(sm)) => sm.sample(luma, x, y),
-                                (Some(luma), None) => luma.data[y * w + x],
-                                (None, _) => f32::NAN,
-                            };
-                        }
-                    }
                     comb.fill(0.0);
                     best.fill(f32::NEG_INFINITY);
                 };
-                // Several apertures (a plain stack goes through plain_steps_pass): the
-                // step's state and the luma rows with the output rows.
-                let l = aif_luma.as_mut().expect("several apertures keep the lumas");
                 let (tracker, source_frame) = state.get();
                 combined
                     .par_chunks_mut(gw)
@@ -1709,22 +1744,27 @@ fn dual_pipeline(
                     .zip(step_best.par_chunks_mut(gw))
                     .zip(step_a.par_chunks_mut(gw))
                     .zip(tracker.par_rows())
-                    .zip(aif.data.par_chunks_mut(3 * w * s))
                     .zip(source_frame.par_chunks_mut(gw))
-                    .zip(l.par_chunks_mut(w * s))
                     .enumerate()
                     .for_each_init(
                         RowScratch::default,
-                        |s, (y, ((((((((c, ab), ak), b), ba), cr), ar), sr), lr))| {
-                            fused(s, y, ((c, ab, ak), (b, ba)), cr, (ar, sr), lr)
+                        |s, (y, ((((((c, ab), ak), b), ba), cr), sr))| {
+                            fused(s, y, ((c, ab, ak), (b, ba)), cr, sr)
                         },
                     );
                 tracker.finish_step();
-                for luma in step_luma.iter_mut().filter_map(Option::take) {
-                    buffers::give_f32(luma.data);
-                }
-                if let Some(rgb) = step_colour.take() {
-                    buffers::give_u8(rgb.data);
+                held_steps.push_back(HeldColour {
+                    k,
+                    colour: step_colour.take(),
+                    lumas: std::mem::replace(&mut step_luma, (0..m).map(|_| None).collect()),
+                    sampler: step_sampler.clone(),
+                });
+                let keep = if k + 1 == n { 0 } else { steps_held };
+                let l = aif_luma.as_mut().expect("several apertures keep the lumas");
+                while held_steps.len() > keep {
+                    let h = held_steps.pop_front().expect("a held step");
+                    gather_colour(&h, &mut aif, Some(l), source_frame, m, grid);
+                    h.give_back();
                 }
             }
             buffers::give_f32(f.data);
