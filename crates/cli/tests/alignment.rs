@@ -118,10 +118,47 @@ fn a_coarser_measure_grid_keeps_depth_under_breathing() {
     }
 }
 
+/// The stack with its luma as planes only (no `load_coded`): each frame's luma converted
+/// from its codes at once, as a source without codes hands it over.
+struct PlanesOnly<'a>(&'a Stack);
+
+impl dualbracket_core::source::FrameSource for PlanesOnly<'_> {
+    fn size(&self) -> (usize, usize) {
+        self.0.size()
+    }
+    fn n_focus(&self) -> usize {
+        self.0.n_focus()
+    }
+    fn n_apertures(&self) -> usize {
+        self.0.n_apertures()
+    }
+    fn load(
+        &self,
+        k: usize,
+        a: usize,
+        want_rgb: bool,
+    ) -> Result<dualbracket_core::image::Frame, dualbracket_core::source::SourceError> {
+        self.0.load(k, a, want_rgb)
+    }
+    fn focus_distances_m(&self) -> Option<Vec<f64>> {
+        self.0.focus_distances_m()
+    }
+    fn focal_length_m(&self) -> Option<f64> {
+        self.0.focal_length_m()
+    }
+    fn f_numbers(&self) -> Option<Vec<f64>> {
+        self.0.f_numbers()
+    }
+    fn sensor_width_m(&self) -> Option<f64> {
+        self.0.sensor_width_m()
+    }
+}
+
 /// Holding focus steps' frames past their step (`DepthParams::held_steps_budget`: none, one
 /// step, four) and gathering the all-in-focus colour and luma only where a pixel's source
 /// still is one of the held step's frames gives what gathering at every new peak gives, bit
-/// for bit, with the steps warped against breathing, on the full grid and a coarser one.
+/// for bit, with the steps warped against breathing, on the full grid and a coarser one; and
+/// so does a source without codes (each step's lumas held as planes rather than as codes).
 #[test]
 fn held_steps_gather_what_every_new_peak_gathers() {
     let tmp = tempfile::tempdir().unwrap();
@@ -130,14 +167,15 @@ fn held_steps_gather_what_every_new_peak_gathers() {
     let (w, h) = (stack.width, stack.height);
     let one_step = ((stack.n_apertures - 1) * 4 + 3) * w * h;
     for stride in [1usize, 2] {
-        let run = |budget| {
+        let run_on = |source: &dyn dualbracket_core::source::FrameSource, budget| {
             let params = DepthParams {
                 measure_stride: Some(stride),
                 held_steps_budget: budget,
                 ..DepthParams::default()
             };
-            estimate_depth(&stack, &params, &NoProgress).unwrap()
+            estimate_depth(source, &params, &NoProgress).unwrap()
         };
+        let run = |budget| run_on(&stack, budget);
         let every = run(0);
         assert!(every.alignment_px.unwrap() >= dualbracket_core::pipeline::MIN_ALIGN_PX);
         // The sources spread over the steps and apertures, so that gathers overlap.
@@ -149,9 +187,13 @@ fn held_steps_gather_what_every_new_peak_gathers() {
             "stride {stride}: {} source frames",
             frames.len()
         );
-        for budget in [one_step, usize::MAX] {
-            let held = run(budget);
-            let what = format!("stride {stride}, budget {budget}");
+        let planes = run_on(&PlanesOnly(&stack), one_step);
+        for (label, held) in [
+            ("one step held", run(one_step)),
+            ("four steps held", run(usize::MAX)),
+            ("planes, one step held", planes),
+        ] {
+            let what = format!("stride {stride}, {label}");
             assert_eq!(every.source_frame, held.source_frame, "{what}");
             assert!(
                 every.all_in_focus.data == held.all_in_focus.data,

@@ -284,11 +284,17 @@ impl Resampler {
     /// [`warp`]`(frame)` at one pixel.
     #[inline]
     pub fn sample(&self, frame: &Plane, x: usize, y: usize) -> f32 {
-        let w = frame.width;
+        self.sample_by(frame.width, |i| frame.data[i], x, y)
+    }
+
+    /// [`Resampler::sample`] of the frame `width` wide whose pixel i is `at(i)`.
+    #[inline]
+    pub fn sample_by(&self, width: usize, at: impl Fn(usize) -> f32, x: usize, y: usize) -> f32 {
+        let w = width;
         let (y0, y1, fy) = self.ys[y].get();
         let (x0, x1, fx) = self.xs[x].get();
         let v = |xx: usize| {
-            let (a, b) = (frame.data[y0 * w + xx], frame.data[y1 * w + xx]);
+            let (a, b) = (at(y0 * w + xx), at(y1 * w + xx));
             a + (b - a) * fy
         };
         let (a, b) = (v(x0), v(x1));

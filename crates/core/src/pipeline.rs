@@ -22,7 +22,7 @@ use crate::focus_measure::{
     FocusMeasureParams, Operator, SampleGrid,
 };
 use crate::fusion::{fold_aperture_row, fuse, ApertureWeights};
-use crate::image::{Frame, Plane, RgbImage};
+use crate::image::{Frame, LumaCodes, Plane, RgbImage};
 use crate::inpaint::{
     edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
 };
@@ -965,9 +965,9 @@ fn edge_response(fr: &Frame, height: usize, gain: f32, factor: usize, rows: &[bo
 /// more than decoding the frames again (34 × 1 steps: 2.33 → 2.53 s, same sitting).
 pub const EDGE_RESPONSE_BUDGET: usize = 64 << 20;
 
-/// Default [`DepthParams::held_steps_budget`]: at 720 × 480 with ten apertures a step is
-/// 15 MB, so one step is held (340 frames: CPU −3 to −6 %; two or four steps, 32 or 64 MB,
-/// gathered no faster and peaked 13 or 38 MB higher).
+/// Default [`DepthParams::held_steps_budget`]: at 720 × 480 with ten apertures a step counts
+/// 13.5 MB, so one step is held (340 frames: CPU −3 to −6 %; two or four steps gathered no
+/// faster, with the lumas still planes then, and peaked 13 or 38 MB higher).
 pub const HELD_STEPS_BUDGET: usize = 24 << 20;
 
 /// The re-measurement of textureless regions' edges ([`crate::textureless`]): selects the
@@ -1236,7 +1236,7 @@ fn plain_steps_pass(steps: &[PlainStep], tracker: &mut CurveTracker<FIT_HALF>) {
 struct HeldColour {
     k: usize,
     colour: Option<RgbImage>,
-    lumas: Vec<Option<Plane>>,
+    lumas: Vec<Option<StepLuma>>,
     sampler: Option<Resampler>,
 }
 
@@ -1247,7 +1247,38 @@ impl HeldColour {
             buffers::give_u8(rgb.data);
         }
         for luma in self.lumas.into_iter().flatten() {
-            buffers::give_f32(luma.data);
+            luma.give_back();
+        }
+    }
+}
+
+/// A frame's normalised luma as a focus step keeps it for the all-in-focus gather: its plane,
+/// or the 8-bit codes it was decoded from with the frame's exposure factor (a quarter of the
+/// bytes, and no plane made of them: only the pixels that take this frame's luma convert it,
+/// with the same arithmetic as [`LumaCodes::row_into`], so the same bits).
+enum StepLuma {
+    Plane(Plane),
+    Codes(LumaCodes, f32),
+}
+
+impl StepLuma {
+    /// Pixel (x, y) in the reference geometry: through `sampler`, or as it is.
+    #[inline]
+    fn at(&self, sampler: Option<&Resampler>, x: usize, y: usize) -> f32 {
+        match (self, sampler) {
+            (StepLuma::Plane(p), Some(sm)) => sm.sample(p, x, y),
+            (StepLuma::Plane(p), None) => p.data[y * p.width + x],
+            (StepLuma::Codes(c, gain), Some(sm)) => {
+                sm.sample_by(c.width, |i| c.data[i] as f32 / 255.0 * gain, x, y)
+            }
+            (StepLuma::Codes(c, gain), None) => c.data[y * c.width + x] as f32 / 255.0 * gain,
+        }
+    }
+
+    fn give_back(self) {
+        match self {
+            StepLuma::Plane(p) => buffers::give_f32(p.data),
+            StepLuma::Codes(c, _) => buffers::give_u8(c.data),
         }
     }
 }
@@ -1299,10 +1330,9 @@ fn gather_colour(
                     for x in x0..(x0 + s).min(w) {
                         aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
                         if let Some(l_row) = l_row.as_deref_mut() {
-                            l_row[x] = match (&held.lumas[a], &held.sampler) {
-                                (Some(luma), Some(sm)) => sm.sample(luma, x, y),
-                                (Some(luma), None) => luma.data[y * w + x],
-                                (None, _) => f32::NAN,
+                            l_row[x] = match &held.lumas[a] {
+                                Some(luma) => luma.at(held.sampler.as_ref(), x, y),
+                                None => f32::NAN,
                             };
                         }
                     }
@@ -1514,11 +1544,12 @@ fn dual_pipeline(
     // the step's narrowest aperture, the one frame of the step decoded in colour
     // (all_in_focus::luma_with_chroma).
     let mut step_a = buffers::filled(step_px, 0u16);
-    let mut step_luma: Vec<Option<Plane>> = (0..m).map(|_| None).collect();
+    let mut step_luma: Vec<Option<StepLuma>> = (0..m).map(|_| None).collect();
     let mut step_colour: Option<RgbImage> = None;
-    // A step's frames (m − 1 planes of luma and a colour) are held for up to HELD_STEPS steps
-    // within `params.held_steps_budget`, so that a pixel whose curve peaks again within them
-    // is gathered once (see gather_colour).
+    // A step's frames (m − 1 lumas and a colour) are held for up to HELD_STEPS steps within
+    // `params.held_steps_budget`, so that a pixel whose curve peaks again within them is
+    // gathered once (see gather_colour). The lumas are counted as planes, though a source
+    // with codes holds a quarter of that (StepLuma).
     let step_bytes = ((m.max(1) - 1) * 4 + 3) * npx;
     let steps_held = (params.held_steps_budget / step_bytes.max(1)).min(HELD_STEPS);
     let mut held_steps: std::collections::VecDeque<HeldColour> =
@@ -1574,10 +1605,12 @@ fn dual_pipeline(
         aligning,
         progress,
         |_, a, mut fr, gain| {
-            // A colour frame of a step's narrowest aperture gives its luma to its measure and
-            // its registration only, which read it from the codes row by row (no plane of
-            // it, 96 MB a frame at 24 MP); every other frame has its luma plane.
-            let from_codes = fr.codes.is_some() && narrowest(a) && fr.rgb.is_some();
+            // A frame's luma goes to its measure, its registration (a step's narrowest
+            // aperture) and the pixels whose source it becomes, which read it from the codes
+            // (no plane of it, 96 MB a frame at 24 MP); a frame without colour whose grey is
+            // its step's colour or its edge response has its plane.
+            let from_codes = fr.codes.is_some()
+                && (fr.rgb.is_some() || !(narrowest(a) || fused_edges && edge_wide.contains(&a)));
             if !from_codes {
                 fr.ensure_plane(gain);
             }
@@ -1615,7 +1648,11 @@ fn dual_pipeline(
                 if let Some(rgb) = fr.rgb.take() {
                     buffers::give_u8(rgb.data);
                 }
-                (Some(fr.luma), None)
+                let luma = match fr.codes {
+                    Some(codes) => StepLuma::Codes(codes, gain),
+                    None => StepLuma::Plane(fr.luma),
+                };
+                (Some(luma), None)
             };
             (f, luma, colour, small, response)
         },
