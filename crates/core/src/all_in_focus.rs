@@ -91,14 +91,181 @@ pub fn luma_with_chroma(luma: f32, rgb: [u8; 3], factor: f32) -> [u8; 3] {
     [r, g, b].map(|c| (c + 0.5).clamp(0.0, 255.0) as u8)
 }
 
-crate::avx2_kernel! {
 /// One row of the dual method's all-in-focus image composed in place: pixel x's colour
 /// (`row[3x..3x + 3]`, 8-bit, from the narrowest aperture of its source frame `sources[x]`)
 /// becomes [`luma_with_chroma`] of it with luma `lumas[x]` where given and not NaN, else its
 /// own luma ([`crate::luminance::luma_rgb8`]) times the factor, and factor
-/// `factors[sources[x]]`. The same operations per pixel, in lanes of 8 (so that they
-/// vectorise), so the same bits.
+/// `factors[sources[x]]`. With AVX2, eight pixels at a time in intrinsics
+/// ([`compose_lanes_avx2`]: the interleaved bytes split and joined again by byte shuffles,
+/// the factors gathered), else [`compose_row_lanes`]; the same operations per pixel in the
+/// same order either way, so the same bits.
 pub fn compose_row(row: &mut [u8], sources: &[u32], factors: &[f32], lumas: Option<&[f32]>) {
+    let n = sources.len();
+    assert!(row.len() >= 3 * n && lumas.is_none_or(|l| l.len() >= n));
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::has_avx2() {
+        // The gather reads factors[sources[x]] without a bounds check.
+        assert!(
+            sources.iter().all(|&s| (s as usize) < factors.len()),
+            "a source past the factors"
+        );
+        let whole = n / 8 * 8;
+        // SAFETY: the CPU has AVX2; every pixel read and written lies within the first
+        // `whole` pixels of `row`, `sources` and `lumas`, and every gathered factor within
+        // `factors` (the asserts above).
+        unsafe {
+            compose_lanes_avx2(
+                &mut row[..3 * whole],
+                &sources[..whole],
+                factors,
+                lumas.map(|l| &l[..whole]),
+            )
+        };
+        compose_row_lanes(
+            &mut row[3 * whole..3 * n],
+            &sources[whole..],
+            factors,
+            lumas.map(|l| &l[whole..n]),
+        );
+        return;
+    }
+    compose_row_lanes(row, sources, factors, lumas)
+}
+
+/// [`compose_row`] on whole blocks of 8 pixels (`sources.len()` a multiple of 8).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn compose_lanes_avx2(
+    row: &mut [u8],
+    sources: &[u32],
+    factors: &[f32],
+    lumas: Option<&[f32]>,
+) {
+    use std::arch::x86_64::*;
+    let n = sources.len();
+    debug_assert!(n % 8 == 0 && row.len() == 3 * n);
+    // Byte shuffles: channel c of the pixels whose byte lies in the block's bytes 0..16, or
+    // (from_hi) in its bytes 16..24, read from a load at byte 8; -1 gives 0.
+    const fn split(c: usize, from_hi: bool) -> [i8; 16] {
+        let mut t = [-1i8; 16];
+        let mut p = 0;
+        while p < 8 {
+            let at = 3 * p + c;
+            if !from_hi && at < 16 {
+                t[p] = at as i8;
+            } else if from_hi && at >= 16 {
+                t[p] = (at - 8) as i8;
+            }
+            p += 1;
+        }
+        t
+    }
+    // Output byte j of the block (half 0: 0..16, half 1: 16..24): channel j % 3 of pixel
+    // j / 3, from the R and G bytes (R in 0..8, G in 8..16) or from the B bytes.
+    const fn join(from_b: bool, half: usize) -> [i8; 16] {
+        let mut t = [-1i8; 16];
+        let mut i = 0;
+        while i < 16 {
+            let j = half * 16 + i;
+            if j < 24 {
+                let (p, c) = (j / 3, j % 3);
+                if from_b && c == 2 {
+                    t[i] = p as i8;
+                } else if !from_b && c < 2 {
+                    t[i] = (8 * c + p) as i8;
+                }
+            }
+            i += 1;
+        }
+        t
+    }
+    let ld = |t: [i8; 16]| _mm_loadu_si128(t.as_ptr() as *const __m128i);
+    let (r_lo, r_hi) = (ld(split(0, false)), ld(split(0, true)));
+    let (g_lo, g_hi) = (ld(split(1, false)), ld(split(1, true)));
+    let (b_lo, b_hi) = (ld(split(2, false)), ld(split(2, true)));
+    let (rg0, b0) = (ld(join(false, 0)), ld(join(true, 0)));
+    let (rg1, b1) = (ld(join(false, 1)), ld(join(true, 1)));
+    let (wr, wg, wb) = (
+        _mm256_set1_ps(W_R),
+        _mm256_set1_ps(W_G),
+        _mm256_set1_ps(W_B),
+    );
+    let (k255, half, zero) = (
+        _mm256_set1_ps(255.0),
+        _mm256_set1_ps(0.5),
+        _mm256_setzero_ps(),
+    );
+    let channel = |lo: __m128i, hi: __m128i, tl: __m128i, th: __m128i| {
+        let bytes = _mm_or_si128(_mm_shuffle_epi8(lo, tl), _mm_shuffle_epi8(hi, th));
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(bytes))
+    };
+    // (v + 0.5).clamp(0, 255) as u8 (a NaN gives 0 both ways), eight lanes to eight bytes.
+    let to_u8 = |v: __m256| {
+        let v = _mm256_min_ps(_mm256_max_ps(_mm256_add_ps(v, half), zero), k255);
+        let i = _mm256_cvttps_epi32(v);
+        let p = _mm_packus_epi32(_mm256_castsi256_si128(i), _mm256_extracti128_si256::<1>(i));
+        _mm_packus_epi16(p, p)
+    };
+    for blk in 0..n / 8 {
+        let px = row.as_mut_ptr().add(24 * blk);
+        let lo = _mm_loadu_si128(px as *const __m128i);
+        let hi = _mm_loadu_si128(px.add(8) as *const __m128i);
+        let (r, g, b) = (
+            channel(lo, hi, r_lo, r_hi),
+            channel(lo, hi, g_lo, g_hi),
+            channel(lo, hi, b_lo, b_hi),
+        );
+        let src = _mm256_loadu_si256(sources.as_ptr().add(8 * blk) as *const __m256i);
+        let f = _mm256_i32gather_ps::<4>(factors.as_ptr(), src);
+        // Its own luma times the factor, where no luma is given (or it is NaN).
+        let own = _mm256_mul_ps(
+            _mm256_div_ps(
+                _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(wr, r), _mm256_mul_ps(wg, g)),
+                    _mm256_mul_ps(wb, b),
+                ),
+                k255,
+            ),
+            f,
+        );
+        let l = match lumas {
+            Some(l) => {
+                let l = _mm256_loadu_ps(l.as_ptr().add(8 * blk));
+                _mm256_blendv_ps(l, own, _mm256_cmp_ps::<_CMP_UNORD_Q>(l, l))
+            }
+            None => own,
+        };
+        let (r, g, b) = (
+            _mm256_mul_ps(r, f),
+            _mm256_mul_ps(g, f),
+            _mm256_mul_ps(b, f),
+        );
+        let y = _mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(wr, r), _mm256_mul_ps(wg, g)),
+            _mm256_mul_ps(wb, b),
+        );
+        let (dr, db) = (_mm256_sub_ps(r, y), _mm256_sub_ps(b, y));
+        let y = _mm256_mul_ps(k255, l);
+        let (r, b) = (_mm256_add_ps(y, dr), _mm256_add_ps(y, db));
+        let g = _mm256_div_ps(
+            _mm256_sub_ps(_mm256_sub_ps(y, _mm256_mul_ps(wr, r)), _mm256_mul_ps(wb, b)),
+            wg,
+        );
+        let rg = _mm_unpacklo_epi64(to_u8(r), to_u8(g));
+        let b = to_u8(b);
+        let out0 = _mm_or_si128(_mm_shuffle_epi8(rg, rg0), _mm_shuffle_epi8(b, b0));
+        let out1 = _mm_or_si128(_mm_shuffle_epi8(rg, rg1), _mm_shuffle_epi8(b, b1));
+        _mm_storeu_si128(px as *mut __m128i, out0);
+        _mm_storel_epi64(px.add(16) as *mut __m128i, out1);
+    }
+}
+
+crate::avx2_kernel! {
+/// [`compose_row`] in lanes of 8 that the compiler vectorises where it can (the baseline, and
+/// a row's last pixels with AVX2): the same operations per pixel as [`luma_with_chroma`], so
+/// the same bits.
+fn compose_row_lanes(row: &mut [u8], sources: &[u32], factors: &[f32], lumas: Option<&[f32]>) {
+
     const L: usize = 8;
     let n = sources.len();
     let luma_of = |x: usize, c: [u8; 3], f: f32| -> f32 {
@@ -150,7 +317,7 @@ mod tests {
     fn composed_rows_are_luma_with_chroma_per_pixel() {
         let mut rng = crate::test_rng::Lcg(11);
         let factors: Vec<f32> = (0..7).map(|_| 0.8 + 0.4 * rng.next()).collect();
-        for n in [1usize, 7, 8, 9, 45] {
+        for n in [1usize, 7, 8, 9, 45, 300] {
             let rgb: Vec<u8> = (0..3 * n).map(|_| (rng.next() * 256.0) as u8).collect();
             let sources: Vec<u32> = (0..n).map(|_| (rng.next() * 7.0) as u32).collect();
             let lumas: Vec<f32> = (0..n)
