@@ -164,6 +164,8 @@ pub struct Resampler {
     runs: Vec<Run>,
     /// Each column's weight of its second tap (xs' f, contiguous).
     fx: Vec<f32>,
+    /// `fx` three times a column, for the RGB rows' channels ([`Resampler::rgb_span`]).
+    fx3: Vec<f32>,
     /// The row taps per block of 8 columns as two permutations of 8 consecutive samples
     /// (what the AVX2 row reads: two loads and two permutes a block, whatever the scale).
     blocks: Vec<Block>,
@@ -261,6 +263,7 @@ impl Resampler {
             by_blocks: runs.len() * MIN_MEAN_RUN > width,
             runs,
             fx: xs.iter().map(|t| t.f).collect(),
+            fx3: xs.iter().flat_map(|t| [t.f; 3]).collect(),
             blocks: tap_blocks(&xs),
             xs,
             ys: axis_taps(height, cy, s.scale, s.ty),
@@ -306,6 +309,26 @@ impl Resampler {
     #[inline]
     pub fn rgb_row(&self, frame: &RgbImage, y: usize, scratch: &mut Vec<f32>) {
         resample_rgb_row(self, frame, y, scratch)
+    }
+
+    /// Pixels x0..x1 of the warped row whose [`Resampler::rgb_row`] is `row`, into `out` (3
+    /// bytes a pixel): [`Resampler::rgb_at`] of each, by the runs of columns whose taps are
+    /// the column shifted by fixed offsets, so that each run is one blend of contiguous
+    /// slices (which vectorises), to the same bits.
+    pub fn rgb_span(&self, row: &[f32], x0: usize, x1: usize, out: &mut [u8]) {
+        assert!(x0 <= x1 && x1 <= self.xs.len() && out.len() == 3 * (x1 - x0));
+        let first = self.runs.partition_point(|r| r.end <= x0);
+        for r in self.runs[first..].iter().take_while(|r| r.start < x1) {
+            let (a, b) = (r.start.max(x0), r.end.min(x1));
+            let (p, q) = ((a as isize + r.d0) as usize, (a as isize + r.d1) as usize);
+            let len = 3 * (b - a);
+            lerp_bytes(
+                &row[3 * p..3 * p + len],
+                &row[3 * q..3 * q + len],
+                &self.fx3[3 * a..3 * b],
+                &mut out[3 * (a - x0)..3 * (b - x0)],
+            );
+        }
     }
 
     /// Pixel x of the warped row whose [`Resampler::rgb_row`] is `row`; equal to
@@ -454,6 +477,17 @@ crate::avx2_kernel! {
     }
 }
 
+crate::avx2_kernel! {
+    /// [`lerp_rgb`] of contiguous channels: out = (p + (q − p)·f + 0.5) as u8.
+    fn lerp_bytes(p: &[f32], q: &[f32], f: &[f32], out: &mut [u8]) {
+        let n = out.len();
+        let (p, q, f) = (&p[..n], &q[..n], &f[..n]);
+        for k in 0..n {
+            out[k] = (p[k] + (q[k] - p[k]) * f[k] + 0.5) as u8;
+        }
+    }
+}
+
 /// The horizontal half of the RGB bilinear sample: p + (q − p)·fx per channel, rounded to
 /// 8 bits (`as u8` saturates, so no clamp is needed).
 #[inline(always)]
@@ -474,9 +508,7 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
         .enumerate()
         .for_each_init(Vec::new, |scratch, (y, row)| {
             sampler.rgb_row(frame, y, scratch);
-            for x in 0..w {
-                row[3 * x..3 * x + 3].copy_from_slice(&sampler.rgb_at(scratch, x));
-            }
+            sampler.rgb_span(scratch, 0, w, row);
         });
     RgbImage::from_vec(w, h, out)
 }
@@ -1257,7 +1289,21 @@ mod tests {
             let (cx, cy) = centre(61, 37);
             let fast = warp(&frame, &s);
             let fast_rgb = warp_rgb(&rgb, &s);
+            assert!(crate::simd::plain(|| warp_rgb(&rgb, &s)).data == fast_rgb.data);
             let mut resampler = Resampler::new(61, 37, &s);
+            // Spans of a row, pixel by pixel.
+            let mut scratch = Vec::new();
+            for y in 0..37 {
+                resampler.rgb_row(&rgb, y, &mut scratch);
+                for (x0, x1) in [(0, 61), (3, 4), (5, 29), (60, 61), (17, 17), (0, 9)] {
+                    let mut out = vec![0u8; 3 * (x1 - x0)];
+                    resampler.rgb_span(&scratch, x0, x1, &mut out);
+                    let want: Vec<u8> = (x0..x1)
+                        .flat_map(|x| resampler.rgb_at(&scratch, x))
+                        .collect();
+                    assert_eq!(out, want, "{s:?} row {y} {x0}..{x1}");
+                }
+            }
             // Both ways of sampling rows, whichever the runs choose.
             for by_blocks in [false, true] {
                 resampler.by_blocks = by_blocks;

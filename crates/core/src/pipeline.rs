@@ -1130,9 +1130,9 @@ fn reference_row<'a>(
     }
 }
 
-/// Row y of a colour frame in the reference geometry, pixel by pixel (the colour's
-/// [`reference_row`], for the few pixels that take it): a warped row is blended vertically
-/// into the caller's scratch once, at the first pixel asked for.
+/// Row y of a colour frame in the reference geometry, span by span (the colour's
+/// [`reference_row`], for the pixels that take it): a warped row is blended vertically into
+/// the caller's scratch once, at the first span asked for.
 struct ColourRow<'a> {
     rgb: &'a RgbImage,
     sampler: Option<&'a Resampler>,
@@ -1150,20 +1150,20 @@ impl<'a> ColourRow<'a> {
         }
     }
 
-    /// Pixel x; `scratch` holds the blended row between the calls of one row.
-    #[inline]
-    fn at(&mut self, x: usize, scratch: &mut Vec<f32>) -> [u8; 3] {
+    /// Pixels x0..x1 into `out` (3 bytes a pixel); `scratch` holds the blended row between
+    /// the calls of one row.
+    fn span(&mut self, x0: usize, x1: usize, scratch: &mut Vec<f32>, out: &mut [u8]) {
         match self.sampler {
             Some(sm) => {
                 if !self.blended {
                     sm.rgb_row(self.rgb, self.y, scratch);
                     self.blended = true;
                 }
-                sm.rgb_at(scratch, x)
+                sm.rgb_span(scratch, x0, x1, out)
             }
             None => {
-                let i = 3 * (self.y * self.rgb.width + x);
-                [self.rgb.data[i], self.rgb.data[i + 1], self.rgb.data[i + 2]]
+                let i = 3 * self.y * self.rgb.width;
+                out.copy_from_slice(&self.rgb.data[i + 3 * x0..i + 3 * x1]);
             }
         }
     }
@@ -1320,16 +1320,24 @@ fn gather_colour(
                 {
                     continue;
                 }
-                for (i, &f) in piece.iter().enumerate() {
-                    let a = f.wrapping_sub(first) as usize;
-                    if a >= m {
+                // Runs of the step's grid points, and the pixels of their blocks in this row
+                // at once.
+                let ours = |i: usize| piece[i].wrapping_sub(first) < m32;
+                let mut i = 0;
+                while i < piece.len() {
+                    if !ours(i) {
+                        i += 1;
                         continue;
                     }
-                    // The pixels of the grid point's block in this row.
-                    let x0 = (p * PIECE + i) * s;
-                    for x in x0..(x0 + s).min(w) {
-                        aif_row[3 * x..3 * x + 3].copy_from_slice(&colour.at(x, rgb_row));
-                        if let Some(l_row) = l_row.as_deref_mut() {
+                    let start = i;
+                    while i < piece.len() && ours(i) {
+                        i += 1;
+                    }
+                    let (x0, x1) = ((p * PIECE + start) * s, ((p * PIECE + i) * s).min(w));
+                    colour.span(x0, x1, rgb_row, &mut aif_row[3 * x0..3 * x1]);
+                    if let Some(l_row) = l_row.as_deref_mut() {
+                        for x in x0..x1 {
+                            let a = (piece[x / s - p * PIECE] - first) as usize;
                             l_row[x] = match &held.lumas[a] {
                                 Some(luma) => luma.at(held.sampler.as_ref(), x, y),
                                 None => f32::NAN,
