@@ -765,9 +765,14 @@ fn depth_command(
         let result = estimate_depth(&stack, params, &early)?;
         let depth_s = t_depth.elapsed().as_secs_f64();
         let t_out = Instant::now();
+        // An earlier run's outputs (with --force) are removed while the last ones are written.
+        let removing = force.then(|| scope.spawn(|| staging.remove_earlier()));
         let early_files = early.finish()?;
         let (_, notes) =
             outputs::write_depth_outputs(staging.dir(), &result, intrinsics, &early_files)?;
+        if let Some(h) = removing {
+            h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))?;
+        }
         Ok((result, notes, depth_s, t_out.elapsed().as_secs_f64()))
     })?;
     staging.commit()?;

@@ -120,6 +120,39 @@ impl Staging {
         self.dir.path()
     }
 
+    /// Takes an earlier run's outputs out of the output folder and deletes them, so that
+    /// [`Staging::commit`] then renames onto free names: replacing a file by a rename frees
+    /// the old one's blocks in the rename itself, which on a file system that discards freed
+    /// blocks at once waits on the disk (580 MB of 24 MP outputs: 0.25–0.5 s). Run beside the
+    /// writing of the last outputs, once nothing but writing is left to fail. The files are
+    /// moved into a hidden folder first (a rename each), which is then removed.
+    pub fn remove_earlier(&self) -> Result<()> {
+        let old: Vec<PathBuf> = ALL
+            .iter()
+            .map(|n| self.out.join(n))
+            .filter(|p| p.is_file())
+            .collect();
+        if old.is_empty() {
+            return Ok(());
+        }
+        let aside = tempfile::Builder::new()
+            .prefix(".dualbracket-replaced-")
+            .tempdir_in(&self.out)
+            .with_context(|| {
+                format!(
+                    "{}: creating a folder for the replaced outputs",
+                    self.out.display()
+                )
+            })?;
+        for p in old {
+            let to = aside.path().join(p.file_name().expect("an output's name"));
+            std::fs::rename(&p, &to).with_context(|| format!("{}", p.display()))?;
+        }
+        aside
+            .close()
+            .with_context(|| format!("{}: removing the replaced outputs", self.out.display()))
+    }
+
     /// Moves every staged file to its name in the output folder (replacing an earlier run's),
     /// then removes the staging folder.
     pub fn commit(self) -> Result<()> {

@@ -103,7 +103,31 @@ fn existing_results_are_not_clobbered_without_force() {
     assert!(!again.status.success());
     let err = String::from_utf8_lossy(&again.stderr);
     assert!(err.contains("--force") && err.contains(s(&out)), "{err}");
-    run_ok(&["depth", s(&stack), "--out", s(&out), "--force"]);
+    // Replacing: the earlier run's outputs go (the thesis method's map is another), what
+    // else the folder holds stays, and no hidden folder is left behind.
+    let notes = out.join("notes.txt");
+    std::fs::write(&notes, "mine").unwrap();
+    let before = std::fs::read(out.join("focus_index.tiff")).unwrap();
+    run_ok(&[
+        "depth",
+        s(&stack),
+        "--out",
+        s(&out),
+        "--force",
+        "--method",
+        "thesis",
+    ]);
+    assert_ne!(std::fs::read(out.join("focus_index.tiff")).unwrap(), before);
+    assert_eq!(std::fs::read_to_string(&notes).unwrap(), "mine");
+    let hidden: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "{hidden:?}");
+    for name in ["report.html", "all_in_focus.png", "confidence.tiff"] {
+        assert!(out.join(name).is_file(), "{name}");
+    }
     // Simulating over an existing stack is refused too.
     assert!(!run(&["simulate", "plane", "--out", s(&stack)])
         .status
