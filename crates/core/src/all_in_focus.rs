@@ -143,7 +143,7 @@ unsafe fn compose_lanes_avx2(
 ) {
     use std::arch::x86_64::*;
     let n = sources.len();
-    debug_assert!(n % 8 == 0 && row.len() == 3 * n);
+    debug_assert!(n.is_multiple_of(8) && row.len() == 3 * n);
     // Byte shuffles: channel c of the pixels whose byte lies in the block's bytes 0..16, or
     // (from_hi) in its bytes 16..24, read from a load at byte 8; -1 gives 0.
     const fn split(c: usize, from_hi: bool) -> [i8; 16] {
