@@ -125,7 +125,8 @@ impl Staging {
     /// the old one's blocks in the rename itself, which on a file system that discards freed
     /// blocks at once waits on the disk (580 MB of 24 MP outputs: 0.25–0.5 s). Run beside the
     /// writing of the last outputs, once nothing but writing is left to fail. The files are
-    /// moved into a hidden folder first (a rename each), which is then removed.
+    /// moved into a hidden folder first (a rename each), which is then removed; a file that
+    /// will not move is left for the commit to replace, as it would have been.
     pub fn remove_earlier(&self) -> Result<()> {
         let old: Vec<PathBuf> = ALL
             .iter()
@@ -146,7 +147,9 @@ impl Staging {
             })?;
         for p in old {
             let to = aside.path().join(p.file_name().expect("an output's name"));
-            std::fs::rename(&p, &to).with_context(|| format!("{}", p.display()))?;
+            if std::fs::rename(&p, &to).is_err() {
+                break;
+            }
         }
         aside
             .close()
