@@ -187,9 +187,15 @@ crate::avx2_kernel! {
 /// then the normalisation's scaling; · 1 changes no bit).
 pub fn codes_to_luma(codes: &[u8], scale: f32, out: &mut [f32]) {
     for (o, &c) in out.iter_mut().zip(codes) {
-        *o = c as f32 / 255.0 * scale;
+        *o = code_to_luma(c, scale);
     }
 }
+}
+
+/// One code's luma times `scale`, as [`codes_to_luma`] converts each.
+#[inline(always)]
+pub fn code_to_luma(code: u8, scale: f32) -> f32 {
+    code as f32 / 255.0 * scale
 }
 
 #[cfg(test)]

@@ -22,7 +22,7 @@ use crate::focus_measure::{
     FocusMeasureParams, Operator, SampleGrid,
 };
 use crate::fusion::{fold_aperture_row, fuse, ApertureWeights};
-use crate::image::{Frame, LumaCodes, Plane, RgbImage};
+use crate::image::{code_to_luma, Frame, LumaCodes, Plane, RgbImage};
 use crate::inpaint::{
     edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
 };
@@ -1255,7 +1255,7 @@ impl HeldColour {
 /// A frame's normalised luma as a focus step keeps it for the all-in-focus gather: its plane,
 /// or the 8-bit codes it was decoded from with the frame's exposure factor (a quarter of the
 /// bytes, and no plane made of them: only the pixels that take this frame's luma convert it,
-/// with the same arithmetic as [`LumaCodes::row_into`], so the same bits).
+/// with [`code_to_luma`], as [`LumaCodes::row_into`] does, so the same bits).
 enum StepLuma {
     Plane(Plane),
     Codes(LumaCodes, f32),
@@ -1269,9 +1269,9 @@ impl StepLuma {
             (StepLuma::Plane(p), Some(sm)) => sm.sample(p, x, y),
             (StepLuma::Plane(p), None) => p.data[y * p.width + x],
             (StepLuma::Codes(c, gain), Some(sm)) => {
-                sm.sample_by(c.width, |i| c.data[i] as f32 / 255.0 * gain, x, y)
+                sm.sample_by(c.width, |i| code_to_luma(c.data[i], *gain), x, y)
             }
-            (StepLuma::Codes(c, gain), None) => c.data[y * c.width + x] as f32 / 255.0 * gain,
+            (StepLuma::Codes(c, gain), None) => code_to_luma(c.data[y * c.width + x], *gain),
         }
     }
 
@@ -1336,12 +1336,15 @@ fn gather_colour(
                     let (x0, x1) = ((p * PIECE + start) * s, ((p * PIECE + i) * s).min(w));
                     colour.span(x0, x1, rgb_row, &mut aif_row[3 * x0..3 * x1]);
                     if let Some(l_row) = l_row.as_deref_mut() {
-                        for x in x0..x1 {
-                            let a = (piece[x / s - p * PIECE] - first) as usize;
-                            l_row[x] = match &held.lumas[a] {
-                                Some(luma) => luma.at(held.sampler.as_ref(), x, y),
-                                None => f32::NAN,
-                            };
+                        // Each point's pixels take its source aperture's luma.
+                        for (cell, &f) in (p * PIECE + start..).zip(&piece[start..i]) {
+                            let luma = &held.lumas[(f - first) as usize];
+                            for x in cell * s..((cell + 1) * s).min(w) {
+                                l_row[x] = match luma {
+                                    Some(luma) => luma.at(held.sampler.as_ref(), x, y),
+                                    None => f32::NAN,
+                                };
+                            }
                         }
                     }
                 }
@@ -1547,7 +1550,7 @@ fn dual_pipeline(
     let mut combined = buffers::filled(step_px, 0f32);
     let mut step_best = buffers::filled(step_px, f32::NEG_INFINITY);
     // Per pixel, the aperture with the largest measure at the current focus step. The step's
-    // (normalised) luma planes are kept past its last aperture (HeldColour): the pixels whose
+    // (normalised) lumas are kept past its last aperture (HeldColour): the pixels whose
     // source frame is one of the step's take their luma from that frame and their chroma from
     // the step's narrowest aperture, the one frame of the step decoded in colour
     // (all_in_focus::luma_with_chroma).
