@@ -1339,8 +1339,9 @@ fn gather_colour(
                         // Each point's pixels take its source aperture's luma.
                         for (cell, &f) in (p * PIECE + start..).zip(&piece[start..i]) {
                             let luma = &held.lumas[(f - first) as usize];
-                            for x in cell * s..((cell + 1) * s).min(w) {
-                                l_row[x] = match luma {
+                            let block = cell * s..((cell + 1) * s).min(w);
+                            for (x, l) in block.clone().zip(&mut l_row[block]) {
+                                *l = match luma {
                                     Some(luma) => luma.at(held.sampler.as_ref(), x, y),
                                     None => f32::NAN,
                                 };
