@@ -957,6 +957,8 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
 
     // Focus distance per frame, from the most explicit source that covers every frame.
     let mut frame_dist: Option<Vec<f64>> = None;
+    // Values of a side file in an unknown unit still give the order the steps were shot in.
+    let mut order_only: Option<Vec<f64>> = None;
     let sidecar_path = dir.join("focus_distance.txt");
     if let Some(vals) = read_sidecar_numbers(&sidecar_path)? {
         let plausible = vals
@@ -974,8 +976,9 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
             ));
         } else if !plausible {
             assumptions.push(format!(
-                "focus_distance.txt values ({lo} .. {hi}) are not plausible as metres (a focus position or another unit?): not used as focus distances"
+                "focus_distance.txt values ({lo} .. {hi}) are not plausible as metres (a focus position or another unit?): not used as focus distances, only for the order of the focus steps"
             ));
+            order_only = Some(vals);
         } else {
             assumptions.push(
                 "focus distances read from focus_distance.txt as metres, one line per frame in file order"
@@ -1032,7 +1035,33 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
         }
     }
     let mut cell = cell;
-    if let Some(d) = &step_dist {
+    // The order of the side file's values (unit unknown), per focus step.
+    let step_order: Option<Vec<f64>> = order_only.and_then(|v| {
+        let mut per: Vec<Vec<f64>> = vec![Vec::new(); n_focus];
+        for (i, &(k, _)) in cell.iter().enumerate() {
+            per[k].push(v[i]);
+        }
+        per.iter().map(|v| mean_if_agree(v)).collect()
+    });
+    if let (None, Some(d)) = (&step_dist, &step_order) {
+        if d.windows(2).all(|w| w[0] > w[1]) {
+            assumptions.push(
+                "focus_distance.txt decreases in file order (shot far → near): focus order reversed so that focus_index 0 is the nearest"
+                    .into(),
+            );
+            for c in cell.iter_mut() {
+                c.0 = n_focus - 1 - c.0;
+            }
+        } else if d.windows(2).all(|w| w[0] < w[1]) {
+            assumptions.push(
+                "focus_distance.txt increases in file order (shot near → far): file order kept"
+                    .into(),
+            );
+        } else {
+            assumptions
+                .push("focus_distance.txt is not monotonic in file order: file order kept".into());
+        }
+    } else if let Some(d) = &step_dist {
         if d.windows(2).all(|w| w[0] > w[1]) {
             assumptions.push(
                 "focus distances decrease in file order: focus order reversed so that focus_index 0 is the nearest"
@@ -1047,7 +1076,7 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
                 "focus distances are not monotonic in file order ({d:?}): file order kept"
             ));
         }
-    } else {
+    } else if step_order.is_none() {
         assumptions.push(
             "focus distances unknown: the first file is assumed to be the nearest focus step (if the stack was shot far → near, the focus index is reversed)"
                 .into(),

@@ -55,7 +55,14 @@ fn phone_balls_sidecar_not_taken_as_metres() {
         .assumptions
         .iter()
         .any(|a| a.contains("focus_distance.txt") && a.contains("not plausible")));
-    assert_eq!(s.frame(0, 0).unwrap().entry.file, "00.jpg");
+    // Its values fall in file order (shot far → near): the order is reversed, so that focus
+    // step 0 is the nearest, and the note says so.
+    assert!(s
+        .assumptions
+        .iter()
+        .any(|a| a.contains("far → near") && a.contains("reversed")));
+    assert_eq!(s.frame(0, 0).unwrap().entry.file, "09.jpg");
+    assert_eq!(s.frame(9, 0).unwrap().entry.file, "00.jpg");
     let f = s.load(9, 0, true).unwrap();
     let rgb = f.rgb.unwrap();
     assert_eq!((rgb.width, rgb.height), (1280, 720));
