@@ -95,12 +95,22 @@ enum Command {
     },
     /// Render a synthetic dual bracketing with ground truth.
     Simulate {
-        /// Scene: desk, plane or steps.
+        /// Scene: desk, plane, steps or fine.
         scene: String,
         #[arg(long)]
         out: PathBuf,
         #[command(flatten)]
         sim: SimArgs,
+        /// Surface textures: procedural, photolike, or a folder of photographs (*.jpg, *.png).
+        #[arg(long, default_value = "procedural")]
+        textures: String,
+        /// Camera noise preset: demosaiced Bayer noise of this σ at mid-grey (in /255),
+        /// exposure jitter 0.03; lossless PNG frames unless --jpeg. Omitted: the default effects.
+        #[arg(long)]
+        noise: Option<f64>,
+        /// JPEG quality of the camera preset's frames (with --noise).
+        #[arg(long, requires = "noise", value_parser = clap::value_parser!(u8).range(1..=100))]
+        jpeg: Option<u8>,
         #[arg(long)]
         force: bool,
     },
@@ -466,8 +476,9 @@ struct SimArgs {
 
 impl SimArgs {
     fn to_config(&self, scene: &str) -> Result<dualbracket_sim::SimConfig> {
-        let kind = dualbracket_sim::SceneKind::from_name(scene)
-            .with_context(|| format!("unknown scene {scene:?} (known: desk, plane, steps)"))?;
+        let kind = dualbracket_sim::SceneKind::from_name(scene).with_context(|| {
+            format!("unknown scene {scene:?} (known: desk, plane, steps, fine)")
+        })?;
         let mut c = dualbracket_sim::SimConfig::default();
         c.scene = kind;
         c.camera.width = self.width;
@@ -556,9 +567,26 @@ fn run(cli: Cli) -> Result<()> {
             scene,
             out,
             sim,
+            textures,
+            noise,
+            jpeg,
             force,
         } => {
-            let config = sim.to_config(&scene)?;
+            let mut config = sim.to_config(&scene)?;
+            config.textures = dualbracket_sim::TextureFamily::from_arg(&textures);
+            if let Some(sigma) = noise {
+                anyhow::ensure!(
+                    sigma.is_finite() && sigma >= 0.0,
+                    "--noise must be a non-negative number"
+                );
+                config.effects = dualbracket_sim::EffectsConfig {
+                    breathing_factor: sim.breathing,
+                    ..dualbracket_sim::EffectsConfig::camera(sigma, jpeg)
+                };
+                if sim.lossless {
+                    config.effects.lossless = true;
+                }
+            }
             simulate(&out, &config, force, &bars)?;
             if !cli.quiet {
                 eprintln!(

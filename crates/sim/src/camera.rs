@@ -13,6 +13,7 @@ use dualbracket_core::optics;
 
 use crate::error::SimError;
 use crate::scene::SceneKind;
+use crate::texture::TextureFamily;
 
 /// Canon's 1/3-stop f-number scale from f/3.5 to f/22 (17 values).
 pub const CANON_THIRD_STOPS: [f64; 17] = [
@@ -119,7 +120,24 @@ pub struct EffectsConfig {
     pub jpeg_quality: u8,
     /// Write PNG frames instead of JPEG (default false).
     pub lossless: bool,
+    /// Camera-like noise (default false): the noise is drawn per photosite of an RGGB Bayer
+    /// mosaic with σ(v)² = read_noise² + shot_noise²·v, and the mosaic (signal + noise) is
+    /// demosaiced bilinearly, so the noise is spatially correlated and the colour channels
+    /// are interpolated as in a camera. Demosaicing scales the noise variance by
+    /// [`DEMOSAIC_NOISE_VARIANCE`] on average. Off: independent noise per pixel and channel.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub demosaic_noise: bool,
 }
+
+/// Mean noise variance after bilinear RGGB demosaicing over that of one photosite
+/// (independent noise, flat signal): R and B keep 9/16 of it on average over a 2×2 cell
+/// (own site 1, the two G sites 1/2 each, the B or R site 1/4), G keeps 10/16 (own sites 1,
+/// the R and B sites 1/4), so over the three channels 7/12.
+pub const DEMOSAIC_NOISE_VARIANCE: f64 = 7.0 / 12.0;
+
+/// Share of the noise variance at mid-grey that [`EffectsConfig::camera`] gives to read
+/// noise; the rest is shot noise.
+pub const CAMERA_READ_NOISE_SHARE: f64 = 0.3;
 
 impl Default for EffectsConfig {
     fn default() -> Self {
@@ -130,6 +148,7 @@ impl Default for EffectsConfig {
             shot_noise: 0.01,
             jpeg_quality: 95,
             lossless: false,
+            demosaic_noise: false,
         }
     }
 }
@@ -144,6 +163,35 @@ impl EffectsConfig {
             shot_noise: 0.0,
             jpeg_quality: 100,
             lossless: true,
+            demosaic_noise: false,
+        }
+    }
+
+    /// An ISO-like camera preset: demosaiced Bayer noise ([`EffectsConfig::demosaic_noise`])
+    /// whose standard deviation at mid-grey (v = 0.5), after demosaicing and averaged over
+    /// the pixels and channels of a flat grey, is `sigma_mid_255 / 255` (before 8-bit
+    /// quantisation); [`CAMERA_READ_NOISE_SHARE`] of that variance is read noise, the rest
+    /// shot noise. Exposure jitter 0.03, thin-lens breathing, and JPEG frames of
+    /// `jpeg_quality` (clamped to 1..=100) or lossless PNG frames when `None`.
+    /// `sigma_mid_255 = 0` gives no noise (the frames are still demosaiced).
+    pub fn camera(sigma_mid_255: f64, jpeg_quality: Option<u8>) -> EffectsConfig {
+        let post = if sigma_mid_255.is_finite() {
+            sigma_mid_255.max(0.0) / 255.0
+        } else {
+            0.0
+        };
+        // Per-photosite variance at v = 0.5 that demosaics to post².
+        let pre2 = post * post / DEMOSAIC_NOISE_VARIANCE;
+        let read2 = CAMERA_READ_NOISE_SHARE * pre2;
+        let shot2 = (1.0 - CAMERA_READ_NOISE_SHARE) * pre2 / 0.5;
+        EffectsConfig {
+            breathing_factor: 1.0,
+            exposure_jitter: 0.03,
+            read_noise: read2.sqrt(),
+            shot_noise: shot2.sqrt(),
+            jpeg_quality: jpeg_quality.map_or(95, |q| q.clamp(1, 100)),
+            lossless: jpeg_quality.is_none(),
+            demosaic_noise: true,
         }
     }
 }
@@ -154,6 +202,9 @@ impl EffectsConfig {
 pub struct SimConfig {
     /// Scene (default [`SceneKind::Desk`]).
     pub scene: SceneKind,
+    /// The surfaces' textures (default [`TextureFamily::Procedural`]).
+    #[serde(skip_serializing_if = "TextureFamily::is_procedural")]
+    pub textures: TextureFamily,
     pub camera: CameraConfig,
     pub bracket: BracketConfig,
     pub effects: EffectsConfig,
@@ -165,6 +216,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
             scene: SceneKind::Desk,
+            textures: TextureFamily::Procedural,
             camera: CameraConfig::default(),
             bracket: BracketConfig::default(),
             effects: EffectsConfig::default(),

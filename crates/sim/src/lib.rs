@@ -4,8 +4,10 @@
 //! A scene ([`scene`]) is traced through a pinhole into a sharp image, a per-pixel depth
 //! map and a low-texture mask. Each frame (k, a) is then rendered ([`render`]) with the
 //! thin-lens blur of `dualbracket_core::optics` as a disc PSF, layered occlusion
-//! compositing, focus breathing, Av-mode exposure jitter, sensor noise and 8-bit
-//! quantisation. [`stack::write_stack`] writes the frames, the ground truth and
+//! compositing, focus breathing, Av-mode exposure jitter, sensor noise (optionally drawn on
+//! a Bayer mosaic and demosaiced, [`EffectsConfig::camera`]) and 8-bit quantisation.
+//! Surfaces carry procedural, photo-like or photographic textures ([`texture`]);
+//! [`stats`] measures an image's flat-area noise and its share of fine detail. [`stack::write_stack`] writes the frames, the ground truth and
 //! `bracket.json` (DESIGN.md §4). Everything is deterministic in the config seed.
 //!
 //! ```no_run
@@ -31,12 +33,18 @@ pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod stack;
+pub mod stats;
+pub mod texture;
 
 pub use camera::{canon_f_numbers, BracketConfig, CameraConfig, EffectsConfig, SimConfig};
 pub use error::SimError;
 pub use render::{DiscKernel, LinearImage, PreparedScene};
 pub use scene::{Geometry, Material, Sample, Scene, SceneKind, Shape};
 pub use stack::{render_stack_in_memory, write_prepared, write_stack, SimSummary};
+pub use stats::{image_stats, rgb_image_stats, ImageStats};
+pub use texture::{PhotoTexture, TextureFamily};
 
+#[cfg(test)]
+mod realism_tests;
 #[cfg(test)]
 mod tests;

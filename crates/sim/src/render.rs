@@ -784,9 +784,11 @@ pub struct PreparedScene {
 }
 
 impl PreparedScene {
-    /// Builds `config.scene`.
+    /// Builds `config.scene` with `config.textures`.
     pub fn new(config: &SimConfig) -> Result<PreparedScene, SimError> {
-        let g = config.scene.geometry(config.seed);
+        let g = config
+            .scene
+            .textured_geometry(config.seed, &config.textures)?;
         PreparedScene::with_geometry(config, &g)
     }
 
@@ -987,7 +989,11 @@ impl PreparedScene {
     }
 
     /// Frame (k, a) as the camera writes it: optics, breathing, exposure gain, read and shot
-    /// noise, clamped and quantised to 8 bits (v·255 rounded). Deterministic in the seed.
+    /// noise (per pixel and channel, or with [`EffectsConfig::demosaic_noise`] per photosite
+    /// of a Bayer mosaic that is then demosaiced, [`bayer_demosaic_noisy`]), clamped and
+    /// quantised to 8 bits (v·255 rounded). Deterministic in the seed.
+    ///
+    /// [`EffectsConfig::demosaic_noise`]: crate::camera::EffectsConfig::demosaic_noise
     pub fn render_frame(&self, k: usize, a: usize) -> RgbImage {
         let lin = self.render_frame_linear(k, a);
         let e = &self.config.effects;
@@ -995,6 +1001,11 @@ impl PreparedScene {
         let (read, shot) = (e.read_noise as f32, e.shot_noise as f32);
         let noisy = read > 0.0 || shot > 0.0;
         let mut rng = Rng::new(hash(&[self.config.seed, 0x9015E, k as u64, a as u64]));
+        if e.demosaic_noise {
+            let rgb = bayer_demosaic_noisy(&lin, g, read, shot, &mut rng);
+            let data = rgb.iter().flat_map(|c| c.map(to_u8)).collect();
+            return RgbImage::from_vec(lin.width, lin.height, data);
+        }
         let mut data = Vec::with_capacity(lin.data.len() * 3);
         for c in &lin.data {
             for &v in c {
@@ -1008,6 +1019,91 @@ impl PreparedScene {
         }
         RgbImage::from_vec(lin.width, lin.height, data)
     }
+}
+
+/// Colour channel (0 R, 1 G, 2 B) of photosite (x, y) of an RGGB Bayer mosaic: R at even
+/// x and y, B at odd x and y, G elsewhere.
+#[inline]
+pub fn bayer_channel(x: usize, y: usize) -> usize {
+    match (x & 1, y & 1) {
+        (0, 0) => 0,
+        (1, 1) => 2,
+        _ => 1,
+    }
+}
+
+/// A camera's raw path: each photosite of an RGGB mosaic records its channel of
+/// `gain · lin` plus Gaussian noise of σ(v)² = read² + shot²·max(v, 0), drawn from `rng` in
+/// row-major order; the mosaic is then demosaiced bilinearly (a site's own channel kept, the
+/// missing ones the mean of the 2 or 4 nearest sites of that channel; borders mirrored
+/// about the edge pixel, which keeps the Bayer phase). Noise-free when read = shot = 0.
+/// Demosaicing leaves [`DEMOSAIC_NOISE_VARIANCE`] of the noise variance on average, and
+/// the noise of neighbouring pixels correlated.
+///
+/// [`DEMOSAIC_NOISE_VARIANCE`]: crate::camera::DEMOSAIC_NOISE_VARIANCE
+pub fn bayer_demosaic_noisy(
+    lin: &LinearImage,
+    gain: f32,
+    read: f32,
+    shot: f32,
+    rng: &mut Rng,
+) -> Vec<[f32; 3]> {
+    let (w, h) = (lin.width, lin.height);
+    let noisy = read > 0.0 || shot > 0.0;
+    let mut raw = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let mut v = lin.data[y * w + x][bayer_channel(x, y)] * gain;
+            if noisy {
+                let sigma = (read * read + shot * shot * v.max(0.0)).sqrt();
+                v += sigma * rng.gaussian() as f32;
+            }
+            raw.push(v);
+        }
+    }
+    demosaic_bilinear(&raw, w, h)
+}
+
+/// Bilinear demosaicing of an RGGB mosaic (`w`×`h`, row-major; see [`bayer_channel`]).
+pub fn demosaic_bilinear(raw: &[f32], w: usize, h: usize) -> Vec<[f32; 3]> {
+    assert_eq!(raw.len(), w * h);
+    // Mirror about the edge pixel (−1 → 1, n → n − 2): the same Bayer phase.
+    let reflect = |i: isize, n: usize| -> usize {
+        let n = n as isize;
+        let j = if i < 0 {
+            -i
+        } else if i >= n {
+            2 * (n - 1) - i
+        } else {
+            i
+        };
+        j.clamp(0, n - 1) as usize
+    };
+    let at = |x: isize, y: isize| raw[reflect(y, h) * w + reflect(x, w)];
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let (xi, yi) = (x as isize, y as isize);
+            let own = bayer_channel(x, y);
+            let v = raw[y * w + x];
+            let cross = 0.25 * (at(xi - 1, yi) + at(xi + 1, yi) + at(xi, yi - 1) + at(xi, yi + 1));
+            let diag = 0.25
+                * (at(xi - 1, yi - 1)
+                    + at(xi + 1, yi - 1)
+                    + at(xi - 1, yi + 1)
+                    + at(xi + 1, yi + 1));
+            let horiz = 0.5 * (at(xi - 1, yi) + at(xi + 1, yi));
+            let vert = 0.5 * (at(xi, yi - 1) + at(xi, yi + 1));
+            out.push(match own {
+                0 => [v, cross, diag],
+                2 => [diag, cross, v],
+                // G on an R row (even y): R left and right, B above and below.
+                _ if y & 1 == 0 => [horiz, v, vert],
+                _ => [vert, v, horiz],
+            });
+        }
+    }
+    out
 }
 
 /// Blur diameter in output pixels per dioptre of defocus at the widest aperture.

@@ -5,16 +5,22 @@
 //! Geometry is traced exactly: camera coordinates are x right, y down, z forward (metres),
 //! the pinhole sits at the origin with the lens focal length as its image distance, and
 //! pixel (x, y) looks along (X/f, Y/f, 1) with X, Y its centre on the sensor. Surfaces
-//! (planes, boxes, vertical cylinders) carry solid textures: multi-octave 3D value noise
-//! with seeded lattice hashes and offsets (so nothing repeats), hard-edged colour patches,
-//! and micro-structure down to 1–2 px wavelength in the reference image — equal-amplitude
-//! gradient-noise grain, oriented fibres and sparse speckles, giving a 3×3 local contrast of
-//! roughly 10–20 % of the mean at every distance — all band-limited by the pixel footprint
-//! at the hit so far surfaces do not alias. The low-texture material stays nearly uniform.
-//! Colour is supersampled 2×2; depth and the mask come from the pixel centre.
+//! (planes, boxes, vertical cylinders, thin rods) carry textures of the configured
+//! [`TextureFamily`]. The default, procedural, are solid textures: multi-octave 3D value
+//! noise with seeded lattice hashes and offsets (so nothing repeats), hard-edged colour
+//! patches, and micro-structure down to 1–2 px wavelength in the reference image —
+//! equal-amplitude gradient-noise grain, oriented fibres and sparse speckles, giving a 3×3
+//! local contrast of roughly 10–20 % of the mean at every distance — all band-limited by the
+//! pixel footprint at the hit so far surfaces do not alias. The photo-like and photographic
+//! families ([`crate::texture`]) have far less fine detail. The low-texture material stays
+//! nearly uniform in every family. Colour is supersampled 2×2; depth and the mask come from
+//! the pixel centre.
 //!
 //! The maps extend `margin` pixels beyond the frame on every side, because a blurred or
 //! breathing-magnified frame sees a little more of the scene than the reference frame.
+
+use std::path::PathBuf;
+use std::sync::Arc;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -24,6 +30,10 @@ use dualbracket_core::image::{Plane, RgbImage};
 use crate::camera::CameraConfig;
 use crate::error::SimError;
 use crate::rng::{hash, mix, Rng};
+use crate::texture::{
+    photo_colour, photo_files, photolike_colour, plane_axes, PhotoTexture, TextureFamily,
+    FACING_AXES,
+};
 
 /// Depth given to rays that hit nothing, metres.
 pub const BACKGROUND_DEPTH_M: f64 = 1000.0;
@@ -41,19 +51,26 @@ pub enum SceneKind {
     Plane,
     /// Five fronto-parallel textured vertical bands at 0.35, 0.55, 0.9, 1.5 and 2.6 m.
     Steps,
+    /// Fine structures and dark areas: thin vertical rods ([`FINE_RODS`], 4–8 mm wide at
+    /// 0.45–2 m) and diagonal wires ([`FINE_WIRES`], 3–8 mm thick at 0.6–1.8 m) in front of
+    /// a textured back wall at about 2.5 m, a slanted plane receding from 1 m at the left
+    /// edge to the wall, and a dark textured panel (mean albedo [`FINE_DARK_ALBEDO`]) at
+    /// 1.6 m in the lower right.
+    Fine,
     /// One fronto-parallel textured plane at `depth_m` (for tests).
     Fronto { depth_m: f64 },
 }
 
 impl SceneKind {
-    /// "desk", "plane" or "steps" (case-insensitive).
+    /// "desk", "plane", "steps" or "fine" (case-insensitive).
     pub fn from_name(name: &str) -> Result<SceneKind, SimError> {
         match name.to_ascii_lowercase().as_str() {
             "desk" => Ok(SceneKind::Desk),
             "plane" => Ok(SceneKind::Plane),
             "steps" => Ok(SceneKind::Steps),
+            "fine" => Ok(SceneKind::Fine),
             other => Err(SimError::Config(format!(
-                "unknown scene {other:?} (expected desk, plane or steps)"
+                "unknown scene {other:?} (expected desk, plane, steps or fine)"
             ))),
         }
     }
@@ -63,35 +80,50 @@ impl SceneKind {
             SceneKind::Desk => "desk",
             SceneKind::Plane => "plane",
             SceneKind::Steps => "steps",
+            SceneKind::Fine => "fine",
             SceneKind::Fronto { .. } => "fronto",
         }
     }
 
-    /// The scene's surfaces; `seed` picks textures and colours.
+    /// The scene's surfaces with procedural textures; `seed` picks textures and colours.
     pub fn geometry(&self, seed: u64) -> Geometry {
-        let mut rng = Rng::new(hash(&[seed, 0x5CE9E]));
-        let mut tex = |feature_m: f64| Material::random_texture(&mut rng, feature_m);
+        self.textured_geometry(seed, &TextureFamily::Procedural)
+            .expect("procedural textures need no files")
+    }
+
+    /// The scene's surfaces with textures of `family`; `seed` picks textures, colours and
+    /// (for photographs) which photo each surface shows, its size and offset. Procedural
+    /// textures give exactly [`SceneKind::geometry`]. Fails only when photographs cannot
+    /// be listed or decoded (the message names the folder or file).
+    pub fn textured_geometry(
+        &self,
+        seed: u64,
+        family: &TextureFamily,
+    ) -> Result<Geometry, SimError> {
+        let mut t = Texturer::new(hash(&[seed, 0x5CE9E]), family)?;
         let mut g = Geometry::default();
         match self {
             SceneKind::Desk => {
                 // Table: 1/z = 0.717 + 6.33·(Y/f): 0.3 m at the bottom of a 3:2 frame,
                 // meeting the wall at about the image centre.
-                g.push(Shape::plane([0.0, 6.33, 0.717], 1.0), tex(0.08));
+                let table = [0.0, 6.33, 0.717];
+                g.push(Shape::plane(table, 1.0), t.tex(0.08, Facing::Plane(table))?);
                 // Back wall, slightly slanted: 1/z = 1/2.7 + 0.03·(X/f).
-                g.push(Shape::plane([0.03, 0.0, 1.0 / 2.7], 1.0), tex(0.25));
+                let wall = [0.03, 0.0, 1.0 / 2.7];
+                g.push(Shape::plane(wall, 1.0), t.tex(0.25, Facing::Plane(wall))?);
                 let table_y = |z: f64| (1.0 - 0.717 * z) / 6.33;
                 // Near small box, tall box, far box, a cylinder.
                 g.push(
                     Shape::cuboid([0.0, 0.05, 0.35], [0.08, table_y(0.42) + 0.01, 0.42]),
-                    tex(0.02),
+                    t.tex(0.02, Facing::Camera)?,
                 );
                 g.push(
                     Shape::cuboid([-0.26, -0.06, 0.55], [-0.1, table_y(0.7) + 0.01, 0.7]),
-                    tex(0.04),
+                    t.tex(0.04, Facing::Camera)?,
                 );
                 g.push(
                     Shape::cuboid([-0.55, -0.12, 1.5], [-0.22, table_y(1.8) + 0.01, 1.8]),
-                    tex(0.08),
+                    t.tex(0.08, Facing::Camera)?,
                 );
                 g.push(
                     Shape::Cylinder {
@@ -101,21 +133,22 @@ impl SceneKind {
                         y_min: -0.07,
                         y_max: table_y(0.55) + 0.01,
                     },
-                    tex(0.03),
+                    t.tex(0.03, Facing::Camera)?,
                 );
-                // The low-texture box.
-                let c = hsv(rng.range(0.0, 1.0), 0.35, 0.7);
+                // The low-texture box (in every texture family).
+                let c = hsv(t.rng.range(0.0, 1.0), 0.35, 0.7);
                 g.push(
                     Shape::cuboid([0.16, -0.14, 1.0], [0.42, table_y(1.25) + 0.01, 1.25]),
                     Material::LowTexture {
                         colour: c,
                         amplitude: 0.004,
-                        seed: rng.next_u64(),
+                        seed: t.rng.next_u64(),
                     },
                 );
             }
             SceneKind::Plane => {
-                g.push(Shape::plane([0.0, 3.632, 1.833], 1.0), tex(0.06));
+                let n = [0.0, 3.632, 1.833];
+                g.push(Shape::plane(n, 1.0), t.tex(0.06, Facing::Plane(n))?);
             }
             SceneKind::Steps => {
                 let depths = [0.35, 0.55, 0.9, 1.5, 2.6];
@@ -134,20 +167,191 @@ impl SceneKind {
                     };
                     g.push(
                         Shape::cuboid([lo * z, -100.0, z], [hi * z, 100.0, z + 1e-3]),
-                        tex(0.05 * z.sqrt()),
+                        t.tex(0.05 * z.sqrt(), Facing::Camera)?,
+                    );
+                }
+            }
+            SceneKind::Fine => {
+                // Back wall at about 2.5 m: 1/z = 0.4 + 0.02·(X/f).
+                let wall = [0.02, 0.0, 0.4];
+                g.push(Shape::plane(wall, 1.0), t.tex(0.25, Facing::Plane(wall))?);
+                // Left: a slanted plane receding from 1.0 m at the left edge of the frame to
+                // the wall at X/f ≈ −0.25: 1/z = −0.005 − 1.62·(X/f).
+                let side = [-1.62, 0.0, -0.005];
+                g.push(Shape::plane(side, 1.0), t.tex(0.15, Facing::Plane(side))?);
+                // Lower right: a dark textured panel at 1.6 m.
+                g.push(
+                    Shape::cuboid([0.32, 0.08, 1.6], [2.0, 2.0, 1.62]),
+                    t.dark(0.08, Facing::Camera, FINE_DARK_ALBEDO)?,
+                );
+                // Thin vertical rods (square section) and diagonal wires at several depths.
+                for &(x_f, z, w) in &FINE_RODS {
+                    let x = x_f * z;
+                    g.push(
+                        Shape::cuboid([x - 0.5 * w, -10.0, z], [x + 0.5 * w, 10.0, z + w]),
+                        t.tex(0.01, Facing::Camera)?,
+                    );
+                }
+                for wire in &FINE_WIRES {
+                    let ([x0, y0], [x1, y1], z) = (wire.from, wire.to, wire.depth_m);
+                    g.push(
+                        Shape::Rod {
+                            a: [x0 * z, y0 * z, z],
+                            b: [x1 * z, y1 * z, z],
+                            radius: wire.radius_m,
+                        },
+                        t.tex(0.01, Facing::Camera)?,
                     );
                 }
             }
             SceneKind::Fronto { depth_m } => {
+                let n = [0.0, 0.0, 1.0];
                 g.push(
-                    Shape::plane([0.0, 0.0, 1.0], *depth_m),
-                    tex(0.05 * depth_m.sqrt()),
+                    Shape::plane(n, *depth_m),
+                    t.tex(0.05 * depth_m.sqrt(), Facing::Plane(n))?,
                 );
             }
         }
-        g
+        Ok(g)
     }
 }
+
+/// The fine scene's vertical rods: (X/f of the centre, depth of the front face in metres,
+/// width = depth extent in metres). Widths grow with depth so that each spans about 2–5
+/// pixels of a 720-px frame.
+pub const FINE_RODS: [(f64, f64, f64); 5] = [
+    (-0.18, 0.45, 0.004),
+    (0.42, 0.7, 0.004),
+    (0.12, 1.0, 0.005),
+    (-0.38, 1.4, 0.006),
+    (-0.02, 2.0, 0.008),
+];
+
+/// One of the fine scene's diagonal wires ([`Shape::Rod`]), its axis at a constant depth.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FineWire {
+    /// End points (X/f, Y/f), beyond the frame.
+    pub from: [f64; 2],
+    pub to: [f64; 2],
+    /// Depth of the axis, metres.
+    pub depth_m: f64,
+    pub radius_m: f64,
+}
+
+/// The fine scene's diagonal wires.
+pub const FINE_WIRES: [FineWire; 3] = [
+    FineWire {
+        from: [-0.8, -0.55],
+        to: [0.8, 0.5],
+        depth_m: 0.6,
+        radius_m: 0.0015,
+    },
+    FineWire {
+        from: [-0.8, 0.5],
+        to: [0.8, -0.25],
+        depth_m: 1.2,
+        radius_m: 0.0025,
+    },
+    FineWire {
+        from: [-0.8, -0.05],
+        to: [0.8, -0.5],
+        depth_m: 1.8,
+        radius_m: 0.004,
+    },
+];
+
+/// Mean albedo (luma) of the fine scene's dark panel.
+pub const FINE_DARK_ALBEDO: f32 = 0.07;
+
+/// How a surface faces the camera, for projecting a photograph onto it.
+#[derive(Clone, Copy, Debug)]
+enum Facing {
+    /// A plane with this normal: axes in the plane.
+    Plane([f64; 3]),
+    /// Boxes, cylinders, rods: camera x and y.
+    Camera,
+}
+
+/// Draws the materials of one texture family from the scene's random stream. Photographs:
+/// each surface gets a random photo not yet shown in the scene (while there are any), a
+/// width of 0.5–1.5 m and a random offset in the mirrored period.
+struct Texturer {
+    family: TextureFamily,
+    rng: Rng,
+    photos: Vec<PathBuf>,
+    loaded: Vec<Option<Arc<PhotoTexture>>>,
+    /// Photos already shown by a surface (each is shown once before any repeats).
+    used: Vec<bool>,
+}
+
+impl Texturer {
+    fn new(stream: u64, family: &TextureFamily) -> Result<Texturer, SimError> {
+        let photos = match family {
+            TextureFamily::Photo { dir } => photo_files(dir)?,
+            _ => Vec::new(),
+        };
+        Ok(Texturer {
+            family: family.clone(),
+            rng: Rng::new(stream),
+            loaded: vec![None; photos.len()],
+            used: vec![false; photos.len()],
+            photos,
+        })
+    }
+
+    fn photo(&mut self, i: usize) -> Result<Arc<PhotoTexture>, SimError> {
+        if self.loaded[i].is_none() {
+            self.loaded[i] = Some(Arc::new(PhotoTexture::load(&self.photos[i])?));
+        }
+        Ok(self.loaded[i].clone().unwrap())
+    }
+
+    /// A textured material; `feature_m` is the procedural families' largest feature.
+    fn tex(&mut self, feature_m: f64, facing: Facing) -> Result<Material, SimError> {
+        match self.family {
+            TextureFamily::Procedural => Ok(Material::random_texture(&mut self.rng, feature_m)),
+            TextureFamily::PhotoLike => Ok(Material::random_photolike(
+                &mut self.rng,
+                PHOTOLIKE_FEATURE_SCALE * feature_m,
+            )),
+            TextureFamily::Photo { .. } => {
+                // A random photo among those not shown yet (all again once each is).
+                if self.used.iter().all(|&u| u) {
+                    self.used.iter_mut().for_each(|u| *u = false);
+                }
+                let free: Vec<usize> = (0..self.used.len()).filter(|&i| !self.used[i]).collect();
+                let pick = (self.rng.uniform() * free.len() as f64) as usize;
+                let i = free[pick.min(free.len() - 1)];
+                self.used[i] = true;
+                let scale_m = self.rng.range(0.5, 1.5);
+                let offset = [self.rng.range(0.0, 2.0), self.rng.range(0.0, 2.0)];
+                let axes = match facing {
+                    Facing::Plane(normal) => plane_axes(normal),
+                    Facing::Camera => FACING_AXES,
+                };
+                Ok(Material::Photo {
+                    image: self.photo(i)?,
+                    scale_m,
+                    offset,
+                    axes,
+                })
+            }
+        }
+    }
+
+    /// A textured material darkened to a mean luma of about `albedo`.
+    fn dark(&mut self, feature_m: f64, facing: Facing, albedo: f32) -> Result<Material, SimError> {
+        let base = self.tex(feature_m, facing)?;
+        let mean = base.mean_luma_estimate();
+        Ok(Material::Scaled {
+            base: Box::new(base),
+            gain: (albedo / mean.max(1e-3)).min(1.0),
+        })
+    }
+}
+
+/// Largest feature of a photo-like texture over that of the procedural texture it replaces.
+pub const PHOTOLIKE_FEATURE_SCALE: f64 = 4.0;
 
 /// A surface's shape, in camera coordinates (metres; x right, y down, z forward).
 #[derive(Clone, Debug, PartialEq)]
@@ -163,6 +367,12 @@ pub enum Shape {
         radius: f64,
         y_min: f64,
         y_max: f64,
+    },
+    /// A thin cylinder of `radius` around the segment from `a` to `b` (open: no end caps).
+    Rod {
+        a: [f64; 3],
+        b: [f64; 3],
+        radius: f64,
     },
 }
 
@@ -224,6 +434,37 @@ impl Shape {
                 }
                 None
             }
+            Shape::Rod { a, b, radius } => {
+                // Axis a + s·e, s in [0, len]; |(t d − a) − ((t d − a)·e) e|² = r².
+                let ab = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                let len = (ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]).sqrt();
+                if len.is_nan() || len <= 0.0 {
+                    return None;
+                }
+                let e = ab.map(|c| c / len);
+                let dot = |u: [f64; 3], v: [f64; 3]| u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+                let (de, ae) = (dot(d, e), dot(a, e));
+                let w = [d[0] - de * e[0], d[1] - de * e[1], d[2] - de * e[2]];
+                let q = [ae * e[0] - a[0], ae * e[1] - a[1], ae * e[2] - a[2]];
+                let qa = dot(w, w);
+                if qa < 1e-18 {
+                    return None;
+                }
+                let qb = 2.0 * dot(w, q);
+                let qc = dot(q, q) - radius * radius;
+                let disc = qb * qb - 4.0 * qa * qc;
+                if disc < 0.0 {
+                    return None;
+                }
+                let sq = disc.sqrt();
+                for t in [(-qb - sq) / (2.0 * qa), (-qb + sq) / (2.0 * qa)] {
+                    let s = t * de - ae;
+                    if t > 1e-6 && (0.0..=len).contains(&s) {
+                        return Some(t);
+                    }
+                }
+                None
+            }
         }
     }
 }
@@ -248,6 +489,26 @@ pub enum Material {
         amplitude: f32,
         seed: u64,
     },
+    /// Photograph-like solid texture without files ([`TextureFamily::PhotoLike`]): smooth
+    /// 1/f noise mixing `colours[0]`/`colours[1]`, soft-edged patches of `colours[2]`, no
+    /// micro-structure; `feature_m` is the largest feature size.
+    PhotoLike {
+        colours: [[f32; 3]; 3],
+        feature_m: f64,
+        seed: u64,
+    },
+    /// A photograph projected onto the tangent axes `axes` (unit vectors, camera
+    /// coordinates): texel coordinates ((p·u)/scale_m + offset₀, (p·v)/scale_m + offset₁)
+    /// photo widths, so the photo is `scale_m` metres wide; mirrored repeat; filtered by
+    /// the pixel footprint with its mip pyramid ([`crate::texture::photo_colour`]).
+    Photo {
+        image: Arc<PhotoTexture>,
+        scale_m: f64,
+        offset: [f64; 2],
+        axes: [[f64; 3]; 2],
+    },
+    /// Another material with its colour multiplied by `gain` (a darker albedo).
+    Scaled { base: Box<Material>, gain: f32 },
 }
 
 impl Material {
@@ -274,10 +535,61 @@ impl Material {
         }
     }
 
+    /// A photo-like texture ([`Material::PhotoLike`]) with random, varied colours.
+    pub fn random_photolike(rng: &mut Rng, feature_m: f64) -> Material {
+        let h = rng.uniform();
+        let colours = [
+            hsv(h, rng.range(0.2, 0.6), rng.range(0.45, 0.85)),
+            hsv(
+                h + rng.range(-0.12, 0.12),
+                rng.range(0.2, 0.7),
+                rng.range(0.15, 0.45),
+            ),
+            hsv(
+                h + rng.range(0.3, 0.7),
+                rng.range(0.3, 0.8),
+                rng.range(0.3, 0.9),
+            ),
+        ];
+        Material::PhotoLike {
+            colours,
+            feature_m,
+            seed: rng.next_u64(),
+        }
+    }
+
+    /// Mean BT.601 luma of the material over a deterministic spread of points in a metre
+    /// cube at 1–2 m, seen with a 5 mm footprint.
+    pub fn mean_luma_estimate(&self) -> f32 {
+        let n = 256;
+        let mut acc = 0.0f64;
+        for i in 0..n {
+            let h = mix(0x3EA7 + i as u64);
+            let u = |k: u32| ((h >> (k * 20)) & 0xF_FFFF) as f64 / (1u64 << 20) as f64;
+            let c = self.colour([u(0) - 0.5, u(1) - 0.5, 1.0 + u(2)], 0.005);
+            acc += (0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2]) as f64;
+        }
+        (acc / n as f64) as f32
+    }
+
     /// Colour at point `p` (metres) seen with a pixel footprint of `footprint_m`.
     pub fn colour(&self, p: [f64; 3], footprint_m: f64) -> [f32; 3] {
         match *self {
             Material::Constant(c) => c,
+            Material::PhotoLike {
+                ref colours,
+                feature_m,
+                seed,
+            } => photolike_colour(colours, feature_m, seed, p, footprint_m),
+            Material::Photo {
+                ref image,
+                scale_m,
+                offset,
+                ref axes,
+            } => photo_colour(image, scale_m, offset, axes, p, footprint_m),
+            Material::Scaled { ref base, gain } => base
+                .colour(p, footprint_m)
+                .map(|v| (v * gain).clamp(0.0, 1.0)),
             Material::LowTexture {
                 colour,
                 amplitude,
@@ -678,12 +990,12 @@ pub fn to_u8(v: f32) -> u8 {
     (v * 255.0).round().clamp(0.0, 255.0) as u8
 }
 
-fn smoothstep(a: f64, b: f64, x: f64) -> f32 {
+pub(crate) fn smoothstep(a: f64, b: f64, x: f64) -> f32 {
     let t = ((x - a) / (b - a)).clamp(0.0, 1.0);
     (t * t * (3.0 - 2.0 * t)) as f32
 }
 
-fn lerp3(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
+pub(crate) fn lerp3(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
     [
         a[0] + (b[0] - a[0]) * t,
         a[1] + (b[1] - a[1]) * t,
@@ -723,7 +1035,7 @@ fn lattice(ix: i64, iy: i64, iz: i64, seed: u64) -> f64 {
 
 /// 3D gradient (Perlin) noise, zero mean, standard deviation ≈ 0.19: hashed gradients with
 /// components uniform in [−1, 1] at the lattice corners, quintic interpolation.
-fn gradient_noise(p: [f64; 3], seed: u64) -> f64 {
+pub(crate) fn gradient_noise(p: [f64; 3], seed: u64) -> f64 {
     let fl = p.map(f64::floor);
     let i = fl.map(|v| v as i64);
     let f = [p[0] - fl[0], p[1] - fl[1], p[2] - fl[2]];
