@@ -42,10 +42,7 @@ pub struct Row {
 
 fn cases() -> Vec<Case> {
     let thesis = DepthParams::thesis;
-    let dual = || DepthParams {
-        credibility_threshold: crate::DUAL_THRESHOLD,
-        ..DepthParams::default()
-    };
+    let dual = DepthParams::default;
     let with = |label, params| Case {
         label,
         params,

@@ -6,8 +6,8 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::metrics::{
-    disparity_metrics, interpolate_table, metric_depth_errors, psnr_rgb, step_metrics,
-    DisparityMetrics, StepMetrics,
+    confidence_metrics, disparity_metrics, interpolate_table, metric_depth_errors, psnr_rgb,
+    step_metrics, ConfidenceMetrics, DisparityMetrics, StepMetrics,
 };
 use dualbracket_core::optics::index_to_distance_m;
 use dualbracket_io::decode::{decode_frame, read_png_gray8, read_tiff_f32};
@@ -40,6 +40,9 @@ pub struct Evaluation {
     pub unreliable_share: Option<f64>,
     /// Per stage: initial, inpainted, final.
     pub stages: Vec<StageMetrics>,
+    /// The credibility's sparsification curve and AUSE, and the unreliable mask's recall and
+    /// precision for the initial map's gross errors.
+    pub confidence: Option<ConfidenceMetrics>,
 }
 
 fn check_size(p: &Plane, gt: &Plane, path: &Path) -> Result<()> {
@@ -228,6 +231,26 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
     let unreliable_share = read_png_gray8(&out.join(outputs::UNRELIABLE))
         .ok()
         .map(|(_, _, m)| m.iter().filter(|&&v| v > 127).count() as f64 / m.len().max(1) as f64);
+    let confidence = match (
+        read_tiff_f32(&out.join(outputs::CONFIDENCE)),
+        read_png_gray8(&out.join(outputs::UNRELIABLE)),
+    ) {
+        (Ok(c), Ok((w, h, m)))
+            if (c.width, c.height) == (truth.index.width, truth.index.height)
+                && (w, h) == (c.width, c.height) =>
+        {
+            let initial = read_tiff_f32(&out.join(outputs::INITIAL_INDEX))?;
+            let mask: Vec<bool> = m.iter().map(|&v| v > 127).collect();
+            Some(confidence_metrics(
+                &initial,
+                &c,
+                &mask,
+                &truth.index,
+                border,
+            ))
+        }
+        _ => None,
+    };
     let fin = &stages[2];
     Ok(Evaluation {
         stack: stack.display().to_string(),
@@ -240,5 +263,6 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
         all_in_focus_psnr_db: aif_psnr,
         unreliable_share,
         stages,
+        confidence,
     })
 }

@@ -8,6 +8,7 @@ mod bench;
 mod eval;
 mod outputs;
 mod progress;
+mod suite;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -117,9 +118,31 @@ enum Command {
     /// Print DESIGN.md §6 metrics of OUT's maps against STACK's ground truth, as JSON; or,
     /// with --ablation, a table of both methods and their variants run on STACK.
     Eval {
-        stack: PathBuf,
+        /// A simulated or light-field stack (not needed with --suite).
+        stack: Option<PathBuf>,
         /// Output folder of `depth` on STACK (not needed with --ablation).
         out: Option<PathBuf>,
+        /// Run the robustness suite (small, standard or full): simulated stacks over texture,
+        /// noise, JPEG, breathing and aperture count, and the light field; both methods per
+        /// cell, a Markdown table on stdout and the rows as JSON (--suite-json).
+        #[arg(long, num_args = 0..=1, default_missing_value = "standard")]
+        suite: Option<String>,
+        /// With --suite: write the rows and the summary as JSON here.
+        #[arg(long)]
+        suite_json: Option<PathBuf>,
+        /// With --suite: photographs for the photographic textures (default:
+        /// ../shared/data/textures where present, else the built-in photograph-like texture).
+        #[arg(long)]
+        textures: Option<PathBuf>,
+        /// With --suite: an HCI light-field folder (default: ../shared/data's antinous).
+        #[arg(long)]
+        lightfield: Option<PathBuf>,
+        /// With --suite: the folder for the cells' stacks (default: a temporary folder).
+        #[arg(long)]
+        work: Option<PathBuf>,
+        /// With --suite: keep the cells' stacks in --work.
+        #[arg(long)]
+        keep: bool,
         /// Ignore pixels closer than this to the image border.
         #[arg(long, default_value_t = 0)]
         border: usize,
@@ -307,18 +330,15 @@ impl CaptureFlags {
     }
 }
 
-/// The dual method's credibility threshold (its credibility is the fit width over contrast).
-const DUAL_THRESHOLD: f32 = 2.0;
-
 /// Method parameters (DESIGN.md §2 defaults).
 #[derive(Args, Clone)]
 struct ParamArgs {
     /// Depth method: dual (the default: beyond the thesis) or thesis (DESIGN.md §2 exactly).
     #[arg(long, default_value = "dual")]
     method: String,
-    /// Dual method: focus operator (lapm, glv, teng, sml).
-    #[arg(long, default_value = "lapm")]
-    operator: String,
+    /// Dual method: focus operator (lapm, glv, teng, sml; default: the core's).
+    #[arg(long)]
+    operator: Option<String>,
     /// Dual method: focus-measure window radius in px (default: scales with the frame size).
     #[arg(long)]
     radius: Option<usize>,
@@ -381,13 +401,14 @@ impl ParamArgs {
     fn to_params(&self) -> Result<DepthParams> {
         let method = Method::from_name(&self.method)
             .with_context(|| format!("unknown --method {:?} (known: dual, thesis)", self.method))?;
-        let operator = dualbracket_core::focus_measure::Operator::from_name(&self.operator)
-            .with_context(|| {
-                format!(
-                    "unknown --operator {:?} (known: lapm, glv, teng, sml)",
-                    self.operator
-                )
-            })?;
+        let operator = match &self.operator {
+            None => DepthParams::default().operator,
+            Some(name) => {
+                dualbracket_core::focus_measure::Operator::from_name(name).with_context(|| {
+                    format!("unknown --operator {name:?} (known: lapm, glv, teng, sml)")
+                })?
+            }
+        };
         if self.window % 2 == 0
             || self.window == 0
             || self.mean_window % 2 == 0
@@ -395,10 +416,11 @@ impl ParamArgs {
         {
             bail!("--window and --mean-window must be odd and positive");
         }
-        let threshold = self.threshold.unwrap_or(match method {
-            Method::Thesis => 1.0,
-            Method::Dual => DUAL_THRESHOLD,
-        });
+        let base = match method {
+            Method::Thesis => DepthParams::thesis(),
+            Method::Dual => DepthParams::default(),
+        };
+        let threshold = self.threshold.unwrap_or(base.credibility_threshold);
         if self.measure_stride == Some(0) {
             bail!("--measure-stride must be at least 1");
         }
@@ -625,7 +647,37 @@ fn run(cli: Cli) -> Result<()> {
             border,
             ablation,
             json,
+            suite,
+            suite_json,
+            textures,
+            lightfield,
+            work,
+            keep,
         } => {
+            if let Some(size) = suite {
+                let size = suite::SuiteSize::from_name(&size)?;
+                let data = suite::SuiteData::discover(textures, lightfield);
+                let tmp;
+                let work = match work {
+                    Some(w) => w,
+                    None => {
+                        tmp = tempfile::tempdir()?;
+                        tmp.path().to_path_buf()
+                    }
+                };
+                println!("{}", suite::HEADER);
+                let report = suite::run_suite(size, &data, &work, keep, 1, |r| {
+                    println!("{}", suite::markdown_row(r))
+                })?;
+                println!("\n{}", suite::markdown_summary(&report.summary));
+                if let Some(p) = suite_json {
+                    dualbracket_io::write::write_json(&p, &report)?;
+                }
+                return Ok(());
+            }
+            let Some(stack) = stack else {
+                bail!("eval needs a STACK folder (or --suite)");
+            };
             if ablation {
                 if !cli.quiet {
                     eprintln!("{}", ablation::HEADER);

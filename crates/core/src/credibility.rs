@@ -61,3 +61,47 @@ mod tests {
         assert_eq!(aperture_spread(&mus[..1]).data, vec![0.0]);
     }
 }
+
+/// How much aperture `a`'s focus curve sees at a pixel: its peak over its mean level, less
+/// one (0 for a flat curve; a noise-only curve stays near the noise's own fluctuation).
+#[inline]
+pub fn peak_contrast(best: f32, sum: f32, n_steps: usize) -> f32 {
+    let mean = sum / n_steps.max(1) as f32;
+    if mean > 0.0 && best.is_finite() {
+        (best / mean - 1.0).max(0.0)
+    } else {
+        0.0
+    }
+}
+
+/// The dual method's credibility with several apertures: the spread (focus steps) of the
+/// apertures' peaks `(k_a, contrast_a)` about their weighted mean, each weighted by its
+/// contrast squared, so that an aperture whose curve sees nothing at this pixel (a narrow
+/// one, whose blur hardly changes over the bracket, or one drowned in noise) weighs nothing,
+/// where the thesis's equal-weight spread is dominated by those apertures' random argmax.
+/// The variance is the reliability-weighted unbiased one (divided by Σw − Σw²/Σw), so that
+/// with one aperture that sees and the rest that see nothing it is undefined: `None`, and
+/// the caller judges that pixel by its one curve. Lower is more reliable.
+pub fn weighted_peak_spread(peaks: impl Iterator<Item = (f32, f32)> + Clone) -> Option<f32> {
+    let weight = |c: f32| c * c;
+    let (mut sw, mut sw2, mut swk) = (0f64, 0f64, 0f64);
+    for (k, c) in peaks.clone() {
+        let w = weight(c) as f64;
+        sw += w;
+        sw2 += w * w;
+        swk += w * k as f64;
+    }
+    if !(sw > 0.0) {
+        return None;
+    }
+    let mean = swk / sw;
+    let ss: f64 = peaks
+        .map(|(k, c)| weight(c) as f64 * (k as f64 - mean).powi(2))
+        .sum();
+    let denom = sw - sw2 / sw;
+    // Fewer than about 1.5 effective apertures: no spread to speak of.
+    if denom < 0.33 * sw {
+        return None;
+    }
+    Some((ss / denom).sqrt() as f32)
+}

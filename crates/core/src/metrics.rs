@@ -232,3 +232,113 @@ mod tests {
         assert!((interpolate_table(-1.0, &[0.0, 1.0, 3.0]) + 1.0).abs() < 1e-12);
     }
 }
+
+/// How well a credibility map ranks the errors (DESIGN.md §6), and how well the unreliable
+/// mask catches the initial map's gross errors.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ConfidenceMetrics {
+    /// Sparsification: MAE (focus steps) of the pixels left after removing the given share
+    /// of the least credible ones (shares 0, 0.1, …, 0.9), and the oracle's (removing by
+    /// true error).
+    pub sparsification: Vec<(f64, f64, f64)>,
+    /// Area between the sparsification curve and the oracle's (lower is better).
+    pub ause: f64,
+    /// Share of the initial map's gross errors (> `GROSS_ERROR_STEPS`) that the mask flags.
+    pub mask_recall: Option<f64>,
+    /// Share of the flagged pixels that are gross errors of the initial map.
+    pub mask_precision: Option<f64>,
+}
+
+/// A gross error of the initial map, focus steps.
+pub const GROSS_ERROR_STEPS: f32 = 2.0;
+
+/// [`ConfidenceMetrics`] of `credibility` (lower = more reliable) and `unreliable` for the
+/// errors of `initial` against `truth`.
+pub fn confidence_metrics(
+    initial: &Plane,
+    credibility: &Plane,
+    unreliable: &[bool],
+    truth: &Plane,
+    border: usize,
+) -> ConfidenceMetrics {
+    let (w, h) = (truth.width, truth.height);
+    let mut pairs: Vec<(f32, f32)> = Vec::with_capacity(truth.len());
+    let (mut gross, mut flagged, mut caught) = (0usize, 0usize, 0usize);
+    for i in 0..truth.len() {
+        let (t, e) = (truth.data[i], initial.data[i]);
+        if !t.is_finite() || !inside(i, w, h, border) {
+            continue;
+        }
+        let err = if e.is_finite() {
+            (e - t).abs()
+        } else {
+            f32::INFINITY
+        };
+        let c = credibility.data[i];
+        pairs.push((if c.is_finite() { c } else { f32::INFINITY }, err.min(1e6)));
+        let g = err > GROSS_ERROR_STEPS;
+        gross += g as usize;
+        flagged += unreliable[i] as usize;
+        caught += (g && unreliable[i]) as usize;
+    }
+    let n = pairs.len();
+    if n == 0 {
+        return ConfidenceMetrics::default();
+    }
+    // MAE of the `keep` pixels ranked first by `key` (ascending).
+    let curve = |mut v: Vec<f32>| -> Vec<f64> {
+        // v: errors in the order pixels are kept (most credible first); suffix removal.
+        let mut prefix = Vec::with_capacity(v.len() + 1);
+        prefix.push(0f64);
+        for e in v.drain(..) {
+            prefix.push(prefix.last().unwrap() + e as f64);
+        }
+        (0..10)
+            .map(|s| {
+                let keep = ((n as f64) * (1.0 - s as f64 / 10.0)).round().max(1.0) as usize;
+                prefix[keep] / keep as f64
+            })
+            .collect()
+    };
+    let mut by_cred = pairs.clone();
+    by_cred.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let est = curve(by_cred.iter().map(|p| p.1).collect());
+    let mut by_err: Vec<f32> = pairs.iter().map(|p| p.1).collect();
+    by_err.sort_by(f32::total_cmp);
+    let oracle = curve(by_err);
+    let sparsification: Vec<(f64, f64, f64)> = (0..10)
+        .map(|s| (s as f64 / 10.0, est[s], oracle[s]))
+        .collect();
+    let ause = sparsification.iter().map(|(_, e, o)| e - o).sum::<f64>() / 10.0;
+    ConfidenceMetrics {
+        sparsification,
+        ause,
+        mask_recall: (gross > 0).then(|| caught as f64 / gross as f64),
+        mask_precision: (flagged > 0).then(|| caught as f64 / flagged as f64),
+    }
+}
+
+#[cfg(test)]
+mod confidence_tests {
+    use super::*;
+
+    #[test]
+    fn a_credibility_that_ranks_by_error_has_zero_ause_and_a_perfect_mask() {
+        let truth = Plane::from_vec(4, 1, vec![0.0; 4]);
+        let initial = Plane::from_vec(4, 1, vec![0.1, 3.0, 0.2, 5.0]);
+        let m = confidence_metrics(
+            &initial,
+            &initial.clone(),
+            &[false, true, false, true],
+            &truth,
+            0,
+        );
+        assert!(m.ause.abs() < 1e-9, "{m:?}");
+        assert_eq!((m.mask_recall, m.mask_precision), (Some(1.0), Some(1.0)));
+        // Reversed ranking: worse than the oracle; a mask flagging one good and one bad pixel.
+        let reversed = Plane::from_vec(4, 1, vec![9.0, 0.0, 8.0, 1.0]);
+        let m = confidence_metrics(&initial, &reversed, &[true, true, false, false], &truth, 0);
+        assert!(m.ause > 0.5, "{m:?}");
+        assert_eq!((m.mask_recall, m.mask_precision), (Some(0.5), Some(0.5)));
+    }
+}

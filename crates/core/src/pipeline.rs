@@ -16,12 +16,12 @@ use crate::align::{
 };
 use crate::all_in_focus::{compose_row, grey_to_rgb, AllInFocus};
 use crate::buffers;
-use crate::credibility::{aperture_spread, unreliable_mask};
+use crate::credibility::{aperture_spread, peak_contrast, unreliable_mask, weighted_peak_spread};
 use crate::focus_measure::{
     auto_radius, focus_measure_of_codes_on_grid, focus_measure_on_grid, thesis_focus_measure,
     FocusMeasureParams, Operator, SampleGrid,
 };
-use crate::fusion::{fold_aperture_row, fuse, ApertureWeights};
+use crate::fusion::{add_row, fold_aperture_row, fuse, ApertureWeights};
 use crate::image::{code_to_luma, Frame, LumaCodes, Plane, RgbImage};
 use crate::inpaint::{
     edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams, InpaintReport,
@@ -141,6 +141,12 @@ pub struct DepthParams {
 /// Fidelity weight of an inpainted pixel in the weighted ROF (a measured pixel's is ~1).
 pub const UNRELIABLE_WEIGHT: f32 = 0.1;
 
+/// The thesis's credibility threshold T (focus steps of aperture spread, DESIGN.md §2).
+pub const THESIS_THRESHOLD: f32 = 1.0;
+/// The dual method's credibility threshold (focus steps of its credibility: the
+/// contrast-weighted spread of the apertures' peaks, or the fit width over contrast).
+pub const DUAL_THRESHOLD: f32 = 2.0;
+
 impl Default for DepthParams {
     fn default() -> Self {
         DepthParams {
@@ -148,7 +154,7 @@ impl Default for DepthParams {
             normalise_luminance: true,
             focus: FocusMeasureParams::default(),
             weights: ApertureWeights::Thesis,
-            credibility_threshold: 1.0,
+            credibility_threshold: DUAL_THRESHOLD,
             beta: 1.0,
             tv_tau: 0.25,
             tv_tolerance: 1e-3,
@@ -181,6 +187,7 @@ impl DepthParams {
     pub fn thesis() -> Self {
         DepthParams {
             method: Method::Thesis,
+            credibility_threshold: THESIS_THRESHOLD,
             ..DepthParams::default()
         }
     }
@@ -1578,6 +1585,9 @@ fn dual_pipeline(
         .map(|_| buffers::filled(step_px, f32::NEG_INFINITY))
         .collect();
     let mut aperture_k: Vec<Vec<u16>> = (0..m).map(|_| buffers::filled(step_px, 0)).collect();
+    // Per aperture, the curve's running sum: its mean level, against which the peak's
+    // contrast (how much that aperture sees at the pixel) weighs its argmax in the credibility.
+    let mut aperture_sum: Vec<Vec<f32>> = (0..m).map(|_| buffers::filled(step_px, 0f32)).collect();
     let aligning = registration.is_some();
     // A plain focus stack's steps between the frames and the tracker (see PlainFeed).
     let mut plain = PlainFeed::new();
@@ -1735,14 +1745,17 @@ fn dual_pipeline(
                     .zip(aperture_k[a].par_chunks_mut(gw))
                     .zip(step_best.par_chunks_mut(gw))
                     .zip(step_a.par_chunks_mut(gw))
+                    .zip(aperture_sum[a].par_chunks_mut(gw))
                     .enumerate()
                     .for_each_init(
                         || (Vec::new(), Vec::new()),
-                        |(warped, scratch), (y, ((((comb, ap_best), ap_k), best), best_a))| {
+                        |(warped, scratch),
+                         (y, (((((comb, ap_best), ap_k), best), best_a), ap_sum))| {
                             let row = reference_row(&f, measure_sampler, y, warped, scratch);
                             fold_aperture_row(
                                 row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
                             );
+                            add_row(ap_sum, row);
                         },
                     );
             } else {
@@ -1758,18 +1771,19 @@ fn dual_pipeline(
                 // The step's state rows.
                 type StepRows<'r> = (
                     (&'r mut [f32], &'r mut [f32], &'r mut [u16]),
-                    (&'r mut [f32], &'r mut [u16]),
+                    (&'r mut [f32], &'r mut [u16], &'r mut [f32]),
                 );
                 let measure_sampler = step_grid_sampler.as_ref().or(sampler.as_ref());
                 let fused = |(warped, scratch, peaked): &mut RowScratch,
                              j: usize,
-                             ((comb, ap_best, ap_k), (best, best_a)): StepRows<'_>,
+                             ((comb, ap_best, ap_k), (best, best_a, ap_sum)): StepRows<'_>,
                              mut curve: CurveRow<'_, FIT_HALF>,
                              src_row: &mut [u32]| {
                     let row = reference_row(&f, measure_sampler, j, warped, scratch);
                     fold_aperture_row(
                         row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
                     );
+                    add_row(ap_sum, row);
                     // The curve's update, the whole row at once (branch-free), with the
                     // points where it peaks anew flagged.
                     peaked.resize(gw, false);
@@ -1792,13 +1806,14 @@ fn dual_pipeline(
                     .zip(aperture_k[a].par_chunks_mut(gw))
                     .zip(step_best.par_chunks_mut(gw))
                     .zip(step_a.par_chunks_mut(gw))
+                    .zip(aperture_sum[a].par_chunks_mut(gw))
                     .zip(tracker.par_rows())
                     .zip(source_frame.par_chunks_mut(gw))
                     .enumerate()
                     .for_each_init(
                         RowScratch::default,
-                        |s, (y, ((((((c, ab), ak), b), ba), cr), sr))| {
-                            fused(s, y, ((c, ab, ak), (b, ba)), cr, sr)
+                        |s, (y, (((((((c, ab), ak), b), ba), su), cr), sr))| {
+                            fused(s, y, ((c, ab, ak), (b, ba, su)), cr, sr)
                         },
                     );
                 tracker.finish_step();
@@ -1877,7 +1892,6 @@ fn dual_pipeline(
     // Fit and credibility (focus steps): with three or more apertures the spread of the
     // per-aperture peaks (as the thesis, on argmax), else the fit's width over its contrast.
     let t = Instant::now();
-    drop(aperture_best);
     // Straight into the two maps: no pair vector (192 MB at 24 MP) and no second pass.
     // Per row: the fit in lanes (fit_mean_sigma_into), then the credibility per pixel.
     // Both written in full: the pooled planes of the pass will do (no fresh pages).
@@ -1912,12 +1926,8 @@ fn dual_pipeline(
             for x in 0..gw {
                 let i = j * gw + x;
                 let (fit_mean, fit_sigma) = (mean_row[x], sigmas[x]);
-                let credibility = if m >= 3 {
-                    // No per-pixel allocation: the apertures' argmax read in place, twice.
-                    let ks = || aperture_k.iter().map(|k| k[i] as f32);
-                    let mean = ks().sum::<f32>() / m as f32;
-                    (ks().map(|k| (k - mean).powi(2)).sum::<f32>() / (m - 1) as f32).sqrt()
-                } else {
+                // The fused curve's own: its fit width over its contrast.
+                let own = || {
                     let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
                     let sigma = if fit_sigma.is_finite() {
                         fit_sigma
@@ -1925,6 +1935,18 @@ fn dual_pipeline(
                         n as f32
                     };
                     sigma / contrast
+                };
+                let credibility = if m >= 3 {
+                    // No per-pixel allocation: the apertures' argmax and contrast read in place.
+                    let peaks = (0..m).map(|a| {
+                        (
+                            aperture_k[a][i] as f32,
+                            peak_contrast(aperture_best[a][i], aperture_sum[a][i], n),
+                        )
+                    });
+                    weighted_peak_spread(peaks).unwrap_or_else(own)
+                } else {
+                    own()
                 };
                 mean_row[x] = if params.gaussian_fit {
                     fit_mean
@@ -1943,6 +1965,7 @@ fn dual_pipeline(
                 }
             }
         });
+    drop((aperture_best, aperture_sum, aperture_k));
     // Unmapped while the work below goes on (70–80 ms at 24 MP).
     if m == 1 && s == 1 {
         source_frame = std::mem::take(&mut tracker.best_k);

@@ -40,7 +40,9 @@ pub use camera::{canon_f_numbers, BracketConfig, CameraConfig, EffectsConfig, Si
 pub use error::SimError;
 pub use render::{DiscKernel, LinearImage, PreparedScene};
 pub use scene::{Geometry, Material, Sample, Scene, SceneKind, Shape};
-pub use stack::{render_stack_in_memory, write_prepared, write_stack, SimSummary};
+pub use stack::{
+    apply_camera_to_stack, render_stack_in_memory, write_prepared, write_stack, SimSummary,
+};
 pub use stats::{image_stats, rgb_image_stats, ImageStats};
 pub use texture::{PhotoTexture, TextureFamily};
 

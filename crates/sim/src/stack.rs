@@ -174,3 +174,88 @@ pub fn write_prepared(
         seconds: start.elapsed().as_secs_f64(),
     })
 }
+
+/// Gives the frames of an existing stack a camera's effects, in place: per frame an exposure
+/// gain 1 + N(0, `jitter`), then the demosaiced sensor noise of [`EffectsConfig::camera`]
+/// (`sigma_mid_255` at mid-grey), then JPEG of `jpeg_quality` (the frame becomes `.jpg`) or
+/// lossless PNG when `None`. For stacks made elsewhere (a light field's refocused frames)
+/// that should look like a camera's; the 8-bit frames are taken as linear values.
+/// The manifest is rewritten last (atomically) with the new file names; a frame whose name
+/// changes has its old file removed only after its new one is written. Deterministic in
+/// `seed`.
+///
+/// [`EffectsConfig::camera`]: crate::camera::EffectsConfig::camera
+pub fn apply_camera_to_stack(
+    dir: &Path,
+    sigma_mid_255: f64,
+    jitter: f64,
+    jpeg_quality: Option<u8>,
+    seed: u64,
+) -> Result<(), SimError> {
+    use crate::camera::EffectsConfig;
+    use crate::render::{bayer_demosaic_noisy, LinearImage};
+    use crate::rng::{hash, Rng};
+    if !(sigma_mid_255.is_finite() && sigma_mid_255 >= 0.0 && jitter.is_finite() && jitter >= 0.0)
+    {
+        return Err(SimError::Config(format!(
+            "camera effects must be finite and non-negative (noise {sigma_mid_255}, jitter {jitter})"
+        )));
+    }
+    let manifest_path = dir.join(MANIFEST);
+    let text = std::fs::read_to_string(&manifest_path)
+        .map_err(|e| dualbracket_io::IoError::io(&manifest_path, e))?;
+    let mut man = Manifest::from_json(&text)
+        .map_err(|e| dualbracket_io::IoError::stack(&manifest_path, e.to_string()))?;
+    let effects = EffectsConfig::camera(sigma_mid_255, jpeg_quality);
+    let (read, shot) = (effects.read_noise as f32, effects.shot_noise as f32);
+    let renamed: Vec<(String, String)> = man
+        .frames
+        .par_iter_mut()
+        .enumerate()
+        .map(|(i, f)| -> Result<(String, String), SimError> {
+            let path = dir.join(&f.file);
+            let rgb = dualbracket_io::decode::decode_frame(&path, true)?
+                .rgb
+                .ok_or_else(|| dualbracket_io::IoError::decode(&path, "no colour returned"))?;
+            let lin = LinearImage {
+                width: rgb.width,
+                height: rgb.height,
+                data: rgb
+                    .data
+                    .chunks_exact(3)
+                    .map(|c| [c[0], c[1], c[2]].map(|v| v as f32 / 255.0))
+                    .collect(),
+            };
+            let mut rng = Rng::new(hash(&[seed, 0xCA3E, i as u64]));
+            let gain = (1.0 + jitter * rng.gaussian()).max(0.0) as f32;
+            let out = bayer_demosaic_noisy(&lin, gain, read, shot, &mut rng);
+            let data = out
+                .iter()
+                .flat_map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+                .collect();
+            let img = RgbImage::from_vec(lin.width, lin.height, data);
+            let old = f.file.clone();
+            let stem = Path::new(&old).with_extension("");
+            let new = format!(
+                "{}.{}",
+                stem.display(),
+                if jpeg_quality.is_some() { "jpg" } else { "png" }
+            );
+            let new_path = dir.join(&new);
+            match jpeg_quality {
+                Some(q) => write_jpeg_rgb8(&new_path, &img, q)?,
+                None => write_png_rgb8(&new_path, &img)?,
+            }
+            f.file = new.clone();
+            Ok((old, new))
+        })
+        .collect::<Result<_, _>>()?;
+    write_json(&manifest_path, &man)?;
+    for (old, new) in renamed {
+        if old != new {
+            let p = dir.join(&old);
+            std::fs::remove_file(&p).map_err(|e| dualbracket_io::IoError::io(&p, e))?;
+        }
+    }
+    Ok(())
+}
