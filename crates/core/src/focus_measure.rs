@@ -1285,6 +1285,32 @@ pub fn auto_radius(width: usize, height: usize) -> usize {
     (width.min(height) as f64 / 160.0).round().max(2.0) as usize
 }
 
+/// How `op`'s windowed measure of a texture scales with the image's magnification m: as
+/// m^−p. A derivative of an image shrunk by m grows by 1/m, so the squared gradient (TENG)
+/// goes as m^−2, the modified Laplacian (SML) as m^−2 and its square (LAPM) as m^−4; the
+/// gray-level variance over a fixed window changes only with the texture's spectrum (0).
+/// Focus breathing shrinks the far steps' images, so their measures are multiplied by m^p.
+pub fn magnification_exponent(op: Operator) -> i32 {
+    match op {
+        Operator::GrayLevelVariance => 0,
+        Operator::Tenengrad | Operator::SumModifiedLaplacian => 2,
+        Operator::ModifiedLaplacian => 4,
+    }
+}
+
+/// The single-curve credibility (the fit's width over the peak's contrast, focus steps) is
+/// divided by this, so that one threshold serves every operator: a squared gradient's curves
+/// are broader and flatter than a squared Laplacian's, their contrast (peak over mean) far
+/// lower for the same depth precision. Tenengrad's value was chosen on the robustness
+/// suite's one-aperture cells (`eval --suite`; docs/robustness.md), where smaller values flag
+/// most pixels whose depth is right.
+pub fn single_curve_scale(op: Operator) -> f32 {
+    match op {
+        Operator::Tenengrad => 16.0,
+        _ => 1.0,
+    }
+}
+
 /// Per-pixel response of `op` before aggregation. Rows run in parallel; each reads its three
 /// source rows (mirrored at the borders) as slices, so the inner loop has no index mapping.
 pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {

@@ -18,8 +18,8 @@ use crate::all_in_focus::{compose_row, grey_to_rgb, AllInFocus};
 use crate::buffers;
 use crate::credibility::{aperture_spread, peak_contrast, unreliable_mask, weighted_peak_spread};
 use crate::focus_measure::{
-    auto_radius, focus_measure_of_codes_on_grid, focus_measure_on_grid, thesis_focus_measure,
-    FocusMeasureParams, Operator, SampleGrid,
+    auto_radius, focus_measure_of_codes_on_grid, focus_measure_on_grid, magnification_exponent,
+    single_curve_scale, thesis_focus_measure, FocusMeasureParams, Operator, SampleGrid,
 };
 use crate::fusion::{add_row, fold_aperture_row, fuse, ApertureWeights};
 use crate::image::{code_to_luma, Frame, LumaCodes, Plane, RgbImage};
@@ -145,7 +145,7 @@ pub const UNRELIABLE_WEIGHT: f32 = 0.1;
 pub const THESIS_THRESHOLD: f32 = 1.0;
 /// The dual method's credibility threshold (focus steps of its credibility: the
 /// contrast-weighted spread of the apertures' peaks, or the fit width over contrast).
-pub const DUAL_THRESHOLD: f32 = 2.0;
+pub const DUAL_THRESHOLD: f32 = 2.5;
 
 impl Default for DepthParams {
     fn default() -> Self {
@@ -162,7 +162,7 @@ impl Default for DepthParams {
             lambda: None,
             inpaint: InpaintParams::default(),
             frames_in_flight: 2 * rayon::current_num_threads().max(1),
-            operator: Operator::ModifiedLaplacian,
+            operator: Operator::Tenengrad,
             radius: None,
             measure_stride: None,
             align: true,
@@ -1678,7 +1678,7 @@ fn dual_pipeline(
             };
             (f, luma, colour, small, response)
         },
-        |k, a, (f, luma, colour, small, response)| {
+        |k, a, (mut f, luma, colour, small, response)| {
             if let (Some(sums), Some(r)) = (edge_sums.as_mut(), response) {
                 if let Some(sum) = sums.push(a, r) {
                     edge_responses.push(sum);
@@ -1702,6 +1702,16 @@ fn dual_pipeline(
                 step_warps.push((px >= MIN_ALIGN_PX).then_some(s));
                 alignment.push(s);
                 align_s += t.elapsed().as_secs_f64();
+            }
+            // Breathing shrinks a far step's image (scale < 1), which raises its focus
+            // measure by scale^−p whatever the focus; undone here, so that weak textures'
+            // flat curves do not peak at the far end (see magnification_exponent).
+            if let Some(s) = alignment.last().filter(|_| aligning) {
+                let p = magnification_exponent(params.operator);
+                if p != 0 && s.scale != 1.0 {
+                    let c = s.scale.powi(p) as f32;
+                    f.data.iter_mut().for_each(|v| *v *= c);
+                }
             }
             let sampler = &step_sampler;
             // The measure's own sampler: the frame's, or its grid's.
@@ -1898,6 +1908,7 @@ fn dual_pipeline(
     // On a coarser grid, per grid row the fit into scratch rows, then the rows of its
     // blocks from them.
     let (mut initial, mut credibility) = (buffers::take_f32(npx), buffers::take_f32(npx));
+    let curve_scale = single_curve_scale(params.operator);
     #[derive(Default)]
     struct FitRows {
         means: Vec<f32>,
@@ -1926,7 +1937,8 @@ fn dual_pipeline(
             for x in 0..gw {
                 let i = j * gw + x;
                 let (fit_mean, fit_sigma) = (mean_row[x], sigmas[x]);
-                // The fused curve's own: its fit width over its contrast.
+                // The fused curve's own: its fit width over its contrast, in the operator's
+                // units (see single_curve_scale).
                 let own = || {
                     let contrast = (tracker.peak_ratio(i) - 1.0).max(1e-6);
                     let sigma = if fit_sigma.is_finite() {
@@ -1934,7 +1946,7 @@ fn dual_pipeline(
                     } else {
                         n as f32
                     };
-                    sigma / contrast
+                    sigma / (contrast * curve_scale)
                 };
                 let credibility = if m >= 3 {
                     // No per-pixel allocation: the apertures' argmax and contrast read in place.

@@ -195,8 +195,7 @@ pub fn apply_camera_to_stack(
     use crate::camera::EffectsConfig;
     use crate::render::{bayer_demosaic_noisy, LinearImage};
     use crate::rng::{hash, Rng};
-    if !(sigma_mid_255.is_finite() && sigma_mid_255 >= 0.0 && jitter.is_finite() && jitter >= 0.0)
-    {
+    if !(sigma_mid_255.is_finite() && sigma_mid_255 >= 0.0 && jitter.is_finite() && jitter >= 0.0) {
         return Err(SimError::Config(format!(
             "camera effects must be finite and non-negative (noise {sigma_mid_255}, jitter {jitter})"
         )));
