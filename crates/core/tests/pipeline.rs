@@ -317,11 +317,20 @@ fn edge_responses_kept_or_read_again_agree() {
             }
         }
         src.patch = Some((x0, y0, x1, y1, 7.5));
-        let kept = estimate_depth(&src, &DepthParams::default(), &NoProgress).unwrap();
+        // The squared Laplacian and a strict threshold, so that this small patch is
+        // unreliable at every aperture count (with the default Tenengrad the wide apertures'
+        // curves inside it, fed by its blurred outline, agree well enough to pass): what is
+        // tested here is that both ways of measuring the band agree, so there must be one.
+        let base = DepthParams {
+            operator: dualbracket_core::focus_measure::Operator::ModifiedLaplacian,
+            credibility_threshold: 0.5,
+            ..DepthParams::default()
+        };
+        let kept = estimate_depth(&src, &base, &NoProgress).unwrap();
         let loads_kept = src.loads.swap(0, Ordering::Relaxed);
         let again = DepthParams {
             edge_response_budget: 0,
-            ..DepthParams::default()
+            ..base.clone()
         };
         let read = estimate_depth(&src, &again, &NoProgress).unwrap();
         let loads_read = src.loads.swap(0, Ordering::Relaxed);
