@@ -16,7 +16,8 @@ fn the_default_beats_the_thesis_on_every_cell_of_the_small_suite() {
         .arg(tmp.path().join("work"))
         .arg("--suite-json")
         .arg(&json)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        // From the workspace root, where ../shared/data (textures, light field) is found.
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
