@@ -84,7 +84,7 @@ enum Command {
         /// Output folder (holds stack/ and depth/).
         #[arg(long, default_value = "dualbracket-demo")]
         out: PathBuf,
-        /// Scene: desk, plane or steps.
+        /// Scene: desk, plane, steps or fine.
         #[arg(long, default_value = "desk")]
         scene: String,
         #[command(flatten)]
@@ -102,16 +102,6 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         sim: SimArgs,
-        /// Surface textures: procedural, photolike, or a folder of photographs (*.jpg, *.png).
-        #[arg(long, default_value = "procedural")]
-        textures: String,
-        /// Camera noise preset: demosaiced Bayer noise of this σ at mid-grey (in /255),
-        /// exposure jitter 0.03; lossless PNG frames unless --jpeg. Omitted: the default effects.
-        #[arg(long)]
-        noise: Option<f64>,
-        /// JPEG quality of the camera preset's frames (with --noise).
-        #[arg(long, requires = "noise", value_parser = clap::value_parser!(u8).range(1..=100))]
-        jpeg: Option<u8>,
         #[arg(long)]
         force: bool,
     },
@@ -494,10 +484,26 @@ struct SimArgs {
     lossless: bool,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Surface textures: procedural (the default), photolike, or a folder of photographs
+    /// (*.jpg, *.png).
+    #[arg(long)]
+    textures: Option<String>,
+    /// Camera noise preset: demosaiced Bayer noise of this σ at mid-grey (in /255), exposure
+    /// jitter 0.03, JPEG frames of --jpeg (default: 2 for `demo`; for `simulate`, omitted
+    /// keeps the simulator's plain default effects).
+    #[arg(long)]
+    noise: Option<f64>,
+    /// JPEG quality of the camera preset's frames (default 95; --lossless for PNG).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg: Option<u8>,
 }
 
 impl SimArgs {
-    fn to_config(&self, scene: &str) -> Result<dualbracket_sim::SimConfig> {
+    /// The simulator's configuration; `camera_like`: without --noise, a camera's noise (the
+    /// demosaiced σ 2/255 preset, JPEG 95) rather than the simulator's plain per-pixel noise.
+    /// Textures stay procedural unless --textures says otherwise: the photo-like family is
+    /// smoother than most photographs (no edges inside a surface), and photographs cannot ship.
+    fn to_config(&self, scene: &str, camera_like: bool) -> Result<dualbracket_sim::SimConfig> {
         let kind = dualbracket_sim::SceneKind::from_name(scene).with_context(|| {
             format!("unknown scene {scene:?} (known: desk, plane, steps, fine)")
         })?;
@@ -510,8 +516,28 @@ impl SimArgs {
             Some(list) => list.clone(),
             None => dualbracket_sim::canon_f_numbers(self.apertures),
         };
+        if let Some(t) = &self.textures {
+            c.textures = dualbracket_sim::TextureFamily::from_arg(t);
+        }
+        let noise = self.noise.or(camera_like.then_some(2.0));
+        match noise {
+            Some(sigma) => {
+                anyhow::ensure!(
+                    sigma.is_finite() && sigma >= 0.0,
+                    "--noise must be a non-negative number"
+                );
+                let jpeg = (!self.lossless).then_some(self.jpeg.unwrap_or(95));
+                c.effects = dualbracket_sim::EffectsConfig::camera(sigma, jpeg);
+            }
+            None => {
+                anyhow::ensure!(
+                    self.jpeg.is_none(),
+                    "--jpeg needs --noise (the camera preset)"
+                );
+                c.effects.lossless = self.lossless;
+            }
+        }
         c.effects.breathing_factor = self.breathing;
-        c.effects.lossless = self.lossless;
         c.seed = self.seed;
         c.validate()?;
         Ok(c)
@@ -589,26 +615,9 @@ fn run(cli: Cli) -> Result<()> {
             scene,
             out,
             sim,
-            textures,
-            noise,
-            jpeg,
             force,
         } => {
-            let mut config = sim.to_config(&scene)?;
-            config.textures = dualbracket_sim::TextureFamily::from_arg(&textures);
-            if let Some(sigma) = noise {
-                anyhow::ensure!(
-                    sigma.is_finite() && sigma >= 0.0,
-                    "--noise must be a non-negative number"
-                );
-                config.effects = dualbracket_sim::EffectsConfig {
-                    breathing_factor: sim.breathing,
-                    ..dualbracket_sim::EffectsConfig::camera(sigma, jpeg)
-                };
-                if sim.lossless {
-                    config.effects.lossless = true;
-                }
-            }
+            let config = sim.to_config(&scene, false)?;
             simulate(&out, &config, force, &bars)?;
             if !cli.quiet {
                 eprintln!(
@@ -1093,7 +1102,7 @@ fn demo(
     quiet: bool,
 ) -> Result<()> {
     let t0 = Instant::now();
-    let config = sim.to_config(scene)?;
+    let config = sim.to_config(scene, true)?;
     let stack_dir = out.join("stack");
     let depth_dir = out.join("depth");
     if !quiet {

@@ -37,7 +37,10 @@ fn the_default_beats_the_thesis_on_every_cell_of_the_small_suite() {
         };
         let (d, t) = (err(dual), err(thesis));
         assert!(d.is_finite() && t.is_finite(), "{cell}");
-        assert!(d * 1.5 < t, "{cell}: default {d:.3} against the thesis's {t:.3}");
+        assert!(
+            d * 1.5 < t,
+            "{cell}: default {d:.3} against the thesis's {t:.3}"
+        );
         let bound = if dual["disparity_mse"].is_number() {
             0.3
         } else {
@@ -45,7 +48,10 @@ fn the_default_beats_the_thesis_on_every_cell_of_the_small_suite() {
         };
         assert!(d < bound, "{cell}: {d:.3} over {bound}");
         let recall = dual["confidence"]["mask_recall"].as_f64();
-        assert!(recall.is_none_or(|r| r >= 0.4), "{cell}: mask recall {recall:?}");
+        assert!(
+            recall.is_none_or(|r| r >= 0.4),
+            "{cell}: mask recall {recall:?}"
+        );
     }
     // The table and the summary line are printed.
     assert!(stdout.contains("| cell |") && stdout.contains("median gain over the thesis"));
