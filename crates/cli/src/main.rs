@@ -8,6 +8,7 @@ mod bench;
 mod eval;
 mod outputs;
 mod progress;
+mod realism;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -130,6 +131,29 @@ enum Command {
         /// With --ablation: print the rows as JSON instead of Markdown.
         #[arg(long)]
         json: bool,
+    },
+    /// Check the simulator against reality: per stack, the flat-area noise sigma of a
+    /// mid-stack frame (native and box-averaged to ~720 px wide), its share of power above
+    /// 0.25 cycles/px, and the peak-to-floor ratio of the focus curves (percentiles 10/50/90);
+    /// then, per statistic, whether the simulated stacks' range brackets the real ones'.
+    /// Without STACK_DIR: the stacks under --data (the light field made into 15 slices) and
+    /// the simulated presets (desk and plane; procedural, photo-like and photo textures;
+    /// noise 0, 2, 4 /255 at JPEG 95), rendered into a temporary folder.
+    Realism {
+        /// Stack folders to measure (a folder the simulator wrote counts as simulated).
+        stacks: Vec<PathBuf>,
+        /// Render and measure the simulated presets as well (always without STACK_DIR).
+        #[arg(long)]
+        sim_presets: bool,
+        /// Also write the rows and the summary as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// The data folder with the real stacks and textures/.
+        #[arg(long, default_value = "../shared/data")]
+        data: PathBuf,
+        /// Frame size of the simulated presets, WxH (9 focus steps, f/3.5).
+        #[arg(long, default_value = "360x240")]
+        sim_size: String,
     },
     /// Open the report page of a `depth` or `demo` output folder in the web browser.
     View {
@@ -619,6 +643,34 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::View { out, print } => view(&out, print),
+        Command::Realism {
+            stacks,
+            sim_presets,
+            json,
+            data,
+            sim_size,
+        } => {
+            let sim_size = sim_size
+                .split_once(['x', 'X'])
+                .and_then(|(w, h)| Some((w.trim().parse().ok()?, h.trim().parse().ok()?)))
+                .with_context(|| format!("--sim-size {sim_size:?}: give WxH, e.g. 360x240"))?;
+            let report = realism::realism(&realism::Options {
+                stacks,
+                sim_presets,
+                data,
+                sim_size,
+                quiet: cli.quiet,
+            })?;
+            for n in &report.notes {
+                eprintln!("note: {n}");
+            }
+            print!("{}", realism::render_text(&report));
+            if let Some(path) = json {
+                let text = serde_json::to_string_pretty(&report)?;
+                dualbracket_io::write::write_bytes(&path, text.as_bytes())?;
+            }
+            Ok(())
+        }
         Command::Eval {
             stack,
             out,
