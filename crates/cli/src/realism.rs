@@ -390,8 +390,11 @@ pub fn percentile(v: &[f64], q: f64) -> f64 {
     }
 }
 
+/// One statistic of a row.
+type Statistic = fn(&Row) -> f64;
+
 /// The statistics the summary compares, by name.
-fn statistics() -> [(&'static str, fn(&Row) -> f64); 6] {
+fn statistics() -> [(&'static str, Statistic); 6] {
     [
         ("noise σ native (/255)", |r| r.noise_sigma_native),
         ("noise σ @720 (/255)", |r| r.noise_sigma),
@@ -402,7 +405,7 @@ fn statistics() -> [(&'static str, fn(&Row) -> f64); 6] {
     ]
 }
 
-fn range(rows: &[Row], keep: impl Fn(&Row) -> bool, f: fn(&Row) -> f64) -> Option<(f64, f64)> {
+fn range(rows: &[Row], keep: impl Fn(&Row) -> bool, f: Statistic) -> Option<(f64, f64)> {
     rows.iter()
         .filter(|r| keep(r))
         .map(f)
