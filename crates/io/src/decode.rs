@@ -138,6 +138,38 @@ fn check_dims(path: &Path, width: usize, height: usize) -> Result<(), IoError> {
     Ok(())
 }
 
+/// Pixels of more than this many bytes are only taken for a file that can hold them.
+const PLAUSIBLE_FREE_BYTES: usize = 64 << 20;
+/// The most an image file's compression expands its data (deflate 1032:1, LZW about 2700:1,
+/// a Huffman-coded JPEG one bit per 8 × 8 block), rounded up.
+const MAX_EXPANSION: u64 = 4096;
+
+/// Refuses a file of `file_len` bytes that declares `pixel_bytes` of pixels, more than its
+/// data can hold (a damaged or hostile header), before the memory is taken; the pixels of
+/// a file up to [`PLAUSIBLE_FREE_BYTES`] are always decoded.
+fn check_plausible(
+    path: &Path,
+    format: &str,
+    file_len: u64,
+    pixel_bytes: usize,
+) -> Result<(), IoError> {
+    if pixel_bytes > PLAUSIBLE_FREE_BYTES && pixel_bytes as u64 > MAX_EXPANSION * file_len {
+        return Err(IoError::decode(
+            path,
+            format!(
+                "{format} declares {pixel_bytes} bytes of pixels, more than its {file_len} bytes can hold"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn file_len(path: &Path) -> Result<u64, IoError> {
+    std::fs::metadata(path)
+        .map(|m| m.len())
+        .map_err(|e| IoError::io(path, e))
+}
+
 fn read_capped(path: &Path) -> Result<Vec<u8>, IoError> {
     let f = File::open(path).map_err(|e| IoError::io(path, e))?;
     let len = f.metadata().map_err(|e| IoError::io(path, e))?.len();
@@ -174,6 +206,7 @@ pub fn read_dimensions(path: &Path) -> Result<(usize, usize), IoError> {
             Ok((info.width as usize, info.height as usize))
         })?,
         ImageFormat::Tiff => guarded(path, || {
+            check_tiff_directory(path)?;
             let f = File::open(path).map_err(|e| IoError::io(path, e))?;
             let mut dec =
                 tiff::decoder::Decoder::new(BufReader::new(f)).map_err(|e| tiff_error(path, e))?;
@@ -272,6 +305,101 @@ fn jpeg_is_complete(data: &[u8]) -> bool {
     false
 }
 
+/// Checks a TIFF's first directory before the tiff crate reads it: every entry's values lie
+/// within the file. (The tiff crate reserves memory for an entry's values before it reads
+/// them, up to its default limit of 256 MB for a file of a few bytes that claims a huge
+/// count; it reads the directory before any limit of ours applies.)
+fn check_tiff_directory(path: &Path) -> Result<(), IoError> {
+    let mut f = File::open(path).map_err(|e| IoError::io(path, e))?;
+    let len = f.metadata().map_err(|e| IoError::io(path, e))?.len();
+    let truncated = || IoError::decode(path, "truncated TIFF (unexpected end of file)");
+    let mut head = [0u8; 16];
+    let n = f.read(&mut head).map_err(|e| IoError::io(path, e))?;
+    if n < 8 {
+        return Err(truncated());
+    }
+    let le = head[0] == b'I';
+    let u16_of = |b: &[u8]| {
+        let b = [b[0], b[1]];
+        if le {
+            u16::from_le_bytes(b)
+        } else {
+            u16::from_be_bytes(b)
+        }
+    };
+    let u32_of = |b: &[u8]| {
+        let b = [b[0], b[1], b[2], b[3]];
+        if le {
+            u32::from_le_bytes(b)
+        } else {
+            u32::from_be_bytes(b)
+        }
+    };
+    let u64_of = |b: &[u8]| {
+        let b: [u8; 8] = b[..8].try_into().unwrap();
+        if le {
+            u64::from_le_bytes(b)
+        } else {
+            u64::from_be_bytes(b)
+        }
+    };
+    let big = u16_of(&head[2..]) == 43;
+    let (first, count_len, entry_len, inline) = if big {
+        if n < 16 {
+            return Err(truncated());
+        }
+        (u64_of(&head[8..]), 8u64, 20u64, 8u64)
+    } else {
+        (u32_of(&head[4..]) as u64, 2, 12, 4)
+    };
+    if first.saturating_add(count_len) > len {
+        return Err(IoError::decode(
+            path,
+            format!("TIFF: first directory at {first}, past the end of the file ({len} bytes)"),
+        ));
+    }
+    f.seek(SeekFrom::Start(first))
+        .map_err(|e| IoError::io(path, e))?;
+    let mut c = [0u8; 8];
+    f.read_exact(&mut c[..count_len as usize])
+        .map_err(|_| truncated())?;
+    let entries = if big { u64_of(&c) } else { u16_of(&c) as u64 };
+    if first + count_len + entries.saturating_mul(entry_len) > len {
+        return Err(IoError::decode(
+            path,
+            format!("TIFF: a directory of {entries} entries, more than the file holds"),
+        ));
+    }
+    let mut dir = vec![0u8; (entries * entry_len) as usize];
+    f.read_exact(&mut dir).map_err(|_| truncated())?;
+    for e in dir.chunks_exact(entry_len as usize) {
+        let size: u64 = match u16_of(&e[2..]) {
+            1 | 2 | 6 | 7 => 1,
+            3 | 8 => 2,
+            4 | 9 | 11 | 13 => 4,
+            5 | 10 | 12 | 16 | 17 | 18 => 8,
+            // A type the tiff crate does not know: not read.
+            _ => continue,
+        };
+        let count = if big {
+            u64_of(&e[4..])
+        } else {
+            u32_of(&e[4..]) as u64
+        };
+        let bytes = count.saturating_mul(size);
+        if bytes > inline && bytes > len {
+            return Err(IoError::decode(
+                path,
+                format!(
+                    "TIFF: tag {} has {count} values, more than the file's {len} bytes hold",
+                    u16_of(e)
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn png_error(path: &Path, e: png::DecodingError) -> IoError {
     match e {
         png::DecodingError::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
@@ -303,6 +431,26 @@ pub fn decode_frame(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
     decode_frame_rows(path, want_rgb, usize::MAX).map(|(frame, _)| frame)
 }
 
+/// A decoded frame, and what was wrong with its data where it decoded despite damage.
+#[derive(Debug)]
+pub struct CheckedFrame {
+    pub frame: Frame,
+    /// Where the file's data is damaged but a decoder made a frame of it all the same (a JPEG
+    /// scan with corrupt entropy-coded data, or one cut short and padded): what was wrong,
+    /// e.g. "decoded with errors: AC coefficients past the end of a block". `None` for a
+    /// file that decodes cleanly. (Found by our own JPEG decoder, for the files it reads:
+    /// sequential Huffman 8-bit grey or YCbCr in one scan; others are not checked.)
+    pub corrupt: Option<String>,
+}
+
+/// [`decode_frame`], and whether the frame decoded with errors ([`CheckedFrame::corrupt`]).
+/// A file that does not decode at all is an error, as with [`decode_frame`]; one that decodes
+/// cleanly gives the same frame as [`decode_frame`].
+pub fn decode_frame_checked(path: &Path, want_rgb: bool) -> Result<CheckedFrame, IoError> {
+    decode_frame_with(path, want_rgb, usize::MAX, false)
+        .map(|(frame, _, corrupt)| CheckedFrame { frame, corrupt })
+}
+
 /// [`decode_frame`] of the image's first `rows` rows, and the image's full height. A
 /// sequential JPEG stops decoding there (its entropy decoding, most of the cost, runs top to
 /// bottom), so the frame is `rows` high; other images are decoded whole, and the frame is
@@ -312,27 +460,32 @@ pub fn decode_frame_rows(
     want_rgb: bool,
     rows: usize,
 ) -> Result<(Frame, usize), IoError> {
-    decode_frame_with(path, want_rgb, rows, false)
+    decode_frame_with(path, want_rgb, rows, false).map(|(frame, h, _)| (frame, h))
 }
 
 /// [`decode_frame`] that keeps the luma as its 8-bit codes ([`Frame::codes`]) where it is
 /// decoded from them (an 8-bit JPEG's Y or grey); other images have their plane.
 pub fn decode_frame_coded(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
-    decode_frame_with(path, want_rgb, usize::MAX, true).map(|(frame, _)| frame)
+    decode_frame_with(path, want_rgb, usize::MAX, true).map(|(frame, _, _)| frame)
 }
 
-fn decode_frame_with(
+/// [`decode_frame_rows`] (`rows`; `usize::MAX` for the whole frame), or
+/// [`decode_frame_coded`] (`keep_codes`), with [`CheckedFrame::corrupt`] as its third.
+pub(crate) fn decode_frame_with(
     path: &Path,
     want_rgb: bool,
     rows: usize,
     keep_codes: bool,
-) -> Result<(Frame, usize), IoError> {
+) -> Result<(Frame, usize, Option<String>), IoError> {
     let whole = |frame: Frame| {
         let h = frame.size().1;
-        (frame, h)
+        (frame, h, None)
     };
     match detect_format(path)? {
-        ImageFormat::Jpeg => decode_jpeg(path, want_rgb, rows, keep_codes),
+        ImageFormat::Jpeg => {
+            let data = read_capped(path)?;
+            decode_jpeg(path, data, want_rgb, rows, keep_codes)
+        }
         ImageFormat::Png => decode_png(path, want_rgb).map(whole),
         ImageFormat::Tiff => decode_tiff(path, want_rgb).map(whole),
     }
@@ -669,15 +822,16 @@ fn to_frame(
     })
 }
 
-fn decode_jpeg(
+/// A JPEG file's bytes `data` (named `path` in errors) decoded as [`decode_frame_with`] does.
+pub(crate) fn decode_jpeg(
     path: &Path,
+    mut data: Vec<u8>,
     want_rgb: bool,
     rows: usize,
     keep_codes: bool,
-) -> Result<(Frame, usize), IoError> {
+) -> Result<(Frame, usize, Option<String>), IoError> {
     use zune_jpeg::zune_core::colorspace::ColorSpace;
     use zune_jpeg::zune_core::options::DecoderOptions;
-    let mut data = read_capped(path)?;
     // Fewer rows: the frame header says the image is that high, and the decoder stops there.
     let mut full_height = None;
     // One MCU row more than asked, so that the chroma upsampling of the last rows asked for
@@ -702,6 +856,7 @@ fn decode_jpeg(
             .dimensions()
             .ok_or_else(|| IoError::decode(path, "JPEG: no frame header"))?;
         check_dims(path, w, full_height.unwrap_or(h))?;
+        check_plausible(path, "JPEG", data.len() as u64, 3 * w * h)?;
         let input = dec.get_input_colorspace();
         // The Y channel is luma only for YCbCr and grey input; CMYK/YCCK go through RGB. A
         // grey JPEG is always decoded as grey (the decoder does not map it to RGB; its colour
@@ -709,13 +864,19 @@ fn decode_jpeg(
         let luma_only = matches!(input, Some(ColorSpace::Luma))
             || (!want_rgb && matches!(input, Some(ColorSpace::YCbCr)));
         // Our own decoder where the file is of the common kind: the luma alone, or the
-        // colour (it leaves the other kinds, and every error, to zune-jpeg).
+        // colour (it leaves the other kinds, and every error, to zune-jpeg). Data it finds
+        // damaged is still decoded by zune-jpeg where zune-jpeg can, and the damage reported.
+        let whole = full_height.is_none();
         let ours = if luma_only {
-            crate::jpeg::decode_luma(&data)
+            crate::jpeg::decode(&data, false, whole)
         } else if matches!(input, Some(ColorSpace::YCbCr)) {
-            crate::jpeg::decode_rgb(&data)
+            crate::jpeg::decode(&data, true, whole)
         } else {
             Err(crate::jpeg::Skip::Unsupported("colour space"))
+        };
+        let corrupt = match ours {
+            Err(crate::jpeg::Skip::Corrupt(why)) => Some(format!("decoded with errors: {why}")),
+            _ => None,
         };
         if let Ok(img) = ours {
             let channels = if luma_only { 1 } else { 3 };
@@ -734,7 +895,7 @@ fn decode_jpeg(
                     }
                     _ => to_frame(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?,
                 };
-                return Ok((frame, full_height.unwrap_or(h)));
+                return Ok((frame, full_height.unwrap_or(h), None));
             }
             buffers::give_u8(img.pixels);
             if let Some(y) = img.luma {
@@ -763,7 +924,7 @@ fn decode_jpeg(
         }
         let channels = if luma_only { 1 } else { 3 };
         let frame = to_frame(path, w, h, channels, Samples::U8(pixels), want_rgb)?;
-        Ok((frame, full_height.unwrap_or(h)))
+        Ok((frame, full_height.unwrap_or(h), corrupt))
     })
 }
 
@@ -794,6 +955,7 @@ fn png_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> {
             }
         };
         let size = reader.output_buffer_size();
+        check_plausible(path, "PNG", file_len(path)?, size)?;
         let mut buf = vec![0u8; size];
         let info = reader
             .next_frame(&mut buf)
@@ -827,6 +989,7 @@ fn tiff_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> 
     use tiff::decoder::DecodingResult;
     use tiff::ColorType;
     guarded(path, || {
+        check_tiff_directory(path)?;
         let f = File::open(path).map_err(|e| IoError::io(path, e))?;
         let mut limits = tiff::decoder::Limits::default();
         limits.decoding_buffer_size = MAX_PIXELS.saturating_mul(16);
@@ -850,6 +1013,8 @@ fn tiff_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> 
                 ))
             }
         };
+        let bytes = (w * h * channels).saturating_mul(bits as usize) / 8;
+        check_plausible(path, "TIFF", file_len(path)?, bytes)?;
         let img = dec.read_image().map_err(|e| tiff_error(path, e))?;
         let samples = match (img, bits) {
             (DecodingResult::U8(v), 8) => Samples::U8(v),

@@ -56,8 +56,24 @@ pub(crate) struct Decoded {
 const FAST_BITS: u32 = 10;
 const FAST_SIZE: usize = 1 << FAST_BITS;
 
-/// The zeros an end of block skips: past any position in the block.
-const END_OF_BLOCK: u32 = 64;
+/// The zeros an end of block skips: past any position in the block, and past where a run
+/// of zeros or a coefficient that overruns the block can end ([`OVERRUN`]), so that the
+/// position a block ends at tells the two apart.
+const END_OF_BLOCK: u32 = 80;
+
+/// Positions past the block that a coefficient or a run of 16 zeros overrunning it (corrupt
+/// data) leaves the decoder at: after position 63 plus a run of at most 15.
+const OVERRUN: std::ops::RangeInclusive<usize> = 65..=64 + 15;
+
+/// The positions a block's decode can store into: the block's 64 and those past it, up to an
+/// end of block after its last coefficient.
+const PAST: usize = 64 + END_OF_BLOCK as usize;
+
+// An end of block, after at least the DC, ends past every overrun.
+const _: () = assert!(1 + END_OF_BLOCK as usize + 1 > *OVERRUN.end());
+
+/// A quantisation table in zigzag order, zeros past the block.
+type Quant = [i32; PAST];
 
 /// The zeros an AC symbol of size 0 skips: 15 before the zero it stores for a run of 16
 /// (run 15), past the block for an end of block (any other run).
@@ -72,8 +88,8 @@ fn zero_run_skip(run: u32) -> u32 {
 
 /// [`UNZIGZAG`] extended past the block: positions 64.. (an end of block, a run of zeros
 /// past the end) store into the scratch slot 64.
-const UNZIGZAG_PAST: [u8; 128] = {
-    let mut t = [64u8; 128];
+const UNZIGZAG_PAST: [u8; PAST] = {
+    let mut t = [64u8; PAST];
     let mut k = 0;
     while k < 64 {
         t[k] = UNZIGZAG[k];
@@ -163,6 +179,10 @@ impl Huffman {
                 code += 1;
                 k += 1;
             }
+            // No code of all ones (zune-jpeg and libjpeg refuse such a table too).
+            if counts[l as usize - 1] > 0 && code >= 1 << l {
+                return Err(Skip::Corrupt("Huffman table overfull"));
+            }
             t.maxcode[l as usize] = code << (16 - l);
             code <<= 1;
         }
@@ -241,7 +261,7 @@ fn decode_block<const STORE: bool>(
     r: &mut Bits,
     dc: &Huffman,
     ac: &Huffman,
-    q: &[i32; 128],
+    q: &Quant,
     pred: &mut i32,
     block: &mut [i32; 65],
 ) -> Result<bool, Skip> {
@@ -356,6 +376,9 @@ fn decode_block<const STORE: bool>(
         ac_step!();
         refill!();
         ac_step!();
+    }
+    if OVERRUN.contains(&k) {
+        return Err(Skip::Corrupt("AC coefficients past the end of a block"));
     }
     r.buf = buf;
     r.count = count;
@@ -710,10 +733,13 @@ struct Scan<'a> {
     comps: Vec<(usize, &'a Huffman, &'a Huffman)>,
     frame: Vec<Component>,
     /// Per frame component, its table in zigzag order (zeros past the block).
-    quant: Vec<[i32; 128]>,
+    quant: Vec<Quant>,
     /// Whether the chroma is decoded too, into RGB (three components).
     colour: bool,
     restart: usize,
+    /// Whether the frame header's height is the scan's own (else a caller lowered it to
+    /// decode the first rows only, and the data goes on past them).
+    whole: bool,
 }
 
 fn be16(b: &[u8]) -> usize {
@@ -721,23 +747,33 @@ fn be16(b: &[u8]) -> usize {
 }
 
 /// The luma of a JPEG held in `data`, or why it is left to the general decoder.
+#[cfg(test)]
 pub(crate) fn decode_luma(data: &[u8]) -> Result<Decoded, Skip> {
-    decode_with(data, false, true)
+    decode_with(data, false, true, true)
 }
 
 /// The RGB of a JPEG held in `data` (a grey JPEG: its grey, one channel), or why it is left
 /// to the general decoder.
+#[cfg(test)]
 pub(crate) fn decode_rgb(data: &[u8]) -> Result<Decoded, Skip> {
-    decode_with(data, true, true)
+    decode_with(data, true, true, true)
 }
 
-/// [`decode_luma`] or (`colour`) [`decode_rgb`], with the AVX2 build where the CPU has it
-/// when `avx2`.
-fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
+/// The luma of a JPEG held in `data`, or (`colour`) its RGB (a grey JPEG: its grey, one
+/// channel), or why it is left to the general decoder. `whole`: the frame header's height is
+/// the file's own, so that the scan must end where its last MCU does (data left over there
+/// is corrupt); else a caller lowered it to decode the first rows, and the rest of the scan
+/// is not read.
+pub(crate) fn decode(data: &[u8], colour: bool, whole: bool) -> Result<Decoded, Skip> {
+    decode_with(data, colour, whole, true)
+}
+
+/// [`decode`], with the AVX2 build where the CPU has it when `avx2`.
+fn decode_with(data: &[u8], colour: bool, whole: bool, avx2: bool) -> Result<Decoded, Skip> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err(Skip::Corrupt("no start-of-image marker"));
     }
-    let mut quant: [Option<[i32; 128]>; 4] = [None; 4];
+    let mut quant: [Option<Quant>; 4] = [None; 4];
     let mut dc: [Option<Huffman>; 4] = [None, None, None, None];
     let mut ac: [Option<Huffman>; 4] = [None, None, None, None];
     let mut frame: Option<(usize, usize, Vec<Component>)> = None;
@@ -773,7 +809,7 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                         return Err(Skip::Corrupt("quantisation table"));
                     }
                     // In the table's own (zigzag) order.
-                    let mut q = [0i32; 128];
+                    let mut q = [0i32; PAST];
                     for (k, v) in q[..64].iter_mut().enumerate() {
                         *v = if p == 0 {
                             s[1 + k] as i32
@@ -797,6 +833,10 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                     if t > 3 || class > 1 || s.len() < 17 + n {
                         return Err(Skip::Corrupt("Huffman table"));
                     }
+                    // A DC difference has at most 15 bits (the general decoder's rule).
+                    if class == 0 && s[17..17 + n].iter().any(|&v| v > 15) {
+                        return Err(Skip::Corrupt("DC Huffman table symbols"));
+                    }
                     let table = Huffman::new(&counts, &s[17..17 + n], class == 1)?;
                     if class == 0 {
                         dc[t] = Some(table);
@@ -807,6 +847,9 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                 }
             }
             0xC0 | 0xC1 => {
+                if frame.is_some() {
+                    return Err(Skip::Corrupt("two frame headers"));
+                }
                 if seg.len() < 6 || seg[0] != 8 {
                     return Err(Skip::Unsupported("not 8-bit"));
                 }
@@ -816,6 +859,9 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                 }
                 if width == 0 || height == 0 {
                     return Err(Skip::Unsupported("height in a DNL marker"));
+                }
+                if width * height > crate::decode::MAX_PIXELS {
+                    return Err(Skip::Unsupported("more pixels than a frame may have"));
                 }
                 let comps: Vec<Component> = seg[6..6 + 3 * n]
                     .chunks_exact(3)
@@ -847,7 +893,10 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
             0xDA => {
                 let (width, height, comps) = frame.ok_or(Skip::Corrupt("scan before the frame"))?;
                 let ns = *seg.first().ok_or(Skip::Corrupt("scan header"))? as usize;
-                if ns != comps.len() || seg.len() < 1 + 2 * ns + 3 {
+                if seg.len() != 1 + 2 * ns + 3 {
+                    return Err(Skip::Corrupt("scan header length"));
+                }
+                if ns != comps.len() {
                     return Err(Skip::Unsupported("a scan per component"));
                 }
                 let tail = &seg[1 + 2 * ns..];
@@ -892,6 +941,10 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                 {
                     return Err(Skip::Unsupported("chroma sampling"));
                 }
+                // Every component's table, used or not (as the general decoder asks).
+                if comps.iter().any(|c| quant[c.tq].is_none()) {
+                    return Err(Skip::Corrupt("missing quantisation table"));
+                }
                 let used = if colour { comps.len() } else { 1 };
                 let q = comps[..used]
                     .iter()
@@ -905,6 +958,7 @@ fn decode_with(data: &[u8], colour: bool, avx2: bool) -> Result<Decoded, Skip> {
                     quant: q,
                     colour,
                     restart,
+                    whole,
                 };
                 return decode_scan(&scan, &data[pos + 2 + len..], avx2);
             }
@@ -921,9 +975,10 @@ const PADDING: usize = 32;
 /// Restart intervals in the unstuffed data: (start, length), bytes.
 type Intervals = Vec<(usize, usize)>;
 
-/// The entropy-coded data from `data` on, unstuffed, and its restart intervals. Ends at the
-/// first marker other than a restart, which must be the end of image.
-fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Intervals), Skip> {
+/// The entropy-coded data from `data` on, unstuffed, its restart intervals, and whether it
+/// ended at the end of image (else at another marker, which the caller judges). Ends at the
+/// first marker other than a restart; the restart markers must count up (modulo 8).
+fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Intervals, bool), Skip> {
     let mut out = Vec::with_capacity(data.len() + PADDING);
     let mut intervals = Vec::new();
     let mut start = 0usize;
@@ -941,19 +996,36 @@ fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Intervals), Skip> {
             }
             // Fill bytes before a marker.
             Some(0xFF) => pos += 1,
-            Some(0xD0..=0xD7) => {
+            Some(&m @ 0xD0..=0xD7) => {
+                if (m - 0xD0) as usize != intervals.len() % 8 {
+                    return Err(Skip::Corrupt("restart marker out of order"));
+                }
                 intervals.push((start, out.len() - start));
                 start = out.len();
                 pos += 2;
             }
-            Some(0xD9) => {
+            Some(&m) => {
                 intervals.push((start, out.len() - start));
                 out.resize(out.len() + PADDING, 0);
-                return Ok((out, intervals));
+                return Ok((out, intervals, m == 0xD9));
             }
-            Some(_) => return Err(Skip::Unsupported("more than one scan")),
             None => return Err(Skip::Corrupt("truncated scan")),
         }
+    }
+}
+
+/// Whether a restart interval (or the scan) of `len` bytes held exactly the `bits` read of
+/// it: not fewer (the data ran out: a truncated or damaged scan), and not a whole byte more
+/// (data left over: damaged).
+fn interval_ends(bits: usize, len: usize) -> Result<(), Skip> {
+    if bits > 8 * len {
+        Err(Skip::Corrupt("truncated scan"))
+    } else if 8 * len - bits >= 8 {
+        Err(Skip::Corrupt(
+            "scan data left over past the last MCU of a restart interval",
+        ))
+    } else {
+        Ok(())
     }
 }
 
@@ -975,7 +1047,30 @@ unsafe fn decode_scan_avx2(scan: &Scan, entropy: &[u8]) -> Result<Decoded, Skip>
 
 #[inline(always)]
 fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Decoded, Skip> {
-    let (clean, intervals) = unstuff(entropy)?;
+    let (clean, intervals, at_end) = unstuff(entropy)?;
+    match (at_end, decode_intervals::<AVX2>(scan, &clean, &intervals)) {
+        (true, r) => r,
+        // Scan data that decodes up to a marker other than the end of image: another scan (or
+        // a DNL), the general decoder's; data it does not hold whole, corrupt.
+        (false, Ok(d)) => {
+            dualbracket_core::buffers::give_u8(d.pixels);
+            if let Some(y) = d.luma {
+                dualbracket_core::buffers::give_u8(y);
+            }
+            Err(Skip::Unsupported("more than one scan"))
+        }
+        (false, Err(Skip::Corrupt(_))) => Err(Skip::Corrupt("a marker inside the scan data")),
+        (false, Err(e)) => Err(e),
+    }
+}
+
+/// The MCUs of the scan from its unstuffed data `clean` and restart intervals.
+#[inline(always)]
+fn decode_intervals<const AVX2: bool>(
+    scan: &Scan,
+    clean: &[u8],
+    intervals: &[(usize, usize)],
+) -> Result<Decoded, Skip> {
     // A frame component's sampling factors (a grey image's one component: one block an MCU,
     // whatever its header says); the luma's are the largest.
     let grey = scan.frame.len() == 1;
@@ -997,6 +1092,17 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     };
     if intervals.len() < total.div_ceil(per) {
         return Err(Skip::Corrupt("restart markers missing"));
+    }
+    // Every block takes 2 bits at least (a DC code and an end of block): a file whose data
+    // cannot hold its frame is refused before its pixels are allocated.
+    let blocks: usize = scan
+        .comps
+        .iter()
+        .map(|&(i, _, _)| factors(i).0 * factors(i).1)
+        .sum();
+    let data_bits: usize = 8 * intervals.iter().map(|&(_, len)| len).sum::<usize>();
+    if data_bits < 2 * blocks * total {
+        return Err(Skip::Corrupt("scan data too short for the frame"));
     }
     // The stored components (the three, or the luma alone), one MCU row at a time into a
     // band per component, then written out (cropped, upsampled, converted to RGB) row by
@@ -1047,9 +1153,7 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
         if mcu % per == 0 && mcu > 0 {
             // The next restart interval: the last one must have held what was read of it.
             let n = mcu / per;
-            if r.consumed_bits() > 8 * intervals[n - 1].1 {
-                return Err(Skip::Corrupt("truncated scan"));
-            }
+            interval_ends(r.consumed_bits(), intervals[n - 1].1)?;
             r = Bits::new(&clean[intervals[n].0..]);
             preds.fill(0);
         }
@@ -1157,7 +1261,14 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
             &mut luma,
         );
     }
-    if r.consumed_bits() > 8 * intervals[(total - 1) / per].1 {
+    let last = (total - 1) / per;
+    if scan.whole {
+        interval_ends(r.consumed_bits(), intervals[last].1)?;
+        // Past the last interval, at most an empty one (a restart marker before the end).
+        if intervals[last + 1..].iter().any(|&(_, len)| len > 0) {
+            return Err(Skip::Corrupt("scan data past the last MCU"));
+        }
+    } else if r.consumed_bits() > 8 * intervals[last].1 {
         return Err(Skip::Corrupt("truncated scan"));
     }
     Ok(Decoded {
@@ -1379,13 +1490,13 @@ mod tests {
             (None, 50),
         ] {
             let data = encode(203, 77, sampling, 2, quality);
-            let plain = decode_with(&data, false, false).unwrap();
-            let fast = decode_with(&data, false, true).unwrap();
+            let plain = decode_with(&data, false, true, false).unwrap();
+            let fast = decode_with(&data, false, true, true).unwrap();
             assert_eq!(plain.pixels, fast.pixels);
             assert_eq!(plain.pixels, zune_luma(&data));
             if sampling.is_some() {
-                let plain = decode_with(&data, true, false).unwrap();
-                let fast = decode_with(&data, true, true).unwrap();
+                let plain = decode_with(&data, true, true, false).unwrap();
+                let fast = decode_with(&data, true, true, true).unwrap();
                 assert_eq!(plain.pixels, fast.pixels);
                 assert_eq!(plain.pixels, zune_rgb(&data));
             }

@@ -26,7 +26,8 @@ pub mod stack;
 pub mod write;
 
 pub use decode::{
-    decode_frame, decode_frame_coded, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32,
+    decode_frame, decode_frame_checked, decode_frame_coded, read_dimensions, read_pfm,
+    read_png_gray8, read_tiff_f32, CheckedFrame,
 };
 pub use error::IoError;
 pub use exif::{read_exif, ExifInfo};
@@ -34,3 +35,52 @@ pub use export::{write_glb_mesh, write_ply_point_cloud, Intrinsics};
 pub use lightfield::{lightfield_to_stack, LightFieldOptions, LightFieldSummary};
 pub use manifest::{FrameEntry, GroundTruth, Manifest};
 pub use stack::{Stack, StackFrame, StackOrigin};
+
+/// The decoders on bytes, for the fuzz harness (`tests/differential_fuzz.rs`); not an API.
+#[doc(hidden)]
+pub mod fuzzing {
+    use dualbracket_core::image::Frame;
+
+    /// Our own JPEG decoder's picture of `data`.
+    pub struct Ours {
+        pub width: usize,
+        pub height: usize,
+        /// 1 (the luma, or a grey file's grey) or 3 (RGB).
+        pub channels: usize,
+        pub pixels: Vec<u8>,
+        /// Beside RGB `pixels`: the file's Y.
+        pub luma: Option<Vec<u8>>,
+    }
+
+    /// Our own JPEG decoder on `data`: its luma, or (`colour`) its RGB; `whole`: the frame
+    /// header's height is the file's own (else lowered, as `decode_frame_rows` lowers it).
+    /// Else why it leaves the file to zune-jpeg: (whether the data is corrupt, else only
+    /// unsupported; the reason).
+    pub fn ours(data: &[u8], colour: bool, whole: bool) -> Result<Ours, (bool, &'static str)> {
+        use crate::jpeg::Skip;
+        match crate::jpeg::decode(data, colour, whole) {
+            Ok(d) => Ok(Ours {
+                width: d.width,
+                height: d.height,
+                channels: d.channels,
+                pixels: d.pixels,
+                luma: d.luma,
+            }),
+            Err(Skip::Corrupt(why)) => Err((true, why)),
+            Err(Skip::Unsupported(why)) => Err((false, why)),
+        }
+    }
+
+    /// A JPEG file's bytes decoded as [`crate::decode_frame_rows`] (`rows`; `usize::MAX`:
+    /// whole) or [`crate::decode_frame_coded`] (`keep_codes`) decode a file: the frame, the
+    /// image's height, and what was wrong where it decoded with errors.
+    pub fn jpeg_frame(
+        data: Vec<u8>,
+        want_rgb: bool,
+        rows: usize,
+        keep_codes: bool,
+    ) -> Result<(Frame, usize, Option<String>), crate::IoError> {
+        let path = std::path::Path::new("fuzz.jpg");
+        crate::decode::decode_jpeg(path, data, want_rgb, rows, keep_codes)
+    }
+}

@@ -16,11 +16,12 @@ use std::cmp::Ordering;
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Component, Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use dualbracket_core::image::Frame;
 use dualbracket_core::source::{FrameSource, SourceError};
 
-use crate::decode::{decode_frame_coded, decode_frame_rows, read_dimensions};
+use crate::decode::{decode_frame_with, read_dimensions};
 use crate::error::IoError;
 use crate::exif::{read_exif, ExifInfo};
 use crate::manifest::{FrameEntry, GroundTruth, Manifest};
@@ -76,6 +77,9 @@ pub struct Stack {
     /// What was assumed while opening, one line each.
     pub assumptions: Vec<String>,
     pub origin: StackOrigin,
+    /// The frames loaded so far that decoded with errors (index into `frames`, what was
+    /// wrong), shared by the stack's clones: [`Stack::damaged_frames`].
+    damaged: Arc<Mutex<Vec<(usize, String)>>>,
 }
 
 impl Stack {
@@ -136,8 +140,9 @@ impl Stack {
         rows: usize,
     ) -> Result<Frame, IoError> {
         let f = self.frame_entry(focus_index, aperture_index)?;
-        let (frame, full_height) = decode_frame_rows(&f.path, want_rgb, rows)?;
+        let (frame, full_height, corrupt) = decode_frame_with(&f.path, want_rgb, rows, false)?;
         self.check_frame_size(&f.path, frame.size().0, full_height)?;
+        self.note_damage(focus_index, aperture_index, corrupt);
         Ok(frame)
     }
 
@@ -150,10 +155,39 @@ impl Stack {
         want_rgb: bool,
     ) -> Result<Frame, IoError> {
         let f = self.frame_entry(focus_index, aperture_index)?;
-        let frame = decode_frame_coded(&f.path, want_rgb)?;
+        let (frame, _, corrupt) = decode_frame_with(&f.path, want_rgb, usize::MAX, true)?;
         let (w, h) = frame.size();
         self.check_frame_size(&f.path, w, h)?;
+        self.note_damage(focus_index, aperture_index, corrupt);
         Ok(frame)
+    }
+
+    /// The frames loaded so far (by this stack or a clone of it) whose data is damaged but
+    /// decoded all the same ([`crate::decode::CheckedFrame::corrupt`]): each frame's file, as
+    /// the manifest or the folder names it, and what was wrong, once per frame, in the order
+    /// of [`Stack::frames`]. A frame that does not decode at all is an error of its load
+    /// instead.
+    pub fn damaged_frames(&self) -> Vec<(String, String)> {
+        let mut found = self
+            .damaged
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
+        found.sort_by_key(|&(i, _)| i);
+        found
+            .into_iter()
+            .map(|(i, what)| (self.frames[i].entry.file.clone(), what))
+            .collect()
+    }
+
+    fn note_damage(&self, focus_index: usize, aperture_index: usize, corrupt: Option<String>) {
+        let (Some(what), Some(i)) = (corrupt, self.frame_index(focus_index, aperture_index)) else {
+            return;
+        };
+        let mut found = self.damaged.lock().unwrap_or_else(|p| p.into_inner());
+        if !found.iter().any(|&(j, _)| j == i) {
+            found.push((i, what));
+        }
     }
 
     fn frame_entry(
@@ -427,6 +461,7 @@ fn open_manifest(dir: &Path, manifest_path: &Path) -> Result<Stack, IoError> {
         f_numbers,
         assumptions,
         origin: StackOrigin::Manifest,
+        damaged: Default::default(),
     })
 }
 
@@ -1135,6 +1170,7 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
         f_numbers,
         assumptions,
         origin: StackOrigin::Fallback,
+        damaged: Default::default(),
     })
 }
 
