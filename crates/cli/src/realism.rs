@@ -49,11 +49,126 @@ pub const RENDERED_STACKS: [&str; 1] = ["vdff-sim256"];
 /// The HCI light field under the data folder, turned into a stack of this many slices.
 pub const LIGHT_FIELD: &str = "hci-antinous-lightfield";
 pub const LIGHT_FIELD_SLICES: usize = 15;
-/// The simulated presets: scenes, noise σ at mid-grey (/255), JPEG quality, focus steps.
+/// The simulated presets' grid: scenes × texture families × noise σ at mid-grey (/255), at
+/// JPEG quality [`SIM_JPEG`], [`SIM_FOCUS_STEPS`] focus steps at f/3.5, of the size
+/// [`Options::sim_size`]. σ = 8 is a phone at high ISO: the only grid noise level whose
+/// reading on the smooth (photo-like, photo) textures passes the phone stack's 1.49.
 pub const SIM_SCENES: [&str; 2] = ["desk", "plane"];
-pub const SIM_NOISE: [f64; 3] = [0.0, 2.0, 4.0];
+pub const SIM_NOISE: [f64; 4] = [0.0, 2.0, 4.0, 8.0];
 pub const SIM_JPEG: u8 = 95;
 pub const SIM_FOCUS_STEPS: usize = 9;
+
+/// A simulated preset outside the grid, of a fixed size (not [`Options::sim_size`]), for a
+/// corner of the camera stacks' range that the grid does not reach.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExtraPreset {
+    /// What it is for (shown in its name).
+    pub label: &'static str,
+    pub scene: &'static str,
+    /// "procedural" or "photolike".
+    pub textures: &'static str,
+    /// Camera noise σ at mid-grey (/255), as in the grid.
+    pub sigma: f64,
+    /// JPEG quality; `None`: lossless PNG frames.
+    pub jpeg: Option<u8>,
+    /// Frame size, px.
+    pub width: usize,
+    pub height: usize,
+    /// Width of the full-field frame (the 600D's whole sensor) that this frame is the centre
+    /// crop of, px: the pixel pitch is that of a frame this wide, so blur and texture are as
+    /// many pixels as there. Equal to `width`: the whole field of view, like the grid.
+    pub full_width: usize,
+    pub focus_steps: usize,
+}
+
+/// The presets outside the grid:
+///
+/// * **fine detail**: the plane with procedural textures over the whole field of view at
+///   120 × 80, where their pixel-scale grain and fibres carry about 12 % of the power above
+///   0.25 cycles/px (the grid's frames at 360 × 240 at most 4 %; the Pixel 5's carpet 9.7 %);
+/// * **macro**: the desk with procedural textures, noise-free and lossless, 360 × 240 from
+///   the centre of a 2160-px frame: 3× the blur per dioptre in pixels of a 720-px frame (as a
+///   lens of √3 × the focal length would give), so that the focus curves rise as far above
+///   their floor as a macro stack's;
+/// * **smooth**: the plane with photo-like textures, noise-free and lossless, the same crop:
+///   smoother flat areas than any JPEG preset (the floor of 8-bit quantisation).
+pub const SIM_EXTRA: [ExtraPreset; 3] = [
+    ExtraPreset {
+        label: "fine detail",
+        scene: "plane",
+        textures: "procedural",
+        sigma: 0.0,
+        jpeg: Some(SIM_JPEG),
+        width: 120,
+        height: 80,
+        full_width: 120,
+        focus_steps: SIM_FOCUS_STEPS,
+    },
+    ExtraPreset {
+        label: "macro",
+        scene: "desk",
+        textures: "procedural",
+        sigma: 0.0,
+        jpeg: None,
+        width: 360,
+        height: 240,
+        full_width: 2160,
+        focus_steps: SIM_FOCUS_STEPS,
+    },
+    ExtraPreset {
+        label: "smooth",
+        scene: "plane",
+        textures: "photolike",
+        sigma: 0.0,
+        jpeg: None,
+        width: 360,
+        height: 240,
+        full_width: 2160,
+        focus_steps: SIM_FOCUS_STEPS,
+    },
+];
+
+impl ExtraPreset {
+    /// The row's name: scene, textures, noise, encoding, crop and label.
+    pub fn name(&self) -> String {
+        let enc = match self.jpeg {
+            Some(q) => format!("q{q}"),
+            None => "png".into(),
+        };
+        let crop = if self.full_width != self.width {
+            format!(", centre of {} px", self.full_width)
+        } else {
+            String::new()
+        };
+        format!(
+            "sim {} {} σ{} {enc}{crop} ({})",
+            self.scene, self.textures, self.sigma, self.label
+        )
+    }
+
+    /// Its simulator configuration.
+    pub fn config(&self) -> Result<dualbracket_sim::SimConfig> {
+        use dualbracket_sim::{EffectsConfig, SceneKind, SimConfig, TextureFamily};
+        anyhow::ensure!(
+            matches!(self.textures, "procedural" | "photolike"),
+            "preset {}: textures {:?} (procedural or photolike)",
+            self.label,
+            self.textures
+        );
+        anyhow::ensure!(
+            self.full_width >= self.width,
+            "preset {}: a crop wider than its frame",
+            self.label
+        );
+        let mut c = SimConfig::small(self.width, self.height, self.focus_steps, 1);
+        c.scene = SceneKind::from_name(self.scene)?;
+        c.textures = TextureFamily::from_arg(self.textures);
+        c.effects = EffectsConfig::camera(self.sigma, self.jpeg);
+        c.camera.sensor_width_mm *= self.width as f64 / self.full_width as f64;
+        c.validate()?;
+        Ok(c)
+    }
+}
 
 /// One stack's statistics.
 #[derive(Clone, Debug, Serialize)]
@@ -119,7 +234,7 @@ pub struct Options {
     pub sim_presets: bool,
     /// The project's data folder (../shared/data).
     pub data: PathBuf,
-    /// Size of the simulated presets' frames.
+    /// Size of the frames of the simulated presets' grid ([`SIM_EXTRA`] keep their own).
     pub sim_size: (usize, usize),
     pub quiet: bool,
 }
@@ -201,7 +316,8 @@ pub fn realism(opts: &Options) -> Result<Report> {
     })
 }
 
-/// Renders the simulated presets into `root`: scenes × texture families × noise levels.
+/// Renders the simulated presets into `root`: the grid (scenes × texture families × noise
+/// levels at `width`×`height`), then [`SIM_EXTRA`].
 fn render_presets(
     root: &Path,
     data: &Path,
@@ -223,26 +339,60 @@ fn render_presets(
             photos.display()
         ));
     }
-    let mut out = Vec::new();
+    let mut todo: Vec<(String, String, SimConfig)> = Vec::new();
     for scene in SIM_SCENES {
         for (tex_name, tex) in &textures {
             for sigma in SIM_NOISE {
-                let name = format!("sim {scene} {tex_name} σ{sigma} q{SIM_JPEG}");
-                let dir = root.join(format!("sim-{scene}-{tex_name}-{sigma}"));
                 let mut config = SimConfig::small(width, height, SIM_FOCUS_STEPS, 1);
                 config.scene = SceneKind::from_name(scene)?;
                 config.textures = tex.clone();
                 config.effects = EffectsConfig::camera(sigma, Some(SIM_JPEG));
-                if !quiet {
-                    eprintln!("realism: rendering {name}");
-                }
-                dualbracket_sim::write_stack(&dir, &config, None)
-                    .with_context(|| format!("{}: rendering {name}", dir.display()))?;
-                out.push((name, dir));
+                todo.push((
+                    format!("sim {scene} {tex_name} σ{sigma} q{SIM_JPEG}"),
+                    format!("sim-{scene}-{tex_name}-{sigma}"),
+                    config,
+                ));
             }
         }
     }
+    for (i, extra) in SIM_EXTRA.iter().enumerate() {
+        todo.push((extra.name(), format!("sim-extra-{i}"), extra.config()?));
+    }
+    let mut out = Vec::new();
+    let mut prepared: Option<dualbracket_sim::PreparedScene> = None;
+    for (name, dir_name, config) in todo {
+        let dir = root.join(dir_name);
+        if !quiet {
+            eprintln!("realism: rendering {name}");
+        }
+        // The scene is traced once for presets that differ only in their noise and
+        // encoding: the preparation depends on the effects only through the breathing and
+        // the exposure jitter, so the frames are those `write_stack` would write.
+        match prepared.as_mut() {
+            Some(p) if same_but_noise(&p.config, &config) => p.config.effects = config.effects,
+            _ => {
+                prepared = Some(
+                    dualbracket_sim::PreparedScene::new(&config)
+                        .with_context(|| format!("preparing {name}"))?,
+                )
+            }
+        }
+        let p = prepared.as_ref().expect("prepared above");
+        dualbracket_sim::write_prepared(&dir, p, None)
+            .with_context(|| format!("{}: rendering {name}", dir.display()))?;
+        out.push((name, dir));
+    }
     Ok(out)
+}
+
+/// Whether `a` and `b` differ at most in their noise levels and frame encoding.
+fn same_but_noise(a: &dualbracket_sim::SimConfig, b: &dualbracket_sim::SimConfig) -> bool {
+    let mut b = b.clone();
+    b.effects.read_noise = a.effects.read_noise;
+    b.effects.shot_noise = a.effects.shot_noise;
+    b.effects.jpeg_quality = a.effects.jpeg_quality;
+    b.effects.lossless = a.effects.lossless;
+    *a == b
 }
 
 /// The statistics of the stack in `dir`.
@@ -548,6 +698,27 @@ mod tests {
         assert_eq!(sig(0.0970), "0.0970");
         assert_eq!(sig(0.0000312), "0.0000312");
         assert_eq!(sig(0.0), "0");
+    }
+
+    #[test]
+    fn extra_presets_are_valid_and_named_apart() {
+        let mut names: Vec<String> = SIM_EXTRA.iter().map(|e| e.name()).collect();
+        for e in &SIM_EXTRA {
+            let c = e.config().unwrap();
+            assert_eq!((c.camera.width, c.camera.height), (e.width, e.height));
+            // The pixel pitch of a full-field frame `full_width` wide.
+            let pitch = c.camera.pixel_pitch_m();
+            let full =
+                dualbracket_sim::CameraConfig::default().sensor_width_m() / e.full_width as f64;
+            assert!((pitch / full - 1.0).abs() < 1e-12, "{}", e.label);
+        }
+        assert_eq!(
+            SIM_EXTRA[1].name(),
+            "sim desk procedural σ0 png, centre of 2160 px (macro)"
+        );
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), SIM_EXTRA.len());
     }
 
     #[test]

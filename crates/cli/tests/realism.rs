@@ -103,6 +103,52 @@ fn realism_statistics_are_sane_and_see_the_noise() {
     }
 }
 
+/// The camera stacks under ../shared/data that the default presets must bracket.
+const CAMERA_STACKS: [&str; 3] = ["focus-stack-pcb", "phone-balls-unaligned", "pixel5-metric"];
+
+/// The default run (the stacks under ../shared/data and every simulated preset) brackets the
+/// camera stacks on every statistic. Release builds only: the presets take about half a
+/// minute there, many times that in a debug build.
+#[test]
+fn default_presets_bracket_the_camera_stacks() {
+    if cfg!(debug_assertions) {
+        eprintln!("note: the default realism run is checked in release builds only");
+        return;
+    }
+    let Some(data) = shared_data() else {
+        eprintln!("note: ../shared/data is absent; the default realism run is not checked");
+        return;
+    };
+    if let Some(missing) = CAMERA_STACKS.iter().find(|n| !data.join(n).is_dir()) {
+        eprintln!(
+            "note: ../shared/data/{missing} is absent; the default realism run is not checked"
+        );
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("realism.json");
+    let out = run_ok(&["realism", "--data", s(&data), "--json", s(&json)]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let cameras: Vec<&str> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["camera"] == true)
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(cameras, CAMERA_STACKS, "{text}");
+    let brackets = v["brackets"].as_array().unwrap();
+    assert_eq!(brackets.len(), 6, "{text}");
+    for b in brackets {
+        assert_eq!(
+            b["brackets_cameras"], true,
+            "{}: cameras {}, sim {}\n{text}",
+            b["statistic"], b["cameras"], b["sim"]
+        );
+    }
+}
+
 #[test]
 fn realism_names_the_folder_it_cannot_open() {
     let tmp = tempfile::tempdir().unwrap();
