@@ -9,8 +9,9 @@
 //! * the share of that [`TARGET_WIDTH`]-px luma's power above
 //!   [`HIGH_FREQ_CUTOFF`] cycles/px ([`dualbracket_sim::stats::high_frequency_share`]);
 //! * the peak-to-floor ratio of the focus curves: on every [`GRID_STRIDE`]-th pixel (both
-//!   axes) of the [`TARGET_WIDTH`]-px lumas of the widest aperture's frames, the core's
-//!   default focus measure ([`DepthParams::default`]'s operator, window radius
+//!   axes) of the [`TARGET_WIDTH`]-px lumas of the widest aperture's frames, one fixed
+//!   focus measure ([`PEAK_OPERATOR`], the squared modified Laplacian, whose peaks are the
+//!   sharpest: a statistic of the stacks, not of the depth method's default; window radius
 //!   [`auto_radius`]) over all focus steps, its maximum over k divided by its minimum; the
 //!   10th, 50th and 90th percentiles over the pixels. Pixels whose minimum is zero (an
 //!   exactly flat window at some step: noise-free renders) have no finite ratio and are left
@@ -24,9 +25,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use dualbracket_core::focus_measure::{auto_radius, focus_measure};
+use dualbracket_core::focus_measure::{auto_radius, focus_measure, Operator};
 use dualbracket_core::image::Plane;
-use dualbracket_core::DepthParams;
 use dualbracket_io::Stack;
 use dualbracket_sim::stats::{flat_noise_sigma, high_frequency_share, HIGH_FREQ_CUTOFF};
 use rayon::prelude::*;
@@ -34,6 +34,10 @@ use serde::Serialize;
 
 /// The width the statistics are compared at: frames are box-averaged by the integer factor
 /// that brings them closest to it (never enlarged).
+/// The focus measure of the peak-to-floor statistic (fixed, so that the table does not move
+/// with the depth method's default operator).
+pub const PEAK_OPERATOR: Operator = Operator::ModifiedLaplacian;
+
 pub const TARGET_WIDTH: usize = 720;
 /// Every this many pixels (both axes) a focus curve is sampled.
 pub const GRID_STRIDE: usize = 4;
@@ -414,7 +418,7 @@ pub fn measure_stack(name: &str, dir: &Path) -> Result<Row> {
         wr >= 8 && hr >= 8,
         "frames of {w}x{h} are too small to measure"
     );
-    let op = DepthParams::default().operator;
+    let op = PEAK_OPERATOR;
     let radius = auto_radius(wr, hr);
     let mid = stack.n_focus / 2;
     let grid: Vec<usize> = (0..hr)

@@ -105,3 +105,59 @@ pub fn weighted_peak_spread(peaks: impl Iterator<Item = (f32, f32)> + Clone) -> 
     }
     Some((ss / denom).sqrt() as f32)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One pixel's focus curves as the optics shape them (DESIGN.md §3.1): the blur per focus
+    /// step falls as 1/N, so the curve's width in steps grows as N, and its peak over its
+    /// mean falls. The weight of each aperture's peak must fall with N accordingly; and when
+    /// the narrow apertures' argmax is noise, the weighted spread stays that of the apertures
+    /// that see, while the thesis's equal-weight spread is dominated by the noise.
+    #[test]
+    fn the_weight_of_an_aperture_falls_with_its_f_number_as_the_optics_predict() {
+        let f_numbers = [3.5f32, 4.5, 5.6, 7.1, 9.0, 11.0, 14.0, 18.0, 22.0];
+        let n = 34usize;
+        let mu = 16.3f32;
+        let curve = |nf: f32| -> Vec<f32> {
+            let width = 1.2 * nf / 3.5;
+            (0..n)
+                .map(|k| 0.05 + (-(k as f32 - mu).powi(2) / (2.0 * width * width)).exp())
+                .collect()
+        };
+        let contrasts: Vec<f32> = f_numbers
+            .iter()
+            .map(|&nf| {
+                let c = curve(nf);
+                let best = c.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                peak_contrast(best, c.iter().sum(), n)
+            })
+            .collect();
+        for pair in contrasts.windows(2) {
+            assert!(pair[1] < pair[0], "contrast must fall with N: {contrasts:?}");
+        }
+        // The widest aperture's weight (contrast²) against the narrowest's: the blur per
+        // step differs 22/3.5 = 6.3×, the weights by more than that.
+        let ratio = (contrasts[0] / contrasts[8]).powi(2);
+        assert!(ratio > 6.3, "weight ratio {ratio}");
+        // The wide apertures find the peak at 16; the narrow ones (f/14 and beyond), whose
+        // curves are nearly flat here, put it anywhere.
+        let ks = [16.0f32, 16.0, 17.0, 16.0, 15.0, 16.0, 3.0, 30.0, 8.0];
+        let flat = |nf: f32| if nf >= 14.0 { 0.02 } else { 1.0 };
+        let peaks = ks
+            .iter()
+            .zip(&f_numbers)
+            .zip(&contrasts)
+            .map(|((&k, &nf), &c)| (k, c * flat(nf)));
+        let weighted = weighted_peak_spread(peaks).unwrap();
+        let mean = ks.iter().sum::<f32>() / ks.len() as f32;
+        let equal = (ks.iter().map(|k| (k - mean).powi(2)).sum::<f32>() / (ks.len() - 1) as f32)
+            .sqrt();
+        assert!(weighted < 1.0, "weighted spread {weighted}");
+        assert!(equal > 5.0, "equal-weight spread {equal}");
+        // One aperture that sees and the rest nothing: no spread to speak of.
+        let lone = [(16.0f32, 1.0f32), (3.0, 0.0), (30.0, 0.0)];
+        assert_eq!(weighted_peak_spread(lone.into_iter()), None);
+    }
+}
