@@ -32,12 +32,12 @@ use dualbracket_sim::stats::{flat_noise_sigma, high_frequency_share, HIGH_FREQ_C
 use rayon::prelude::*;
 use serde::Serialize;
 
-/// The width the statistics are compared at: frames are box-averaged by the integer factor
-/// that brings them closest to it (never enlarged).
 /// The focus measure of the peak-to-floor statistic (fixed, so that the table does not move
 /// with the depth method's default operator).
 pub const PEAK_OPERATOR: Operator = Operator::ModifiedLaplacian;
 
+/// The width the statistics are compared at: frames are box-averaged by the integer factor
+/// that brings them closest to it (never enlarged).
 pub const TARGET_WIDTH: usize = 720;
 /// Every this many pixels (both axes) a focus curve is sampled.
 pub const GRID_STRIDE: usize = 4;
