@@ -5,6 +5,7 @@
 
 mod ablation;
 mod bench;
+mod damaged;
 mod eval;
 mod outputs;
 mod progress;
@@ -56,6 +57,10 @@ enum Command {
         /// Skip the contact sheet and report.
         #[arg(long)]
         no_sheet: bool,
+        /// Refuse a stack with a frame that decodes with errors (damaged data a decoder makes
+        /// a frame of all the same), instead of naming it and going on.
+        #[arg(long)]
+        strict: bool,
         /// Write this process's wall time, CPU time and peak memory as JSON (for benchmarks).
         #[arg(long, hide = true)]
         stats_json: Option<PathBuf>,
@@ -566,11 +571,20 @@ fn run(cli: Cli) -> Result<()> {
             params,
             force,
             no_sheet,
+            strict,
             stats_json,
         } => {
             let t0 = Instant::now();
             let params = params.to_params()?;
-            let summary = depth_command(&stack, &out, &params, force, !no_sheet, &bars, cli.quiet)?;
+            let summary = depth_command(
+                &stack,
+                &out,
+                &params,
+                (force, strict),
+                !no_sheet,
+                &bars,
+                cli.quiet,
+            )?;
             if let Some(path) = stats_json {
                 let (cpu_s, peak_rss_kb) = bench::self_stats();
                 let v = serde_json::json!({
@@ -793,11 +807,12 @@ fn simulate(
 }
 
 /// Runs the pipeline on a stack folder and writes every output; returns summary lines.
+/// `(force, strict)`: replace earlier results; refuse frames that decode with errors.
 fn depth_command(
     stack_dir: &Path,
     out: &Path,
     params: &DepthParams,
-    force: bool,
+    (force, strict): (bool, bool),
     sheet: bool,
     bars: &Bars,
     quiet: bool,
@@ -834,6 +849,7 @@ fn depth_command(
     // before the run ends are written meanwhile.
     let staging = outputs::Staging::new(out)?;
     let intrinsics = intrinsics_of(&stack);
+    let mut damage = None;
     let (result, notes, depth_s, outputs_s) = std::thread::scope(|scope| -> Result<_> {
         let early = outputs::EarlyOutputs {
             inner: bars,
@@ -843,6 +859,9 @@ fn depth_command(
         };
         let t_depth = Instant::now();
         let result = estimate_depth(&stack, params, &early)?;
+        // Frames that decoded with errors: named, or (--strict) the run refused before an
+        // earlier run's outputs are touched.
+        damage = damaged::frames_with_errors(&stack, strict)?;
         let depth_s = t_depth.elapsed().as_secs_f64();
         let t_out = Instant::now();
         // An earlier run's outputs (with --force) are removed while the last ones are written.
@@ -858,6 +877,9 @@ fn depth_command(
     staging.commit()?;
     let mut summary = summarise(&result, depth_s, outputs_s, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack_dir.display()));
+    if let Some(line) = damage {
+        summary.insert(1, line);
+    }
     summary.extend(notes);
     if sheet {
         let image = sheet_for(&stack, &result, params)?;
@@ -1107,7 +1129,15 @@ fn demo(
     }
     simulate(&stack_dir, &config, force, bars)?;
     let t_sim = t0.elapsed().as_secs_f64();
-    let summary = depth_command(&stack_dir, &depth_dir, params, force, true, bars, quiet)?;
+    let summary = depth_command(
+        &stack_dir,
+        &depth_dir,
+        params,
+        (force, false),
+        true,
+        bars,
+        quiet,
+    )?;
     let evaluation = eval::evaluate(&stack_dir, &depth_dir, 0)?;
     let json = serde_json::to_string_pretty(&evaluation)?;
     dualbracket_io::write::write_bytes(&depth_dir.join("metrics.json"), json.as_bytes())?;

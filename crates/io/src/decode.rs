@@ -140,20 +140,26 @@ fn check_dims(path: &Path, width: usize, height: usize) -> Result<(), IoError> {
 
 /// Pixels of more than this many bytes are only taken for a file that can hold them.
 const PLAUSIBLE_FREE_BYTES: usize = 64 << 20;
-/// The most an image file's compression expands its data (deflate 1032:1, LZW about 2700:1,
-/// a Huffman-coded JPEG one bit per 8 × 8 block), rounded up.
-const MAX_EXPANSION: u64 = 4096;
+/// The most pixel bytes a PNG's byte can hold: deflate expands at most 1032:1.
+const PNG_EXPANSION: u64 = 1100;
+/// The most pixel bytes a TIFF's byte can hold: LZW expands at most about 2700:1 (deflate
+/// 1032:1, PackBits 64:1).
+const TIFF_EXPANSION: u64 = 4096;
+/// The most (RGB) pixel bytes a JPEG's byte can hold: every 8 × 8 block takes one bit at
+/// least (a Huffman code for its DC), so 512 pixels a byte, 3 bytes each.
+const JPEG_EXPANSION: u64 = 3 * 512;
 
 /// Refuses a file of `file_len` bytes that declares `pixel_bytes` of pixels, more than its
-/// data can hold (a damaged or hostile header), before the memory is taken; the pixels of
-/// a file up to [`PLAUSIBLE_FREE_BYTES`] are always decoded.
+/// data can hold at `expansion` bytes a byte (a damaged or hostile header), before the memory
+/// is taken; the pixels of a file up to [`PLAUSIBLE_FREE_BYTES`] are always decoded.
 fn check_plausible(
     path: &Path,
     format: &str,
     file_len: u64,
     pixel_bytes: usize,
+    expansion: u64,
 ) -> Result<(), IoError> {
-    if pixel_bytes > PLAUSIBLE_FREE_BYTES && pixel_bytes as u64 > MAX_EXPANSION * file_len {
+    if pixel_bytes > PLAUSIBLE_FREE_BYTES && pixel_bytes as u64 > expansion * file_len {
         return Err(IoError::decode(
             path,
             format!(
@@ -856,7 +862,7 @@ pub(crate) fn decode_jpeg(
             .dimensions()
             .ok_or_else(|| IoError::decode(path, "JPEG: no frame header"))?;
         check_dims(path, w, full_height.unwrap_or(h))?;
-        check_plausible(path, "JPEG", data.len() as u64, 3 * w * h)?;
+        check_plausible(path, "JPEG", data.len() as u64, 3 * w * h, JPEG_EXPANSION)?;
         let input = dec.get_input_colorspace();
         // The Y channel is luma only for YCbCr and grey input; CMYK/YCCK go through RGB. A
         // grey JPEG is always decoded as grey (the decoder does not map it to RGB; its colour
@@ -955,7 +961,7 @@ fn png_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> {
             }
         };
         let size = reader.output_buffer_size();
-        check_plausible(path, "PNG", file_len(path)?, size)?;
+        check_plausible(path, "PNG", file_len(path)?, size, PNG_EXPANSION)?;
         let mut buf = vec![0u8; size];
         let info = reader
             .next_frame(&mut buf)
@@ -1014,7 +1020,7 @@ fn tiff_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> 
             }
         };
         let bytes = (w * h * channels).saturating_mul(bits as usize) / 8;
-        check_plausible(path, "TIFF", file_len(path)?, bytes)?;
+        check_plausible(path, "TIFF", file_len(path)?, bytes, TIFF_EXPANSION)?;
         let img = dec.read_image().map_err(|e| tiff_error(path, e))?;
         let samples = match (img, bits) {
             (DecodingResult::U8(v), 8) => Samples::U8(v),

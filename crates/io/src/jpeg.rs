@@ -791,9 +791,10 @@ fn decode_with(data: &[u8], colour: bool, whole: bool, avx2: bool) -> Result<Dec
             pos += 1;
             continue;
         }
-        if matches!(marker, 0x01 | 0xD0..=0xD8) {
-            pos += 2;
-            continue;
+        // A marker without a segment (or a stuffed zero) has no place among the headers: the
+        // general decoder reads a length after it, or skips the zero as a fill byte.
+        if matches!(marker, 0x00 | 0x01 | 0xD0..=0xD8) {
+            return Err(Skip::Corrupt("a marker out of place in the headers"));
         }
         let len = be16(&data[pos + 2..]);
         let seg = data
@@ -884,11 +885,12 @@ fn decode_with(data: &[u8], colour: bool, whole: bool, avx2: bool) -> Result<Dec
                 return Err(Skip::Unsupported("not sequential Huffman"));
             }
             0xDD => {
-                if seg.len() < 2 {
+                if len != 4 {
                     return Err(Skip::Corrupt("restart interval"));
                 }
                 restart = be16(seg);
             }
+            0xCC | 0xDC => return Err(Skip::Unsupported("DAC or DNL segment")),
             0xD9 => return Err(Skip::Corrupt("end of image before a scan")),
             0xDA => {
                 let (width, height, comps) = frame.ok_or(Skip::Corrupt("scan before the frame"))?;
@@ -1014,18 +1016,20 @@ fn unstuff(data: &[u8]) -> Result<(Vec<u8>, Intervals, bool), Skip> {
     }
 }
 
-/// Whether a restart interval (or the scan) of `len` bytes held exactly the `bits` read of
-/// it: not fewer (the data ran out: a truncated or damaged scan), and not a whole byte more
-/// (data left over: damaged).
-fn interval_ends(bits: usize, len: usize) -> Result<(), Skip> {
+/// Whether a restart interval (`restart`) or the scan's last stretch of `len` bytes held
+/// exactly the `bits` read of it: not fewer (the data ran out: a truncated or damaged scan),
+/// and not a whole byte more (data left over: damaged).
+fn interval_ends(bits: usize, len: usize, restart: bool) -> Result<(), Skip> {
     if bits > 8 * len {
         Err(Skip::Corrupt("truncated scan"))
-    } else if 8 * len - bits >= 8 {
+    } else if 8 * len - bits < 8 {
+        Ok(())
+    } else if restart {
         Err(Skip::Corrupt(
             "scan data left over past the last MCU of a restart interval",
         ))
     } else {
-        Ok(())
+        Err(Skip::Corrupt("scan data left over past the last MCU"))
     }
 }
 
@@ -1153,7 +1157,7 @@ fn decode_intervals<const AVX2: bool>(
         if mcu % per == 0 && mcu > 0 {
             // The next restart interval: the last one must have held what was read of it.
             let n = mcu / per;
-            interval_ends(r.consumed_bits(), intervals[n - 1].1)?;
+            interval_ends(r.consumed_bits(), intervals[n - 1].1, true)?;
             r = Bits::new(&clean[intervals[n].0..]);
             preds.fill(0);
         }
@@ -1263,7 +1267,7 @@ fn decode_intervals<const AVX2: bool>(
     }
     let last = (total - 1) / per;
     if scan.whole {
-        interval_ends(r.consumed_bits(), intervals[last].1)?;
+        interval_ends(r.consumed_bits(), intervals[last].1, false)?;
         // Past the last interval, at most an empty one (a restart marker before the end).
         if intervals[last + 1..].iter().any(|&(_, len)| len > 0) {
             return Err(Skip::Corrupt("scan data past the last MCU"));

@@ -200,6 +200,42 @@ fn valid_files_decode_without_a_warning() {
             }
         }
     }
+    // libjpeg-turbo's (optimised tables with long codes, restarts by rows and by blocks,
+    // every sampling, grey), where installed.
+    if std::process::Command::new("cjpeg")
+        .arg("-version")
+        .output()
+        .is_ok()
+    {
+        let ppm = dir.path().join("in.ppm");
+        let (w, h) = (97usize, 61usize);
+        let mut bytes = format!("P6\n{w} {h}\n255\n").into_bytes();
+        bytes.extend((0..3 * w * h).map(|i| ((i * 13 + i / (3 * w) * 7) % 251) as u8));
+        std::fs::write(&ppm, bytes).unwrap();
+        let options: [&[&str]; 7] = [
+            &["-quality", "95"],
+            &["-quality", "100", "-optimize"],
+            &["-quality", "10", "-optimize"],
+            &["-sample", "2x1", "-restart", "1"],
+            &["-sample", "1x2", "-restart", "5B"],
+            &["-sample", "2x2", "-optimize", "-restart", "2"],
+            &["-grayscale", "-optimize", "-restart", "3B"],
+        ];
+        for opts in options {
+            let out = std::process::Command::new("cjpeg")
+                .args(opts)
+                .arg(&ppm)
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "cjpeg {opts:?}");
+            std::fs::write(&p, &out.stdout).unwrap();
+            for rgb in [false, true] {
+                let c = decode_frame_checked(&p, rgb).unwrap();
+                assert_eq!(c.corrupt, None, "cjpeg {opts:?}");
+                checked += 1;
+            }
+        }
+    }
     // The real files, one stack folder each: every frame whole, its first rows, its codes.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
     let mut real = 0;

@@ -945,9 +945,10 @@ fn check_jpeg(data: &[u8], whole: bool, variant: u64, stats: &Stats) -> Result<(
         usize::MAX
     };
     let (r, mem) = measured(|| quietly(|| jpeg_frame(data.to_vec(), want_rgb, rows, keep_codes)));
-    // No compression expands its data more than about 4096:1 (decode.rs refuses a file
-    // that declares more), so memory stays in proportion to the file.
-    let limit = 128 * 1024 * 1024 + 4200 * data.len();
+    // A JPEG holds at most 512 pixels a byte (a bit a block; decode.rs refuses a file that
+    // declares more), so memory stays in proportion to the file: its RGB (3 bytes a pixel)
+    // and the decoder's copies.
+    let limit = 128 * 1024 * 1024 + 4000 * data.len();
     if mem > limit {
         return Err(Finding::new(
             "memory",
@@ -1837,7 +1838,8 @@ fn check_file(dir: &Path, kind: FileKind, data: &[u8], stats: &Stats) -> Result<
     });
     let r = r.map_err(|_| Finding::new("panic", "outside the guarded decoders"))?;
     r?;
-    let limit = 128 * 1024 * 1024 + 4200 * data.len();
+    // At most 4096 pixel bytes a byte (decode.rs), and the frame's planes made of them.
+    let limit = 128 * 1024 * 1024 + 20_000 * data.len();
     if mem > limit {
         return Err(Finding::new(
             "memory",
@@ -2015,8 +2017,15 @@ fn run_inputs(run: &Run, n: usize, make: &(dyn Fn(usize) -> Made + Sync), check:
                                 *slowest = (ms, label.clone());
                             }
                         }
-                        done.fetch_add(1, Ordering::Relaxed);
+                        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
                         Stats::add(&run.stats.inputs);
+                        if d % 100_000 == 0 {
+                            eprintln!(
+                                "{d} inputs, {:.0} s, {} findings",
+                                run.t0.elapsed().as_secs_f64(),
+                                run.findings.lock().unwrap().len()
+                            );
+                        }
                         if let Some(f) = finding {
                             let again = |d: &[u8]| check(&label, d, aux, scratch.path());
                             let small = shrink(input, f.kind, &again);
@@ -2197,7 +2206,10 @@ fn fuzz_ci_subset() {
 #[test]
 fn regressions_replay() {
     install_quiet_hook();
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/regressions");
+    // DUALBRACKET_FUZZ_REPLAY=DIR replays another folder (a run's findings, say).
+    let dir = std::env::var_os("DUALBRACKET_FUZZ_REPLAY")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/regressions"));
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .map(|e| e.filter_map(|e| e.ok().map(|e| e.path())).collect())
         .unwrap_or_default();
@@ -2209,8 +2221,9 @@ fn regressions_replay() {
         let data = std::fs::read(p).unwrap();
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
         let r = match p.extension().and_then(|e| e.to_str()) {
-            // A JPEG regression named `*-rows.jpg` is a first-rows decode.
-            Some("jpg") if name.starts_with("exif-") => {
+            // A JPEG regression named `*-rows.jpg` is a first-rows decode; a finding's name
+            // starts with its kind, and a file seed's label (`jpeg-exif-...`) says EXIF.
+            Some("jpg") if name.starts_with("exif-") || name.contains("jpeg-exif-") => {
                 check_file(scratch.path(), FileKind::JpegExif, &data, &stats)
             }
             Some("jpg") => {
