@@ -28,14 +28,22 @@
 //! chroma upsampling is zune-jpeg's ([`Upsampled`]) and the colour conversion its
 //! fixed-point BT.601: the output is zune-jpeg's byte for byte. Tests compare the two on
 //! every sampling, restart interval, odd size and quality, on libjpeg-turbo's files, and on
-//! the real stacks in `shared/data`.
+//! the real stacks in `shared/data`; `tests/differential_fuzz.rs` compares them on mutated
+//! files (docs/fuzzing.md).
+//!
+//! Damaged data is not decoded here but named ([`Skip::Corrupt`]): a code out of the tables,
+//! AC coefficients past the end of a block, data left over past a restart interval's last
+//! MCU or the scan's, a marker inside the scan data, restart markers out of order, a scan cut
+//! short. zune-jpeg then decodes the file as well as it can, and the damage is reported with
+//! the frame ([`crate::decode::CheckedFrame`]).
 
 /// Why a file was left to the general decoder.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Skip {
     /// A feature this decoder does not handle.
     Unsupported(&'static str),
-    /// Data that does not decode (the general decoder then says what is wrong).
+    /// Damaged data, and what is wrong: the general decoder decodes it where it can (and the
+    /// frame is reported as decoded with errors), else says why not.
     Corrupt(&'static str),
 }
 

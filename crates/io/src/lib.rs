@@ -71,9 +71,9 @@ pub mod fuzzing {
         }
     }
 
-    /// A JPEG file's bytes decoded as [`crate::decode_frame_rows`] (`rows`; `usize::MAX`:
-    /// whole) or [`crate::decode_frame_coded`] (`keep_codes`) decode a file: the frame, the
-    /// image's height, and what was wrong where it decoded with errors.
+    /// A JPEG file's bytes decoded as [`crate::decode::decode_frame_rows`] (`rows`;
+    /// `usize::MAX`: whole) or [`crate::decode_frame_coded`] (`keep_codes`) decode a file:
+    /// the frame, the image's height, and what was wrong where it decoded with errors.
     pub fn jpeg_frame(
         data: Vec<u8>,
         want_rgb: bool,

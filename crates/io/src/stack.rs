@@ -131,7 +131,8 @@ impl Stack {
     }
 
     /// [`Stack::load_frame`] of the frame's first `rows` rows at least
-    /// ([`decode_frame_rows`]: exactly those for a sequential JPEG, else the whole frame).
+    /// ([`crate::decode::decode_frame_rows`]: exactly those for a sequential JPEG, else the
+    /// whole frame).
     pub fn load_frame_rows(
         &self,
         focus_index: usize,
@@ -147,7 +148,7 @@ impl Stack {
     }
 
     /// [`Stack::load_frame`] keeping the luma as its 8-bit codes where it has them
-    /// ([`decode_frame_coded`]).
+    /// ([`crate::decode::decode_frame_coded`]).
     pub fn load_frame_coded(
         &self,
         focus_index: usize,
