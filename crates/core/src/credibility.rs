@@ -135,7 +135,10 @@ mod tests {
             })
             .collect();
         for pair in contrasts.windows(2) {
-            assert!(pair[1] < pair[0], "contrast must fall with N: {contrasts:?}");
+            assert!(
+                pair[1] < pair[0],
+                "contrast must fall with N: {contrasts:?}"
+            );
         }
         // The widest aperture's weight (contrast²) against the narrowest's: the blur per
         // step differs 22/3.5 = 6.3×, the weights by more than that.
@@ -152,8 +155,8 @@ mod tests {
             .map(|((&k, &nf), &c)| (k, c * flat(nf)));
         let weighted = weighted_peak_spread(peaks).unwrap();
         let mean = ks.iter().sum::<f32>() / ks.len() as f32;
-        let equal = (ks.iter().map(|k| (k - mean).powi(2)).sum::<f32>() / (ks.len() - 1) as f32)
-            .sqrt();
+        let equal =
+            (ks.iter().map(|k| (k - mean).powi(2)).sum::<f32>() / (ks.len() - 1) as f32).sqrt();
         assert!(weighted < 1.0, "weighted spread {weighted}");
         assert!(equal > 5.0, "equal-weight spread {equal}");
         // One aperture that sees and the rest nothing: no spread to speak of.
