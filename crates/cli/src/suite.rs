@@ -368,14 +368,13 @@ pub fn run_suite(
     mut on_row: impl FnMut(&Row),
 ) -> Result<Report> {
     let mut rows = Vec::new();
-    for (i, cell) in sim_cells(size).iter().enumerate() {
-        let dir = scratch(work, &format!("cell{i:03}"))?;
-        let config = cell.config(size, data, seed)?;
-        dualbracket_sim::write_stack(&dir, &config, None)
-            .with_context(|| format!("simulating {}", cell.label()))?;
+    // Scores the stack `make` writes into a fresh folder, one row.
+    let mut cell_row = |name: String, label: String, make: &dyn Fn(&Path) -> Result<()>| {
+        let dir = scratch(work, &name)?;
+        make(&dir).with_context(|| format!("making the stack of {label}"))?;
         let (dual, thesis) = score_both(&dir)?;
         let row = Row {
-            cell: cell.label(),
+            cell: label,
             dual,
             thesis,
         };
@@ -384,34 +383,33 @@ pub fn run_suite(
         if !keep {
             std::fs::remove_dir_all(&dir).ok();
         }
+        anyhow::Ok(())
+    };
+    for (i, cell) in sim_cells(size).iter().enumerate() {
+        let config = cell.config(size, data, seed)?;
+        cell_row(format!("cell{i:03}"), cell.label(), &|dir| {
+            dualbracket_sim::write_stack(dir, &config, None)?;
+            Ok(())
+        })?;
     }
     match &data.lightfield {
         Some(lf) => {
             for (i, cell) in lf_cells(size).iter().enumerate() {
-                let dir = scratch(work, &format!("lf{i}"))?;
-                let opts = dualbracket_io::lightfield::LightFieldOptions {
-                    n_slices: 15,
-                    ..Default::default()
-                };
-                dualbracket_io::lightfield::lightfield_to_stack(lf, &dir, &opts)?;
-                dualbracket_sim::apply_camera_to_stack(
-                    &dir,
-                    cell.noise,
-                    cell.jitter,
-                    cell.jpeg,
-                    seed,
-                )?;
-                let (dual, thesis) = score_both(&dir)?;
-                let row = Row {
-                    cell: cell.label.clone(),
-                    dual,
-                    thesis,
-                };
-                on_row(&row);
-                rows.push(row);
-                if !keep {
-                    std::fs::remove_dir_all(&dir).ok();
-                }
+                cell_row(format!("lf{i}"), cell.label.clone(), &|dir| {
+                    let opts = dualbracket_io::lightfield::LightFieldOptions {
+                        n_slices: 15,
+                        ..Default::default()
+                    };
+                    dualbracket_io::lightfield::lightfield_to_stack(lf, dir, &opts)?;
+                    dualbracket_sim::apply_camera_to_stack(
+                        dir,
+                        cell.noise,
+                        cell.jitter,
+                        cell.jpeg,
+                        seed,
+                    )?;
+                    Ok(())
+                })?;
             }
         }
         None => eprintln!("note: no light field found; its cells are left out"),

@@ -1057,13 +1057,16 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
 
     // Per-step distances (frames of one step must agree) and per-aperture f-numbers.
     let mut step_dist: Option<Vec<f64>> = None;
-    if let Some(fd) = &frame_dist {
+    // Per focus step, the mean of a per-frame value when the step's frames agree.
+    let per_step = |values: &[f64], cell: &[(usize, usize)]| -> Option<Vec<f64>> {
         let mut per: Vec<Vec<f64>> = vec![Vec::new(); n_focus];
         for (i, &(k, _)) in cell.iter().enumerate() {
-            per[k].push(fd[i]);
+            per[k].push(values[i]);
         }
-        let means: Option<Vec<f64>> = per.iter().map(|v| mean_if_agree(v)).collect();
-        match means {
+        per.iter().map(|v| mean_if_agree(v)).collect()
+    };
+    if let Some(fd) = &frame_dist {
+        match per_step(fd, &cell) {
             Some(m) => step_dist = Some(m),
             None => assumptions.push(
                 "focus distances differ between the apertures of a focus step: not used".into(),
@@ -1072,22 +1075,19 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
     }
     let mut cell = cell;
     // The order of the side file's values (unit unknown), per focus step.
-    let step_order: Option<Vec<f64>> = order_only.and_then(|v| {
-        let mut per: Vec<Vec<f64>> = vec![Vec::new(); n_focus];
-        for (i, &(k, _)) in cell.iter().enumerate() {
-            per[k].push(v[i]);
+    let step_order: Option<Vec<f64>> = order_only.and_then(|v| per_step(&v, &cell));
+    let reverse = |cell: &mut Vec<(usize, usize)>| {
+        for c in cell.iter_mut() {
+            c.0 = n_focus - 1 - c.0;
         }
-        per.iter().map(|v| mean_if_agree(v)).collect()
-    });
+    };
     if let (None, Some(d)) = (&step_dist, &step_order) {
         if d.windows(2).all(|w| w[0] > w[1]) {
             assumptions.push(
                 "focus_distance.txt decreases in file order (shot far → near): focus order reversed so that focus_index 0 is the nearest"
                     .into(),
             );
-            for c in cell.iter_mut() {
-                c.0 = n_focus - 1 - c.0;
-            }
+            reverse(&mut cell);
         } else if d.windows(2).all(|w| w[0] < w[1]) {
             assumptions.push(
                 "focus_distance.txt increases in file order (shot near → far): file order kept"
@@ -1103,9 +1103,7 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
                 "focus distances decrease in file order: focus order reversed so that focus_index 0 is the nearest"
                     .into(),
             );
-            for c in cell.iter_mut() {
-                c.0 = n_focus - 1 - c.0;
-            }
+            reverse(&mut cell);
             step_dist = Some(d.iter().rev().copied().collect());
         } else if !d.windows(2).all(|w| w[0] < w[1]) {
             assumptions.push(format!(
