@@ -107,7 +107,7 @@ pub fn weighted_peak_spread(peaks: impl Iterator<Item = (f32, f32)> + Clone) -> 
 }
 
 #[cfg(test)]
-mod tests {
+mod weight_tests {
     use super::*;
 
     /// One pixel's focus curves as the optics shape them (DESIGN.md §3.1): the blur per focus
