@@ -59,6 +59,9 @@ pub struct SimCell {
     pub jpeg: Option<u8>,
     pub breathing: f64,
     pub apertures: usize,
+    /// At the default stack's own size (720×480 × 34 focus steps) rather than the suite's
+    /// half size: the half-size cells do not show every failure of the full-size stacks.
+    pub full_size: bool,
 }
 
 /// One light-field condition.
@@ -169,6 +172,7 @@ pub fn sim_cells(size: SuiteSize) -> Vec<SimCell> {
         jpeg: Some(95),
         breathing: 1.0,
         apertures: 10,
+        full_size: false,
     };
     match size {
         SuiteSize::Small => vec![
@@ -225,6 +229,14 @@ pub fn sim_cells(size: SuiteSize) -> Vec<SimCell> {
                     });
                 }
             }
+            // The camera-like base at full size, on the scenes whose full-size stacks the
+            // half-size cells misjudged.
+            for s in ["desk", "steps"] {
+                v.push(SimCell {
+                    full_size: true,
+                    ..base(s)
+                });
+            }
             v
         }
         SuiteSize::Full => {
@@ -242,6 +254,7 @@ pub fn sim_cells(size: SuiteSize) -> Vec<SimCell> {
                                         jpeg,
                                         breathing,
                                         apertures,
+                                        full_size: false,
                                     });
                                 }
                             }
@@ -284,8 +297,9 @@ pub fn lf_cells(size: SuiteSize) -> Vec<LfCell> {
 impl SimCell {
     pub fn label(&self) -> String {
         format!(
-            "{} {} σ{} {} b{} {}ap",
+            "{}{} {} σ{} {} b{} {}ap",
             self.scene,
+            if self.full_size { " 720×480×34" } else { "" },
             match self.textures {
                 Textures::Procedural => "proc",
                 Textures::Photographic => "photo",
@@ -298,7 +312,11 @@ impl SimCell {
     }
 
     fn config(&self, size: SuiteSize, data: &SuiteData, seed: u64) -> Result<SimConfig> {
-        let (w, h, n) = geometry(size);
+        let (w, h, n) = if self.full_size {
+            (720, 480, 34)
+        } else {
+            geometry(size)
+        };
         let mut c = SimConfig {
             scene: SceneKind::from_name(&self.scene)?,
             seed,
