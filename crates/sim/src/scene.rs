@@ -819,7 +819,7 @@ impl Geometry {
         let mut best: Option<(usize, f64)> = None;
         for (i, s) in self.surfaces.iter().enumerate() {
             if let Some(t) = s.shape.intersect(d) {
-                if best.map_or(true, |(_, bt)| t < bt) {
+                if best.is_none_or(|(_, bt)| t < bt) {
                     best = Some((i, t));
                 }
             }
