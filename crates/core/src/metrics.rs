@@ -285,12 +285,12 @@ pub fn confidence_metrics(
     if n == 0 {
         return ConfidenceMetrics::default();
     }
-    // MAE of the `keep` pixels ranked first by `key` (ascending).
-    let curve = |mut v: Vec<f32>| -> Vec<f64> {
-        // v: errors in the order pixels are kept (most credible first); suffix removal.
+    // Per removed share 0, 0.1, …, 0.9: the MAE of the pixels left, `v` being the errors in
+    // the order the pixels are kept (the last removed first).
+    let curve = |v: Vec<f32>| -> Vec<f64> {
         let mut prefix = Vec::with_capacity(v.len() + 1);
         prefix.push(0f64);
-        for e in v.drain(..) {
+        for e in v {
             prefix.push(prefix.last().unwrap() + e as f64);
         }
         (0..10)

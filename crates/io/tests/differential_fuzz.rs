@@ -497,20 +497,8 @@ fn mutate_jpeg(d: &mut Vec<u8>, r: &mut Rng, other: &[u8]) -> &'static str {
             .map(|(s, e)| s + r.below(e - s))
     };
     match r.below(20) {
-        0 => {
-            for _ in 0..1 + r.below(8) {
-                let i = r.below(d.len());
-                d[i] ^= 1 << r.below(8);
-            }
-            "bit flips"
-        }
-        1 => {
-            for _ in 0..1 + r.below(4) {
-                let i = r.below(d.len());
-                d[i] = [0x00, 0xFF, 0x7F, 0x80, r.byte()][r.below(5)];
-            }
-            "byte overwrites"
-        }
+        0 => flip_bits(d, r),
+        1 => overwrite_bytes(d, r),
         2 | 3 => {
             // A run of random bytes inside the entropy-coded data (50 as the frame).
             let Some(at) = in_scan(r) else {
@@ -1387,26 +1375,32 @@ fn mutate_ifds(t: &mut Vec<u8>, r: &mut Rng) -> &'static str {
 }
 
 /// Byte-level mutations of any file.
+/// One to eight single-bit flips at random places of the (non-empty) bytes.
+fn flip_bits(d: &mut [u8], r: &mut Rng) -> &'static str {
+    for _ in 0..1 + r.below(8) {
+        let i = r.below(d.len());
+        d[i] ^= 1 << r.below(8);
+    }
+    "bit flips"
+}
+
+/// One to four bytes overwritten with 0, 0xFF, 0x7F, 0x80 or a random byte.
+fn overwrite_bytes(d: &mut [u8], r: &mut Rng) -> &'static str {
+    for _ in 0..1 + r.below(4) {
+        let i = r.below(d.len());
+        d[i] = [0x00, 0xFF, 0x7F, 0x80, r.byte()][r.below(5)];
+    }
+    "byte overwrites"
+}
+
 fn mutate_bytes(d: &mut Vec<u8>, r: &mut Rng) -> &'static str {
     if d.is_empty() {
         d.push(r.byte());
         return "grown";
     }
     match r.below(4) {
-        0 => {
-            for _ in 0..1 + r.below(8) {
-                let i = r.below(d.len());
-                d[i] ^= 1 << r.below(8);
-            }
-            "bit flips"
-        }
-        1 => {
-            for _ in 0..1 + r.below(4) {
-                let i = r.below(d.len());
-                d[i] = [0, 0xFF, 0x7F, 0x80, r.byte()][r.below(5)];
-            }
-            "byte overwrites"
-        }
+        0 => flip_bits(d, r),
+        1 => overwrite_bytes(d, r),
         2 => {
             let cut = r.below(d.len());
             d.truncate(cut);

@@ -692,6 +692,24 @@ fn micro_detail(p: [f64; 3], feature_m: f64, footprint_m: f64, seed: u64) -> f32
     m as f32
 }
 
+/// One octave of gradient noise at `p` scaled by `freq`, shifted by an offset drawn from
+/// the octave's seed `os` (so that octaves do not share lattice points).
+pub(crate) fn octave_noise(p: [f64; 3], freq: f64, os: u64) -> f64 {
+    let off = [
+        (os & 0xFFFF) as f64 * 0.013,
+        ((os >> 16) & 0xFFFF) as f64 * 0.017,
+        ((os >> 32) & 0xFFFF) as f64 * 0.011,
+    ];
+    gradient_noise(
+        [
+            p[0] * freq + off[0],
+            p[1] * freq + off[1],
+            p[2] * freq + off[2],
+        ],
+        os,
+    )
+}
+
 /// Sum of gradient-noise octaves with lacunarity 1.93 starting at frequency `f0` (cycles
 /// per metre), normalised to unit variance over all of them; octaves whose wavelength is
 /// under 2–3.5 footprints fade to zero (their mean). `aniso`: (direction, squeeze) scales
@@ -722,20 +740,7 @@ fn octave_sum(
         let wavelength_px = 1.0 / (freq * footprint);
         let fade = smoothstep(2.0, 3.5, wavelength_px) as f64;
         if fade > 0.0 {
-            let os = mix(seed.wrapping_add(o as u64));
-            let off = [
-                (os & 0xFFFF) as f64 * 0.013,
-                ((os >> 16) & 0xFFFF) as f64 * 0.017,
-                ((os >> 32) & 0xFFFF) as f64 * 0.011,
-            ];
-            let n = gradient_noise(
-                [
-                    q[0] * freq + off[0],
-                    q[1] * freq + off[1],
-                    q[2] * freq + off[2],
-                ],
-                os,
-            );
+            let n = octave_noise(q, freq, mix(seed.wrapping_add(o as u64)));
             sum += amp * fade * n;
         } else if wavelength_px < 2.0 {
             // Every finer octave is faded too.

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::SimError;
-use crate::scene::{gradient_noise, lerp3, smoothstep};
+use crate::scene::{lerp3, octave_noise, smoothstep};
 
 /// Which textures a scene's surfaces get.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -381,20 +381,7 @@ fn smooth_fbm(p: [f64; 3], f0: f64, footprint_m: f64, seed: u64, octaves: usize)
         if fade <= 0.0 {
             break;
         }
-        let os = crate::rng::mix(seed.wrapping_add(0x70 + o as u64));
-        let off = [
-            (os & 0xFFFF) as f64 * 0.013,
-            ((os >> 16) & 0xFFFF) as f64 * 0.017,
-            ((os >> 32) & 0xFFFF) as f64 * 0.011,
-        ];
-        let n = gradient_noise(
-            [
-                p[0] * freq + off[0],
-                p[1] * freq + off[1],
-                p[2] * freq + off[2],
-            ],
-            os,
-        );
+        let n = octave_noise(p, freq, crate::rng::mix(seed.wrapping_add(0x70 + o as u64)));
         sum += amp * fade * n;
         freq *= 2.0;
         amp *= 0.5;
