@@ -15,7 +15,7 @@ use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 use dualbracket_io::Stack;
 use serde::Serialize;
 
-use crate::eval::Truth;
+use dualbracket::eval::Truth;
 
 /// One configuration of the table.
 struct Case {

@@ -360,7 +360,7 @@ fn mirror_tile(
 }
 
 /// PSNR of `image` against the sharp ground truth, when it decodes and matches.
-fn psnr_against(truth: &crate::eval::Truth, image: &Path) -> Option<f64> {
+fn psnr_against(truth: &dualbracket::eval::Truth, image: &Path) -> Option<f64> {
     let rgb = dualbracket_io::decode::decode_frame(image, true)
         .ok()?
         .rgb?;
@@ -401,12 +401,12 @@ fn enfuse_side_by_side(dir: &Path, cases: &[Case]) -> Result<()> {
             .context("running enfuse")?;
         let secs = t.elapsed().as_secs_f64();
         let fmt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.2}"));
-        let truth = crate::eval::Truth::load(&stack).ok();
+        let truth = dualbracket::eval::Truth::load(&stack).ok();
         let psnr = |image: &Path| truth.as_ref().and_then(|t| psnr_against(t, image));
         let theirs = status.success().then(|| psnr(&out)).flatten();
         let ours = psnr(
             &dir.join(format!("{}_out", case.name()))
-                .join(crate::outputs::ALL_IN_FOCUS),
+                .join(dualbracket::outputs::ALL_IN_FOCUS),
         );
         println!(
             "{:<22} {:>12.2} {:>16} {:>16}",

@@ -19,7 +19,7 @@ use dualbracket_io::Stack;
 use dualbracket_sim::{EffectsConfig, SceneKind, SimConfig, TextureFamily};
 use serde::Serialize;
 
-use crate::eval::Truth;
+use dualbracket::eval::Truth;
 
 /// How many cells the suite runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
