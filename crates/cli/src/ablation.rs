@@ -43,6 +43,12 @@ pub struct Row {
 fn cases() -> Vec<Case> {
     let thesis = DepthParams::thesis;
     let dual = DepthParams::default;
+    // The default method with one of its own parameters changed.
+    let dual_with = |change: fn(&mut dualbracket_core::DualParams)| {
+        let mut p = dual();
+        change(&mut p.dual);
+        p
+    };
     let with = |label, params| Case {
         label,
         params,
@@ -123,26 +129,14 @@ fn cases() -> Vec<Case> {
             aperture_every: 1,
         },
         with("dual (default: all improvements)", dual()),
+        with("dual without alignment", dual_with(|d| d.align = false)),
         with(
-            "dual without alignment",
-            DepthParams {
-                align: false,
-                ..dual()
-            },
-        ),
-        with(
-            "dual with GLV instead of LAPM",
-            DepthParams {
-                operator: Operator::GrayLevelVariance,
-                ..dual()
-            },
+            "dual with GLV instead of Tenengrad",
+            dual_with(|d| d.operator = Operator::GrayLevelVariance),
         ),
         with(
             "dual with a 3x3 window (radius 1)",
-            DepthParams {
-                radius: Some(1),
-                ..dual()
-            },
+            dual_with(|d| d.radius = Some(1)),
         ),
         with(
             "dual without the Gaussian fit (argmax)",
@@ -153,24 +147,15 @@ fn cases() -> Vec<Case> {
         ),
         with(
             "dual without the edge-aware median",
-            DepthParams {
-                edge_median: false,
-                ..dual()
-            },
+            dual_with(|d| d.edge_median = false),
         ),
         with(
             "dual without the textureless-edge pass",
-            DepthParams {
-                region_edges: false,
-                ..dual()
-            },
+            dual_with(|d| d.region_edges = false),
         ),
         with(
             "dual with the Laplace fill",
-            DepthParams {
-                edge_aware_fill: false,
-                ..dual()
-            },
+            dual_with(|d| d.edge_aware_fill = false),
         ),
         with(
             "dual with the thesis threshold T = 1",
@@ -181,10 +166,7 @@ fn cases() -> Vec<Case> {
         ),
         with(
             "dual with constant TV weights (Chambolle)",
-            DepthParams {
-                weighted_rof: false,
-                ..dual()
-            },
+            dual_with(|d| d.weighted_rof = false),
         ),
         with(
             "dual with uniform aperture weights",

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use dualbracket_core::fusion::ApertureWeights;
-use dualbracket_core::{DepthParams, Method};
+use dualbracket_core::{DepthParams, DualParams, Method};
 
 #[derive(Parser)]
 #[command(
@@ -376,7 +376,7 @@ impl ParamArgs {
         let method = Method::from_name(&self.method)
             .with_context(|| format!("unknown --method {:?} (known: dual, thesis)", self.method))?;
         let operator = match &self.operator {
-            None => DepthParams::default().operator,
+            None => DepthParams::default().dual.operator,
             Some(name) => {
                 dualbracket_core::focus_measure::Operator::from_name(name).with_context(|| {
                     format!("unknown --operator {name:?} (known: lapm, glv, teng, sml)")
@@ -390,10 +390,7 @@ impl ParamArgs {
         {
             bail!("--window and --mean-window must be odd and positive");
         }
-        let base = match method {
-            Method::Thesis => DepthParams::thesis(),
-            Method::Dual => DepthParams::default(),
-        };
+        let base = DepthParams::for_method(method);
         let threshold = self.threshold.unwrap_or(base.credibility_threshold);
         if self.measure_stride == Some(0) {
             bail!("--measure-stride must be at least 1");
@@ -428,19 +425,22 @@ impl ParamArgs {
             tv_tolerance: self.tv_tolerance,
             tv_max_iterations: self.tv_max_iterations,
             lambda: self.lambda,
-            operator,
-            radius: self.radius,
-            measure_stride: self.measure_stride,
-            align: !self.no_align,
-            edge_median: !self.no_median,
-            region_edges: !self.no_textureless_edges,
-            max_regularise_mp: self.regularise_mp,
-            weighted_rof: match self.tv_weights.as_str() {
-                "confidence" => true,
-                "constant" => false,
-                other => bail!("unknown --tv-weights {other:?} (known: confidence, constant)"),
+            dual: DualParams {
+                operator,
+                radius: self.radius,
+                measure_stride: self.measure_stride,
+                align: !self.no_align,
+                edge_median: !self.no_median,
+                region_edges: !self.no_textureless_edges,
+                max_regularise_mp: self.regularise_mp,
+                weighted_rof: match self.tv_weights.as_str() {
+                    "confidence" => true,
+                    "constant" => false,
+                    other => bail!("unknown --tv-weights {other:?} (known: confidence, constant)"),
+                },
+                ..base.dual
             },
-            ..DepthParams::default()
+            ..base
         })
     }
 }

@@ -2,7 +2,7 @@
 //! method must recover each focus step's scale to within 0.05 %, and registering must make
 //! depth better than not registering (the thesis's own alignment made it worse).
 
-use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
 use dualbracket_io::Stack;
 
 /// A simulated 360×240 dual bracketing (12 focus steps × 3 apertures, breathing) written to
@@ -49,7 +49,10 @@ fn recovers_the_simulated_magnification_and_improves_depth() {
     let unaligned = estimate_depth(
         &stack,
         &DepthParams {
-            align: false,
+            dual: DualParams {
+                align: false,
+                ..DualParams::default()
+            },
             ..DepthParams::default()
         },
         &NoProgress,
@@ -87,7 +90,10 @@ fn a_coarser_measure_grid_keeps_depth_under_breathing() {
     for (what, source) in sources {
         let run = |stride| {
             let params = DepthParams {
-                measure_stride: Some(stride),
+                dual: DualParams {
+                    measure_stride: Some(stride),
+                    ..DualParams::default()
+                },
                 ..DepthParams::default()
             };
             estimate_depth(source, &params, &NoProgress).unwrap()
@@ -174,8 +180,11 @@ fn held_steps_gather_what_every_new_peak_gathers() {
     for stride in [1usize, 2] {
         let run_on = |source: &dyn dualbracket_core::source::FrameSource, budget| {
             let params = DepthParams {
-                measure_stride: Some(stride),
-                held_steps_budget: budget,
+                dual: DualParams {
+                    measure_stride: Some(stride),
+                    held_steps_budget: budget,
+                    ..DualParams::default()
+                },
                 ..DepthParams::default()
             };
             estimate_depth(source, &params, &NoProgress).unwrap()

@@ -1016,6 +1016,27 @@ impl StepRegistration {
     }
 }
 
+/// Row y of the measure `f` in the reference geometry: resampled by the step's `sampler`
+/// into `warped`, or the row itself where the step is used as it is.
+#[inline]
+pub fn reference_row<'a>(
+    f: &'a Plane,
+    sampler: Option<&Resampler>,
+    y: usize,
+    warped: &'a mut Vec<f32>,
+    scratch: &mut Vec<f32>,
+) -> &'a [f32] {
+    let w = f.width;
+    match sampler {
+        Some(sm) => {
+            warped.resize(w, 0.0);
+            sm.row(f, y, scratch, warped);
+            &warped[..]
+        }
+        None => &f.data[y * w..(y + 1) * w],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

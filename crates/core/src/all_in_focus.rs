@@ -1,9 +1,16 @@
 //! All-in-focus composition (thesis §3.2.7, §4.2.8; DESIGN.md §2 step 8): at each pixel take
 //! the frames of focus step k = round(d) and, of their apertures, the one with the largest
 //! focus measure F there. The pipeline feeds the frames of one focus step at a time; state is
-//! one best F and one colour per pixel.
+//! one best F and one colour per pixel. The default method gathers its colour in its focus
+//! pass instead ([`gather_colour`]): the luma of the aperture with the largest measure, the
+//! chroma of the step's narrowest aperture ([`luma_with_chroma`], [`compose_row`]).
 
-use crate::image::{Plane, RgbImage};
+use rayon::prelude::*;
+
+use crate::align::Resampler;
+use crate::buffers;
+use crate::focus_measure::SampleGrid;
+use crate::image::{code_to_luma, LumaCodes, Plane, RgbImage};
 use crate::luminance::{W_B, W_G, W_R};
 
 /// Focus step whose frames supply pixel i: round(d) clamped to the range.
@@ -304,6 +311,185 @@ fn compose_row_lanes(row: &mut [u8], sources: &[u32], factors: &[f32], lumas: Op
         row[3 * x..3 * x + 3].copy_from_slice(&out);
     }
 }
+}
+
+// The default method's colour gather: during the focus pass, the frames of each focus step
+// are held for a few steps and the colour of the pixels whose source frame is one of them is
+// gathered from them (in the reference geometry of the step's registration).
+
+/// Row y of a colour frame in the reference geometry, span by span (the colour's
+/// [`reference_row`], for the pixels that take it): a warped row is blended vertically into
+/// the caller's scratch once, at the first span asked for.
+pub(crate) struct ColourRow<'a> {
+    rgb: &'a RgbImage,
+    sampler: Option<&'a Resampler>,
+    y: usize,
+    blended: bool,
+}
+
+impl<'a> ColourRow<'a> {
+    pub(crate) fn new(rgb: &'a RgbImage, sampler: Option<&'a Resampler>, y: usize) -> Self {
+        ColourRow {
+            rgb,
+            sampler,
+            y,
+            blended: false,
+        }
+    }
+
+    /// Pixels x0..x1 into `out` (3 bytes a pixel); `scratch` holds the blended row between
+    /// the calls of one row.
+    pub(crate) fn span(&mut self, x0: usize, x1: usize, scratch: &mut Vec<f32>, out: &mut [u8]) {
+        match self.sampler {
+            Some(sm) => {
+                if !self.blended {
+                    sm.rgb_row(self.rgb, self.y, scratch);
+                    self.blended = true;
+                }
+                sm.rgb_span(scratch, x0, x1, out)
+            }
+            None => {
+                let i = 3 * self.y * self.rgb.width;
+                out.copy_from_slice(&self.rgb.data[i + 3 * x0..i + 3 * x1]);
+            }
+        }
+    }
+}
+
+/// A focus step once its measures have fed the tracker: its colour (a dual bracketing's: its
+/// narrowest aperture's) and, with several apertures, its lumas per aperture (None: the
+/// narrowest, whose luma follows from its colour), kept until [`gather_colour`] takes them.
+pub(crate) struct HeldColour {
+    pub(crate) k: usize,
+    pub(crate) colour: Option<RgbImage>,
+    pub(crate) lumas: Vec<Option<StepLuma>>,
+    pub(crate) sampler: Option<Resampler>,
+}
+
+impl HeldColour {
+    /// Its planes back to the pool.
+    pub(crate) fn give_back(self) {
+        if let Some(rgb) = self.colour {
+            buffers::give_u8(rgb.data);
+        }
+        for luma in self.lumas.into_iter().flatten() {
+            luma.give_back();
+        }
+    }
+}
+
+/// A frame's normalised luma as a focus step keeps it for the all-in-focus gather: its plane,
+/// or the 8-bit codes it was decoded from with the frame's exposure factor (a quarter of the
+/// bytes, and no plane made of them: only the pixels that take this frame's luma convert it,
+/// with [`code_to_luma`], as [`LumaCodes::row_into`] does, so the same bits).
+pub(crate) enum StepLuma {
+    Plane(Plane),
+    Codes(LumaCodes, f32),
+}
+
+impl StepLuma {
+    /// Pixel (x, y) in the reference geometry: through `sampler`, or as it is.
+    #[inline]
+    pub(crate) fn at(&self, sampler: Option<&Resampler>, x: usize, y: usize) -> f32 {
+        match (self, sampler) {
+            (StepLuma::Plane(p), Some(sm)) => sm.sample(p, x, y),
+            (StepLuma::Plane(p), None) => p.data[y * p.width + x],
+            (StepLuma::Codes(c, gain), Some(sm)) => {
+                sm.sample_by(c.width, |i| code_to_luma(c.data[i], *gain), x, y)
+            }
+            (StepLuma::Codes(c, gain), None) => code_to_luma(c.data[y * c.width + x], *gain),
+        }
+    }
+
+    pub(crate) fn give_back(self) {
+        match self {
+            StepLuma::Plane(p) => buffers::give_f32(p.data),
+            StepLuma::Codes(c, _) => buffers::give_u8(c.data),
+        }
+    }
+}
+
+/// The all-in-focus colour of the pixels whose source frame is still one of `held`'s step
+/// (frames k·m .. k·m + m − 1 of `m` apertures): its colour in the reference geometry and,
+/// into `luma` (several apertures), their source aperture's luma, NaN for the narrowest's.
+/// A pixel's source changes only when its curve peaks anew, so gathering a step's frames
+/// once they have been held for a few steps (and every held step at the end) gives each
+/// pixel the colour of its final source, as gathering at every new peak would, but a rising
+/// curve's colour is no longer gathered at every step.
+pub(crate) fn gather_colour(
+    held: &HeldColour,
+    aif: &mut RgbImage,
+    luma: Option<&mut [f32]>,
+    source_frame: &[u32],
+    m: usize,
+    grid: SampleGrid,
+) {
+    // Every step has a colour (a source without one gives its grey as RGB), so a pixel's
+    // last gather is its final source's.
+    let Some(rgb) = &held.colour else {
+        debug_assert!(false, "a held step without colour");
+        return;
+    };
+    let (w, gw, s) = (aif.width, grid.cols(), grid.stride);
+    let (first, m32) = ((held.k * m) as u32, m as u32);
+    let row =
+        |rgb_row: &mut Vec<f32>, y: usize, aif_row: &mut [u8], mut l_row: Option<&mut [f32]>| {
+            let src_row = &source_frame[grid.cell(y) * gw..][..gw];
+            let mut colour = ColourRow::new(rgb, held.sampler.as_ref(), y);
+            // A step is the source of a few pixels of a row, in runs: pieces of the row
+            // without one are passed over by a compare that vectorises.
+            const PIECE: usize = 32;
+            for (p, piece) in src_row.chunks(PIECE).enumerate() {
+                if !piece
+                    .iter()
+                    .fold(false, |any, &f| any | (f.wrapping_sub(first) < m32))
+                {
+                    continue;
+                }
+                // Runs of the step's grid points, and the pixels of their blocks in this row
+                // at once.
+                let ours = |i: usize| piece[i].wrapping_sub(first) < m32;
+                let mut i = 0;
+                while i < piece.len() {
+                    if !ours(i) {
+                        i += 1;
+                        continue;
+                    }
+                    let start = i;
+                    while i < piece.len() && ours(i) {
+                        i += 1;
+                    }
+                    let (x0, x1) = ((p * PIECE + start) * s, ((p * PIECE + i) * s).min(w));
+                    colour.span(x0, x1, rgb_row, &mut aif_row[3 * x0..3 * x1]);
+                    if let Some(l_row) = l_row.as_deref_mut() {
+                        // Each point's pixels take its source aperture's luma.
+                        for (cell, &f) in (p * PIECE + start..).zip(&piece[start..i]) {
+                            let luma = &held.lumas[(f - first) as usize];
+                            let block = cell * s..((cell + 1) * s).min(w);
+                            for (x, l) in block.clone().zip(&mut l_row[block]) {
+                                *l = match luma {
+                                    Some(luma) => luma.at(held.sampler.as_ref(), x, y),
+                                    None => f32::NAN,
+                                };
+                            }
+                        }
+                    }
+                }
+            }
+        };
+    match luma {
+        Some(l) => aif
+            .data
+            .par_chunks_mut(3 * w)
+            .zip(l.par_chunks_mut(w))
+            .enumerate()
+            .for_each_init(Vec::new, |rgb_row, (y, (a, l))| row(rgb_row, y, a, Some(l))),
+        None => aif
+            .data
+            .par_chunks_mut(3 * w)
+            .enumerate()
+            .for_each_init(Vec::new, |rgb_row, (y, a)| row(rgb_row, y, a, None)),
+    }
 }
 
 #[cfg(test)]

@@ -1,7 +1,13 @@
-//! Credibility (thesis eq. 37; DESIGN.md §2 step 5): the sample standard deviation (N − 1)
-//! of the per-aperture peaks {μ_a}; a pixel is unreliable where it exceeds T focus steps.
-//! Lower is more reliable; units are focus steps. With one aperture there is no spread and
-//! the credibility is 0 everywhere.
+//! Credibility (docs/design.md, step 5), in focus steps, lower is more reliable; a pixel is
+//! unreliable where it exceeds T.
+//!
+//! - The thesis's (eq. 37): the sample standard deviation (N − 1) of the per-aperture peaks
+//!   {μ_a} ([`aperture_spread`]); with one aperture there is no spread and it is 0.
+//! - The default method's ([`dual_credibility`]): the apertures' peaks weighed by what each
+//!   sees ([`peak_contrast`], [`weighted_peak_spread`]), else the fused curve's own width
+//!   over contrast ([`curve_credibility`]); with fewer than three apertures, textureless
+//!   pixels are unreliable too ([`mark_textureless`]). From it, the data confidence the fill
+//!   and the TV weigh pixels by ([`data_confidence`]).
 
 use crate::image::Plane;
 
@@ -104,6 +110,86 @@ pub fn weighted_peak_spread(peaks: impl Iterator<Item = (f32, f32)> + Clone) -> 
         return None;
     }
     Some((ss / denom).sqrt() as f32)
+}
+
+/// The default method's credibility of one pixel (focus steps, lower is better): with three
+/// or more apertures the contrast-weighted spread of their peaks `(k_a, contrast_a)`
+/// ([`weighted_peak_spread`]); with fewer, or where fewer than about 1.5 apertures see
+/// anything, the fused curve's own (`own`, see [`curve_credibility`]).
+#[inline]
+pub fn dual_credibility(
+    peaks: impl Iterator<Item = (f32, f32)> + Clone,
+    n_apertures: usize,
+    own: impl FnOnce() -> f32,
+) -> f32 {
+    if n_apertures >= 3 {
+        weighted_peak_spread(peaks).unwrap_or_else(own)
+    } else {
+        own()
+    }
+}
+
+/// A single focus curve's credibility: its Gaussian fit's width (`fit_sigma`, focus steps;
+/// not finite: the whole bracket of `n_steps`) over its contrast (`peak_ratio`, the peak over
+/// the curve's mean, less one), in the operator's units (`curve_scale`, see
+/// [`crate::focus_measure::single_curve_scale`]): a wide or flat curve is unreliable.
+#[inline]
+pub fn curve_credibility(fit_sigma: f32, peak_ratio: f32, n_steps: usize, curve_scale: f32) -> f32 {
+    let contrast = (peak_ratio - 1.0).max(1e-6);
+    let sigma = if fit_sigma.is_finite() {
+        fit_sigma
+    } else {
+        n_steps as f32
+    };
+    sigma / (contrast * curve_scale)
+}
+
+/// The data confidence the default method's fill and TV weigh pixels by: none where
+/// unreliable, else `gain / (c + 0.05)` (capped at 1000), growing as the credibility `c`
+/// improves. Written into `out`, row by row across the cores.
+pub fn data_confidence(credibility: &Plane, unreliable: &[bool], gain: f32, out: &mut [f32]) {
+    use rayon::prelude::*;
+    let w = credibility.width.max(1);
+    out.par_chunks_mut(w)
+        .zip(credibility.data.par_chunks(w))
+        .zip(unreliable.par_chunks(w))
+        .for_each(|((out, cred), unrel)| {
+            for ((o, &c), &u) in out.iter_mut().zip(cred).zip(unrel) {
+                *o = if u { 0.0 } else { (gain / (c + 0.05)).min(1e3) };
+            }
+        });
+}
+
+/// With fewer than three apertures there is no spread of peaks, and a flat, noisy curve can
+/// look like a sharp peak: pixels whose all-in-focus texture ([`crate::textureless::texture`],
+/// judged on the working grid `factor`× smaller at the focus window's `radius` there, so at
+/// the scale of the window at any frame size) is below `floor_share` of the image's median
+/// are marked unreliable too.
+pub fn mark_textureless(
+    unreliable: &mut [bool],
+    aif: &crate::image::RgbImage,
+    factor: usize,
+    radius: usize,
+    floor_share: f32,
+) {
+    use rayon::prelude::*;
+    let w = aif.width;
+    let lw = w.div_ceil(factor);
+    let texture = crate::textureless::texture(aif, factor, radius);
+    let floor = floor_share * crate::textureless::median(&mut texture.data.clone()).unwrap_or(0.0);
+    unreliable
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let t = &texture.data[(y / factor) * lw..][..lw];
+            // Per working-grid pixel, its run of the row (no division per pixel).
+            for (run, &t) in row.chunks_mut(factor).zip(t) {
+                let low = t < floor;
+                for u in run {
+                    *u |= low;
+                }
+            }
+        });
 }
 
 #[cfg(test)]

@@ -1341,6 +1341,16 @@ fn response_row(y: &Plane, op: Operator, yy: usize, o: &mut [f32]) {
     );
 }
 
+/// The modified Laplacian of one sample `c` with its neighbours left, right, up and down:
+/// |2c − l − r| + |2c − u − d| (Nayar and Nakagawa). The one definition of it: the focus
+/// measures here (ML, its square LAPM, SML) and the textureless regions' colour response
+/// ([`crate::textureless`]) use it.
+#[inline(always)]
+pub(crate) fn modified_laplacian(c: f32, l: f32, r: f32, u: f32, d: f32) -> f32 {
+    let cc = 2.0 * c;
+    (cc - l - r).abs() + (cc - u - d).abs()
+}
+
 crate::avx2_kernel! {
 /// The response of row c, with u the row above and d the row below it (mirrored at the
 /// frame's top and bottom), into `o`.
@@ -1362,8 +1372,7 @@ fn response_of_rows(u: &[f32], c: &[f32], d: &[f32], op: Operator, o: &mut [f32]
         Operator::ModifiedLaplacian | Operator::SumModifiedLaplacian => {
             let squared = op == Operator::ModifiedLaplacian;
             let ml = |x: usize, l: usize, r: usize| {
-                let cc = 2.0 * c[x];
-                let v = (cc - c[l] - c[r]).abs() + (cc - u[x] - d[x]).abs();
+                let v = modified_laplacian(c[x], c[l], c[r], u[x], d[x]);
                 if squared {
                     v * v
                 } else {
@@ -1383,8 +1392,7 @@ fn response_of_rows(u: &[f32], c: &[f32], d: &[f32], op: Operator, o: &mut [f32]
                     .zip(&u[1..n + 1])
                     .zip(&d[1..n + 1]);
                 let v = |l: f32, cc: f32, r: f32, uu: f32, dd: f32| {
-                    let cc = 2.0 * cc;
-                    (cc - l - r).abs() + (cc - uu - dd).abs()
+                    modified_laplacian(cc, l, r, uu, dd)
                 };
                 if squared {
                     for (((((o, &l), &cc), &r), &uu), &dd) in inner {

@@ -327,7 +327,7 @@ impl<'a> SampleBlock<'a> {
         lut: &'a [f32],
     ) -> Option<Self> {
         #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx2") {
+        if crate::simd::has_avx2() {
             return Some(SampleBlock {
                 vals,
                 planes,

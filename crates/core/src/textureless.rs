@@ -30,7 +30,7 @@
 use rayon::prelude::*;
 
 use crate::buffers;
-use crate::focus_measure::{box_mean, mirror};
+use crate::focus_measure::{box_mean, mirror, modified_laplacian};
 use crate::image::{Plane, RgbImage};
 use crate::peak::gaussian_fit_mean_sigma;
 
@@ -511,8 +511,7 @@ trait Sample: Copy + Sync {
         for (e, ((((&c, &l), &r), &u), &d)) in
             out.iter_mut().zip(c.iter().zip(l).zip(r).zip(u).zip(d))
         {
-            let v = 2.0 * c.f();
-            let ml = (v - l.f() - r.f()).abs() + (v - u.f() - d.f()).abs();
+            let ml = modified_laplacian(c.f(), l.f(), r.f(), u.f(), d.f());
             *e = ml * ml;
         }
     }
@@ -575,34 +574,28 @@ impl Sample for u8 {
     }
 
     /// In integers: every term is an integer below 2²⁴ (ML ≤ 1020, ML² ≤ 1 040 400), so
-    /// the f32 arithmetic is exact and this is the same value bit for bit, in lanes of i32;
-    /// compiled for AVX2 too (eight lanes a vector instead of four) and run so where the CPU
-    /// has it.
+    /// the f32 arithmetic is exact and this is the same value bit for bit, in lanes of i32
+    /// ([`ml2_u8`]).
     #[inline(always)]
     fn ml2(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
-        #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx2") {
-            #[target_feature(enable = "avx2")]
-            unsafe fn avx2(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
-                ml2_u8_body(c, l, r, u, d, out)
-            }
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { avx2(c, l, r, u, d, out) };
-        }
-        ml2_u8_body(c, l, r, u, d, out)
+        ml2_u8(c, l, r, u, d, out)
     }
 }
 
-#[inline(always)]
-fn ml2_u8_body(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
-    let n = out.len();
-    let (c, l, r, u, d) = (&c[..n], &l[..n], &r[..n], &u[..n], &d[..n]);
-    for j in 0..n {
-        let v = 2 * c[j] as i32;
-        let ml = (v - l[j] as i32 - r[j] as i32).abs() + (v - u[j] as i32 - d[j] as i32).abs();
-        out[j] = (ml * ml) as f32;
+crate::avx2_kernel! {
+    /// The squared modified Laplacian of 8-bit samples: centre `c`, left `l`, right `r`, up
+    /// `u`, down `d`.
+    fn ml2_u8(c: &[u8], l: &[u8], r: &[u8], u: &[u8], d: &[u8], out: &mut [f32]) {
+        let n = out.len();
+        let (c, l, r, u, d) = (&c[..n], &l[..n], &r[..n], &u[..n], &d[..n]);
+        for j in 0..n {
+            let v = 2 * c[j] as i32;
+            let ml = (v - l[j] as i32 - r[j] as i32).abs() + (v - u[j] as i32 - d[j] as i32).abs();
+            out[j] = (ml * ml) as f32;
+        }
     }
 }
+
 impl Sample for f32 {
     #[inline(always)]
     fn f(self) -> f32 {
@@ -618,9 +611,13 @@ fn ml2_row<const C: usize, T: Sample>(up: &[T], mid: &[T], dn: &[T], out: &mut [
     let at = |x: usize, xl: usize, xr: usize| -> f32 {
         let mut s = 0f32;
         for c in 0..C {
-            let v = 2.0 * mid[C * x + c].f();
-            let ml = (v - mid[C * xl + c].f() - mid[C * xr + c].f()).abs()
-                + (v - up[C * x + c].f() - dn[C * x + c].f()).abs();
+            let ml = modified_laplacian(
+                mid[C * x + c].f(),
+                mid[C * xl + c].f(),
+                mid[C * xr + c].f(),
+                up[C * x + c].f(),
+                dn[C * x + c].f(),
+            );
             s += ml * ml;
         }
         s
@@ -958,8 +955,8 @@ mod tests {
             u8::ml2(&v[0], &v[1], &v[2], &v[3], &v[4], &mut a);
             f32::ml2(&f[0], &f[1], &f[2], &f[3], &f[4], &mut b);
             assert_eq!(a, b, "ML² at length {len}");
-            // The portable body too (the call above takes AVX2 where the CPU has it).
-            ml2_u8_body(&v[0], &v[1], &v[2], &v[3], &v[4], &mut a);
+            // The portable copy too (the call above takes AVX2 where the CPU has it).
+            crate::simd::plain(|| ml2_u8(&v[0], &v[1], &v[2], &v[3], &v[4], &mut a));
             assert_eq!(a, b, "portable ML² at length {len}");
         }
         for (w, factor) in [(1usize, 1usize), (23, 4), (24, 4), (9, 3), (5, 7)] {

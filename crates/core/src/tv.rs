@@ -31,6 +31,38 @@ impl RofParams {
             max_iterations: 2000,
         }
     }
+
+    /// The default method's: λ = 1/(2β), its fidelity weighted per pixel by the data
+    /// confidence ([`confidence_weights`], about 1 at a typical measured pixel) instead of by
+    /// the sum of the aperture weights; τ, tolerance and cap as the thesis's.
+    pub fn weighted(beta: f32) -> Self {
+        RofParams {
+            lambda: 1.0 / (2.0 * beta),
+            ..RofParams::thesis(beta, &[1.0])
+        }
+    }
+}
+
+/// Fidelity weight of an inpainted pixel in the weighted ROF (a measured pixel's is ~1).
+pub const UNRELIABLE_WEIGHT: f32 = 0.1;
+
+/// Pixel weights of the TV fidelity (thesis eq. 29–31, per pixel) from the data confidence
+/// (0 where unreliable): a measured pixel's confidence relative to the median over the
+/// measured pixels, within [1/4, 4], so that no pixel dominates; an inpainted pixel
+/// [`UNRELIABLE_WEIGHT`], so that TV mostly decides it.
+pub fn confidence_weights(confidence: &[f32]) -> Vec<f32> {
+    let mut measured: Vec<f32> = confidence.iter().copied().filter(|&c| c > 0.0).collect();
+    let median = crate::textureless::median(&mut measured).unwrap_or(1.0);
+    confidence
+        .iter()
+        .map(|&c| {
+            if c > 0.0 {
+                (c / median).clamp(0.25, 4.0)
+            } else {
+                UNRELIABLE_WEIGHT
+            }
+        })
+        .collect()
 }
 
 /// What the solver did.

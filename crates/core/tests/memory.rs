@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use dualbracket_core::image::{Frame, Plane, RgbImage};
 use dualbracket_core::source::{FrameSource, SourceError};
-use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
 
 /// The system allocator, with the bytes live now and the most live since the last reset.
 struct Counting;
@@ -100,7 +100,10 @@ fn peak_of_run(n: usize, m: usize, edge_budget: usize) -> usize {
     // stack on many cores would not fill it).
     let params = DepthParams {
         frames_in_flight: 4,
-        edge_response_budget: edge_budget,
+        dual: DualParams {
+            edge_response_budget: edge_budget,
+            ..DualParams::default()
+        },
         ..DepthParams::default()
     };
     let before = LIVE.load(Ordering::Relaxed);
@@ -147,7 +150,7 @@ fn peak_heap_does_not_grow_with_the_number_of_frames() {
         assert!(short < 400 * px, "{m} apertures: {short} B for {px} px");
         // By default the focus pass keeps one response plane per focus step for that pass
         // (4 bytes a pixel and step), within the budget, and nothing else per frame.
-        let budget = DepthParams::default().edge_response_budget;
+        let budget = DepthParams::default().dual.edge_response_budget;
         let short_kept = peak_of_run(short_n, m, budget);
         let long_kept = peak_of_run(long_n, m, budget);
         let kept = (long_n - short_n) * 4 * px;

@@ -4,7 +4,7 @@
 
 use dualbracket_core::image::{Frame, LumaCodes, Plane, RgbImage};
 use dualbracket_core::source::{FrameSource, SourceError};
-use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 struct Synthetic {
@@ -276,7 +276,10 @@ fn codes_and_planes_give_the_same_results() {
         let mut src = source(10, m);
         src.quantised = true;
         let params = DepthParams {
-            align,
+            dual: DualParams {
+                align,
+                ..DualParams::default()
+            },
             ..DepthParams::default()
         };
         let coded = estimate_depth(&src, &params, &NoProgress).unwrap();
@@ -322,14 +325,20 @@ fn edge_responses_kept_or_read_again_agree() {
         // curves inside it, fed by its blurred outline, agree well enough to pass): what is
         // tested here is that both ways of measuring the band agree, so there must be one.
         let base = DepthParams {
-            operator: dualbracket_core::focus_measure::Operator::ModifiedLaplacian,
             credibility_threshold: 0.5,
+            dual: DualParams {
+                operator: dualbracket_core::focus_measure::Operator::ModifiedLaplacian,
+                ..DualParams::default()
+            },
             ..DepthParams::default()
         };
         let kept = estimate_depth(&src, &base, &NoProgress).unwrap();
         let loads_kept = src.loads.swap(0, Ordering::Relaxed);
         let again = DepthParams {
-            edge_response_budget: 0,
+            dual: DualParams {
+                edge_response_budget: 0,
+                ..base.clone().dual
+            },
             ..base.clone()
         };
         let read = estimate_depth(&src, &again, &NoProgress).unwrap();

@@ -1,0 +1,244 @@
+//! The whole depth pipeline (docs/design.md, steps 1–9) over a [`FrameSource`], streaming:
+//! each frame is decoded once for the depth, frames are measured in parallel with a bound on
+//! those in flight ([`crate::stream`]), and the per-pixel peak state is updated in place in
+//! focus order, so memory is O(apertures × pixels), independent of the number of focus steps.
+//!
+//! - [`params`]: every parameter and default;
+//! - `frames`: the frames streamed once, normalised, measured in parallel, consumed in order;
+//! - `thesis`: the thesis method, exactly;
+//! - `dual`: the default method: its pass over the frames (`dual::pass`, a type that
+//!   consumes each measured frame and finishes into the per-pixel state), the fit and the
+//!   credibility, the textureless regions' edges (`edges`), the regularisation
+//!   (`regularise`) at full or working resolution (`working`); a plain focus stack (one
+//!   aperture) feeds its steps through `plain`.
+
+mod dual;
+mod edges;
+mod frames;
+pub mod params;
+mod plain;
+mod regularise;
+mod thesis;
+mod working;
+
+use std::sync::Arc;
+
+use crate::align::Similarity;
+use crate::image::{Frame, Plane, RgbImage};
+use crate::inpaint::InpaintReport;
+use crate::inspect::{range_and_depth, FarLimit, FocusSamples};
+use crate::optics::COC_APS_C_M;
+use crate::source::{FrameSource, SourceError};
+use crate::textureless::EdgeReport;
+use crate::tv::{RofParams, RofReport};
+
+pub use dual::MIN_ALIGN_PX;
+pub use frames::IN_FLIGHT_BYTES;
+pub use params::{
+    DepthParams, DualParams, Method, WindowScale, DUAL_THRESHOLD, EDGE_RESPONSE_BUDGET,
+    HELD_STEPS_BUDGET, THESIS_THRESHOLD, UNRELIABLE_WEIGHT,
+};
+pub use working::working_factor;
+
+/// Progress reporting (a terminal bar in the CLI, nothing in a library call).
+pub trait Progress: Sync {
+    fn stage(&self, _name: &str, _total: u64) {}
+    fn advance(&self, _n: u64) {}
+    fn finish_stage(&self) {}
+    /// A part of the result that is final before the run ends (the same values the
+    /// [`DepthResult`] will hold), so that a caller can start writing it out while the rest
+    /// is computed. Called on the pipeline's thread: copy what is kept.
+    fn ready(&self, _part: Ready<'_>) {}
+}
+
+/// Parts of the result handed to [`Progress::ready`] as soon as they are final. The large
+/// ones are shared, not copied: a receiver that keeps one (to write it while the run goes
+/// on) drops it when done, and the result then takes it back without a copy (else, still
+/// shared when the run ends, the result gets a copy: at 24 MP these copies were 168 MB of
+/// fresh pages on the way).
+#[derive(Clone, Debug)]
+#[non_exhaustive]
+pub enum Ready<'a> {
+    /// After the focus pass: [`DepthResult::all_in_focus`] and
+    /// [`DepthResult::source_frame`].
+    AllInFocus {
+        image: Arc<RgbImage>,
+        source_frame: &'a [u32],
+    },
+    /// After the fit: [`DepthResult::credibility`].
+    Credibility(Arc<Plane>),
+    /// Once final (large frames: after the fit; else after the regularisation's median):
+    /// [`DepthResult::initial`].
+    Initial(Arc<Plane>),
+}
+
+/// The value of `shared` once its other holders are gone, else a copy of it.
+pub(crate) fn unshare<T: Clone>(shared: Arc<T>) -> T {
+    Arc::try_unwrap(shared).unwrap_or_else(|still| (*still).clone())
+}
+
+/// Reports nothing.
+pub struct NoProgress;
+impl Progress for NoProgress {}
+
+/// Everything the pipeline computes.
+#[derive(Clone, Debug)]
+pub struct DepthResult {
+    pub width: usize,
+    pub height: usize,
+    pub n_focus: usize,
+    pub n_apertures: usize,
+    /// μ_a per aperture (focus steps).
+    pub aperture_peaks: Vec<Plane>,
+    /// Step 4: fused initial map f (the dual method: the fit through the edge-aware median).
+    pub initial: Plane,
+    /// Step 5: credibility c (focus steps, lower is better).
+    pub credibility: Plane,
+    /// Step 5: c > T.
+    pub unreliable: Vec<bool>,
+    /// Step 6.
+    pub inpainted: Plane,
+    /// Step 7: the final focus-index map d.
+    pub focus_index: Plane,
+    /// Step 9: metres, when the focus distances are known; NaN where out of range.
+    pub depth_m: Option<Plane>,
+    /// Per pixel [`crate::inspect::IN_RANGE`], `NEARER` (than the nearest focus step) or
+    /// `BEYOND` (the last step or the widest aperture's hyperfocal distance).
+    pub range: Vec<u8>,
+    /// Step 8.
+    pub all_in_focus: RgbImage,
+    /// The frame each all-in-focus pixel came from: k · n_apertures + a. (The dual method
+    /// takes that frame's luma and the chroma of the same step's narrowest aperture.)
+    pub source_frame: Vec<u32>,
+    /// Per frame (k · n_apertures + a), the exposure factor its luma was scaled by to match
+    /// frame (0, 0) (1 everywhere without luminance normalisation).
+    pub exposure_factors: Vec<f32>,
+    /// The weight of each aperture in the fusion (thesis eq. 27) or in the combined curve.
+    pub aperture_weights: Vec<f32>,
+    /// The focus × aperture surface of a grid of sample pixels.
+    pub samples: FocusSamples,
+    pub inpaint_report: InpaintReport,
+    pub rof_report: RofReport,
+    pub rof_params: RofParams,
+    /// Per focus step, the similarity registering it to step 0 (when alignment ran).
+    pub alignment: Option<Vec<Similarity>>,
+    /// Largest displacement of an image corner by the registration, px; a focus step's
+    /// frames are only warped when its own displacement reaches [`MIN_ALIGN_PX`].
+    pub alignment_px: Option<f64>,
+    /// Dual method: what the re-measurement of textureless regions' edges did
+    /// ([`crate::textureless`]); `None` when it did not run.
+    pub edges: Option<EdgeReport>,
+    /// (stage, seconds).
+    pub timings: Vec<(String, f64)>,
+}
+
+/// Pipeline failure: a frame could not be read, or the input is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// A frame could not be read (the source's error, with its cause).
+    #[error(transparent)]
+    Source(SourceError),
+    /// The stack or the parameters cannot be used.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Runs the pipeline on `source`.
+pub fn estimate_depth(
+    source: &dyn FrameSource,
+    params: &DepthParams,
+    progress: &dyn Progress,
+) -> Result<DepthResult, PipelineError> {
+    validate(source, params)?;
+    let result = match params.method {
+        Method::Thesis => thesis::thesis_pipeline(source, params, progress),
+        Method::Dual => dual::dual_pipeline(source, params, progress),
+    };
+    // The frame buffers the stream recycled are not needed after it.
+    crate::buffers::clear();
+    result
+}
+
+fn validate(source: &dyn FrameSource, params: &DepthParams) -> Result<(), PipelineError> {
+    let (w, h) = source.size();
+    let (n, m) = (source.n_focus(), source.n_apertures());
+    if n < 2 {
+        return Err(PipelineError::Invalid(format!(
+            "need at least 2 focus steps, got {n}"
+        )));
+    }
+    if m < 1 || w == 0 || h == 0 {
+        return Err(PipelineError::Invalid("empty stack".into()));
+    }
+    if params.dual.radius == Some(0) {
+        return Err(PipelineError::Invalid(
+            "the focus window radius must be at least 1".into(),
+        ));
+    }
+    if params.focus.window % 2 == 0 || params.focus.mean_window % 2 == 0 {
+        return Err(PipelineError::Invalid(
+            "focus-measure windows must be odd".into(),
+        ));
+    }
+    Ok(())
+}
+
+pub(crate) fn check_size(
+    fr: &Frame,
+    k: usize,
+    a: usize,
+    (w, h): (usize, usize),
+) -> Result<(), PipelineError> {
+    check_rows(fr, k, a, (w, h), h)
+}
+
+/// [`check_size`] for a frame of which only the first `rows` rows were asked for
+/// ([`FrameSource::load_rows`]): as wide as the others, and `rows` to `h` rows high.
+pub(crate) fn check_rows(
+    fr: &Frame,
+    k: usize,
+    a: usize,
+    (w, h): (usize, usize),
+    rows: usize,
+) -> Result<(), PipelineError> {
+    let (fw, fh) = fr.size();
+    if fw != w || !(rows.min(h)..=h).contains(&fh) {
+        let part = if rows < h {
+            format!(" (its first {rows} rows at least)")
+        } else {
+            String::new()
+        };
+        return Err(PipelineError::Invalid(format!(
+            "frame (focus {k}, aperture {a}) is {fw}x{fh}, expected {w}x{h}{part}"
+        )));
+    }
+    Ok(())
+}
+
+/// Step 9 and the valid range: metres (NaN where out of range) when the focus distances are
+/// known, and the range mask (from the focus index alone when they are not).
+pub(crate) fn metres(
+    source: &dyn FrameSource,
+    initial: &Plane,
+    unreliable: &[bool],
+    focus_index: &Plane,
+) -> (Option<Plane>, Vec<u8>) {
+    let n = source.n_focus();
+    let dist = source.focus_distances_m().filter(|d| d.len() == n);
+    let widest = source
+        .f_numbers()
+        .and_then(|f| f.iter().copied().filter(|v| *v > 0.0).reduce(f64::min));
+    let far = match (source.focal_length_m(), widest) {
+        (Some(f), Some(fn_)) if f > 0.0 => Some(FarLimit {
+            focal_length_m: f,
+            f_number: fn_,
+            // Canon's APS-C circle of confusion, scaled to the sensor when its width is known.
+            coc_m: source
+                .sensor_width_m()
+                .map_or(COC_APS_C_M, |sw| COC_APS_C_M * sw / 0.0223),
+        }),
+        _ => None,
+    };
+    let (range, depth) = range_and_depth(initial, focus_index, unreliable, n, dist.as_deref(), far);
+    (depth, range)
+}
