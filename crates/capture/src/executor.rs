@@ -8,10 +8,10 @@
 //! a manifest naming a frame that is not on disk. A frame file on disk but not in the
 //! manifest is ours (a crash between the two writes) and is re-shot and overwritten. The
 //! manifest carries a `capture` section (plan signature, status, per-step focus records)
-//! that readers of DESIGN.md §4 ignore; rerunning the same plan on the folder resumes it:
-//! frames already listed are skipped, so after any interruption every planned frame ends
-//! up on disk exactly once. "Device busy" is retried; every event is appended to
-//! `capture_log.jsonl` (one JSON object per line).
+//! that readers of the manifest (docs/design.md#manifest) ignore; rerunning the same plan on
+//! the folder resumes it: frames already listed are skipped, so after any interruption every
+//! planned frame ends up on disk exactly once. "Device busy" is retried; every event is
+//! appended to `capture_log.jsonl` (one JSON object per line).
 
 use std::collections::HashSet;
 use std::fs::OpenOptions;
@@ -80,7 +80,8 @@ pub struct CaptureState {
     pub steps: Vec<StepRecord>,
 }
 
-/// `bracket.json` as the capture writes it: the DESIGN.md §4 manifest plus `capture`.
+/// `bracket.json` as the capture writes it: the manifest (docs/design.md#manifest)
+/// plus `capture`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CaptureManifest {
     #[serde(flatten)]

@@ -1,4 +1,4 @@
-//! The Magic Lantern script's card → a stack folder (DESIGN.md §4).
+//! The Magic Lantern script's card → a stack folder (docs/design.md#manifest).
 //!
 //! `ml/dualbracket.lua` logs one CSV row per frame to `ML/LOGS/DUALBRK.CSV` (columns by
 //! name: `focus_index`, `aperture_index`, `file`, and optionally `focus_distance_mm`,

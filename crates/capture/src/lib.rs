@@ -1,5 +1,5 @@
 //! `dualbracket-capture`: plan and shoot a dual bracketing (N focus steps × M f-numbers,
-//! DESIGN.md §2) from a camera, from a computer, or in simulation.
+//! docs/design.md#notation) from a camera, from a computer, or in simulation.
 //!
 //! - [`plan`]: the pure planner (focus range, step size, f-numbers snapped to Canon's
 //!   1/3 stops, delays, order, resume) → ordered frames, the manifest, a duration estimate;

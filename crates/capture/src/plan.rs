@@ -1,5 +1,6 @@
 //! The bracketing planner: pure code that turns capture settings into an ordered list of
-//! frames, the `bracket.json` they will produce (DESIGN.md §4) and an estimated duration.
+//! frames, the `bracket.json` they will produce (docs/design.md#manifest) and an estimated
+//! duration.
 //!
 //! It follows the thesis module (§3.1.3): focus is first driven to the nearest distance,
 //! then for each focus step a full aperture bracketing is shot (widest → narrowest), a

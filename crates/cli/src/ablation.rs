@@ -56,7 +56,7 @@ fn cases() -> Vec<Case> {
         aperture_every: 1,
     };
     let mut v = vec![
-        with("thesis (DESIGN.md §2)", thesis()),
+        with("thesis (docs/design.md#thesis)", thesis()),
         with("thesis, GLV window 5", {
             let mut p = thesis();
             p.focus.window = 5;

@@ -92,8 +92,8 @@ pub enum Command {
         #[arg(long)]
         force: bool,
     },
-    /// Print DESIGN.md §6 metrics of OUT's maps against STACK's ground truth, as JSON; or,
-    /// with --ablation, a table of both methods and their variants run on STACK.
+    /// Print the metrics (docs/design.md#metrics) of OUT's maps against STACK's ground truth,
+    /// as JSON; or, with --ablation, a table of both methods and their variants run on STACK.
     Eval {
         /// A simulated or light-field stack (not needed with --suite).
         stack: Option<PathBuf>,
@@ -304,10 +304,10 @@ impl CaptureFlags {
     }
 }
 
-/// Method parameters (DESIGN.md §2 defaults).
+/// Method parameters (defaults: docs/design.md#cli).
 #[derive(Args, Clone)]
 pub struct ParamArgs {
-    /// Depth method: dual (the default: beyond the thesis) or thesis (DESIGN.md §2 exactly).
+    /// Depth method: dual (the default: beyond the thesis) or thesis (docs/design.md#thesis).
     #[arg(long, default_value = "dual")]
     pub method: String,
     /// Dual method: focus operator (lapm, glv, teng, sml; default: the core's).

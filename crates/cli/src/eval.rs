@@ -1,5 +1,5 @@
-//! `dualbracket eval STACK OUT`: DESIGN.md §6's metrics of the maps in OUT against the
-//! ground truth that a synthetic stack's `bracket.json` names, as JSON.
+//! `dualbracket eval STACK OUT`: the metrics (docs/design.md#metrics) of the maps in OUT
+//! against the ground truth that a synthetic stack's `bracket.json` names, as JSON.
 
 use std::path::Path;
 
@@ -30,7 +30,7 @@ pub struct StageMetrics {
 pub struct Evaluation {
     pub stack: String,
     pub out: String,
-    // DESIGN.md §6 names, for the final map.
+    // The names of docs/design.md#metrics, for the final map.
     pub absrel: Option<f64>,
     pub rmse_m: Option<f64>,
     pub mae_steps: f64,

@@ -1,8 +1,9 @@
 //! The thesis baseline must be exact: on a lossless light-field stack (HCI "antinous" by
 //! shift-and-add, 10 focus slices × 4 apertures), `initial_index.tiff` from `--method thesis`
-//! must agree with this independent, straightforward implementation of DESIGN.md §2 steps
-//! 1–4 (whole focus volume in memory, f64, explicit loops, PNGs read with the png crate) to
-//! within 0.05 focus steps on ≥ 99% of the pixels more than 3 px from the border.
+//! must agree with this independent, straightforward implementation of docs/design.md#thesis
+//! §3.1–3.4 (luminance, focus measure, peak, fusion; whole focus volume in memory, f64,
+//! explicit loops, PNGs read with the png crate) to within 0.05 focus steps on ≥ 99% of the
+//! pixels more than 3 px from the border.
 
 mod common;
 

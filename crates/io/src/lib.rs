@@ -1,5 +1,5 @@
 //! Stack loading and output writing for dualbracket: the `bracket.json` manifest
-//! (DESIGN.md §4), EXIF fallback, JPEG/PNG/TIFF decoding with a fast luma path, stack
+//! (docs/design.md#manifest), EXIF fallback, JPEG/PNG/TIFF decoding with a fast luma path, stack
 //! validation, light-field → focus × aperture stack synthesis, and atomic writers for
 //! TIFF (f32), PNG (8/16-bit) and JPEG, and 3D exports of a depth map (a coloured PLY point
 //! cloud and a GLB mesh cut at depth edges, [`export`]).

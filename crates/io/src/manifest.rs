@@ -1,4 +1,4 @@
-//! The stack manifest `bracket.json` (DESIGN.md §4). Readers ignore fields they do not
+//! The stack manifest `bracket.json` (docs/design.md#manifest). Readers ignore fields they do not
 //! know; writers emit only what is known (`None` fields are skipped).
 
 use serde::{Deserialize, Serialize};

@@ -1,4 +1,4 @@
-//! Opening a stack folder as a validated N × M grid of frames (DESIGN.md §4): from
+//! Opening a stack folder as a validated N × M grid of frames (docs/design.md#manifest): from
 //! `bracket.json` when present, otherwise from the folder's image files, their EXIF and
 //! their names. Opening reads only file headers (sizes) and metadata, never pixels;
 //! [`Stack::load_frame`] decodes one frame on demand. Everything a fallback guesses (the

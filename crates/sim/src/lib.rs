@@ -8,7 +8,7 @@
 //! a Bayer mosaic and demosaiced, [`EffectsConfig::camera`]) and 8-bit quantisation.
 //! Surfaces carry procedural, photo-like or photographic textures ([`texture`]);
 //! [`stats`] measures an image's flat-area noise and its share of fine detail. [`stack::write_stack`] writes the frames, the ground truth and
-//! `bracket.json` (DESIGN.md §4). Everything is deterministic in the config seed.
+//! `bracket.json` (docs/design.md#manifest). Everything is deterministic in the config seed.
 //!
 //! ```no_run
 //! use dualbracket_sim::{write_stack, PreparedScene, SceneKind, SimConfig};

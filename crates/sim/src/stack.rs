@@ -2,7 +2,7 @@
 //! `.png` when lossless), the ground truth in the reference geometry (focus step 0,
 //! magnification 1) — `gt_depth_m.tiff` (f32 metres), `gt_focus_index.tiff` (f32
 //! continuous focus index), `gt_sharp.png` (8-bit RGB pinhole image), `gt_low_texture.png`
-//! (8-bit mask, 255 = low texture) — and `bracket.json` (DESIGN.md §4), written last and
+//! (8-bit mask, 255 = low texture) — and `bracket.json` (docs/design.md#manifest), written last and
 //! atomically so that a partial stack never has a manifest naming a missing frame.
 
 use std::path::Path;
