@@ -327,10 +327,11 @@ pub struct ParamArgs {
     /// Mean filter over the focus measure (odd; 1 = off).
     #[arg(long, default_value_t = 3)]
     pub mean_window: usize,
-    /// Credibility threshold T, focus steps (default: 1 for thesis, 2 for dual).
+    /// Credibility threshold T, focus steps (default: 1 for thesis, 2.5 for dual).
     #[arg(long)]
     pub threshold: Option<f32>,
-    /// Fidelity trade-off beta (lambda = 1/(2 beta sum W_a)).
+    /// Fidelity trade-off beta: lambda = 1/(2 beta sum W_a) for thesis, 1/(2 beta) for dual
+    /// (whose fidelity is weighted per pixel by the data confidence).
     #[arg(long, default_value_t = 1.0)]
     pub beta: f32,
     /// Override lambda directly.
@@ -342,7 +343,9 @@ pub struct ParamArgs {
     /// Chambolle time step tau.
     #[arg(long, default_value_t = 0.25)]
     pub tau: f32,
-    /// TV stopping tolerance: normalised duality gap, focus steps per pixel.
+    /// TV stopping tolerance, focus steps: the largest change over the last 10 iterations
+    /// (dual's weighted solver), or the normalised duality gap per pixel (Chambolle's: thesis,
+    /// or dual with --tv-weights constant).
     #[arg(long, default_value_t = 1e-3)]
     pub tv_tolerance: f32,
     #[arg(long, default_value_t = 1000)]
@@ -525,5 +528,35 @@ impl SimArgs {
         c.seed = self.seed;
         c.validate()?;
         Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+    use dualbracket_core::pipeline::{DUAL_THRESHOLD, THESIS_THRESHOLD};
+
+    #[derive(Parser)]
+    struct Params {
+        #[command(flatten)]
+        params: ParamArgs,
+    }
+
+    /// `--threshold`'s help names the defaults by value (clap's help cannot be built from a
+    /// float constant), so it must follow the core's constants.
+    #[test]
+    fn threshold_help_names_the_core_defaults() {
+        let command = Params::command();
+        let help = command
+            .get_arguments()
+            .find(|a| a.get_id() == "threshold")
+            .and_then(|a| a.get_help())
+            .expect("--threshold has a help text")
+            .to_string();
+        for (value, method) in [(THESIS_THRESHOLD, "thesis"), (DUAL_THRESHOLD, "dual")] {
+            let named = format!("{value} for {method}");
+            assert!(help.contains(&named), "{help:?} should say {named:?}");
+        }
     }
 }

@@ -71,7 +71,7 @@ fn frame_paths(stack: &Path) -> Result<Vec<PathBuf>> {
 
 /// Every frame decoded to luma, frames in parallel. The frame buffers go back to the pool,
 /// as in `depth`: the floor is the decoding, not the page faults of a fresh plane per frame
-/// (~30 % more at 24 MP).
+/// (docs/performance.md#allocator).
 fn decode_floor(paths: &[PathBuf]) -> Result<f64> {
     let t = Instant::now();
     paths.par_iter().try_for_each(|p| {

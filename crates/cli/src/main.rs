@@ -543,9 +543,9 @@ fn demo(
 ///
 /// glibc serves blocks above its mmap threshold (128 KiB at start, adapting up to 32 MiB) with
 /// fresh mappings and returns them on free, so every frame's planes (1.4 MB each at 720×480,
-/// 96 MB at 24 MP) were page-faulted and zeroed anew, under the process's mm lock: 7 % of
-/// system time and ~1 s of wall time on the 340-frame bench. Raising both thresholds lets a
-/// freed plane serve the next frame's allocation.
+/// 96 MB at 24 MP) were page-faulted and zeroed anew, under the process's mm lock
+/// (docs/performance.md#allocator). Raising both thresholds lets a freed plane serve the
+/// next frame's allocation.
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; called before any other thread exists.

@@ -1,6 +1,7 @@
-//! Alignment for focus breathing (DESIGN.md §3): per focus step a similarity without rotation,
-//! a scale s about the image centre c plus a shift t, mapping reference coordinates (focus
-//! step 0) to the frame's own: x_k = c + s_k (x₀ − c) + t_k. Units: pixels; s is unitless.
+//! Alignment for focus breathing (docs/design.md#registration): per focus step a
+//! similarity without rotation, a scale s about the image centre c plus a shift t, mapping
+//! reference coordinates (focus step 0) to the frame's own: x_k = c + s_k (x₀ − c) + t_k.
+//! Units: pixels; s is unitless.
 //!
 //! Estimated by Gauss–Newton Lucas–Kanade (forward additive) on luma, coarse to fine over a
 //! box-filtered pyramid, with both images lightly smoothed at every level so that the small
@@ -170,8 +171,7 @@ pub struct Resampler {
     /// (what the AVX2 row reads: two loads and two permutes a block, whatever the scale).
     blocks: Vec<Block>,
     /// Rows are sampled by blocks (with AVX2): the runs are short. Long runs (scales near 1)
-    /// vectorise as they are, and faster (720×480 rows at scale 1.004: 88 µs by runs, 105
-    /// by blocks; at 0.93, 14-column runs: 222 against 103).
+    /// vectorise as they are, and are faster that way (docs/performance.md#registration).
     by_blocks: bool,
 }
 
@@ -514,7 +514,7 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
 }
 
 /// Halves an image by 2×2 box averaging (odd last row/column dropped). Not compiled for AVX2
-/// (see [`crate::simd`]): eight-wide it was no faster (720×480: 0.076 ms against 0.063–0.070).
+/// (see [`crate::simd`]): eight-wide it was no faster (docs/performance.md#registration).
 pub fn half(p: &Plane) -> Plane {
     let (w, h) = (p.width / 2, p.height / 2);
     // Written in full: a pooled buffer will do (at 24 MP the first level is 24 MB a frame).

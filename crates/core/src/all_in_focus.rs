@@ -1,9 +1,10 @@
-//! All-in-focus composition (thesis §3.2.7, §4.2.8; DESIGN.md §2 step 8): at each pixel take
-//! the frames of focus step k = round(d) and, of their apertures, the one with the largest
-//! focus measure F there. The pipeline feeds the frames of one focus step at a time; state is
-//! one best F and one colour per pixel. The default method gathers its colour in its focus
-//! pass instead ([`gather_colour`]): the luma of the aperture with the largest measure, the
-//! chroma of the step's narrowest aperture ([`luma_with_chroma`], [`compose_row`]).
+//! All-in-focus composition (thesis §3.2.7, §4.2.8; docs/design.md#thesis-all-in-focus): at
+//! each pixel take the frames of focus step k = round(d) and, of their apertures, the one
+//! with the largest focus measure F there. The pipeline feeds the frames of one focus step at
+//! a time; state is one best F and one colour per pixel. The default method gathers its
+//! colour in its focus pass instead ([`gather_colour`]; docs/design.md#all-in-focus): the
+//! luma of the aperture with the largest measure, the chroma of the step's narrowest aperture
+//! ([`luma_with_chroma`], [`compose_row`]).
 
 use rayon::prelude::*;
 
@@ -79,13 +80,13 @@ pub fn grey_to_rgb(y: &Plane) -> RgbImage {
     out
 }
 
-/// One all-in-focus pixel of the dual method from its luma and another frame's chroma:
-/// `luma` is the normalised luma in [0, 1] (the frame's luma times its exposure factor) of
-/// the aperture with the largest measure, `rgb` an 8-bit colour of the same pixel in the
-/// step's narrowest aperture and `factor` that frame's exposure factor. Cb and Cr (BT.601,
-/// as JPEG codes them) are taken from `rgb` scaled by `factor`, Y from `luma`, and the
-/// result converted back to 8-bit RGB, rounded and clamped. With `luma` the luma of
-/// `rgb · factor` this is `rgb · factor` again.
+/// One all-in-focus pixel of the dual method (docs/design.md#all-in-focus) from its luma
+/// and another frame's chroma: `luma` is the normalised luma in [0, 1] (the frame's luma
+/// times its exposure factor) of the aperture with the largest measure, `rgb` an 8-bit
+/// colour of the same pixel in the step's narrowest aperture and `factor` that frame's
+/// exposure factor. Cb and Cr (BT.601, as JPEG codes them) are taken from `rgb` scaled by
+/// `factor`, Y from `luma`, and the result converted back to 8-bit RGB, rounded and
+/// clamped. With `luma` the luma of `rgb · factor` this is `rgb · factor` again.
 #[inline]
 pub fn luma_with_chroma(luma: f32, rgb: [u8; 3], factor: f32) -> [u8; 3] {
     let [r, g, b] = rgb.map(|c| c as f32 * factor);
@@ -98,11 +99,11 @@ pub fn luma_with_chroma(luma: f32, rgb: [u8; 3], factor: f32) -> [u8; 3] {
     [r, g, b].map(|c| (c + 0.5).clamp(0.0, 255.0) as u8)
 }
 
-/// One row of the dual method's all-in-focus image composed in place: pixel x's colour
-/// (`row[3x..3x + 3]`, 8-bit, from the narrowest aperture of its source frame `sources[x]`)
-/// becomes [`luma_with_chroma`] of it with luma `lumas[x]` where given and not NaN, else its
-/// own luma ([`crate::luminance::luma_rgb8`]) times the factor, and factor
-/// `factors[sources[x]]`. With AVX2, eight pixels at a time in intrinsics
+/// One row of the dual method's all-in-focus image (docs/design.md#all-in-focus) composed in
+/// place: pixel x's colour (`row[3x..3x + 3]`, 8-bit, from the narrowest aperture of its
+/// source frame `sources[x]`) becomes [`luma_with_chroma`] of it with luma `lumas[x]` where
+/// given and not NaN, else its own luma ([`crate::luminance::luma_rgb8`]) times the factor,
+/// and factor `factors[sources[x]]`. With AVX2, eight pixels at a time in intrinsics
 /// ([`compose_lanes_avx2`]: the interleaved bytes split and joined again by byte shuffles,
 /// the factors gathered), else [`compose_row_lanes`]; the same operations per pixel in the
 /// same order either way, so the same bits.

@@ -1,14 +1,13 @@
 //! A pool of frame-sized buffers, so that streaming large frames does not map, fault and
 //! zero fresh memory for every frame.
 //!
-//! A 24-megapixel frame passes through ~450 MB of planes (decoded colour, luma, the focus
+//! A large frame passes through several frame-sized planes (decoded colour, luma, the focus
 //! measure and its intermediate, the step's curve). Allocations that large bypass the heap
 //! and are mapped anew each time, and the page faults (with the zeroing and cgroup
-//! accounting behind them) cost ~20 % of the CPU time at 24 MP. The stages that own such
-//! buffers hand them back here when done; the next frame takes them again. A buffer the
+//! accounting behind them) were a large share of the CPU time at 24 MP. The stages that own
+//! such buffers hand them back here when done; the next frame takes them again. A buffer the
 //! pool does not hold yet, and the state [`filled`] writes, are faulted in by one call each
-//! (`populate`) rather than a page at a time: 741 k page-fault exceptions a 24 MP run
-//! before, 182 k after.
+//! (`populate`) rather than a page at a time (docs/performance.md#allocator).
 //!
 //! The pool only keeps buffers of at least [`MIN_POOLED_BYTES`], at most [`MAX_POOLED`] of
 //! each element type and [`MAX_POOLED_BYTES`] in all, so it never holds more than the
@@ -139,10 +138,10 @@ pub fn give_u8(v: Vec<u8>) {
 /// `len` copies of `value`, every element written now, for state that is read before it
 /// is written. A zeroed `vec!` is calloc'd: its pages map the shared zero page on their first
 /// read and are copied on their first write, two faults a page and a TLB shootdown across
-/// the threads (5 % of the CPU at 24 MP for the curve tracker alone); written here, each page
-/// faults once. From [`PARALLEL_FILL_BYTES`] on, pieces are written across the cores: the
-/// faults of a run's state (40 MB for 34 × 10 frames of 720×480) would otherwise hold up
-/// its start on one core.
+/// the threads (a measurable share of the CPU at 24 MP for the curve tracker alone:
+/// docs/performance.md#allocator); written here, each page faults once. From
+/// [`PARALLEL_FILL_BYTES`] on, pieces are written across the cores: the faults of a run's
+/// state (40 MB for 34 × 10 frames of 720×480) would otherwise hold up its start on one core.
 pub fn filled<T: Copy + Send + Sync>(len: usize, value: T) -> Vec<T> {
     let mut v = Vec::with_capacity(len);
     let size = std::mem::size_of::<T>().max(1);
@@ -170,10 +169,9 @@ pub const PARALLEL_FILL_BYTES: usize = 256 << 10;
 /// Faults in the whole pages of the `len` elements at `ptr` (memory the caller owns, not yet
 /// touched) with one `madvise(MADV_POPULATE_WRITE)`, rather than one page fault a page as
 /// they are first written. The contents do not change (fresh pages are zero either way).
-/// The kernel still maps and zeroes every page; what it saves is the exception a page, which
-/// in this VM cost 0.3 ms a MB: first-touching 96 MB took 73–79 ms by faults and 45 ms
-/// populated. Kernels without the call (before Linux 5.14) refuse it, and the pages fault
-/// as before.
+/// The kernel still maps and zeroes every page; what it saves is the exception a page, a
+/// sizeable part of first-touching fresh memory in this VM (docs/performance.md#allocator).
+/// Kernels without the call (before Linux 5.14) refuse it, and the pages fault as before.
 fn populate<T>(ptr: *mut T, len: usize) {
     #[cfg(target_os = "linux")]
     {
@@ -198,8 +196,8 @@ fn populate<T>(ptr: *mut T, len: usize) {
 }
 
 /// [`populate`] in pieces of [`POPULATE_PIECE_BYTES`] across the cores: the kernel maps and
-/// zeroes each piece's pages on the thread that asks, so a large fresh buffer (96 MB at
-/// 24 MP, 45 ms populated on one core) does not hold up the one thread that takes it.
+/// zeroes each piece's pages on the thread that asks, so a large fresh buffer does not hold up
+/// the one thread that takes it (docs/performance.md#allocator).
 fn populate_across_the_cores<T>(ptr: *mut T, len: usize) {
     use rayon::prelude::*;
     let piece = (POPULATE_PIECE_BYTES / std::mem::size_of::<T>().max(1)).max(1);
@@ -261,8 +259,8 @@ pub const BACKGROUND_DROP_BYTES: usize = 64 << 20;
 
 /// Drops `value`, which holds `bytes` of memory: from [`BACKGROUND_DROP_BYTES`] on a thread
 /// of its own, so that the work after it goes on meanwhile. Unmapping memory costs the kernel
-/// about as much as mapping it: 70–80 ms for the 864 MB of a 24 MP run's curve state, and as
-/// much again for the pool at the end of the run. (If no thread can be started, it is dropped
+/// about as much as mapping it, for a large run's curve state and again for the pool at the
+/// end of the run (docs/performance.md#24mp). (If no thread can be started, it is dropped
 /// here.)
 pub fn drop_large<T: Send + 'static>(value: T, bytes: usize) {
     if bytes < BACKGROUND_DROP_BYTES {

@@ -1,5 +1,5 @@
-//! Credibility (docs/design.md, step 5), in focus steps, lower is more reliable; a pixel is
-//! unreliable where it exceeds T.
+//! Credibility (docs/design.md#thesis-credibility, #credibility), in focus steps, lower
+//! is more reliable; a pixel is unreliable where it exceeds T.
 //!
 //! - The thesis's (eq. 37): the sample standard deviation (N − 1) of the per-aperture peaks
 //!   {μ_a} ([`aperture_spread`]); with one aperture there is no spread and it is 0.
@@ -68,8 +68,9 @@ mod tests {
     }
 }
 
-/// How much aperture `a`'s focus curve sees at a pixel: its peak over its mean level, less
-/// one (0 for a flat curve; a noise-only curve stays near the noise's own fluctuation).
+/// How much aperture `a`'s focus curve sees at a pixel (docs/design.md#credibility): its
+/// peak over its mean level, less one (0 for a flat curve; a noise-only curve stays near
+/// the noise's own fluctuation).
 #[inline]
 pub fn peak_contrast(best: f32, sum: f32, n_steps: usize) -> f32 {
     let mean = sum / n_steps.max(1) as f32;
@@ -80,14 +81,15 @@ pub fn peak_contrast(best: f32, sum: f32, n_steps: usize) -> f32 {
     }
 }
 
-/// The dual method's credibility with several apertures: the spread (focus steps) of the
-/// apertures' peaks `(k_a, contrast_a)` about their weighted mean, each weighted by its
-/// contrast squared, so that an aperture whose curve sees nothing at this pixel (a narrow
-/// one, whose blur hardly changes over the bracket, or one drowned in noise) weighs nothing,
-/// where the thesis's equal-weight spread is dominated by those apertures' random argmax.
-/// The variance is the reliability-weighted unbiased one (divided by Σw − Σw²/Σw), so that
-/// with one aperture that sees and the rest that see nothing it is undefined: `None`, and
-/// the caller judges that pixel by its one curve. Lower is more reliable.
+/// The dual method's credibility with several apertures (docs/design.md#credibility): the
+/// spread (focus steps) of the apertures' peaks `(k_a, contrast_a)` about their weighted
+/// mean, each weighted by its contrast squared, so that an aperture whose curve sees nothing
+/// at this pixel (a narrow one, whose blur hardly changes over the bracket, or one drowned
+/// in noise) weighs nothing, where the thesis's equal-weight spread is dominated by those
+/// apertures' random argmax. The variance is the reliability-weighted unbiased one (divided
+/// by Σw − Σw²/Σw), so that with one aperture that sees and the rest that see nothing it is
+/// undefined: `None`, and the caller judges that pixel by its one curve. Lower is more
+/// reliable.
 pub fn weighted_peak_spread(peaks: impl Iterator<Item = (f32, f32)> + Clone) -> Option<f32> {
     let weight = |c: f32| c * c;
     let (mut sw, mut sw2, mut swk) = (0f64, 0f64, 0f64);
@@ -196,11 +198,12 @@ pub fn mark_textureless(
 mod weight_tests {
     use super::*;
 
-    /// One pixel's focus curves as the optics shape them (DESIGN.md §3.1): the blur per focus
-    /// step falls as 1/N, so the curve's width in steps grows as N, and its peak over its
-    /// mean falls. The weight of each aperture's peak must fall with N accordingly; and when
-    /// the narrow apertures' argmax is noise, the weighted spread stays that of the apertures
-    /// that see, while the thesis's equal-weight spread is dominated by the noise.
+    /// One pixel's focus curves as the optics shape them (docs/design.md#real-camera): the
+    /// blur per focus step falls as 1/N, so the curve's width in steps grows as N, and its
+    /// peak over its mean falls. The weight of each aperture's peak must fall with N
+    /// accordingly; and when the narrow apertures' argmax is noise, the weighted spread stays
+    /// that of the apertures that see, while the thesis's equal-weight spread is dominated by
+    /// the noise.
     #[test]
     fn the_weight_of_an_aperture_falls_with_its_f_number_as_the_optics_predict() {
         let f_numbers = [3.5f32, 4.5, 5.6, 7.1, 9.0, 11.0, 14.0, 18.0, 22.0];

@@ -1,4 +1,5 @@
-//! Focus measures (thesis §3.2.3, eq. 18; DESIGN.md §2 step 2).
+//! Focus measures (thesis §3.2.3, eq. 18; docs/design.md#thesis-focus-measure; the default
+//! method's: #focus-measure).
 //!
 //! The thesis measure is the gray-level variance written as a sum of squared deviations over
 //! an r×r window, F(x) = Σ_{y∈Ω(x)} (Y(y) − μ_Ω(x))², followed by an r×r mean filter over F.
@@ -816,7 +817,7 @@ fn box_mean_running<R: FnMut(usize, &mut [f32])>(
 /// Where a measure is evaluated: the `stride` × `stride` blocks of a `width` × `height`
 /// frame (those at the right and bottom may be partial), each measured over the window of
 /// whole blocks about it ([`focus_measure_on_grid`]) and standing at its centre. Stride 1 is
-/// every pixel.
+/// every pixel (docs/design.md#sample-grid).
 ///
 /// A wide focus window's measure is smooth at the scale of the window, so its curves and
 /// their peaks need not be followed at every pixel: at 24 MP (r = 25, a 51-pixel window)
@@ -1246,7 +1247,8 @@ unsafe fn segment_sums_avx2(
     _mm256_storeu_pd(sums.as_mut_ptr(), s);
 }
 
-/// Focus-measure operators (Pertuz et al. 2013 names), each aggregated by a box mean.
+/// Focus-measure operators (Pertuz et al. 2013 names), each aggregated by a box mean
+/// (docs/design.md#focus-measure).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Operator {
     /// GLVA: local variance of Y over the window.
@@ -1279,17 +1281,19 @@ impl Operator {
     }
 }
 
-/// Window radius that scales with resolution: about 1/160 of the shorter side, at least 2
-/// (a 5×5 window), so that the window covers a similar share of the blur at any size.
+/// Window radius that scales with resolution (docs/design.md#focus-measure): about 1/160
+/// of the shorter side, at least 2 (a 5×5 window), so that the window covers a similar
+/// share of the blur at any size.
 pub fn auto_radius(width: usize, height: usize) -> usize {
     (width.min(height) as f64 / 160.0).round().max(2.0) as usize
 }
 
-/// How `op`'s windowed measure of a texture scales with the image's magnification m: as
-/// m^−p. A derivative of an image shrunk by m grows by 1/m, so the squared gradient (TENG)
-/// goes as m^−2, the modified Laplacian (SML) as m^−2 and its square (LAPM) as m^−4; the
-/// gray-level variance over a fixed window changes only with the texture's spectrum (0).
-/// Focus breathing shrinks the far steps' images, so their measures are multiplied by m^p.
+/// How `op`'s windowed measure of a texture scales with the image's magnification m
+/// (docs/design.md#magnification): as m^−p. A derivative of an image shrunk by m grows by
+/// 1/m, so the squared gradient (TENG) goes as m^−2, the modified Laplacian (SML) as m^−2
+/// and its square (LAPM) as m^−4; the gray-level variance over a fixed window changes only
+/// with the texture's spectrum (0). Focus breathing shrinks the far steps' images, so
+/// their measures are multiplied by m^p.
 pub fn magnification_exponent(op: Operator) -> i32 {
     match op {
         Operator::GrayLevelVariance => 0,
@@ -1303,7 +1307,7 @@ pub fn magnification_exponent(op: Operator) -> i32 {
 /// are broader and flatter than a squared Laplacian's, their contrast (peak over mean) far
 /// lower for the same depth precision. Tenengrad's value was chosen on the robustness
 /// suite's one-aperture cells (`eval --suite`; docs/robustness.md), where smaller values flag
-/// most pixels whose depth is right.
+/// most pixels whose depth is right. See docs/design.md#credibility.
 pub fn single_curve_scale(op: Operator) -> f32 {
     match op {
         Operator::Tenengrad => 16.0,
@@ -1442,7 +1446,7 @@ pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
 }
 
 /// [`focus_measure`] at the points of `grid` only (a plane of its size): the full measure's
-/// values there, bit for bit.
+/// values there, bit for bit (docs/design.md#focus-measure, #sample-grid).
 pub fn focus_measure_on_grid(y: &Plane, op: Operator, radius: usize, grid: SampleGrid) -> Plane {
     assert_eq!((grid.width, grid.height), (y.width, y.height), "grid size");
     let w = y.width;

@@ -1,4 +1,4 @@
-//! Fusion of the per-aperture peaks (thesis eq. 28, 36; DESIGN.md §2 step 4):
+//! Fusion of the per-aperture peaks (thesis eq. 28, 36; docs/design.md#thesis-fusion):
 //! f(x) = Σ_a W_a μ_a(x) / Σ_a W_a, with the thesis weights W_a = 1/a (a = 1 for the widest
 //! aperture). Units: focus steps.
 
@@ -44,12 +44,13 @@ pub fn fuse(mus: &[Plane], weights: &[f32]) -> Plane {
 }
 
 /// One row of one aperture's focus measure folded into the dual method's per-step state:
-/// `combined += w_a · v` (the aperture-weighted curve, DESIGN.md §3), the aperture's running
-/// argmax over focus steps (`ap_best`, `ap_k`: the thesis's credibility spread), and the
-/// step's best aperture (`step_best`, `step_a`: where the all-in-focus colour comes from).
-/// Selects without branches, so the row vectorises; a NaN measure changes no maximum. With
-/// AVX2, eight pixels at a time by intrinsics ([`fold_lanes_avx2`]): the same row compiled
-/// for AVX2 by [`crate::avx2_kernel`] took 3× as long (the u16 selects mixed with f32 lanes).
+/// `combined += w_a · v` (the aperture-weighted curve, docs/design.md#combined-curve), the
+/// aperture's running argmax over focus steps (`ap_best`, `ap_k`: the thesis's credibility
+/// spread), and the step's best aperture (`step_best`, `step_a`: where the all-in-focus
+/// colour comes from). Selects without branches, so the row vectorises; a NaN measure changes
+/// no maximum. With AVX2, eight pixels at a time by intrinsics ([`fold_lanes_avx2`]): the
+/// same row compiled for AVX2 by [`crate::avx2_kernel`] was much slower (the u16 selects
+/// mixed with f32 lanes; docs/performance.md#kernels).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn fold_aperture_row(
@@ -91,7 +92,7 @@ pub fn fold_aperture_row(
     }
     // Whole lanes, then the rest: the two calls are written out, since one closure serving
     // both is not inlined per call and the fixed-width lanes then lose their vectorisation
-    // (measured: +0.5 s of CPU on 340 frames).
+    // (docs/performance.md#kernels).
     let full = n - n % L;
     #[cfg(target_arch = "x86_64")]
     let start = if crate::simd::has_avx2() {
@@ -139,7 +140,7 @@ pub fn fold_aperture_row(
 /// an addition; `>` false for NaN), the u16 selects on the f32 comparison's mask packed to 16
 /// bits. The maxima are `vmaxps(v, best)`, which is `v > best ? v : best` to the bit (NaN and
 /// signed zeros included): written as a select, the compiler makes it a masked store, which
-/// on this AMD EPYC took the fold from 140 to 370 µs a 720×480 frame.
+/// is slow on AMD's cores (docs/performance.md#kernels).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn fold_lanes_avx2(

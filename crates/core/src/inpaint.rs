@@ -1,5 +1,5 @@
-//! Laplace (harmonic) inpainting (thesis §2.4.2, §3.2.6; DESIGN.md §2 step 6): on the
-//! unreliable set D solve Δu = 0 with u = f on ∂D, using the 5-point Laplacian with
+//! Laplace (harmonic) inpainting (thesis §2.4.2, §3.2.6; docs/design.md#thesis-inpainting):
+//! on the unreliable set D solve Δu = 0 with u = f on ∂D, using the 5-point Laplacian with
 //! reflecting (Neumann) image borders. The linear system over the unknown pixels is
 //! symmetric positive definite wherever a hole touches a known pixel, and is solved by
 //! Jacobi-preconditioned conjugate gradients in f64. Units: those of `f` (focus steps).
@@ -266,7 +266,7 @@ impl Default for EdgeAwareParams {
 /// level's solution, so CG only has to remove fine-scale error (O(pixels) overall).
 const COARSEST_WIDTH: usize = 256;
 
-/// Confidence-weighted, edge-aware fill: minimises
+/// Confidence-weighted, edge-aware fill (docs/design.md#fill): minimises
 /// Σ_i c_i (u_i − f_i)² + α Σ_{i~j} w_ij (u_i − u_j)², w_ij = exp(−‖I_i − I_j‖² / (3σ²)),
 /// with the guide image I (the all-in-focus colour), so that values spread along surfaces and
 /// stop at image edges, where depth edges are. c_i = 0 marks a pixel to fill. The normal

@@ -1,7 +1,8 @@
-//! Luminance and its normalisation across the sequence (thesis §3.2.2, eq. 17; DESIGN.md §2
-//! step 1). Luma uses BT.601 weights with no offset, Y = 0.299 R + 0.587 G + 0.114 B on
-//! channels scaled to [0, 1]; each frame is then scaled so that its mean equals the mean of
-//! the reference frame (focus step 0, widest aperture), undoing Av-mode exposure jitter.
+//! Luminance and its normalisation across the sequence (thesis §3.2.2, eq. 17;
+//! docs/design.md#luminance). Luma uses BT.601 weights with no offset,
+//! Y = 0.299 R + 0.587 G + 0.114 B on channels scaled to [0, 1]; each frame is then
+//! scaled so that its mean equals the mean of the reference frame (focus step 0, widest
+//! aperture), undoing Av-mode exposure jitter.
 
 /// BT.601 luma weights of R, G and B (also JPEG's Y; the decoders use them).
 pub const W_R: f32 = 0.299;
@@ -22,8 +23,8 @@ pub fn luma_from_rgb8(rgb: &[u8]) -> Vec<f32> {
 }
 
 /// Mean of a luma plane, accumulated in f64 over eight lanes (so that it vectorises; a
-/// single running sum is a chain of dependent additions, ~4 cycles a pixel): [`LumaSum`]
-/// over the whole plane.
+/// single running sum is a chain of dependent additions: docs/performance.md#kernels):
+/// [`LumaSum`] over the whole plane.
 pub fn mean_luma(y: &[f32]) -> f64 {
     let mut sum = LumaSum::new();
     sum.add(y);

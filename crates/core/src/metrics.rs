@@ -1,4 +1,5 @@
-//! Accuracy metrics (DESIGN.md §6) of an estimated focus-index map against ground truth.
+//! Accuracy metrics (docs/design.md#metrics) of an estimated focus-index map against ground
+//! truth.
 //!
 //! - focus-step errors: |d − d*| where both are continuous focus indices, which are linear in
 //!   dioptres between the steps, so an error of 1 is one focus step measured in dioptres;
@@ -233,8 +234,8 @@ mod tests {
     }
 }
 
-/// How well a credibility map ranks the errors (DESIGN.md §6), and how well the unreliable
-/// mask catches the initial map's gross errors.
+/// How well a credibility map ranks the errors (docs/design.md#metrics), and how well the
+/// unreliable mask catches the initial map's gross errors.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct ConfidenceMetrics {
     /// Sparsification: MAE (focus steps) of the pixels left after removing the given share

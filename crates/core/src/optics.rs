@@ -1,4 +1,4 @@
-//! Thin-lens optics (thesis §1.2, DESIGN.md §2 step 9). SI units throughout: metres for
+//! Thin-lens optics (thesis §1.2, docs/design.md#metres). SI units throughout: metres for
 //! lengths, dioptres (1/m) for inverse distances; `f_number` is the dimensionless N.
 //!
 //! - thin lens: 1/f = 1/u + 1/v (u object distance, v image distance);

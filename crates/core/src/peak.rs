@@ -1,4 +1,5 @@
-//! Per-aperture focus peak (thesis §3.2.4; DESIGN.md §2 step 3), streamed over the focus steps.
+//! Per-aperture focus peak (thesis §3.2.4; docs/design.md#thesis-peak), streamed over the focus
+//! steps.
 //!
 //! For each pixel and aperture the tracker keeps the running argmax k* of the focus function
 //! F_k and the values at k*−1, k*, k*+1, updated in place as the frames of that aperture
@@ -254,11 +255,11 @@ pub struct GaussianFit {
     pub residual: f32,
 }
 
-/// Weighted least-squares Gaussian through samples `(t, F)` around the argmax at offset 0:
-/// a parabola a + b·t + c·t² fitted to ln F with weights F² (Guo 2011's weighting, which
-/// trusts the peak over the noisy tails). Falls back to the 3-point rule when fewer than
-/// three samples exist and to t = 0 when the parabola is not concave. The mean is clamped to
-/// [−1, 1] around the argmax.
+/// Weighted least-squares Gaussian (docs/design.md#fit) through samples `(t, F)` around the
+/// argmax at offset 0: a parabola a + b·t + c·t² fitted to ln F with weights F² (Guo 2011's
+/// weighting, which trusts the peak over the noisy tails). Falls back to the 3-point rule
+/// when fewer than three samples exist and to t = 0 when the parabola is not concave. The
+/// mean is clamped to [−1, 1] around the argmax.
 pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
     fit_window(samples, true)
 }
@@ -455,9 +456,9 @@ impl<const HALF: usize> CurveRow<'_, HALF> {
     /// The row then expects the next step: a caller may feed several steps to a row while it
     /// is in cache, and then calls [`CurveTracker::finish_step`] once per step.
     /// With AVX2 and HALF = 2 (the pipeline's), whole lanes of eight by intrinsics
-    /// ([`step_lanes_half2_avx2`]): criterion `curve tracker update 720x480`, 3 rounds
-    /// alternating, 430–496 → 240–271 µs. (The same source compiled for AVX2 ran 8–10 %
-    /// slower: the compiler made its selects masked stores, slow on AMD's cores.)
+    /// ([`step_lanes_half2_avx2`]; criterion `curve tracker update 720x480`,
+    /// docs/performance.md#kernels). (The same source compiled for AVX2 was slower: the
+    /// compiler made its selects masked stores, slow on AMD's cores.)
     pub fn step_row(&mut self, values: &[f32], peaked: &mut [bool]) {
         let n = values.len();
         let k = self.k;
@@ -722,9 +723,10 @@ crate::avx2_kernel! {
         }
 }
 
-/// Running per-pixel state for a windowed Gaussian fit of one focus curve: the argmax, the
-/// `HALF` samples before and after it, and the curve's sum (for its mean level). Memory is
-/// (2 + 3·HALF + 1) values per pixel, independent of the number of focus steps.
+/// Running per-pixel state for a windowed Gaussian fit (docs/design.md#fit) of one focus
+/// curve: the argmax, the `HALF` samples before and after it, and the curve's sum (for its
+/// mean level). Memory is (2 + 3·HALF + 1) values per pixel, independent of the number of
+/// focus steps.
 #[derive(Clone, Debug)]
 pub struct CurveTracker<const HALF: usize> {
     pub width: usize,

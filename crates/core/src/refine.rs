@@ -1,4 +1,5 @@
-//! Edge-aware weighted median of the measured depth, guided by the all-in-focus colour.
+//! Edge-aware weighted median of the measured depth, guided by the all-in-focus colour
+//! (docs/design.md#median).
 //!
 //! A windowed focus measure lends a textured foreground's energy to the background pixels
 //! within its window (and its defocus blur to a few more), so those pixels take the

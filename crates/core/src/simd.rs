@@ -12,12 +12,12 @@
 //! is compiled for AVX2 only where it is inlined into it (`#[inline(always)]` helpers and
 //! nested functions; a closure is compiled apart unless the compiler inlines it).
 //!
-//! Wider is not always faster: each kernel was timed both ways (one thread, alternating).
-//! TV's rows, the focus measure's, the resampler's, the lane fit and the luma sums gained
-//! (TV 1.78 → 0.80 ns a pixel and iteration at 720×480); the pyramid's halving gained nothing,
-//! so it stays as it is. The aperture fold took 3× as long and the curve tracker's step 8–10 %
-//! longer: the compiler made their selects masked stores (`vmaskmovps`, `vpmaskmovd`), which
-//! are slow on AMD's cores. Both now have intrinsics of their own (`fusion::fold_lanes_avx2`,
+//! Wider is not always faster: each kernel was timed both ways (one thread, alternating;
+//! docs/performance.md#kernels). TV's rows, the focus measure's, the resampler's, the lane
+//! fit and the luma sums gained; the pyramid's halving gained nothing, so it stays as it is.
+//! The aperture fold and the curve tracker's step got slower: the compiler made their
+//! selects masked stores (`vmaskmovps`, `vpmaskmovd`), which are slow on AMD's cores. Both
+//! now have intrinsics of their own (`fusion::fold_lanes_avx2`,
 //! `peak::step_lanes_half2_avx2`), whose maxima are `vmaxps` and whose other selects blend a
 //! value the compiler cannot see through (an empty `asm!`). A kernel's AVX2 copy should be
 //! checked for masked stores (`objdump -d`); bit operations alone do not always avoid them.

@@ -1,5 +1,5 @@
 //! Depth for textureless regions from their own outline (dual method, beyond the thesis,
-//! whose chapter 4 names low texture as one of its failures).
+//! whose chapter 4 names low texture as one of its failures; docs/design.md#textureless).
 //!
 //! A region without texture has no focus measure of its own: its pixels are unreliable and
 //! the fill gives them the depth of whatever borders them. Its border is misleading in two

@@ -1,6 +1,7 @@
-//! Total-variation regularisation (thesis §3.2.5, eq. 28–35; DESIGN.md §2 step 7): the ROF
-//! model min_d TV(d) + (1/2λ)∫(u − d)², λ = 1/(2 β Σ_a W_a), solved with Chambolle's (2004)
-//! dual projection p ← (p + τ∇(div p − u/λ)) / (1 + τ|∇(div p − u/λ)|), d = u − λ div p.
+//! Total-variation regularisation (thesis §3.2.5, eq. 28–35; docs/design.md#thesis-tv): the
+//! ROF model min_d TV(d) + (1/2λ)∫(u − d)², λ = 1/(2 β Σ_a W_a), solved with Chambolle's
+//! (2004) dual projection p ← (p + τ∇(div p − u/λ)) / (1 + τ|∇(div p − u/λ)|),
+//! d = u − λ div p.
 //! Forward differences for ∇ (zero across the last row/column) and the adjoint backward
 //! differences for div, as in Chambolle's paper. Units: those of `u` (focus steps).
 
@@ -285,8 +286,9 @@ pub fn weighted_rof_energy(d: &Plane, u: &Plane, weights: &[f32], lambda: f32) -
 /// Rows a band of [`rof_weighted`]'s sweep holds.
 const TV_BAND_ROWS: usize = 32;
 
-/// Pixel-weighted ROF, min_d TV(d) + Σ cᵢ (dᵢ − uᵢ)² / (2λ) with cᵢ ≥ 0, by Chambolle and
-/// Pock's (2011) primal–dual algorithm (σ = τ = 1/√8 at the start, so στ‖∇‖² ≤ 1):
+/// Pixel-weighted ROF (docs/design.md#weighted-tv), min_d TV(d) + Σ cᵢ (dᵢ − uᵢ)² / (2λ)
+/// with cᵢ ≥ 0, by Chambolle and Pock's (2011) primal–dual algorithm (σ = τ = 1/√8 at the
+/// start, so στ‖∇‖² ≤ 1):
 /// p ← Π_{|p|≤1}(p + σ∇d̄), dₙ₊₁ = (dₙ + τ div p + (τcᵢ/λ) uᵢ) / (1 + τcᵢ/λ),
 /// d̄ = dₙ₊₁ + θ(dₙ₊₁ − dₙ), accelerated when every weight is positive.
 /// A pixel of weight 0 is free: TV alone decides it. Zero weights make the dual unbounded, so

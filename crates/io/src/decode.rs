@@ -717,7 +717,8 @@ fn to_frame(
     let colour = channels >= 3;
     let mut mean = None;
     // Reserved only by the paths that push into them: the common ones take buffers of their
-    // own (a reservation they replaced was a 96 + 72 MB mapping a 24 MP frame, never used).
+    // own (a reservation here would map a frame's luma and colour and never use them;
+    // docs/performance.md#allocator).
     let (mut luma, mut rgb) = (Vec::new(), Vec::new());
     let reserve = |luma: &mut Vec<f32>, rgb: &mut Vec<u8>| {
         luma.reserve_exact(n);

@@ -5,21 +5,19 @@
 //! component, other sampling factors, corrupt or truncated data) is left to zune-jpeg
 //! ([`Skip`]), which also keeps the last word on every error message.
 //!
-//! Why a decoder of our own: entropy decoding was a third of the whole process's CPU on a
-//! dual bracketing, and most frames are only read for their luma. Three things make this
-//! one faster than zune-jpeg's byte-at-a-time bit reader (0.6× its time for the luma, 0.7×
-//! for the colour, on the bench's frames):
+//! Why a decoder of our own: entropy decoding was a large share of the whole process's CPU
+//! on a dual bracketing, and most frames are only read for their luma. Three things make
+//! this one faster than zune-jpeg's byte-at-a-time bit reader (docs/performance.md#decoding):
 //!
 //! - The scan's entropy-coded data is first copied without its stuffed zero bytes, split at
 //!   the restart markers (one `memchr` pass). The bit reader then refills 56 bits at a time
 //!   with one unaligned big-endian load and no per-byte test ("variant 4" of F. Giesen's
 //!   "Reading bits in far too many ways"), and two AC symbols share a refill.
 //! - One table read gives a whole AC coefficient (run, value, length) when its code and
-//!   value bits fit in 10 bits, and the next one too when it fits in the bits left (a
-//!   quarter fewer reads than coefficients on the bench's frames); an end of block or a run
-//!   of zeros takes the same path. (Tables of 9 or 11 bits, whole DC differences, and a
-//!   several-coefficient table for the chroma blocks that are only read past measured no
-//!   faster.)
+//!   value bits fit in 10 bits, and the next one too when it fits in the bits left (fewer
+//!   reads than coefficients); an end of block or a run of zeros takes the same path.
+//!   (Tables of 9 or 11 bits, whole DC differences, and a several-coefficient table for the
+//!   chroma blocks that are only read past were no faster: docs/performance.md#decoding.)
 //! - For the luma alone, the chroma blocks are only walked through (their symbols decoded,
 //!   never stored, dequantised or transformed).
 //!

@@ -77,7 +77,7 @@ pub fn write_tiff_f32(path: &Path, plane: &Plane) -> Result<(), IoError> {
 
 /// Encodes a PNG of `data` (whole rows of samples) into `out`. The fast compression
 /// (fdeflate) needs the whole image at once: the png crate's stream writer would deflate row
-/// by row with zlib's level 1, three times slower.
+/// by row with zlib's level 1, much slower (docs/performance.md#outputs).
 fn encode_png<W: Write>(
     path: &Path,
     out: W,

@@ -1,6 +1,6 @@
-//! The second look at textureless regions (docs/design.md): the band along their outline
-//! measured again from the widest apertures' colour responses, summed per focus step and
-//! warped by the step's registration as in the focus pass.
+//! The second look at textureless regions (docs/design.md#textureless): the band along
+//! their outline measured again from the widest apertures' colour responses, summed per
+//! focus step and warped by the step's registration as in the focus pass.
 
 use std::time::Instant;
 

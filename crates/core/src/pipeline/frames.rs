@@ -55,8 +55,8 @@ pub(crate) fn stream_frames<T: Send>(
     let order = frame_order(n, m, narrowest_first);
     let order = &order[1..];
     // The reference frame is measured while the next frame decodes (its decoding does not
-    // need the reference's mean, only its normalisation does): at 24 MP one core was
-    // otherwise idle for a frame's decoding at the start.
+    // need the reference's mean, only its normalisation does): else one core idles for a
+    // frame's decoding at the start (docs/performance.md#streaming).
     let (first, next) = rayon::join(
         || -> Result<_, PipelineError> {
             let first = load(0, 0)?;
@@ -105,8 +105,8 @@ pub const IN_FLIGHT_BYTES: usize = 256 << 20;
 
 /// Frames of `size` measured but not yet consumed, at most: `frames_in_flight`, fewer where
 /// they would hold more than [`IN_FLIGHT_BYTES`], and not fewer than the threads (each
-/// decodes one). At 24 MP, 2 on 2 cores instead of 4, which in 3 + 3 runs alternating took
-/// the peak from 2520–2591 MB to 2385 MB, and the CPU time from 16.4–16.8 s to 15.9–16.0 s.
+/// decodes one). At 24 MP that is one a thread, which lowers both the peak memory and the
+/// CPU time (docs/performance.md#24mp).
 fn in_flight(frames_in_flight: usize, (w, h): (usize, usize)) -> usize {
     let frame_bytes = (w * h).saturating_mul(7).max(1);
     let threads = rayon::current_num_threads().max(1);

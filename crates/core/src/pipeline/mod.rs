@@ -1,7 +1,8 @@
-//! The whole depth pipeline (docs/design.md, steps 1–9) over a [`FrameSource`], streaming:
-//! each frame is decoded once for the depth, frames are measured in parallel with a bound on
-//! those in flight ([`crate::stream`]), and the per-pixel peak state is updated in place in
-//! focus order, so memory is O(apertures × pixels), independent of the number of focus steps.
+//! The whole depth pipeline (docs/design.md#data-flow; the methods: #thesis, #dual) over a
+//! [`FrameSource`], streaming: each frame is decoded once for the depth, frames are measured
+//! in parallel with a bound on those in flight ([`crate::stream`]), and the per-pixel peak
+//! state is updated in place in focus order, so memory is O(apertures × pixels), independent
+//! of the number of focus steps.
 //!
 //! - [`params`]: every parameter and default;
 //! - `frames`: the frames streamed once, normalised, measured in parallel, consumed in order;
@@ -54,8 +55,8 @@ pub trait Progress: Sync {
 /// Parts of the result handed to [`Progress::ready`] as soon as they are final. The large
 /// ones are shared, not copied: a receiver that keeps one (to write it while the run goes
 /// on) drops it when done, and the result then takes it back without a copy (else, still
-/// shared when the run ends, the result gets a copy: at 24 MP these copies were 168 MB of
-/// fresh pages on the way).
+/// shared when the run ends, the result gets a copy, fresh pages on the way at large
+/// frames; docs/performance.md#24mp).
 #[derive(Clone, Debug)]
 #[non_exhaustive]
 pub enum Ready<'a> {
@@ -67,8 +68,8 @@ pub enum Ready<'a> {
     },
     /// After the fit: [`DepthResult::credibility`].
     Credibility(Arc<Plane>),
-    /// Once final (large frames: after the fit; else after the regularisation's median):
-    /// [`DepthResult::initial`].
+    /// Once final (large frames: after the fit; else after the regularisation, the map being
+    /// the one through its edge-aware median): [`DepthResult::initial`].
     Initial(Arc<Plane>),
 }
 
@@ -90,22 +91,27 @@ pub struct DepthResult {
     pub n_apertures: usize,
     /// μ_a per aperture (focus steps).
     pub aperture_peaks: Vec<Plane>,
-    /// Step 4: fused initial map f (the dual method: the fit through the edge-aware median).
+    /// The measured map, focus steps: the thesis's fused map f
+    /// (docs/design.md#thesis-fusion); the default method's fit (#fit), within the working
+    /// resolution after the textureless pass and the edge-aware median, above it the fit
+    /// alone.
     pub initial: Plane,
-    /// Step 5: credibility c (focus steps, lower is better).
+    /// Credibility c (focus steps, lower is better; docs/design.md#thesis-credibility,
+    /// #credibility).
     pub credibility: Plane,
-    /// Step 5: c > T.
+    /// c > T (docs/design.md#threshold): the pixels the fill gives a depth to.
     pub unreliable: Vec<bool>,
-    /// Step 6.
+    /// After the fill (docs/design.md#thesis-inpainting, #fill), focus steps.
     pub inpainted: Plane,
-    /// Step 7: the final focus-index map d.
+    /// The final focus-index map d (docs/design.md#thesis-tv, #weighted-tv), focus steps.
     pub focus_index: Plane,
-    /// Step 9: metres, when the focus distances are known; NaN where out of range.
+    /// Metres (docs/design.md#metres), when the focus distances are known; NaN where out of
+    /// range.
     pub depth_m: Option<Plane>,
     /// Per pixel [`crate::inspect::IN_RANGE`], `NEARER` (than the nearest focus step) or
     /// `BEYOND` (the last step or the widest aperture's hyperfocal distance).
     pub range: Vec<u8>,
-    /// Step 8.
+    /// The all-in-focus image (docs/design.md#thesis-all-in-focus, #all-in-focus).
     pub all_in_focus: RgbImage,
     /// The frame each all-in-focus pixel came from: k · n_apertures + a. (The dual method
     /// takes that frame's luma and the chroma of the same step's narrowest aperture.)
@@ -215,8 +221,9 @@ pub(crate) fn check_rows(
     Ok(())
 }
 
-/// Step 9 and the valid range: metres (NaN where out of range) when the focus distances are
-/// known, and the range mask (from the focus index alone when they are not).
+/// Metres and the valid range (docs/design.md#metres): metres (NaN where out of range) when
+/// the focus distances are known, and the range mask (from the focus index alone when they
+/// are not).
 pub(crate) fn metres(
     source: &dyn FrameSource,
     initial: &Plane,

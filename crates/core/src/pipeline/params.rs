@@ -13,15 +13,15 @@ pub use crate::tv::UNRELIABLE_WEIGHT;
 /// Which depth method to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Method {
-    /// The thesis method exactly (docs/design.md, "The thesis method").
+    /// The thesis method exactly (docs/design.md#thesis).
     Thesis,
-    /// Beyond the thesis (docs/design.md, "The default method"): one focus curve per pixel
-    /// combining all apertures, a scalable focus operator and window, a windowed weighted
-    /// Gaussian fit, a credibility from the apertures' peaks weighed by what each sees, and
-    /// the all-in-focus image gathered in the same pass (luma of the aperture with the largest
-    /// measure, chroma of the step's narrowest aperture); then textureless regions re-measured
-    /// along their outline, the edge-aware median, the confidence-weighted edge-aware fill and
-    /// the pixel-weighted TV.
+    /// Beyond the thesis (docs/design.md#dual): one focus curve per pixel combining all
+    /// apertures, a scalable focus operator and window, a windowed weighted Gaussian fit, a
+    /// credibility from the apertures' peaks weighed by what each sees, and the all-in-focus
+    /// image gathered in the same pass (luma of the aperture with the largest measure, chroma
+    /// of the step's narrowest aperture); then textureless regions re-measured along their
+    /// outline, the edge-aware median, the confidence-weighted edge-aware fill and the
+    /// pixel-weighted TV.
     #[default]
     Dual,
 }
@@ -49,23 +49,35 @@ impl Method {
 /// in [`DualParams`] (the thesis method ignores them).
 #[derive(Clone, Debug, PartialEq)]
 pub struct DepthParams {
+    /// Which method runs; the parameters below that one method alone reads say so.
     pub method: Method,
-    /// Step 1: scale each frame's luma to the reference frame's mean.
+    /// Luminance normalisation (docs/design.md#luminance): scale each frame's luma to the
+    /// reference frame's mean.
     pub normalise_luminance: bool,
-    /// Step 2, thesis method: the gray-level-variance and mean-filter windows.
+    /// The thesis method's focus measure (docs/design.md#thesis-focus-measure): the
+    /// gray-level-variance and mean-filter windows.
     pub focus: FocusMeasureParams,
-    /// Step 4: W_a.
+    /// The aperture weights W_a: of the thesis's fusion (docs/design.md#thesis-fusion) and of
+    /// the default method's combined curve (#combined-curve).
     pub weights: ApertureWeights,
-    /// Step 5: T, in focus steps of the method's credibility.
+    /// The threshold T, in focus steps of the method's credibility: a pixel above it is
+    /// unreliable (docs/design.md#thesis-credibility, #threshold).
     pub credibility_threshold: f32,
-    /// Step 7: β (thesis: λ = 1/(2 β Σ W_a); dual: λ = 1/(2 β), see [`DepthParams::rof`]).
+    /// The TV's fidelity trade-off β: λ = 1/(2 β Σ W_a) for the thesis
+    /// (docs/design.md#thesis-tv), λ = 1/(2 β) with per-pixel weights for the default method
+    /// (#weighted-tv); see [`DepthParams::rof`].
     pub beta: f32,
-    /// Step 7: τ, tolerance and iteration cap (λ comes from β unless `lambda` is set).
+    /// Chambolle's time step τ (the thesis's TV solver; the weighted solver sets its own).
     pub tv_tau: f32,
+    /// When the TV stops, focus steps: Chambolle's normalised duality gap below it, or the
+    /// weighted solver's largest change over the last 10 iterations.
     pub tv_tolerance: f32,
+    /// The TV's iteration cap.
     pub tv_max_iterations: usize,
+    /// λ itself, in place of the one β gives.
     pub lambda: Option<f32>,
-    /// Step 6 solver (the thesis's Laplace fill).
+    /// The Laplace fill's solver (docs/design.md#thesis-inpainting): the thesis's fill, and
+    /// the default method's with [`DualParams::edge_aware_fill`] off.
     pub inpaint: InpaintParams,
     /// Frames measured but not yet consumed, at most (bounded memory: this many focus-measure
     /// planes in flight). Large frames have fewer (see [`super::IN_FLIGHT_BYTES`]).
@@ -138,11 +150,12 @@ pub const DUAL_THRESHOLD: f32 = 2.5;
 
 /// Default [`DualParams::edge_response_budget`]: 47 MB for 34 steps of 720×480; at 1440×960
 /// the responses would cost more in fresh pages than decoding the frames again
-/// (docs/performance.md).
+/// (docs/performance.md#streaming).
 pub const EDGE_RESPONSE_BUDGET: usize = 64 << 20;
 
 /// Default [`DualParams::held_steps_budget`]: at 720 × 480 with ten apertures a step counts
-/// 13.5 MB, so one step is held (docs/performance.md).
+/// 13.5 MB, so one step is held; more held steps gathered no faster and peaked higher
+/// (docs/performance.md#colour-gather).
 pub const HELD_STEPS_BUDGET: usize = 24 << 20;
 
 impl Default for DualParams {

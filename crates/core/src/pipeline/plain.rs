@@ -76,8 +76,8 @@ pub(super) fn plain_steps_pass(steps: &[PlainStep], tracker: &mut CurveTracker<F
 /// Steps of a plain focus stack whose colour is held after their pass before it is
 /// gathered: a pixel whose curve peaks anew within them takes the later step's colour
 /// without gathering the earlier one. Each held step costs a frame's colour (72 MB at 24 MP);
-/// 4 rather than 2 gathers fewer colours that a later peak overwrites (24 MP, 2 rounds of 4
-/// runs: wall −1 to −5 %, CPU −1 to −5 %, peak +44 to +110 MB; 8 no better).
+/// 4 rather than 2 gathers fewer colours that a later peak overwrites, and 8 are no better
+/// (docs/performance.md#colour-gather).
 pub(super) const HELD_STEPS: usize = 4;
 
 /// Steps of a plain focus stack fed to the tracker in one pass over its state.

@@ -1,5 +1,6 @@
-//! Steps 6–7: the unreliable pixels filled, then the TV (ROF) regularisation; the dual
-//! method's edge-aware median before them.
+//! The unreliable pixels filled, then the TV (ROF) regularisation
+//! (docs/design.md#thesis-inpainting, #thesis-tv); the dual method's edge-aware median
+//! before them (#median, #fill, #weighted-tv).
 
 use std::time::Instant;
 
@@ -10,7 +11,8 @@ use crate::tv::{confidence_weights, rof_chambolle, rof_weighted, RofParams, RofR
 
 use super::{DepthParams, Progress};
 
-/// Steps 5–7 and 9, shared by the methods: unreliable mask → Laplace inpainting → ROF → metres.
+/// The fill and the TV, shared by the methods (docs/design.md#thesis-inpainting, #thesis-tv,
+/// #fill, #weighted-tv): their maps and their reports.
 pub(super) struct Regularised {
     pub(super) inpainted: Plane,
     pub(super) focus_index: Plane,
@@ -67,10 +69,10 @@ pub(super) fn regularise(
     }
 }
 
-/// Steps 5–7 of the dual method on one resolution: the edge-aware median of the measured
-/// depth (where `confidence` > 0) with `median`'s window, the confidence-weighted edge-aware
-/// fill, and the (pixel-weighted) ROF. Returns the refined measured map and the regularised
-/// maps.
+/// The dual method's regularisation on one resolution (docs/design.md#median, #fill,
+/// #weighted-tv): the edge-aware median of the measured depth (where `confidence` > 0) with
+/// `median`'s window, the confidence-weighted edge-aware fill, and the (pixel-weighted)
+/// ROF. Returns the refined measured map and the regularised maps.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn dual_regularise(
     initial: Plane,

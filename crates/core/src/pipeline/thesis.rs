@@ -1,4 +1,4 @@
-//! The thesis method, exactly (docs/design.md, "The thesis method").
+//! The thesis method, exactly (docs/design.md#thesis).
 
 use std::time::Instant;
 
@@ -19,7 +19,7 @@ use super::frames::stream_frames;
 use super::regularise::{regularise, Fill};
 use super::{check_size, metres, DepthParams, DepthResult, PipelineError, Progress};
 
-/// The thesis method, exactly (DESIGN.md §2).
+/// The thesis method, exactly (docs/design.md#thesis).
 pub(crate) fn thesis_pipeline(
     source: &dyn FrameSource,
     params: &DepthParams,
@@ -30,7 +30,8 @@ pub(crate) fn thesis_pipeline(
     let mut timings = Vec::new();
     let t0 = Instant::now();
 
-    // Steps 1–3, streaming.
+    // Luminance, focus measure and peaks (docs/design.md#luminance, #thesis-focus-measure,
+    // #thesis-peak), streaming.
     progress.stage("focus measure", (n * m) as u64);
     let mut trackers: Vec<PeakTracker> = (0..m).map(|_| PeakTracker::new(w, h)).collect();
     let mut samples = FocusSamples::new(w, h, n, m, params.inspect_samples);
@@ -54,7 +55,8 @@ pub(crate) fn thesis_pipeline(
         t0.elapsed().as_secs_f64(),
     ));
 
-    // Steps 3–5.
+    // The peaks' Gaussians, the fusion and the credibility (docs/design.md#thesis-peak,
+    // #thesis-fusion, #thesis-credibility).
     let t = Instant::now();
     let aperture_peaks: Vec<Plane> = trackers
         .par_iter()
@@ -76,7 +78,7 @@ pub(crate) fn thesis_pipeline(
         t.elapsed().as_secs_f64(),
     ));
 
-    // Steps 6–7.
+    // Fill and TV (docs/design.md#thesis-inpainting, #thesis-tv).
     let reg = regularise(
         &initial,
         &unreliable,
@@ -88,7 +90,8 @@ pub(crate) fn thesis_pipeline(
         &mut timings,
     );
 
-    // Step 8: read the colour of the needed focus steps only.
+    // All-in-focus (docs/design.md#thesis-all-in-focus): read the colour of the needed focus
+    // steps only.
     let t = Instant::now();
     let mut aif = AllInFocus::new(&reg.focus_index, n);
     let steps = aif.needed_steps(n);

@@ -79,10 +79,10 @@ impl Downsampled {
 /// `low` resampled bilinearly to `w`×`h` from `factor`×`factor` blocks, block centres aligned (the inverse of the block
 /// averaging of [`Downsampled`]), borders clamped: per output pixel
 /// a = r0[x0] + (r0[x1] − r0[x0])·tx, b likewise on r1, a + (b − a)·ty. Each low row's
-/// horizontal taps are computed once, for the `factor` or so output rows that read it (they
-/// were a gather per pixel and row: 0.2 s of CPU for the two planes of a 24 MP run), and each
-/// output row is then one blend of two such rows, the same operations, so the same bits as
-/// the per-pixel version the tests compare it with (`upsample_bilinear_plain`).
+/// horizontal taps are computed once, for the `factor` or so output rows that read it (not a
+/// gather per pixel and row, which was slow at 24 MP: docs/performance.md#regularisation),
+/// and each output row is then one blend of two such rows, the same operations, so the same
+/// bits as the per-pixel version the tests compare it with (`upsample_bilinear_plain`).
 pub(super) fn upsample_bilinear(low: &Plane, factor: usize, w: usize, h: usize) -> Plane {
     let (lw, lh) = (low.width, low.height);
     let xs: Vec<_> = (0..w).map(|x| upsample_tap(x, factor, lw)).collect();

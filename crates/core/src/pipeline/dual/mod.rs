@@ -1,6 +1,6 @@
-//! The default method (docs/design.md, "The default method"): one pass over the frames
-//! ([`pass`]), the fit and the credibility per sample point, then the textureless regions'
-//! edges and the regularisation, at full resolution or on a working grid for large frames.
+//! The default method (docs/design.md#dual): one pass over the frames ([`pass`]), the fit
+//! and the credibility per sample point, then the textureless regions' edges and the
+//! regularisation, at full resolution or on a working grid for large frames.
 
 mod pass;
 
@@ -85,8 +85,8 @@ pub(crate) fn dual_pipeline(
         },
     });
     // The frames' colour buffers are not needed after the pass (a large frame decoded again
-    // for the textureless pass takes a new one): 0.5 GB less held at 24 MP while the
-    // regularisation runs and the outputs are written.
+    // for the textureless pass takes a new one): less held while the regularisation runs and
+    // the outputs are written (docs/performance.md#24mp).
     buffers::clear_u8();
     if alignment.is_some() {
         timings.push(("alignment (in the focus pass)".to_string(), align_s));
@@ -100,8 +100,8 @@ pub(crate) fn dual_pipeline(
     let t = Instant::now();
     let (initial, credibility) =
         fit_and_credibility(&tracker, peaks, params, &scale, (w, h), (n, m));
-    // A plain stack's source frames are its curves' peaks; the tracker is unmapped while the
-    // work below goes on (70–80 ms at 24 MP).
+    // A plain stack's source frames are its curves' peaks; the tracker is unmapped on a thread
+    // of its own while the work below goes on (docs/performance.md#24mp).
     if source_frame.is_empty() {
         let mut tracker = tracker;
         source_frame = std::mem::take(&mut tracker.best_k);

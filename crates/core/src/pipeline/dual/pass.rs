@@ -336,11 +336,12 @@ impl DualPass {
                 grid_sampler: None,
             }
         });
-        // The curve tracker and the source frames (960 MB at 24 MP with several apertures,
-        // written in full) are built on a thread of their own while the first frame is read,
-        // and taken at their first use; small ones here (another thread's allocations come
-        // from a heap of its own, which the planes of the pass could not reuse). A plain
-        // stack's source frames are its tracker's peaks, taken from it after the fit.
+        // The curve tracker and the source frames (hundreds of MB at 24 MP with several
+        // apertures, written in full) are built on a thread of their own while the first
+        // frame is read, and taken at their first use; small ones here (another thread's
+        // allocations come from a heap of its own, which the planes of the pass could not
+        // reuse). A plain stack's source frames are its tracker's peaks, taken from it
+        // after the fit.
         let source_px = if m > 1 { gpx } else { 0 };
         let build = move || {
             (
@@ -366,7 +367,8 @@ impl DualPass {
         // decoded in colour. At frames within the working resolution their responses are
         // made here and summed per step (StepResponses) when those sums fit the budget; else
         // that pass decodes those frames once more. (Larger frames would pay for the block
-        // means on every frame, whether or not a region turns up.)
+        // means on every frame, whether or not a region turns up;
+        // docs/performance.md#streaming.)
         let edge_wide = if params.dual.region_edges {
             wide_apertures(source.f_numbers().as_deref(), m, &scale.edges)
         } else {
