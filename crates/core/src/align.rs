@@ -77,7 +77,7 @@ impl Similarity {
 }
 
 /// Image centre in pixel coordinates (pixel i is centred at i).
-pub fn centre(width: usize, height: usize) -> (f64, f64) {
+pub(crate) fn centre(width: usize, height: usize) -> (f64, f64) {
     ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0)
 }
 
@@ -515,7 +515,7 @@ pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
 
 /// Halves an image by 2×2 box averaging (odd last row/column dropped). Not compiled for AVX2
 /// (see [`crate::simd`]): eight-wide it was no faster (docs/performance.md#registration).
-pub fn half(p: &Plane) -> Plane {
+pub(crate) fn half(p: &Plane) -> Plane {
     let (w, h) = (p.width / 2, p.height / 2);
     // Written in full: a pooled buffer will do (at 24 MP the first level is 24 MB a frame).
     let mut out = crate::buffers::take_f32(w * h);
@@ -544,7 +544,7 @@ fn half_row(r0: &[f32], r1: &[f32], o: &mut [f32]) {
 
 /// [`half`] of the luma that `codes` code, times `scale`, with no plane of that luma: the
 /// same bits as `half(&codes.to_plane(scale))`.
-pub fn half_of_codes(codes: &LumaCodes, scale: f32) -> Plane {
+pub(crate) fn half_of_codes(codes: &LumaCodes, scale: f32) -> Plane {
     let (w, h) = (codes.width / 2, codes.height / 2);
     let mut out = crate::buffers::take_f32(w * h);
     if w > 0 {
@@ -560,7 +560,7 @@ pub fn half_of_codes(codes: &LumaCodes, scale: f32) -> Plane {
 
 /// [`downscale`] of the luma that `codes` code, times `scale`: the first level from the
 /// codes ([`half_of_codes`]).
-pub fn downscale_codes(codes: &LumaCodes, scale: f32, levels: usize) -> Plane {
+pub(crate) fn downscale_codes(codes: &LumaCodes, scale: f32, levels: usize) -> Plane {
     match levels {
         0 => codes.to_plane(scale),
         _ => (1..levels).fold(half_of_codes(codes, scale), |acc, _| {
@@ -585,7 +585,7 @@ pub fn downscale(p: &Plane, levels: usize) -> Plane {
 }
 
 /// Pyramid levels that bring `width` to at most `max_width`.
-pub fn levels_for(width: usize, max_width: usize) -> usize {
+pub(crate) fn levels_for(width: usize, max_width: usize) -> usize {
     let mut l = 0;
     while (width >> l) > max_width {
         l += 1;
@@ -675,7 +675,7 @@ impl Default for AlignParams {
 /// smoothed, with the levels' gradients (used when the frame is the moving one). Built once
 /// per frame, so a frame registered against two others is smoothed and differentiated once.
 #[derive(Clone, Debug)]
-pub struct Pyramid {
+pub(crate) struct Pyramid {
     levels: Vec<Plane>,
     gradients: Vec<(Plane, Plane)>,
 }
@@ -719,7 +719,7 @@ pub fn estimate_similarity(
 /// [`estimate_similarity`] on pyramids built with the same `min_width`, coarse to fine down
 /// to level `finest` (0: full resolution; a coarser one is a quicker, rougher estimate).
 /// The result is in full-resolution pixels either way.
-pub fn estimate_on_pyramids(
+pub(crate) fn estimate_on_pyramids(
     reference: &Pyramid,
     moving: &Pyramid,
     init: Similarity,
@@ -945,7 +945,7 @@ fn solve3(m: [[f64; 3]; 3], r: [f64; 3]) -> Option<[f64; 3]> {
 
 /// Lens-model breathing: the magnification of focus step k relative to step 0 is the ratio of
 /// image distances v_k / v_0 (thin lens), so frame k is scaled by that about the centre.
-pub fn lens_model_scales(focal_length_m: f64, focus_distances_m: &[f64]) -> Vec<f64> {
+pub(crate) fn lens_model_scales(focal_length_m: f64, focus_distances_m: &[f64]) -> Vec<f64> {
     let v = |s: f64| crate::optics::image_distance_m(focal_length_m, s);
     let v0 = v(focus_distances_m[0]);
     focus_distances_m.iter().map(|&s| v(s) / v0).collect()
@@ -953,7 +953,7 @@ pub fn lens_model_scales(focal_length_m: f64, focus_distances_m: &[f64]) -> Vec<
 
 /// Finest pyramid level of the neighbour-to-neighbour estimate in [`StepRegistration`]: it
 /// only seeds the refinement against step 0, which runs down to full resolution.
-pub const PAIR_FINEST_LEVEL: usize = 1;
+pub(crate) const PAIR_FINEST_LEVEL: usize = 1;
 
 /// Registers the focus steps to step 0 one at a time, as the frames stream in focus order,
 /// from one luma frame per step (ideally the narrowest aperture). Step k is first registered
@@ -1019,7 +1019,7 @@ impl StepRegistration {
 /// Row y of the measure `f` in the reference geometry: resampled by the step's `sampler`
 /// into `warped`, or the row itself where the step is used as it is.
 #[inline]
-pub fn reference_row<'a>(
+pub(crate) fn reference_row<'a>(
     f: &'a Plane,
     sampler: Option<&Resampler>,
     y: usize,

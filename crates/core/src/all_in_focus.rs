@@ -25,7 +25,7 @@ pub fn source_step(d: f32, n_focus: usize) -> usize {
 
 /// Running composition.
 #[derive(Clone, Debug)]
-pub struct AllInFocus {
+pub(crate) struct AllInFocus {
     step: Vec<u32>,
     best: Vec<f32>,
     pub image: RgbImage,
@@ -107,7 +107,7 @@ pub fn luma_with_chroma(luma: f32, rgb: [u8; 3], factor: f32) -> [u8; 3] {
 /// ([`compose_lanes_avx2`]: the interleaved bytes split and joined again by byte shuffles,
 /// the factors gathered), else [`compose_row_lanes`]; the same operations per pixel in the
 /// same order either way, so the same bits.
-pub fn compose_row(row: &mut [u8], sources: &[u32], factors: &[f32], lumas: Option<&[f32]>) {
+pub(crate) fn compose_row(row: &mut [u8], sources: &[u32], factors: &[f32], lumas: Option<&[f32]>) {
     let n = sources.len();
     assert!(row.len() >= 3 * n && lumas.is_none_or(|l| l.len() >= n));
     #[cfg(target_arch = "x86_64")]

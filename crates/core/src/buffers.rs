@@ -19,11 +19,11 @@ use std::sync::Mutex;
 
 /// Smaller buffers come and go through the allocator as usual. (A 720×480 luma-only decode
 /// is 338 KB: fresh from the allocator, zeroed, every frame.)
-pub const MIN_POOLED_BYTES: usize = 128 << 10;
+pub(crate) const MIN_POOLED_BYTES: usize = 128 << 10;
 /// Buffers kept per element type.
-pub const MAX_POOLED: usize = 24;
+pub(crate) const MAX_POOLED: usize = 24;
 /// Bytes kept per element type.
-pub const MAX_POOLED_BYTES: usize = 1536 << 20;
+pub(crate) const MAX_POOLED_BYTES: usize = 1536 << 20;
 
 struct Pool<T> {
     free: Mutex<Vec<Vec<T>>>,
@@ -142,7 +142,7 @@ pub fn give_u8(v: Vec<u8>) {
 /// docs/performance.md#allocator); written here, each page faults once. From
 /// [`PARALLEL_FILL_BYTES`] on, pieces are written across the cores: the faults of a run's
 /// state (40 MB for 34 × 10 frames of 720×480) would otherwise hold up its start on one core.
-pub fn filled<T: Copy + Send + Sync>(len: usize, value: T) -> Vec<T> {
+pub(crate) fn filled<T: Copy + Send + Sync>(len: usize, value: T) -> Vec<T> {
     let mut v = Vec::with_capacity(len);
     let size = std::mem::size_of::<T>().max(1);
     if len.saturating_mul(size) < PARALLEL_FILL_BYTES {
@@ -164,7 +164,7 @@ pub fn filled<T: Copy + Send + Sync>(len: usize, value: T) -> Vec<T> {
 }
 
 /// See [`filled`].
-pub const PARALLEL_FILL_BYTES: usize = 256 << 10;
+pub(crate) const PARALLEL_FILL_BYTES: usize = 256 << 10;
 
 /// Faults in the whole pages of the `len` elements at `ptr` (memory the caller owns, not yet
 /// touched) with one `madvise(MADV_POPULATE_WRITE)`, rather than one page fault a page as
@@ -223,7 +223,7 @@ thread_local! {
 /// lengths and contents are what the last user left: resize, and write before reading), so
 /// that a kernel's per-task scratch is not allocated, zeroed and faulted in anew at every
 /// call. A nested call (a task stolen while `f` waits) gets new empty ones.
-pub fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R) -> R {
+pub(crate) fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R) -> R {
     let (mut a, mut b) = SCRATCH.with(|s| s.take());
     let r = f(&mut a, &mut b);
     SCRATCH.with(|s| s.set((a, b)));
@@ -248,21 +248,21 @@ fn capacity_bytes<T>(buffers: &[Vec<T>]) -> usize {
 
 /// Frees the pooled byte buffers alone (decoded colour), as [`clear`] does: for when the
 /// frames have been decoded but the run goes on with float planes.
-pub fn clear_u8() {
+pub(crate) fn clear_u8() {
     let u = U8.take_all();
     let bytes = capacity_bytes(&u);
     drop_large(u, bytes);
 }
 
 /// From this size a value is dropped by [`drop_large`] on a thread of its own.
-pub const BACKGROUND_DROP_BYTES: usize = 64 << 20;
+pub(crate) const BACKGROUND_DROP_BYTES: usize = 64 << 20;
 
 /// Drops `value`, which holds `bytes` of memory: from [`BACKGROUND_DROP_BYTES`] on a thread
 /// of its own, so that the work after it goes on meanwhile. Unmapping memory costs the kernel
 /// about as much as mapping it, for a large run's curve state and again for the pool at the
 /// end of the run (docs/performance.md#24mp). (If no thread can be started, it is dropped
 /// here.)
-pub fn drop_large<T: Send + 'static>(value: T, bytes: usize) {
+pub(crate) fn drop_large<T: Send + 'static>(value: T, bytes: usize) {
     if bytes < BACKGROUND_DROP_BYTES {
         drop(value);
         return;

@@ -12,7 +12,7 @@ use crate::image::{LumaCodes, Plane};
 
 /// Symmetric (half-sample) reflection of `i` into 0..n.
 #[inline]
-pub fn mirror(i: isize, n: usize) -> usize {
+pub(crate) fn mirror(i: isize, n: usize) -> usize {
     let n = n as isize;
     if n == 1 {
         return 0;
@@ -699,7 +699,7 @@ pub fn box_mean(f: &Plane, radius: usize) -> Plane {
 
 /// [`box_mean`] of the w × h plane whose row y `row(y, out)` writes (in parallel, and a row
 /// near a band's edge more than once), without that plane ever existing.
-pub fn box_mean_of_rows(
+pub(crate) fn box_mean_of_rows(
     w: usize,
     h: usize,
     radius: usize,
@@ -712,7 +712,7 @@ pub fn box_mean_of_rows(
 /// runs in parallel takes a stream of its own (`stream()`) and asks it for rows mostly in
 /// order, so that a stream can keep what the next row shares with the last ones (the rows
 /// of a 3 × 3 response, say).
-pub fn box_mean_of_row_streams<R: FnMut(usize, &mut [f32])>(
+pub(crate) fn box_mean_of_row_streams<R: FnMut(usize, &mut [f32])>(
     w: usize,
     h: usize,
     radius: usize,
@@ -1468,7 +1468,7 @@ pub fn focus_measure_of_codes(codes: &LumaCodes, scale: f32, op: Operator, radiu
 }
 
 /// [`focus_measure_of_codes`] at the points of `grid` only, as [`focus_measure_on_grid`].
-pub fn focus_measure_of_codes_on_grid(
+pub(crate) fn focus_measure_of_codes_on_grid(
     codes: &LumaCodes,
     scale: f32,
     op: Operator,

@@ -280,7 +280,7 @@ mod tests {
 }
 
 /// `acc += row`, element by element (an aperture's running curve sum; it vectorises).
-pub fn add_row(acc: &mut [f32], row: &[f32]) {
+pub(crate) fn add_row(acc: &mut [f32], row: &[f32]) {
     for (a, &v) in acc.iter_mut().zip(row) {
         *a += v;
     }

@@ -194,7 +194,7 @@ pub fn codes_to_luma(codes: &[u8], scale: f32, out: &mut [f32]) {
 
 /// One code's luma times `scale`, as [`codes_to_luma`] converts each.
 #[inline(always)]
-pub fn code_to_luma(code: u8, scale: f32) -> f32 {
+pub(crate) fn code_to_luma(code: u8, scale: f32) -> f32 {
     code as f32 / 255.0 * scale
 }
 

@@ -193,7 +193,7 @@ pub fn range_mask(
 /// [`range_mask`], and with focus distances the final depth in metres
 /// ([`FocusScale::distance_m`] of the final focus index; NaN out of range): one pass, each
 /// pixel's distance computed once for both.
-pub fn range_and_depth(
+pub(crate) fn range_and_depth(
     initial: &Plane,
     final_index: &Plane,
     unreliable: &[bool],

@@ -67,7 +67,7 @@ pub mod pipeline;
 pub mod refine;
 pub mod simd;
 pub mod source;
-pub mod stream;
+pub(crate) mod stream;
 #[cfg(test)]
 mod test_rng;
 pub mod textureless;

@@ -13,9 +13,9 @@ use rayon::prelude::*;
 use crate::image::Plane;
 
 /// Offset inside the logarithm, for F in luma² with luma in [0, 1].
-pub const LN_EPSILON: f64 = 1e-12;
+pub(crate) const LN_EPSILON: f64 = 1e-12;
 /// Below this |curvature| of ln F the fit falls back to k*.
-pub const MIN_CURVATURE: f64 = 1e-9;
+pub(crate) const MIN_CURVATURE: f64 = 1e-9;
 
 /// 3-point Gaussian peak through (k*−1, f_prev), (k*, f_peak), (k*+1, f_next).
 /// `f_prev`/`f_next` are `None` at the ends of the range.
@@ -265,7 +265,7 @@ pub fn gaussian_fit_window(samples: &[(f32, f32)]) -> (f32, f32, f32, f32) {
 }
 
 /// The mean offset and σ of [`gaussian_fit_window`], without its residual.
-pub fn gaussian_fit_mean_sigma(samples: &[(f32, f32)]) -> (f32, f32) {
+pub(crate) fn gaussian_fit_mean_sigma(samples: &[(f32, f32)]) -> (f32, f32) {
     let (t, sigma, _, _) = fit_window(samples, false);
     (t, sigma)
 }
@@ -437,7 +437,7 @@ fn step_lanes<const HALF: usize, const N: usize>(
 }
 
 /// One row of a [`CurveTracker`]'s state (see [`CurveTracker::par_rows`]).
-pub struct CurveRow<'a, const HALF: usize> {
+pub(crate) struct CurveRow<'a, const HALF: usize> {
     /// The step being fed: the tracker's `steps_seen`.
     k: u32,
     best: &'a mut [f32],
@@ -809,7 +809,7 @@ impl<const HALF: usize> CurveTracker<HALF> {
     /// possibly the next ones, [`CurveRow::step_row`]) inside a row pass of its own, then calls
     /// [`CurveTracker::finish_step`] per step fed; the same state as
     /// [`CurveTracker::update_parallel`].
-    pub fn par_rows(&mut self) -> impl IndexedParallelIterator<Item = CurveRow<'_, HALF>> {
+    pub(crate) fn par_rows(&mut self) -> impl IndexedParallelIterator<Item = CurveRow<'_, HALF>> {
         let (k, w) = (self.steps_seen as u32, self.width.max(1));
         self.best
             .par_chunks_mut(w)

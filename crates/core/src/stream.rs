@@ -107,7 +107,7 @@ where
 /// Runs `produce` on `0..len` in parallel and `consume` on the values in index order, with
 /// at most `in_flight` (≥ 1) values produced but not consumed. The first error, in index
 /// order, stops the stream and is returned; items after it are not consumed.
-pub fn for_each_ordered<T, E, P, C>(
+pub(crate) fn for_each_ordered<T, E, P, C>(
     len: usize,
     in_flight: usize,
     produce: P,

@@ -81,7 +81,7 @@ impl EdgeParams {
 
 /// The apertures the stage reads again: the widest (by f-number, else index 0 first), at
 /// most `max_apertures`, all within `aperture_span` × the widest f-number.
-pub fn wide_apertures(f_numbers: Option<&[f64]>, m: usize, params: &EdgeParams) -> Vec<usize> {
+pub(crate) fn wide_apertures(f_numbers: Option<&[f64]>, m: usize, params: &EdgeParams) -> Vec<usize> {
     let keep = params.max_apertures.clamp(1, m.max(1));
     match f_numbers.filter(|f| f.len() == m && f.iter().all(|v| *v > 0.0)) {
         Some(f) => {
@@ -182,14 +182,14 @@ fn large_regions(confidence: &[f32], w: usize, h: usize, min_area: usize) -> Vec
 }
 
 /// The upper median (element len/2 in order) of `v`, reordering it; None when empty.
-pub fn median(v: &mut [f32]) -> Option<f32> {
+pub(crate) fn median(v: &mut [f32]) -> Option<f32> {
     let mid = v.len() / 2;
     (!v.is_empty()).then(|| *v.select_nth_unstable_by(mid, f32::total_cmp).1)
 }
 
 /// The texture of an (all-in-focus) image on the `factor`× coarser grid: its colour
 /// modified Laplacian ([`colour_response`]) averaged over a window of `radius` there.
-pub fn texture(guide: &RgbImage, factor: usize, radius: usize) -> Plane {
+pub(crate) fn texture(guide: &RgbImage, factor: usize, radius: usize) -> Plane {
     let rows = vec![true; guide.height.div_ceil(factor.max(1))];
     box_mean(
         &colour_response(guide, guide.height, 1.0, factor, &rows),
@@ -240,7 +240,7 @@ fn textureless_only(
 
 /// The pixels measured again, with their guided-window weights.
 #[derive(Clone, Debug)]
-pub struct Band {
+pub(crate) struct Band {
     pub width: usize,
     pub height: usize,
     /// Row-major pixel indices.
@@ -478,7 +478,7 @@ pub fn colour_response(
 }
 
 /// [`colour_response`] of a grey frame (a source without colour), from its luma.
-pub fn grey_response(
+pub(crate) fn grey_response(
     luma: &Plane,
     height: usize,
     gain: f32,
@@ -494,7 +494,7 @@ pub fn grey_response(
 /// How many of a frame's first rows (of `height`) [`colour_response`] reads for the grid
 /// rows `rows` marks: each grid row's block of `factor` rows, and the blocks (rows, at
 /// factor 1) above and below for the Laplacian.
-pub fn frame_rows_read(height: usize, factor: usize, rows: &[bool]) -> usize {
+pub(crate) fn frame_rows_read(height: usize, factor: usize, rows: &[bool]) -> usize {
     rows.iter()
         .rposition(|&r| r)
         .map_or(0, |y| ((y + 2) * factor.max(1)).min(height))
@@ -729,7 +729,7 @@ fn ml2_rows<'a, const C: usize, T: Sample + 'a>(
 
 /// A band pixel's focus curve, summarised.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CurvePeak {
+pub(crate) struct CurvePeak {
     /// Peak position (focus steps): the windowed Gaussian fit around the argmax.
     pub index: f32,
     /// Maximum over the curve's median (∞ for a zero median under a positive peak).
@@ -740,7 +740,7 @@ pub struct CurvePeak {
 
 /// The peak of one curve (values per focus step) by the same ±2-step window fit as the
 /// measured pixels.
-pub fn curve_peak(curve: &[f32]) -> CurvePeak {
+pub(crate) fn curve_peak(curve: &[f32]) -> CurvePeak {
     let n = curve.len();
     let (k, max) = curve
         .iter()
@@ -786,7 +786,7 @@ pub struct EdgeReport {
 /// Step 3 of the module doc, in place: `curves` holds each band pixel's curve over the `n`
 /// focus steps (band pixel j at `j·n ..`). A kept peak gets the median confidence of the
 /// measured pixels.
-pub fn apply(
+pub(crate) fn apply(
     initial: &mut [f32],
     confidence: &mut [f32],
     guide: &RgbImage,

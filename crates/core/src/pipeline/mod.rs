@@ -39,7 +39,6 @@ pub use params::{
     DepthParams, DualParams, Method, WindowScale, DUAL_THRESHOLD, EDGE_RESPONSE_BUDGET,
     HELD_STEPS_BUDGET, THESIS_THRESHOLD, UNRELIABLE_WEIGHT,
 };
-pub use working::working_factor;
 
 /// Progress reporting (a terminal bar in the CLI, nothing in a library call).
 pub trait Progress: Sync {

@@ -8,7 +8,7 @@ use crate::image::{Plane, RgbImage};
 
 /// The integer factor that brings a `w`×`h` frame to at most `max_mp` megapixels (1 when
 /// it already is, or when `max_mp` is not positive).
-pub fn working_factor(w: usize, h: usize, max_mp: f64) -> usize {
+pub(crate) fn working_factor(w: usize, h: usize, max_mp: f64) -> usize {
     if !(max_mp > 0.0) {
         return 1;
     }
