@@ -18,12 +18,16 @@ use crate::image::{LumaCodes, Plane, RgbImage};
 /// x_frame = c + scale · (x_ref − c) + (tx, ty).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Similarity {
+    /// The scale s about the centre (1: none; unitless).
     pub scale: f64,
+    /// The shift t in x after the scaling, pixels.
     pub tx: f64,
+    /// The shift t in y after the scaling, pixels.
     pub ty: f64,
 }
 
 impl Similarity {
+    /// No change: scale 1, no shift.
     pub const IDENTITY: Similarity = Similarity {
         scale: 1.0,
         tx: 0.0,
@@ -67,6 +71,8 @@ impl Similarity {
         }
     }
 
+    /// The reference point (x, y) in the frame's coordinates, about the centre (cx, cy)
+    /// (pixels; see [`Similarity`]).
     #[inline]
     pub fn apply(&self, x: f64, y: f64, cx: f64, cy: f64) -> (f64, f64) {
         (
@@ -255,6 +261,8 @@ fn tap_runs(xs: &[Tap]) -> Vec<Run> {
 }
 
 impl Resampler {
+    /// The taps of a `width` × `height` frame through `s` (about the frame's centre): the
+    /// frame's sample for each pixel of the reference geometry, borders clamped.
     pub fn new(width: usize, height: usize, s: &Similarity) -> Self {
         let (cx, cy) = centre(width, height);
         let xs = axis_taps(width, cx, s.scale, s.tx);
@@ -656,6 +664,7 @@ crate::avx2_kernel! {
 pub struct AlignParams {
     /// Smallest pyramid level width.
     pub min_width: usize,
+    /// Gauss–Newton iterations per pyramid level, at most.
     pub max_iterations: usize,
     /// Stop a level when the update moves the image corners by less than this (px).
     pub tolerance_px: f64,
@@ -976,6 +985,10 @@ pub struct StepRegistration {
 }
 
 impl StepRegistration {
+    /// A registration of the steps to come. `seed_scales`, where known, are each step's
+    /// magnification relative to step 0 by the lens model (the thin lens's image distances,
+    /// from the focal length and the focus distances): they seed each neighbour-to-neighbour
+    /// estimate. `params` control the estimator.
     pub fn new(seed_scales: Option<Vec<f64>>, params: AlignParams) -> Self {
         StepRegistration {
             seed_scales,

@@ -2,9 +2,9 @@
 //! each pixel take the frames of focus step k = round(d) and, of their apertures, the one
 //! with the largest focus measure F there. The pipeline feeds the frames of one focus step at
 //! a time; state is one best F and one colour per pixel. The default method gathers its
-//! colour in its focus pass instead ([`gather_colour`]; docs/design.md#all-in-focus): the
+//! colour in its focus pass instead (`gather_colour`; docs/design.md#all-in-focus): the
 //! luma of the aperture with the largest measure, the chroma of the step's narrowest aperture
-//! ([`luma_with_chroma`], [`compose_row`]).
+//! ([`luma_with_chroma`], `compose_row`).
 
 use rayon::prelude::*;
 

@@ -6,14 +6,22 @@
 //! and are mapped anew each time, and the page faults (with the zeroing and cgroup
 //! accounting behind them) were a large share of the CPU time at 24 MP. The stages that own
 //! such buffers hand them back here when done; the next frame takes them again. A buffer the
-//! pool does not hold yet, and the state [`filled`] writes, are faulted in by one call each
+//! pool does not hold yet, and the state `filled` writes, are faulted in by one call each
 //! (`populate`) rather than a page at a time (docs/performance.md#allocator).
 //!
-//! The pool only keeps buffers of at least [`MIN_POOLED_BYTES`], at most [`MAX_POOLED`] of
-//! each element type and [`MAX_POOLED_BYTES`] in all, so it never holds more than the
+//! The pool only keeps buffers of at least `MIN_POOLED_BYTES`, at most `MAX_POOLED` of
+//! each element type and `MAX_POOLED_BYTES` in all, so it never holds more than the
 //! pipeline had in use at once, and [`estimate_depth`](crate::pipeline::estimate_depth)
 //! empties it when it returns. A taken buffer holds arbitrary (initialised) values unless
 //! taken zeroed.
+//!
+//! Public because the other crates share the pool: `dualbracket-io`'s decoders take their
+//! planes and colour from it ([`take_f32`], [`take_u8`]) and hand back what they no longer
+//! need ([`give_f32`], [`give_u8`]); the CLI's bench and the benches return the planes they
+//! are done with and [`clear`] the pool, and io's tests count the buffers it holds
+//! ([`held`]).
+//! [`take_f32_zeroed`] is public for the core's own tests. The sizes and the rest are the
+//! crate's own.
 
 use std::sync::Mutex;
 
@@ -231,7 +239,7 @@ pub(crate) fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R)
 }
 
 /// Frees every pooled buffer (the pool is empty when this returns; at 24 MP the unmapping is
-/// done on a thread of its own, see [`drop_large`]).
+/// done on a thread of its own, see `drop_large`).
 pub fn clear() {
     let (f, u) = (F32.take_all(), U8.take_all());
     let bytes = capacity_bytes(&f) + capacity_bytes(&u);

@@ -163,7 +163,7 @@ pub fn data_confidence(credibility: &Plane, unreliable: &[bool], gain: f32, out:
 }
 
 /// With fewer than three apertures there is no spread of peaks, and a flat, noisy curve can
-/// look like a sharp peak: pixels whose all-in-focus texture ([`crate::textureless::texture`],
+/// look like a sharp peak: pixels whose all-in-focus texture (`crate::textureless::texture`,
 /// judged on the working grid `factor`× smaller at the focus window's `radius` there, so at
 /// the scale of the window at any frame size) is below `floor_share` of the image's median
 /// are marked unreliable too.

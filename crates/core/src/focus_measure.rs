@@ -681,15 +681,15 @@ mod tests {
 }
 
 /// Mean over a (2·radius+1)² window with mirrored borders. Windows up to
-/// [`DIRECT_MAX_RADIUS`] are summed outright ([`box_mean_direct`]); wider ones by running
+/// `DIRECT_MAX_RADIUS` are summed outright (`box_mean_direct`); wider ones by running
 /// sums (O(1) per pixel, independent of the radius), accumulated in f64 so long rows do not
 /// drift.
 ///
-/// A running sum is one long dependency chain, so each row is cut into [`SEGMENTS`]
+/// A running sum is one long dependency chain, so each row is cut into `SEGMENTS`
 /// segments whose sums run interleaved (independent chains the core overlaps), over a copy
 /// of the row padded by mirroring (no index mapping in the loop). The vertical pass runs
 /// down bands of rows, each band's column sums started afresh, with the horizontal means in
-/// a ring of rows ([`box_mean_running`]); its loop over a row vectorises.
+/// a ring of rows (`box_mean_running`); its loop over a row vectorises.
 pub fn box_mean(f: &Plane, radius: usize) -> Plane {
     let w = f.width;
     box_mean_of_rows(w, f.height, radius, |y, o| {
@@ -824,8 +824,11 @@ fn box_mean_running<R: FnMut(usize, &mut [f32])>(
 /// blocks of 3 × 3 still sample each window 17 times across.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SampleGrid {
+    /// The frame's width, pixels.
     pub width: usize,
+    /// The frame's height, pixels.
     pub height: usize,
+    /// A block's side, pixels (1: every pixel).
     pub stride: usize,
 }
 
@@ -839,6 +842,7 @@ impl SampleGrid {
         }
     }
 
+    /// Blocks of `stride` × `stride` pixels (a stride of 0 is taken as 1).
     pub fn new(width: usize, height: usize, stride: usize) -> Self {
         SampleGrid {
             width,
@@ -868,6 +872,7 @@ impl SampleGrid {
         self.cols() * self.rows()
     }
 
+    /// No blocks: the frame is empty.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -1262,6 +1267,9 @@ pub enum Operator {
 }
 
 impl Operator {
+    /// The operator of a command-line name: `glv`, `lapm`, `teng` or `sml`, or the long
+    /// names (`gray-level-variance`, `modified-laplacian`, `tenengrad`,
+    /// `sum-modified-laplacian`).
     pub fn from_name(name: &str) -> Option<Operator> {
         match name {
             "glv" | "gray-level-variance" => Some(Operator::GrayLevelVariance),
@@ -1271,6 +1279,8 @@ impl Operator {
             _ => None,
         }
     }
+
+    /// The short name [`Operator::from_name`] reads.
     pub fn name(&self) -> &'static str {
         match self {
             Operator::GrayLevelVariance => "glv",

@@ -16,6 +16,8 @@ pub enum ApertureWeights {
 }
 
 impl ApertureWeights {
+    /// The weights of `n_apertures` apertures, widest first (not normalised). Panics if
+    /// custom weights are not one per aperture.
     pub fn weights(&self, n_apertures: usize) -> Vec<f32> {
         match self {
             ApertureWeights::Thesis => (1..=n_apertures).map(|a| 1.0 / a as f32).collect(),
@@ -48,7 +50,7 @@ pub fn fuse(mus: &[Plane], weights: &[f32]) -> Plane {
 /// aperture's running argmax over focus steps (`ap_best`, `ap_k`: the thesis's credibility
 /// spread), and the step's best aperture (`step_best`, `step_a`: where the all-in-focus
 /// colour comes from). Selects without branches, so the row vectorises; a NaN measure changes
-/// no maximum. With AVX2, eight pixels at a time by intrinsics ([`fold_lanes_avx2`]): the
+/// no maximum. With AVX2, eight pixels at a time by intrinsics (`fold_lanes_avx2`): the
 /// same row compiled for AVX2 by [`crate::avx2_kernel`] was much slower (the u16 selects
 /// mixed with f32 lanes; docs/performance.md#kernels).
 #[allow(clippy::too_many_arguments)]

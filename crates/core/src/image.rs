@@ -5,12 +5,16 @@
 /// A single-channel `f32` image, row-major.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plane {
+    /// Pixels across.
     pub width: usize,
+    /// Pixels down.
     pub height: usize,
+    /// `width * height` values, row by row.
     pub data: Vec<f32>,
 }
 
 impl Plane {
+    /// A `width` × `height` plane with every pixel `value`.
     pub fn new(width: usize, height: usize, value: f32) -> Self {
         Plane {
             width,
@@ -29,19 +33,23 @@ impl Plane {
         }
     }
 
+    /// The value at column `x`, row `y`.
     #[inline]
     pub fn at(&self, x: usize, y: usize) -> f32 {
         self.data[y * self.width + x]
     }
 
+    /// Pixels: `width * height`.
     pub fn len(&self) -> usize {
         self.data.len()
     }
 
+    /// No pixels.
     pub fn is_empty(&self) -> bool {
         self.data.is_empty()
     }
 
+    /// The mean of every value, summed in f64 (0 for an empty plane; NaN if a value is).
     pub fn mean(&self) -> f64 {
         if self.data.is_empty() {
             return 0.0;
@@ -53,12 +61,16 @@ impl Plane {
 /// An interleaved 8-bit RGB image, row-major.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RgbImage {
+    /// Pixels across.
     pub width: usize,
+    /// Pixels down.
     pub height: usize,
+    /// `width * height * 3` bytes, R, G, B per pixel, row by row.
     pub data: Vec<u8>,
 }
 
 impl RgbImage {
+    /// A black `width` × `height` image.
     pub fn new(width: usize, height: usize) -> Self {
         RgbImage {
             width,
@@ -67,6 +79,7 @@ impl RgbImage {
         }
     }
 
+    /// Wraps `data`; panics if its length is not `width * height * 3` (a programming error).
     pub fn from_vec(width: usize, height: usize, data: Vec<u8>) -> Self {
         assert_eq!(data.len(), width * height * 3, "rgb data length");
         RgbImage {
@@ -76,6 +89,7 @@ impl RgbImage {
         }
     }
 
+    /// The colour at column `x`, row `y`.
     #[inline]
     pub fn pixel(&self, x: usize, y: usize) -> [u8; 3] {
         let i = 3 * (y * self.width + x);
@@ -89,6 +103,8 @@ impl RgbImage {
 pub struct Frame {
     /// The luma; empty (0 × 0) where `codes` holds it instead.
     pub luma: Plane,
+    /// The colour, where it was asked for; `None` otherwise, and from a source without
+    /// colour (the pipeline then takes the grey as the colour).
     pub rgb: Option<RgbImage>,
     /// [`mean_luma`](crate::luminance::mean_luma) of `luma`, where the decoder summed it as it
     /// wrote the plane (None: computed when needed); with `codes`, of the luma they code.
@@ -133,12 +149,16 @@ impl Frame {
 /// A frame's luma as 8-bit codes (see [`Frame::codes`]): luma = code / 255.
 #[derive(Clone, Debug)]
 pub struct LumaCodes {
+    /// Pixels across.
     pub width: usize,
+    /// Pixels down.
     pub height: usize,
+    /// `width * height` codes, row by row.
     pub data: Vec<u8>,
 }
 
 impl LumaCodes {
+    /// Wraps `data`; panics if its length is not `width * height` (a programming error).
     pub fn from_vec(width: usize, height: usize, data: Vec<u8>) -> Self {
         assert_eq!(data.len(), width * height, "codes data length");
         LumaCodes {
@@ -183,7 +203,7 @@ impl LumaCodes {
 }
 
 crate::avx2_kernel! {
-/// out[i] = codes[i] / 255 · scale (two roundings, in that order: the decoder's conversion,
+/// `out[i] = codes[i] / 255 · scale` (two roundings, in that order: the decoder's conversion,
 /// then the normalisation's scaling; · 1 changes no bit).
 pub fn codes_to_luma(codes: &[u8], scale: f32, out: &mut [f32]) {
     for (o, &c) in out.iter_mut().zip(codes) {

@@ -13,6 +13,7 @@ use crate::image::Plane;
 pub struct InpaintParams {
     /// Stop when the residual norm falls below `tolerance` × the right-hand side's norm.
     pub tolerance: f64,
+    /// Conjugate-gradient iterations, at most.
     pub max_iterations: usize,
 }
 
@@ -28,8 +29,12 @@ impl Default for InpaintParams {
 /// What the solver did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct InpaintReport {
+    /// Pixels filled (the Laplace fill's unknowns; the edge-aware fill's pixels of no
+    /// confidence).
     pub unknowns: usize,
+    /// Conjugate-gradient iterations (the edge-aware fill's: on the full-size level).
     pub iterations: usize,
+    /// The residual's norm over the right-hand side's when the solver stopped.
     pub relative_residual: f64,
 }
 
@@ -248,6 +253,7 @@ pub struct EdgeAwareParams {
     pub edge_sigma: f64,
     /// Relative residual at which CG stops on each level.
     pub tolerance: f64,
+    /// Conjugate-gradient iterations per level, at most.
     pub max_iterations: usize,
 }
 

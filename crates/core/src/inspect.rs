@@ -18,9 +18,13 @@ use crate::peak::{gaussian_fit_window, GaussianFit};
 pub struct FocusSamples {
     /// Sample (c, r) is pixel (c·stride + stride/2, r·stride + stride/2).
     pub stride: usize,
+    /// Samples across.
     pub cols: usize,
+    /// Samples down.
     pub rows: usize,
+    /// Focus steps of each sample's surface.
     pub n_focus: usize,
+    /// Apertures of each sample's surface.
     pub n_apertures: usize,
     /// values[(s · n_focus + k) · n_apertures + a] for sample s = r·cols + c.
     pub values: Vec<f32>,
@@ -55,10 +59,12 @@ impl FocusSamples {
         }
     }
 
+    /// Samples: `cols * rows`.
     pub fn len(&self) -> usize {
         self.cols * self.rows
     }
 
+    /// No samples (none were asked for, or the frame is empty).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -155,6 +161,7 @@ pub const BEYOND: u8 = 2;
 /// What the lens says about the far limit, when known.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FarLimit {
+    /// Focal length, metres.
     pub focal_length_m: f64,
     /// Widest aperture's f-number.
     pub f_number: f64,
@@ -163,6 +170,7 @@ pub struct FarLimit {
 }
 
 impl FarLimit {
+    /// The widest aperture's hyperfocal distance, metres ([`crate::optics::hyperfocal_m`]).
     pub fn hyperfocal_m(&self) -> f64 {
         hyperfocal_m(self.focal_length_m, self.f_number, self.coc_m)
     }

@@ -50,6 +50,8 @@
 //! # Ok::<(), dualbracket_core::PipelineError>(())
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod align;
 pub mod all_in_focus;
 pub mod buffers;

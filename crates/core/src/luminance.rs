@@ -4,9 +4,11 @@
 //! scaled so that its mean equals the mean of the reference frame (focus step 0, widest
 //! aperture), undoing Av-mode exposure jitter.
 
-/// BT.601 luma weights of R, G and B (also JPEG's Y; the decoders use them).
+/// BT.601 luma weight of R (also JPEG's Y; the decoders use these three).
 pub const W_R: f32 = 0.299;
+/// BT.601 luma weight of G.
 pub const W_G: f32 = 0.587;
+/// BT.601 luma weight of B.
 pub const W_B: f32 = 0.114;
 
 /// BT.601 luma of one 8-bit RGB pixel, in [0, 1].
@@ -48,6 +50,7 @@ impl Default for LumaSum {
 }
 
 impl LumaSum {
+    /// Nothing summed yet.
     pub fn new() -> Self {
         LumaSum {
             lanes: [0.0; 8],
@@ -79,6 +82,7 @@ impl LumaSum {
         self.len += y.len();
     }
 
+    /// The mean of the pixels added (0 before any).
     pub fn mean(&self) -> f64 {
         if self.len == 0 {
             return 0.0;

@@ -19,13 +19,22 @@ use crate::image::{Plane, RgbImage};
 /// Errors in focus steps.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct StepMetrics {
+    /// Pixels compared: inside the border, a finite truth and a finite estimate.
     pub pixels: usize,
+    /// Mean absolute error.
     pub mae_steps: f64,
+    /// Root-mean-square error.
     pub rmse_steps: f64,
+    /// Median absolute error (the upper one of an even count).
     pub median_steps: f64,
+    /// Share of the pixels compared within one focus step.
     pub within_1_step: f64,
+    /// Pixels compared that the low-texture mask marks.
     pub low_texture_pixels: usize,
+    /// Mean absolute error over those (`None` without a mask or without such pixels).
     pub mae_steps_low_texture: Option<f64>,
+    /// Pixels inside the border with a finite truth whose estimate is not finite (not
+    /// compared).
     pub nan_pixels: usize,
 }
 
@@ -139,10 +148,16 @@ pub fn interpolate_table(index: f64, table: &[f64]) -> f64 {
 /// Disparity errors (HCI benchmark metrics).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct DisparityMetrics {
+    /// Pixels compared: inside the border, with a finite error.
     pub pixels: usize,
+    /// Mean squared error, px².
     pub mse: f64,
+    /// Root-mean-square error, px.
     pub rmse: f64,
+    /// Share of the pixels compared with |e| > 0.07 px.
     pub badpix_007: f64,
+    /// 100 · mean min(0.05, ‖∇²e‖_F) over the pixels with all eight neighbours (see the
+    /// module doc).
     pub bumpiness: f64,
 }
 

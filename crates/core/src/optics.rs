@@ -68,6 +68,7 @@ pub struct FocusScale {
 }
 
 impl FocusScale {
+    /// The scale of the focus steps at `distances_m` (metres, one per step).
     pub fn new(distances_m: &[f64]) -> Self {
         FocusScale {
             distances_m: distances_m.to_vec(),

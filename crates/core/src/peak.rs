@@ -61,7 +61,9 @@ fn peak_step(
 /// Running per-pixel peak state of one aperture's focus functions.
 #[derive(Clone, Debug)]
 pub struct PeakTracker {
+    /// Pixels across.
     pub width: usize,
+    /// Pixels down.
     pub height: usize,
     /// Number of focus steps seen so far.
     pub steps_seen: usize,
@@ -78,6 +80,7 @@ pub struct PeakTracker {
 }
 
 impl PeakTracker {
+    /// A tracker of `width` × `height` pixels before any focus step.
     pub fn new(width: usize, height: usize) -> Self {
         let n = width * height;
         PeakTracker {
@@ -729,21 +732,28 @@ crate::avx2_kernel! {
 /// focus steps.
 #[derive(Clone, Debug)]
 pub struct CurveTracker<const HALF: usize> {
+    /// Curves across (pixels, or blocks of a [`crate::focus_measure::SampleGrid`]).
     pub width: usize,
+    /// Curves down.
     pub height: usize,
+    /// Number of focus steps seen so far.
     pub steps_seen: usize,
+    /// F at k* (the running maximum; −∞ before the first step).
     pub best: Vec<f32>,
+    /// k* (first index of the maximum, as argmax).
     pub best_k: Vec<u32>,
-    /// before[i][j] = F at k* − 1 − j (NaN when outside the range).
+    /// `before[i][j]` = F at k* − 1 − j (NaN when outside the range).
     pub before: Vec<[f32; HALF]>,
-    /// after[i][j] = F at k* + 1 + j (NaN until seen).
+    /// `after[i][j]` = F at k* + 1 + j (NaN until seen).
     pub after: Vec<[f32; HALF]>,
     /// The last HALF values, most recent first.
     pub recent: Vec<[f32; HALF]>,
+    /// The sum of the curve's values so far (its mean level, with `steps_seen`).
     pub sum: Vec<f32>,
 }
 
 impl<const HALF: usize> CurveTracker<HALF> {
+    /// A tracker of `width` × `height` curves before any focus step.
     pub fn new(width: usize, height: usize) -> Self {
         let n = width * height;
         CurveTracker {
@@ -831,7 +841,7 @@ impl<const HALF: usize> CurveTracker<HALF> {
             )
     }
 
-    /// Ends the step fed through [`CurveTracker::par_rows`].
+    /// Ends the step fed through `CurveTracker::par_rows` (the pipeline's row step).
     pub fn finish_step(&mut self) {
         self.steps_seen += 1;
     }

@@ -21,6 +21,10 @@
 //! `peak::step_lanes_half2_avx2`), whose maxima are `vmaxps` and whose other selects blend a
 //! value the compiler cannot see through (an empty `asm!`). A kernel's AVX2 copy should be
 //! checked for masked stores (`objdump -d`); bit operations alone do not always avoid them.
+//!
+//! Public because [`avx2_kernel!`](crate::avx2_kernel) is exported (the CLI writes its
+//! output kernels with it) and its expansion calls [`has_avx2`]; [`value_bits`] is for the
+//! tests that compare the two copies. The intrinsics helpers are the crate's own.
 
 #[cfg(test)]
 thread_local! {

@@ -11,7 +11,9 @@ pub type SourceError = Box<dyn std::error::Error + Send + Sync>;
 pub trait FrameSource: Sync {
     /// (width, height) of every frame.
     fn size(&self) -> (usize, usize);
+    /// Focus steps N (at least 2 for the pipeline).
     fn n_focus(&self) -> usize;
+    /// Apertures M (at least 1).
     fn n_apertures(&self) -> usize;
     /// Decodes frame (k, a). `want_rgb` asks for the colour too (else a luma-only path may be used).
     fn load(
@@ -68,8 +70,11 @@ pub trait FrameSource: Sync {
 /// A sub-grid of another source: the focus steps `focus` and apertures `apertures` (indices
 /// into `inner`, in order), e.g. every other one for the thesis's table 16 experiments.
 pub struct Subset<'a> {
+    /// The whole source.
     pub inner: &'a dyn FrameSource,
+    /// The focus steps kept, indices into `inner`.
     pub focus: Vec<usize>,
+    /// The apertures kept, indices into `inner`.
     pub apertures: Vec<usize>,
 }
 

@@ -10,7 +10,7 @@
 //! surface): that edge is sharpest when the region is in focus.
 //!
 //! So a band along the boundary between unreliable and measured pixels is measured again:
-//! 1. [`Band::select`]: for the unreliable regions at least a window in area that are plain
+//! 1. `Band::select`: for the unreliable regions at least a window in area that are plain
 //!    in the all-in-focus image (median windowed colour ML² at most `max_region_texture` ×
 //!    the measured pixels'), the pixels within `radius + 1` of their boundary, on both sides,
 //!    whose colour-similar neighbours (within `share_radius`) are at least `min_share`
@@ -18,9 +18,9 @@
 //! 2. A second, targeted pass over the widest apertures' colour frames (the pipeline runs
 //!    it): per band pixel, the colour modified Laplacian ([`colour_response`], Σ over R, G, B
 //!    of ML²) averaged over the window's pixels of the pixel's own colour (weights
-//!    exp(−‖ΔC‖²/σ²) from the all-in-focus image, [`Band::guided_means`]). The neighbour's
+//!    exp(−‖ΔC‖²/σ²) from the all-in-focus image, `Band::guided_means`). The neighbour's
 //!    texture across the outline is left out; the region's side of the edge is measured.
-//! 3. [`apply`]: the curve's peak ([`curve_peak`], the windowed Gaussian fit) becomes a
+//! 3. `apply`: the curve's peak (`curve_peak`, the windowed Gaussian fit) becomes a
 //!    measured pixel unless it is the neighbour's edge: a peak within `owner_tolerance` of the
 //!    depth measured across the colour edge (the weighted median of the measured pixels of
 //!    other colours nearby), or one no clearer than `min_peak_ratio` × the curve's median, or
@@ -81,7 +81,11 @@ impl EdgeParams {
 
 /// The apertures the stage reads again: the widest (by f-number, else index 0 first), at
 /// most `max_apertures`, all within `aperture_span` × the widest f-number.
-pub(crate) fn wide_apertures(f_numbers: Option<&[f64]>, m: usize, params: &EdgeParams) -> Vec<usize> {
+pub(crate) fn wide_apertures(
+    f_numbers: Option<&[f64]>,
+    m: usize,
+    params: &EdgeParams,
+) -> Vec<usize> {
     let keep = params.max_apertures.clamp(1, m.max(1));
     match f_numbers.filter(|f| f.len() == m && f.iter().all(|v| *v > 0.0)) {
         Some(f) => {
@@ -463,7 +467,7 @@ crate::avx2_kernel! {
 /// of its `factor`×`factor` block means (partial at the right and bottom) on a coarser grid,
 /// so that the measure works at the grid's own scale. Only the grid rows `rows` marks are
 /// computed (the others are 0). The frame is `height` rows high; `rgb` may hold only its
-/// first [`frame_rows_read`] rows.
+/// first `frame_rows_read` rows.
 pub fn colour_response(
     rgb: &RgbImage,
     height: usize,
@@ -769,7 +773,7 @@ pub(crate) fn curve_peak(curve: &[f32]) -> CurvePeak {
     }
 }
 
-/// What [`apply`] did.
+/// What the band's second measurement did (`apply`, step 3 of the module doc).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct EdgeReport {
     /// Pixels measured again.

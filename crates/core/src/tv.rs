@@ -14,10 +14,13 @@ use crate::image::Plane;
 pub struct RofParams {
     /// Fidelity weight λ (larger smooths more).
     pub lambda: f32,
-    /// Dual step τ (thesis 1/4; convergence is proven for τ ≤ 1/8).
+    /// Chambolle's dual step τ (thesis 1/4; convergence is proven for τ ≤ 1/8). The weighted
+    /// solver sets its own steps.
     pub tau: f32,
-    /// Stop when the normalised duality gap falls below this (focus steps per pixel).
+    /// Stop when the normalised duality gap falls below this (focus steps per pixel;
+    /// Chambolle), or the largest change over the last 10 iterations ([`rof_weighted`]).
     pub tolerance: f32,
+    /// Iterations, at most.
     pub max_iterations: usize,
 }
 
@@ -69,12 +72,14 @@ pub fn confidence_weights(confidence: &[f32]) -> Vec<f32> {
 /// What the solver did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RofReport {
+    /// Iterations run.
     pub iterations: usize,
     /// max |d_n − d_{n−1}| of the last iteration.
     pub last_change: f32,
     /// Normalised duality gap at the last check (Chambolle), or the largest change over the
     /// last 10 iterations (weighted, Chambolle–Pock).
     pub gap: f64,
+    /// Stopped on the tolerance (or had nothing to do) rather than at the iteration cap.
     pub converged: bool,
     /// Solved with per-pixel weights ([`rof_weighted`]).
     pub weighted: bool,

@@ -1,6 +1,6 @@
 //! The whole depth pipeline (docs/design.md#data-flow; the methods: #thesis, #dual) over a
 //! [`FrameSource`], streaming: each frame is decoded once for the depth, frames are measured
-//! in parallel with a bound on those in flight ([`crate::stream`]), and the per-pixel peak
+//! in parallel with a bound on those in flight (`crate::stream`), and the per-pixel peak
 //! state is updated in place in focus order, so memory is O(apertures × pixels), independent
 //! of the number of focus steps.
 //!
@@ -42,8 +42,12 @@ pub use params::{
 
 /// Progress reporting (a terminal bar in the CLI, nothing in a library call).
 pub trait Progress: Sync {
+    /// A stage begins (`name`, e.g. "focus measure"), of `total` units of work (frames, or 1
+    /// for a stage that reports no parts).
     fn stage(&self, _name: &str, _total: u64) {}
+    /// `n` more units of the current stage are done.
     fn advance(&self, _n: u64) {}
+    /// The current stage is done.
     fn finish_stage(&self) {}
     /// A part of the result that is final before the run ends (the same values the
     /// [`DepthResult`] will hold), so that a caller can start writing it out while the rest
@@ -62,7 +66,9 @@ pub enum Ready<'a> {
     /// After the focus pass: [`DepthResult::all_in_focus`] and
     /// [`DepthResult::source_frame`].
     AllInFocus {
+        /// The all-in-focus image.
         image: Arc<RgbImage>,
+        /// Its source frame per pixel, as [`DepthResult::source_frame`].
         source_frame: &'a [u32],
     },
     /// After the fit: [`DepthResult::credibility`].
@@ -84,9 +90,13 @@ impl Progress for NoProgress {}
 /// Everything the pipeline computes.
 #[derive(Clone, Debug)]
 pub struct DepthResult {
+    /// The frames' width, pixels; every map is this wide.
     pub width: usize,
+    /// The frames' height, pixels.
     pub height: usize,
+    /// Focus steps N of the stack.
     pub n_focus: usize,
+    /// Apertures M of the stack.
     pub n_apertures: usize,
     /// μ_a per aperture (focus steps).
     pub aperture_peaks: Vec<Plane>,
@@ -122,8 +132,11 @@ pub struct DepthResult {
     pub aperture_weights: Vec<f32>,
     /// The focus × aperture surface of a grid of sample pixels.
     pub samples: FocusSamples,
+    /// What the fill's solver did.
     pub inpaint_report: InpaintReport,
+    /// What the TV solver did.
     pub rof_report: RofReport,
+    /// The TV's parameters as run (λ from β, or as given).
     pub rof_params: RofParams,
     /// Per focus step, the similarity registering it to step 0 (when alignment ran).
     pub alignment: Option<Vec<Similarity>>,

@@ -108,8 +108,10 @@ pub struct DualParams {
     pub measure_stride: Option<usize>,
     /// Register the focus steps against focus breathing.
     pub align: bool,
-    /// Edge-aware fill, and the data confidence per unit of credibility.
+    /// The edge-aware fill's controls (docs/design.md#fill).
     pub edge_aware: EdgeAwareParams,
+    /// The data confidence's gain: κ = gain / (c + 0.05), capped at 1000
+    /// (docs/design.md#confidence; [`crate::credibility::data_confidence`]).
     pub confidence_gain: f32,
     /// The confidence-weighted edge-aware fill; off, the thesis's Laplace fill.
     pub edge_aware_fill: bool,
