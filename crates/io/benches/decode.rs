@@ -1,4 +1,4 @@
-//! Decoding one 720 × 480 JPEG frame (quality 90, 4:2:0, as a camera writes it), luma only
+//! Decoding one 720 × 480 JPEG frame (quality 90, which the encoder writes 4:4:4), luma only
 //! and with colour, by our own decoder (`src/jpeg.rs`) and by zune-jpeg for comparison:
 //! `cargo bench -p dualbracket-io`. This is the floor that the whole depth run is measured
 //! against (`dualbracket bench`).
