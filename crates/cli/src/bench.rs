@@ -1,9 +1,12 @@
-//! `dualbracket bench`: the whole-process benchmark of issue 4. It renders (or reuses)
-//! simulated stacks, measures the decode floor on the same files (every frame decoded to
-//! luma, frames in parallel; and, where libjpeg-turbo's `djpeg` is installed, the issue's
-//! own floor: `djpeg -grayscale` of every frame over the cores), then runs `dualbracket depth`
-//! as a child process several times and prints wall time (min/median/max), CPU time, peak
-//! resident memory and time per megapixel-frame, plus the ratios to both floors.
+//! `dualbracket bench`: the whole-process benchmark. It renders (or reuses) simulated
+//! stacks (procedural textures, and the default stack with photographic ones where
+//! ../shared/data/textures is at hand), measures the decode floor on the same files (every
+//! frame decoded to luma, frames in parallel; and, where libjpeg-turbo's `djpeg` is
+//! installed, `djpeg -grayscale` of every frame over the cores), then runs `dualbracket
+//! depth` as a child process several times, every output written (the contact sheet and the
+//! report included), and prints wall time (min/median/max), CPU time, peak resident memory
+//! and time per megapixel-frame, the ratios to both floors, and the stages of the median run
+//! as its summary lists them.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -20,13 +23,22 @@ pub struct Case {
     pub height: usize,
     pub n_focus: usize,
     pub n_apertures: usize,
+    /// Surfaces textured with photographs (a camera's noise, JPEG 95) rather than the
+    /// procedural textures: their JPEGs hold less entropy-coded data and decode faster, so
+    /// the decode floor is lower and the ratios to it are honest for photographs.
+    pub photo: Option<PathBuf>,
 }
 
 impl Case {
+    /// WxH_FOCUSxAPERTURES, with `_photo` for photographic textures.
     pub fn name(&self) -> String {
         format!(
-            "{}x{}_{}x{}",
-            self.width, self.height, self.n_focus, self.n_apertures
+            "{}x{}_{}x{}{}",
+            self.width,
+            self.height,
+            self.n_focus,
+            self.n_apertures,
+            if self.photo.is_some() { "_photo" } else { "" }
         )
     }
     fn frames(&self) -> usize {
@@ -119,6 +131,8 @@ struct Run {
     wall: f64,
     cpu: f64,
     rss_mb: f64,
+    /// The run's stages and their seconds, as its summary lists them.
+    stages: Vec<(String, f64)>,
 }
 
 fn run_depth(exe: &Path, stack: &Path, out: &Path, extra: &[String]) -> Result<Run> {
@@ -131,7 +145,6 @@ fn run_depth(exe: &Path, stack: &Path, out: &Path, extra: &[String]) -> Result<R
         .arg(out)
         .arg("--force")
         .arg("--quiet")
-        .arg("--no-sheet")
         .arg("--stats-json")
         .arg(&stats)
         .args(extra)
@@ -146,6 +159,7 @@ fn run_depth(exe: &Path, stack: &Path, out: &Path, extra: &[String]) -> Result<R
         wall,
         cpu: v["cpu_s"].as_f64().unwrap_or(f64::NAN),
         rss_mb: v["peak_rss_kb"].as_f64().unwrap_or(0.0) / 1024.0,
+        stages: serde_json::from_value(v["stages"].clone()).unwrap_or_default(),
     })
 }
 
@@ -223,6 +237,18 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
             med / floor,
             or_dash(djpeg.map(|d| med / d), 2)
         );
+        // The stages of the median run, as its summary lists them.
+        let median_run = runs
+            .iter()
+            .min_by(|a, b| (a.wall - med).abs().total_cmp(&(b.wall - med).abs()));
+        if let Some(r) = median_run {
+            let stages: Vec<String> = r
+                .stages
+                .iter()
+                .map(|(name, s)| format!("{name} {s:.3}"))
+                .collect();
+            println!("  stages (s): {}", stages.join(", "));
+        }
         medians.push((case.clone(), med));
     }
     print_marginal(&medians);
@@ -290,6 +316,10 @@ fn render(stack: &Path, case: &Case, shrink: usize) -> Result<()> {
     c.camera.height = case.height / shrink;
     c.bracket.n_focus = case.n_focus;
     c.bracket.f_numbers = dualbracket_sim::canon_f_numbers(case.n_apertures);
+    if let Some(dir) = &case.photo {
+        c.textures = dualbracket_sim::TextureFamily::Photo { dir: dir.clone() };
+        c.effects = dualbracket_sim::EffectsConfig::camera(2.0, Some(95));
+    }
     dualbracket_sim::write_stack(stack, &c, None)?;
     Ok(())
 }
@@ -426,45 +456,30 @@ fn enfuse_side_by_side(dir: &Path, cases: &[Case]) -> Result<()> {
 /// The default scaling table: frames from 10 to 340 at 720×480, and resolution up to 1440×960
 /// (`full` adds 24 MP × 34 frames).
 pub fn default_cases(full: bool) -> Vec<Case> {
+    let case = |width, height, n_focus, n_apertures| Case {
+        width,
+        height,
+        n_focus,
+        n_apertures,
+        photo: None,
+    };
     let mut v = vec![
-        Case {
-            width: 720,
-            height: 480,
-            n_focus: 10,
-            n_apertures: 1,
-        },
-        Case {
-            width: 720,
-            height: 480,
-            n_focus: 34,
-            n_apertures: 1,
-        },
-        Case {
-            width: 720,
-            height: 480,
-            n_focus: 34,
-            n_apertures: 5,
-        },
-        Case {
-            width: 720,
-            height: 480,
-            n_focus: 34,
-            n_apertures: 10,
-        },
-        Case {
-            width: 1440,
-            height: 960,
-            n_focus: 34,
-            n_apertures: 1,
-        },
+        case(720, 480, 10, 1),
+        case(720, 480, 34, 1),
+        case(720, 480, 34, 5),
+        case(720, 480, 34, 10),
+        case(1440, 960, 34, 1),
     ];
-    if full {
+    // The default stack with photographic textures beside the procedural one, where the
+    // photographs are at hand (../shared/data/textures).
+    if let Some(dir) = crate::suite::SuiteData::discover(None, None).textures {
         v.push(Case {
-            width: 6000,
-            height: 4000,
-            n_focus: 34,
-            n_apertures: 1,
+            photo: Some(dir),
+            ..case(720, 480, 34, 10)
         });
+    }
+    if full {
+        v.push(case(6000, 4000, 34, 1));
     }
     v
 }

@@ -7,12 +7,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Result;
-use dualbracket_core::image::RgbImage;
-use dualbracket_core::source::FrameSource;
-use dualbracket_core::{estimate_depth, DepthParams, DepthResult, Method, Progress};
+use dualbracket_core::{estimate_depth, DepthParams, DepthResult, Progress};
 use dualbracket_io::Stack;
-use dualbracket_report::{contact_sheet, SheetInput};
 
+use crate::visuals::{make_pictures, write_report, Thumbnails};
 use crate::{damaged, outputs};
 
 /// How `depth` treats the output folder and the frames.
@@ -30,6 +28,21 @@ pub struct DepthOptions {
 pub struct DepthRun {
     pub result: DepthResult,
     pub summary: Vec<String>,
+    /// Where the time went besides the pipeline's stages ([`DepthResult::timings`]).
+    pub times: Times,
+}
+
+impl DepthRun {
+    /// Every stage of the run with its seconds: the pipeline's, the outputs' writing and the
+    /// pictures' (the bench prints them).
+    pub fn stages(&self) -> Vec<(String, f64)> {
+        let mut v = self.result.timings.clone();
+        v.push(("writing the outputs".into(), self.times.outputs_s));
+        if let Some(s) = self.times.pictures_s {
+            v.push(("contact sheet + report pictures".into(), s));
+        }
+        v
+    }
 }
 
 /// Runs the pipeline on an opened stack and writes every output into `out`; `started` is
@@ -65,8 +78,9 @@ pub fn run_depth(
     // before the run ends are written meanwhile.
     let staging = outputs::Staging::new(out)?;
     let intrinsics = intrinsics_of(stack);
+    let thumbnails = Thumbnails::new(stack);
     let mut damage = None;
-    let (result, notes, depth_s, outputs_s) = std::thread::scope(|scope| -> Result<_> {
+    let (result, early_files, depth_s) = std::thread::scope(|scope| -> Result<_> {
         let early = outputs::EarlyOutputs {
             inner: progress,
             scope,
@@ -74,41 +88,64 @@ pub fn run_depth(
             started: Default::default(),
         };
         let t_depth = Instant::now();
-        let result = estimate_depth(stack, params, &early)?;
+        let result = estimate_depth(&thumbnails, params, &early)?;
         // Frames that decoded with errors: named, or (--strict) the run refused before an
         // earlier run's outputs are touched.
         damage = damaged::frames_with_errors(stack, strict)?;
         let depth_s = t_depth.elapsed().as_secs_f64();
-        let t_out = Instant::now();
+        Ok((result, early.finish()?, depth_s))
+    })?;
+    let t_out = Instant::now();
+    let (notes, pictures, times) = std::thread::scope(|scope| -> Result<_> {
         // An earlier run's outputs (with --force) are removed while the last ones are written.
         let removing = force.then(|| scope.spawn(|| staging.remove_earlier()));
-        let early_files = early.finish()?;
+        // The sheet and the report's pictures are made meanwhile too.
+        let pictures = sheet.then(|| {
+            scope.spawn(|| {
+                let t = Instant::now();
+                let p = make_pictures(staging.dir(), stack, &thumbnails, &result, params)?;
+                anyhow::Ok((p, t.elapsed().as_secs_f64()))
+            })
+        });
         let (_, notes) =
             outputs::write_depth_outputs(staging.dir(), &result, intrinsics, &early_files)?;
+        let outputs_s = t_out.elapsed().as_secs_f64();
+        let pictures = match pictures {
+            Some(h) => Some(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))?),
+            None => None,
+        };
         if let Some(h) = removing {
             h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))?;
         }
-        Ok((result, notes, depth_s, t_out.elapsed().as_secs_f64()))
+        let times = Times {
+            depth_s,
+            outputs_s,
+            pictures_s: pictures.as_ref().map(|(_, s)| *s),
+        };
+        Ok((notes, pictures.map(|(p, _)| p), times))
     })?;
-    staging.commit()?;
-    let mut summary = summarise(&result, depth_s, outputs_s, t0.elapsed().as_secs_f64());
+    // The summary counts everything but the page's own assembly (milliseconds) and the moves.
+    let mut summary = summarise(&result, &times, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack.dir.display()));
     if let Some(line) = damage {
         summary.insert(1, line);
     }
     summary.extend(notes);
-    if sheet {
-        let image = sheet_for(stack, &result, params)?;
-        let ctx = report_context(stack, params, &summary);
-        outputs::write_sheet_and_report(out, &result, Some(&image), ctx)?;
+    if let Some(pictures) = pictures {
+        write_report(staging.dir(), stack, &result, params, pictures, &summary)?;
     }
+    staging.commit()?;
     summary.push(format!("outputs in {}", out.display()));
-    Ok(DepthRun { result, summary })
+    Ok(DepthRun {
+        result,
+        summary,
+        times,
+    })
 }
 
 /// Writes every output of a result computed earlier (from `stack` with `params`) into `out`,
-/// as [`run_depth`] would have: the contracted files through a staging folder, then (with
-/// `sheet`) the contact sheet and the report page with `summary`.
+/// as [`run_depth`] would have: the contracted files and (with `sheet`) the contact sheet
+/// and the report page with `summary`, through a staging folder.
 pub fn save_depth(
     stack: &Stack,
     result: &DepthResult,
@@ -123,15 +160,20 @@ pub fn save_depth(
     let staging = outputs::Staging::new(out)?;
     let (_, notes) =
         outputs::write_depth_outputs(staging.dir(), result, intrinsics_of(stack), &[])?;
+    if sheet {
+        let pictures = make_pictures(
+            staging.dir(),
+            stack,
+            &Thumbnails::new(stack),
+            result,
+            params,
+        )?;
+        write_report(staging.dir(), stack, result, params, pictures, summary)?;
+    }
     if force {
         staging.remove_earlier()?;
     }
     staging.commit()?;
-    if sheet {
-        let image = sheet_for(stack, result, params)?;
-        let ctx = report_context(stack, params, summary);
-        outputs::write_sheet_and_report(out, result, Some(&image), ctx)?;
-    }
     Ok(notes)
 }
 
@@ -145,36 +187,25 @@ pub fn intrinsics_of(stack: &Stack) -> Option<dualbracket_io::Intrinsics> {
     )
 }
 
-/// What the report page needs from the stack beyond the result.
-pub fn report_context<'a>(
-    stack: &'a Stack,
-    params: &DepthParams,
-    summary: &[String],
-) -> dualbracket_report::ReportContext<'a> {
-    let (n, m) = (stack.n_focus, stack.n_apertures);
-    let frame_names = (0..n * m)
-        .map(|id| stack.frame_name(id / m, id % m).unwrap_or_default())
-        .collect();
-    let intrinsics = intrinsics_of(stack).map(|k| [k.fx, k.fy, k.cx, k.cy]);
-    dualbracket_report::ReportContext {
-        title: format!("dualbracket: {}", stack.dir.display()),
-        summary: summary.to_vec(),
-        method: match params.method {
-            Method::Thesis => "thesis".into(),
-            Method::Dual => "dual".into(),
-        },
-        focus_distances_m: stack.focus_distances_m.as_deref(),
-        f_numbers: stack.f_numbers.as_deref(),
-        frame_names,
-        intrinsics,
-        credibility_threshold: params.credibility_threshold,
-        sheet_png: None,
-    }
+/// Where a run's time went besides the pipeline's own stages.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Times {
+    /// In the pipeline.
+    pub depth_s: f64,
+    /// Writing the contracted files.
+    pub outputs_s: f64,
+    /// Making the contact sheet and the report's pictures (beside the files' writing).
+    pub pictures_s: Option<f64>,
 }
 
-/// The summary of a run: `depth_s` in the pipeline, `outputs_s` writing the files, `wall_s`
-/// in all so far.
-pub fn summarise(r: &DepthResult, depth_s: f64, outputs_s: f64, wall_s: f64) -> Vec<String> {
+/// The summary of a run: its maps, the pipeline's stages, the outputs and pictures, and
+/// `wall_s` in all so far.
+pub fn summarise(r: &DepthResult, times: &Times, wall_s: f64) -> Vec<String> {
+    let Times {
+        depth_s,
+        outputs_s,
+        pictures_s,
+    } = *times;
     let share =
         r.unreliable.iter().filter(|&&u| u).count() as f64 / r.unreliable.len().max(1) as f64;
     let mut l = vec![
@@ -239,62 +270,11 @@ pub fn summarise(r: &DepthResult, depth_s: f64, outputs_s: f64, wall_s: f64) -> 
         (depth_s - staged).max(0.0)
     ));
     l.push(format!("  writing the outputs: {outputs_s:.2} s"));
+    if let Some(s) = pictures_s {
+        l.push(format!(
+            "  contact sheet + report pictures (beside the writing): {s:.2} s"
+        ));
+    }
     l.push(format!("wall time: {wall_s:.2} s"));
     l
-}
-
-/// The contact sheet: four frames (near, middle and far focus at the widest aperture, the
-/// middle at the narrowest), the maps of each stage and, for a simulated stack, the truth.
-pub fn sheet_for(stack: &Stack, r: &DepthResult, params: &DepthParams) -> Result<RgbImage> {
-    let picks: Vec<(usize, usize)> = {
-        let (n, m) = (stack.n_focus, stack.n_apertures);
-        let mut v: Vec<(usize, usize)> = Vec::new();
-        for p in [(0, 0), (n / 2, 0), (n - 1, 0), (n / 2, m - 1)] {
-            if !v.contains(&p) {
-                v.push(p);
-            }
-        }
-        v
-    };
-    let mut frames = Vec::new();
-    for &(k, a) in &picks {
-        let fr = stack.load_frame(k, a, true)?;
-        let rgb = fr
-            .rgb
-            .unwrap_or_else(|| dualbracket_core::all_in_focus::grey_to_rgb(&fr.luma));
-        let f = stack
-            .f_numbers
-            .as_ref()
-            .and_then(|f| f.get(a))
-            .map(|n| format!(" F/{n:.1}"))
-            .unwrap_or_default();
-        frames.push((format!("FOCUS {k} AP {a}{f}"), rgb));
-    }
-    let gt = match stack
-        .ground_truth
-        .as_ref()
-        .and_then(|g| g.focus_index.as_ref())
-    {
-        Some(name) => dualbracket_io::decode::read_tiff_f32(&stack.dir.join(name)).ok(),
-        None => None,
-    };
-    Ok(contact_sheet(&SheetInput {
-        title: format!(
-            "DUALBRACKET  {} X {}  METHOD {:?}",
-            r.n_focus, r.n_apertures, params.method
-        ),
-        frames: frames.iter().map(|(l, f)| (l.clone(), f)).collect(),
-        initial: &r.initial,
-        inpainted: &r.inpainted,
-        final_index: &r.focus_index,
-        credibility: &r.credibility,
-        credibility_threshold: params.credibility_threshold,
-        unreliable: &r.unreliable,
-        all_in_focus: &r.all_in_focus,
-        n_focus: r.n_focus,
-        focus_distances_m: stack.focus_distances_m.as_deref(),
-        ground_truth: gt
-            .as_ref()
-            .filter(|g| (g.width, g.height) == (r.width, r.height)),
-    }))
 }

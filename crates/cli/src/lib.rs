@@ -10,3 +10,4 @@ pub mod damaged;
 pub mod depth;
 pub mod eval;
 pub mod outputs;
+pub mod visuals;

@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use dualbracket::depth::{run_depth, DepthOptions};
+use dualbracket::depth::{run_depth, DepthOptions, DepthRun};
 use dualbracket::{eval, outputs};
 use dualbracket_core::DepthParams;
 use dualbracket_io::Stack;
@@ -153,26 +153,26 @@ fn depth(
 ) -> Result<()> {
     let t0 = Instant::now();
     let params = params.to_params()?;
-    let summary = depth_command(stack, out, &params, options, bars, quiet)?;
+    let run = depth_command(stack, out, &params, options, bars, quiet)?;
     if let Some(path) = stats_json {
         let (cpu_s, peak_rss_kb) = bench::self_stats();
         let v = serde_json::json!({
             "wall_s": t0.elapsed().as_secs_f64(),
             "cpu_s": cpu_s,
-            "peak_rss_kb": peak_rss_kb
+            "peak_rss_kb": peak_rss_kb,
+            "stages": run.stages(),
         });
         dualbracket_io::write::write_bytes(&path, v.to_string().as_bytes())?;
     }
     if !quiet {
-        for l in summary {
+        for l in run.summary {
             eprintln!("{l}");
         }
     }
     Ok(())
 }
 
-/// Opens the stack, says what it holds and what was assumed, and runs `depth` on it;
-/// returns the summary lines.
+/// Opens the stack, says what it holds and what was assumed, and runs `depth` on it.
 fn depth_command(
     stack_dir: &Path,
     out: &Path,
@@ -180,7 +180,7 @@ fn depth_command(
     options: DepthOptions,
     bars: &Bars,
     quiet: bool,
-) -> Result<Vec<String>> {
+) -> Result<DepthRun> {
     let t0 = Instant::now();
     let stack = Stack::open(stack_dir)?;
     if !quiet {
@@ -196,7 +196,7 @@ fn depth_command(
             eprintln!("  assumed: {a}");
         }
     }
-    Ok(run_depth(&stack, out, params, options, bars, t0)?.summary)
+    run_depth(&stack, out, params, options, bars, t0)
 }
 
 /// `dualbracket simulate`.
@@ -506,7 +506,7 @@ fn demo(
         strict: false,
         sheet: true,
     };
-    let summary = depth_command(&stack_dir, &depth_dir, params, options, bars, quiet)?;
+    let summary = depth_command(&stack_dir, &depth_dir, params, options, bars, quiet)?.summary;
     let evaluation = eval::evaluate(&stack_dir, &depth_dir, 0)?;
     let json = serde_json::to_string_pretty(&evaluation)?;
     dualbracket_io::write::write_bytes(&depth_dir.join("metrics.json"), json.as_bytes())?;

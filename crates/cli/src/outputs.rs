@@ -13,11 +13,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::image::Plane;
 use dualbracket_core::inspect::{BEYOND, NEARER};
 use dualbracket_core::{DepthResult, Progress, Ready};
 use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
-use dualbracket_report::{report_html, ReportContext};
 use rayon::prelude::*;
 
 /// Contracted output names.
@@ -468,26 +467,6 @@ pub fn write_depth_outputs<'a>(
     }
     written_notes.extend(notes);
     Ok((files, written_notes))
-}
-
-/// Writes the contact sheet PNG (when given) and the self-contained `report.html`.
-pub fn write_sheet_and_report(
-    out: &Path,
-    r: &DepthResult,
-    sheet: Option<&RgbImage>,
-    mut ctx: ReportContext,
-) -> Result<()> {
-    if let Some(sheet) = sheet {
-        let sheet_path = out.join(CONTACT_SHEET);
-        let png = write::png_rgb8_bytes(&sheet_path, sheet)?;
-        write::write_bytes(&sheet_path, &png)?;
-        ctx.sheet_png = Some(png);
-    }
-    let report = out.join(REPORT);
-    let encode = |img: &RgbImage| write::png_rgb8_bytes(&report, img).unwrap_or_default();
-    let html = report_html(r, &ctx, &encode);
-    write::write_bytes(&report, html.as_bytes())?;
-    Ok(())
 }
 
 #[cfg(test)]

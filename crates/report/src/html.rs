@@ -15,7 +15,9 @@ use dualbracket_core::DepthResult;
 use serde_json::{json, Value};
 
 use crate::colormap::{colorize, turbo};
-use crate::sheet::resize;
+use rayon::prelude::*;
+
+use crate::sheet::{resize, sample, sample_plane};
 
 /// What the page says about the stack beyond the [`DepthResult`].
 pub struct ReportContext<'a> {
@@ -39,60 +41,71 @@ pub const MAP_MAX_WIDTH: usize = 1024;
 /// Largest number of vertices of the 3D view's grid (16-bit indices).
 const MESH_MAX_VERTICES: usize = 65_000;
 
-/// Renders the page; `png` encodes an RGB image as PNG bytes.
-pub fn report_html(
+/// The page's map pictures, PNG-encoded: the part of the page that costs (colouring and
+/// encoding), made before the run's summary is final so that the summary can count it.
+pub struct ReportMaps {
+    layers: Vec<Value>,
+}
+
+/// The map pictures of `r` for the page: each map sampled down to at most
+/// [`MAP_MAX_WIDTH`] wide before it is coloured ([`sample`]), the all-in-focus image
+/// box-filtered, and the pictures encoded by `png` (RGB to PNG bytes) in parallel.
+pub fn report_maps(
     r: &DepthResult,
     ctx: &ReportContext,
-    png: &dyn Fn(&RgbImage) -> Vec<u8>,
-) -> String {
+    png: &(dyn Fn(&RgbImage) -> Vec<u8> + Sync),
+) -> ReportMaps {
     let (w, h) = (r.width, r.height);
     let (mw, mh) = if w > MAP_MAX_WIDTH {
         (MAP_MAX_WIDTH, (h * MAP_MAX_WIDTH / w).max(1))
     } else {
         (w, h)
     };
-    let fit = |img: RgbImage| -> String {
-        let img = if (img.width, img.height) == (mw, mh) {
-            img
-        } else {
-            resize(&img, mw, mh)
-        };
-        data_uri(&png(&img))
+    let small = |p: &Plane| sample_plane(p, mw, mh);
+    let mask = |v: &[u8], palette: &[[u8; 3]]| {
+        mask_rgb(mw, mh, sample(v, (w, h), (mw, mh)).into_iter(), palette)
     };
     let hi = r.n_focus.saturating_sub(1).max(1) as f32;
     let depth_legend = depth_legend(hi, ctx.focus_distances_m);
     let cred_hi = (2.0 * ctx.credibility_threshold).max(1e-3);
+    let m = r.n_apertures.max(1);
     let source_steps = Plane::from_vec(
-        w,
-        h,
-        r.source_frame
-            .iter()
-            .map(|&f| (f as usize / r.n_apertures.max(1)) as f32)
+        mw,
+        mh,
+        sample(&r.source_frame, (w, h), (mw, mh))
+            .into_iter()
+            .map(|f| (f as usize / m) as f32)
             .collect(),
     );
-    let layers = vec![
-        layer(
+    let unreliable: Vec<u8> = r.unreliable.iter().map(|&u| u as u8).collect();
+    let aif = if (w, h) == (mw, mh) {
+        r.all_in_focus.clone()
+    } else {
+        resize(&r.all_in_focus, mw, mh)
+    };
+    let pictures: Vec<(&str, &str, RgbImage, Value)> = vec![
+        (
             "final",
             "final depth (TV)",
-            fit(colorize(&r.focus_index, 0.0, hi)),
+            colorize(&small(&r.focus_index), 0.0, hi),
             depth_legend.clone(),
         ),
-        layer(
+        (
             "initial",
             "initial depth",
-            fit(colorize(&r.initial, 0.0, hi)),
+            colorize(&small(&r.initial), 0.0, hi),
             depth_legend.clone(),
         ),
-        layer(
+        (
             "inpainted",
             "inpainted depth",
-            fit(colorize(&r.inpainted, 0.0, hi)),
+            colorize(&small(&r.inpainted), 0.0, hi),
             depth_legend.clone(),
         ),
-        layer(
+        (
             "credibility",
             "credibility",
-            fit(colorize(&r.credibility, 0.0, cred_hi)),
+            colorize(&small(&r.credibility), 0.0, cred_hi),
             turbo_legend(
                 (0..=4)
                     .map(|i| {
@@ -103,21 +116,16 @@ pub fn report_html(
                 "focus steps (lower is more reliable)",
             ),
         ),
-        layer(
+        (
             "unreliable",
             "unreliable (inpainted)",
-            fit(mask_rgb(
-                w,
-                h,
-                r.unreliable.iter().map(|&u| u as u8),
-                &[[0, 0, 0], [255, 255, 255]],
-            )),
+            mask(&unreliable, &[[0, 0, 0], [255, 255, 255]]),
             classes(&[([0, 0, 0], "measured"), ([255, 255, 255], "inpainted")]),
         ),
-        layer(
+        (
             "range",
             "out of range",
-            fit(mask_rgb(w, h, r.range.iter().copied(), &RANGE_COLOURS)),
+            mask(&r.range, &RANGE_COLOURS),
             classes(&[
                 ([0, 0, 0], "in range"),
                 (
@@ -127,16 +135,11 @@ pub fn report_html(
                 (RANGE_COLOURS[BEYOND as usize], "beyond the far limit"),
             ]),
         ),
-        layer(
-            "aif",
-            "all-in-focus",
-            fit(r.all_in_focus.clone()),
-            Value::Null,
-        ),
-        layer(
+        ("aif", "all-in-focus", aif, Value::Null),
+        (
             "source",
             "source frame",
-            fit(colorize(&source_steps, 0.0, hi)),
+            colorize(&source_steps, 0.0, hi),
             turbo_legend(
                 (0..=6)
                     .map(|i| {
@@ -148,6 +151,17 @@ pub fn report_html(
             ),
         ),
     ];
+    let layers = pictures
+        .into_par_iter()
+        .map(|(key, label, img, legend)| layer(key, label, data_uri(&png(&img)), legend))
+        .collect();
+    ReportMaps { layers }
+}
+
+/// Renders the page from the result, its context and its map pictures ([`report_maps`]).
+pub fn report_html(r: &DepthResult, ctx: &ReportContext, maps: ReportMaps) -> String {
+    let (w, h) = (r.width, r.height);
+    let layers = maps.layers;
     let data = json!({
         "title": ctx.title,
         "method": ctx.method,

@@ -32,32 +32,71 @@ const LABEL: usize = 2;
 const BG: [u8; 3] = [24, 24, 28];
 const FG: [u8; 3] = [235, 235, 235];
 
-/// Box-filter downscale (or nearest upscale) to `tw` × `th`.
+/// Box-filter downscale (or nearest upscale) to `tw` × `th`, rows across the cores.
 pub fn resize(img: &RgbImage, tw: usize, th: usize) -> RgbImage {
+    use rayon::prelude::*;
     let mut out = RgbImage::new(tw, th);
-    for ty in 0..th {
-        let y0 = ty * img.height / th;
-        let y1 = ((ty + 1) * img.height / th).max(y0 + 1).min(img.height);
-        for tx in 0..tw {
-            let x0 = tx * img.width / tw;
-            let x1 = ((tx + 1) * img.width / tw).max(x0 + 1).min(img.width);
-            let mut acc = [0u32; 3];
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    let p = img.pixel(x, y);
-                    for c in 0..3 {
-                        acc[c] += p[c] as u32;
+    out.data
+        .par_chunks_mut(3 * tw.max(1))
+        .enumerate()
+        .for_each(|(ty, row)| {
+            let y0 = ty * img.height / th;
+            let y1 = ((ty + 1) * img.height / th).max(y0 + 1).min(img.height);
+            for tx in 0..tw {
+                let x0 = tx * img.width / tw;
+                let x1 = ((tx + 1) * img.width / tw).max(x0 + 1).min(img.width);
+                let mut acc = [0u32; 3];
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        let p = img.pixel(x, y);
+                        for c in 0..3 {
+                            acc[c] += p[c] as u32;
+                        }
                     }
                 }
+                let n = ((y1 - y0) * (x1 - x0)) as u32;
+                for c in 0..3 {
+                    row[3 * tx + c] = ((acc[c] + n / 2) / n) as u8;
+                }
             }
-            let n = ((y1 - y0) * (x1 - x0)) as u32;
-            let i = 3 * (ty * tw + tx);
-            for c in 0..3 {
-                out.data[i + c] = ((acc[c] + n / 2) / n) as u8;
-            }
-        }
-    }
+        });
     out
+}
+
+/// The pixel of a `w`-wide axis that output coordinate `t` of a `tw`-wide one shows: the
+/// centre of its block.
+#[inline]
+fn nearest(t: usize, tw: usize, w: usize) -> usize {
+    ((2 * t + 1) * w / (2 * tw)).min(w.saturating_sub(1))
+}
+
+/// The values of `w`×`h` per-pixel data at a `tw`×`th` grid of pixels (each output pixel its
+/// block's centre): a map is sampled down before it is coloured, so that a picture of a
+/// 24-megapixel map costs what its size on screen does. Depth maps keep their edges (no
+/// blend of two depths across one).
+pub fn sample<T: Copy>(data: &[T], (w, h): (usize, usize), (tw, th): (usize, usize)) -> Vec<T> {
+    if (tw, th) == (w, h) {
+        return data.to_vec();
+    }
+    let xs: Vec<usize> = (0..tw).map(|t| nearest(t, tw, w)).collect();
+    (0..th)
+        .flat_map(|ty| {
+            let row = &data[nearest(ty, th, h) * w..];
+            xs.iter().map(move |&x| row[x])
+        })
+        .collect()
+}
+
+/// [`sample`] of a plane.
+pub fn sample_plane(p: &Plane, tw: usize, th: usize) -> Plane {
+    Plane::from_vec(tw, th, sample(&p.data, (p.width, p.height), (tw, th)))
+}
+
+/// The size of a frame's tile on the sheet: at most 360 px wide (at least 64), the frame's
+/// aspect kept. A caller that has the frames' thumbnails at this size gives them as they are.
+pub fn tile_size(w: usize, h: usize) -> (usize, usize) {
+    let tile_w = w.min(360).max(64);
+    (tile_w, (h * tile_w / w.max(1)).max(1))
 }
 
 fn blit(dst: &mut RgbImage, src: &RgbImage, x: usize, y: usize) {
@@ -115,8 +154,9 @@ fn colour_bar(
 /// Renders the contact sheet.
 pub fn contact_sheet(input: &SheetInput) -> RgbImage {
     let (w, h) = (input.final_index.width, input.final_index.height);
-    let tile_w = w.min(360).max(64);
-    let tile_h = (h * tile_w / w.max(1)).max(1);
+    let (tile_w, tile_h) = tile_size(w, h);
+    // Every map is sampled down to its tile before it is coloured.
+    let small = |p: &Plane| sample_plane(p, tile_w, tile_h);
     let cols = 4;
     let lab_h = text_height(LABEL) + 6;
     let cell_w = tile_w + PAD;
@@ -135,7 +175,11 @@ pub fn contact_sheet(input: &SheetInput) -> RgbImage {
         let x = PAD + col * cell_w;
         let y = title_h + row * cell_h;
         draw_text(sheet, x, y, label, LABEL, FG);
-        blit(sheet, &resize(img, tile_w, tile_h), x, y + lab_h);
+        if (img.width, img.height) == (tile_w, tile_h) {
+            blit(sheet, img, x, y + lab_h);
+        } else {
+            blit(sheet, &resize(img, tile_w, tile_h), x, y + lab_h);
+        }
     };
     for (i, (label, frame)) in input.frames.iter().take(cols).enumerate() {
         place(&mut sheet, 0, i, label, frame);
@@ -145,24 +189,30 @@ pub fn contact_sheet(input: &SheetInput) -> RgbImage {
         1,
         0,
         "1 INITIAL",
-        &colorize(input.initial, 0.0, hi),
+        &colorize(&small(input.initial), 0.0, hi),
     );
     place(
         &mut sheet,
         1,
         1,
         "2 INPAINTED",
-        &colorize(input.inpainted, 0.0, hi),
+        &colorize(&small(input.inpainted), 0.0, hi),
     );
     place(
         &mut sheet,
         1,
         2,
         "3 TV (FINAL)",
-        &colorize(input.final_index, 0.0, hi),
+        &colorize(&small(input.final_index), 0.0, hi),
     );
     if let Some(gt) = input.ground_truth {
-        place(&mut sheet, 1, 3, "GROUND TRUTH", &colorize(gt, 0.0, hi));
+        place(
+            &mut sheet,
+            1,
+            3,
+            "GROUND TRUTH",
+            &colorize(&small(gt), 0.0, hi),
+        );
     }
     let cmax = 2.0 * input.credibility_threshold.max(1e-3);
     place(
@@ -170,7 +220,7 @@ pub fn contact_sheet(input: &SheetInput) -> RgbImage {
         2,
         0,
         &format!("CREDIBILITY 0-{cmax:.1}"),
-        &colorize(input.credibility, 0.0, cmax),
+        &colorize(&small(input.credibility), 0.0, cmax),
     );
     let share = input.unreliable.iter().filter(|&&u| u).count() as f64
         / input.unreliable.len().max(1) as f64;
@@ -179,7 +229,11 @@ pub fn contact_sheet(input: &SheetInput) -> RgbImage {
         2,
         1,
         &format!("UNRELIABLE {:.0}%", 100.0 * share),
-        &mask_image(w, h, input.unreliable),
+        &mask_image(
+            tile_w,
+            tile_h,
+            &sample(input.unreliable, (w, h), (tile_w, tile_h)),
+        ),
     );
     place(&mut sheet, 2, 2, "ALL-IN-FOCUS", input.all_in_focus);
     // Colour bar for the depth maps, beside row 1.
@@ -222,6 +276,16 @@ mod tests {
     }
 
     #[test]
+    fn sampling_takes_each_block_centre() {
+        // A 6 × 4 ramp sampled to 3 × 2: blocks of 2 × 2, centres at (1, 1), (3, 1), (5, 1), ...
+        let data: Vec<u32> = (0..24).collect();
+        assert_eq!(sample(&data, (6, 4), (3, 2)), vec![7, 9, 11, 19, 21, 23]);
+        assert_eq!(sample(&data, (6, 4), (6, 4)), data);
+        // Up: each pixel repeated.
+        assert_eq!(sample(&[1u8, 2], (2, 1), (4, 1)), vec![1, 1, 2, 2]);
+    }
+
+    #[test]
     fn sheet_shows_the_maps_in_their_tiles() {
         let (w, h) = (80, 40);
         let depth = Plane::from_vec(
@@ -250,8 +314,7 @@ mod tests {
         });
         assert!(sheet.width > 4 * w && sheet.height > 3 * h);
         // The all-in-focus tile (row 2, column 2) is uniformly 200 grey in its middle.
-        let tile_w = w.max(64);
-        let tile_h = h * tile_w / w;
+        let (tile_w, tile_h) = tile_size(w, h);
         let cell_w = tile_w + PAD;
         let cell_h = tile_h + text_height(LABEL) + 6 + PAD;
         let title_h = text_height(3) + 2 * PAD;
