@@ -64,7 +64,9 @@ pub(super) struct FrameMeasure<'a> {
     /// made here.
     edge_wide: Vec<usize>,
     fused_edges: bool,
+    /// Every row of the working grid (the responses are made on it), and its factor.
     all_rows: Vec<bool>,
+    factor: usize,
 }
 
 impl FrameMeasure<'_> {
@@ -90,7 +92,7 @@ impl FrameMeasure<'_> {
         if !from_codes {
             fr.ensure_plane(gain);
         }
-        let response = edge.then(|| edge_response(&fr, h, gain, 1, &self.all_rows));
+        let response = edge.then(|| edge_response(&fr, h, gain, self.factor, &self.all_rows));
         // Measure in the frame's own geometry; the consumer resamples the (smooth,
         // box-filtered) measure into the reference geometry row by row: resampling the
         // image itself would low-pass it by an amount that varies across the frame and
@@ -363,18 +365,19 @@ impl DualPass {
         let step_bytes = ((m.max(1) - 1) * 4 + 3) * npx;
         let steps_held = (params.dual.held_steps_budget / step_bytes.max(1)).min(HELD_STEPS);
         // The widest apertures, which the textureless pass measures regions' edges from, are
-        // decoded in colour. At frames within the working resolution their responses are
-        // made here and summed per step (StepResponses) when those sums fit the budget; else
-        // that pass decodes those frames once more. (Larger frames would pay for the block
-        // means on every frame, whether or not a region turns up.)
+        // decoded in colour. Their responses are made here, on the working grid, and summed
+        // per step (StepResponses) when those sums fit the budget; else that pass decodes
+        // those frames once more. Made here, they cost a block mean and a stencil per wide
+        // frame whether or not a region turns up; decoded again, a second decoding of every
+        // wide frame when one does (docs/performance.md#decoding-twice).
         let edge_wide = if params.dual.region_edges {
             wide_apertures(source.f_numbers().as_deref(), m, &scale.edges)
         } else {
             Vec::new()
         };
+        let low_px = w.div_ceil(scale.factor) * h.div_ceil(scale.factor);
         let edge_sums = (!edge_wide.is_empty()
-            && scale.factor == 1
-            && n.saturating_mul(npx * 4) <= params.dual.edge_response_budget)
+            && n.saturating_mul(low_px * 4) <= params.dual.edge_response_budget)
             .then(|| StepResponses::new(edge_wide.clone()));
         let fused_edges = edge_sums.is_some();
         let pass = DualPass {
@@ -416,10 +419,11 @@ impl DualPass {
             m,
             levels: params.dual.align.then_some(levels),
             all_rows: if fused_edges {
-                vec![true; h]
+                vec![true; h.div_ceil(scale.factor)]
             } else {
                 Vec::new()
             },
+            factor: scale.factor,
             edge_wide,
             fused_edges,
         };
