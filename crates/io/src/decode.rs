@@ -546,8 +546,9 @@ fn sequential_height_field(data: &[u8]) -> Option<(usize, u16, usize)> {
     None
 }
 
-/// Samples of a decoded image before conversion to a [`Frame`].
-enum Samples {
+/// Interleaved samples of an image (a decoded file's, or pixels held in memory) before
+/// conversion to a [`Frame`].
+pub enum Samples {
     U8(Vec<u8>),
     U16(Vec<u16>),
     F32(Vec<f32>),
@@ -692,6 +693,22 @@ fn colour_jpeg_frame(width: usize, height: usize, rgb: Vec<u8>, y: Vec<u8>) -> F
         Some(RgbImage::from_vec(width, height, rgb)),
         Some(mean),
     )
+}
+
+/// An image held in memory as a [`Frame`], converted exactly as a decoded file's samples are:
+/// `channels` interleaved samples per pixel (1 grey, 2 grey + alpha, 3 RGB, 4 RGBA; alpha
+/// ignored), 8- or 16-bit codes or floats in [0, 1]. So pixels handed over in memory (the
+/// Python package's `depth_from_arrays`) give the pipeline the same luma and colour as the
+/// same pixels read from a PNG or TIFF file. `name` stands for the file in errors.
+pub fn frame_from_samples(
+    name: &Path,
+    width: usize,
+    height: usize,
+    channels: usize,
+    samples: Samples,
+    want_rgb: bool,
+) -> Result<Frame, IoError> {
+    to_frame(name, width, height, channels, samples, want_rgb)
 }
 
 fn to_frame(

@@ -26,8 +26,8 @@ pub mod stack;
 pub mod write;
 
 pub use decode::{
-    decode_frame, decode_frame_checked, decode_frame_coded, read_dimensions, read_pfm,
-    read_png_gray8, read_tiff_f32, CheckedFrame,
+    decode_frame, decode_frame_checked, decode_frame_coded, frame_from_samples, read_dimensions,
+    read_pfm, read_png_gray8, read_tiff_f32, CheckedFrame, Samples,
 };
 pub use error::IoError;
 pub use exif::{read_exif, ExifInfo};
