@@ -132,7 +132,10 @@ fn per_group(
                     }
                 }
             }
-            Ok(out.into_iter().map(|o| o.expect("every group has a frame").0).collect())
+            Ok(out
+                .into_iter()
+                .map(|o| o.expect("every group has a frame").0)
+                .collect())
         }
     }
 }
@@ -340,16 +343,26 @@ mod tests {
                 frame(Pixels::U8(&px), k1, a1, 1),
             ]
         };
-        let e = ArraySource::new(two(0, 0, 0, 0), Optics::default()).err().unwrap();
-        assert!(e.contains("frames[0] and frames[1] are both focus step 0"), "{e}");
-        let e = ArraySource::new(two(0, 0, 1, 1), Optics::default()).err().unwrap();
+        let e = ArraySource::new(two(0, 0, 0, 0), Optics::default())
+            .err()
+            .unwrap();
+        assert!(
+            e.contains("frames[0] and frames[1] are both focus step 0"),
+            "{e}"
+        );
+        let e = ArraySource::new(two(0, 0, 1, 1), Optics::default())
+            .err()
+            .unwrap();
         assert!(e.contains("no frame for focus step 0, aperture 1"), "{e}");
         let optics = Optics {
             f_number: Some(Metadata::PerFrame(vec![2.8, 4.0])),
             ..Optics::default()
         };
         let e = ArraySource::new(two(0, 0, 1, 0), optics).err().unwrap();
-        assert!(e.contains("f_number: frames 0 and 1 are both aperture 0"), "{e}");
+        assert!(
+            e.contains("f_number: frames 0 and 1 are both aperture 0"),
+            "{e}"
+        );
         let optics = Optics {
             focus_distance_m: Some(Metadata::PerGroup(vec![0.5, -1.0])),
             ..Optics::default()

@@ -70,7 +70,10 @@ impl std::fmt::Display for ParamError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             ParamError::Unknown(name) => {
-                write!(f, "unknown parameter {name:?} (see dualbracket.default_params())")
+                write!(
+                    f,
+                    "unknown parameter {name:?} (see dualbracket.default_params())"
+                )
             }
             ParamError::Type { name, message } | ParamError::Value { name, message } => {
                 write!(f, "{name}: {message}")
@@ -191,13 +194,17 @@ fn weights_of(v: Value) -> Result<ApertureWeights, String> {
                 return Err("needs one weight per aperture, got none".into());
             }
             if let Some(bad) = list.iter().find(|w| !(w.is_finite() && **w > 0.0)) {
-                return Err(format!("every weight must be positive and finite, got {bad}"));
+                return Err(format!(
+                    "every weight must be positive and finite, got {bad}"
+                ));
             }
             Ok(ApertureWeights::Custom(
                 list.into_iter().map(|w| w as f32).collect(),
             ))
         }
-        other => Err(format!("expected \"thesis\", \"uniform\" or a list of numbers, got {other:?}")),
+        other => Err(format!(
+            "expected \"thesis\", \"uniform\" or a list of numbers, got {other:?}"
+        )),
     }
 }
 
@@ -457,7 +464,10 @@ mod tests {
     fn defaults_are_the_cores() {
         // Building with no keyword is the core's own value, for both methods.
         assert_eq!(build(Method::Dual, vec![]).unwrap(), DepthParams::default());
-        assert_eq!(build(Method::Thesis, vec![]).unwrap(), DepthParams::thesis());
+        assert_eq!(
+            build(Method::Thesis, vec![]).unwrap(),
+            DepthParams::thesis()
+        );
         // And writing every default back changes nothing.
         for method in [Method::Dual, Method::Thesis] {
             let kw = defaults(method)
@@ -510,10 +520,26 @@ mod tests {
             ("beta", Value::Float(-1.0), "beta: must be positive"),
             ("window", Value::Int(4), "window: must be odd"),
             ("tv_tau", Value::Float(f64::NAN), "tv_tau: must be finite"),
-            ("operator", Value::Str("sobel".into()), "operator: unknown operator"),
-            ("weights", Value::Floats(vec![1.0, 0.0]), "weights: every weight must be positive"),
-            ("measure_stride", Value::Int(0), "measure_stride: must be at least 1"),
-            ("frames_in_flight", Value::Int(-2), "frames_in_flight: must not be negative"),
+            (
+                "operator",
+                Value::Str("sobel".into()),
+                "operator: unknown operator",
+            ),
+            (
+                "weights",
+                Value::Floats(vec![1.0, 0.0]),
+                "weights: every weight must be positive",
+            ),
+            (
+                "measure_stride",
+                Value::Int(0),
+                "measure_stride: must be at least 1",
+            ),
+            (
+                "frames_in_flight",
+                Value::Int(-2),
+                "frames_in_flight: must not be negative",
+            ),
         ] {
             let e = build(Method::Dual, vec![(name.into(), value)]).unwrap_err();
             assert!(matches!(e, ParamError::Value { .. }), "{e:?}");
@@ -521,6 +547,9 @@ mod tests {
         }
         let e = build(Method::Dual, vec![("betta".into(), Value::Float(1.0))]).unwrap_err();
         assert_eq!(e, ParamError::Unknown("betta".into()));
-        assert!(method_from_name("fast").unwrap_err().to_string().starts_with("method:"));
+        assert!(method_from_name("fast")
+            .unwrap_err()
+            .to_string()
+            .starts_with("method:"));
     }
 }

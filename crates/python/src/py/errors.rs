@@ -50,9 +50,7 @@ fn os_error(source: &std::io::Error, message: String, path: Option<String>) -> P
 /// An io-crate error: its message (which names the file) under the exception of its cause.
 pub fn io_error(e: &IoError, message: String) -> PyErr {
     match e {
-        IoError::Io { path, source } => {
-            os_error(source, message, Some(path.display().to_string()))
-        }
+        IoError::Io { path, source } => os_error(source, message, Some(path.display().to_string())),
         IoError::Decode { .. } | IoError::Unsupported { .. } => DecodeError::new_err(message),
         _ => StackError::new_err(message),
     }

@@ -71,7 +71,10 @@ impl PyProgress {
     fn due(&self, force: bool) -> Option<(String, u64, u64)> {
         let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
         let now = Instant::now();
-        if force || s.last_call.is_none_or(|t| now.duration_since(t) >= INTERVAL) {
+        if force
+            || s.last_call
+                .is_none_or(|t| now.duration_since(t) >= INTERVAL)
+        {
             s.last_call = Some(now);
             Some((s.stage.clone(), s.done, s.total))
         } else {
