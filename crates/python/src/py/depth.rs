@@ -416,7 +416,10 @@ fn summary_dict<'py>(py: Python<'py>, s: &PyDepthResult) -> PyResult<Bound<'py, 
 }
 
 /// The keyword parameters of a call on top of `method`'s defaults.
-fn build_params(method: &str, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<DepthParams> {
+pub(crate) fn build_params(
+    method: &str,
+    kwargs: Option<&Bound<'_, PyDict>>,
+) -> PyResult<DepthParams> {
     let method: Method = params::method_from_name(method).map_err(param_error)?;
     let kw = convert::keywords(kwargs).map_err(param_error)?;
     params::build(method, kw).map_err(param_error)

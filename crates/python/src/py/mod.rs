@@ -43,6 +43,17 @@ fn param_docs(py: Python<'_>) -> PyResult<Bound<'_, PyList>> {
     Ok(list)
 }
 
+/// check_params(method="dual", **params)
+/// --
+///
+/// Raises what depth() would raise for these parameters (TypeError for an unknown keyword
+/// or a wrong type, ValueError for a bad value), without running anything.
+#[pyfunction]
+#[pyo3(signature = (method = "dual", **params))]
+fn check_params(method: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
+    depth::build_params(method, params).map(|_| ())
+}
+
 #[pymodule]
 fn _dualbracket(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -65,6 +76,7 @@ fn _dualbracket(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<stack::PyStack>()?;
     m.add_function(wrap_pyfunction!(default_params, m)?)?;
     m.add_function(wrap_pyfunction!(param_docs, m)?)?;
+    m.add_function(wrap_pyfunction!(check_params, m)?)?;
     m.add_function(wrap_pyfunction!(depth::depth, m)?)?;
     m.add_function(wrap_pyfunction!(depth::depth_from_arrays, m)?)?;
     m.add_function(wrap_pyfunction!(depth::depth_to_folder, m)?)?;
