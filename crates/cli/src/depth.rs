@@ -128,8 +128,14 @@ pub fn save_depth(
     }
     staging.commit()?;
     if sheet {
+        // The report's summary ends with the writers' notes, as run_depth's does.
+        let summary: Vec<String> = summary
+            .iter()
+            .cloned()
+            .chain(notes.iter().cloned())
+            .collect();
         let image = sheet_for(stack, result, params)?;
-        let ctx = report_context(stack, params, summary);
+        let ctx = report_context(stack, params, &summary);
         outputs::write_sheet_and_report(out, result, Some(&image), ctx)?;
     }
     Ok(notes)

@@ -65,9 +65,11 @@ def test_arrays_equal_the_command_lines_files(sim, stack_dir, tmp_path, cli, met
     assert np.array_equal(read_png(out / "all_in_focus.png"), r.all_in_focus)
     assert np.array_equal(read_png(out / "source_frame.png"), r.source_frame)
     assert np.array_equal(read_png(out / "out_of_range.png"), r.out_of_range)
-    # A known answer: the simulated desk is within about a focus step of its ground truth.
+    # Known answers on this small desk: the dual method within a focus step of the ground
+    # truth on average, the thesis method (no alignment against breathing) within 1.5.
     truth = sim.ground_truth["focus_index"]
-    assert np.mean(np.abs(r.focus_index - truth)) < 1.0
+    bound = {"dual": 1.0, "thesis": 1.5}[method]
+    assert np.mean(np.abs(r.focus_index - truth)) < bound
 
 
 def blank_timings(text):

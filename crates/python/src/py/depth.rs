@@ -22,7 +22,7 @@ use dualbracket_io::Stack;
 
 use super::convert;
 use super::errors::{chain_error, io_error, panic_error, param_error, pipeline_error};
-use super::progress::PyProgress;
+use super::progress::{Interruptible, PyProgress};
 use super::stack::PyStack;
 use crate::arrays::{ArrayFrame, ArraySource, Metadata, Optics, Pixels};
 use crate::params;
@@ -436,7 +436,11 @@ fn run_pipeline(
     params::check_for_stack(params, source.n_apertures()).map_err(param_error)?;
     let progress = PyProgress::new(progress);
     let t = Instant::now();
-    let outcome = py.detach(|| catch(|| estimate_depth(source, params, &progress)));
+    let source = Interruptible {
+        inner: source,
+        progress: &progress,
+    };
+    let outcome = py.detach(|| catch(|| estimate_depth(&source, params, &progress)));
     if let Some(e) = progress.take_error() {
         return Err(e);
     }
@@ -456,7 +460,12 @@ fn new_result(
     // The command line's summary; no files were written (0 s of outputs).
     let mut lines = summarise(&result, depth_s, 0.0, wall_s);
     if let Origin::Stack(stack) = &origin {
+        // The first lines as run_depth has them: the stack, then any frame that decoded
+        // with errors (named; strict refusal is depth_to_folder's).
         lines.insert(0, format!("stack: {}", stack.dir.display()));
+        if let Ok(Some(line)) = dualbracket::damaged::frames_with_errors(stack, false) {
+            lines.insert(1, line);
+        }
     }
     PyDepthResult {
         result,

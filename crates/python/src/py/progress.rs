@@ -4,14 +4,19 @@
 //!
 //! The pipeline runs with the GIL released, on its own threads; each call takes the GIL for
 //! the callback only, and the calls are spaced so that a busy Python thread and the pipeline
-//! do not hand the GIL back and forth on every frame. An exception in the callback (or a
-//! Ctrl-C seen while in it) stops further calls and is raised once the run returns.
+//! do not hand the GIL back and forth on every frame. An exception in the callback, or a
+//! Ctrl-C (checked at the same moments, with or without a callback), stops further calls;
+//! a run over an [`Interruptible`] source then stops at its next frame, and the exception is
+//! raised when the run returns.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
 
+use dualbracket_core::image::Frame;
+use dualbracket_core::source::{FrameSource, SourceError};
 use dualbracket_core::Progress;
 
 /// Shortest time between two calls within a stage.
@@ -27,8 +32,10 @@ struct State {
 pub struct PyProgress {
     callback: Option<Py<PyAny>>,
     state: Mutex<State>,
-    /// The first exception the callback raised; no call is made after it.
+    /// The first exception the callback raised (or a Ctrl-C); no call is made after it.
     error: Mutex<Option<PyErr>>,
+    /// Set with `error`: the run is to stop.
+    stop: AtomicBool,
 }
 
 impl PyProgress {
@@ -43,7 +50,13 @@ impl PyProgress {
                 last_call: None,
             }),
             error: Mutex::new(None),
+            stop: AtomicBool::new(false),
         }
+    }
+
+    /// Whether the run should stop (the callback raised, or Ctrl-C was pressed).
+    pub fn stopped(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
     }
 
     /// The callback's exception, if it raised one (to raise after the run).
@@ -52,17 +65,20 @@ impl PyProgress {
     }
 
     fn call(&self, stage: &str, done: u64, total: u64) {
-        let Some(cb) = &self.callback else { return };
         let mut error = self.error.lock().unwrap_or_else(|p| p.into_inner());
         if error.is_some() {
             return;
         }
         Python::attach(|py| {
-            let outcome = cb
-                .call1(py, (stage, done, total))
-                .and_then(|_| py.check_signals());
+            // Signals are only seen on the main thread (where a run usually is called from).
+            let outcome = match &self.callback {
+                Some(cb) => cb.call1(py, (stage, done, total)).map(|_| ()),
+                None => Ok(()),
+            }
+            .and_then(|_| py.check_signals());
             if let Err(e) = outcome {
                 *error = Some(e);
+                self.stop.store(true, Ordering::Relaxed);
             }
         });
     }
@@ -114,5 +130,67 @@ impl Progress for PyProgress {
         if let Some((stage, done, total)) = self.due(true) {
             self.call(&stage, done, total);
         }
+    }
+}
+
+/// A frame source that stops giving frames once `progress` says stop: the pipeline then
+/// fails at its next frame instead of running to the end after a Ctrl-C.
+pub struct Interruptible<'a> {
+    pub inner: &'a dyn FrameSource,
+    pub progress: &'a PyProgress,
+}
+
+impl Interruptible<'_> {
+    fn check(&self) -> Result<(), SourceError> {
+        if self.progress.stopped() {
+            Err("interrupted".into())
+        } else {
+            Ok(())
+        }
+    }
+}
+
+impl FrameSource for Interruptible<'_> {
+    fn size(&self) -> (usize, usize) {
+        self.inner.size()
+    }
+    fn n_focus(&self) -> usize {
+        self.inner.n_focus()
+    }
+    fn n_apertures(&self) -> usize {
+        self.inner.n_apertures()
+    }
+    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        self.check()?;
+        self.inner.load(k, a, want_rgb)
+    }
+    fn load_rows(
+        &self,
+        k: usize,
+        a: usize,
+        want_rgb: bool,
+        rows: usize,
+    ) -> Result<Frame, SourceError> {
+        self.check()?;
+        self.inner.load_rows(k, a, want_rgb, rows)
+    }
+    fn load_coded(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+        self.check()?;
+        self.inner.load_coded(k, a, want_rgb)
+    }
+    fn focus_distances_m(&self) -> Option<Vec<f64>> {
+        self.inner.focus_distances_m()
+    }
+    fn focal_length_m(&self) -> Option<f64> {
+        self.inner.focal_length_m()
+    }
+    fn f_numbers(&self) -> Option<Vec<f64>> {
+        self.inner.f_numbers()
+    }
+    fn sensor_width_m(&self) -> Option<f64> {
+        self.inner.sensor_width_m()
+    }
+    fn frame_name(&self, k: usize, a: usize) -> Option<String> {
+        self.inner.frame_name(k, a)
     }
 }
