@@ -63,8 +63,10 @@ fn number(name: &str, v: &Bound<'_, PyAny>) -> PyResult<f64> {
 /// The simulator's configuration for `scene` and the keywords, as `dualbracket simulate`
 /// builds it (without a noise preset the simulator's plain default effects).
 fn config(scene: &str, options: Option<&Bound<'_, PyDict>>) -> PyResult<SimConfig> {
-    let mut c = SimConfig::default();
-    c.scene = SceneKind::from_name(scene).map_err(|e| bad("scene", e))?;
+    let mut c = SimConfig {
+        scene: SceneKind::from_name(scene).map_err(|e| bad("scene", e))?,
+        ..SimConfig::default()
+    };
     let (mut apertures, mut f_numbers, mut noise, mut jpeg, mut lossless) =
         (None, None, None, None, false);
     if let Some(options) = options {
