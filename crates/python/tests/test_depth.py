@@ -208,3 +208,31 @@ def test_help_shows_every_parameter_with_the_cores_default():
     assert "[thesis: 1.0]" in doc
     assert "focus_index" in (dualbracket.DepthResult.__doc__ or "")
     assert "save" in dir(dualbracket.DepthResult) and dualbracket.DepthResult.save.__doc__
+
+
+def test_progress_true_draws_tqdm_bars(sim, monkeypatch):
+    """progress=True hands the stages to tqdm (a stand-in here: tqdm is not a test dependency)."""
+    import sys
+    import types
+
+    bars = []
+
+    class FakeTqdm:
+        def __init__(self, total, desc, leave):
+            self.total, self.desc, self.n, self.closed = total, desc, 0, False
+            bars.append(self)
+
+        def update(self, n):
+            self.n += n
+
+        def close(self):
+            self.closed = True
+
+    auto = types.ModuleType("tqdm.auto")
+    auto.tqdm = FakeTqdm
+    monkeypatch.setitem(sys.modules, "tqdm", types.ModuleType("tqdm"))
+    monkeypatch.setitem(sys.modules, "tqdm.auto", auto)
+    dualbracket.depth_from_arrays(**sim.depth_kwargs(), progress=True)
+    assert [b.desc for b in bars][:1] == ["focus measure"]
+    assert "TV regularisation" in [b.desc for b in bars]
+    assert all(b.closed and b.n == b.total for b in bars)

@@ -566,6 +566,8 @@ pub fn depth_to_folder<'py>(
     let mut r = new_result(run.result, p, Origin::Stack(stack), 0.0, wall_s);
     r.lines = run.summary;
     let d = summary_dict(py, &r)?;
+    // run_depth times the pipeline inside its summary lines only.
+    d.set_item("depth_s", py.None())?;
     d.set_item("out_dir", out_dir.display().to_string())?;
     Ok(d)
 }
