@@ -175,11 +175,21 @@ fn str_of(v: Value) -> Result<String, String> {
     }
 }
 
+/// An `f32` field as the shortest decimal that is the same `f32` (0.001, not
+/// 0.0010000000474974513): what a person wrote, and it converts back to the same bits.
+fn f32_value(x: f32) -> Value {
+    Value::Float(x.to_string().parse().unwrap_or(x as f64))
+}
+
 fn weights_value(w: &ApertureWeights) -> Value {
     match w {
         ApertureWeights::Thesis => Value::Str("thesis".into()),
         ApertureWeights::Uniform => Value::Str("uniform".into()),
-        ApertureWeights::Custom(list) => Value::Floats(list.iter().map(|&x| x as f64).collect()),
+        ApertureWeights::Custom(list) => Value::Floats(
+            list.iter()
+                .map(|&x| x.to_string().parse().unwrap_or(x as f64))
+                .collect(),
+        ),
     }
 }
 fn weights_of(v: Value) -> Result<ApertureWeights, String> {
@@ -244,19 +254,19 @@ pub static PARAMS: &[Param] = &[
         |p, v| p.weights = weights_of(v)?),
     param!("credibility_threshold", Kind::Float,
         "credibility threshold T in focus steps: pixels above it are unreliable and filled (step 5)",
-        |p| Value::Float(p.credibility_threshold as f64),
+        |p| f32_value(p.credibility_threshold),
         |p, v| p.credibility_threshold = positive(float_of(v)?)? as f32),
     param!("beta", Kind::Float,
         "TV fidelity trade-off beta, lambda = 1 / (2 beta sum W_a) (step 7)",
-        |p| Value::Float(p.beta as f64),
+        |p| f32_value(p.beta),
         |p, v| p.beta = positive(float_of(v)?)? as f32),
     param!("tv_tau", Kind::Float,
         "Chambolle time step tau (step 7)",
-        |p| Value::Float(p.tv_tau as f64),
+        |p| f32_value(p.tv_tau),
         |p, v| p.tv_tau = positive(float_of(v)?)? as f32),
     param!("tv_tolerance", Kind::Float,
         "TV stopping tolerance, focus steps per pixel (step 7)",
-        |p| Value::Float(p.tv_tolerance as f64),
+        |p| f32_value(p.tv_tolerance),
         |p, v| p.tv_tolerance = positive(float_of(v)?)? as f32),
     param!("tv_max_iterations", Kind::Count,
         "TV iteration cap (step 7)",
@@ -264,7 +274,7 @@ pub static PARAMS: &[Param] = &[
         |p, v| p.tv_max_iterations = at_least_one(count_of(v)?)?),
     param!("lambda_", Kind::OptionalFloat,
         "TV lambda, overriding the one from beta; None = from beta (step 7)",
-        |p| p.lambda.map_or(Value::None, |l| Value::Float(l as f64)),
+        |p| p.lambda.map_or(Value::None, f32_value),
         |p, v| p.lambda = match v { Value::None => None, v => Some(positive(float_of(v)?)? as f32) }),
     param!("inpaint_tolerance", Kind::Float,
         "Laplace fill: CG relative residual to stop at (step 6)",
@@ -316,7 +326,7 @@ pub static PARAMS: &[Param] = &[
         |p, v| p.edge_aware.max_iterations = at_least_one(count_of(v)?)?),
     param!("confidence_gain", Kind::Float,
         "dual method: data confidence per unit of credibility",
-        |p| Value::Float(p.confidence_gain as f64),
+        |p| f32_value(p.confidence_gain),
         |p, v| p.confidence_gain = positive(float_of(v)?)? as f32),
     param!("inspect_samples", Kind::Count,
         "sample pixels that keep their whole focus x aperture surface (the report's inspector); 0 = none",
@@ -344,7 +354,7 @@ pub static PARAMS: &[Param] = &[
         |p, v| p.weighted_rof = bool_of(v)?),
     param!("texture_floor", Kind::Float,
         "dual method, < 3 apertures: texture below this share of the median is unreliable; 0 = off",
-        |p| Value::Float(p.texture_floor as f64),
+        |p| f32_value(p.texture_floor),
         |p, v| p.texture_floor = non_negative(float_of(v)?)? as f32),
     param!("region_edges", Kind::Bool,
         "dual method: measure the outlines of textureless regions again, colour-guided",
@@ -485,6 +495,10 @@ mod tests {
             .map(|(a, _)| a.0)
             .collect();
         assert_eq!(differ, ["credibility_threshold"]);
+        // f32 fields read as the decimal a person wrote.
+        let dual = defaults(Method::Dual);
+        let tol = dual.iter().find(|(n, _)| *n == "tv_tolerance").unwrap();
+        assert_eq!(tol.1, Value::Float(0.001));
     }
 
     #[test]

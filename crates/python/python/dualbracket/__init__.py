@@ -512,7 +512,7 @@ def _params_doc() -> str:
 def _with_params(fn: Callable[..., Any]) -> None:
     """Gives ``fn`` the parameter list in its docstring and its signature (so help() and
     inspect.signature show every keyword with the core's default)."""
-    fn.__doc__ = (fn.__doc__ or "") + _params_doc()
+    fn.__doc__ = _inspect.cleandoc(fn.__doc__ or "") + "\n" + _params_doc()
     sig = _inspect.signature(fn)
     kept = [p for p in sig.parameters.values() if p.kind is not _inspect.Parameter.VAR_KEYWORD]
     extra = [
