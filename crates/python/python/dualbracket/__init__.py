@@ -102,7 +102,7 @@ class _TqdmProgress:
 
     def __init__(self) -> None:
         try:
-            from tqdm.auto import tqdm
+            from tqdm.auto import tqdm  # type: ignore[import-untyped, unused-ignore]
         except ImportError as e:  # pragma: no cover - depends on the environment
             raise ImportError(
                 "progress=True draws tqdm bars: pip install tqdm (or pass a callable)"
