@@ -161,6 +161,8 @@ pub fn save_depth(
     let (_, notes) =
         outputs::write_depth_outputs(staging.dir(), result, intrinsics_of(stack), &[])?;
     if sheet {
+        // The report's summary ends with the writers' notes, as run_depth's does.
+        let summary: Vec<String> = summary.iter().chain(&notes).cloned().collect();
         let pictures = make_pictures(
             staging.dir(),
             stack,
@@ -168,7 +170,7 @@ pub fn save_depth(
             result,
             params,
         )?;
-        write_report(staging.dir(), stack, result, params, pictures, summary)?;
+        write_report(staging.dir(), stack, result, params, pictures, &summary)?;
     }
     if force {
         staging.remove_earlier()?;

@@ -250,3 +250,13 @@ pub fn write_report(
     write::write_bytes(&dir.join(REPORT), html.as_bytes())?;
     Ok(())
 }
+
+/// Writes `report.html` into `dir` for a result whose frames are not in a stack folder
+/// (frames held in memory): the page without a contact sheet, `ctx` saying what is known.
+pub fn write_report_without_sheet(dir: &Path, r: &DepthResult, ctx: &ReportContext) -> Result<()> {
+    let report = dir.join(REPORT);
+    let encode = |img: &RgbImage| write::png_rgb8_bytes(&report, img).unwrap_or_default();
+    let maps = report_maps(r, ctx, &encode);
+    write::write_bytes(&report, report_html(r, ctx, maps).as_bytes())?;
+    Ok(())
+}
