@@ -161,8 +161,7 @@ pub fn save_depth(
     let (_, notes) =
         outputs::write_depth_outputs(staging.dir(), result, intrinsics_of(stack), &[])?;
     if sheet {
-        // The report's summary ends with the writers' notes, as run_depth's does.
-        let summary: Vec<String> = summary.iter().chain(&notes).cloned().collect();
+        let t = Instant::now();
         let pictures = make_pictures(
             staging.dir(),
             stack,
@@ -170,6 +169,15 @@ pub fn save_depth(
             result,
             params,
         )?;
+        // The report's summary: the run's, with the pictures' time before its wall time (as
+        // run_depth's has it), and ending with the writers' notes.
+        let mut summary = summary.to_vec();
+        let at = summary
+            .iter()
+            .position(|l| l.starts_with("wall time:"))
+            .unwrap_or(summary.len());
+        summary.insert(at, pictures_line(t.elapsed().as_secs_f64()));
+        summary.extend(notes.iter().cloned());
         write_report(staging.dir(), stack, result, params, pictures, &summary)?;
     }
     if force {
@@ -187,6 +195,11 @@ pub fn intrinsics_of(stack: &Stack) -> Option<dualbracket_io::Intrinsics> {
         stack.width,
         stack.height,
     )
+}
+
+/// The summary's line for the time the contact sheet and the report's pictures took.
+fn pictures_line(seconds: f64) -> String {
+    format!("  contact sheet + report pictures (beside the writing): {seconds:.2} s")
 }
 
 /// Where a run's time went besides the pipeline's own stages.
@@ -273,9 +286,7 @@ pub fn summarise(r: &DepthResult, times: &Times, wall_s: f64) -> Vec<String> {
     ));
     l.push(format!("  writing the outputs: {outputs_s:.2} s"));
     if let Some(s) = pictures_s {
-        l.push(format!(
-            "  contact sheet + report pictures (beside the writing): {s:.2} s"
-        ));
+        l.push(pictures_line(s));
     }
     l.push(format!("wall time: {wall_s:.2} s"));
     l
