@@ -6,7 +6,9 @@
 #
 #   scripts/compare-outputs.sh OLD_BIN NEW_BIN WORK_DIR STACK_DIR...
 #
-# A stack folder is anything `depth` takes. Exit status 1 when any file differs.
+# A stack folder is anything `depth` takes. Exit status 1 when any file differs. SKIP names
+# files not compared (e.g. SKIP="contact_sheet.png report.html" across a change of their
+# rendering).
 set -euo pipefail
 old=$1 new=$2 work=$3
 shift 3
@@ -22,6 +24,7 @@ for stack in "$@"; do
     files=$(cd "$a" && ls)
     [ "$files" = "$(cd "$b" && ls)" ] || { echo "DIFFER $name $method: file lists"; status=1; }
     for f in $files; do
+      case " ${SKIP:-} " in *" $f "*) continue ;; esac
       if [ "$f" = report.html ]; then
         if ! cmp -s <(sed -E 's/[0-9]+\.[0-9]+ s\b/T s/g' "$a/$f") \
                     <(sed -E 's/[0-9]+\.[0-9]+ s\b/T s/g' "$b/$f"); then
