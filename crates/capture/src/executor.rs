@@ -25,7 +25,7 @@ use dualbracket_io::{FrameEntry, IoError, Manifest};
 
 use crate::camera::{Camera, FocusDirection, FocusOutcome, FrameTruth, Precondition};
 use crate::error::{CameraError, CaptureError};
-use crate::plan::{FocusRange, Plan, StopRule};
+use crate::plan::{FocusRange, Plan, PlannedFrame, PlannedStep, StopRule};
 
 /// The manifest file of a stack.
 pub const MANIFEST: &str = "bracket.json";
@@ -227,6 +227,29 @@ impl Run<'_> {
             CameraError::Other(format!("no end stop after {MAX_HOMING_CALLS} motor calls")),
         ))
     }
+
+    /// Checks the camera's preconditions: Live View is turned on when off; any other unmet
+    /// one (mode, AF switch) only the user can fix, so the run stops listing them all.
+    fn ensure_preconditions(&mut self) -> Result<(), CaptureError> {
+        let problems = self.retry("check preconditions", |c| c.check_preconditions())?;
+        let mut unmet = Vec::new();
+        for p in problems {
+            match p {
+                Precondition::LiveViewOff => {
+                    self.retry("start Live View", |c| c.start_live_view())?
+                }
+                Precondition::Unmet(m) => unmet.push(m),
+            }
+        }
+        if !unmet.is_empty() {
+            self.log(serde_json::json!({"event": "preconditions", "unmet": unmet}))?;
+            return Err(CaptureError::Precondition {
+                camera: self.name.clone(),
+                problems: unmet,
+            });
+        }
+        Ok(())
+    }
 }
 
 /// Focus distance of each reached step for the manifest: the reports when they increase
@@ -333,9 +356,71 @@ pub fn execute(
         log_path: dir.join(LOG),
         retries: 0,
     };
+    let (entries, mut state, ground_truth) = resume_or_start(dir, plan, &name)?;
+    let done_before: HashSet<(usize, usize)> = entries
+        .iter()
+        .map(|e| (e.focus_index, e.aperture_index))
+        .collect();
+    if state.status.is_finished() && steps_listed(plan, state.focus_steps_shot, &done_before) {
+        return already_finished(&mut run, dir, plan, &state, entries, ground_truth);
+    }
+    state.status = CaptureStatus::InProgress;
+    run.log(serde_json::json!({"event": "start", "camera": name,
+        "planned_frames": plan.frames.len(), "already_listed": entries.len()}))?;
+    run.ensure_preconditions()?;
+
+    let cfg = &plan.config;
+    let (near, far) = if cfg.lens.reversed {
+        (FocusDirection::Far, FocusDirection::Near)
+    } else {
+        (FocusDirection::Near, FocusDirection::Far)
+    };
+    run.home(near)?;
+    if cfg.lens.backlash_calls > 0 {
+        run.move_focus(
+            far,
+            cfg.step_size,
+            cfg.lens.backlash_calls,
+            "take up backlash",
+        )?;
+    }
+    let mut capture = Capture {
+        run,
+        plan,
+        dir,
+        far,
+        entries,
+        state,
+        position: 0,
+        done: done_before,
+        shot: 0,
+        skipped: 0,
+        status: CaptureStatus::Complete,
+        message: format!("all {} focus steps shot", plan.steps.len()),
+        steps_shot: 0,
+    };
+    capture.shoot_steps()?;
+    capture.finish(near, t0)
+}
+
+/// What the folder already holds: (frames listed and still on disk, capture state, ground
+/// truth) from a previous run of the same plan, or a fresh state when there is none. A
+/// manifest of another plan is an error: the folder holds another bracketing.
+fn resume_or_start(
+    dir: &Path,
+    plan: &Plan,
+    camera: &str,
+) -> Result<
+    (
+        Vec<FrameEntry>,
+        CaptureState,
+        Option<dualbracket_io::GroundTruth>,
+    ),
+    CaptureError,
+> {
     let signature = plan.signature();
     let previous = CaptureManifest::read(dir)?;
-    let (mut entries, mut state, ground_truth) = match previous {
+    Ok(match previous {
         Some(prev) => {
             if prev.capture.plan_signature != signature {
                 return Err(CaptureError::Resume {
@@ -360,7 +445,7 @@ pub fn execute(
         None => (
             Vec::new(),
             CaptureState {
-                camera: name.clone(),
+                camera: camera.to_string(),
                 plan_signature: signature,
                 planned_frames: plan.frames.len(),
                 planned_focus_steps: plan.steps.len(),
@@ -371,222 +456,307 @@ pub fn execute(
             },
             None,
         ),
-    };
-    let done_before: HashSet<(usize, usize)> = entries
-        .iter()
-        .map(|e| (e.focus_index, e.aperture_index))
-        .collect();
-    let steps_done = |k: usize, done: &HashSet<(usize, usize)>| {
+    })
+}
+
+/// Whether every planned frame (from `resume_from` on) of the first `n_steps` focus steps
+/// is in `done`.
+fn steps_listed(plan: &Plan, n_steps: usize, done: &HashSet<(usize, usize)>) -> bool {
+    (0..n_steps).all(|k| {
         plan.frames
             .iter()
             .filter(|f| f.focus_index == k && f.index >= plan.config.resume_from)
             .all(|f| done.contains(&(f.focus_index, f.aperture_index)))
-    };
-    let all_listed = (0..state.focus_steps_shot).all(|k| steps_done(k, &done_before));
-    if state.status.is_finished() && all_listed {
-        run.log(serde_json::json!({"event": "resume", "note": "already finished"}))?;
-        return Ok(CaptureReport {
-            dir: dir.to_path_buf(),
-            status: state.status,
-            message: state.message.clone(),
-            frames_shot: 0,
-            frames_skipped: entries.len(),
-            focus_steps_shot: state.focus_steps_shot,
-            retries: 0,
-            duration_s: 0.0,
-            manifest: Manifest {
-                focal_length_mm: Some(plan.config.lens.focal_length_mm),
-                sensor_width_mm: plan.config.sensor_width_mm,
-                frames: entries,
-                ground_truth,
-            },
-        });
-    }
-    state.status = CaptureStatus::InProgress;
-    run.log(serde_json::json!({"event": "start", "camera": name,
-        "planned_frames": plan.frames.len(), "already_listed": entries.len()}))?;
+    })
+}
 
-    // Preconditions: Live View we can fix, the rest the user must.
-    let problems = run.retry("check preconditions", |c| c.check_preconditions())?;
-    let mut unmet = Vec::new();
-    for p in problems {
-        match p {
-            Precondition::LiveViewOff => run.retry("start Live View", |c| c.start_live_view())?,
-            Precondition::Unmet(m) => unmet.push(m),
-        }
-    }
-    if !unmet.is_empty() {
-        run.log(serde_json::json!({"event": "preconditions", "unmet": unmet}))?;
-        return Err(CaptureError::Precondition {
-            camera: name,
-            problems: unmet,
-        });
-    }
+/// The report of a run that finds the folder's capture finished, with all its frames on
+/// disk: nothing is shot.
+fn already_finished(
+    run: &mut Run<'_>,
+    dir: &Path,
+    plan: &Plan,
+    state: &CaptureState,
+    entries: Vec<FrameEntry>,
+    ground_truth: Option<dualbracket_io::GroundTruth>,
+) -> Result<CaptureReport, CaptureError> {
+    run.log(serde_json::json!({"event": "resume", "note": "already finished"}))?;
+    Ok(CaptureReport {
+        dir: dir.to_path_buf(),
+        status: state.status,
+        message: state.message.clone(),
+        frames_shot: 0,
+        frames_skipped: entries.len(),
+        focus_steps_shot: state.focus_steps_shot,
+        retries: 0,
+        duration_s: 0.0,
+        manifest: Manifest {
+            focal_length_mm: Some(plan.config.lens.focal_length_mm),
+            sensor_width_mm: plan.config.sensor_width_mm,
+            frames: entries,
+            ground_truth,
+        },
+    })
+}
 
-    let cfg = &plan.config;
-    let (near, far) = if cfg.lens.reversed {
-        (FocusDirection::Far, FocusDirection::Near)
-    } else {
-        (FocusDirection::Near, FocusDirection::Far)
-    };
-    run.home(near)?;
-    if cfg.lens.backlash_calls > 0 {
-        run.move_focus(
-            far,
-            cfg.step_size,
-            cfg.lens.backlash_calls,
-            "take up backlash",
-        )?;
-    }
-    let mut position = 0u32;
-    let mut done = done_before.clone();
-    let mut shot = 0usize;
-    let mut skipped = 0usize;
-    let mut status = CaptureStatus::Complete;
-    let mut message = format!("all {} focus steps shot", plan.steps.len());
-    let mut steps_shot = 0usize;
-    for step in &plan.steps {
-        let k = step.focus_index;
-        let todo: Vec<_> = plan
-            .frames
-            .iter()
-            .filter(|f| f.focus_index == k && f.index >= cfg.resume_from)
-            .collect();
-        let pending: Vec<_> = todo
-            .iter()
-            .filter(|f| !done.contains(&(f.focus_index, f.aperture_index)))
-            .collect();
-        skipped += todo.len() - pending.len();
-        let known = state.steps.iter().position(|s| s.focus_index == k);
-        let record_index = if let (true, Some(i)) = (pending.is_empty(), known) {
-            i
-        } else {
-            let calls = step.motor_position - position;
-            if calls > 0 {
-                let outcome = run.move_focus(far, cfg.step_size, calls, "move focus")?;
-                if let FocusOutcome::EndStop { .. } = outcome {
-                    status = CaptureStatus::EndStop;
-                    message = match cfg.focus {
-                        FocusRange::UntilEndStop { .. } => {
-                            format!("reached the far end stop after {k} focus steps")
-                        }
-                        _ => format!(
-                            "the far end stop came after {k} of {} planned focus steps",
-                            plan.steps.len()
-                        ),
-                    };
-                    run.log(serde_json::json!({"event": "end_stop", "focus_index": k}))?;
-                    break;
+/// A run past its preconditions: the shooting loop over the plan's focus steps and what it
+/// has done so far.
+struct Capture<'a> {
+    run: Run<'a>,
+    plan: &'a Plan,
+    dir: &'a Path,
+    /// Direction of the far end (reversed lenses swap the motor's directions).
+    far: FocusDirection,
+    /// The frames the manifest lists, this run's and earlier runs'.
+    entries: Vec<FrameEntry>,
+    state: CaptureState,
+    /// Motor position, calls from the near end stop.
+    position: u32,
+    /// (focus_index, aperture_index) of every frame on disk and listed.
+    done: HashSet<(usize, usize)>,
+    /// Frames shot by this run.
+    shot: usize,
+    /// Frames already listed and skipped.
+    skipped: usize,
+    status: CaptureStatus,
+    message: String,
+    /// Focus steps whose frames are all on disk, counted from 0.
+    steps_shot: usize,
+}
+
+impl<'a> Capture<'a> {
+    /// Shoots the plan's focus steps in order until they run out, the far end stop comes
+    /// or (with [`StopRule::Hyperfocal`]) the reported focus distance reaches the
+    /// hyperfocal distance. A step whose frames are all listed is skipped without moving.
+    fn shoot_steps(&mut self) -> Result<(), CaptureError> {
+        let plan: &'a Plan = self.plan;
+        for step in &plan.steps {
+            let k = step.focus_index;
+            let pending = self.pending_frames(k);
+            let known = self.state.steps.iter().position(|s| s.focus_index == k);
+            let record_index = if let (true, Some(i)) = (pending.is_empty(), known) {
+                i
+            } else {
+                match self.reach_step(step, known)? {
+                    Some(i) => i,
+                    None => break,
                 }
-                position = step.motor_position;
-            }
-            let settle = cfg.settle_s;
-            run.camera.sleep_s(settle);
-            let reported = run.retry("read focus distance", |c| c.focus_distance_m())?;
-            let rec = StepRecord {
-                focus_index: k,
-                motor_position: step.motor_position,
-                reported_focus_distance_m: reported,
-                truth: known.and_then(|i| state.steps[i].truth),
             };
-            match known {
-                Some(i) => {
-                    state.steps[i] = rec;
-                    i
-                }
-                None => {
-                    state.steps.push(rec);
-                    state.steps.len() - 1
-                }
+            for (j, f) in pending.iter().enumerate() {
+                self.shoot_frame(j, f, record_index)?;
             }
-        };
-        for (j, f) in pending.iter().enumerate() {
-            if j > 0 {
-                let w = cfg.between_frames_s;
-                run.camera.sleep_s(w);
-            }
-            let set = run.retry(&format!("set f/{} for {}", f.f_number, f.file), |c| {
-                c.set_aperture(f.f_number)
-            })?;
-            let frame = run.retry(&format!("capture {}", f.file), |c| c.capture())?;
-            write_bytes(&dir.join(&f.file), &frame.bytes)?;
-            if opts.power_loss_after_frame == Some(f.index) {
-                return Err(CaptureError::SimulatedPowerLoss {
-                    file: f.file.clone(),
-                });
-            }
-            if state.steps[record_index].truth.is_none() {
-                state.steps[record_index].truth = frame.truth;
-            }
-            let f_number = frame.f_number.unwrap_or(set);
-            entries.retain(|e| !(e.focus_index == k && e.aperture_index == f.aperture_index));
-            entries.push(FrameEntry {
-                file: f.file.clone(),
-                focus_index: k,
-                aperture_index: f.aperture_index,
-                focus_distance_m: None,
-                f_number: Some(f_number),
-                focal_length_mm: Some(cfg.lens.focal_length_mm),
-                exposure_time_s: frame.exposure_time_s,
-                iso: frame.iso,
-            });
-            done.insert((k, f.aperture_index));
-            state.focus_steps_shot = steps_shot;
-            write_manifest(dir, plan, &entries, &state, None)?;
-            shot += 1;
-            let rec = &state.steps[record_index];
-            run.log(
-                serde_json::json!({"event": "frame", "index": f.index, "file": f.file,
-                "focus_index": k, "aperture_index": f.aperture_index,
-                "motor_position": f.motor_position, "f_number": f_number,
-                "reported_focus_distance_m": rec.reported_focus_distance_m,
-                "exposure_time_s": frame.exposure_time_s, "iso": frame.iso,
-                "bytes": frame.bytes.len()}),
-            )?;
-        }
-        steps_shot = k + 1;
-        state.focus_steps_shot = steps_shot;
-        if let StopRule::Hyperfocal { distance_m } = plan.stop {
-            if state.steps[record_index]
-                .reported_focus_distance_m
-                .is_some_and(|d| d >= distance_m)
-            {
-                status = CaptureStatus::Hyperfocal;
-                message = format!(
-                    "reached the hyperfocal distance {distance_m:.2} m after {steps_shot} focus steps"
-                );
+            self.steps_shot = k + 1;
+            self.state.focus_steps_shot = self.steps_shot;
+            if self.hyperfocal_reached(record_index) {
                 break;
             }
         }
+        Ok(())
     }
-    state.status = status;
-    state.focus_steps_shot = steps_shot;
-    state.message = message.clone();
-    state.steps.retain(|s| s.focus_index < steps_shot);
-    entries.retain(|e| e.focus_index < steps_shot);
-    let truths: Option<Vec<FrameTruth>> = state.steps.iter().map(|s| s.truth).collect();
-    let ground_truth = match truths {
-        Some(t) if t.len() == steps_shot => run.camera.write_ground_truth(dir, &t)?,
-        _ => None,
-    };
-    let written = write_manifest(dir, plan, &entries, &state, ground_truth)?;
-    if cfg.return_to_start {
-        run.home(near)?;
+
+    /// The planned frames of focus step `k` (from `resume_from` on) not yet on disk;
+    /// counts the others as skipped.
+    fn pending_frames(&mut self, k: usize) -> Vec<&'a PlannedFrame> {
+        let plan: &'a Plan = self.plan;
+        let todo: Vec<&PlannedFrame> = plan
+            .frames
+            .iter()
+            .filter(|f| f.focus_index == k && f.index >= plan.config.resume_from)
+            .collect();
+        let pending: Vec<&PlannedFrame> = todo
+            .iter()
+            .copied()
+            .filter(|f| !self.done.contains(&(f.focus_index, f.aperture_index)))
+            .collect();
+        self.skipped += todo.len() - pending.len();
+        pending
     }
-    run.log(
-        serde_json::json!({"event": "finish", "status": status, "message": message,
-        "frames_shot": shot, "frames_skipped": skipped}),
-    )?;
-    let duration_s = run.camera.now_s() - t0;
-    Ok(CaptureReport {
-        dir: dir.to_path_buf(),
-        status,
-        message,
-        frames_shot: shot,
-        frames_skipped: skipped,
-        focus_steps_shot: steps_shot,
-        retries: run.retries,
-        duration_s,
-        manifest: written.manifest,
-    })
+
+    /// Moves focus to `step`, lets it settle and records the focus distance the camera
+    /// reports (in the step's record `known` if it has one). Returns the record's index in
+    /// `state.steps`, or None when the far end stop came first (status and message say so).
+    fn reach_step(
+        &mut self,
+        step: &PlannedStep,
+        known: Option<usize>,
+    ) -> Result<Option<usize>, CaptureError> {
+        let plan: &'a Plan = self.plan;
+        let cfg = &plan.config;
+        let k = step.focus_index;
+        let calls = step.motor_position - self.position;
+        if calls > 0 {
+            let outcome = self
+                .run
+                .move_focus(self.far, cfg.step_size, calls, "move focus")?;
+            if let FocusOutcome::EndStop { .. } = outcome {
+                self.status = CaptureStatus::EndStop;
+                self.message = match cfg.focus {
+                    FocusRange::UntilEndStop { .. } => {
+                        format!("reached the far end stop after {k} focus steps")
+                    }
+                    _ => format!(
+                        "the far end stop came after {k} of {} planned focus steps",
+                        plan.steps.len()
+                    ),
+                };
+                self.run
+                    .log(serde_json::json!({"event": "end_stop", "focus_index": k}))?;
+                return Ok(None);
+            }
+            self.position = step.motor_position;
+        }
+        let settle = cfg.settle_s;
+        self.run.camera.sleep_s(settle);
+        let reported = self
+            .run
+            .retry("read focus distance", |c| c.focus_distance_m())?;
+        let state = &mut self.state;
+        let rec = StepRecord {
+            focus_index: k,
+            motor_position: step.motor_position,
+            reported_focus_distance_m: reported,
+            truth: known.and_then(|i| state.steps[i].truth),
+        };
+        Ok(Some(match known {
+            Some(i) => {
+                state.steps[i] = rec;
+                i
+            }
+            None => {
+                state.steps.push(rec);
+                state.steps.len() - 1
+            }
+        }))
+    }
+
+    /// Shoots frame `f` (the `j`-th of its step this run): sets the aperture, captures,
+    /// writes the file, then the manifest that lists it, and logs it. The file is written
+    /// before the manifest names it, so a crash in between never lists a missing frame.
+    fn shoot_frame(
+        &mut self,
+        j: usize,
+        f: &PlannedFrame,
+        record_index: usize,
+    ) -> Result<(), CaptureError> {
+        let cfg = &self.plan.config;
+        // The frame belongs to the step being shot (see `pending_frames`).
+        let k = f.focus_index;
+        if j > 0 {
+            let w = cfg.between_frames_s;
+            self.run.camera.sleep_s(w);
+        }
+        let set = self
+            .run
+            .retry(&format!("set f/{} for {}", f.f_number, f.file), |c| {
+                c.set_aperture(f.f_number)
+            })?;
+        let frame = self
+            .run
+            .retry(&format!("capture {}", f.file), |c| c.capture())?;
+        write_bytes(&self.dir.join(&f.file), &frame.bytes)?;
+        if self.run.opts.power_loss_after_frame == Some(f.index) {
+            return Err(CaptureError::SimulatedPowerLoss {
+                file: f.file.clone(),
+            });
+        }
+        let state = &mut self.state;
+        if state.steps[record_index].truth.is_none() {
+            state.steps[record_index].truth = frame.truth;
+        }
+        let f_number = frame.f_number.unwrap_or(set);
+        self.entries
+            .retain(|e| !(e.focus_index == k && e.aperture_index == f.aperture_index));
+        self.entries.push(FrameEntry {
+            file: f.file.clone(),
+            focus_index: k,
+            aperture_index: f.aperture_index,
+            focus_distance_m: None,
+            f_number: Some(f_number),
+            focal_length_mm: Some(cfg.lens.focal_length_mm),
+            exposure_time_s: frame.exposure_time_s,
+            iso: frame.iso,
+        });
+        self.done.insert((k, f.aperture_index));
+        state.focus_steps_shot = self.steps_shot;
+        write_manifest(self.dir, self.plan, &self.entries, state, None)?;
+        self.shot += 1;
+        let rec = &state.steps[record_index];
+        self.run.log(
+            serde_json::json!({"event": "frame", "index": f.index, "file": f.file,
+            "focus_index": k, "aperture_index": f.aperture_index,
+            "motor_position": f.motor_position, "f_number": f_number,
+            "reported_focus_distance_m": rec.reported_focus_distance_m,
+            "exposure_time_s": frame.exposure_time_s, "iso": frame.iso,
+            "bytes": frame.bytes.len()}),
+        )?;
+        Ok(())
+    }
+
+    /// With [`StopRule::Hyperfocal`], whether the step just shot reported a focus distance
+    /// at or past the hyperfocal distance (then status and message say so).
+    fn hyperfocal_reached(&mut self, record_index: usize) -> bool {
+        if let StopRule::Hyperfocal { distance_m } = self.plan.stop {
+            if self.state.steps[record_index]
+                .reported_focus_distance_m
+                .is_some_and(|d| d >= distance_m)
+            {
+                self.status = CaptureStatus::Hyperfocal;
+                self.message = format!(
+                    "reached the hyperfocal distance {distance_m:.2} m after {} focus steps",
+                    self.steps_shot
+                );
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Ends the run: drops what lies past the last step shot, writes the ground truth (for
+    /// simulated cameras) and the final manifest, drives focus back to the start if the
+    /// plan asks, and reports.
+    fn finish(self, near: FocusDirection, t0: f64) -> Result<CaptureReport, CaptureError> {
+        let Capture {
+            mut run,
+            plan,
+            dir,
+            mut entries,
+            mut state,
+            shot,
+            skipped,
+            status,
+            message,
+            steps_shot,
+            ..
+        } = self;
+        state.status = status;
+        state.focus_steps_shot = steps_shot;
+        state.message = message.clone();
+        state.steps.retain(|s| s.focus_index < steps_shot);
+        entries.retain(|e| e.focus_index < steps_shot);
+        let truths: Option<Vec<FrameTruth>> = state.steps.iter().map(|s| s.truth).collect();
+        let ground_truth = match truths {
+            Some(t) if t.len() == steps_shot => run.camera.write_ground_truth(dir, &t)?,
+            _ => None,
+        };
+        let written = write_manifest(dir, plan, &entries, &state, ground_truth)?;
+        if plan.config.return_to_start {
+            run.home(near)?;
+        }
+        run.log(
+            serde_json::json!({"event": "finish", "status": status, "message": message,
+            "frames_shot": shot, "frames_skipped": skipped}),
+        )?;
+        let duration_s = run.camera.now_s() - t0;
+        Ok(CaptureReport {
+            dir: dir.to_path_buf(),
+            status,
+            message,
+            frames_shot: shot,
+            frames_skipped: skipped,
+            focus_steps_shot: steps_shot,
+            retries: run.retries,
+            duration_s,
+            manifest: written.manifest,
+        })
+    }
 }

@@ -911,11 +911,60 @@ fn read_sidecar_numbers(path: &Path) -> Result<Option<Vec<f64>>, IoError> {
     Ok(Some(out))
 }
 
+/// Opens a folder that has no `bracket.json`: the grid comes from the image files, their
+/// EXIF, their names and side files. Each step below writes what it guessed to
+/// `assumptions`, in the order the steps run, so a reader of the stack sees the reasoning.
 fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
     let mut assumptions = vec![format!(
         "no {MANIFEST_NAME}: the grid comes from the folder's image files, their EXIF and names"
     )];
-    let names = list_images(dir, &mut assumptions)?;
+    let files = list_fallback_frames(dir, &mut assumptions)?;
+    let exifs = read_all_exif(&files.paths, &mut assumptions);
+    let fnums: Vec<Option<f64>> = exifs
+        .iter()
+        .map(|e| e.as_ref().and_then(|e| e.f_number))
+        .collect();
+    let (n_focus, n_apertures, mut cell) = fallback_layout(&fnums, &mut assumptions);
+    let distances = fallback_distances(dir, &files.names, &exifs, &mut assumptions)?;
+    note_focal_length_txt(dir, &mut assumptions);
+    let step_dist = order_focus_steps(distances, n_focus, &mut cell, &mut assumptions);
+    let f_numbers = aperture_f_numbers(&cell, &fnums, n_apertures);
+    let (focal_length_mm, sensor_width_mm) = lens_from_exif(&exifs, &mut assumptions);
+    note_orientation(&exifs, &mut assumptions);
+    let frames = fallback_frames(&files, &cell, step_dist.as_deref(), &fnums, &exifs);
+    let (n_focus, n_apertures, grid) = build_grid(dir, &frames)?;
+    Ok(Stack {
+        dir: dir.to_path_buf(),
+        width: files.size.0,
+        height: files.size.1,
+        n_focus,
+        n_apertures,
+        frames,
+        grid,
+        focal_length_mm,
+        sensor_width_mm,
+        ground_truth: None,
+        focus_distances_m: step_dist,
+        f_numbers,
+        assumptions,
+        origin: StackOrigin::Fallback,
+        damaged: Default::default(),
+    })
+}
+
+/// The image files of a fallback stack, in file order (natural sort of the names).
+struct FallbackFiles {
+    names: Vec<String>,
+    /// `dir` joined with each name.
+    paths: Vec<PathBuf>,
+    /// (width, height) shared by every frame.
+    size: (usize, usize),
+}
+
+/// Lists the folder's image files and checks there are at least two, all of one size.
+/// Sizes come from the headers only: cheap, and a wrong file fails before anything else.
+fn list_fallback_frames(dir: &Path, notes: &mut Vec<String>) -> Result<FallbackFiles, IoError> {
+    let names = list_images(dir, notes)?;
     if names.is_empty() {
         return Err(IoError::stack(
             dir,
@@ -934,7 +983,6 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
         ));
     }
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
-    // Sizes first: cheap, and a wrong file fails before anything else.
     let size = read_dimensions(&paths[0])?;
     for (n, p) in names.iter().zip(&paths).skip(1) {
         let s = read_dimensions(p)?;
@@ -948,24 +996,32 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
             ));
         }
     }
+    Ok(FallbackFiles { names, paths, size })
+}
+
+/// Every frame's EXIF (None where unreadable), noting how many frames have none.
+fn read_all_exif(paths: &[PathBuf], notes: &mut Vec<String>) -> Vec<Option<ExifInfo>> {
     let exifs: Vec<Option<ExifInfo>> = paths.iter().map(|p| read_exif(p)).collect();
     let with_exif = exifs.iter().filter(|e| e.is_some()).count();
-    if with_exif < names.len() {
-        assumptions.push(format!(
+    if with_exif < paths.len() {
+        notes.push(format!(
             "{} of {} frames have no readable EXIF",
-            names.len() - with_exif,
-            names.len()
+            paths.len() - with_exif,
+            paths.len()
         ));
     }
-    let n = names.len();
-    let f_of = |i: usize| exifs[i].as_ref().and_then(|e| e.f_number);
-    let fnums: Vec<Option<f64>> = (0..n).map(f_of).collect();
+    exifs
+}
 
-    // Grid layout.
-    let (n_focus, n_apertures, cell): (usize, usize, Vec<(usize, usize)>) = match detect_apertures(
-        &fnums,
-        &mut assumptions,
-    ) {
+/// The grid layout from the file-order f-numbers: (N focus steps, M apertures, the
+/// (focus_index, aperture_index) of each frame). A dual bracketing when the f-numbers
+/// repeat in a pattern ([`detect_apertures`]), otherwise a plain focus stack in file order.
+fn fallback_layout(
+    fnums: &[Option<f64>],
+    notes: &mut Vec<String>,
+) -> (usize, usize, Vec<(usize, usize)>) {
+    let n = fnums.len();
+    match detect_apertures(fnums, notes) {
         Some((m, layout, class)) => {
             let nf = n / m;
             let cells = (0..n)
@@ -974,7 +1030,7 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
                     Layout::Blocked => (i % nf, class[i]),
                 })
                 .collect();
-            assumptions.push(format!(
+            notes.push(format!(
                     "dual bracketing from EXIF f-numbers: {nf} focus steps × {m} apertures, {} in file order; aperture_index 0 = smallest f-number",
                     match layout {
                         Layout::Interleaved => "all apertures of one focus step after another",
@@ -984,16 +1040,33 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
             (nf, m, cells)
         }
         None => {
-            assumptions.push(format!(
+            notes.push(format!(
                     "plain focus stack: {n} focus steps, one aperture, focus_index = file order (natural sort of the names)"
                 ));
             (n, 1, (0..n).map(|i| (i, 0)).collect())
         }
-    };
+    }
+}
 
-    // Focus distance per frame, from the most explicit source that covers every frame.
+/// Per-frame focus values found by [`fallback_distances`].
+struct FrameDistances {
+    /// Focus distance of each frame, metres, when one source covers every frame.
+    metres: Option<Vec<f64>>,
+    /// Values of `focus_distance.txt` in an unknown unit: they still give the order the
+    /// steps were shot in.
+    order_only: Option<Vec<f64>>,
+}
+
+/// Focus distance per frame, from the most explicit source that covers every frame:
+/// `focus_distance.txt`, then the file names, then EXIF.
+fn fallback_distances(
+    dir: &Path,
+    names: &[String],
+    exifs: &[Option<ExifInfo>],
+    notes: &mut Vec<String>,
+) -> Result<FrameDistances, IoError> {
+    let n = names.len();
     let mut frame_dist: Option<Vec<f64>> = None;
-    // Values of a side file in an unknown unit still give the order the steps were shot in.
     let mut order_only: Option<Vec<f64>> = None;
     let sidecar_path = dir.join("focus_distance.txt");
     if let Some(vals) = read_sidecar_numbers(&sidecar_path)? {
@@ -1006,17 +1079,17 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
                 (l.min(x), h.max(x))
             });
         if vals.len() != n {
-            assumptions.push(format!(
+            notes.push(format!(
                 "focus_distance.txt has {} values for {n} frames: not used",
                 vals.len()
             ));
         } else if !plausible {
-            assumptions.push(format!(
+            notes.push(format!(
                 "focus_distance.txt values ({lo} .. {hi}) are not plausible as metres (a focus position or another unit?): not used as focus distances, only for the order of the focus steps"
             ));
             order_only = Some(vals);
         } else {
-            assumptions.push(
+            notes.push(
                 "focus distances read from focus_distance.txt as metres, one line per frame in file order"
                     .into(),
             );
@@ -1026,7 +1099,7 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
     if frame_dist.is_none() {
         let from_names: Option<Vec<f64>> = names.iter().map(|n| metres_from_name(n)).collect();
         if let Some(v) = from_names {
-            assumptions
+            notes
                 .push("focus distances read from the file names (…_<metres>.ext) as metres".into());
             frame_dist = Some(v);
         }
@@ -1042,89 +1115,123 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
                 .flatten()
                 .find_map(|e| e.focus_distance_source())
                 .unwrap_or("EXIF");
-            assumptions.push(format!("focus distances from {src}"));
+            notes.push(format!("focus distances from {src}"));
             frame_dist = Some(v);
         }
     }
+    Ok(FrameDistances {
+        metres: frame_dist,
+        order_only,
+    })
+}
+
+/// `focal_length.txt` states no unit, so it is never used; says so when it is there.
+fn note_focal_length_txt(dir: &Path, notes: &mut Vec<String>) {
     if let Some(path) = Some(dir.join("focal_length.txt")).filter(|p| p.exists()) {
         let shown = fs::read_to_string(&path)
             .map(|t| t.trim().chars().take(40).collect::<String>())
             .unwrap_or_default();
-        assumptions.push(format!(
+        notes.push(format!(
             "focal_length.txt ({shown:?}) has no stated unit: not used"
         ));
     }
+}
 
-    // Per-step distances (frames of one step must agree) and per-aperture f-numbers.
+/// Per focus step, the mean of a per-frame value when the step's frames agree.
+fn per_step(values: &[f64], cell: &[(usize, usize)], n_focus: usize) -> Option<Vec<f64>> {
+    let mut per: Vec<Vec<f64>> = vec![Vec::new(); n_focus];
+    for (i, &(k, _)) in cell.iter().enumerate() {
+        per[k].push(values[i]);
+    }
+    per.iter().map(|v| mean_if_agree(v)).collect()
+}
+
+/// Per-step focus distances (the frames of one step must agree), and the focus order:
+/// when the distances (or the unit-less side file) decrease in file order, `cell`'s focus
+/// indices are reversed so that focus_index 0 is the nearest. Returns the distances of the
+/// steps in focus_index order.
+fn order_focus_steps(
+    distances: FrameDistances,
+    n_focus: usize,
+    cell: &mut [(usize, usize)],
+    notes: &mut Vec<String>,
+) -> Option<Vec<f64>> {
     let mut step_dist: Option<Vec<f64>> = None;
-    // Per focus step, the mean of a per-frame value when the step's frames agree.
-    let per_step = |values: &[f64], cell: &[(usize, usize)]| -> Option<Vec<f64>> {
-        let mut per: Vec<Vec<f64>> = vec![Vec::new(); n_focus];
-        for (i, &(k, _)) in cell.iter().enumerate() {
-            per[k].push(values[i]);
-        }
-        per.iter().map(|v| mean_if_agree(v)).collect()
-    };
-    if let Some(fd) = &frame_dist {
-        match per_step(fd, &cell) {
+    if let Some(fd) = &distances.metres {
+        match per_step(fd, cell, n_focus) {
             Some(m) => step_dist = Some(m),
-            None => assumptions.push(
+            None => notes.push(
                 "focus distances differ between the apertures of a focus step: not used".into(),
             ),
         }
     }
-    let mut cell = cell;
     // The order of the side file's values (unit unknown), per focus step.
-    let step_order: Option<Vec<f64>> = order_only.and_then(|v| per_step(&v, &cell));
-    let reverse = |cell: &mut Vec<(usize, usize)>| {
+    let step_order: Option<Vec<f64>> = distances
+        .order_only
+        .and_then(|v| per_step(&v, cell, n_focus));
+    let reverse = |cell: &mut [(usize, usize)]| {
         for c in cell.iter_mut() {
             c.0 = n_focus - 1 - c.0;
         }
     };
     if let (None, Some(d)) = (&step_dist, &step_order) {
         if d.windows(2).all(|w| w[0] > w[1]) {
-            assumptions.push(
+            notes.push(
                 "focus_distance.txt decreases in file order (shot far → near): focus order reversed so that focus_index 0 is the nearest"
                     .into(),
             );
-            reverse(&mut cell);
+            reverse(cell);
         } else if d.windows(2).all(|w| w[0] < w[1]) {
-            assumptions.push(
+            notes.push(
                 "focus_distance.txt increases in file order (shot near → far): file order kept"
                     .into(),
             );
         } else {
-            assumptions
-                .push("focus_distance.txt is not monotonic in file order: file order kept".into());
+            notes.push("focus_distance.txt is not monotonic in file order: file order kept".into());
         }
     } else if let Some(d) = &step_dist {
         if d.windows(2).all(|w| w[0] > w[1]) {
-            assumptions.push(
+            notes.push(
                 "focus distances decrease in file order: focus order reversed so that focus_index 0 is the nearest"
                     .into(),
             );
-            reverse(&mut cell);
+            reverse(cell);
             step_dist = Some(d.iter().rev().copied().collect());
         } else if !d.windows(2).all(|w| w[0] < w[1]) {
-            assumptions.push(format!(
+            notes.push(format!(
                 "focus distances are not monotonic in file order ({d:?}): file order kept"
             ));
         }
     } else if step_order.is_none() {
-        assumptions.push(
+        notes.push(
             "focus distances unknown: the first file is assumed to be the nearest focus step (if the stack was shot far → near, the focus index is reversed)"
                 .into(),
         );
     }
-    let f_numbers: Option<Vec<f64>> = {
-        let mut per: Vec<Vec<f64>> = vec![Vec::new(); n_apertures];
-        for (i, &(_, a)) in cell.iter().enumerate() {
-            if let Some(f) = fnums[i] {
-                per[a].push(f);
-            }
+    step_dist
+}
+
+/// Per-aperture f-numbers, when every aperture has them and its frames agree.
+fn aperture_f_numbers(
+    cell: &[(usize, usize)],
+    fnums: &[Option<f64>],
+    n_apertures: usize,
+) -> Option<Vec<f64>> {
+    let mut per: Vec<Vec<f64>> = vec![Vec::new(); n_apertures];
+    for (i, &(_, a)) in cell.iter().enumerate() {
+        if let Some(f) = fnums[i] {
+            per[a].push(f);
         }
-        per.iter().map(|v| mean_if_agree(v)).collect()
-    };
+    }
+    per.iter().map(|v| mean_if_agree(v)).collect()
+}
+
+/// (focal length, sensor width) in mm from EXIF: the focal length when every frame has one
+/// and they agree; the sensor width from the 35 mm-equivalent focal length.
+fn lens_from_exif(
+    exifs: &[Option<ExifInfo>],
+    notes: &mut Vec<String>,
+) -> (Option<f64>, Option<f64>) {
     let focal_length_mm = {
         let v: Option<Vec<f64>> = exifs
             .iter()
@@ -1133,13 +1240,13 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
         v.and_then(|v| {
             let m = mean_if_agree(&v);
             if m.is_none() {
-                assumptions.push("EXIF focal lengths differ between frames: not used".into());
+                notes.push("EXIF focal lengths differ between frames: not used".into());
             }
             m
         })
     };
     if let Some(f) = focal_length_mm {
-        assumptions.push(format!("focal length {f:.3} mm from EXIF FocalLength"));
+        notes.push(format!("focal length {f:.3} mm from EXIF FocalLength"));
     }
     let sensor_width_mm = focal_length_mm.and_then(|f| {
         let f35 = exifs
@@ -1147,11 +1254,16 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
             .flatten()
             .find_map(|e| e.focal_length_35mm)?;
         let w = 36.0 * f / f35;
-        assumptions.push(format!(
+        notes.push(format!(
             "sensor width ≈ {w:.2} mm from the 35 mm-equivalent focal length ({f35} mm; 36 mm reference width, approximate for non-3:2 sensors)"
         ));
         Some(w)
     });
+    (focal_length_mm, sensor_width_mm)
+}
+
+/// Frames are used as stored: says so when EXIF asks for a rotation.
+fn note_orientation(exifs: &[Option<ExifInfo>], notes: &mut Vec<String>) {
     let orientations: Vec<u32> = exifs
         .iter()
         .flatten()
@@ -1159,21 +1271,30 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
         .filter(|&o| o != 1)
         .collect();
     if let Some(o) = orientations.first() {
-        assumptions.push(format!(
+        notes.push(format!(
             "EXIF orientation {o} is not applied: frames are used as stored"
         ));
     }
+}
 
-    let frames: Vec<StackFrame> = (0..n)
+/// The stack's frames in file order, each with its grid cell and what EXIF says about it.
+fn fallback_frames(
+    files: &FallbackFiles,
+    cell: &[(usize, usize)],
+    step_dist: Option<&[f64]>,
+    fnums: &[Option<f64>],
+    exifs: &[Option<ExifInfo>],
+) -> Vec<StackFrame> {
+    (0..files.names.len())
         .map(|i| {
             let e = exifs[i].as_ref();
             StackFrame {
-                path: paths[i].clone(),
+                path: files.paths[i].clone(),
                 entry: FrameEntry {
-                    file: names[i].clone(),
+                    file: files.names[i].clone(),
                     focus_index: cell[i].0,
                     aperture_index: cell[i].1,
-                    focus_distance_m: step_dist.as_ref().map(|d| d[cell[i].0]),
+                    focus_distance_m: step_dist.map(|d| d[cell[i].0]),
                     f_number: fnums[i],
                     focal_length_mm: e.and_then(|e| e.focal_length_mm),
                     exposure_time_s: e.and_then(|e| e.exposure_time_s),
@@ -1181,25 +1302,7 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
                 },
             }
         })
-        .collect();
-    let (n_focus, n_apertures, grid) = build_grid(dir, &frames)?;
-    Ok(Stack {
-        dir: dir.to_path_buf(),
-        width: size.0,
-        height: size.1,
-        n_focus,
-        n_apertures,
-        frames,
-        grid,
-        focal_length_mm,
-        sensor_width_mm,
-        ground_truth: None,
-        focus_distances_m: step_dist,
-        f_numbers,
-        assumptions,
-        origin: StackOrigin::Fallback,
-        damaged: Default::default(),
-    })
+        .collect()
 }
 
 #[cfg(test)]
