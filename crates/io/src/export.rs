@@ -303,22 +303,65 @@ pub fn write_glb_mesh(
             format!("max_rel_jump must be ≥ 0, got {max_rel_jump}"),
         ));
     }
-    let gw = width.div_ceil(stride);
-    let gh = height.div_ceil(stride);
-    let grid_depth = |gx: usize, gy: usize| depth[gy * stride * width + gx * stride];
-    let jump = max_rel_jump as f64;
+    let grid = MeshGrid {
+        depth,
+        rgb,
+        width,
+        height,
+        stride,
+        gw: width.div_ceil(stride),
+        gh: height.div_ceil(stride),
+    };
+    let (mut remap, cells) = mesh_cells(&grid, max_rel_jump as f64);
+    let mesh = mesh_vertices(path, &grid, intrinsics, &mut remap)?;
+    let indices = triangle_indices(&cells, &remap, grid.gw);
+    let vertices = mesh.positions.len();
+    let triangles = cells.len() * 2;
+    let (json_doc, bin_len) = if triangles == 0 {
+        (glb_json_empty(), 0usize)
+    } else {
+        glb_json_mesh(&mesh, indices.len())
+    };
+    write_glb(path, &json_doc, bin_len, &mesh, &indices)?;
+    Ok((vertices, triangles))
+}
 
-    // Pass 1: which cells are triangulated; mark their corners.
-    const UNUSED: u32 = u32::MAX;
+/// The mesh's vertex grid: every `stride`-th pixel of the depth map and colour image in each
+/// direction, `gw × gh` grid points.
+struct MeshGrid<'a> {
+    depth: &'a [f32],
+    rgb: &'a [u8],
+    width: usize,
+    height: usize,
+    stride: usize,
+    gw: usize,
+    gh: usize,
+}
+
+impl MeshGrid<'_> {
+    /// Depth at grid point `(gx, gy)`.
+    fn depth_at(&self, gx: usize, gy: usize) -> f32 {
+        self.depth[gy * self.stride * self.width + gx * self.stride]
+    }
+}
+
+/// Marks a grid point that no kept cell uses.
+const UNUSED: u32 = u32::MAX;
+
+/// Pass 1: the grid cells that are triangulated, in grid order (all four corners valid, and
+/// no depth jump above `jump` across them), and a grid-sized map with their corners marked
+/// used (0) and every other point [`UNUSED`].
+fn mesh_cells(grid: &MeshGrid, jump: f64) -> (Vec<u32>, Vec<(usize, usize)>) {
+    let (gw, gh) = (grid.gw, grid.gh);
     let mut remap = vec![UNUSED; gw * gh];
     let mut cells = Vec::new();
     for gy in 0..gh.saturating_sub(1) {
         for gx in 0..gw.saturating_sub(1) {
             let corners = [
-                grid_depth(gx, gy),
-                grid_depth(gx + 1, gy),
-                grid_depth(gx, gy + 1),
-                grid_depth(gx + 1, gy + 1),
+                grid.depth_at(gx, gy),
+                grid.depth_at(gx + 1, gy),
+                grid.depth_at(gx, gy + 1),
+                grid.depth_at(gx + 1, gy + 1),
             ];
             if !corners.iter().all(|&z| valid(z)) {
                 continue;
@@ -334,17 +377,39 @@ pub fn write_glb_mesh(
             }
         }
     }
+    (remap, cells)
+}
 
-    // Pass 2: number the used vertices in grid order and gather their attributes.
+/// The mesh's vertex attributes, one entry per used grid point in grid order.
+struct MeshVertices {
+    positions: Vec<[f32; 3]>,
+    /// Linear-light RGB.
+    colours: Vec<[f32; 3]>,
+    uvs: Vec<[f32; 2]>,
+    /// Per-axis minimum and maximum of `positions` (glTF wants them on `POSITION`).
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+/// Pass 2: numbers the used grid points in grid order (writing each one's vertex index into
+/// `remap`) and gathers their position, colour and texture coordinate. Fails when the
+/// vertex count does not fit a `u32` index.
+fn mesh_vertices(
+    path: &Path,
+    grid: &MeshGrid,
+    intrinsics: &Intrinsics,
+    remap: &mut [u32],
+) -> Result<MeshVertices, IoError> {
+    let (width, height, stride, rgb) = (grid.width, grid.height, grid.stride, grid.rgb);
     let mut positions: Vec<[f32; 3]> = Vec::new();
     let mut colours: Vec<[f32; 3]> = Vec::new();
     let mut uvs: Vec<[f32; 2]> = Vec::new();
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
     let lut: Vec<f32> = (0..=255u8).map(srgb_to_linear).collect();
-    for gy in 0..gh {
-        for gx in 0..gw {
-            let g = gy * gw + gx;
+    for gy in 0..grid.gh {
+        for gx in 0..grid.gw {
+            let g = gy * grid.gw + gx;
             if remap[g] == UNUSED {
                 continue;
             }
@@ -355,7 +420,7 @@ pub fn write_glb_mesh(
             remap[g] = next;
             let (x, y) = (gx * stride, gy * stride);
             let i = y * width + x;
-            let p = intrinsics.back_project(x, y, depth[i]);
+            let p = intrinsics.back_project(x, y, grid.depth[i]);
             for k in 0..3 {
                 lo[k] = lo[k].min(p[k]);
                 hi[k] = hi[k].max(p[k]);
@@ -372,8 +437,19 @@ pub fn write_glb_mesh(
             ]);
         }
     }
+    Ok(MeshVertices {
+        positions,
+        colours,
+        uvs,
+        lo,
+        hi,
+    })
+}
+
+/// Two triangles per kept cell, as vertex indices through `remap`.
+fn triangle_indices(cells: &[(usize, usize)], remap: &[u32], gw: usize) -> Vec<u32> {
     let mut indices: Vec<u32> = Vec::with_capacity(cells.len() * 6);
-    for &(gx, gy) in &cells {
+    for &(gx, gy) in cells {
         let a = remap[gy * gw + gx];
         let b = remap[gy * gw + gx + 1];
         let c = remap[(gy + 1) * gw + gx];
@@ -382,83 +458,100 @@ pub fn write_glb_mesh(
         // c d   (bottom row)   camera (+X right, +Y up in the view).
         indices.extend_from_slice(&[a, c, b, b, c, d]);
     }
-    let vertices = positions.len();
-    let triangles = cells.len() * 2;
+    indices
+}
 
+/// The glTF document of a mesh without triangles: one scene, one node, no mesh, no buffer.
+fn glb_json_empty() -> serde_json::Value {
     let asset = json!({ "version": "2.0", "generator": "dualbracket" });
-    let (json_doc, bin_len) = if triangles == 0 {
-        (
-            json!({
-                "asset": asset,
-                "scene": 0,
-                // A node without a mesh: readers such as the gltf crate insist on
-                // `scene.nodes`, whose schema forbids an empty list.
-                "scenes": [{ "name": "depth", "nodes": [0] }],
-                "nodes": [{ "name": "depth (empty: no valid cell)" }],
-            }),
-            0usize,
-        )
-    } else {
-        let views = [
-            (vertices * 12, ARRAY_BUFFER),
-            (vertices * 12, ARRAY_BUFFER),
-            (vertices * 8, ARRAY_BUFFER),
-            (indices.len() * 4, ELEMENT_ARRAY_BUFFER),
-        ];
-        let mut offset = 0usize;
-        let mut buffer_views = Vec::new();
-        for (len, target) in views {
-            buffer_views.push(json!({
-                "buffer": 0, "byteOffset": offset, "byteLength": len, "target": target,
-            }));
-            offset = pad4(offset + len);
-        }
-        (
-            json!({
-                "asset": asset,
-                "extensionsUsed": ["KHR_materials_unlit"],
-                "scene": 0,
-                "scenes": [{ "name": "depth", "nodes": [0] }],
-                "nodes": [{ "name": "depth", "mesh": 0 }],
-                "meshes": [{
-                    "name": "depth",
-                    "primitives": [{
-                        "attributes": { "POSITION": 0, "COLOR_0": 1, "TEXCOORD_0": 2 },
-                        "indices": 3,
-                        "material": 0,
-                        "mode": 4,
-                    }],
+    json!({
+        "asset": asset,
+        "scene": 0,
+        // A node without a mesh: readers such as the gltf crate insist on
+        // `scene.nodes`, whose schema forbids an empty list.
+        "scenes": [{ "name": "depth", "nodes": [0] }],
+        "nodes": [{ "name": "depth (empty: no valid cell)" }],
+    })
+}
+
+/// The glTF document of the mesh and the length of its binary chunk: four buffer views
+/// (positions, colours, texture coordinates, indices) one after another, each padded to
+/// 4 bytes, and the unlit vertex-colour material.
+fn glb_json_mesh(mesh: &MeshVertices, n_indices: usize) -> (serde_json::Value, usize) {
+    let asset = json!({ "version": "2.0", "generator": "dualbracket" });
+    let vertices = mesh.positions.len();
+    let views = [
+        (vertices * 12, ARRAY_BUFFER),
+        (vertices * 12, ARRAY_BUFFER),
+        (vertices * 8, ARRAY_BUFFER),
+        (n_indices * 4, ELEMENT_ARRAY_BUFFER),
+    ];
+    let mut offset = 0usize;
+    let mut buffer_views = Vec::new();
+    for (len, target) in views {
+        buffer_views.push(json!({
+            "buffer": 0, "byteOffset": offset, "byteLength": len, "target": target,
+        }));
+        offset = pad4(offset + len);
+    }
+    let (lo, hi) = (mesh.lo, mesh.hi);
+    (
+        json!({
+            "asset": asset,
+            "extensionsUsed": ["KHR_materials_unlit"],
+            "scene": 0,
+            "scenes": [{ "name": "depth", "nodes": [0] }],
+            "nodes": [{ "name": "depth", "mesh": 0 }],
+            "meshes": [{
+                "name": "depth",
+                "primitives": [{
+                    "attributes": { "POSITION": 0, "COLOR_0": 1, "TEXCOORD_0": 2 },
+                    "indices": 3,
+                    "material": 0,
+                    "mode": 4,
                 }],
-                "materials": [{
-                    "name": "vertex colours",
-                    "pbrMetallicRoughness": {
-                        "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
-                        "metallicFactor": 0.0,
-                        "roughnessFactor": 1.0,
-                    },
-                    "doubleSided": true,
-                    "extensions": { "KHR_materials_unlit": {} },
-                }],
-                "buffers": [{ "byteLength": offset }],
-                "bufferViews": buffer_views,
-                "accessors": [
-                    {
-                        "bufferView": 0, "componentType": FLOAT, "count": vertices,
-                        "type": "VEC3", "min": lo, "max": hi,
-                    },
-                    { "bufferView": 1, "componentType": FLOAT, "count": vertices, "type": "VEC3" },
-                    { "bufferView": 2, "componentType": FLOAT, "count": vertices, "type": "VEC2" },
-                    {
-                        "bufferView": 3, "componentType": UNSIGNED_INT,
-                        "count": indices.len(), "type": "SCALAR",
-                    },
-                ],
-            }),
-            offset,
-        )
-    };
+            }],
+            "materials": [{
+                "name": "vertex colours",
+                "pbrMetallicRoughness": {
+                    "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                    "metallicFactor": 0.0,
+                    "roughnessFactor": 1.0,
+                },
+                "doubleSided": true,
+                "extensions": { "KHR_materials_unlit": {} },
+            }],
+            "buffers": [{ "byteLength": offset }],
+            "bufferViews": buffer_views,
+            "accessors": [
+                {
+                    "bufferView": 0, "componentType": FLOAT, "count": vertices,
+                    "type": "VEC3", "min": lo, "max": hi,
+                },
+                { "bufferView": 1, "componentType": FLOAT, "count": vertices, "type": "VEC3" },
+                { "bufferView": 2, "componentType": FLOAT, "count": vertices, "type": "VEC2" },
+                {
+                    "bufferView": 3, "componentType": UNSIGNED_INT,
+                    "count": n_indices, "type": "SCALAR",
+                },
+            ],
+        }),
+        offset,
+    )
+}
+
+/// Writes the GLB container atomically: the 12-byte header, the JSON chunk (padded with
+/// spaces to 4 bytes) and, when `bin_len > 0`, the binary chunk with the vertex attributes
+/// and indices in the order of the buffer views. Fails when the file would exceed 4 GiB.
+fn write_glb(
+    path: &Path,
+    json_doc: &serde_json::Value,
+    bin_len: usize,
+    mesh: &MeshVertices,
+    indices: &[u32],
+) -> Result<(), IoError> {
     let mut json_bytes =
-        serde_json::to_vec(&json_doc).map_err(|e| IoError::encode(path, e.to_string()))?;
+        serde_json::to_vec(json_doc).map_err(|e| IoError::encode(path, e.to_string()))?;
     json_bytes.resize(pad4(json_bytes.len()), b' ');
     let mut total = 12 + 8 + json_bytes.len();
     if bin_len > 0 {
@@ -490,23 +583,22 @@ pub fn write_glb_mesh(
             }
             Ok(())
         };
-        for v in positions.iter().chain(colours.iter()) {
+        for v in mesh.positions.iter().chain(mesh.colours.iter()) {
             for c in v {
                 chunk.extend_from_slice(&c.to_le_bytes());
             }
             flush(&mut chunk, false)?;
         }
-        for v in &uvs {
+        for v in &mesh.uvs {
             for c in v {
                 chunk.extend_from_slice(&c.to_le_bytes());
             }
             flush(&mut chunk, false)?;
         }
-        for i in &indices {
+        for i in indices {
             chunk.extend_from_slice(&i.to_le_bytes());
             flush(&mut chunk, false)?;
         }
         flush(&mut chunk, true)
-    })?;
-    Ok((vertices, triangles))
+    })
 }

@@ -253,6 +253,34 @@ pub fn lightfield_to_stack(
 ) -> Result<LightFieldSummary, IoError> {
     validate(lf_dir, opts)?;
     let side = opts.views_per_side;
+    let manifest_path = prepare_out_dir(lf_dir, out_dir)?;
+    let views = read_views(lf_dir, side)?;
+    let (w, h) = (views[0].width, views[0].height);
+    let gt = read_ground_truth(lf_dir, w, h)?;
+    let (lo, hi) = disparity_range(opts, gt.as_ref());
+    let slices = slice_disparities(lo, hi, opts.n_slices);
+    write_slices(&views, &slices, opts, out_dir)?;
+    let centre = &views[(side / 2) * side + side / 2];
+    let ground_truth = write_ground_truth(out_dir, centre, gt.as_ref(), &slices)?;
+    let manifest = stack_manifest(opts.n_slices, opts.aperture_radii.len(), ground_truth);
+    write_json(&manifest_path, &manifest)?;
+    let views_per_aperture = aperture_members(side, &opts.aperture_radii)
+        .iter()
+        .map(|m| m.iter().filter(|&&b| b).count())
+        .collect();
+    Ok(LightFieldSummary {
+        out_dir: out_dir.to_path_buf(),
+        manifest,
+        slice_disparity: slices,
+        views_per_aperture,
+        has_ground_truth: gt.is_some(),
+    })
+}
+
+/// Creates `out_dir` (which must not be the light-field folder) and removes a manifest
+/// left there: a stale one would describe frames this run is about to replace. Returns the
+/// manifest's path, written last.
+fn prepare_out_dir(lf_dir: &Path, out_dir: &Path) -> Result<PathBuf, IoError> {
     ensure_dir(out_dir)?;
     let same = match (fs::canonicalize(lf_dir), fs::canonicalize(out_dir)) {
         (Ok(a), Ok(b)) => a == b,
@@ -264,14 +292,18 @@ pub fn lightfield_to_stack(
             "the output folder must differ from the light-field folder",
         ));
     }
-    // A stale manifest would describe frames this run is about to replace.
     let manifest_path = out_dir.join(MANIFEST_NAME);
     match fs::remove_file(&manifest_path) {
         Ok(()) => {}
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
         Err(e) => return Err(IoError::io(&manifest_path, e)),
     }
+    Ok(manifest_path)
+}
 
+/// Decodes the `side × side` views (row-major, across the cores); all must be present and
+/// of one size.
+fn read_views(lf_dir: &Path, side: usize) -> Result<Vec<RgbImage>, IoError> {
     let names: Vec<(usize, String)> = (0..side * side)
         .map(|v| (v, view_file_name(v / side, v % side, side)))
         .collect();
@@ -304,24 +336,33 @@ pub fn lightfield_to_stack(
             ),
         ));
     }
+    Ok(views)
+}
 
+/// The ground-truth disparity `gt_disp_lowres.pfm` when the light field has one; it must be
+/// the views' size (`w × h`).
+fn read_ground_truth(lf_dir: &Path, w: usize, h: usize) -> Result<Option<Plane>, IoError> {
     let gt_path = lf_dir.join("gt_disp_lowres.pfm");
-    let gt = if gt_path.is_file() {
-        let g = read_pfm(&gt_path)?;
-        if (g.width, g.height) != (w, h) {
-            return Err(IoError::stack(
-                &gt_path,
-                format!(
-                    "ground truth is {}×{} but the views are {w}×{h}",
-                    g.width, g.height
-                ),
-            ));
-        }
-        Some(g)
-    } else {
-        None
-    };
-    let (lo, hi) = match (opts.disparity_range, &gt) {
+    if !gt_path.is_file() {
+        return Ok(None);
+    }
+    let g = read_pfm(&gt_path)?;
+    if (g.width, g.height) != (w, h) {
+        return Err(IoError::stack(
+            &gt_path,
+            format!(
+                "ground truth is {}×{} but the views are {w}×{h}",
+                g.width, g.height
+            ),
+        ));
+    }
+    Ok(Some(g))
+}
+
+/// (min, max) disparity of the slices: the one asked for, else the ground truth's finite
+/// range, else [`DEFAULT_DISPARITY_RANGE`].
+fn disparity_range(opts: &LightFieldOptions, gt: Option<&Plane>) -> (f64, f64) {
+    match (opts.disparity_range, gt) {
         (Some(r), _) => r,
         (None, Some(g)) => {
             let (lo, hi) = g
@@ -338,44 +379,66 @@ pub fn lightfield_to_stack(
             }
         }
         (None, None) => DEFAULT_DISPARITY_RANGE,
-    };
-    let slices = slice_disparities(lo, hi, opts.n_slices);
-    let n_ap = opts.aperture_radii.len();
+    }
+}
 
+/// Refocuses at each slice's disparity (slices across the cores) and writes one PNG per
+/// (slice, aperture), `fKK_aAA.png`.
+fn write_slices(
+    views: &[RgbImage],
+    slices: &[f64],
+    opts: &LightFieldOptions,
+    out_dir: &Path,
+) -> Result<(), IoError> {
+    let side = opts.views_per_side;
     let frame_name = |k: usize, a: usize| format!("f{k:02}_a{a:02}.png");
     slices
         .par_iter()
         .enumerate()
         .try_for_each(|(k, &d)| -> Result<(), IoError> {
-            let imgs = refocus_views(&views, side, d, &opts.aperture_radii);
+            let imgs = refocus_views(views, side, d, &opts.aperture_radii);
             for (a, img) in imgs.iter().enumerate() {
                 write_png_rgb8(&out_dir.join(frame_name(k, a)), img)?;
             }
             Ok(())
-        })?;
+        })
+}
 
+/// Writes the ground-truth files: the centre view as `gt_sharp.png` and, with a
+/// ground-truth disparity `gt`, `gt_disparity.tiff` and `gt_focus_index.tiff` (the
+/// disparity mapped onto the slice index). Returns the manifest's `ground_truth` section.
+fn write_ground_truth(
+    out_dir: &Path,
+    centre: &RgbImage,
+    gt: Option<&Plane>,
+    slices: &[f64],
+) -> Result<GroundTruth, IoError> {
     let mut ground_truth = GroundTruth {
-        slice_disparity: Some(slices.clone()),
+        slice_disparity: Some(slices.to_vec()),
         ..Default::default()
     };
-    let centre = views[(side / 2) * side + side / 2].clone();
-    write_png_rgb8(&out_dir.join("gt_sharp.png"), &centre)?;
+    write_png_rgb8(&out_dir.join("gt_sharp.png"), centre)?;
     ground_truth.sharp = Some("gt_sharp.png".into());
-    if let Some(g) = &gt {
+    if let Some(g) = gt {
         write_tiff_f32(&out_dir.join("gt_disparity.tiff"), g)?;
         let idx = Plane::from_vec(
-            w,
-            h,
+            g.width,
+            g.height,
             g.data
                 .iter()
-                .map(|&d| disparity_to_index(d as f64, &slices) as f32)
+                .map(|&d| disparity_to_index(d as f64, slices) as f32)
                 .collect(),
         );
         write_tiff_f32(&out_dir.join("gt_focus_index.tiff"), &idx)?;
         ground_truth.disparity = Some("gt_disparity.tiff".into());
         ground_truth.focus_index = Some("gt_focus_index.tiff".into());
     }
-    let frames = (0..opts.n_slices)
+    Ok(ground_truth)
+}
+
+/// The manifest of the `n_slices × n_ap` frames, slice by slice.
+fn stack_manifest(n_slices: usize, n_ap: usize, ground_truth: GroundTruth) -> Manifest {
+    let frames = (0..n_slices)
         .flat_map(|k| {
             (0..n_ap).map(move |a| FrameEntry {
                 file: format!("f{k:02}_a{a:02}.png"),
@@ -385,24 +448,12 @@ pub fn lightfield_to_stack(
             })
         })
         .collect();
-    let manifest = Manifest {
+    Manifest {
         focal_length_mm: None,
         sensor_width_mm: None,
         frames,
         ground_truth: Some(ground_truth),
-    };
-    write_json(&manifest_path, &manifest)?;
-    let views_per_aperture = aperture_members(side, &opts.aperture_radii)
-        .iter()
-        .map(|m| m.iter().filter(|&&b| b).count())
-        .collect();
-    Ok(LightFieldSummary {
-        out_dir: out_dir.to_path_buf(),
-        manifest,
-        slice_disparity: slices,
-        views_per_aperture,
-        has_ground_truth: gt.is_some(),
-    })
+    }
 }
 
 #[cfg(test)]
