@@ -776,16 +776,22 @@ pub(crate) fn decode(data: &[u8], colour: bool, whole: bool) -> Result<Decoded, 
     decode_with(data, colour, whole, true)
 }
 
-/// [`decode`], with the AVX2 build where the CPU has it when `avx2`.
+/// [`decode`], with the AVX2 build where the CPU has it when `avx2`: reads the header
+/// segments up to the scan ([`read_segment`]), checks the scan header against them
+/// ([`scan_header`]) and decodes the scan.
 fn decode_with(data: &[u8], colour: bool, whole: bool, avx2: bool) -> Result<Decoded, Skip> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err(Skip::Corrupt("no start-of-image marker"));
     }
-    let mut quant: [Option<Quant>; 4] = [None; 4];
-    let mut dc: [Option<Huffman>; 4] = [None, None, None, None];
-    let mut ac: [Option<Huffman>; 4] = [None, None, None, None];
-    let mut frame: Option<(usize, usize, Vec<Component>)> = None;
-    let mut restart = 0usize;
+    let mut headers = Headers {
+        tables: Tables {
+            quant: [None; 4],
+            dc: [None, None, None, None],
+            ac: [None, None, None, None],
+        },
+        frame: None,
+        restart: 0,
+    };
     let mut pos = 2usize;
     loop {
         if pos + 4 > data.len() {
@@ -808,174 +814,231 @@ fn decode_with(data: &[u8], colour: bool, whole: bool, avx2: bool) -> Result<Dec
         let seg = data
             .get(pos + 4..pos + 2 + len.max(2))
             .ok_or(Skip::Corrupt("segment past the end"))?;
-        match marker {
-            0xDB => {
-                let mut s = seg;
-                while !s.is_empty() {
-                    let (p, t) = ((s[0] >> 4) as usize, (s[0] & 15) as usize);
-                    let n = if p == 0 { 64 } else { 128 };
-                    if t > 3 || p > 1 || s.len() < 1 + n {
-                        return Err(Skip::Corrupt("quantisation table"));
-                    }
-                    // In the table's own (zigzag) order.
-                    let mut q = [0i32; PAST];
-                    for (k, v) in q[..64].iter_mut().enumerate() {
-                        *v = if p == 0 {
-                            s[1 + k] as i32
-                        } else {
-                            be16(&s[1 + 2 * k..]) as i32
-                        };
-                    }
-                    quant[t] = Some(q);
-                    s = &s[1 + n..];
-                }
-            }
-            0xC4 => {
-                let mut s = seg;
-                while !s.is_empty() {
-                    if s.len() < 17 {
-                        return Err(Skip::Corrupt("Huffman table"));
-                    }
-                    let (class, t) = (s[0] >> 4, (s[0] & 15) as usize);
-                    let counts: [u8; 16] = s[1..17].try_into().unwrap();
-                    let n: usize = counts.iter().map(|&c| c as usize).sum();
-                    if t > 3 || class > 1 || s.len() < 17 + n {
-                        return Err(Skip::Corrupt("Huffman table"));
-                    }
-                    // A DC difference has at most 15 bits (the general decoder's rule).
-                    if class == 0 && s[17..17 + n].iter().any(|&v| v > 15) {
-                        return Err(Skip::Corrupt("DC Huffman table symbols"));
-                    }
-                    let table = Huffman::new(&counts, &s[17..17 + n], class == 1)?;
-                    if class == 0 {
-                        dc[t] = Some(table);
-                    } else {
-                        ac[t] = Some(table);
-                    }
-                    s = &s[17 + n..];
-                }
-            }
-            0xC0 | 0xC1 => {
-                if frame.is_some() {
-                    return Err(Skip::Corrupt("two frame headers"));
-                }
-                if seg.len() < 6 || seg[0] != 8 {
-                    return Err(Skip::Unsupported("not 8-bit"));
-                }
-                let (height, width, n) = (be16(&seg[1..]), be16(&seg[3..]), seg[5] as usize);
-                if !(n == 1 || n == 3) || seg.len() < 6 + 3 * n {
-                    return Err(Skip::Unsupported("not grey or three components"));
-                }
-                if width == 0 || height == 0 {
-                    return Err(Skip::Unsupported("height in a DNL marker"));
-                }
-                if width * height > crate::decode::MAX_PIXELS {
-                    return Err(Skip::Unsupported("more pixels than a frame may have"));
-                }
-                let comps: Vec<Component> = seg[6..6 + 3 * n]
-                    .chunks_exact(3)
-                    .map(|c| Component {
-                        id: c[0],
-                        h: (c[1] >> 4) as usize,
-                        v: (c[1] & 15) as usize,
-                        tq: c[2] as usize,
-                    })
-                    .collect();
-                if comps
-                    .iter()
-                    .any(|c| !(1..=2).contains(&c.h) || !(1..=2).contains(&c.v) || c.tq > 3)
-                {
-                    return Err(Skip::Unsupported("sampling factors"));
-                }
-                frame = Some((width, height, comps));
-            }
-            0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => {
-                return Err(Skip::Unsupported("not sequential Huffman"));
-            }
-            0xDD => {
-                if len != 4 {
-                    return Err(Skip::Corrupt("restart interval"));
-                }
-                restart = be16(seg);
-            }
-            0xCC | 0xDC => return Err(Skip::Unsupported("DAC or DNL segment")),
-            0xD9 => return Err(Skip::Corrupt("end of image before a scan")),
-            0xDA => {
-                let (width, height, comps) = frame.ok_or(Skip::Corrupt("scan before the frame"))?;
-                let ns = *seg.first().ok_or(Skip::Corrupt("scan header"))? as usize;
-                if seg.len() != 1 + 2 * ns + 3 {
-                    return Err(Skip::Corrupt("scan header length"));
-                }
-                if ns != comps.len() {
-                    return Err(Skip::Unsupported("a scan per component"));
-                }
-                let tail = &seg[1 + 2 * ns..];
-                if tail[0] != 0 || tail[1] != 63 || tail[2] != 0 {
-                    return Err(Skip::Unsupported("spectral selection"));
-                }
-                let mut scan_comps = Vec::with_capacity(ns);
-                for c in seg[1..1 + 2 * ns].chunks_exact(2) {
-                    let i = comps
-                        .iter()
-                        .position(|f| f.id == c[0])
-                        .ok_or(Skip::Corrupt("scan component"))?;
-                    if scan_comps.iter().any(|&(j, _, _)| j == i) {
-                        return Err(Skip::Corrupt("scan component twice"));
-                    }
-                    let (td, ta) = ((c[1] >> 4) as usize, (c[1] & 15) as usize);
-                    let d = dc.get(td).and_then(Option::as_ref);
-                    let a = ac.get(ta).and_then(Option::as_ref);
-                    let (Some(d), Some(a)) = (d, a) else {
-                        return Err(Skip::Corrupt("missing Huffman table"));
-                    };
-                    scan_comps.push((i, d, a));
-                }
-                let luma = comps[0];
-                let (hmax, vmax) = (
-                    comps.iter().map(|c| c.h).max().unwrap(),
-                    comps.iter().map(|c| c.v).max().unwrap(),
-                );
-                if comps.len() > 1 && (luma.h != hmax || luma.v != vmax) {
-                    return Err(Skip::Unsupported("luma subsampled"));
-                }
-                let colour = colour && comps.len() == 3;
-                // The chroma at the luma's sampling or at half of it across, down or both,
-                // both chroma components alike.
-                let (c1, c2) = (comps.get(1), comps.get(2));
-                if colour
-                    && !(c1.map(|c| (c.h, c.v)) == c2.map(|c| (c.h, c.v))
-                        && c1.is_some_and(|c| {
-                            (luma.h == c.h || luma.h == 2 * c.h)
-                                && (luma.v == c.v || luma.v == 2 * c.v)
-                        }))
-                {
-                    return Err(Skip::Unsupported("chroma sampling"));
-                }
-                // Every component's table, used or not (as the general decoder asks).
-                if comps.iter().any(|c| quant[c.tq].is_none()) {
-                    return Err(Skip::Corrupt("missing quantisation table"));
-                }
-                let used = if colour { comps.len() } else { 1 };
-                let q = comps[..used]
-                    .iter()
-                    .map(|c| quant[c.tq].ok_or(Skip::Corrupt("missing quantisation table")))
-                    .collect::<Result<Vec<_>, _>>()?;
-                let scan = Scan {
-                    width,
-                    height,
-                    comps: scan_comps,
-                    frame: comps,
-                    quant: q,
-                    colour,
-                    restart,
-                    whole,
-                };
-                return decode_scan(&scan, &data[pos + 2 + len..], avx2);
-            }
-            _ => {}
+        if marker == 0xDA {
+            let scan = scan_header(seg, &mut headers, colour, whole)?;
+            return decode_scan(&scan, &data[pos + 2 + len..], avx2);
         }
+        read_segment(&mut headers, marker, seg, len)?;
         pos += 2 + len;
     }
+}
+
+/// The tables a file defines before its scan, by destination (0..=3).
+struct Tables {
+    /// In the table's own (zigzag) order.
+    quant: [Option<Quant>; 4],
+    dc: [Option<Huffman>; 4],
+    ac: [Option<Huffman>; 4],
+}
+
+/// What the header segments before the scan set.
+struct Headers {
+    tables: Tables,
+    /// The frame header: (width, height, components).
+    frame: Option<(usize, usize, Vec<Component>)>,
+    /// MCUs per restart interval (0: none).
+    restart: usize,
+}
+
+/// One header segment before the scan (marker `marker`, length field `len`, contents
+/// `seg`) into `headers`; what this decoder does not handle is refused here, others
+/// (application data, comments) skipped.
+fn read_segment(headers: &mut Headers, marker: u8, seg: &[u8], len: usize) -> Result<(), Skip> {
+    match marker {
+        0xDB => read_quant_tables(seg, &mut headers.tables.quant)?,
+        0xC4 => read_huffman_tables(seg, &mut headers.tables)?,
+        0xC0 | 0xC1 => {
+            if headers.frame.is_some() {
+                return Err(Skip::Corrupt("two frame headers"));
+            }
+            headers.frame = Some(read_frame_header(seg)?);
+        }
+        0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => {
+            return Err(Skip::Unsupported("not sequential Huffman"));
+        }
+        0xDD => {
+            if len != 4 {
+                return Err(Skip::Corrupt("restart interval"));
+            }
+            headers.restart = be16(seg);
+        }
+        0xCC | 0xDC => return Err(Skip::Unsupported("DAC or DNL segment")),
+        0xD9 => return Err(Skip::Corrupt("end of image before a scan")),
+        _ => {}
+    }
+    Ok(())
+}
+
+/// A DQT segment: one or more quantisation tables, 8- or 16-bit.
+fn read_quant_tables(seg: &[u8], quant: &mut [Option<Quant>; 4]) -> Result<(), Skip> {
+    let mut s = seg;
+    while !s.is_empty() {
+        let (p, t) = ((s[0] >> 4) as usize, (s[0] & 15) as usize);
+        let n = if p == 0 { 64 } else { 128 };
+        if t > 3 || p > 1 || s.len() < 1 + n {
+            return Err(Skip::Corrupt("quantisation table"));
+        }
+        // In the table's own (zigzag) order.
+        let mut q = [0i32; PAST];
+        for (k, v) in q[..64].iter_mut().enumerate() {
+            *v = if p == 0 {
+                s[1 + k] as i32
+            } else {
+                be16(&s[1 + 2 * k..]) as i32
+            };
+        }
+        quant[t] = Some(q);
+        s = &s[1 + n..];
+    }
+    Ok(())
+}
+
+/// A DHT segment: one or more DC or AC Huffman tables.
+fn read_huffman_tables(seg: &[u8], tables: &mut Tables) -> Result<(), Skip> {
+    let mut s = seg;
+    while !s.is_empty() {
+        if s.len() < 17 {
+            return Err(Skip::Corrupt("Huffman table"));
+        }
+        let (class, t) = (s[0] >> 4, (s[0] & 15) as usize);
+        let counts: [u8; 16] = s[1..17].try_into().unwrap();
+        let n: usize = counts.iter().map(|&c| c as usize).sum();
+        if t > 3 || class > 1 || s.len() < 17 + n {
+            return Err(Skip::Corrupt("Huffman table"));
+        }
+        // A DC difference has at most 15 bits (the general decoder's rule).
+        if class == 0 && s[17..17 + n].iter().any(|&v| v > 15) {
+            return Err(Skip::Corrupt("DC Huffman table symbols"));
+        }
+        let table = Huffman::new(&counts, &s[17..17 + n], class == 1)?;
+        if class == 0 {
+            tables.dc[t] = Some(table);
+        } else {
+            tables.ac[t] = Some(table);
+        }
+        s = &s[17 + n..];
+    }
+    Ok(())
+}
+
+/// A baseline or extended sequential frame header (SOF0, SOF1): 8-bit, grey or three
+/// components, sampling factors 1 or 2, the height in the header. Returns (width, height,
+/// components).
+fn read_frame_header(seg: &[u8]) -> Result<(usize, usize, Vec<Component>), Skip> {
+    if seg.len() < 6 || seg[0] != 8 {
+        return Err(Skip::Unsupported("not 8-bit"));
+    }
+    let (height, width, n) = (be16(&seg[1..]), be16(&seg[3..]), seg[5] as usize);
+    if !(n == 1 || n == 3) || seg.len() < 6 + 3 * n {
+        return Err(Skip::Unsupported("not grey or three components"));
+    }
+    if width == 0 || height == 0 {
+        return Err(Skip::Unsupported("height in a DNL marker"));
+    }
+    if width * height > crate::decode::MAX_PIXELS {
+        return Err(Skip::Unsupported("more pixels than a frame may have"));
+    }
+    let comps: Vec<Component> = seg[6..6 + 3 * n]
+        .chunks_exact(3)
+        .map(|c| Component {
+            id: c[0],
+            h: (c[1] >> 4) as usize,
+            v: (c[1] & 15) as usize,
+            tq: c[2] as usize,
+        })
+        .collect();
+    if comps
+        .iter()
+        .any(|c| !(1..=2).contains(&c.h) || !(1..=2).contains(&c.v) || c.tq > 3)
+    {
+        return Err(Skip::Unsupported("sampling factors"));
+    }
+    Ok((width, height, comps))
+}
+
+/// The scan header (SOS segment `seg`) checked against the frame and the tables: one
+/// interleaved scan of every component, the luma not subsampled, a chroma sampling this
+/// decoder upsamples (when `colour`), every table present. Gives what the scan decode needs.
+fn scan_header<'h>(
+    seg: &[u8],
+    headers: &'h mut Headers,
+    colour: bool,
+    whole: bool,
+) -> Result<Scan<'h>, Skip> {
+    let Headers {
+        tables,
+        frame,
+        restart,
+    } = headers;
+    let (width, height, comps) = frame.take().ok_or(Skip::Corrupt("scan before the frame"))?;
+    let Tables { quant, dc, ac } = &*tables;
+    let ns = *seg.first().ok_or(Skip::Corrupt("scan header"))? as usize;
+    if seg.len() != 1 + 2 * ns + 3 {
+        return Err(Skip::Corrupt("scan header length"));
+    }
+    if ns != comps.len() {
+        return Err(Skip::Unsupported("a scan per component"));
+    }
+    let tail = &seg[1 + 2 * ns..];
+    if tail[0] != 0 || tail[1] != 63 || tail[2] != 0 {
+        return Err(Skip::Unsupported("spectral selection"));
+    }
+    let mut scan_comps = Vec::with_capacity(ns);
+    for c in seg[1..1 + 2 * ns].chunks_exact(2) {
+        let i = comps
+            .iter()
+            .position(|f| f.id == c[0])
+            .ok_or(Skip::Corrupt("scan component"))?;
+        if scan_comps.iter().any(|&(j, _, _)| j == i) {
+            return Err(Skip::Corrupt("scan component twice"));
+        }
+        let (td, ta) = ((c[1] >> 4) as usize, (c[1] & 15) as usize);
+        let d = dc.get(td).and_then(Option::as_ref);
+        let a = ac.get(ta).and_then(Option::as_ref);
+        let (Some(d), Some(a)) = (d, a) else {
+            return Err(Skip::Corrupt("missing Huffman table"));
+        };
+        scan_comps.push((i, d, a));
+    }
+    let luma = comps[0];
+    let (hmax, vmax) = (
+        comps.iter().map(|c| c.h).max().unwrap(),
+        comps.iter().map(|c| c.v).max().unwrap(),
+    );
+    if comps.len() > 1 && (luma.h != hmax || luma.v != vmax) {
+        return Err(Skip::Unsupported("luma subsampled"));
+    }
+    let colour = colour && comps.len() == 3;
+    // The chroma at the luma's sampling or at half of it across, down or both,
+    // both chroma components alike.
+    let (c1, c2) = (comps.get(1), comps.get(2));
+    if colour
+        && !(c1.map(|c| (c.h, c.v)) == c2.map(|c| (c.h, c.v))
+            && c1.is_some_and(|c| {
+                (luma.h == c.h || luma.h == 2 * c.h) && (luma.v == c.v || luma.v == 2 * c.v)
+            }))
+    {
+        return Err(Skip::Unsupported("chroma sampling"));
+    }
+    // Every component's table, used or not (as the general decoder asks).
+    if comps.iter().any(|c| quant[c.tq].is_none()) {
+        return Err(Skip::Corrupt("missing quantisation table"));
+    }
+    let used = if colour { comps.len() } else { 1 };
+    let q = comps[..used]
+        .iter()
+        .map(|c| quant[c.tq].ok_or(Skip::Corrupt("missing quantisation table")))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Scan {
+        width,
+        height,
+        comps: scan_comps,
+        frame: comps,
+        quant: q,
+        colour,
+        restart: *restart,
+        whole,
+    })
 }
 
 /// Extra zero bytes after the unstuffed data: a refill reads 8 bytes from up to 8 bytes
