@@ -1139,13 +1139,79 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     }
 }
 
-/// The MCUs of the scan from its unstuffed data `clean` and restart intervals.
+/// The MCUs of the scan from its unstuffed data `clean` and restart intervals: the MCU grid
+/// ([`mcu_grid`]), then MCU by MCU ([`decode_mcu`]) into a band per component, each MCU
+/// row written out once complete ([`BandWriter`]), and last the checks that the data ended
+/// where the last MCU did ([`scan_ends`]).
 #[inline(always)]
 fn decode_intervals<const AVX2: bool>(
     scan: &Scan,
     clean: &[u8],
     intervals: &[(usize, usize)],
 ) -> Result<Decoded, Skip> {
+    let g = mcu_grid(scan, intervals)?;
+    let (total, per, mcux) = (g.total, g.per, g.mcux);
+    let mut out = BandWriter::new(scan, &g);
+    // Coefficients in natural order, and the scratch slot (always reset).
+    let mut block = [0i32; 65];
+    let mut preds = vec![0i32; scan.comps.len()];
+    let mut r = Bits::new(&clean[intervals[0].0..]);
+    for mcu in 0..total {
+        if mcu % per == 0 && mcu > 0 {
+            // The next restart interval: the last one must have held what was read of it.
+            let n = mcu / per;
+            interval_ends(r.consumed_bits(), intervals[n - 1].1, true)?;
+            r = Bits::new(&clean[intervals[n].0..]);
+            preds.fill(0);
+        }
+        let (mx, my) = (mcu % mcux, mcu / mcux);
+        decode_mcu::<AVX2>(scan, &g, mx, &mut r, &mut preds, &mut block, &mut out.bands)?;
+        if r.overrun {
+            return Err(Skip::Corrupt("truncated scan"));
+        }
+        if mx + 1 != mcux {
+            continue;
+        }
+        out.row_complete(scan, &g, my);
+    }
+    let (pixels, luma) = out.finish(scan, &g);
+    scan_ends(scan, &r, intervals, (total - 1) / per)?;
+    Ok(Decoded {
+        width: scan.width,
+        height: scan.height,
+        channels: if scan.colour { 3 } else { 1 },
+        pixels,
+        luma: scan.colour.then_some(luma),
+    })
+}
+
+/// A scan's MCU grid and the layout of its bands (one MCU row of a component).
+struct McuGrid {
+    /// The luma's sampling factors, the largest.
+    hmax: usize,
+    /// MCU height, pixels.
+    mh: usize,
+    /// MCUs across, down and in all.
+    mcux: usize,
+    mcuy: usize,
+    total: usize,
+    /// MCUs per restart interval.
+    per: usize,
+    /// The stored components: the three, or the luma alone.
+    stored: usize,
+    /// Per stored component, its band's (row stride, rows).
+    geometry: Vec<(usize, usize)>,
+    /// Per scan component, its blocks in an MCU (across, down).
+    layout: Vec<(usize, usize)>,
+    /// Whether the chroma is halved down (then a band's rows are written once the next band
+    /// is decoded: its last rows blend the next band's first chroma row).
+    halved_down: bool,
+}
+
+/// The scan's MCU grid, once the data is known to hold it: enough restart intervals, and
+/// at least 2 bits a block (a DC code and an end of block), so that a file whose data
+/// cannot hold its frame is refused before its pixels are allocated.
+fn mcu_grid(scan: &Scan, intervals: &[(usize, usize)]) -> Result<McuGrid, Skip> {
     // A frame component's sampling factors (a grey image's one component: one block an MCU,
     // whatever its header says); the luma's are the largest.
     let grey = scan.frame.len() == 1;
@@ -1168,8 +1234,6 @@ fn decode_intervals<const AVX2: bool>(
     if intervals.len() < total.div_ceil(per) {
         return Err(Skip::Corrupt("restart markers missing"));
     }
-    // Every block takes 2 bits at least (a DC code and an end of block): a file whose data
-    // cannot hold its frame is refused before its pixels are allocated.
     let blocks: usize = scan
         .comps
         .iter()
@@ -1179,164 +1243,192 @@ fn decode_intervals<const AVX2: bool>(
     if data_bits < 2 * blocks * total {
         return Err(Skip::Corrupt("scan data too short for the frame"));
     }
-    // The stored components (the three, or the luma alone), one MCU row at a time into a
-    // band per component, then written out (cropped, upsampled, converted to RGB) row by
-    // row. Where the chroma is halved down, a band's rows are written once the next band
-    // is decoded (its last rows blend the next band's first chroma row).
     let stored = scan.quant.len();
-    let (w, h) = (scan.width, scan.height);
     let geometry: Vec<(usize, usize)> = (0..stored)
         .map(|i| {
             let (ch, cv) = factors(i);
             (8 * ch * mcux, 8 * cv)
         })
         .collect();
-    let band = |i: usize| vec![0u8; geometry[i].0 * geometry[i].1];
-    let mut bands: Vec<Vec<u8>> = (0..stored).map(band).collect();
-    let channels = if scan.colour { 3 } else { 1 };
-    let halved_down = scan.colour && geometry[1].1 < mh;
-    // The band before the current one (written when the current one is complete), and the
-    // last chroma rows of the band before that (index 0, the luma, unused).
-    let mut previous: Vec<Vec<u8>> = if halved_down {
-        (0..stored).map(band).collect()
-    } else {
-        Vec::new()
-    };
-    let mut above: Vec<Vec<u8>> = if halved_down {
-        (0..stored)
-            .map(|i| vec![0u8; if i == 0 { 0 } else { geometry[i].0 }])
-            .collect()
-    } else {
-        Vec::new()
-    };
-    let mut scratch = Upsampled::new(8 * mcux * hmax);
-    // Written in full, so a recycled buffer will do.
-    let mut pixels = dualbracket_core::buffers::take_u8(channels * w * h);
-    // The luma beside the colour (for the frame's luminance), also written in full.
-    let mut luma = if scan.colour {
-        dualbracket_core::buffers::take_u8(w * h)
-    } else {
-        Vec::new()
-    };
-    // Coefficients in natural order, and the scratch slot (always reset).
-    let mut block = [0i32; 65];
-    // Per scan component, its blocks in an MCU.
     let layout: Vec<(usize, usize)> = scan.comps.iter().map(|&(i, _, _)| factors(i)).collect();
-    let mut preds = vec![0i32; scan.comps.len()];
-    let mut r = Bits::new(&clean[intervals[0].0..]);
-    for mcu in 0..total {
-        if mcu % per == 0 && mcu > 0 {
-            // The next restart interval: the last one must have held what was read of it.
-            let n = mcu / per;
-            interval_ends(r.consumed_bits(), intervals[n - 1].1, true)?;
-            r = Bits::new(&clean[intervals[n].0..]);
-            preds.fill(0);
-        }
-        let (mx, my) = (mcu % mcux, mcu / mcux);
-        for (j, &(i, d, a)) in scan.comps.iter().enumerate() {
-            let (bh, bv) = layout[j];
-            for by in 0..bv {
-                for bx in 0..bh {
-                    if i < stored {
-                        let any = decode_block::<true>(
-                            &mut r,
-                            d,
-                            a,
-                            &scan.quant[i],
-                            &mut preds[j],
-                            &mut block,
-                        )?;
-                        let stride = geometry[i].0;
-                        let out = &mut bands[i][8 * by * stride + 8 * (mx * bh + bx)..];
-                        #[cfg(target_arch = "x86_64")]
-                        if AVX2 && any {
-                            // SAFETY: AVX2 is only asked for where the CPU has it
-                            // (decode_scan); the block's 8 rows lie within `out`.
-                            unsafe { idct_block_avx2(&block, out, stride) };
-                        } else {
-                            idct_block(&block, any, out, stride);
-                        }
-                        #[cfg(not(target_arch = "x86_64"))]
-                        idct_block(&block, any, out, stride);
-                        block = [0; 65];
+    let halved_down = scan.colour && geometry[1].1 < mh;
+    Ok(McuGrid {
+        hmax,
+        mh,
+        mcux,
+        mcuy,
+        total,
+        per,
+        stored,
+        geometry,
+        layout,
+        halved_down,
+    })
+}
+
+/// One MCU (column `mx` of its row): each scan component's blocks, decoded, dequantised and
+/// transformed into its band when the component is stored, else only read past.
+#[inline(always)]
+fn decode_mcu<const AVX2: bool>(
+    scan: &Scan,
+    g: &McuGrid,
+    mx: usize,
+    r: &mut Bits,
+    preds: &mut [i32],
+    block: &mut [i32; 65],
+    bands: &mut [Vec<u8>],
+) -> Result<(), Skip> {
+    for (j, &(i, d, a)) in scan.comps.iter().enumerate() {
+        let (bh, bv) = g.layout[j];
+        for by in 0..bv {
+            for bx in 0..bh {
+                if i < g.stored {
+                    let any = decode_block::<true>(r, d, a, &scan.quant[i], &mut preds[j], block)?;
+                    let stride = g.geometry[i].0;
+                    let out = &mut bands[i][8 * by * stride + 8 * (mx * bh + bx)..];
+                    #[cfg(target_arch = "x86_64")]
+                    if AVX2 && any {
+                        // SAFETY: AVX2 is only asked for where the CPU has it
+                        // (decode_scan); the block's 8 rows lie within `out`.
+                        unsafe { idct_block_avx2(block, out, stride) };
                     } else {
-                        decode_block::<false>(
-                            &mut r,
-                            d,
-                            a,
-                            &scan.quant[0],
-                            &mut preds[j],
-                            &mut block,
-                        )?;
+                        idct_block(block, any, out, stride);
                     }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    idct_block(block, any, out, stride);
+                    *block = [0; 65];
+                } else {
+                    decode_block::<false>(r, d, a, &scan.quant[0], &mut preds[j], block)?;
                 }
             }
         }
-        if r.overrun {
-            return Err(Skip::Corrupt("truncated scan"));
+    }
+    Ok(())
+}
+
+/// The decoded bands on their way into the image: the stored components, one MCU row at a
+/// time into a band per component, then written out (cropped, upsampled, converted to RGB)
+/// row by row.
+struct BandWriter {
+    /// The band being decoded, per stored component.
+    bands: Vec<Vec<u8>>,
+    /// Where the chroma is halved down: the band before the current one (written when the
+    /// current one is complete), and the last chroma rows of the band before that (index 0,
+    /// the luma, unused).
+    previous: Vec<Vec<u8>>,
+    above: Vec<Vec<u8>>,
+    scratch: Upsampled,
+    /// The image, `channels × width × height` bytes.
+    pixels: Vec<u8>,
+    /// With colour, the luma beside it (for the frame's luminance).
+    luma: Vec<u8>,
+}
+
+impl BandWriter {
+    fn new(scan: &Scan, g: &McuGrid) -> Self {
+        let (w, h) = (scan.width, scan.height);
+        let band = |i: usize| vec![0u8; g.geometry[i].0 * g.geometry[i].1];
+        let channels = if scan.colour { 3 } else { 1 };
+        BandWriter {
+            bands: (0..g.stored).map(band).collect(),
+            previous: if g.halved_down {
+                (0..g.stored).map(band).collect()
+            } else {
+                Vec::new()
+            },
+            above: if g.halved_down {
+                (0..g.stored)
+                    .map(|i| vec![0u8; if i == 0 { 0 } else { g.geometry[i].0 }])
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            scratch: Upsampled::new(8 * g.mcux * g.hmax),
+            // Written in full, so a recycled buffer will do.
+            pixels: dualbracket_core::buffers::take_u8(channels * w * h),
+            // Also written in full.
+            luma: if scan.colour {
+                dualbracket_core::buffers::take_u8(w * h)
+            } else {
+                Vec::new()
+            },
         }
-        if mx + 1 != mcux {
-            continue;
-        }
-        // The MCU row is complete.
+    }
+
+    /// MCU row `my` is decoded into `bands`: writes its image rows (the luma alone: copied;
+    /// colour: converted), or, where the chroma is halved down, the previous band's rows
+    /// now that the next one's first chroma row is known.
+    fn row_complete(&mut self, scan: &Scan, g: &McuGrid, my: usize) {
+        let (w, h, mh) = (scan.width, scan.height, g.mh);
         if !scan.colour {
-            let stride = geometry[0].0;
+            let stride = g.geometry[0].0;
             for dy in 0..mh.min(h - my * mh) {
                 let y = my * mh + dy;
-                pixels[w * y..w * (y + 1)].copy_from_slice(&bands[0][dy * stride..][..w]);
+                self.pixels[w * y..w * (y + 1)].copy_from_slice(&self.bands[0][dy * stride..][..w]);
             }
-        } else if !halved_down {
+        } else if !g.halved_down {
             write_colour_band(
-                &bands,
+                &self.bands,
                 None,
                 None,
-                &geometry,
+                &g.geometry,
                 mh,
                 my,
                 (w, h),
-                &mut scratch,
-                &mut pixels,
-                &mut luma,
+                &mut self.scratch,
+                &mut self.pixels,
+                &mut self.luma,
             );
         } else {
             if my > 0 {
-                let (up, down) = ((my > 1).then_some(&above), Some(&bands));
+                let (up, down) = ((my > 1).then_some(&self.above), Some(&self.bands));
                 write_colour_band(
-                    &previous,
+                    &self.previous,
                     up,
                     down,
-                    &geometry,
+                    &g.geometry,
                     mh,
                     my - 1,
                     (w, h),
-                    &mut scratch,
-                    &mut pixels,
-                    &mut luma,
+                    &mut self.scratch,
+                    &mut self.pixels,
+                    &mut self.luma,
                 );
-                for i in 1..stored {
-                    let (stride, rows) = geometry[i];
-                    above[i].copy_from_slice(&previous[i][(rows - 1) * stride..]);
+                for i in 1..g.stored {
+                    let (stride, rows) = g.geometry[i];
+                    self.above[i].copy_from_slice(&self.previous[i][(rows - 1) * stride..]);
                 }
             }
-            std::mem::swap(&mut previous, &mut bands);
+            std::mem::swap(&mut self.previous, &mut self.bands);
         }
     }
-    if halved_down {
-        let up = (mcuy > 1).then_some(&above);
-        write_colour_band(
-            &previous,
-            up,
-            None,
-            &geometry,
-            mh,
-            mcuy - 1,
-            (w, h),
-            &mut scratch,
-            &mut pixels,
-            &mut luma,
-        );
+
+    /// Writes the last band where it waited for a next one (chroma halved down); returns
+    /// the image and, with colour, its luma.
+    fn finish(mut self, scan: &Scan, g: &McuGrid) -> (Vec<u8>, Vec<u8>) {
+        if g.halved_down {
+            let up = (g.mcuy > 1).then_some(&self.above);
+            write_colour_band(
+                &self.previous,
+                up,
+                None,
+                &g.geometry,
+                g.mh,
+                g.mcuy - 1,
+                (scan.width, scan.height),
+                &mut self.scratch,
+                &mut self.pixels,
+                &mut self.luma,
+            );
+        }
+        (self.pixels, self.luma)
     }
-    let last = (total - 1) / per;
+}
+
+/// Whether the scan's data ended where its last MCU did (in restart interval `last`). For
+/// a `whole` scan, exactly there (and past it at most an empty interval); for the first
+/// rows only, not before.
+fn scan_ends(scan: &Scan, r: &Bits, intervals: &[(usize, usize)], last: usize) -> Result<(), Skip> {
     if scan.whole {
         interval_ends(r.consumed_bits(), intervals[last].1, false)?;
         // Past the last interval, at most an empty one (a restart marker before the end).
@@ -1346,13 +1438,7 @@ fn decode_intervals<const AVX2: bool>(
     } else if r.consumed_bits() > 8 * intervals[last].1 {
         return Err(Skip::Corrupt("truncated scan"));
     }
-    Ok(Decoded {
-        width: w,
-        height: h,
-        channels,
-        pixels,
-        luma: scan.colour.then_some(luma),
-    })
+    Ok(())
 }
 
 #[cfg(test)]
