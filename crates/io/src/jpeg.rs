@@ -1357,7 +1357,9 @@ impl BandWriter {
 
     /// MCU row `my` is decoded into `bands`: writes its image rows (the luma alone: copied;
     /// colour: converted), or, where the chroma is halved down, the previous band's rows
-    /// now that the next one's first chroma row is known.
+    /// now that the next one's first chroma row is known. Inlined, so that the AVX2 build's
+    /// copy converts with AVX2 too.
+    #[inline(always)]
     fn row_complete(&mut self, scan: &Scan, g: &McuGrid, my: usize) {
         let (w, h, mh) = (scan.width, scan.height, g.mh);
         if !scan.colour {
@@ -1405,6 +1407,7 @@ impl BandWriter {
 
     /// Writes the last band where it waited for a next one (chroma halved down); returns
     /// the image and, with colour, its luma.
+    #[inline(always)]
     fn finish(mut self, scan: &Scan, g: &McuGrid) -> (Vec<u8>, Vec<u8>) {
         if g.halved_down {
             let up = (g.mcuy > 1).then_some(&self.above);
