@@ -774,16 +774,22 @@ pub(crate) fn decode(data: &[u8], colour: bool, whole: bool) -> Result<Decoded, 
     decode_with(data, colour, whole, true)
 }
 
-/// [`decode`], with the AVX2 build where the CPU has it when `avx2`.
+/// [`decode`], with the AVX2 build where the CPU has it when `avx2`: reads the header
+/// segments up to the scan ([`read_segment`]), checks the scan header against them
+/// ([`scan_header`]) and decodes the scan.
 fn decode_with(data: &[u8], colour: bool, whole: bool, avx2: bool) -> Result<Decoded, Skip> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err(Skip::Corrupt("no start-of-image marker"));
     }
-    let mut quant: [Option<Quant>; 4] = [None; 4];
-    let mut dc: [Option<Huffman>; 4] = [None, None, None, None];
-    let mut ac: [Option<Huffman>; 4] = [None, None, None, None];
-    let mut frame: Option<(usize, usize, Vec<Component>)> = None;
-    let mut restart = 0usize;
+    let mut headers = Headers {
+        tables: Tables {
+            quant: [None; 4],
+            dc: [None, None, None, None],
+            ac: [None, None, None, None],
+        },
+        frame: None,
+        restart: 0,
+    };
     let mut pos = 2usize;
     loop {
         if pos + 4 > data.len() {
@@ -806,174 +812,231 @@ fn decode_with(data: &[u8], colour: bool, whole: bool, avx2: bool) -> Result<Dec
         let seg = data
             .get(pos + 4..pos + 2 + len.max(2))
             .ok_or(Skip::Corrupt("segment past the end"))?;
-        match marker {
-            0xDB => {
-                let mut s = seg;
-                while !s.is_empty() {
-                    let (p, t) = ((s[0] >> 4) as usize, (s[0] & 15) as usize);
-                    let n = if p == 0 { 64 } else { 128 };
-                    if t > 3 || p > 1 || s.len() < 1 + n {
-                        return Err(Skip::Corrupt("quantisation table"));
-                    }
-                    // In the table's own (zigzag) order.
-                    let mut q = [0i32; PAST];
-                    for (k, v) in q[..64].iter_mut().enumerate() {
-                        *v = if p == 0 {
-                            s[1 + k] as i32
-                        } else {
-                            be16(&s[1 + 2 * k..]) as i32
-                        };
-                    }
-                    quant[t] = Some(q);
-                    s = &s[1 + n..];
-                }
-            }
-            0xC4 => {
-                let mut s = seg;
-                while !s.is_empty() {
-                    if s.len() < 17 {
-                        return Err(Skip::Corrupt("Huffman table"));
-                    }
-                    let (class, t) = (s[0] >> 4, (s[0] & 15) as usize);
-                    let counts: [u8; 16] = s[1..17].try_into().unwrap();
-                    let n: usize = counts.iter().map(|&c| c as usize).sum();
-                    if t > 3 || class > 1 || s.len() < 17 + n {
-                        return Err(Skip::Corrupt("Huffman table"));
-                    }
-                    // A DC difference has at most 15 bits (the general decoder's rule).
-                    if class == 0 && s[17..17 + n].iter().any(|&v| v > 15) {
-                        return Err(Skip::Corrupt("DC Huffman table symbols"));
-                    }
-                    let table = Huffman::new(&counts, &s[17..17 + n], class == 1)?;
-                    if class == 0 {
-                        dc[t] = Some(table);
-                    } else {
-                        ac[t] = Some(table);
-                    }
-                    s = &s[17 + n..];
-                }
-            }
-            0xC0 | 0xC1 => {
-                if frame.is_some() {
-                    return Err(Skip::Corrupt("two frame headers"));
-                }
-                if seg.len() < 6 || seg[0] != 8 {
-                    return Err(Skip::Unsupported("not 8-bit"));
-                }
-                let (height, width, n) = (be16(&seg[1..]), be16(&seg[3..]), seg[5] as usize);
-                if !(n == 1 || n == 3) || seg.len() < 6 + 3 * n {
-                    return Err(Skip::Unsupported("not grey or three components"));
-                }
-                if width == 0 || height == 0 {
-                    return Err(Skip::Unsupported("height in a DNL marker"));
-                }
-                if width * height > crate::decode::MAX_PIXELS {
-                    return Err(Skip::Unsupported("more pixels than a frame may have"));
-                }
-                let comps: Vec<Component> = seg[6..6 + 3 * n]
-                    .chunks_exact(3)
-                    .map(|c| Component {
-                        id: c[0],
-                        h: (c[1] >> 4) as usize,
-                        v: (c[1] & 15) as usize,
-                        tq: c[2] as usize,
-                    })
-                    .collect();
-                if comps
-                    .iter()
-                    .any(|c| !(1..=2).contains(&c.h) || !(1..=2).contains(&c.v) || c.tq > 3)
-                {
-                    return Err(Skip::Unsupported("sampling factors"));
-                }
-                frame = Some((width, height, comps));
-            }
-            0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => {
-                return Err(Skip::Unsupported("not sequential Huffman"));
-            }
-            0xDD => {
-                if len != 4 {
-                    return Err(Skip::Corrupt("restart interval"));
-                }
-                restart = be16(seg);
-            }
-            0xCC | 0xDC => return Err(Skip::Unsupported("DAC or DNL segment")),
-            0xD9 => return Err(Skip::Corrupt("end of image before a scan")),
-            0xDA => {
-                let (width, height, comps) = frame.ok_or(Skip::Corrupt("scan before the frame"))?;
-                let ns = *seg.first().ok_or(Skip::Corrupt("scan header"))? as usize;
-                if seg.len() != 1 + 2 * ns + 3 {
-                    return Err(Skip::Corrupt("scan header length"));
-                }
-                if ns != comps.len() {
-                    return Err(Skip::Unsupported("a scan per component"));
-                }
-                let tail = &seg[1 + 2 * ns..];
-                if tail[0] != 0 || tail[1] != 63 || tail[2] != 0 {
-                    return Err(Skip::Unsupported("spectral selection"));
-                }
-                let mut scan_comps = Vec::with_capacity(ns);
-                for c in seg[1..1 + 2 * ns].chunks_exact(2) {
-                    let i = comps
-                        .iter()
-                        .position(|f| f.id == c[0])
-                        .ok_or(Skip::Corrupt("scan component"))?;
-                    if scan_comps.iter().any(|&(j, _, _)| j == i) {
-                        return Err(Skip::Corrupt("scan component twice"));
-                    }
-                    let (td, ta) = ((c[1] >> 4) as usize, (c[1] & 15) as usize);
-                    let d = dc.get(td).and_then(Option::as_ref);
-                    let a = ac.get(ta).and_then(Option::as_ref);
-                    let (Some(d), Some(a)) = (d, a) else {
-                        return Err(Skip::Corrupt("missing Huffman table"));
-                    };
-                    scan_comps.push((i, d, a));
-                }
-                let luma = comps[0];
-                let (hmax, vmax) = (
-                    comps.iter().map(|c| c.h).max().unwrap(),
-                    comps.iter().map(|c| c.v).max().unwrap(),
-                );
-                if comps.len() > 1 && (luma.h != hmax || luma.v != vmax) {
-                    return Err(Skip::Unsupported("luma subsampled"));
-                }
-                let colour = colour && comps.len() == 3;
-                // The chroma at the luma's sampling or at half of it across, down or both,
-                // both chroma components alike.
-                let (c1, c2) = (comps.get(1), comps.get(2));
-                if colour
-                    && !(c1.map(|c| (c.h, c.v)) == c2.map(|c| (c.h, c.v))
-                        && c1.is_some_and(|c| {
-                            (luma.h == c.h || luma.h == 2 * c.h)
-                                && (luma.v == c.v || luma.v == 2 * c.v)
-                        }))
-                {
-                    return Err(Skip::Unsupported("chroma sampling"));
-                }
-                // Every component's table, used or not (as the general decoder asks).
-                if comps.iter().any(|c| quant[c.tq].is_none()) {
-                    return Err(Skip::Corrupt("missing quantisation table"));
-                }
-                let used = if colour { comps.len() } else { 1 };
-                let q = comps[..used]
-                    .iter()
-                    .map(|c| quant[c.tq].ok_or(Skip::Corrupt("missing quantisation table")))
-                    .collect::<Result<Vec<_>, _>>()?;
-                let scan = Scan {
-                    width,
-                    height,
-                    comps: scan_comps,
-                    frame: comps,
-                    quant: q,
-                    colour,
-                    restart,
-                    whole,
-                };
-                return decode_scan(&scan, &data[pos + 2 + len..], avx2);
-            }
-            _ => {}
+        if marker == 0xDA {
+            let scan = scan_header(seg, &mut headers, colour, whole)?;
+            return decode_scan(&scan, &data[pos + 2 + len..], avx2);
         }
+        read_segment(&mut headers, marker, seg, len)?;
         pos += 2 + len;
     }
+}
+
+/// The tables a file defines before its scan, by destination (0..=3).
+struct Tables {
+    /// In the table's own (zigzag) order.
+    quant: [Option<Quant>; 4],
+    dc: [Option<Huffman>; 4],
+    ac: [Option<Huffman>; 4],
+}
+
+/// What the header segments before the scan set.
+struct Headers {
+    tables: Tables,
+    /// The frame header: (width, height, components).
+    frame: Option<(usize, usize, Vec<Component>)>,
+    /// MCUs per restart interval (0: none).
+    restart: usize,
+}
+
+/// One header segment before the scan (marker `marker`, length field `len`, contents
+/// `seg`) into `headers`; what this decoder does not handle is refused here, others
+/// (application data, comments) skipped.
+fn read_segment(headers: &mut Headers, marker: u8, seg: &[u8], len: usize) -> Result<(), Skip> {
+    match marker {
+        0xDB => read_quant_tables(seg, &mut headers.tables.quant)?,
+        0xC4 => read_huffman_tables(seg, &mut headers.tables)?,
+        0xC0 | 0xC1 => {
+            if headers.frame.is_some() {
+                return Err(Skip::Corrupt("two frame headers"));
+            }
+            headers.frame = Some(read_frame_header(seg)?);
+        }
+        0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => {
+            return Err(Skip::Unsupported("not sequential Huffman"));
+        }
+        0xDD => {
+            if len != 4 {
+                return Err(Skip::Corrupt("restart interval"));
+            }
+            headers.restart = be16(seg);
+        }
+        0xCC | 0xDC => return Err(Skip::Unsupported("DAC or DNL segment")),
+        0xD9 => return Err(Skip::Corrupt("end of image before a scan")),
+        _ => {}
+    }
+    Ok(())
+}
+
+/// A DQT segment: one or more quantisation tables, 8- or 16-bit.
+fn read_quant_tables(seg: &[u8], quant: &mut [Option<Quant>; 4]) -> Result<(), Skip> {
+    let mut s = seg;
+    while !s.is_empty() {
+        let (p, t) = ((s[0] >> 4) as usize, (s[0] & 15) as usize);
+        let n = if p == 0 { 64 } else { 128 };
+        if t > 3 || p > 1 || s.len() < 1 + n {
+            return Err(Skip::Corrupt("quantisation table"));
+        }
+        // In the table's own (zigzag) order.
+        let mut q = [0i32; PAST];
+        for (k, v) in q[..64].iter_mut().enumerate() {
+            *v = if p == 0 {
+                s[1 + k] as i32
+            } else {
+                be16(&s[1 + 2 * k..]) as i32
+            };
+        }
+        quant[t] = Some(q);
+        s = &s[1 + n..];
+    }
+    Ok(())
+}
+
+/// A DHT segment: one or more DC or AC Huffman tables.
+fn read_huffman_tables(seg: &[u8], tables: &mut Tables) -> Result<(), Skip> {
+    let mut s = seg;
+    while !s.is_empty() {
+        if s.len() < 17 {
+            return Err(Skip::Corrupt("Huffman table"));
+        }
+        let (class, t) = (s[0] >> 4, (s[0] & 15) as usize);
+        let counts: [u8; 16] = s[1..17].try_into().unwrap();
+        let n: usize = counts.iter().map(|&c| c as usize).sum();
+        if t > 3 || class > 1 || s.len() < 17 + n {
+            return Err(Skip::Corrupt("Huffman table"));
+        }
+        // A DC difference has at most 15 bits (the general decoder's rule).
+        if class == 0 && s[17..17 + n].iter().any(|&v| v > 15) {
+            return Err(Skip::Corrupt("DC Huffman table symbols"));
+        }
+        let table = Huffman::new(&counts, &s[17..17 + n], class == 1)?;
+        if class == 0 {
+            tables.dc[t] = Some(table);
+        } else {
+            tables.ac[t] = Some(table);
+        }
+        s = &s[17 + n..];
+    }
+    Ok(())
+}
+
+/// A baseline or extended sequential frame header (SOF0, SOF1): 8-bit, grey or three
+/// components, sampling factors 1 or 2, the height in the header. Returns (width, height,
+/// components).
+fn read_frame_header(seg: &[u8]) -> Result<(usize, usize, Vec<Component>), Skip> {
+    if seg.len() < 6 || seg[0] != 8 {
+        return Err(Skip::Unsupported("not 8-bit"));
+    }
+    let (height, width, n) = (be16(&seg[1..]), be16(&seg[3..]), seg[5] as usize);
+    if !(n == 1 || n == 3) || seg.len() < 6 + 3 * n {
+        return Err(Skip::Unsupported("not grey or three components"));
+    }
+    if width == 0 || height == 0 {
+        return Err(Skip::Unsupported("height in a DNL marker"));
+    }
+    if width * height > crate::decode::MAX_PIXELS {
+        return Err(Skip::Unsupported("more pixels than a frame may have"));
+    }
+    let comps: Vec<Component> = seg[6..6 + 3 * n]
+        .chunks_exact(3)
+        .map(|c| Component {
+            id: c[0],
+            h: (c[1] >> 4) as usize,
+            v: (c[1] & 15) as usize,
+            tq: c[2] as usize,
+        })
+        .collect();
+    if comps
+        .iter()
+        .any(|c| !(1..=2).contains(&c.h) || !(1..=2).contains(&c.v) || c.tq > 3)
+    {
+        return Err(Skip::Unsupported("sampling factors"));
+    }
+    Ok((width, height, comps))
+}
+
+/// The scan header (SOS segment `seg`) checked against the frame and the tables: one
+/// interleaved scan of every component, the luma not subsampled, a chroma sampling this
+/// decoder upsamples (when `colour`), every table present. Gives what the scan decode needs.
+fn scan_header<'h>(
+    seg: &[u8],
+    headers: &'h mut Headers,
+    colour: bool,
+    whole: bool,
+) -> Result<Scan<'h>, Skip> {
+    let Headers {
+        tables,
+        frame,
+        restart,
+    } = headers;
+    let (width, height, comps) = frame.take().ok_or(Skip::Corrupt("scan before the frame"))?;
+    let Tables { quant, dc, ac } = &*tables;
+    let ns = *seg.first().ok_or(Skip::Corrupt("scan header"))? as usize;
+    if seg.len() != 1 + 2 * ns + 3 {
+        return Err(Skip::Corrupt("scan header length"));
+    }
+    if ns != comps.len() {
+        return Err(Skip::Unsupported("a scan per component"));
+    }
+    let tail = &seg[1 + 2 * ns..];
+    if tail[0] != 0 || tail[1] != 63 || tail[2] != 0 {
+        return Err(Skip::Unsupported("spectral selection"));
+    }
+    let mut scan_comps = Vec::with_capacity(ns);
+    for c in seg[1..1 + 2 * ns].chunks_exact(2) {
+        let i = comps
+            .iter()
+            .position(|f| f.id == c[0])
+            .ok_or(Skip::Corrupt("scan component"))?;
+        if scan_comps.iter().any(|&(j, _, _)| j == i) {
+            return Err(Skip::Corrupt("scan component twice"));
+        }
+        let (td, ta) = ((c[1] >> 4) as usize, (c[1] & 15) as usize);
+        let d = dc.get(td).and_then(Option::as_ref);
+        let a = ac.get(ta).and_then(Option::as_ref);
+        let (Some(d), Some(a)) = (d, a) else {
+            return Err(Skip::Corrupt("missing Huffman table"));
+        };
+        scan_comps.push((i, d, a));
+    }
+    let luma = comps[0];
+    let (hmax, vmax) = (
+        comps.iter().map(|c| c.h).max().unwrap(),
+        comps.iter().map(|c| c.v).max().unwrap(),
+    );
+    if comps.len() > 1 && (luma.h != hmax || luma.v != vmax) {
+        return Err(Skip::Unsupported("luma subsampled"));
+    }
+    let colour = colour && comps.len() == 3;
+    // The chroma at the luma's sampling or at half of it across, down or both,
+    // both chroma components alike.
+    let (c1, c2) = (comps.get(1), comps.get(2));
+    if colour
+        && !(c1.map(|c| (c.h, c.v)) == c2.map(|c| (c.h, c.v))
+            && c1.is_some_and(|c| {
+                (luma.h == c.h || luma.h == 2 * c.h) && (luma.v == c.v || luma.v == 2 * c.v)
+            }))
+    {
+        return Err(Skip::Unsupported("chroma sampling"));
+    }
+    // Every component's table, used or not (as the general decoder asks).
+    if comps.iter().any(|c| quant[c.tq].is_none()) {
+        return Err(Skip::Corrupt("missing quantisation table"));
+    }
+    let used = if colour { comps.len() } else { 1 };
+    let q = comps[..used]
+        .iter()
+        .map(|c| quant[c.tq].ok_or(Skip::Corrupt("missing quantisation table")))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Scan {
+        width,
+        height,
+        comps: scan_comps,
+        frame: comps,
+        quant: q,
+        colour,
+        restart: *restart,
+        whole,
+    })
 }
 
 /// Extra zero bytes after the unstuffed data: a refill reads 8 bytes from up to 8 bytes
@@ -1074,13 +1137,79 @@ fn decode_scan_body<const AVX2: bool>(scan: &Scan, entropy: &[u8]) -> Result<Dec
     }
 }
 
-/// The MCUs of the scan from its unstuffed data `clean` and restart intervals.
+/// The MCUs of the scan from its unstuffed data `clean` and restart intervals: the MCU grid
+/// ([`mcu_grid`]), then MCU by MCU ([`decode_mcu`]) into a band per component, each MCU
+/// row written out once complete ([`BandWriter`]), and last the checks that the data ended
+/// where the last MCU did ([`scan_ends`]).
 #[inline(always)]
 fn decode_intervals<const AVX2: bool>(
     scan: &Scan,
     clean: &[u8],
     intervals: &[(usize, usize)],
 ) -> Result<Decoded, Skip> {
+    let g = mcu_grid(scan, intervals)?;
+    let (total, per, mcux) = (g.total, g.per, g.mcux);
+    let mut out = BandWriter::new(scan, &g);
+    // Coefficients in natural order, and the scratch slot (always reset).
+    let mut block = [0i32; 65];
+    let mut preds = vec![0i32; scan.comps.len()];
+    let mut r = Bits::new(&clean[intervals[0].0..]);
+    for mcu in 0..total {
+        if mcu % per == 0 && mcu > 0 {
+            // The next restart interval: the last one must have held what was read of it.
+            let n = mcu / per;
+            interval_ends(r.consumed_bits(), intervals[n - 1].1, true)?;
+            r = Bits::new(&clean[intervals[n].0..]);
+            preds.fill(0);
+        }
+        let (mx, my) = (mcu % mcux, mcu / mcux);
+        decode_mcu::<AVX2>(scan, &g, mx, &mut r, &mut preds, &mut block, &mut out.bands)?;
+        if r.overrun {
+            return Err(Skip::Corrupt("truncated scan"));
+        }
+        if mx + 1 != mcux {
+            continue;
+        }
+        out.row_complete(scan, &g, my);
+    }
+    let (pixels, luma) = out.finish(scan, &g);
+    scan_ends(scan, &r, intervals, (total - 1) / per)?;
+    Ok(Decoded {
+        width: scan.width,
+        height: scan.height,
+        channels: if scan.colour { 3 } else { 1 },
+        pixels,
+        luma: scan.colour.then_some(luma),
+    })
+}
+
+/// A scan's MCU grid and the layout of its bands (one MCU row of a component).
+struct McuGrid {
+    /// The luma's sampling factors, the largest.
+    hmax: usize,
+    /// MCU height, pixels.
+    mh: usize,
+    /// MCUs across, down and in all.
+    mcux: usize,
+    mcuy: usize,
+    total: usize,
+    /// MCUs per restart interval.
+    per: usize,
+    /// The stored components: the three, or the luma alone.
+    stored: usize,
+    /// Per stored component, its band's (row stride, rows).
+    geometry: Vec<(usize, usize)>,
+    /// Per scan component, its blocks in an MCU (across, down).
+    layout: Vec<(usize, usize)>,
+    /// Whether the chroma is halved down (then a band's rows are written once the next band
+    /// is decoded: its last rows blend the next band's first chroma row).
+    halved_down: bool,
+}
+
+/// The scan's MCU grid, once the data is known to hold it: enough restart intervals, and
+/// at least 2 bits a block (a DC code and an end of block), so that a file whose data
+/// cannot hold its frame is refused before its pixels are allocated.
+fn mcu_grid(scan: &Scan, intervals: &[(usize, usize)]) -> Result<McuGrid, Skip> {
     // A frame component's sampling factors (a grey image's one component: one block an MCU,
     // whatever its header says); the luma's are the largest.
     let grey = scan.frame.len() == 1;
@@ -1103,8 +1232,6 @@ fn decode_intervals<const AVX2: bool>(
     if intervals.len() < total.div_ceil(per) {
         return Err(Skip::Corrupt("restart markers missing"));
     }
-    // Every block takes 2 bits at least (a DC code and an end of block): a file whose data
-    // cannot hold its frame is refused before its pixels are allocated.
     let blocks: usize = scan
         .comps
         .iter()
@@ -1114,164 +1241,195 @@ fn decode_intervals<const AVX2: bool>(
     if data_bits < 2 * blocks * total {
         return Err(Skip::Corrupt("scan data too short for the frame"));
     }
-    // The stored components (the three, or the luma alone), one MCU row at a time into a
-    // band per component, then written out (cropped, upsampled, converted to RGB) row by
-    // row. Where the chroma is halved down, a band's rows are written once the next band
-    // is decoded (its last rows blend the next band's first chroma row).
     let stored = scan.quant.len();
-    let (w, h) = (scan.width, scan.height);
     let geometry: Vec<(usize, usize)> = (0..stored)
         .map(|i| {
             let (ch, cv) = factors(i);
             (8 * ch * mcux, 8 * cv)
         })
         .collect();
-    let band = |i: usize| vec![0u8; geometry[i].0 * geometry[i].1];
-    let mut bands: Vec<Vec<u8>> = (0..stored).map(band).collect();
-    let channels = if scan.colour { 3 } else { 1 };
-    let halved_down = scan.colour && geometry[1].1 < mh;
-    // The band before the current one (written when the current one is complete), and the
-    // last chroma rows of the band before that (index 0, the luma, unused).
-    let mut previous: Vec<Vec<u8>> = if halved_down {
-        (0..stored).map(band).collect()
-    } else {
-        Vec::new()
-    };
-    let mut above: Vec<Vec<u8>> = if halved_down {
-        (0..stored)
-            .map(|i| vec![0u8; if i == 0 { 0 } else { geometry[i].0 }])
-            .collect()
-    } else {
-        Vec::new()
-    };
-    let mut scratch = Upsampled::new(8 * mcux * hmax);
-    // Written in full, so a recycled buffer will do.
-    let mut pixels = dualbracket_core::buffers::take_u8(channels * w * h);
-    // The luma beside the colour (for the frame's luminance), also written in full.
-    let mut luma = if scan.colour {
-        dualbracket_core::buffers::take_u8(w * h)
-    } else {
-        Vec::new()
-    };
-    // Coefficients in natural order, and the scratch slot (always reset).
-    let mut block = [0i32; 65];
-    // Per scan component, its blocks in an MCU.
     let layout: Vec<(usize, usize)> = scan.comps.iter().map(|&(i, _, _)| factors(i)).collect();
-    let mut preds = vec![0i32; scan.comps.len()];
-    let mut r = Bits::new(&clean[intervals[0].0..]);
-    for mcu in 0..total {
-        if mcu % per == 0 && mcu > 0 {
-            // The next restart interval: the last one must have held what was read of it.
-            let n = mcu / per;
-            interval_ends(r.consumed_bits(), intervals[n - 1].1, true)?;
-            r = Bits::new(&clean[intervals[n].0..]);
-            preds.fill(0);
-        }
-        let (mx, my) = (mcu % mcux, mcu / mcux);
-        for (j, &(i, d, a)) in scan.comps.iter().enumerate() {
-            let (bh, bv) = layout[j];
-            for by in 0..bv {
-                for bx in 0..bh {
-                    if i < stored {
-                        let any = decode_block::<true>(
-                            &mut r,
-                            d,
-                            a,
-                            &scan.quant[i],
-                            &mut preds[j],
-                            &mut block,
-                        )?;
-                        let stride = geometry[i].0;
-                        let out = &mut bands[i][8 * by * stride + 8 * (mx * bh + bx)..];
-                        #[cfg(target_arch = "x86_64")]
-                        if AVX2 && any {
-                            // SAFETY: AVX2 is only asked for where the CPU has it
-                            // (decode_scan); the block's 8 rows lie within `out`.
-                            unsafe { idct_block_avx2(&block, out, stride) };
-                        } else {
-                            idct_block(&block, any, out, stride);
-                        }
-                        #[cfg(not(target_arch = "x86_64"))]
-                        idct_block(&block, any, out, stride);
-                        block = [0; 65];
+    let halved_down = scan.colour && geometry[1].1 < mh;
+    Ok(McuGrid {
+        hmax,
+        mh,
+        mcux,
+        mcuy,
+        total,
+        per,
+        stored,
+        geometry,
+        layout,
+        halved_down,
+    })
+}
+
+/// One MCU (column `mx` of its row): each scan component's blocks, decoded, dequantised and
+/// transformed into its band when the component is stored, else only read past.
+#[inline(always)]
+fn decode_mcu<const AVX2: bool>(
+    scan: &Scan,
+    g: &McuGrid,
+    mx: usize,
+    r: &mut Bits,
+    preds: &mut [i32],
+    block: &mut [i32; 65],
+    bands: &mut [Vec<u8>],
+) -> Result<(), Skip> {
+    for (j, &(i, d, a)) in scan.comps.iter().enumerate() {
+        let (bh, bv) = g.layout[j];
+        for by in 0..bv {
+            for bx in 0..bh {
+                if i < g.stored {
+                    let any = decode_block::<true>(r, d, a, &scan.quant[i], &mut preds[j], block)?;
+                    let stride = g.geometry[i].0;
+                    let out = &mut bands[i][8 * by * stride + 8 * (mx * bh + bx)..];
+                    #[cfg(target_arch = "x86_64")]
+                    if AVX2 && any {
+                        // SAFETY: AVX2 is only asked for where the CPU has it
+                        // (decode_scan); the block's 8 rows lie within `out`.
+                        unsafe { idct_block_avx2(block, out, stride) };
                     } else {
-                        decode_block::<false>(
-                            &mut r,
-                            d,
-                            a,
-                            &scan.quant[0],
-                            &mut preds[j],
-                            &mut block,
-                        )?;
+                        idct_block(block, any, out, stride);
                     }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    idct_block(block, any, out, stride);
+                    *block = [0; 65];
+                } else {
+                    decode_block::<false>(r, d, a, &scan.quant[0], &mut preds[j], block)?;
                 }
             }
         }
-        if r.overrun {
-            return Err(Skip::Corrupt("truncated scan"));
+    }
+    Ok(())
+}
+
+/// The decoded bands on their way into the image: the stored components, one MCU row at a
+/// time into a band per component, then written out (cropped, upsampled, converted to RGB)
+/// row by row.
+struct BandWriter {
+    /// The band being decoded, per stored component.
+    bands: Vec<Vec<u8>>,
+    /// Where the chroma is halved down: the band before the current one (written when the
+    /// current one is complete), and the last chroma rows of the band before that (index 0,
+    /// the luma, unused).
+    previous: Vec<Vec<u8>>,
+    above: Vec<Vec<u8>>,
+    scratch: Upsampled,
+    /// The image, `channels × width × height` bytes.
+    pixels: Vec<u8>,
+    /// With colour, the luma beside it (for the frame's luminance).
+    luma: Vec<u8>,
+}
+
+impl BandWriter {
+    fn new(scan: &Scan, g: &McuGrid) -> Self {
+        let (w, h) = (scan.width, scan.height);
+        let band = |i: usize| vec![0u8; g.geometry[i].0 * g.geometry[i].1];
+        let channels = if scan.colour { 3 } else { 1 };
+        BandWriter {
+            bands: (0..g.stored).map(band).collect(),
+            previous: if g.halved_down {
+                (0..g.stored).map(band).collect()
+            } else {
+                Vec::new()
+            },
+            above: if g.halved_down {
+                (0..g.stored)
+                    .map(|i| vec![0u8; if i == 0 { 0 } else { g.geometry[i].0 }])
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            scratch: Upsampled::new(8 * g.mcux * g.hmax),
+            // Written in full, so a recycled buffer will do.
+            pixels: dualbracket_core::buffers::take_u8(channels * w * h),
+            // Also written in full.
+            luma: if scan.colour {
+                dualbracket_core::buffers::take_u8(w * h)
+            } else {
+                Vec::new()
+            },
         }
-        if mx + 1 != mcux {
-            continue;
-        }
-        // The MCU row is complete.
+    }
+
+    /// MCU row `my` is decoded into `bands`: writes its image rows (the luma alone: copied;
+    /// colour: converted), or, where the chroma is halved down, the previous band's rows
+    /// now that the next one's first chroma row is known. Inlined, so that the AVX2 build's
+    /// copy converts with AVX2 too.
+    #[inline(always)]
+    fn row_complete(&mut self, scan: &Scan, g: &McuGrid, my: usize) {
+        let (w, h, mh) = (scan.width, scan.height, g.mh);
         if !scan.colour {
-            let stride = geometry[0].0;
+            let stride = g.geometry[0].0;
             for dy in 0..mh.min(h - my * mh) {
                 let y = my * mh + dy;
-                pixels[w * y..w * (y + 1)].copy_from_slice(&bands[0][dy * stride..][..w]);
+                self.pixels[w * y..w * (y + 1)].copy_from_slice(&self.bands[0][dy * stride..][..w]);
             }
-        } else if !halved_down {
+        } else if !g.halved_down {
             write_colour_band(
-                &bands,
+                &self.bands,
                 None,
                 None,
-                &geometry,
+                &g.geometry,
                 mh,
                 my,
                 (w, h),
-                &mut scratch,
-                &mut pixels,
-                &mut luma,
+                &mut self.scratch,
+                &mut self.pixels,
+                &mut self.luma,
             );
         } else {
             if my > 0 {
-                let (up, down) = ((my > 1).then_some(&above), Some(&bands));
+                let (up, down) = ((my > 1).then_some(&self.above), Some(&self.bands));
                 write_colour_band(
-                    &previous,
+                    &self.previous,
                     up,
                     down,
-                    &geometry,
+                    &g.geometry,
                     mh,
                     my - 1,
                     (w, h),
-                    &mut scratch,
-                    &mut pixels,
-                    &mut luma,
+                    &mut self.scratch,
+                    &mut self.pixels,
+                    &mut self.luma,
                 );
-                for i in 1..stored {
-                    let (stride, rows) = geometry[i];
-                    above[i].copy_from_slice(&previous[i][(rows - 1) * stride..]);
+                for i in 1..g.stored {
+                    let (stride, rows) = g.geometry[i];
+                    self.above[i].copy_from_slice(&self.previous[i][(rows - 1) * stride..]);
                 }
             }
-            std::mem::swap(&mut previous, &mut bands);
+            std::mem::swap(&mut self.previous, &mut self.bands);
         }
     }
-    if halved_down {
-        let up = (mcuy > 1).then_some(&above);
-        write_colour_band(
-            &previous,
-            up,
-            None,
-            &geometry,
-            mh,
-            mcuy - 1,
-            (w, h),
-            &mut scratch,
-            &mut pixels,
-            &mut luma,
-        );
+
+    /// Writes the last band where it waited for a next one (chroma halved down); returns
+    /// the image and, with colour, its luma.
+    #[inline(always)]
+    fn finish(mut self, scan: &Scan, g: &McuGrid) -> (Vec<u8>, Vec<u8>) {
+        if g.halved_down {
+            let up = (g.mcuy > 1).then_some(&self.above);
+            write_colour_band(
+                &self.previous,
+                up,
+                None,
+                &g.geometry,
+                g.mh,
+                g.mcuy - 1,
+                (scan.width, scan.height),
+                &mut self.scratch,
+                &mut self.pixels,
+                &mut self.luma,
+            );
+        }
+        (self.pixels, self.luma)
     }
-    let last = (total - 1) / per;
+}
+
+/// Whether the scan's data ended where its last MCU did (in restart interval `last`). For
+/// a `whole` scan, exactly there (and past it at most an empty interval); for the first
+/// rows only, not before.
+fn scan_ends(scan: &Scan, r: &Bits, intervals: &[(usize, usize)], last: usize) -> Result<(), Skip> {
     if scan.whole {
         interval_ends(r.consumed_bits(), intervals[last].1, false)?;
         // Past the last interval, at most an empty one (a restart marker before the end).
@@ -1281,13 +1439,7 @@ fn decode_intervals<const AVX2: bool>(
     } else if r.consumed_bits() > 8 * intervals[last].1 {
         return Err(Skip::Corrupt("truncated scan"));
     }
-    Ok(Decoded {
-        width: w,
-        height: h,
-        channels,
-        pixels,
-        luma: scan.colour.then_some(luma),
-    })
+    Ok(())
 }
 
 #[cfg(test)]
