@@ -132,10 +132,10 @@ pub struct DualParams {
     /// apertures ([`crate::textureless`]), so that they are filled from their own outline
     /// rather than from their neighbours.
     pub region_edges: bool,
-    /// Frames within `max_regularise_mp`: the widest apertures' responses `region_edges`
-    /// reads are made in the focus pass and kept (one plane per focus step) when they take
-    /// at most this many bytes; beyond it (and at larger frames) those frames are decoded
-    /// again after the pass. 0 = always.
+    /// The widest apertures' responses `region_edges` reads are made in the focus pass, on
+    /// the working grid (full size within `max_regularise_mp`), and kept (one plane per
+    /// focus step) when they take at most this many bytes; beyond it those frames are
+    /// decoded again after the pass. 0 = always decoded again.
     pub edge_response_budget: usize,
     /// With several apertures: a focus step's frames (its lumas and its colour) are held
     /// after the step, for up to four steps within this many bytes, so that the all-in-focus
