@@ -1,4 +1,4 @@
-//! The files `dualbracket depth` writes (DESIGN.md §5; the names are a contract), all
+//! The files `dualbracket depth` writes (docs/design.md#outputs; the names are a contract), all
 //! atomically, plus the contact sheet and a self-contained report page. An existing output
 //! folder is only written into with `--force`, and never where an output would replace an
 //! input frame.

@@ -4,7 +4,7 @@
 //! ([`dualbracket_io::frame_from_samples`]), so the pipeline sees exactly what it would see
 //! had the same pixels been read from PNG or TIFF files.
 //!
-//! Like a manifest (DESIGN.md §4), every frame names its focus step and aperture, and may
+//! Like a manifest (docs/design.md#manifest), every frame names its focus step and aperture, and may
 //! name its focus distance and f-number; [`ArraySource::new`] checks the grid as the stack
 //! loader does (every cell once, one size) and says what is wrong, naming the frame.
 

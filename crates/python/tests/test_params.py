@@ -7,7 +7,7 @@ import dualbracket
 
 def test_defaults_are_the_cores():
     dual, thesis = dualbracket.default_params("dual"), dualbracket.default_params("thesis")
-    # DESIGN.md section 2: T = 1 focus step, beta = 1, windows 3x3, W_a = 1/a for the thesis;
+    # The thesis method (docs/design.md#thesis): T = 1 focus step, beta = 1, windows 3x3, W_a = 1/a for the thesis;
     # the dual method's threshold is 2.5 steps (pipeline.rs DUAL_THRESHOLD).
     assert thesis["credibility_threshold"] == 1.0
     assert dual["credibility_threshold"] == 2.5

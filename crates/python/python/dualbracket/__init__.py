@@ -71,7 +71,7 @@ __all__ = [
     "simulate_defaults",
 ]
 
-#: The depth methods: "dual" (the default, beyond the thesis) and "thesis" (DESIGN.md section 2).
+#: The depth methods: "dual" (the default, beyond the thesis) and "thesis" (docs/design.md#thesis).
 METHODS: List[str] = list(_native.METHODS)
 #: Every file name ``depth`` may write (a contract: scripts depend on them).
 OUTPUT_FILES: List[str] = list(_native.OUTPUT_FILES)
@@ -375,7 +375,7 @@ def depth_many(
 
 
 def open_stack(path: PathLike) -> Stack:
-    """Open a stack folder as :func:`depth` does: bracket.json (DESIGN.md section 4) if
+    """Open a stack folder as :func:`depth` does: bracket.json (docs/design.md#manifest) if
     present, else EXIF (FNumber, FocalLength, Canon focus distance) and file order.
 
     Returns a :class:`Stack` with its grid, optics and ``assumptions`` (what the loader had to
@@ -474,7 +474,7 @@ def evaluate(
     out_or_result: Union[PathLike, DepthResult],
     border: int = 0,
 ) -> Dict[str, Any]:
-    """DESIGN.md section 6's metrics against a simulated (or light-field) stack's ground truth,
+    """The metrics (docs/design.md#metrics) against a simulated (or light-field) stack's ground truth,
     as ``dualbracket eval STACK OUT`` prints them.
 
     Args:
