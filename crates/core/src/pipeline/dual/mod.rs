@@ -139,7 +139,12 @@ pub(crate) fn dual_pipeline(
         exposure_factors: &exposure_factors,
         edge_responses,
     };
-    let (initial, unreliable, reg, edges) = regularise_measured(
+    let Regularisation {
+        initial,
+        unreliable,
+        reg,
+        edges,
+    } = regularise_measured(
         source,
         params,
         &scale,
@@ -189,10 +194,19 @@ struct Measured<'a> {
     edge_responses: Option<Vec<Plane>>,
 }
 
+/// What [`regularise_measured`] returns: the measured map (final: handed to
+/// [`Ready::Initial`]), the pixels filled, the regularised maps and what the textureless pass
+/// did.
+struct Regularisation {
+    initial: Arc<Plane>,
+    unreliable: Vec<bool>,
+    reg: Regularised,
+    edges: Option<EdgeReport>,
+}
+
 /// The textureless regions' edges measured again, then the regularisation, on the working
 /// grid (frames above the working resolution: block means, and the results resampled back)
-/// or at full size. Returns the measured map (final: handed to [`Ready::Initial`]), the
-/// pixels filled, the regularised maps and what the textureless pass did.
+/// or at full size.
 fn regularise_measured(
     source: &dyn FrameSource,
     params: &DepthParams,
@@ -201,7 +215,7 @@ fn regularise_measured(
     measured: Measured,
     progress: &dyn Progress,
     timings: &mut Vec<(String, f64)>,
-) -> Result<(Arc<Plane>, Vec<bool>, Regularised, Option<EdgeReport>), PipelineError> {
+) -> Result<Regularisation, PipelineError> {
     let (w, h) = (aif.width, aif.height);
     let Measured {
         initial,
@@ -302,7 +316,12 @@ fn regularise_measured(
         timings.push(("to full resolution".to_string(), t.elapsed().as_secs_f64()));
         (initial, unreliable, reg)
     };
-    Ok((initial, unreliable, reg, edges))
+    Ok(Regularisation {
+        initial,
+        unreliable,
+        reg,
+        edges,
+    })
 }
 
 /// Per sample point, the fit of the fused curve (the depth, focus steps) and the credibility
