@@ -260,6 +260,9 @@ pub fn bench(dir: &Path, cases: &[Case], repeats: usize, extra: &[String]) -> Re
 /// walls, the per-frame term in ms per megapixel-frame, and the same slope between each
 /// pair of consecutive frame counts (flat when the cost is linear in frames).
 fn print_marginal(medians: &[(Case, f64)]) {
+    // The procedural-texture cases: the photographic one is the same size and frame count
+    // as one of them, another stack rather than another frame count.
+    let medians: Vec<&(Case, f64)> = medians.iter().filter(|(c, _)| c.photo.is_none()).collect();
     let mut sizes: Vec<(usize, usize)> = medians.iter().map(|(c, _)| (c.width, c.height)).collect();
     sizes.sort();
     sizes.dedup();
