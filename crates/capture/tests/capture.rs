@@ -3,6 +3,7 @@
 //! every injected fault followed by a resume; end stop, hyperfocal stop, preconditions,
 //! backlash, reversed motors and coarse or missing focus reports.
 
+use dualbracket_core::source::LoadRequest;
 use std::collections::BTreeSet;
 use std::path::Path;
 
@@ -247,8 +248,11 @@ fn sim_capture_produces_a_stack_with_ground_truth() {
         assert!(stack.resolve(f.as_ref().unwrap()).unwrap().exists());
     }
     assert_eq!(gt.magnification.unwrap().len(), 4);
-    let frame = stack.load_frame(3, 2, true).unwrap();
-    assert_eq!((frame.luma.width, frame.luma.height), (64, 48));
+    let frame = stack.load_frame(3, 2, LoadRequest::new(true)).unwrap();
+    assert_eq!(
+        (frame.luma.plane().width, frame.luma.plane().height),
+        (64, 48)
+    );
     // The log has one frame line per frame.
     let log = std::fs::read_to_string(dir.path().join(LOG)).unwrap();
     assert_eq!(log.lines().filter(|l| l.contains("\"frame\"")).count(), 12);

@@ -5,6 +5,7 @@
 //! body's own choices, fresh `manualfocusdrive` widgets, release-name detection, the new-file
 //! wait, and a tethered capture rendered by the simulator that opens as a stack.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
 use dualbracket_capture::gphoto::fake::{
@@ -379,10 +380,11 @@ fn a_tethered_capture_rendered_by_the_simulator_is_a_stack() {
     let stack = dualbracket_io::Stack::open(dir.path()).unwrap();
     assert_eq!((stack.width, stack.height), (64, 48));
     assert_eq!((stack.n_focus, stack.n_apertures), (3, 2));
-    let a = stack.load_frame(0, 0, false).unwrap();
-    let b = stack.load_frame(2, 1, false).unwrap();
+    let a = stack.load_frame(0, 0, LoadRequest::new(false)).unwrap();
+    let b = stack.load_frame(2, 1, LoadRequest::new(false)).unwrap();
     assert_ne!(
-        a.luma.data, b.luma.data,
+        a.luma.plane().data,
+        b.luma.plane().data,
         "frames differ in focus and aperture"
     );
 }

@@ -8,6 +8,7 @@
 //! and time per megapixel-frame, the ratios to both floors, and the stages of the median run
 //! as its summary lists them.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -87,8 +88,8 @@ fn frame_paths(stack: &Path) -> Result<Vec<PathBuf>> {
 fn decode_floor(paths: &[PathBuf]) -> Result<f64> {
     let t = Instant::now();
     paths.par_iter().try_for_each(|p| {
-        let frame = dualbracket_io::decode::decode_frame(p, false)?;
-        buffers::give_f32(frame.luma.data);
+        let frame = dualbracket_io::decode::decode_frame(p, LoadRequest::new(false))?.frame;
+        frame.luma.give_back();
         anyhow::Ok(())
     })?;
     let s = t.elapsed().as_secs_f64();
@@ -351,7 +352,8 @@ fn render_tiled(stack: &Path, case: &Case) -> Result<()> {
         case.height
     );
     for f in &st.frames {
-        let rgb = dualbracket_io::decode::decode_frame(&f.path, true)?
+        let rgb = dualbracket_io::decode::decode_frame(&f.path, LoadRequest::new(true))?
+            .frame
             .rgb
             .context("a colour frame")?;
         let big = mirror_tile(&rgb, case.width, case.height);
@@ -394,8 +396,9 @@ fn mirror_tile(
 
 /// PSNR of `image` against the sharp ground truth, when it decodes and matches.
 fn psnr_against(truth: &dualbracket::eval::Truth, image: &Path) -> Option<f64> {
-    let rgb = dualbracket_io::decode::decode_frame(image, true)
+    let rgb = dualbracket_io::decode::decode_frame(image, LoadRequest::new(true))
         .ok()?
+        .frame
         .rgb?;
     truth.aif_psnr(&rgb)
 }

@@ -1,6 +1,7 @@
 //! `dualbracket eval STACK OUT`: the metrics (docs/design.md#metrics) of the maps in OUT
 //! against the ground truth that a synthetic stack's `bracket.json` names, as JSON.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
@@ -115,7 +116,11 @@ impl Truth {
             None => None,
         };
         let sharp = match gt.sharp.as_ref() {
-            Some(n) => decode_frame(&stack.join(n), true)?.rgb,
+            Some(n) => {
+                decode_frame(&stack.join(n), LoadRequest::new(true))?
+                    .frame
+                    .rgb
+            }
             None => None,
         };
         let n_focus = manifest
@@ -222,7 +227,8 @@ pub fn evaluate(stack: &Path, out: &Path, border: usize) -> Result<Evaluation> {
         stages.push(truth.stage(stage, &est, None, border));
     }
     let aif_psnr = if truth.sharp.is_some() {
-        decode_frame(&out.join(outputs::ALL_IN_FOCUS), true)?
+        decode_frame(&out.join(outputs::ALL_IN_FOCUS), LoadRequest::new(true))?
+            .frame
             .rgb
             .and_then(|aif| truth.aif_psnr(&aif))
     } else {

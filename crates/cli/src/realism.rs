@@ -22,11 +22,12 @@
 //! stacks that came from a camera (not the third-party renders: [`RENDERED_STACKS`] and
 //! stacks with ground truth, such as those made from a light field).
 
+use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use dualbracket_core::focus_measure::{auto_radius, focus_measure, Operator};
-use dualbracket_core::image::Plane;
+use dualbracket_core::image::{Luma, Plane};
 use dualbracket_io::Stack;
 use dualbracket_sim::stats::{flat_noise_sigma, high_frequency_share, HIGH_FREQ_CUTOFF};
 use rayon::prelude::*;
@@ -435,9 +436,10 @@ pub fn measure_stack(name: &str, dir: &Path) -> Result<Row> {
     let steps: Vec<Step> = (0..stack.n_focus)
         .into_par_iter()
         .map(|k| -> Result<Step> {
-            let mut frame = stack.load_frame(k, 0, false)?;
-            frame.ensure_plane(1.0);
-            let full = frame.luma;
+            let full = stack
+                .load_frame(k, 0, LoadRequest::new(false))?
+                .luma
+                .into_plane();
             let reduced = box_reduce(&full, factor);
             let image = (k == mid).then(|| {
                 let native = flat_noise_sigma(&to_codes(&full), w, h);
@@ -447,7 +449,7 @@ pub fn measure_stack(name: &str, dir: &Path) -> Result<Row> {
                 (native, sigma, share)
             });
             drop(full);
-            let m = focus_measure(&reduced, op, radius);
+            let m = focus_measure(&Luma::Plane(reduced), op, radius);
             Ok(Step {
                 measures: grid.iter().map(|&i| m.data[i]).collect(),
                 image,

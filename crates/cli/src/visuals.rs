@@ -12,7 +12,7 @@ use std::sync::Mutex;
 use anyhow::Result;
 use dualbracket_core::all_in_focus::grey_to_rgb;
 use dualbracket_core::image::{Frame, RgbImage};
-use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 use dualbracket_core::{DepthParams, DepthResult, Method};
 use dualbracket_io::{write, Stack};
 use dualbracket_report::sheet::{resize, tile_size};
@@ -81,8 +81,8 @@ impl<'a> Thumbnails<'a> {
             let thumb = match thumb {
                 Some(t) => t,
                 None => {
-                    let fr = self.stack.load_frame(k, a, true)?;
-                    let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma));
+                    let fr = self.stack.load_frame(k, a, LoadRequest::new(true))?;
+                    let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&fr.luma.plane()));
                     resize(&rgb, self.tile.0, self.tile.1)
                 }
             };
@@ -109,24 +109,8 @@ impl FrameSource for Thumbnails<'_> {
     fn n_apertures(&self) -> usize {
         self.stack.n_apertures()
     }
-    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
-        let frame = self.stack.load(k, a, want_rgb)?;
-        self.offer(k, a, &frame);
-        Ok(frame)
-    }
-    fn load_rows(
-        &self,
-        k: usize,
-        a: usize,
-        want_rgb: bool,
-        rows: usize,
-    ) -> Result<Frame, SourceError> {
-        let frame = self.stack.load_rows(k, a, want_rgb, rows)?;
-        self.offer(k, a, &frame);
-        Ok(frame)
-    }
-    fn load_coded(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
-        let frame = self.stack.load_coded(k, a, want_rgb)?;
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
+        let frame = self.stack.load(k, a, request)?;
         self.offer(k, a, &frame);
         Ok(frame)
     }

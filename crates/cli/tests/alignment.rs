@@ -147,9 +147,9 @@ impl dualbracket_core::source::FrameSource for PlanesOnly<'_> {
         &self,
         k: usize,
         a: usize,
-        want_rgb: bool,
+        request: dualbracket_core::source::LoadRequest,
     ) -> Result<dualbracket_core::image::Frame, dualbracket_core::source::SourceError> {
-        self.0.load(k, a, want_rgb)
+        self.0.load(k, a, request.coded(false))
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         self.0.focus_distances_m()

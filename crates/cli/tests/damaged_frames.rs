@@ -6,6 +6,7 @@
 
 mod common;
 
+use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
 use common::*;
@@ -33,7 +34,9 @@ fn damage(path: &Path) {
             *b = x as u8;
         }
         std::fs::write(path, &d).unwrap();
-        if dualbracket_io::decode_frame_checked(path, true).is_ok_and(|c| c.corrupt.is_some()) {
+        if dualbracket_io::decode_frame(path, LoadRequest::new(true))
+            .is_ok_and(|c| c.corrupt.is_some())
+        {
             return;
         }
     }

@@ -9,6 +9,7 @@ use common::*;
 use dualbracket_core::all_in_focus::luma_with_chroma;
 use dualbracket_core::inspect::{BEYOND, IN_RANGE, NEARER};
 use dualbracket_core::pipeline::Method;
+use dualbracket_core::source::LoadRequest;
 use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 use dualbracket_io::Stack;
 use dualbracket_sim::{SceneKind, SimConfig};
@@ -96,8 +97,10 @@ fn source_frame_map_names_the_frame_each_all_in_focus_pixel_came_from() {
         let m = r.n_apertures;
         let (frames, lumas): (Vec<_>, Vec<_>) = (0..r.n_focus * m)
             .map(|id| {
-                let fr = stack.load_frame(id / m, id % m, true).unwrap();
-                (fr.rgb.unwrap(), fr.luma)
+                let fr = stack
+                    .load_frame(id / m, id % m, LoadRequest::new(true))
+                    .unwrap();
+                (fr.rgb.unwrap(), fr.luma.into_plane())
             })
             .unzip();
         let mut near_truth = 0;

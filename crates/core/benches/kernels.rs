@@ -9,7 +9,7 @@ use dualbracket_core::align::{
 };
 use dualbracket_core::focus_measure::{box_mean, focus_measure, Operator};
 use dualbracket_core::fusion::fold_aperture_row;
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::image::{Luma, Plane, RgbImage};
 use dualbracket_core::inpaint::{edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams};
 use dualbracket_core::peak::CurveTracker;
 use dualbracket_core::refine::{weighted_median, MedianParams};
@@ -80,12 +80,13 @@ fn smooth_scene() -> (Plane, RgbImage) {
 
 fn kernels(c: &mut Criterion) {
     let y = luma();
+    let frame_luma = Luma::Plane(y.clone());
     let radius = dualbracket_core::focus_measure::auto_radius(W, H);
     c.bench_function("focus measure LAPM r3 720x480", |b| {
         // The output goes back to the pool as in the pipeline, so that the figure is the
         // kernel's, not the page faults of a fresh plane per call.
         b.iter(|| {
-            let f = focus_measure(black_box(&y), Operator::ModifiedLaplacian, radius);
+            let f = focus_measure(black_box(&frame_luma), Operator::ModifiedLaplacian, radius);
             dualbracket_core::buffers::give_f32(f.data)
         })
     });
@@ -143,8 +144,8 @@ fn kernels(c: &mut Criterion) {
     }
     // One focus step's registration as the pipeline runs it: the narrowest aperture's luma at
     // half size (360 x 240), against step 0 and the previous step.
-    let small = downscale(&y, 1);
-    let moved = downscale(&warp(&y, &s), 1);
+    let small = downscale(&frame_luma, 1);
+    let moved = downscale(&Luma::Plane(warp(&y, &s)), 1);
     c.bench_function("step registration 360x240", |b| {
         b.iter(|| {
             let mut reg = StepRegistration::new(None, AlignParams::default());
@@ -152,7 +153,7 @@ fn kernels(c: &mut Criterion) {
             reg.push(black_box(moved.clone()))
         })
     });
-    let f = focus_measure(&y, Operator::ModifiedLaplacian, radius);
+    let f = focus_measure(&frame_luma, Operator::ModifiedLaplacian, radius);
     // One aperture's measure folded into the step state, row by row on one thread.
     let (mut comb, mut ap_best, mut ap_k) =
         (vec![0f32; W * H], vec![0f32; W * H], vec![0u16; W * H]);

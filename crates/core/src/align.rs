@@ -13,7 +13,7 @@
 use rayon::prelude::*;
 
 use crate::focus_measure::SampleGrid;
-use crate::image::{LumaCodes, Plane, RgbImage};
+use crate::image::{Luma, LumaCodes, Plane, RgbImage};
 
 /// x_frame = c + scale · (x_ref − c) + (tx, ty).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -550,46 +550,35 @@ fn half_row(r0: &[f32], r1: &[f32], o: &mut [f32]) {
     }
 }
 
-/// [`half`] of the luma that `codes` code, times `scale`, with no plane of that luma: the
-/// same bits as `half(&codes.to_plane(scale))`.
-pub(crate) fn half_of_codes(codes: &LumaCodes, scale: f32) -> Plane {
+/// [`half`] of the luma that `codes` code, with no plane of that luma: the same bits as
+/// `half(&codes.to_plane())`.
+fn half_of_codes(codes: &LumaCodes) -> Plane {
     let (w, h) = (codes.width / 2, codes.height / 2);
     let mut out = crate::buffers::take_f32(w * h);
     if w > 0 {
         let (mut r0, mut r1) = (vec![0f32; codes.width], vec![0f32; codes.width]);
         for (y, o) in out.chunks_exact_mut(w).enumerate() {
-            codes.row_into(2 * y, scale, &mut r0);
-            codes.row_into(2 * y + 1, scale, &mut r1);
+            codes.row_into(2 * y, &mut r0);
+            codes.row_into(2 * y + 1, &mut r1);
             half_row(&r0, &r1, o);
         }
     }
     Plane::from_vec(w, h, out)
 }
 
-/// [`downscale`] of the luma that `codes` code, times `scale`: the first level from the
-/// codes ([`half_of_codes`]).
-pub(crate) fn downscale_codes(codes: &LumaCodes, scale: f32, levels: usize) -> Plane {
-    match levels {
-        0 => codes.to_plane(scale),
-        _ => (1..levels).fold(half_of_codes(codes, scale), |acc, _| {
-            let next = half(&acc);
-            crate::buffers::give_f32(acc.data);
-            next
-        }),
-    }
-}
-
-/// Downscales by 2^levels.
-pub fn downscale(p: &Plane, levels: usize) -> Plane {
-    // The first level reads the frame itself: no copy of a full-resolution plane.
-    match levels {
-        0 => p.clone(),
-        _ => (1..levels).fold(half(p), |acc, _| {
-            let next = half(&acc);
-            crate::buffers::give_f32(acc.data);
-            next
-        }),
-    }
+/// Downscales a frame's luma by 2^levels: the first level reads the frame itself (a plane in
+/// place, codes row by row), with no copy of it at full resolution.
+pub fn downscale(luma: &Luma, levels: usize) -> Plane {
+    let first = match (luma, levels) {
+        (_, 0) => return luma.plane().into_owned(),
+        (Luma::Plane(p), _) => half(p),
+        (Luma::Codes(c), _) => half_of_codes(c),
+    };
+    (1..levels).fold(first, |acc, _| {
+        let next = half(&acc);
+        crate::buffers::give_f32(acc.data);
+        next
+    })
 }
 
 /// Pyramid levels that bring `width` to at most `max_width`.
@@ -1185,10 +1174,11 @@ mod tests {
                     assert_eq!(got.data[y * (w / 2) + x].to_bits(), want.to_bits());
                 }
             }
-            assert_eq!(downscale(&p, 0).data, p.data);
-            assert_eq!(downscale(&p, 1).data, got.data);
+            let luma = Luma::Plane(p.clone());
+            assert_eq!(downscale(&luma, 0).data, p.data);
+            assert_eq!(downscale(&luma, 1).data, got.data);
             if w >= 4 && h >= 4 {
-                assert_eq!(downscale(&p, 2).data, half(&got).data);
+                assert_eq!(downscale(&luma, 2).data, half(&got).data);
             }
         }
     }
@@ -1197,17 +1187,19 @@ mod tests {
     #[test]
     fn downscaling_codes_equals_downscaling_their_plane() {
         for (w, h) in [(37usize, 23usize), (64, 48), (9, 2), (1, 5), (301, 77)] {
-            let data = (0..w * h).map(|i| (i * 131 % 256) as u8).collect();
-            let codes = LumaCodes::from_vec(w, h, data);
+            let data: Vec<u8> = (0..w * h).map(|i| (i * 131 % 256) as u8).collect();
             for scale in [1.0f32, 1.07] {
-                let plane = codes.to_plane(scale);
+                let mut codes = LumaCodes::from_vec(w, h, data.clone());
+                codes.scale = scale;
+                let plane = Luma::Plane(codes.to_plane());
+                let codes = Luma::Codes(codes);
                 let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
                 for levels in 0..4 {
                     if (w >> levels) == 0 || (h >> levels) == 0 {
                         continue;
                     }
                     assert_eq!(
-                        bits(&downscale_codes(&codes, scale, levels)),
+                        bits(&downscale(&codes, levels)),
                         bits(&downscale(&plane, levels)),
                         "{w}x{h} × {scale}, {levels} levels"
                     );

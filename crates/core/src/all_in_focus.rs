@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use crate::align::Resampler;
 use crate::buffers;
 use crate::focus_measure::SampleGrid;
-use crate::image::{code_to_luma, LumaCodes, Plane, RgbImage};
+use crate::image::{code_to_luma, Luma, Plane, RgbImage};
 use crate::luminance::{W_B, W_G, W_R};
 
 /// Focus step whose frames supply pixel i: round(d) clamped to the range.
@@ -363,7 +363,7 @@ impl<'a> ColourRow<'a> {
 pub(crate) struct HeldColour {
     pub(crate) k: usize,
     pub(crate) colour: Option<RgbImage>,
-    pub(crate) lumas: Vec<Option<StepLuma>>,
+    pub(crate) lumas: Vec<Option<Luma>>,
     pub(crate) sampler: Option<Resampler>,
 }
 
@@ -380,32 +380,20 @@ impl HeldColour {
 }
 
 /// A frame's normalised luma as a focus step keeps it for the all-in-focus gather: its plane,
-/// or the 8-bit codes it was decoded from with the frame's exposure factor (a quarter of the
-/// bytes, and no plane made of them: only the pixels that take this frame's luma convert it,
-/// with [`code_to_luma`], as [`LumaCodes::row_into`] does, so the same bits).
-pub(crate) enum StepLuma {
-    Plane(Plane),
-    Codes(LumaCodes, f32),
-}
-
-impl StepLuma {
+/// or the 8-bit codes it was decoded from (a quarter of the bytes, and no plane made of them:
+/// only the pixels that take this frame's luma convert it, with [`code_to_luma`], as
+/// [`LumaCodes::row_into`](crate::image::LumaCodes::row_into) does, so the same bits).
+impl Luma {
     /// Pixel (x, y) in the reference geometry: through `sampler`, or as it is.
     #[inline]
     pub(crate) fn at(&self, sampler: Option<&Resampler>, x: usize, y: usize) -> f32 {
         match (self, sampler) {
-            (StepLuma::Plane(p), Some(sm)) => sm.sample(p, x, y),
-            (StepLuma::Plane(p), None) => p.data[y * p.width + x],
-            (StepLuma::Codes(c, gain), Some(sm)) => {
-                sm.sample_by(c.width, |i| code_to_luma(c.data[i], *gain), x, y)
+            (Luma::Plane(p), Some(sm)) => sm.sample(p, x, y),
+            (Luma::Plane(p), None) => p.data[y * p.width + x],
+            (Luma::Codes(c), Some(sm)) => {
+                sm.sample_by(c.width, |i| code_to_luma(c.data[i], c.scale), x, y)
             }
-            (StepLuma::Codes(c, gain), None) => code_to_luma(c.data[y * c.width + x], *gain),
-        }
-    }
-
-    pub(crate) fn give_back(self) {
-        match self {
-            StepLuma::Plane(p) => buffers::give_f32(p.data),
-            StepLuma::Codes(c, _) => buffers::give_u8(c.data),
+            (Luma::Codes(c), None) => code_to_luma(c.data[y * c.width + x], c.scale),
         }
     }
 }

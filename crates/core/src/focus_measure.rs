@@ -8,7 +8,7 @@
 
 use rayon::prelude::*;
 
-use crate::image::{LumaCodes, Plane};
+use crate::image::{Luma, Plane};
 
 /// Symmetric (half-sample) reflection of `i` into 0..n.
 #[inline]
@@ -157,12 +157,13 @@ pub fn thesis_focus_measure(y: &Plane, params: &FocusMeasureParams) -> Plane {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::image::LumaCodes;
 
     /// The whole measure, every operator, both box-sum paths (direct and running sums):
     /// the AVX2 copies of its kernels give the baseline's bits.
     #[test]
     fn avx2_kernels_give_the_baseline_bits() {
-        let y = pseudo_random_plane(97, 61, 5);
+        let y = Luma::Plane(pseudo_random_plane(97, 61, 5));
         let bits = |p: &Plane| p.data.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         for op in [
             Operator::ModifiedLaplacian,
@@ -219,10 +220,12 @@ mod tests {
     fn the_measure_of_codes_is_the_measure_of_their_plane() {
         for (w, h) in [(61usize, 43usize), (1, 7), (7, 1), (2, 2), (37, 700)] {
             let mut rng = crate::test_rng::Lcg((w * h) as u64);
-            let data = (0..w * h).map(|_| (rng.next() * 256.0) as u8).collect();
-            let codes = LumaCodes::from_vec(w, h, data);
+            let data: Vec<u8> = (0..w * h).map(|_| (rng.next() * 256.0) as u8).collect();
             for scale in [1.0f32, 0.913] {
-                let plane = codes.to_plane(scale);
+                let mut codes = LumaCodes::from_vec(w, h, data.clone());
+                codes.scale = scale;
+                let plane = Luma::Plane(codes.to_plane());
+                let codes = Luma::Codes(codes);
                 for op in [
                     Operator::ModifiedLaplacian,
                     Operator::SumModifiedLaplacian,
@@ -233,11 +236,9 @@ mod tests {
                         let bits =
                             |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
                         let of_plane = bits(&focus_measure(&plane, op, radius));
-                        let of_codes = bits(&focus_measure_of_codes(&codes, scale, op, radius));
+                        let of_codes = bits(&focus_measure(&codes, op, radius));
                         assert_eq!(of_codes, of_plane, "{op:?} {w}x{h} r {radius} × {scale}");
-                        let baseline = crate::simd::plain(|| {
-                            focus_measure_of_codes(&codes, scale, op, radius)
-                        });
+                        let baseline = crate::simd::plain(|| focus_measure(&codes, op, radius));
                         assert_eq!(bits(&baseline), of_plane, "{op:?} {w}x{h} r {radius}");
                     }
                 }
@@ -263,8 +264,10 @@ mod tests {
         ] {
             let mut rng = crate::test_rng::Lcg((w * h + 1) as u64);
             let data = (0..w * h).map(|_| (rng.next() * 256.0) as u8).collect();
-            let codes = LumaCodes::from_vec(w, h, data);
-            let plane = codes.to_plane(0.913);
+            let mut codes = LumaCodes::from_vec(w, h, data);
+            codes.scale = 0.913;
+            let plane = codes.to_plane();
+            let (codes, luma) = (Luma::Codes(codes), Luma::Plane(plane.clone()));
             for op in [
                 Operator::ModifiedLaplacian,
                 Operator::GrayLevelVariance,
@@ -321,7 +324,7 @@ mod tests {
                             [one] => window(one),
                             _ => unreachable!(),
                         };
-                        let got = focus_measure_on_grid(&plane, op, radius, grid);
+                        let got = focus_measure_on_grid(&luma, op, radius, grid);
                         let what = format!("{op:?} {w}x{h} r {radius} s {stride}");
                         assert_eq!((got.width, got.height), (gw, gh), "{what}");
                         let scale = want.iter().fold(1e-3f64, |m, v| m.max(v.abs()));
@@ -331,17 +334,16 @@ mod tests {
                                 "{what} at {g}: {a} vs {b}"
                             );
                         }
-                        let of_codes =
-                            focus_measure_of_codes_on_grid(&codes, 0.913, op, radius, grid);
+                        let of_codes = focus_measure_on_grid(&codes, op, radius, grid);
                         assert_eq!(bits(&of_codes), bits(&got), "{what}: codes");
                         let baseline =
-                            crate::simd::plain(|| focus_measure_on_grid(&plane, op, radius, grid));
+                            crate::simd::plain(|| focus_measure_on_grid(&luma, op, radius, grid));
                         assert_eq!(bits(&baseline), bits(&got), "{what}: baseline");
                     }
                     let full = SampleGrid::full(w, h);
                     assert_eq!(
-                        bits(&focus_measure_on_grid(&plane, op, radius, full)),
-                        bits(&focus_measure(&plane, op, radius))
+                        bits(&focus_measure_on_grid(&luma, op, radius, full)),
+                        bits(&focus_measure(&luma, op, radius))
                     );
                 }
             }
@@ -502,13 +504,13 @@ mod tests {
                 Operator::Tenengrad,
             ] {
                 for radius in [0usize, 1, 3] {
-                    let fused = focus_measure(&y, op, radius);
+                    let fused = focus_measure(&Luma::Plane(y.clone()), op, radius);
                     let plain = box_mean(&pointwise_response(&y, op), radius);
                     assert_eq!(fused.data, plain.data, "{op:?} {w}x{h} r {radius}");
                 }
             }
             // GLV: the window variance E[Y²] − E[Y]².
-            let glv = focus_measure(&y, Operator::GrayLevelVariance, 2);
+            let glv = focus_measure(&Luma::Plane(y.clone()), Operator::GrayLevelVariance, 2);
             let sq = Plane::from_vec(w, h, y.data.iter().map(|v| v * v).collect());
             let (m, m2) = (box_mean(&y, 2), box_mean(&sq, 2));
             for i in 0..w * h {
@@ -554,13 +556,14 @@ mod tests {
 
     #[test]
     fn operators_respond_to_detail_and_not_to_flat_or_linear_images() {
-        let flat = Plane::new(16, 12, 0.4);
-        let ramp = Plane::from_vec(
+        let flat = Luma::Plane(Plane::new(16, 12, 0.4));
+        let ramp = Luma::Plane(Plane::from_vec(
             16,
             12,
             (0..16 * 12).map(|i| 0.01 * (i % 16) as f32).collect(),
-        );
+        ));
         let noise = pseudo_random_plane(16, 12, 5);
+        let noisy = Luma::Plane(noise.clone());
         for op in [
             Operator::GrayLevelVariance,
             Operator::ModifiedLaplacian,
@@ -575,7 +578,7 @@ mod tests {
                     .all(|&v| v.abs() < 1e-6),
                 "{op:?} on flat"
             );
-            let textured = focus_measure(&noise, op, 2).mean();
+            let textured = focus_measure(&noisy, op, 2).mean();
             assert!(textured > 1e-3, "{op:?}: {textured}");
             if op == Operator::ModifiedLaplacian || op == Operator::SumModifiedLaplacian {
                 // The Laplacian ignores a linear ramp away from the mirrored borders.
@@ -587,7 +590,7 @@ mod tests {
         }
         // GLV through box sums equals the direct definition divided by the window area.
         let direct = gray_level_variance(&noise, 5);
-        let fast = focus_measure(&noise, Operator::GrayLevelVariance, 2);
+        let fast = focus_measure(&noisy, Operator::GrayLevelVariance, 2);
         for (a, b) in fast.data.iter().zip(&direct.data) {
             assert!((a * 25.0 - b).abs() < 1e-4, "{a} {b}");
         }
@@ -1450,53 +1453,24 @@ fn response_of_rows(u: &[f32], c: &[f32], d: &[f32], op: Operator, o: &mut [f32]
 }
 
 /// A focus measure: `op` aggregated by a box mean of the given radius. The response is
-/// computed row by row straight into the box mean's horizontal pass, never as a plane.
-pub fn focus_measure(y: &Plane, op: Operator, radius: usize) -> Plane {
-    focus_measure_on_grid(y, op, radius, SampleGrid::full(y.width, y.height))
+/// computed row by row straight into the box mean's horizontal pass, never as a plane; a
+/// luma held as codes is converted as the rows are read, with the same bits as its plane's.
+pub fn focus_measure(y: &Luma, op: Operator, radius: usize) -> Plane {
+    let (w, h) = y.size();
+    focus_measure_on_grid(y, op, radius, SampleGrid::full(w, h))
 }
 
 /// [`focus_measure`] at the points of `grid` only (a plane of its size): the full measure's
 /// values there, bit for bit (docs/design.md#focus-measure, #sample-grid).
-pub fn focus_measure_on_grid(y: &Plane, op: Operator, radius: usize, grid: SampleGrid) -> Plane {
-    assert_eq!((grid.width, grid.height), (y.width, y.height), "grid size");
-    let w = y.width;
+pub fn focus_measure_on_grid(y: &Luma, op: Operator, radius: usize, grid: SampleGrid) -> Plane {
+    assert_eq!((grid.width, grid.height), y.size(), "grid size");
     measure_with(
         grid,
         op,
         radius,
-        |yy, o| o.copy_from_slice(&y.data[yy * w..(yy + 1) * w]),
-        || |yy, o: &mut [f32]| response_row(y, op, yy, o),
-    )
-}
-
-/// [`focus_measure`] of the luma that `codes` code, times `scale` (the frame's
-/// normalisation), with no luma plane: the rows are converted as the box mean reads them.
-/// The same bits as the measure of [`LumaCodes::to_plane`]`(scale)`.
-pub fn focus_measure_of_codes(codes: &LumaCodes, scale: f32, op: Operator, radius: usize) -> Plane {
-    let grid = SampleGrid::full(codes.width, codes.height);
-    focus_measure_of_codes_on_grid(codes, scale, op, radius, grid)
-}
-
-/// [`focus_measure_of_codes`] at the points of `grid` only, as [`focus_measure_on_grid`].
-pub(crate) fn focus_measure_of_codes_on_grid(
-    codes: &LumaCodes,
-    scale: f32,
-    op: Operator,
-    radius: usize,
-    grid: SampleGrid,
-) -> Plane {
-    assert_eq!(
-        (grid.width, grid.height),
-        (codes.width, codes.height),
-        "grid size"
-    );
-    measure_with(
-        grid,
-        op,
-        radius,
-        |yy, o| codes.row_into(yy, scale, o),
+        |yy, o| y.row_into(yy, o),
         || {
-            let mut rows = CodedRows::new(codes, scale);
+            let mut rows = LumaRows::new(y);
             move |yy, o: &mut [f32]| rows.response(op, yy, o)
         },
     )
@@ -1548,22 +1522,23 @@ fn measure_with<R: FnMut(usize, &mut [f32])>(
     }
 }
 
-/// A coded luma's rows ([`LumaCodes`]) as a stream of response rows reads them: the last
-/// three converted rows are kept, so that going down the frame converts each row once.
-struct CodedRows<'a> {
-    codes: &'a LumaCodes,
-    scale: f32,
+/// A luma's rows as a stream of response rows reads them: a plane's in place; codes
+/// converted, the last three rows kept, so that going down the frame converts each row once.
+struct LumaRows<'a> {
+    luma: &'a Luma,
     rows: [Vec<f32>; 3],
     /// The source row each slot holds (`usize::MAX`: none yet).
     held: [usize; 3],
 }
 
-impl<'a> CodedRows<'a> {
-    fn new(codes: &'a LumaCodes, scale: f32) -> Self {
-        let w = codes.width;
-        CodedRows {
-            codes,
-            scale,
+impl<'a> LumaRows<'a> {
+    fn new(luma: &'a Luma) -> Self {
+        let w = match luma {
+            Luma::Plane(_) => 0,
+            Luma::Codes(c) => c.width,
+        };
+        LumaRows {
+            luma,
             rows: [vec![0.0; w], vec![0.0; w], vec![0.0; w]],
             held: [usize::MAX; 3],
         }
@@ -1571,7 +1546,11 @@ impl<'a> CodedRows<'a> {
 
     /// Response row `yy` into `o`, as [`response_row`] gives it from the luma plane.
     fn response(&mut self, op: Operator, yy: usize, o: &mut [f32]) {
-        let h = self.codes.height;
+        let codes = match self.luma {
+            Luma::Plane(p) => return response_row(p, op, yy, o),
+            Luma::Codes(c) => c,
+        };
+        let h = codes.height;
         let want = [mirror(yy as isize - 1, h), yy, mirror(yy as isize + 1, h)];
         for &y in &want {
             if !self.held.contains(&y) {
@@ -1580,7 +1559,7 @@ impl<'a> CodedRows<'a> {
                 let slot = (0..3)
                     .find(|&i| !want.contains(&self.held[i]))
                     .expect("a free slot");
-                self.codes.row_into(y, self.scale, &mut self.rows[slot]);
+                codes.row_into(y, &mut self.rows[slot]);
                 self.held[slot] = y;
             }
         }

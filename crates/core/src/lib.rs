@@ -21,7 +21,7 @@
 //!
 //! ```
 //! use dualbracket_core::image::{Frame, Plane};
-//! use dualbracket_core::source::{FrameSource, SourceError};
+//! use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 //! use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 //!
 //! /// Four focus steps × two apertures of a texture that is sharpest at step 2.
@@ -36,7 +36,7 @@
 //!     fn n_apertures(&self) -> usize {
 //!         2
 //!     }
-//!     fn load(&self, k: usize, _a: usize, _rgb: bool) -> Result<Frame, SourceError> {
+//!     fn load(&self, k: usize, _a: usize, _want: LoadRequest) -> Result<Frame, SourceError> {
 //!         let contrast = 1.0 / (1.0 + (k as f32 - 2.0).abs());
 //!         let luma = (0..32 * 24)
 //!             .map(|i| 0.5 + 0.4 * contrast * if (i % 32 + i / 32) % 2 == 0 { 1.0 } else { -1.0 })

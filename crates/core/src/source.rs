@@ -6,6 +6,46 @@ use crate::image::Frame;
 /// Error from a frame source; its message names the file.
 pub type SourceError = Box<dyn std::error::Error + Send + Sync>;
 
+/// What a caller asks of frame (k, a) ([`FrameSource::load`]). A source honours `rgb`; the
+/// rest it may take as a hint only: a source without codes gives the plane, one that cannot
+/// stop decoding early gives the whole frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LoadRequest {
+    /// The colour too ([`Frame::rgb`]); else a luma-only path may be used.
+    pub rgb: bool,
+    /// The luma as the 8-bit codes it is decoded from ([`Luma::Codes`](crate::image::Luma)),
+    /// where the source decodes it from them; else the plane.
+    pub codes: bool,
+    /// Only the frame's first `rows` rows are read: the frame is at least that high (a
+    /// source that can stop decoding early gives just those rows), at most the full height,
+    /// and as wide as the others. `None`: the whole frame.
+    pub rows: Option<usize>,
+}
+
+impl LoadRequest {
+    /// The whole frame's luma as a plane, and its colour where `rgb`.
+    pub fn new(rgb: bool) -> Self {
+        LoadRequest {
+            rgb,
+            codes: false,
+            rows: None,
+        }
+    }
+
+    /// The same, with the luma as codes where the source has them.
+    pub fn coded(self, codes: bool) -> Self {
+        LoadRequest { codes, ..self }
+    }
+
+    /// The same, of the frame's first `rows` rows.
+    pub fn first_rows(self, rows: usize) -> Self {
+        LoadRequest {
+            rows: Some(rows),
+            ..self
+        }
+    }
+}
+
 /// A dual bracketing: frame (k, a) is focus step k = 0..n_focus (near → far) at aperture
 /// a = 0..n_apertures (widest → narrowest). Every cell is present (validated by the loader).
 pub trait FrameSource: Sync {
@@ -15,36 +55,14 @@ pub trait FrameSource: Sync {
     fn n_focus(&self) -> usize;
     /// Apertures M (at least 1).
     fn n_apertures(&self) -> usize;
-    /// Decodes frame (k, a). `want_rgb` asks for the colour too (else a luma-only path may be used).
+    /// Decodes frame (k, a) as `request` asks (a source may ignore all but
+    /// [`LoadRequest::rgb`]).
     fn load(
         &self,
         focus_index: usize,
         aperture_index: usize,
-        want_rgb: bool,
+        request: LoadRequest,
     ) -> Result<Frame, SourceError>;
-    /// [`FrameSource::load`] for a caller that reads only the frame's first `rows` rows: the
-    /// frame returned is at least that high (a source that can stop decoding early returns
-    /// just those rows), at most the full height, and as wide as the others.
-    fn load_rows(
-        &self,
-        focus_index: usize,
-        aperture_index: usize,
-        want_rgb: bool,
-        _rows: usize,
-    ) -> Result<Frame, SourceError> {
-        self.load(focus_index, aperture_index, want_rgb)
-    }
-    /// [`FrameSource::load`] for a caller that takes the luma as 8-bit codes
-    /// ([`Frame::codes`](crate::image::Frame::codes)) where the source decodes it from them;
-    /// any other source returns the plane as `load` does.
-    fn load_coded(
-        &self,
-        focus_index: usize,
-        aperture_index: usize,
-        want_rgb: bool,
-    ) -> Result<Frame, SourceError> {
-        self.load(focus_index, aperture_index, want_rgb)
-    }
     /// Focus distance of each step in metres, when known.
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         None
@@ -101,22 +119,8 @@ impl FrameSource for Subset<'_> {
     fn n_apertures(&self) -> usize {
         self.apertures.len()
     }
-    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
-        self.inner.load(self.focus[k], self.apertures[a], want_rgb)
-    }
-    fn load_coded(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
-        self.inner
-            .load_coded(self.focus[k], self.apertures[a], want_rgb)
-    }
-    fn load_rows(
-        &self,
-        k: usize,
-        a: usize,
-        want_rgb: bool,
-        rows: usize,
-    ) -> Result<Frame, SourceError> {
-        self.inner
-            .load_rows(self.focus[k], self.apertures[a], want_rgb, rows)
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
+        self.inner.load(self.focus[k], self.apertures[a], request)
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         let d = self.inner.focus_distances_m()?;

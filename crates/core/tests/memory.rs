@@ -11,7 +11,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use dualbracket_core::image::{Frame, Plane, RgbImage};
-use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
 
 /// The system allocator, with the bytes live now and the most live since the last reset.
@@ -57,7 +57,8 @@ impl FrameSource for Sweep {
     fn n_apertures(&self) -> usize {
         self.m
     }
-    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
+        let want_rgb = request.rgb;
         let (w, h, n) = (self.w, self.h, self.n as f32);
         let data: Vec<f32> = (0..w * h)
             .map(|i| {
@@ -78,12 +79,7 @@ impl FrameSource for Sweep {
             }
             img
         });
-        Ok(Frame {
-            luma: Plane::from_vec(w, h, data),
-            rgb,
-            luma_mean: None,
-            codes: None,
-        })
+        Ok(Frame::new(Plane::from_vec(w, h, data), rgb, None))
     }
 }
 

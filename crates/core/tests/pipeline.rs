@@ -3,7 +3,7 @@
 //! aperture), independent of the simulator crate.
 
 use dualbracket_core::image::{Frame, LumaCodes, Plane, RgbImage};
-use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -66,8 +66,29 @@ impl FrameSource for Synthetic {
     fn n_apertures(&self) -> usize {
         self.m
     }
-    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
         self.loads.fetch_add(1, Ordering::Relaxed);
+        let frame = self.frame(k, a, request.rgb);
+        if !(self.quantised && request.codes) {
+            return Ok(frame);
+        }
+        let codes = frame
+            .luma
+            .plane()
+            .data
+            .iter()
+            .map(|&v| (v * 255.0).round() as u8)
+            .collect();
+        Ok(Frame {
+            luma: LumaCodes::from_vec(self.w, self.h, codes).into(),
+            ..frame
+        })
+    }
+}
+
+impl Synthetic {
+    /// Frame (k, a) with its luma as a plane.
+    fn frame(&self, k: usize, a: usize, want_rgb: bool) -> Frame {
         let scale = 0.9 / (1.0 + a as f32);
         let left = blur(
             &self.texture,
@@ -121,28 +142,9 @@ impl FrameSource for Synthetic {
                 .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
                 .collect();
             let codes = LumaCodes::from_vec(self.w, self.h, codes);
-            return Ok(Frame::new(codes.to_plane(1.0), rgb, None));
+            return Frame::new(codes.to_plane(), rgb, None);
         }
-        Ok(Frame {
-            luma: Plane::from_vec(self.w, self.h, data),
-            rgb,
-            luma_mean: None,
-            codes: None,
-        })
-    }
-    fn load_coded(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
-        let mut frame = self.load(k, a, want_rgb)?;
-        if self.quantised {
-            let codes = frame
-                .luma
-                .data
-                .iter()
-                .map(|&v| (v * 255.0).round() as u8)
-                .collect();
-            frame.codes = Some(LumaCodes::from_vec(self.w, self.h, codes));
-            frame.luma = Plane::new(0, 0, 0.0);
-        }
-        Ok(frame)
+        Frame::new(Plane::from_vec(self.w, self.h, data), rgb, None)
     }
 }
 
@@ -159,8 +161,8 @@ impl FrameSource for Planes<'_> {
     fn n_apertures(&self) -> usize {
         self.0.m
     }
-    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
-        self.0.load(k, a, want_rgb)
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
+        self.0.load(k, a, request.coded(false))
     }
 }
 

@@ -3,7 +3,7 @@
 //! methods, with a credibility that is finite and non-negative.
 
 use dualbracket_core::image::{Frame, Plane};
-use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 use proptest::prelude::*;
 
@@ -26,7 +26,7 @@ impl FrameSource for Random {
     fn n_apertures(&self) -> usize {
         self.m
     }
-    fn load(&self, k: usize, a: usize, _want_rgb: bool) -> Result<Frame, SourceError> {
+    fn load(&self, k: usize, a: usize, _request: LoadRequest) -> Result<Frame, SourceError> {
         let mut s = self.seed ^ ((k as u64) << 32) ^ ((a as u64) << 48);
         let data = (0..self.w * self.h)
             .map(|_| {
@@ -48,12 +48,11 @@ impl FrameSource for Random {
                 }
             })
             .collect();
-        Ok(Frame {
-            luma: Plane::from_vec(self.w, self.h, data),
-            rgb: None,
-            luma_mean: None,
-            codes: None,
-        })
+        Ok(Frame::new(
+            Plane::from_vec(self.w, self.h, data),
+            None,
+            None,
+        ))
     }
 }
 

@@ -5,6 +5,7 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dualbracket_core::buffers;
+use dualbracket_core::source::LoadRequest;
 use dualbracket_io::decode::decode_frame;
 
 fn decode(c: &mut Criterion) {
@@ -36,8 +37,10 @@ fn decode(c: &mut Criterion) {
         for (name, colour) in [("luma", false), ("luma + colour", true)] {
             c.bench_function(&format!("decode JPEG {label} {name}"), |b| {
                 b.iter(|| {
-                    let f = decode_frame(black_box(file), colour).unwrap();
-                    buffers::give_f32(f.luma.data);
+                    let f = decode_frame(black_box(file), LoadRequest::new(colour))
+                        .unwrap()
+                        .frame;
+                    f.luma.give_back();
                     if let Some(rgb) = f.rgb {
                         buffers::give_u8(rgb.data);
                     }

@@ -21,6 +21,7 @@ use std::path::Path;
 use dualbracket_core::buffers;
 use dualbracket_core::image::{codes_to_luma, Frame, LumaCodes, Plane, RgbImage};
 use dualbracket_core::luminance::{luma_rgb8, LumaSum, W_B, W_G, W_R};
+use dualbracket_core::source::LoadRequest;
 
 use crate::error::IoError;
 
@@ -432,15 +433,14 @@ fn tiff_error(path: &Path, e: tiff::TiffError) -> IoError {
     }
 }
 
-/// Decodes one frame: luma in [0, 1] and, when `want_rgb`, the 8-bit RGB.
-pub fn decode_frame(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
-    decode_frame_rows(path, want_rgb, usize::MAX).map(|(frame, _)| frame)
-}
-
-/// A decoded frame, and what was wrong with its data where it decoded despite damage.
+/// A decoded frame, the image's height, and what was wrong with its data where it decoded
+/// despite damage.
 #[derive(Debug)]
-pub struct CheckedFrame {
+pub struct DecodedFrame {
     pub frame: Frame,
+    /// The image's full height: the frame's own, or more where only its first rows were
+    /// asked for ([`LoadRequest::rows`]) and decoded.
+    pub height: usize,
     /// Where the file's data is damaged but a decoder made a frame of it all the same (a JPEG
     /// scan with corrupt entropy-coded data, or one cut short and padded): what was wrong,
     /// e.g. "decoded with errors: AC coefficients past the end of a block". `None` for a
@@ -449,51 +449,26 @@ pub struct CheckedFrame {
     pub corrupt: Option<String>,
 }
 
-/// [`decode_frame`], and whether the frame decoded with errors ([`CheckedFrame::corrupt`]).
-/// A file that does not decode at all is an error, as with [`decode_frame`]; one that decodes
-/// cleanly gives the same frame as [`decode_frame`].
-pub fn decode_frame_checked(path: &Path, want_rgb: bool) -> Result<CheckedFrame, IoError> {
-    decode_frame_with(path, want_rgb, usize::MAX, false)
-        .map(|(frame, _, corrupt)| CheckedFrame { frame, corrupt })
-}
-
-/// [`decode_frame`] of the image's first `rows` rows, and the image's full height. A
-/// sequential JPEG stops decoding there (its entropy decoding, most of the cost, runs top to
-/// bottom), so the frame is `rows` high; other images are decoded whole, and the frame is
-/// then as high as the image.
-pub fn decode_frame_rows(
-    path: &Path,
-    want_rgb: bool,
-    rows: usize,
-) -> Result<(Frame, usize), IoError> {
-    decode_frame_with(path, want_rgb, rows, false).map(|(frame, h, _)| (frame, h))
-}
-
-/// [`decode_frame`] that keeps the luma as its 8-bit codes ([`Frame::codes`]) where it is
-/// decoded from them (an 8-bit JPEG's Y or grey); other images have their plane.
-pub fn decode_frame_coded(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
-    decode_frame_with(path, want_rgb, usize::MAX, true).map(|(frame, _, _)| frame)
-}
-
-/// [`decode_frame_rows`] (`rows`; `usize::MAX` for the whole frame), or
-/// [`decode_frame_coded`] (`keep_codes`), with [`CheckedFrame::corrupt`] as its third.
-pub(crate) fn decode_frame_with(
-    path: &Path,
-    want_rgb: bool,
-    rows: usize,
-    keep_codes: bool,
-) -> Result<(Frame, usize, Option<String>), IoError> {
-    let whole = |frame: Frame| {
-        let h = frame.size().1;
-        (frame, h, None)
+/// Decodes one frame as `request` asks: luma in [0, 1] and, with [`LoadRequest::rgb`], the
+/// 8-bit RGB. With [`LoadRequest::codes`] the luma is kept as its 8-bit codes where it is
+/// decoded from them (an 8-bit JPEG's Y or grey); other images have their plane. With
+/// [`LoadRequest::rows`], a sequential JPEG stops decoding after those rows (its entropy
+/// decoding, most of the cost, runs top to bottom), so the frame is that high; other images
+/// are decoded whole. A file that does not decode at all is an error; one that decodes
+/// despite damage says so ([`DecodedFrame::corrupt`]).
+pub fn decode_frame(path: &Path, request: LoadRequest) -> Result<DecodedFrame, IoError> {
+    let whole = |frame: Frame| DecodedFrame {
+        height: frame.size().1,
+        frame,
+        corrupt: None,
     };
     match detect_format(path)? {
         ImageFormat::Jpeg => {
             let data = read_capped(path)?;
-            decode_jpeg(path, data, want_rgb, rows, keep_codes)
+            decode_jpeg(path, data, request)
         }
-        ImageFormat::Png => decode_png(path, want_rgb).map(whole),
-        ImageFormat::Tiff => decode_tiff(path, want_rgb).map(whole),
+        ImageFormat::Png => decode_png(path, request.rgb).map(whole),
+        ImageFormat::Tiff => decode_tiff(path, request.rgb).map(whole),
     }
 }
 
@@ -668,17 +643,17 @@ fn grey_plane_to_luma(grey: &[u8]) -> (Vec<f32>, f64) {
     (luma, sum.mean())
 }
 
-/// A frame whose luma is kept as its 8-bit codes ([`Frame::codes`]), with its colour.
+/// A frame whose luma is kept as its 8-bit codes ([`Luma::Codes`]), with its colour.
 fn coded_frame(width: usize, height: usize, mut codes: Vec<u8>, rgb: Option<Vec<u8>>) -> Frame {
     codes.truncate(width * height);
     let codes = LumaCodes::from_vec(width, height, codes);
-    Frame {
-        luma: Plane::new(0, 0, 0.0),
-        rgb: rgb.map(|rgb| RgbImage::from_vec(width, height, rgb)),
-        // The same bits as grey_plane_to_luma's mean (the same pieces, in the same order).
-        luma_mean: Some(codes.mean()),
-        codes: Some(codes),
-    }
+    // The same bits as grey_plane_to_luma's mean (the same pieces, in the same order).
+    let mean = codes.mean();
+    Frame::new(
+        codes,
+        rgb.map(|rgb| RgbImage::from_vec(width, height, rgb)),
+        Some(mean),
+    )
 }
 
 /// A colour JPEG decoded by our own decoder: its RGB kept as the colour image, its luminance
@@ -838,22 +813,21 @@ fn to_frame(
             }
         }
     }
-    Ok(Frame {
-        luma: Plane::from_vec(width, height, luma),
-        rgb: want_rgb.then(|| RgbImage::from_vec(width, height, rgb)),
-        luma_mean: mean,
-        codes: None,
-    })
+    Ok(Frame::new(
+        Plane::from_vec(width, height, luma),
+        want_rgb.then(|| RgbImage::from_vec(width, height, rgb)),
+        mean,
+    ))
 }
 
-/// A JPEG file's bytes `data` (named `path` in errors) decoded as [`decode_frame_with`] does.
+/// A JPEG file's bytes `data` (named `path` in errors) decoded as [`decode_frame`] does.
 pub(crate) fn decode_jpeg(
     path: &Path,
     mut data: Vec<u8>,
-    want_rgb: bool,
-    rows: usize,
-    keep_codes: bool,
-) -> Result<(Frame, usize, Option<String>), IoError> {
+    request: LoadRequest,
+) -> Result<DecodedFrame, IoError> {
+    let (want_rgb, keep_codes) = (request.rgb, request.codes);
+    let rows = request.rows.unwrap_or(usize::MAX);
     use zune_jpeg::zune_core::colorspace::ColorSpace;
     use zune_jpeg::zune_core::options::DecoderOptions;
     // Fewer rows: the frame header says the image is that high, and the decoder stops there.
@@ -919,7 +893,11 @@ pub(crate) fn decode_jpeg(
                     }
                     _ => to_frame(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?,
                 };
-                return Ok((frame, full_height.unwrap_or(h), None));
+                return Ok(DecodedFrame {
+                    frame,
+                    height: full_height.unwrap_or(h),
+                    corrupt: None,
+                });
             }
             buffers::give_u8(img.pixels);
             if let Some(y) = img.luma {
@@ -948,7 +926,11 @@ pub(crate) fn decode_jpeg(
         }
         let channels = if luma_only { 1 } else { 3 };
         let frame = to_frame(path, w, h, channels, Samples::U8(pixels), want_rgb)?;
-        Ok((frame, full_height.unwrap_or(h), corrupt))
+        Ok(DecodedFrame {
+            frame,
+            height: full_height.unwrap_or(h),
+            corrupt,
+        })
     })
 }
 
@@ -1240,11 +1222,12 @@ mod tests {
         {
             let path = dir.path().join(format!("f{n}.jpg"));
             write_jpeg(&path, w as u16, h as u16, c);
-            let whole = decode_frame(&path, true).unwrap();
+            let whole = decode_frame(&path, LoadRequest::new(true)).unwrap().frame;
             for rows in [1usize, 16, 40, 64, 81, 82, 97, 500] {
-                let (part, full) = decode_frame_rows(&path, true, rows).unwrap();
+                let decoded = decode_frame(&path, LoadRequest::new(true).first_rows(rows)).unwrap();
+                let (part, full) = (decoded.frame, decoded.height);
                 assert_eq!(full, h);
-                let ph = part.luma.height;
+                let ph = part.luma.plane().height;
                 // A sequential JPEG with one scan stops one MCU row below the rows asked for
                 // (within the image); the others are decoded whole.
                 let expected = if c.mcu_rows == 0 {
@@ -1252,13 +1235,13 @@ mod tests {
                 } else {
                     (rows + c.mcu_rows).min(h)
                 };
-                assert_eq!((part.luma.width, ph), (w, expected), "{c:?} {rows}");
+                assert_eq!((part.luma.plane().width, ph), (w, expected), "{c:?} {rows}");
                 // The rows asked for are those of the whole decode (the margin below them
                 // may differ where the chroma upsampling meets the lowered image edge).
                 let n = rows.min(h);
                 assert_eq!(
-                    part.luma.data[..w * n],
-                    whole.luma.data[..w * n],
+                    part.luma.plane().data[..w * n],
+                    whole.luma.plane().data[..w * n],
                     "{c:?} {rows}"
                 );
                 let rgb = part.rgb.unwrap();
@@ -1288,8 +1271,8 @@ mod tests {
         let mut bytes = std::fs::read(&main).unwrap();
         bytes.extend(std::fs::read(&preview).unwrap());
         std::fs::write(&main, &bytes).unwrap();
-        let (part, full) = decode_frame_rows(&main, false, 8).unwrap();
-        assert_eq!((part.luma.height, full), (24, 64));
+        let decoded = decode_frame(&main, LoadRequest::new(false).first_rows(8)).unwrap();
+        assert_eq!((decoded.frame.size().1, decoded.height), (24, 64));
     }
 
     #[test]
@@ -1360,13 +1343,13 @@ mod tests {
             let f = to_frame(p, n, 1, 1, Samples::U8(grey), false).unwrap();
             assert_eq!(
                 f.luma_mean.map(f64::to_bits),
-                Some(mean_luma(&f.luma.data).to_bits())
+                Some(mean_luma(&f.luma.plane().data).to_bits())
             );
             let rgb: Vec<u8> = (0..3 * n).map(|_| rnd()).collect();
             let f = to_frame(p, n, 1, 3, Samples::U8(rgb), true).unwrap();
             assert_eq!(
                 f.luma_mean.map(f64::to_bits),
-                Some(mean_luma(&f.luma.data).to_bits())
+                Some(mean_luma(&f.luma.plane().data).to_bits())
             );
         }
     }
@@ -1389,10 +1372,10 @@ mod tests {
                     };
                     let path = dir.path().join(format!("c{w}x{h}.jpg"));
                     write_jpeg(&path, w, h, coding);
-                    let grey = decode_frame(&path, false).unwrap();
-                    let colour = decode_frame(&path, true).unwrap();
+                    let grey = decode_frame(&path, LoadRequest::new(false)).unwrap().frame;
+                    let colour = decode_frame(&path, LoadRequest::new(true)).unwrap().frame;
                     let what = format!("{w}x{h} {sampling:?} restart {restart_interval}");
-                    assert_eq!(grey.luma.data, colour.luma.data, "{what}");
+                    assert_eq!(grey.luma.plane().data, colour.luma.plane().data, "{what}");
                     assert_eq!(
                         grey.luma_mean.map(f64::to_bits),
                         colour.luma_mean.map(f64::to_bits),
@@ -1400,7 +1383,10 @@ mod tests {
                     );
                     assert_eq!(
                         colour.luma_mean.map(f64::to_bits),
-                        Some(dualbracket_core::luminance::mean_luma(&colour.luma.data).to_bits()),
+                        Some(
+                            dualbracket_core::luminance::mean_luma(&colour.luma.plane().data)
+                                .to_bits()
+                        ),
                         "{what}"
                     );
                     // The colour is the general decoder's, and the luma its Y.
@@ -1416,7 +1402,7 @@ mod tests {
                         .iter()
                         .map(|&p| p as f32 / 255.0)
                         .collect();
-                    assert_eq!(colour.luma.data, y, "{what}");
+                    assert_eq!(colour.luma.plane().data, y, "{what}");
                 }
             }
         }
@@ -1444,7 +1430,7 @@ mod tests {
     fn luma_weights_and_16_bit_rounding() {
         let p = Path::new("x");
         let f = to_frame(p, 1, 1, 3, Samples::U8(vec![255, 0, 0]), true).unwrap();
-        assert!((f.luma.data[0] - 0.299).abs() < 1e-6);
+        assert!((f.luma.plane().data[0] - 0.299).abs() < 1e-6);
         let f = to_frame(
             p,
             2,
@@ -1457,6 +1443,6 @@ mod tests {
         let rgb = f.rgb.unwrap().data;
         assert_eq!(rgb, vec![255, 0, 0, 1, 1, 1]);
         let want = (0.299 * 65535.0 + 0.114 * 128.0) / 65535.0;
-        assert!((f.luma.data[0] - want).abs() < 1e-6);
+        assert!((f.luma.plane().data[0] - want).abs() < 1e-6);
     }
 }

@@ -33,7 +33,7 @@
 //! AC coefficients past the end of a block, data left over past a restart interval's last
 //! MCU or the scan's, a marker inside the scan data, restart markers out of order, a scan cut
 //! short. zune-jpeg then decodes the file as well as it can, and the damage is reported with
-//! the frame ([`crate::decode::CheckedFrame`]).
+//! the frame ([`crate::decode::DecodedFrame`]).
 
 /// Why a file was left to the general decoder.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -5,13 +5,14 @@
 //! cloud and a GLB mesh cut at depth edges, [`export`]).
 //!
 //! ```no_run
-//! use dualbracket_core::source::FrameSource;
+//! use dualbracket_core::source::{FrameSource, LoadRequest};
 //! let stack = dualbracket_io::Stack::open(std::path::Path::new("my_stack"))?;
 //! for line in &stack.assumptions {
 //!     eprintln!("assumed: {line}");
 //! }
-//! let frame = stack.load(0, 0, false)?; // luma only
-//! println!("{}×{} luma, mean {:.3}", frame.luma.width, frame.luma.height, frame.luma.mean());
+//! let frame = stack.load(0, 0, LoadRequest::new(false))?; // luma only
+//! let (w, h) = frame.size();
+//! println!("{w}×{h} luma, mean {:.3}", frame.luma.mean());
 //! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
 //! ```
 
@@ -26,8 +27,8 @@ pub mod stack;
 pub mod write;
 
 pub use decode::{
-    decode_frame, decode_frame_checked, decode_frame_coded, frame_from_samples, read_dimensions,
-    read_pfm, read_png_gray8, read_tiff_f32, CheckedFrame, Samples,
+    decode_frame, frame_from_samples, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32,
+    DecodedFrame, Samples,
 };
 pub use error::IoError;
 pub use exif::{read_exif, ExifInfo};
@@ -39,7 +40,7 @@ pub use stack::{Stack, StackFrame, StackOrigin};
 /// The decoders on bytes, for the fuzz harness (`tests/differential_fuzz.rs`); not an API.
 #[doc(hidden)]
 pub mod fuzzing {
-    use dualbracket_core::image::Frame;
+    use dualbracket_core::source::LoadRequest;
 
     /// Our own JPEG decoder's picture of `data`.
     pub struct Ours {
@@ -53,7 +54,8 @@ pub mod fuzzing {
     }
 
     /// Our own JPEG decoder on `data`: its luma, or (`colour`) its RGB; `whole`: the frame
-    /// header's height is the file's own (else lowered, as `decode_frame_rows` lowers it).
+    /// header's height is the file's own (else lowered, as `decode_frame` lowers it for the
+    /// first rows).
     /// Else why it leaves the file to zune-jpeg: (whether the data is corrupt, else only
     /// unsupported; the reason).
     pub fn ours(data: &[u8], colour: bool, whole: bool) -> Result<Ours, (bool, &'static str)> {
@@ -71,16 +73,12 @@ pub mod fuzzing {
         }
     }
 
-    /// A JPEG file's bytes decoded as [`crate::decode::decode_frame_rows`] (`rows`;
-    /// `usize::MAX`: whole) or [`crate::decode_frame_coded`] (`keep_codes`) decode a file:
-    /// the frame, the image's height, and what was wrong where it decoded with errors.
+    /// A JPEG file's bytes decoded as [`crate::decode_frame`] decodes a file.
     pub fn jpeg_frame(
         data: Vec<u8>,
-        want_rgb: bool,
-        rows: usize,
-        keep_codes: bool,
-    ) -> Result<(Frame, usize, Option<String>), crate::IoError> {
+        request: LoadRequest,
+    ) -> Result<crate::DecodedFrame, crate::IoError> {
         let path = std::path::Path::new("fuzz.jpg");
-        crate::decode::decode_jpeg(path, data, want_rgb, rows, keep_codes)
+        crate::decode::decode_jpeg(path, data, request)
     }
 }

@@ -12,6 +12,7 @@
 //! `gt_focus_index.tiff` (disparity mapped linearly onto the slice index, extrapolated
 //! beyond the ends), `gt_sharp.png` (the centre view) and, written last, `bracket.json`.
 
+use dualbracket_core::source::LoadRequest;
 use std::fs;
 use std::path::{Path, PathBuf};
 
@@ -317,7 +318,8 @@ fn read_views(lf_dir: &Path, side: usize) -> Result<Vec<RgbImage>, IoError> {
         .par_iter()
         .map(|(_, n)| {
             let p = lf_dir.join(n);
-            decode_frame(&p, true)?
+            decode_frame(&p, LoadRequest::new(true))?
+                .frame
                 .rgb
                 .ok_or_else(|| IoError::decode(&p, "no colour returned"))
         })

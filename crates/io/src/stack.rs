@@ -19,9 +19,9 @@ use std::path::{Component, Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use dualbracket_core::image::Frame;
-use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 
-use crate::decode::{decode_frame_with, read_dimensions};
+use crate::decode::{decode_frame, read_dimensions};
 use crate::error::IoError;
 use crate::exif::{read_exif, ExifInfo};
 use crate::manifest::{FrameEntry, GroundTruth, Manifest};
@@ -120,51 +120,24 @@ impl Stack {
         resolve_inside(&self.dir, &canon, relative, &self.dir.join(MANIFEST_NAME))
     }
 
-    /// Decodes frame (k, a) and checks its size against the stack's.
+    /// Decodes frame (k, a) as `request` asks ([`crate::decode::decode_frame`]) and checks
+    /// its size against the stack's; damage it decoded despite is noted
+    /// ([`Stack::damaged_frames`]).
     pub fn load_frame(
         &self,
         focus_index: usize,
         aperture_index: usize,
-        want_rgb: bool,
-    ) -> Result<Frame, IoError> {
-        self.load_frame_rows(focus_index, aperture_index, want_rgb, usize::MAX)
-    }
-
-    /// [`Stack::load_frame`] of the frame's first `rows` rows at least
-    /// ([`crate::decode::decode_frame_rows`]: exactly those for a sequential JPEG, else the
-    /// whole frame).
-    pub fn load_frame_rows(
-        &self,
-        focus_index: usize,
-        aperture_index: usize,
-        want_rgb: bool,
-        rows: usize,
+        request: LoadRequest,
     ) -> Result<Frame, IoError> {
         let f = self.frame_entry(focus_index, aperture_index)?;
-        let (frame, full_height, corrupt) = decode_frame_with(&f.path, want_rgb, rows, false)?;
-        self.check_frame_size(&f.path, frame.size().0, full_height)?;
-        self.note_damage(focus_index, aperture_index, corrupt);
-        Ok(frame)
-    }
-
-    /// [`Stack::load_frame`] keeping the luma as its 8-bit codes where it has them
-    /// ([`crate::decode::decode_frame_coded`]).
-    pub fn load_frame_coded(
-        &self,
-        focus_index: usize,
-        aperture_index: usize,
-        want_rgb: bool,
-    ) -> Result<Frame, IoError> {
-        let f = self.frame_entry(focus_index, aperture_index)?;
-        let (frame, _, corrupt) = decode_frame_with(&f.path, want_rgb, usize::MAX, true)?;
-        let (w, h) = frame.size();
-        self.check_frame_size(&f.path, w, h)?;
-        self.note_damage(focus_index, aperture_index, corrupt);
-        Ok(frame)
+        let decoded = decode_frame(&f.path, request)?;
+        self.check_frame_size(&f.path, decoded.frame.size().0, decoded.height)?;
+        self.note_damage(focus_index, aperture_index, decoded.corrupt);
+        Ok(decoded.frame)
     }
 
     /// The frames loaded so far (by this stack or a clone of it) whose data is damaged but
-    /// decoded all the same ([`crate::decode::CheckedFrame::corrupt`]): each frame's file, as
+    /// decoded all the same ([`crate::decode::DecodedFrame::corrupt`]): each frame's file, as
     /// the manifest or the folder names it, and what was wrong, once per frame, in the order
     /// of [`Stack::frames`]. A frame that does not decode at all is an error of its load
     /// instead.
@@ -235,28 +208,9 @@ impl FrameSource for Stack {
         &self,
         focus_index: usize,
         aperture_index: usize,
-        want_rgb: bool,
+        request: LoadRequest,
     ) -> Result<Frame, SourceError> {
-        self.load_frame(focus_index, aperture_index, want_rgb)
-            .map_err(|e| Box::new(e) as SourceError)
-    }
-    fn load_rows(
-        &self,
-        focus_index: usize,
-        aperture_index: usize,
-        want_rgb: bool,
-        rows: usize,
-    ) -> Result<Frame, SourceError> {
-        self.load_frame_rows(focus_index, aperture_index, want_rgb, rows)
-            .map_err(|e| Box::new(e) as SourceError)
-    }
-    fn load_coded(
-        &self,
-        focus_index: usize,
-        aperture_index: usize,
-        want_rgb: bool,
-    ) -> Result<Frame, SourceError> {
-        self.load_frame_coded(focus_index, aperture_index, want_rgb)
+        self.load_frame(focus_index, aperture_index, request)
             .map_err(|e| Box::new(e) as SourceError)
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {

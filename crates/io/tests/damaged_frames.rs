@@ -1,12 +1,13 @@
 //! Frames that decode with errors: damage our JPEG decoder finds (corrupt entropy-coded data,
 //! a marker inside the scan, restart markers out of order, a scan cut short and padded) is
-//! reported on the frame ([`CheckedFrame::corrupt`]) and by the stack per file
+//! reported on the frame ([`DecodedFrame::corrupt`]) and by the stack per file
 //! ([`Stack::damaged_frames`]); a valid file never is, and decodes as before.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
 use dualbracket_core::image::RgbImage;
-use dualbracket_io::{decode_frame, decode_frame_checked, Stack};
+use dualbracket_io::{decode_frame, Stack};
 
 /// A simulator-like frame (smooth shading, texture, noise), written as the simulator writes
 /// its frames.
@@ -52,7 +53,7 @@ fn fifty_random_bytes_in_the_entropy_data_are_reported() {
     let p = dir.path().join("frame.jpg");
     sim_frame(&p, 360, 240, 7);
     let good = std::fs::read(&p).unwrap();
-    let clean = decode_frame_checked(&p, true).unwrap();
+    let clean = decode_frame(&p, LoadRequest::new(true)).unwrap();
     assert_eq!(clean.corrupt, None);
     let (start, end) = scan_data(&good);
     // The frame: 50 bytes overwritten in the middle of the scan.
@@ -60,7 +61,7 @@ fn fifty_random_bytes_in_the_entropy_data_are_reported() {
     overwrite(&mut d, (start + end) / 2, 50, 1);
     std::fs::write(&p, &d).unwrap();
     for rgb in [false, true] {
-        let c = decode_frame_checked(&p, rgb).unwrap();
+        let c = decode_frame(&p, LoadRequest::new(rgb)).unwrap();
         let what = c.corrupt.expect("the damage is reported");
         assert!(what.starts_with("decoded with errors: "), "{what}");
         assert_eq!(c.frame.size(), (360, 240));
@@ -72,7 +73,7 @@ fn fifty_random_bytes_in_the_entropy_data_are_reported() {
         let at = start + (k as usize * 7919) % (end - start - 50);
         overwrite(&mut d, at, 50, k + 2);
         std::fs::write(&p, &d).unwrap();
-        match decode_frame_checked(&p, k % 2 == 0) {
+        match decode_frame(&p, LoadRequest::new(k % 2 == 0)) {
             Ok(c) if c.corrupt.is_some() => reported += 1,
             Ok(_) => silent += 1,
             Err(_) => refused += 1,
@@ -102,12 +103,15 @@ fn a_restart_marker_out_of_order_and_a_marker_inside_the_scan_are_reported() {
         .collect();
     assert!(rst.len() > 3);
     std::fs::write(&p, &out).unwrap();
-    assert_eq!(decode_frame_checked(&p, false).unwrap().corrupt, None);
+    assert_eq!(
+        decode_frame(&p, LoadRequest::new(false)).unwrap().corrupt,
+        None
+    );
     // Two markers swapped.
     let mut d = out.clone();
     d.swap(rst[1] + 1, rst[2] + 1);
     std::fs::write(&p, &d).unwrap();
-    let c = decode_frame_checked(&p, false).unwrap();
+    let c = decode_frame(&p, LoadRequest::new(false)).unwrap();
     assert_eq!(
         c.corrupt.as_deref(),
         Some("decoded with errors: restart marker out of order")
@@ -117,7 +121,7 @@ fn a_restart_marker_out_of_order_and_a_marker_inside_the_scan_are_reported() {
     let mut d = out.clone();
     d[rst[1] + 1] = 0xFE;
     std::fs::write(&p, &d).unwrap();
-    match decode_frame_checked(&p, false) {
+    match decode_frame(&p, LoadRequest::new(false)) {
         Ok(c) => assert!(c.corrupt.is_some()),
         Err(e) => assert!(e.to_string().contains("frame.jpg"), "{e}"),
     }
@@ -134,14 +138,14 @@ fn a_scan_cut_short_and_padded_is_reported_and_one_without_its_end_still_refused
     let mut d = good[..end - 6].to_vec();
     d.extend_from_slice(&[0xFF, 0xD9]);
     std::fs::write(&p, &d).unwrap();
-    let c = decode_frame_checked(&p, true).unwrap();
+    let c = decode_frame(&p, LoadRequest::new(true)).unwrap();
     assert_eq!(
         c.corrupt.as_deref(),
         Some("decoded with errors: truncated scan")
     );
     // No end of image: an error, as before.
     std::fs::write(&p, &good[..end - 6]).unwrap();
-    assert!(decode_frame_checked(&p, true).is_err());
+    assert!(decode_frame(&p, LoadRequest::new(true)).is_err());
 }
 
 #[test]
@@ -159,9 +163,10 @@ fn a_stack_names_the_frames_that_decoded_with_errors() {
     assert!(stack.damaged_frames().is_empty(), "nothing loaded yet");
     let copy = stack.clone();
     for k in 0..stack.n_focus {
-        stack.load_frame(k, 0, false).unwrap();
+        stack.load_frame(k, 0, LoadRequest::new(false)).unwrap();
         // Loaded again (colour, codes): still once.
-        copy.load_frame_coded(k, 0, true).unwrap();
+        copy.load_frame(k, 0, LoadRequest::new(true).coded(true))
+            .unwrap();
     }
     let damaged = stack.damaged_frames();
     assert_eq!(damaged.len(), 1, "{damaged:?}");
@@ -192,7 +197,7 @@ fn valid_files_decode_without_a_warning() {
                     .unwrap();
                 std::fs::write(&p, &out).unwrap();
                 for rgb in [false, true] {
-                    let c = decode_frame_checked(&p, rgb)
+                    let c = decode_frame(&p, LoadRequest::new(rgb))
                         .unwrap_or_else(|e| panic!("{sampling:?} ri {restart} {w}x{h}: {e}"));
                     assert_eq!(c.corrupt, None, "{sampling:?} ri {restart} {w}x{h}");
                     checked += 1;
@@ -230,7 +235,7 @@ fn valid_files_decode_without_a_warning() {
             assert!(out.status.success(), "cjpeg {opts:?}");
             std::fs::write(&p, &out.stdout).unwrap();
             for rgb in [false, true] {
-                let c = decode_frame_checked(&p, rgb).unwrap();
+                let c = decode_frame(&p, LoadRequest::new(rgb)).unwrap();
                 assert_eq!(c.corrupt, None, "cjpeg {opts:?}");
                 checked += 1;
             }
@@ -260,11 +265,14 @@ fn valid_files_decode_without_a_warning() {
         files.sort();
         for f in &files {
             for rgb in [false, true] {
-                let c = decode_frame_checked(f, rgb).unwrap();
+                let c = decode_frame(f, LoadRequest::new(rgb)).unwrap();
                 assert_eq!(c.corrupt, None, "{}", f.display());
                 if !rgb {
                     // The same frame as decode_frame's.
-                    assert_eq!(c.frame.luma, decode_frame(f, false).unwrap().luma);
+                    assert_eq!(
+                        c.frame.luma,
+                        decode_frame(f, LoadRequest::new(false)).unwrap().frame.luma
+                    );
                 }
             }
             real += 1;
@@ -277,8 +285,12 @@ fn valid_files_decode_without_a_warning() {
             }
             if let Ok(stack) = Stack::open(stack_dir.path()) {
                 for k in 0..stack.n_focus {
-                    stack.load_frame_rows(k, 0, false, 16).unwrap();
-                    stack.load_frame_coded(k, 0, false).unwrap();
+                    stack
+                        .load_frame(k, 0, LoadRequest::new(false).first_rows(16))
+                        .unwrap();
+                    stack
+                        .load_frame(k, 0, LoadRequest::new(false).coded(true))
+                        .unwrap();
                 }
                 assert!(stack.damaged_frames().is_empty(), "{sub}");
             }

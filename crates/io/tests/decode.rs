@@ -1,15 +1,15 @@
 //! Decoders against files written by the crate's own writers (and the png/tiff encoders
 //! for layouts our writers do not produce), plus corrupt, truncated and foreign inputs.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::image::{Luma, Plane, RgbImage};
 use dualbracket_io::write::{
     write_bytes, write_jpeg_rgb8, write_png_gray16, write_png_gray8, write_png_rgb8, write_tiff_f32,
 };
 use dualbracket_io::{
-    decode_frame, decode_frame_coded, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32,
-    IoError,
+    decode_frame, read_dimensions, read_pfm, read_png_gray8, read_tiff_f32, IoError,
 };
 
 fn luma(r: u8, g: u8, b: u8) -> f32 {
@@ -68,9 +68,9 @@ fn png_gray8_round_trip() {
     let p = tmp.path().join("g8.png");
     let data: Vec<u8> = (0..12u8).map(|v| v * 20).collect();
     write_png_gray8(&p, 4, 3, &data).unwrap();
-    let f = decode_frame(&p, true).unwrap();
-    assert_eq!((f.luma.width, f.luma.height), (4, 3));
-    for (l, &v) in f.luma.data.iter().zip(&data) {
+    let f = decode_frame(&p, LoadRequest::new(true)).unwrap().frame;
+    assert_eq!((f.luma.plane().width, f.luma.plane().height), (4, 3));
+    for (l, &v) in f.luma.plane().data.iter().zip(&data) {
         assert_eq!(*l, v as f32 / 255.0);
     }
     let rgb = f.rgb.unwrap();
@@ -85,8 +85,8 @@ fn png_gray16_round_trip() {
     let p = tmp.path().join("g16.png");
     let data: Vec<u16> = vec![0, 1, 128, 129, 257, 32768, 65534, 65535];
     write_png_gray16(&p, 4, 2, &data).unwrap();
-    let f = decode_frame(&p, true).unwrap();
-    for (l, &v) in f.luma.data.iter().zip(&data) {
+    let f = decode_frame(&p, LoadRequest::new(true)).unwrap().frame;
+    for (l, &v) in f.luma.plane().data.iter().zip(&data) {
         assert_eq!(*l, v as f32 / 65535.0);
     }
     let rgb = f.rgb.unwrap();
@@ -109,13 +109,13 @@ fn png_rgb8_round_trip_and_luma() {
     let p = tmp.path().join("rgb.png");
     let img = smooth_rgb(17, 9);
     write_png_rgb8(&p, &img).unwrap();
-    let f = decode_frame(&p, true).unwrap();
+    let f = decode_frame(&p, LoadRequest::new(true)).unwrap().frame;
     assert_eq!(f.rgb.as_ref().unwrap(), &img);
-    for (i, l) in f.luma.data.iter().enumerate() {
+    for (i, l) in f.luma.plane().data.iter().enumerate() {
         let px = &img.data[3 * i..3 * i + 3];
         assert!((l - luma(px[0], px[1], px[2])).abs() < 1e-6);
     }
-    let g = decode_frame(&p, false).unwrap();
+    let g = decode_frame(&p, LoadRequest::new(false)).unwrap().frame;
     assert!(g.rgb.is_none());
     assert_eq!(g.luma, f.luma);
 }
@@ -136,9 +136,9 @@ fn png_other_layouts() {
         &bytes,
         None,
     );
-    let f = decode_frame(&p, true).unwrap();
+    let f = decode_frame(&p, LoadRequest::new(true)).unwrap().frame;
     let want = (0.299 * 65535.0 + 0.587 * 32768.0 + 0.114 * 1000.0) / 65535.0;
-    assert!((f.luma.data[0] - want).abs() < 1e-6);
+    assert!((f.luma.plane().data[0] - want).abs() < 1e-6);
     assert_eq!(f.rgb.unwrap().data, vec![255, 128, 4]);
     // Palette.
     let p = tmp.path().join("pal.png");
@@ -151,9 +151,9 @@ fn png_other_layouts() {
         &[1, 0],
         Some(vec![10, 20, 30, 200, 100, 50]),
     );
-    let f = decode_frame(&p, true).unwrap();
+    let f = decode_frame(&p, LoadRequest::new(true)).unwrap().frame;
     assert_eq!(f.rgb.unwrap().data, vec![200, 100, 50, 10, 20, 30]);
-    assert!((f.luma.data[1] - luma(10, 20, 30)).abs() < 1e-6);
+    assert!((f.luma.plane().data[1] - luma(10, 20, 30)).abs() < 1e-6);
     // Grey + alpha and RGBA: alpha ignored.
     let p = tmp.path().join("ga.png");
     png_raw(
@@ -166,7 +166,12 @@ fn png_other_layouts() {
         None,
     );
     assert_eq!(
-        decode_frame(&p, false).unwrap().luma.data,
+        decode_frame(&p, LoadRequest::new(false))
+            .unwrap()
+            .frame
+            .luma
+            .plane()
+            .data,
         vec![99.0 / 255.0]
     );
     let p = tmp.path().join("rgba.png");
@@ -180,7 +185,12 @@ fn png_other_layouts() {
         None,
     );
     assert_eq!(
-        decode_frame(&p, true).unwrap().rgb.unwrap().data,
+        decode_frame(&p, LoadRequest::new(true))
+            .unwrap()
+            .frame
+            .rgb
+            .unwrap()
+            .data,
         vec![1, 2, 3]
     );
     // 1-bit grey is expanded.
@@ -194,9 +204,9 @@ fn png_other_layouts() {
         &[0b1010_0000],
         None,
     );
-    let f = decode_frame(&p, false).unwrap();
-    assert_eq!(f.luma.data[0], 1.0);
-    assert_eq!(f.luma.data[1], 0.0);
+    let f = decode_frame(&p, LoadRequest::new(false)).unwrap().frame;
+    assert_eq!(f.luma.plane().data[0], 1.0);
+    assert_eq!(f.luma.plane().data[1], 0.0);
 }
 
 #[test]
@@ -210,8 +220,8 @@ fn tiff_round_trips() {
     for (a, b) in back.data.iter().zip(&plane.data) {
         assert!(a == b || (a.is_nan() && b.is_nan()));
     }
-    let f = decode_frame(&p, true).unwrap();
-    assert_eq!(f.luma.data[2], 2.25);
+    let f = decode_frame(&p, LoadRequest::new(true)).unwrap().frame;
+    assert_eq!(f.luma.plane().data[2], 2.25);
     assert_eq!(f.rgb.unwrap().pixel(2, 0), [255, 255, 255]);
     assert_eq!(read_dimensions(&p).unwrap(), (3, 2));
 
@@ -224,7 +234,7 @@ fn tiff_round_trips() {
         let mut enc = TiffEncoder::new(&mut f).unwrap();
         enc.write_image::<colortype::RGB8>(5, 4, &img.data).unwrap();
     }
-    let f = decode_frame(&p8, true).unwrap();
+    let f = decode_frame(&p8, LoadRequest::new(true)).unwrap().frame;
     assert_eq!(f.rgb.unwrap(), img);
     let p16 = tmp.path().join("g16.tif");
     {
@@ -233,7 +243,15 @@ fn tiff_round_trips() {
         enc.write_image::<colortype::Gray16>(2, 1, &[0u16, 65535])
             .unwrap();
     }
-    assert_eq!(decode_frame(&p16, false).unwrap().luma.data, vec![0.0, 1.0]);
+    assert_eq!(
+        decode_frame(&p16, LoadRequest::new(false))
+            .unwrap()
+            .frame
+            .luma
+            .plane()
+            .data,
+        vec![0.0, 1.0]
+    );
     // An integer TIFF is not a float map.
     assert!(matches!(
         read_tiff_f32(&p16),
@@ -248,7 +266,7 @@ fn jpeg_round_trip_within_tolerance() {
     let img = smooth_rgb(64, 48);
     write_jpeg_rgb8(&p, &img, 95).unwrap();
     assert_eq!(read_dimensions(&p).unwrap(), (64, 48));
-    let f = decode_frame(&p, true).unwrap();
+    let f = decode_frame(&p, LoadRequest::new(true)).unwrap().frame;
     let rgb = f.rgb.unwrap();
     let mad: f64 = rgb
         .data
@@ -260,13 +278,13 @@ fn jpeg_round_trip_within_tolerance() {
     assert!(mad < 3.0, "JPEG MAD {mad}");
     // Both paths take the file's Y as the luma: the same values with or without colour,
     // and within rounding of the BT.601 luma of the decoded colour.
-    let y = decode_frame(&p, false).unwrap();
+    let y = decode_frame(&p, LoadRequest::new(false)).unwrap().frame;
     assert!(y.rgb.is_none());
-    assert_eq!(y.luma.data, f.luma.data);
+    assert_eq!(y.luma.plane().data, f.luma.plane().data);
     let d: f64 = rgb
         .data
         .chunks_exact(3)
-        .zip(&f.luma.data)
+        .zip(&f.luma.plane().data)
         .map(|(c, &l)| {
             let l601 = (0.299 * c[0] as f64 + 0.587 * c[1] as f64 + 0.114 * c[2] as f64) / 255.0;
             (l601 - l as f64).abs()
@@ -297,27 +315,38 @@ fn coded_frames_carry_the_luma_of_the_plain_decode() {
     write_png_rgb8(&png, &smooth_rgb(31, 17)).unwrap();
     for path in [&colour, &grey] {
         for want_rgb in [true, false] {
-            let plain = decode_frame(path, want_rgb).unwrap();
-            let mut coded = decode_frame_coded(path, want_rgb).unwrap();
-            assert_eq!(coded.size(), (plain.luma.width, plain.luma.height));
+            let plain = decode_frame(path, LoadRequest::new(want_rgb))
+                .unwrap()
+                .frame;
+            let mut coded = decode_frame(path, LoadRequest::new(want_rgb).coded(true))
+                .unwrap()
+                .frame;
+            assert_eq!(coded.size(), plain.size());
             assert_eq!(coded.luma_mean, plain.luma_mean, "{path:?} {want_rgb}");
             assert_eq!(
                 coded.rgb.as_ref().map(|c| &c.data),
                 plain.rgb.as_ref().map(|c| &c.data)
             );
             // Both decodes of a YCbCr JPEG have the Y codes.
-            assert!(coded.codes.is_some(), "{path:?} {want_rgb}");
-            coded.ensure_plane(1.0);
+            assert!(matches!(coded.luma, Luma::Codes(_)), "{path:?} {want_rgb}");
             let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&coded.luma), bits(&plain.luma), "{path:?} {want_rgb}");
-            assert!(coded.codes.is_none());
+            let plane = bits(coded.luma.make_plane());
+            assert_eq!(plane, bits(&plain.luma.plane()), "{path:?} {want_rgb}");
+            assert!(matches!(coded.luma, Luma::Plane(_)));
         }
     }
-    let coded = decode_frame_coded(&png, false).unwrap();
-    assert!(coded.codes.is_none());
+    let coded = decode_frame(&png, LoadRequest::new(false).coded(true))
+        .unwrap()
+        .frame;
+    assert!(matches!(coded.luma, Luma::Plane(_)));
     assert_eq!(
-        coded.luma.data,
-        decode_frame(&png, false).unwrap().luma.data
+        coded.luma.plane().data,
+        decode_frame(&png, LoadRequest::new(false))
+            .unwrap()
+            .frame
+            .luma
+            .plane()
+            .data
     );
 }
 
@@ -333,7 +362,7 @@ fn recycled_buffers_leave_no_trace_in_a_decoded_frame() {
     write_jpeg_rgb8(&p, &smooth_rgb(w, h), 90).unwrap();
     for want_rgb in [true, false] {
         buffers::clear();
-        let fresh = decode_frame(&p, want_rgb).unwrap();
+        let fresh = decode_frame(&p, LoadRequest::new(want_rgb)).unwrap().frame;
         // (A luma-only decode hands its decoder buffer back.)
         buffers::clear();
         // Garbage of exactly the lengths the decoder (its grey or luma, and its colour)
@@ -344,7 +373,7 @@ fn recycled_buffers_leave_no_trace_in_a_decoded_frame() {
         }
         buffers::give_f32(vec![f32::NAN; w * h]);
         assert_eq!(buffers::held(), (1, 1 + want_rgb as usize));
-        let recycled = decode_frame(&p, want_rgb).unwrap();
+        let recycled = decode_frame(&p, LoadRequest::new(want_rgb)).unwrap().frame;
         assert_eq!(buffers::held().0, 0, "the luma took the pooled buffer");
         // The decoder took them, and handed its grey or luma back once converted.
         assert_eq!(
@@ -355,7 +384,7 @@ fn recycled_buffers_leave_no_trace_in_a_decoded_frame() {
         if want_rgb {
             assert_eq!(recycled.rgb.unwrap().data, fresh.rgb.unwrap().data);
         }
-        assert_eq!(recycled.luma.data, fresh.luma.data);
+        assert_eq!(recycled.luma.plane().data, fresh.luma.plane().data);
     }
     buffers::clear();
 }
@@ -375,13 +404,13 @@ fn truncated_files_are_decode_errors() {
         for frac in [0.5, 0.9] {
             let cut = tmp.path().join(name);
             write_bytes(&cut, &bytes[..(bytes.len() as f64 * frac) as usize]).unwrap();
-            let e = decode_frame(&cut, true).unwrap_err();
+            let e = decode_frame(&cut, LoadRequest::new(true)).unwrap_err();
             check_err(e, name, is_decode);
         }
         // Header only: dimensions may still be readable, pixels are not.
         let cut = tmp.path().join(name);
         write_bytes(&cut, &bytes[..40.min(bytes.len())]).unwrap();
-        assert!(decode_frame(&cut, false).is_err());
+        assert!(decode_frame(&cut, LoadRequest::new(false)).is_err());
     }
 }
 
@@ -390,20 +419,32 @@ fn foreign_and_empty_files() {
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path().join("notes.jpg");
     std::fs::write(&t, "this is a text file, not a JPEG\n").unwrap();
-    check_err(decode_frame(&t, false).unwrap_err(), "notes.jpg", is_decode);
+    check_err(
+        decode_frame(&t, LoadRequest::new(false)).unwrap_err(),
+        "notes.jpg",
+        is_decode,
+    );
     check_err(read_dimensions(&t).unwrap_err(), "notes.jpg", is_decode);
     let e = tmp.path().join("empty.png");
     std::fs::write(&e, "").unwrap();
-    check_err(decode_frame(&e, false).unwrap_err(), "empty.png", is_decode);
+    check_err(
+        decode_frame(&e, LoadRequest::new(false)).unwrap_err(),
+        "empty.png",
+        is_decode,
+    );
     let b = tmp.path().join("pic.png");
     std::fs::write(&b, b"BM\x36\0\0\0\0\0\0\0\x36\0\0\0").unwrap();
-    check_err(decode_frame(&b, false).unwrap_err(), "pic.png", |e| {
-        matches!(e, IoError::Unsupported { .. })
-    });
+    check_err(
+        decode_frame(&b, LoadRequest::new(false)).unwrap_err(),
+        "pic.png",
+        |e| matches!(e, IoError::Unsupported { .. }),
+    );
     let m = tmp.path().join("missing.png");
-    check_err(decode_frame(&m, false).unwrap_err(), "missing.png", |e| {
-        matches!(e, IoError::Io { .. })
-    });
+    check_err(
+        decode_frame(&m, LoadRequest::new(false)).unwrap_err(),
+        "missing.png",
+        |e| matches!(e, IoError::Io { .. }),
+    );
 }
 
 #[test]
@@ -418,9 +459,11 @@ fn huge_declared_dimensions_are_refused_before_allocating() {
         drop(w);
     }
     std::fs::write(&p, &out).unwrap();
-    check_err(decode_frame(&p, false).unwrap_err(), "huge.png", |e| {
-        matches!(e, IoError::Limits { .. })
-    });
+    check_err(
+        decode_frame(&p, LoadRequest::new(false)).unwrap_err(),
+        "huge.png",
+        |e| matches!(e, IoError::Limits { .. }),
+    );
     // A JPEG whose frame header claims 0 × 0.
     let j = tmp.path().join("zero.jpg");
     std::fs::write(
@@ -429,7 +472,7 @@ fn huge_declared_dimensions_are_refused_before_allocating() {
     )
     .unwrap();
     assert!(read_dimensions(&j).is_err());
-    assert!(decode_frame(&j, false).is_err());
+    assert!(decode_frame(&j, LoadRequest::new(false)).is_err());
 }
 
 fn pfm_bytes(w: usize, h: usize, scale: &str, rows_bottom_up: &[f32], little: bool) -> Vec<u8> {

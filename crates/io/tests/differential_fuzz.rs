@@ -35,8 +35,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use dualbracket_core::source::LoadRequest;
 use dualbracket_io::decode::MAX_PIXELS;
 use dualbracket_io::fuzzing::{jpeg_frame, ours};
+use dualbracket_io::DecodedFrame;
 use zune_jpeg::zune_core::colorspace::ColorSpace;
 use zune_jpeg::zune_core::options::DecoderOptions;
 
@@ -932,7 +934,12 @@ fn check_jpeg(data: &[u8], whole: bool, variant: u64, stats: &Stats) -> Result<(
     } else {
         usize::MAX
     };
-    let (r, mem) = measured(|| quietly(|| jpeg_frame(data.to_vec(), want_rgb, rows, keep_codes)));
+    let request = LoadRequest {
+        rgb: want_rgb,
+        codes: keep_codes,
+        rows: (rows != usize::MAX).then_some(rows),
+    };
+    let (r, mem) = measured(|| quietly(|| jpeg_frame(data.to_vec(), request)));
     // A JPEG holds at most 512 pixels a byte (a bit a block; decode.rs refuses a file that
     // declares more), so memory stays in proportion to the file: its RGB (3 bytes a pixel)
     // and the decoder's copies.
@@ -948,7 +955,11 @@ fn check_jpeg(data: &[u8], whole: bool, variant: u64, stats: &Stats) -> Result<(
     }
     match r {
         Err(()) => return Err(Finding::new("panic in the frame decode", "")),
-        Ok(Ok((frame, full_h, corrupt))) => {
+        Ok(Ok(DecodedFrame {
+            frame,
+            height: full_h,
+            corrupt,
+        })) => {
             let (fw, fh) = frame.size();
             if fw * fh == 0 || fh > full_h {
                 return Err(Finding::new(
@@ -1769,7 +1780,7 @@ fn check_file(dir: &Path, kind: FileKind, data: &[u8], stats: &Stats) -> Result<
                 names_file(e)?;
             }
             for want_rgb in [false, true] {
-                match dualbracket_io::decode_frame_checked(&path, want_rgb) {
+                match dualbracket_io::decode_frame(&path, LoadRequest::new(want_rgb)) {
                     Ok(c) => {
                         Stats::add(&stats.frames_ok);
                         let size = c.frame.size();

@@ -3,6 +3,7 @@
 //! JSON into the manifest parser and Stack::open.
 
 use dualbracket_core::image::RgbImage;
+use dualbracket_core::source::LoadRequest;
 use dualbracket_io::stack::parse_manifest;
 use dualbracket_io::write::{write_jpeg_rgb8, write_png_rgb8, write_tiff_f32};
 use dualbracket_io::{decode_frame, read_dimensions, read_exif, read_pfm, Stack};
@@ -12,8 +13,8 @@ fn decode_all(bytes: &[u8]) {
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path().join("x.jpg");
     std::fs::write(&p, bytes).unwrap();
-    let _ = decode_frame(&p, false);
-    let _ = decode_frame(&p, true);
+    let _ = decode_frame(&p, LoadRequest::new(false));
+    let _ = decode_frame(&p, LoadRequest::new(true));
     let _ = read_dimensions(&p);
     let _ = read_exif(&p);
     let _ = read_pfm(&p);

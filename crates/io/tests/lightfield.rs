@@ -2,6 +2,7 @@
 //! that disparity must reproduce the centre view), and on the HCI "antinous" scene (sign
 //! convention, whole conversion, and re-opening the result as a Stack).
 
+use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 
 use dualbracket_core::image::RgbImage;
@@ -108,9 +109,15 @@ fn synthetic_light_field_to_stack() {
     let gt = s.ground_truth.clone().unwrap();
     assert_eq!(gt.slice_disparity.unwrap().len(), 5);
     // Slice 0 is at disparity 1: sharp, equal to the centre view.
-    let f0 = s.load_frame(0, 0, true).unwrap().rgb.unwrap();
+    let f0 = s
+        .load_frame(0, 0, LoadRequest::new(true))
+        .unwrap()
+        .rgb
+        .unwrap();
     assert!(interior_mad(&f0, &views[40], 5) < 0.6);
-    let sharp = decode_frame(&s.resolve("gt_sharp.png").unwrap(), true).unwrap();
+    let sharp = decode_frame(&s.resolve("gt_sharp.png").unwrap(), LoadRequest::new(true))
+        .unwrap()
+        .frame;
     assert_eq!(sharp.rgb.unwrap(), views[40]);
 }
 
@@ -148,10 +155,14 @@ fn hci_refocus_sign() {
     let Some(dir) = hci_dir() else { return };
     let views: Vec<RgbImage> = (0..81)
         .map(|v| {
-            decode_frame(&dir.join(view_file_name(v / 9, v % 9, 9)), true)
-                .unwrap()
-                .rgb
-                .unwrap()
+            decode_frame(
+                &dir.join(view_file_name(v / 9, v % 9, 9)),
+                LoadRequest::new(true),
+            )
+            .unwrap()
+            .frame
+            .rgb
+            .unwrap()
         })
         .collect();
     let gt = read_pfm(&dir.join("gt_disp_lowres.pfm")).unwrap();

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use dualbracket_core::source::FrameSource;
+use dualbracket_core::source::{FrameSource, LoadRequest};
 use dualbracket_io::{read_exif, read_pfm, Stack, StackOrigin};
 
 fn data_dir(name: &str) -> Option<PathBuf> {
@@ -38,8 +38,8 @@ fn focus_stack_pcb() {
     };
     assert_eq!(s.frame(0, 0).unwrap().entry.file, "pcb_000.JPG");
     assert_eq!(s.frame(9, 0).unwrap().entry.file, "pcb_009.JPG");
-    let f = s.load(3, 0, false).unwrap();
-    assert_eq!((f.luma.width, f.luma.height), (2048, 1536));
+    let f = s.load(3, 0, LoadRequest::new(false)).unwrap();
+    assert_eq!((f.luma.plane().width, f.luma.plane().height), (2048, 1536));
     assert!(f.rgb.is_none());
     let m = f.luma.mean();
     assert!(m > 0.02 && m < 0.98, "mean luma {m}");
@@ -63,7 +63,7 @@ fn phone_balls_sidecar_not_taken_as_metres() {
         .any(|a| a.contains("far → near") && a.contains("reversed")));
     assert_eq!(s.frame(0, 0).unwrap().entry.file, "09.jpg");
     assert_eq!(s.frame(9, 0).unwrap().entry.file, "00.jpg");
-    let f = s.load(9, 0, true).unwrap();
+    let f = s.load(9, 0, LoadRequest::new(true)).unwrap();
     let rgb = f.rgb.unwrap();
     assert_eq!((rgb.width, rgb.height), (1280, 720));
 }
@@ -94,8 +94,8 @@ fn vdff_sim256_ignores_result_image() {
         .assumptions
         .iter()
         .any(|a| a.contains("vdff_result_sim.png")));
-    let f = s.load(0, 0, false).unwrap();
-    assert_eq!(f.luma.len(), 256 * 256);
+    let f = s.load(0, 0, LoadRequest::new(false)).unwrap();
+    assert_eq!(f.luma.plane().len(), 256 * 256);
 }
 
 #[test]

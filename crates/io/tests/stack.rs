@@ -2,6 +2,7 @@
 //! manifest and folder (each must give the right IoError variant naming the file), and
 //! the no-manifest fallback including a Canon-style dual bracketing read from EXIF.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
 use dualbracket_core::image::RgbImage;
@@ -80,9 +81,9 @@ fn valid_manifest() {
     assert!((d[2] - 0.5).abs() < 1e-12);
     assert_eq!(s.f_numbers(), Some(vec![2.8, 5.6]));
     assert_eq!(s.frame(2, 1).unwrap().entry.file, "f02_a01.png");
-    let f = s.load(2, 1, true).unwrap();
+    let f = s.load(2, 1, LoadRequest::new(true)).unwrap();
     assert_eq!(f.rgb.unwrap(), img(8, 6, 5));
-    assert!(s.load(3, 0, false).is_err());
+    assert!(s.load(3, 0, LoadRequest::new(false)).is_err());
     assert!(s.assumptions.is_empty(), "{:?}", s.assumptions);
 }
 
@@ -467,7 +468,12 @@ fn canon_exif_fields_are_read() {
     assert_eq!(e.focus_distance_m(), Some(1.23));
     // And the image still decodes.
     assert_eq!(
-        dualbracket_io::decode_frame(&p, false).unwrap().luma.width,
+        dualbracket_io::decode_frame(&p, LoadRequest::new(false))
+            .unwrap()
+            .frame
+            .luma
+            .plane()
+            .width,
         16
     );
 }
@@ -497,5 +503,5 @@ fn fallback_dual_bracketing_from_canon_exif() {
     assert_eq!(s.frame(2, 1).unwrap().entry.file, "IMG_0005.JPG");
     assert_eq!(s.focal_length_mm, Some(18.0));
     assert!(s.assumptions.iter().any(|a| a.contains("Canon maker note")));
-    assert!(s.load(1, 1, false).is_ok());
+    assert!(s.load(1, 1, LoadRequest::new(false)).is_ok());
 }

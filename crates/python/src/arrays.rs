@@ -11,7 +11,7 @@
 use std::path::PathBuf;
 
 use dualbracket_core::image::Frame;
-use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 use dualbracket_io::{frame_from_samples, Samples};
 
 /// One frame's pixels, row-major and interleaved (`channels` per pixel).
@@ -258,7 +258,7 @@ impl FrameSource for ArraySource<'_> {
     fn n_apertures(&self) -> usize {
         self.n_apertures
     }
-    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
         let i = self.position(k, a);
         let f = &self.frames[i];
         // A copy per load, as a decoder makes a buffer per file: the conversion owns it.
@@ -268,7 +268,7 @@ impl FrameSource for ArraySource<'_> {
             Pixels::F32(p) => Samples::F32(p.to_vec()),
         };
         let name = PathBuf::from(format!("frames[{i}]"));
-        frame_from_samples(&name, f.width, f.height, f.channels, samples, want_rgb)
+        frame_from_samples(&name, f.width, f.height, f.channels, samples, request.rgb)
             .map_err(|e| Box::new(e) as SourceError)
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
@@ -316,7 +316,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!((src.n_focus(), src.n_apertures()), (2, 1));
-        let f = src.load(0, 0, true).unwrap();
+        let f = src.load(0, 0, LoadRequest::new(true)).unwrap();
         let want = dualbracket_io::frame_from_samples(
             std::path::Path::new("x"),
             2,
@@ -326,10 +326,13 @@ mod tests {
             true,
         )
         .unwrap();
-        assert_eq!(f.luma.data, want.luma.data);
+        assert_eq!(f.luma.plane().data, want.luma.plane().data);
         assert_eq!(f.rgb.unwrap().data, rgb);
-        let g = src.load(1, 0, true).unwrap();
-        assert_eq!(g.luma.data, [0.0, 1.0, 257.0 / 65535.0, 32768.0 / 65535.0]);
+        let g = src.load(1, 0, LoadRequest::new(true)).unwrap();
+        assert_eq!(
+            g.luma.plane().data,
+            [0.0, 1.0, 257.0 / 65535.0, 32768.0 / 65535.0]
+        );
         // 16-bit colour rounds to 8 bits as the PNG reader does: (s + 128) / 257.
         assert_eq!(g.rgb.unwrap().data[6..9], [1, 1, 1]);
     }

@@ -2,6 +2,7 @@
 //! of each image given (JPEG, PNG): `cargo run --release -p dualbracket-sim --example
 //! image_stats -- IMAGE...`.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
 fn main() {
@@ -12,9 +13,9 @@ fn main() {
     }
     let mut failed = false;
     for p in &paths {
-        match dualbracket_io::decode::decode_frame(Path::new(p), true) {
-            Ok(frame) => {
-                let rgb = frame.rgb.expect("decoded with colour");
+        match dualbracket_io::decode::decode_frame(Path::new(p), LoadRequest::new(true)) {
+            Ok(decoded) => {
+                let rgb = decoded.frame.rgb.expect("decoded with colour");
                 let s = dualbracket_sim::rgb_image_stats(&rgb);
                 println!(
                     "{p}: {}x{} noise sigma {:.3}/255 (luma {:.3}), high-frequency share {:.4} ({} flat blocks)",

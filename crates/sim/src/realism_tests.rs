@@ -1,6 +1,7 @@
 //! Tests of the camera-realism features: texture families, the fine scene, demosaiced noise
 //! and the image statistics that measure them.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 
 use dualbracket_core::image::RgbImage;
@@ -337,8 +338,9 @@ fn print_realism_statistics() {
             let mut img = flat_grey(&config).render_frame(0, 0);
             if let Some(q) = q {
                 dualbracket_io::write::write_jpeg_rgb8(&tmp, &img, q).unwrap();
-                img = dualbracket_io::decode::decode_frame(&tmp, true)
+                img = dualbracket_io::decode::decode_frame(&tmp, LoadRequest::new(true))
                     .unwrap()
+                    .frame
                     .rgb
                     .unwrap();
             }

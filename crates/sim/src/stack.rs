@@ -5,6 +5,7 @@
 //! (8-bit mask, 255 = low texture) — and `bracket.json` (docs/design.md#manifest), written last and
 //! atomically so that a partial stack never has a manifest naming a missing frame.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -213,7 +214,8 @@ pub fn apply_camera_to_stack(
         .enumerate()
         .map(|(i, f)| -> Result<(String, String), SimError> {
             let path = dir.join(&f.file);
-            let rgb = dualbracket_io::decode::decode_frame(&path, true)?
+            let rgb = dualbracket_io::decode::decode_frame(&path, LoadRequest::new(true))?
+                .frame
                 .rgb
                 .ok_or_else(|| dualbracket_io::IoError::decode(&path, "no colour returned"))?;
             let lin = LinearImage {

@@ -1,6 +1,7 @@
 //! Tests against known answers: the thin-lens PSF, focus selection, seams, occlusion,
 //! breathing, determinism and the files of a written stack.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 
 use dualbracket_core::optics;
@@ -741,11 +742,16 @@ fn written_jpeg_decodes_back_to_the_render() {
     let p = PreparedScene::new(&config).unwrap();
     for (k, a) in [(0, 0), (2, 1), (3, 0)] {
         let path = dir.join(crate::stack::frame_file_name(k, a, false));
-        let frame = dualbracket_io::decode::decode_frame(&path, true).unwrap();
+        let frame = dualbracket_io::decode::decode_frame(&path, LoadRequest::new(true))
+            .unwrap()
+            .frame;
         let want = p.render_frame(k, a);
         let rgb = frame.rgb.as_ref().expect("asked for RGB");
         assert_eq!((rgb.width, rgb.height), (96, 64));
-        assert_eq!((frame.luma.width, frame.luma.height), (96, 64));
+        assert_eq!(
+            (frame.luma.plane().width, frame.luma.plane().height),
+            (96, 64)
+        );
         let n = want.data.len() as f64;
         let mae = rgb
             .data
@@ -764,7 +770,7 @@ fn written_jpeg_decodes_back_to_the_render() {
             .map(|i| {
                 let c = &want.data[3 * i..3 * i + 3];
                 let y = (0.299 * c[0] as f64 + 0.587 * c[1] as f64 + 0.114 * c[2] as f64) / 255.0;
-                (frame.luma.data[i] as f64 - y).abs()
+                (frame.luma.plane().data[i] as f64 - y).abs()
             })
             .sum::<f64>()
             / (96.0 * 64.0);

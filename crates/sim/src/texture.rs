@@ -18,6 +18,7 @@
 //! Photographs are decoded as 8-bit RGB and taken as v = code / 255, the simulator's
 //! colour convention (it is not gamma-aware: `Scene::reference_sharp` writes v·255 back).
 
+use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -120,7 +121,7 @@ impl std::fmt::Debug for PhotoTexture {
 impl PhotoTexture {
     /// Decodes a JPEG or PNG; an error names the file.
     pub fn load(path: &Path) -> Result<PhotoTexture, SimError> {
-        let frame = dualbracket_io::decode::decode_frame(path, true)?;
+        let frame = dualbracket_io::decode::decode_frame(path, LoadRequest::new(true))?.frame;
         let rgb = frame.rgb.ok_or_else(|| {
             SimError::Config(format!(
                 "texture {}: no colour image decoded",

@@ -9,8 +9,7 @@ use rayon::prelude::*;
 use crate::align::{Resampler, Similarity};
 use crate::buffers;
 use crate::image::{Frame, Plane, RgbImage};
-use crate::luminance::scale_in_place;
-use crate::source::FrameSource;
+use crate::source::{FrameSource, LoadRequest};
 use crate::textureless::{
     apply as apply_edges, colour_response, frame_rows_read, grey_response, wide_apertures, Band,
     EdgeParams, EdgeReport,
@@ -71,9 +70,10 @@ impl StepResponses {
 }
 
 /// A frame's colour response as [`region_edges`] sums it: of its colour at its exposure
-/// factor `gain`, or (a source without colour) of its luma, already scaled by that factor.
+/// factor `gain`, or (a source without colour) of its luma, already scaled by that factor
+/// (made a plane where it is held as codes).
 pub(super) fn edge_response(
-    fr: &Frame,
+    fr: &mut Frame,
     height: usize,
     gain: f32,
     factor: usize,
@@ -81,7 +81,7 @@ pub(super) fn edge_response(
 ) -> Plane {
     match &fr.rgb {
         Some(rgb) => colour_response(rgb, height, gain, factor, rows),
-        None => grey_response(&fr.luma, height, 1.0, factor, rows),
+        None => grey_response(fr.luma.make_plane(), height, 1.0, factor, rows),
     }
 }
 
@@ -186,15 +186,21 @@ pub(super) fn region_edges(
                     // there).
                     let need = frame_rows_read(h, grid.factor, &source_rows[k]);
                     let mut fr = source
-                        .load_rows(k, a, true, need)
+                        .load(k, a, LoadRequest::new(true).first_rows(need))
                         .map_err(PipelineError::Source)?;
                     check_rows(&fr, k, a, (w, h), need)?;
                     let gain = exposure_factors[k * m + a];
                     if fr.rgb.is_none() {
                         // As the focus pass sees it.
-                        scale_in_place(&mut fr.luma.data, gain);
+                        fr.luma.scale(gain);
                     }
-                    Ok(edge_response(&fr, h, gain, grid.factor, &source_rows[k]))
+                    Ok(edge_response(
+                        &mut fr,
+                        h,
+                        gain,
+                        grid.factor,
+                        &source_rows[k],
+                    ))
                 },
                 |i, response| {
                     let (k, a) = frames[i];

@@ -2,8 +2,8 @@
 //! consumed strictly in focus order, each frame's luma normalised to the reference's mean.
 
 use crate::image::Frame;
-use crate::luminance::{mean_luma, normalisation_factor, scale_in_place};
-use crate::source::FrameSource;
+use crate::luminance::normalisation_factor;
+use crate::source::{FrameSource, LoadRequest};
 
 use super::{check_size, DepthParams, PipelineError, Progress};
 
@@ -11,9 +11,10 @@ use super::{check_size, DepthParams, PipelineError, Progress};
 /// (0, 0) first (its mean luma normalises the others), then the rest measured in parallel by
 /// `map` and handed to `consume` strictly in order ([`crate::stream::for_each_ordered`]),
 /// with at most `frames_in_flight` frames measured but not yet consumed ([`in_flight`]).
-/// With `coded`, frames are loaded by [`FrameSource::load_coded`] and their codes left
-/// unscaled: `map` gets the factor they are to be scaled by. Returns the per-frame
-/// normalisation factors.
+/// With `coded`, frames are loaded with their luma as codes where the source has them
+/// ([`Luma::Codes`](crate::image::Luma::Codes)). `map` gets each frame's luma scaled
+/// ([`Luma::scale`](crate::image::Luma::scale)) and the factor it was scaled by. Returns the
+/// per-frame normalisation factors.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn stream_frames<T: Send>(
     source: &dyn FrameSource,
@@ -30,27 +31,20 @@ pub(crate) fn stream_frames<T: Send>(
     let mut factors = vec![1f32; n * m];
     let normalise = |mut fr: Frame, reference_mean: Option<f64>| -> (Frame, f32, f64) {
         // The decoder's sum where it kept one (the plane is scaled next: it would be stale).
-        let mean = fr.luma_mean.take().unwrap_or_else(|| match &fr.codes {
-            Some(c) => c.mean(),
-            None => mean_luma(&fr.luma.data),
-        });
+        let mean = fr.luma_mean.take().unwrap_or_else(|| fr.luma.mean());
         let factor = match (params.normalise_luminance, reference_mean) {
             (true, Some(r)) => normalisation_factor(r, mean),
             _ => 1.0,
         };
-        // Codes stay as they are: their consumer scales the luma by the factor `map` is given.
-        if fr.codes.is_none() {
-            scale_in_place(&mut fr.luma.data, factor);
-        }
+        // A plane is scaled in place; codes take the factor as their scale, applied as
+        // their consumer converts them.
+        fr.luma.scale(factor);
         (fr, factor, mean)
     };
     let load = |k: usize, a: usize| {
-        if coded {
-            source.load_coded(k, a, want_rgb(k, a))
-        } else {
-            source.load(k, a, want_rgb(k, a))
-        }
-        .map_err(PipelineError::Source)
+        source
+            .load(k, a, LoadRequest::new(want_rgb(k, a)).coded(coded))
+            .map_err(PipelineError::Source)
     };
     let order = frame_order(n, m, narrowest_first);
     let order = &order[1..];

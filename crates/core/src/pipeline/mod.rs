@@ -211,7 +211,8 @@ pub(crate) fn check_size(
 }
 
 /// [`check_size`] for a frame of which only the first `rows` rows were asked for
-/// ([`FrameSource::load_rows`]): as wide as the others, and `rows` to `h` rows high.
+/// ([`LoadRequest::rows`](crate::source::LoadRequest::rows)): as wide as the others, and
+/// `rows` to `h` rows high.
 pub(crate) fn check_rows(
     fr: &Frame,
     k: usize,

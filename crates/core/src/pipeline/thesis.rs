@@ -13,7 +13,7 @@ use crate::image::{Plane, RgbImage};
 use crate::inspect::FocusSamples;
 use crate::luminance::scale_in_place;
 use crate::peak::PeakTracker;
-use crate::source::FrameSource;
+use crate::source::{FrameSource, LoadRequest};
 
 use super::frames::stream_frames;
 use super::regularise::{regularise, Fill};
@@ -42,7 +42,7 @@ pub(crate) fn thesis_pipeline(
         &|_, _| false,
         false,
         progress,
-        |_, _, fr, _| thesis_focus_measure(&fr.luma, &params.focus),
+        |_, _, mut fr, _| thesis_focus_measure(fr.luma.make_plane(), &params.focus),
         |k, a, f| {
             samples.record(k, a, &f);
             trackers[a].update_parallel(&f);
@@ -100,10 +100,12 @@ pub(crate) fn thesis_pipeline(
         let frames: Vec<Result<(Plane, RgbImage), PipelineError>> = (0..m)
             .into_par_iter()
             .map(|a| {
-                let fr = source.load(k, a, true).map_err(PipelineError::Source)?;
+                let fr = source
+                    .load(k, a, LoadRequest::new(true))
+                    .map_err(PipelineError::Source)?;
                 check_size(&fr, k, a, (w, h))?;
-                let rgb = fr.rgb.clone().unwrap_or_else(|| grey_to_rgb(&fr.luma));
-                let mut y = fr.luma;
+                let mut y = fr.luma.into_plane();
+                let rgb = fr.rgb.unwrap_or_else(|| grey_to_rgb(&y));
                 scale_in_place(&mut y.data, factors[k * m + a]);
                 Ok((thesis_focus_measure(&y, &params.focus), rgb))
             })

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use pyo3::prelude::*;
 
 use dualbracket_core::image::Frame;
-use dualbracket_core::source::{FrameSource, SourceError};
+use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
 use dualbracket_core::Progress;
 
 /// Shortest time between two calls within a stage.
@@ -160,23 +160,9 @@ impl FrameSource for Interruptible<'_> {
     fn n_apertures(&self) -> usize {
         self.inner.n_apertures()
     }
-    fn load(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
         self.check()?;
-        self.inner.load(k, a, want_rgb)
-    }
-    fn load_rows(
-        &self,
-        k: usize,
-        a: usize,
-        want_rgb: bool,
-        rows: usize,
-    ) -> Result<Frame, SourceError> {
-        self.check()?;
-        self.inner.load_rows(k, a, want_rgb, rows)
-    }
-    fn load_coded(&self, k: usize, a: usize, want_rgb: bool) -> Result<Frame, SourceError> {
-        self.check()?;
-        self.inner.load_coded(k, a, want_rgb)
+        self.inner.load(k, a, request)
     }
     fn focus_distances_m(&self) -> Option<Vec<f64>> {
         self.inner.focus_distances_m()

@@ -1,6 +1,7 @@
 //! `open_stack`: the stack loader (bracket.json, else EXIF and file order) and what it
 //! assumed, as a `Stack` object that `depth()` also takes.
 
+use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -134,14 +135,14 @@ impl PyStack {
         let frame = py
             .detach(|| {
                 std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    stack.load_frame(focus_index, aperture_index, true)
+                    stack.load_frame(focus_index, aperture_index, LoadRequest::new(true))
                 }))
             })
             .map_err(panic_error)?
             .map_err(|e| io_error(&e, e.to_string()))?;
         let rgb = frame
             .rgb
-            .unwrap_or_else(|| dualbracket_core::all_in_focus::grey_to_rgb(&frame.luma));
+            .unwrap_or_else(|| dualbracket_core::all_in_focus::grey_to_rgb(&frame.luma.plane()));
         convert::rgb(py, &rgb)
     }
 

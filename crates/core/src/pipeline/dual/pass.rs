@@ -12,16 +12,14 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::align::{
-    downscale, downscale_codes, lens_model_scales, levels_for, reference_row, AlignParams,
-    Resampler, Similarity, StepRegistration,
+    downscale, lens_model_scales, levels_for, reference_row, AlignParams, Resampler, Similarity,
+    StepRegistration,
 };
-use crate::all_in_focus::{compose_row, gather_colour, grey_to_rgb, HeldColour, StepLuma};
+use crate::all_in_focus::{compose_row, gather_colour, grey_to_rgb, HeldColour};
 use crate::buffers;
-use crate::focus_measure::{
-    focus_measure_of_codes_on_grid, focus_measure_on_grid, magnification_exponent, SampleGrid,
-};
+use crate::focus_measure::{focus_measure_on_grid, magnification_exponent, SampleGrid};
 use crate::fusion::{add_row, fold_aperture_row};
-use crate::image::{Frame, Plane, RgbImage};
+use crate::image::{Frame, Luma, Plane, RgbImage};
 use crate::inspect::FocusSamples;
 use crate::peak::{CurveRow, CurveTracker};
 use crate::source::FrameSource;
@@ -41,7 +39,7 @@ pub(super) struct Measured {
     /// The focus measure on the sample grid, in the frame's own geometry.
     measure: Plane,
     /// The normalised luma (all apertures but the narrowest).
-    luma: Option<StepLuma>,
+    luma: Option<Luma>,
     /// The colour (the narrowest aperture).
     colour: Option<RgbImage>,
     /// The frame reduced for registration (the narrowest aperture, when aligning).
@@ -88,50 +86,42 @@ impl FrameMeasure<'_> {
         // aperture) and the pixels whose source it becomes, which read it from the codes
         // (no plane of it, 96 MB a frame at 24 MP); a frame without colour whose grey is
         // its step's colour or its edge response has its plane.
-        let from_codes = fr.codes.is_some() && (fr.rgb.is_some() || !(narrowest || edge));
+        let from_codes =
+            matches!(fr.luma, Luma::Codes(_)) && (fr.rgb.is_some() || !(narrowest || edge));
         if !from_codes {
-            fr.ensure_plane(gain);
+            fr.luma.make_plane();
         }
-        let response = edge.then(|| edge_response(&fr, h, gain, self.factor, &self.all_rows));
+        let response = edge.then(|| edge_response(&mut fr, h, gain, self.factor, &self.all_rows));
         // Measure in the frame's own geometry; the consumer resamples the (smooth,
         // box-filtered) measure into the reference geometry row by row: resampling the
         // image itself would low-pass it by an amount that varies across the frame and
         // bias the measure. The colour is sampled only where a pixel needs it.
         let operator = self.params.dual.operator;
         let registered = self.levels.filter(|_| narrowest);
-        let (measure, small) = match &fr.codes {
-            Some(c) => (
-                focus_measure_of_codes_on_grid(c, gain, operator, self.radius, self.grid),
-                registered.map(|levels| downscale_codes(c, gain, levels)),
-            ),
-            None => (
-                focus_measure_on_grid(&fr.luma, operator, self.radius, self.grid),
-                registered.map(|levels| downscale(&fr.luma, levels)),
-            ),
-        };
+        let measure = focus_measure_on_grid(&fr.luma, operator, self.radius, self.grid);
+        let small = registered.map(|levels| downscale(&fr.luma, levels));
         // The narrowest aperture carries its colour (its luma follows from it), the
         // others their luma: one plane per frame in flight.
         let (luma, colour) = if narrowest {
             // A source without colour: its grey, at the frame's own exposure like any
             // colour (the exposure factor is applied when the image is composed).
-            let rgb = fr.rgb.unwrap_or_else(|| {
-                let raw = fr.luma.data.iter().map(|&v| v / gain).collect();
+            let rgb = fr.rgb.take().unwrap_or_else(|| {
+                let raw = fr
+                    .luma
+                    .make_plane()
+                    .data
+                    .iter()
+                    .map(|&v| v / gain)
+                    .collect();
                 grey_to_rgb(&Plane::from_vec(w, h, raw))
             });
-            buffers::give_f32(fr.luma.data);
-            if let Some(c) = fr.codes {
-                buffers::give_u8(c.data);
-            }
+            fr.luma.give_back();
             (None, Some(rgb))
         } else {
             if let Some(rgb) = fr.rgb.take() {
                 buffers::give_u8(rgb.data);
             }
-            let luma = match fr.codes {
-                Some(codes) => StepLuma::Codes(codes, gain),
-                None => StepLuma::Plane(fr.luma),
-            };
-            (Some(luma), None)
+            (Some(fr.luma), None)
         };
         Measured {
             measure,
@@ -260,7 +250,7 @@ pub(super) struct DualPass {
     step_best: Vec<f32>,
     step_a: Vec<u16>,
     /// The current step's lumas and colour, and how many of its frames have been seen.
-    step_luma: Vec<Option<StepLuma>>,
+    step_luma: Vec<Option<Luma>>,
     step_colour: Option<RgbImage>,
     seen_in_step: usize,
     /// Steps whose frames are held until their colour is gathered, and how many may be.
@@ -362,7 +352,7 @@ impl DualPass {
         // A step's frames (m − 1 lumas and a colour) are held for up to HELD_STEPS steps
         // within the budget, so that a pixel whose curve peaks again within them is gathered
         // once (see gather_colour). The lumas are counted as planes, though a source with
-        // codes holds a quarter of that (StepLuma).
+        // codes holds a quarter of that (Luma::Codes).
         let step_bytes = ((m.max(1) - 1) * 4 + 3) * npx;
         let steps_held = (params.dual.held_steps_budget / step_bytes.max(1)).min(HELD_STEPS);
         // The widest apertures, which the textureless pass measures regions' edges from, are
