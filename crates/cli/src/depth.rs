@@ -88,7 +88,7 @@ pub fn run_depth(
             started: Default::default(),
         };
         let t_depth = Instant::now();
-        let result = estimate_depth(&thumbnails, params, &early)?;
+        let result = estimate_depth(&thumbnails.source(), params, &early)?;
         // Frames that decoded with errors: named, or (--strict) the run refused before an
         // earlier run's outputs are touched.
         damage = damaged::frames_with_errors(stack, strict)?;

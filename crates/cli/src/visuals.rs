@@ -12,7 +12,7 @@ use std::sync::Mutex;
 use anyhow::Result;
 use dualbracket_core::all_in_focus::grey_to_rgb;
 use dualbracket_core::image::{Frame, RgbImage};
-use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
+use dualbracket_core::source::{FrameSource, Hooked, LoadRequest};
 use dualbracket_core::{DepthParams, DepthResult, Method};
 use dualbracket_io::{write, Stack};
 use dualbracket_report::sheet::{resize, tile_size};
@@ -35,9 +35,9 @@ fn picks(n: usize, m: usize) -> Vec<(usize, usize)> {
     v
 }
 
-/// A stack as the pipeline reads it, keeping a sheet-sized thumbnail of each picked frame
-/// that the pipeline decodes in colour (the default method decodes the widest and the
-/// narrowest apertures so). Every read goes to the stack unchanged.
+/// A sheet-sized thumbnail of each picked frame that the pipeline decodes in colour (the
+/// default method decodes the widest and the narrowest apertures so), taken as it reads the
+/// stack through [`Thumbnails::source`].
 pub struct Thumbnails<'a> {
     stack: &'a Stack,
     picks: Vec<(usize, usize)>,
@@ -55,6 +55,16 @@ impl<'a> Thumbnails<'a> {
             taken: Mutex::new(vec![None; picks.len()]),
             picks,
         }
+    }
+
+    /// The stack as the pipeline reads it: every load goes to the stack unchanged, and its
+    /// frame is offered to the thumbnails on the way.
+    pub fn source(&self) -> impl FrameSource + '_ {
+        Hooked::new(self.stack, |stack, k, a, request| {
+            let frame = stack.load(k, a, request)?;
+            self.offer(k, a, &frame);
+            Ok(frame)
+        })
     }
 
     /// Keeps frame (k, a)'s thumbnail when it is a picked one with colour.
@@ -96,38 +106,6 @@ impl<'a> Thumbnails<'a> {
             frames.push((format!("FOCUS {k} AP {a}{f}"), thumb));
         }
         Ok(frames)
-    }
-}
-
-impl FrameSource for Thumbnails<'_> {
-    fn size(&self) -> (usize, usize) {
-        self.stack.size()
-    }
-    fn n_focus(&self) -> usize {
-        self.stack.n_focus()
-    }
-    fn n_apertures(&self) -> usize {
-        self.stack.n_apertures()
-    }
-    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
-        let frame = self.stack.load(k, a, request)?;
-        self.offer(k, a, &frame);
-        Ok(frame)
-    }
-    fn focus_distances_m(&self) -> Option<Vec<f64>> {
-        FrameSource::focus_distances_m(self.stack)
-    }
-    fn f_numbers(&self) -> Option<Vec<f64>> {
-        FrameSource::f_numbers(self.stack)
-    }
-    fn focal_length_m(&self) -> Option<f64> {
-        self.stack.focal_length_m()
-    }
-    fn sensor_width_m(&self) -> Option<f64> {
-        self.stack.sensor_width_m()
-    }
-    fn frame_name(&self, k: usize, a: usize) -> Option<String> {
-        FrameSource::frame_name(self.stack, k, a)
     }
 }
 

@@ -85,6 +85,68 @@ pub trait FrameSource: Sync {
     }
 }
 
+/// Another source as it is, each of its loads through `hook`: a source that watches or gates
+/// the loads of another (thumbnails kept as frames go by, a stop honoured between frames, a
+/// request changed) and forwards everything else. The hook is given the inner source, the
+/// frame and the request, and loads the frame itself (or not).
+///
+/// ```
+/// # use dualbracket_core::source::{FrameSource, Hooked, LoadRequest};
+/// # fn f(stack: &dyn FrameSource) {
+/// // The frames with their luma as planes, whatever the caller asks.
+/// let planes = Hooked::new(stack, |inner, k, a, request: LoadRequest| {
+///     inner.load(k, a, request.coded(false))
+/// });
+/// # }
+/// ```
+pub struct Hooked<'a, H> {
+    inner: &'a dyn FrameSource,
+    hook: H,
+}
+
+impl<'a, H> Hooked<'a, H>
+where
+    H: Fn(&dyn FrameSource, usize, usize, LoadRequest) -> Result<Frame, SourceError> + Sync,
+{
+    /// `inner`, its loads through `hook`.
+    pub fn new(inner: &'a dyn FrameSource, hook: H) -> Self {
+        Hooked { inner, hook }
+    }
+}
+
+impl<H> FrameSource for Hooked<'_, H>
+where
+    H: Fn(&dyn FrameSource, usize, usize, LoadRequest) -> Result<Frame, SourceError> + Sync,
+{
+    fn size(&self) -> (usize, usize) {
+        self.inner.size()
+    }
+    fn n_focus(&self) -> usize {
+        self.inner.n_focus()
+    }
+    fn n_apertures(&self) -> usize {
+        self.inner.n_apertures()
+    }
+    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
+        (self.hook)(self.inner, k, a, request)
+    }
+    fn focus_distances_m(&self) -> Option<Vec<f64>> {
+        self.inner.focus_distances_m()
+    }
+    fn focal_length_m(&self) -> Option<f64> {
+        self.inner.focal_length_m()
+    }
+    fn f_numbers(&self) -> Option<Vec<f64>> {
+        self.inner.f_numbers()
+    }
+    fn sensor_width_m(&self) -> Option<f64> {
+        self.inner.sensor_width_m()
+    }
+    fn frame_name(&self, k: usize, a: usize) -> Option<String> {
+        self.inner.frame_name(k, a)
+    }
+}
+
 /// A sub-grid of another source: the focus steps `focus` and apertures `apertures` (indices
 /// into `inner`, in order), e.g. every other one for the thesis's table 16 experiments.
 pub struct Subset<'a> {

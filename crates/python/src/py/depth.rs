@@ -22,7 +22,7 @@ use dualbracket_io::Stack;
 
 use super::convert;
 use super::errors::{chain_error, io_error, panic_error, param_error, pipeline_error};
-use super::progress::{Interruptible, PyProgress};
+use super::progress::{interruptible, PyProgress};
 use super::stack::PyStack;
 use crate::arrays::{ArrayFrame, ArraySource, Metadata, Optics, Pixels};
 use crate::params;
@@ -436,10 +436,7 @@ fn run_pipeline(
     params::check_for_stack(params, source.n_apertures()).map_err(param_error)?;
     let progress = PyProgress::new(progress);
     let t = Instant::now();
-    let source = Interruptible {
-        inner: source,
-        progress: &progress,
-    };
+    let source = interruptible(source, &progress);
     let outcome = py.detach(|| catch(|| estimate_depth(&source, params, &progress)));
     if let Some(e) = progress.take_error() {
         return Err(e);

@@ -6,7 +6,7 @@
 //! the callback only, and the calls are spaced so that a busy Python thread and the pipeline
 //! do not hand the GIL back and forth on every frame. An exception in the callback, or a
 //! Ctrl-C (checked at the same moments, with or without a callback), stops further calls;
-//! a run over an [`Interruptible`] source then stops at its next frame, and the exception is
+//! a run over an [`interruptible`] source then stops at its next frame, and the exception is
 //! raised when the run returns.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,8 +15,7 @@ use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
 
-use dualbracket_core::image::Frame;
-use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
+use dualbracket_core::source::{FrameSource, Hooked};
 use dualbracket_core::Progress;
 
 /// Shortest time between two calls within a stage.
@@ -133,50 +132,17 @@ impl Progress for PyProgress {
     }
 }
 
-/// A frame source that stops giving frames once `progress` says stop: the pipeline then
+/// `inner` as a source that stops giving frames once `progress` says stop: the pipeline then
 /// fails at its next frame instead of running to the end after a Ctrl-C.
-pub struct Interruptible<'a> {
-    pub inner: &'a dyn FrameSource,
-    pub progress: &'a PyProgress,
-}
-
-impl Interruptible<'_> {
-    fn check(&self) -> Result<(), SourceError> {
-        if self.progress.stopped() {
+pub fn interruptible<'a>(
+    inner: &'a dyn FrameSource,
+    progress: &'a PyProgress,
+) -> impl FrameSource + 'a {
+    Hooked::new(inner, move |inner, k, a, request| {
+        if progress.stopped() {
             Err("interrupted".into())
         } else {
-            Ok(())
+            inner.load(k, a, request)
         }
-    }
-}
-
-impl FrameSource for Interruptible<'_> {
-    fn size(&self) -> (usize, usize) {
-        self.inner.size()
-    }
-    fn n_focus(&self) -> usize {
-        self.inner.n_focus()
-    }
-    fn n_apertures(&self) -> usize {
-        self.inner.n_apertures()
-    }
-    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
-        self.check()?;
-        self.inner.load(k, a, request)
-    }
-    fn focus_distances_m(&self) -> Option<Vec<f64>> {
-        self.inner.focus_distances_m()
-    }
-    fn focal_length_m(&self) -> Option<f64> {
-        self.inner.focal_length_m()
-    }
-    fn f_numbers(&self) -> Option<Vec<f64>> {
-        self.inner.f_numbers()
-    }
-    fn sensor_width_m(&self) -> Option<f64> {
-        self.inner.sensor_width_m()
-    }
-    fn frame_name(&self, k: usize, a: usize) -> Option<String> {
-        self.inner.frame_name(k, a)
-    }
+    })
 }
