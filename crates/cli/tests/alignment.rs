@@ -129,42 +129,6 @@ fn a_coarser_measure_grid_keeps_depth_under_breathing() {
     }
 }
 
-/// The stack with its luma as planes only (no `load_coded`): each frame's luma converted
-/// from its codes at once, as a source without codes hands it over.
-struct PlanesOnly<'a>(&'a Stack);
-
-impl dualbracket_core::source::FrameSource for PlanesOnly<'_> {
-    fn size(&self) -> (usize, usize) {
-        self.0.size()
-    }
-    fn n_focus(&self) -> usize {
-        self.0.n_focus()
-    }
-    fn n_apertures(&self) -> usize {
-        self.0.n_apertures()
-    }
-    fn load(
-        &self,
-        k: usize,
-        a: usize,
-        request: dualbracket_core::source::LoadRequest,
-    ) -> Result<dualbracket_core::image::Frame, dualbracket_core::source::SourceError> {
-        self.0.load(k, a, request.coded(false))
-    }
-    fn focus_distances_m(&self) -> Option<Vec<f64>> {
-        self.0.focus_distances_m()
-    }
-    fn focal_length_m(&self) -> Option<f64> {
-        self.0.focal_length_m()
-    }
-    fn f_numbers(&self) -> Option<Vec<f64>> {
-        self.0.f_numbers()
-    }
-    fn sensor_width_m(&self) -> Option<f64> {
-        self.0.sensor_width_m()
-    }
-}
-
 /// Holding focus steps' frames past their step (`DepthParams::held_steps_budget`: none, one
 /// step, four) and gathering the all-in-focus colour and luma only where a pixel's source
 /// still is one of the held step's frames gives what gathering at every new peak gives, bit
@@ -201,7 +165,9 @@ fn held_steps_gather_what_every_new_peak_gathers() {
             "stride {stride}: {} source frames",
             frames.len()
         );
-        let planes = run_on(&PlanesOnly(&stack), one_step);
+        // The stack with its luma as planes only: each frame's luma converted from its codes
+        // at once, as a source without codes hands it over.
+        let planes = run_on(&dualbracket_core::testing::planes_only(&stack), one_step);
         for (label, held) in [
             ("one step held", run(one_step)),
             ("four steps held", run(usize::MAX)),

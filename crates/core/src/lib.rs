@@ -72,6 +72,8 @@ pub mod source;
 pub(crate) mod stream;
 #[cfg(test)]
 mod test_rng;
+#[doc(hidden)]
+pub mod testing;
 pub mod textureless;
 pub mod tv;
 

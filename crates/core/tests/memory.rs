@@ -10,8 +10,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use dualbracket_core::image::{Frame, Plane, RgbImage};
-use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
+use dualbracket_core::testing::TestStack;
 use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
 
 /// The system allocator, with the bytes live now and the most live since the last reset.
@@ -40,58 +39,35 @@ static ALLOCATOR: Counting = Counting;
 
 /// A w×h stack of n focus steps × m apertures: a fixed texture whose contrast peaks at a
 /// step that varies across the frame, so every stage (fit, median, fill, TV) has work.
-struct Sweep {
-    w: usize,
-    h: usize,
+fn sweep(
+    (w, h): (usize, usize),
     n: usize,
     m: usize,
-}
-
-impl FrameSource for Sweep {
-    fn size(&self) -> (usize, usize) {
-        (self.w, self.h)
-    }
-    fn n_focus(&self) -> usize {
-        self.n
-    }
-    fn n_apertures(&self) -> usize {
-        self.m
-    }
-    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
-        let want_rgb = request.rgb;
-        let (w, h, n) = (self.w, self.h, self.n as f32);
-        let data: Vec<f32> = (0..w * h)
+) -> TestStack<impl Fn(usize, usize) -> Vec<f32> + Sync> {
+    let luma = move |k: usize, a: usize| {
+        let nf = n as f32;
+        (0..w * h)
             .map(|i| {
                 let (x, y) = (i % w, i / w);
                 // The in-focus step: a ramp across the frame, in units of the stack's steps.
-                let k0 = n * (0.1 + 0.8 * x as f32 / w as f32);
-                let width = 1.0 + 0.6 * a as f32 + 0.05 * n;
+                let k0 = nf * (0.1 + 0.8 * x as f32 / w as f32);
+                let width = 1.0 + 0.6 * a as f32 + 0.05 * nf;
                 let contrast = (-((k as f32 - k0) / width).powi(2)).exp();
                 let t = ((x * 7 + y * 13) % 5) as f32 / 4.0 - 0.5;
                 0.5 + 0.4 * contrast * t
             })
-            .collect();
-        let rgb = want_rgb.then(|| {
-            let mut img = RgbImage::new(w, h);
-            for (i, &v) in data.iter().enumerate() {
-                let b = (v.clamp(0.0, 1.0) * 255.0) as u8;
-                img.data[3 * i..3 * i + 3].copy_from_slice(&[b, b / 2, 255 - b]);
-            }
-            img
-        });
-        Ok(Frame::new(Plane::from_vec(w, h, data), rgb, None))
-    }
+            .collect()
+    };
+    TestStack::new(w, h, n, m, luma).with_colour(|v| {
+        let b = (v.clamp(0.0, 1.0) * 255.0) as u8;
+        [b, b / 2, 255 - b]
+    })
 }
 
 /// Peak heap bytes above what was live before, over one default (dual) run; `edge_budget`:
 /// [`DepthParams::edge_response_budget`].
 fn peak_of_run(n: usize, m: usize, edge_budget: usize) -> usize {
-    let src = Sweep {
-        w: 160,
-        h: 120,
-        n,
-        m,
-    };
+    let src = sweep((160, 120), n, m);
     // A fixed window of frames in flight (the default scales with the cores, and a short
     // stack on many cores would not fill it).
     let params = DepthParams {

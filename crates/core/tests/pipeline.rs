@@ -1,25 +1,21 @@
 //! The whole pipeline on an in-memory synthetic dual bracketing whose in-focus step is known
 //! per region (a Gaussian-blurred noise texture, blur growing with |k − k₀| and with the
-//! aperture), independent of the simulator crate.
+//! aperture), independent of the simulator crate (a `TestStack`, the tests' shared source).
 
-use dualbracket_core::image::{Frame, LumaCodes, Plane, RgbImage};
-use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
+use dualbracket_core::image::Plane;
+use dualbracket_core::testing::{grey, planes_only, TestStack};
 use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::Ordering;
 
-struct Synthetic {
+/// The scene: a noise texture in focus at step K_LEFT on the left half and K_RIGHT on the
+/// right, blurred by |k − k₀| and the aperture.
+struct Scene {
     w: usize,
     h: usize,
-    n: usize,
-    m: usize,
     texture: Vec<f32>,
     /// A rectangle (x0, y0, x1, y1) of the texture in focus at its own step instead, with a
     /// 3 px margin: a patch in front of the regions.
     patch: Option<(usize, usize, usize, usize, f32)>,
-    loads: AtomicUsize,
-    /// Frames whose luma is 8-bit codes (luma = code / 255), handed over as codes to a
-    /// caller that asks for them (`load_coded`).
-    quantised: bool,
 }
 
 const K_LEFT: f32 = 2.3;
@@ -56,39 +52,9 @@ fn blur(src: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
     out
 }
 
-impl FrameSource for Synthetic {
-    fn size(&self) -> (usize, usize) {
-        (self.w, self.h)
-    }
-    fn n_focus(&self) -> usize {
-        self.n
-    }
-    fn n_apertures(&self) -> usize {
-        self.m
-    }
-    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
-        self.loads.fetch_add(1, Ordering::Relaxed);
-        let frame = self.frame(k, a, request.rgb);
-        if !(self.quantised && request.codes) {
-            return Ok(frame);
-        }
-        let codes = frame
-            .luma
-            .plane()
-            .data
-            .iter()
-            .map(|&v| (v * 255.0).round() as u8)
-            .collect();
-        Ok(Frame {
-            luma: LumaCodes::from_vec(self.w, self.h, codes).into(),
-            ..frame
-        })
-    }
-}
-
-impl Synthetic {
-    /// Frame (k, a) with its luma as a plane.
-    fn frame(&self, k: usize, a: usize, want_rgb: bool) -> Frame {
+impl Scene {
+    /// Frame (k, a)'s luma.
+    fn luma(&self, k: usize, a: usize) -> Vec<f32> {
         let scale = 0.9 / (1.0 + a as f32);
         let left = blur(
             &self.texture,
@@ -114,7 +80,7 @@ impl Synthetic {
                 blurred,
             )
         });
-        let data: Vec<f32> = (0..self.w * self.h)
+        (0..self.w * self.h)
             .map(|i| {
                 let (x, y) = (i % self.w, i / self.w);
                 gain * match &patch {
@@ -127,46 +93,21 @@ impl Synthetic {
                     _ => right[i],
                 }
             })
-            .collect();
-        let rgb = want_rgb.then(|| {
-            let mut img = RgbImage::new(self.w, self.h);
-            for (i, &v) in data.iter().enumerate() {
-                let b = (v.clamp(0.0, 1.0) * 255.0) as u8;
-                img.data[3 * i..3 * i + 3].copy_from_slice(&[b, b, b]);
-            }
-            img
-        });
-        if self.quantised {
-            let codes = data
-                .iter()
-                .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-                .collect();
-            let codes = LumaCodes::from_vec(self.w, self.h, codes);
-            return Frame::new(codes.to_plane(), rgb, None);
-        }
-        Frame::new(Plane::from_vec(self.w, self.h, data), rgb, None)
+            .collect()
     }
 }
 
-/// A source's frames with their luma planes only (no `load_coded` of its own).
-struct Planes<'a>(&'a Synthetic);
-
-impl FrameSource for Planes<'_> {
-    fn size(&self) -> (usize, usize) {
-        self.0.size()
-    }
-    fn n_focus(&self) -> usize {
-        self.0.n
-    }
-    fn n_apertures(&self) -> usize {
-        self.0.m
-    }
-    fn load(&self, k: usize, a: usize, request: LoadRequest) -> Result<Frame, SourceError> {
-        self.0.load(k, a, request.coded(false))
-    }
+/// The scene as a stack of `n` focus steps × `m` apertures, grey.
+fn stack(scene: Scene, n: usize, m: usize) -> TestStack<impl Fn(usize, usize) -> Vec<f32> + Sync> {
+    let (w, h) = (scene.w, scene.h);
+    TestStack::new(w, h, n, m, move |k, a| scene.luma(k, a)).with_colour(grey)
 }
 
-fn source(n: usize, m: usize) -> Synthetic {
+fn source(n: usize, m: usize) -> TestStack<impl Fn(usize, usize) -> Vec<f32> + Sync> {
+    stack(scene(), n, m)
+}
+
+fn scene() -> Scene {
     let (w, h) = (64, 40);
     let mut s = 99u64;
     let texture = (0..w * h)
@@ -177,15 +118,11 @@ fn source(n: usize, m: usize) -> Synthetic {
             0.2 + 0.6 * ((s >> 40) as f32 / (1u64 << 24) as f32)
         })
         .collect();
-    Synthetic {
+    Scene {
         w,
         h,
-        n,
-        m,
         texture,
         patch: None,
-        loads: AtomicUsize::new(0),
-        quantised: false,
     }
 }
 
@@ -275,8 +212,7 @@ fn a_plain_focus_stack_works() {
 #[test]
 fn codes_and_planes_give_the_same_results() {
     for (m, align) in [(1usize, true), (1, false), (3, true)] {
-        let mut src = source(10, m);
-        src.quantised = true;
+        let src = source(10, m).quantised();
         let params = DepthParams {
             dual: DualParams {
                 align,
@@ -285,7 +221,7 @@ fn codes_and_planes_give_the_same_results() {
             ..DepthParams::default()
         };
         let coded = estimate_depth(&src, &params, &NoProgress).unwrap();
-        let planes = estimate_depth(&Planes(&src), &params, &NoProgress).unwrap();
+        let planes = estimate_depth(&planes_only(&src), &params, &NoProgress).unwrap();
         let what = format!("{m} apertures, align {align}");
         // The values that differ in bits, counted (a whole map is too long to print).
         let differ = |a: &Plane, b: &Plane| {
@@ -312,16 +248,17 @@ fn codes_and_planes_give_the_same_results() {
 #[test]
 fn edge_responses_kept_or_read_again_agree() {
     for m in [3usize, 1] {
-        let mut src = source(10, m);
+        let mut scene = scene();
         // A bright flat patch in front, its outline in focus at step 7.5: no texture inside
         // it in any frame nor in the all-in-focus guide.
         let (x0, y0, x1, y1) = (6, 10, 26, 30);
         for y in y0..y1 {
             for x in x0..x1 {
-                src.texture[y * src.w + x] = 0.95;
+                scene.texture[y * scene.w + x] = 0.95;
             }
         }
-        src.patch = Some((x0, y0, x1, y1, 7.5));
+        scene.patch = Some((x0, y0, x1, y1, 7.5));
+        let src = stack(scene, 10, m);
         // The squared Laplacian and a strict threshold, so that this small patch is
         // unreliable at every aperture count (with the default Tenengrad the wide apertures'
         // curves inside it, fed by its blurred outline, agree well enough to pass): what is

@@ -2,39 +2,25 @@
 //! including flat and saturated frames) gives finite maps of the right size from both
 //! methods, with a credibility that is finite and non-negative.
 
-use dualbracket_core::image::{Frame, Plane};
-use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
+use dualbracket_core::testing::TestStack;
 use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
 use proptest::prelude::*;
 
-struct Random {
-    w: usize,
-    h: usize,
-    n: usize,
-    m: usize,
+/// A stack of random frames (seeded): noise, flat, saturated or black by `kind`.
+fn random(
+    (w, h, n, m): (usize, usize, usize, usize),
     seed: u64,
     kind: u8,
-}
-
-impl FrameSource for Random {
-    fn size(&self) -> (usize, usize) {
-        (self.w, self.h)
-    }
-    fn n_focus(&self) -> usize {
-        self.n
-    }
-    fn n_apertures(&self) -> usize {
-        self.m
-    }
-    fn load(&self, k: usize, a: usize, _request: LoadRequest) -> Result<Frame, SourceError> {
-        let mut s = self.seed ^ ((k as u64) << 32) ^ ((a as u64) << 48);
-        let data = (0..self.w * self.h)
+) -> TestStack<impl Fn(usize, usize) -> Vec<f32> + Sync> {
+    TestStack::new(w, h, n, m, move |k, a| {
+        let mut s = seed ^ ((k as u64) << 32) ^ ((a as u64) << 48);
+        (0..w * h)
             .map(|_| {
                 s = s
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
                 let r = (s >> 40) as f32 / (1u64 << 24) as f32;
-                match self.kind {
+                match kind {
                     0 => r,   // noise
                     1 => 0.5, // flat
                     2 => {
@@ -47,13 +33,8 @@ impl FrameSource for Random {
                     _ => 0.0, // black
                 }
             })
-            .collect();
-        Ok(Frame::new(
-            Plane::from_vec(self.w, self.h, data),
-            None,
-            None,
-        ))
-    }
+            .collect()
+    })
 }
 
 proptest! {
@@ -61,7 +42,7 @@ proptest! {
 
     #[test]
     fn outputs_are_finite_and_sized(w in 2usize..40, h in 2usize..30, n in 2usize..7, m in 1usize..4, seed in any::<u64>(), kind in 0u8..4, thesis in any::<bool>()) {
-        let src = Random { w, h, n, m, seed, kind };
+        let src = random((w, h, n, m), seed, kind);
         let params = if thesis { DepthParams::thesis() } else { DepthParams::default() };
         let r = estimate_depth(&src, &params, &NoProgress).unwrap();
         for (name, p) in [("initial", &r.initial), ("inpainted", &r.inpainted), ("final", &r.focus_index), ("credibility", &r.credibility)] {
