@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Result;
-use dualbracket_core::{estimate_depth, DepthParams, DepthResult, Progress};
+use dualbracket_core::{estimate_depth_with_outputs, DepthParams, DepthResult, Progress};
 use dualbracket_io::Stack;
 
 use crate::visuals::{make_pictures, write_report, Thumbnails};
@@ -81,14 +81,13 @@ pub fn run_depth(
     let thumbnails = Thumbnails::new(stack);
     let mut damage = None;
     let (result, early_files, depth_s) = std::thread::scope(|scope| -> Result<_> {
-        let early = outputs::EarlyOutputs {
-            inner: progress,
+        let early = outputs::EarlyWriter {
             scope,
             dir: staging.dir(),
             started: Default::default(),
         };
         let t_depth = Instant::now();
-        let result = estimate_depth(&thumbnails.source(), params, &early)?;
+        let result = estimate_depth_with_outputs(&thumbnails.source(), params, progress, &early)?;
         // Frames that decoded with errors: named, or (--strict) the run refused before an
         // earlier run's outputs are touched.
         damage = damaged::frames_with_errors(stack, strict)?;

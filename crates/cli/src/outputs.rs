@@ -15,7 +15,7 @@ use std::sync::Mutex;
 use anyhow::{bail, Context, Result};
 use dualbracket_core::image::Plane;
 use dualbracket_core::inspect::{BEYOND, NEARER};
-use dualbracket_core::{DepthResult, Progress, Ready};
+use dualbracket_core::{DepthResult, EarlyOutputs, Ready};
 use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
 use rayon::prelude::*;
 
@@ -176,18 +176,17 @@ pub type Started<'scope> = (
 );
 
 /// Writes the parts of the result that are final before the run ends ([`Ready`]) into the
-/// staging folder, each on a thread of its own, while the pipeline goes on; forwards the
-/// progress to `inner`. The images and planes are shared with the pipeline ([`Ready`]): each
-/// thread holds its part until written, with no copy.
-pub struct EarlyOutputs<'scope, 'env> {
-    pub inner: &'env dyn Progress,
+/// staging folder, each on a thread of its own, while the pipeline goes on. The images and
+/// planes are shared with the pipeline ([`Ready`]): each thread holds its part until
+/// written, with no copy.
+pub struct EarlyWriter<'scope, 'env> {
     pub scope: &'scope std::thread::Scope<'scope, 'env>,
     pub dir: &'env Path,
     /// The files under way: their names and threads.
     pub started: Mutex<Vec<Started<'scope>>>,
 }
 
-impl<'scope, 'env> EarlyOutputs<'scope, 'env> {
+impl<'scope, 'env> EarlyWriter<'scope, 'env> {
     fn start(&self, name: &'static str, write: impl FnOnce(&Path) -> Result<()> + Send + 'scope) {
         let path = self.dir.join(name);
         let handle = self.scope.spawn(move || {
@@ -214,16 +213,7 @@ impl<'scope, 'env> EarlyOutputs<'scope, 'env> {
     }
 }
 
-impl Progress for EarlyOutputs<'_, '_> {
-    fn stage(&self, name: &str, total: u64) {
-        self.inner.stage(name, total)
-    }
-    fn advance(&self, n: u64) {
-        self.inner.advance(n)
-    }
-    fn finish_stage(&self) {
-        self.inner.finish_stage()
-    }
+impl EarlyOutputs for EarlyWriter<'_, '_> {
     fn ready(&self, part: Ready<'_>) {
         match part {
             Ready::AllInFocus {

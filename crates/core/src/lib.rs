@@ -9,8 +9,10 @@
 //! - [`DepthParams`]: every parameter, with every default in one place
 //!   ([`DepthParams::default`] is the default method, [`DepthParams::thesis`] the thesis's);
 //!   the default method's own in [`DualParams`];
-//! - [`estimate_depth`]: the whole pipeline, streaming the frames once; it reports to a
-//!   [`Progress`] (stages, and the parts of the result final before the end, [`Ready`]);
+//! - [`estimate_depth`]: the whole pipeline, streaming the frames once; it reports its
+//!   stages to a [`Progress`] ([`NoProgress`]: none), and
+//!   [`estimate_depth_with_outputs`] hands the parts of the result final before the end
+//!   ([`Ready`]) to an [`EarlyOutputs`] as well;
 //! - [`DepthResult`]: the maps: the focus index (and metres), the credibility and the
 //!   unreliable mask, the initial and inpainted maps, the all-in-focus image and its source
 //!   frames.
@@ -78,6 +80,6 @@ pub mod textureless;
 pub mod tv;
 
 pub use pipeline::{
-    estimate_depth, DepthParams, DepthResult, DualParams, Method, NoProgress, PipelineError,
-    Progress, Ready, WindowScale,
+    estimate_depth, estimate_depth_with_outputs, DepthParams, DepthResult, DualParams,
+    EarlyOutputs, Method, NoProgress, PipelineError, Progress, Ready, WindowScale,
 };

@@ -335,14 +335,14 @@ fn rejects_a_single_focus_step() {
     assert!(estimate_depth(&src, &DepthParams::default(), &NoProgress).is_err());
 }
 
-/// What [`Progress::ready`] hands over before the run ends is what the result then holds:
+/// What [`EarlyOutputs::ready`] hands over before the run ends is what the result then holds:
 /// the all-in-focus image and source frames after the pass, the credibility after the fit,
 /// the initial map once final, each once, in that order (plain stacks and dual bracketings);
 /// shared, not copied, unless the receiver still holds them when the run ends.
 #[test]
 fn parts_handed_over_early_are_the_result_s() {
     use dualbracket_core::image::{Plane, RgbImage};
-    use dualbracket_core::{Progress, Ready};
+    use dualbracket_core::{estimate_depth_with_outputs, EarlyOutputs, Ready};
     use std::sync::{Arc, Mutex};
     /// What was handed over: copies of the contents, and (with `hold`) the shared parts
     /// themselves, kept past the run.
@@ -354,7 +354,7 @@ fn parts_handed_over_early_are_the_result_s() {
         /// Where the shared image's and plane's data lie.
         at: Mutex<Vec<usize>>,
     }
-    impl Progress for Keep {
+    impl EarlyOutputs for Keep {
         fn ready(&self, part: Ready<'_>) {
             let mut held = self.held.lock().unwrap();
             let mut plane = |name: &'static str, c: Arc<Plane>| {
@@ -395,7 +395,8 @@ fn parts_handed_over_early_are_the_result_s() {
                 hold,
                 ..Keep::default()
             };
-            let r = estimate_depth(&source(n, m), &DepthParams::default(), &keep).unwrap();
+            let (src, params) = (source(n, m), DepthParams::default());
+            let r = estimate_depth_with_outputs(&src, &params, &NoProgress, &keep).unwrap();
             let parts = keep.parts.into_inner().unwrap();
             let names: Vec<&str> = parts.iter().map(|p| p.0).collect();
             assert_eq!(names, ["all in focus", "credibility", "initial"], "{n}x{m}");

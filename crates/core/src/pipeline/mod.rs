@@ -49,13 +49,51 @@ pub trait Progress: Sync {
     fn advance(&self, _n: u64) {}
     /// The current stage is done.
     fn finish_stage(&self) {}
-    /// A part of the result that is final before the run ends (the same values the
-    /// [`DepthResult`] will hold), so that a caller can start writing it out while the rest
-    /// is computed. Called on the pipeline's thread: copy what is kept.
+}
+
+/// Where the parts of the result that are final before the run ends go
+/// ([`estimate_depth_with_outputs`]), so that a caller can start writing them out while the
+/// rest is computed (the CLI writes its all-in-focus image, source frames, confidence and
+/// initial map so).
+pub trait EarlyOutputs: Sync {
+    /// A part of the result, final (the same values the [`DepthResult`] will hold). Called on
+    /// the pipeline's thread: copy what is kept, or keep the shared part ([`Ready`]).
+    fn ready(&self, part: Ready<'_>);
+}
+
+/// Takes no early outputs.
+struct NoEarlyOutputs;
+impl EarlyOutputs for NoEarlyOutputs {
     fn ready(&self, _part: Ready<'_>) {}
 }
 
-/// Parts of the result handed to [`Progress::ready`] as soon as they are final. The large
+/// What a run reports to: its progress and its early outputs (the pipeline's stages take it
+/// as a [`Progress`], the stages with early outputs call [`Observers::ready`]).
+pub(crate) struct Observers<'a> {
+    progress: &'a dyn Progress,
+    early: &'a dyn EarlyOutputs,
+}
+
+impl Observers<'_> {
+    /// Hands `part` to the early outputs.
+    pub(crate) fn ready(&self, part: Ready<'_>) {
+        self.early.ready(part)
+    }
+}
+
+impl Progress for Observers<'_> {
+    fn stage(&self, name: &str, total: u64) {
+        self.progress.stage(name, total)
+    }
+    fn advance(&self, n: u64) {
+        self.progress.advance(n)
+    }
+    fn finish_stage(&self) {
+        self.progress.finish_stage()
+    }
+}
+
+/// Parts of the result handed to [`EarlyOutputs::ready`] as soon as they are final. The large
 /// ones are shared, not copied: a receiver that keeps one (to write it while the run goes
 /// on) drops it when done, and the result then takes it back without a copy (else, still
 /// shared when the run ends, the result gets a copy, fresh pages on the way at large
@@ -161,16 +199,28 @@ pub enum PipelineError {
     Invalid(String),
 }
 
-/// Runs the pipeline on `source`.
+/// Runs the pipeline on `source`, reporting its stages to `progress`.
 pub fn estimate_depth(
     source: &dyn FrameSource,
     params: &DepthParams,
     progress: &dyn Progress,
 ) -> Result<DepthResult, PipelineError> {
+    estimate_depth_with_outputs(source, params, progress, &NoEarlyOutputs)
+}
+
+/// [`estimate_depth`], handing the parts of the result that are final before the run ends
+/// to `early` as they are ([`Ready`]).
+pub fn estimate_depth_with_outputs(
+    source: &dyn FrameSource,
+    params: &DepthParams,
+    progress: &dyn Progress,
+    early: &dyn EarlyOutputs,
+) -> Result<DepthResult, PipelineError> {
     validate(source, params)?;
+    let observers = Observers { progress, early };
     let result = match params.method {
         Method::Thesis => thesis::thesis_pipeline(source, params, progress),
-        Method::Dual => dual::dual_pipeline(source, params, progress),
+        Method::Dual => dual::dual_pipeline(source, params, &observers),
     };
     // The frame buffers the stream recycled are not needed after it.
     crate::buffers::clear();

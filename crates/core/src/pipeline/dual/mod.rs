@@ -25,7 +25,8 @@ use super::frames::stream_frames;
 use super::regularise::{dual_regularise, Regularised};
 use super::working::{upsample_bilinear, Downsampled};
 use super::{
-    metres, unshare, DepthParams, DepthResult, PipelineError, Progress, Ready, WindowScale,
+    metres, unshare, DepthParams, DepthResult, Observers, PipelineError, Progress, Ready,
+    WindowScale,
 };
 use crate::peak::CurveTracker;
 use pass::{AperturePeaks, DualPass, PassOutput};
@@ -44,7 +45,7 @@ pub(super) const FIT_HALF: usize = 2;
 pub(crate) fn dual_pipeline(
     source: &dyn FrameSource,
     params: &DepthParams,
-    progress: &dyn Progress,
+    progress: &Observers,
 ) -> Result<DepthResult, PipelineError> {
     let (w, h) = source.size();
     let (n, m) = (source.n_focus(), source.n_apertures());
@@ -213,7 +214,7 @@ fn regularise_measured(
     scale: &WindowScale,
     aif: &RgbImage,
     measured: Measured,
-    progress: &dyn Progress,
+    progress: &Observers,
     timings: &mut Vec<(String, f64)>,
 ) -> Result<Regularisation, PipelineError> {
     let (w, h) = (aif.width, aif.height);
