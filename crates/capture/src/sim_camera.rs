@@ -19,8 +19,7 @@
 
 use std::path::Path;
 
-use dualbracket_core::image::Plane;
-use dualbracket_core::optics;
+use dualbracket_core::{optics, Plane};
 use dualbracket_io::GroundTruth;
 use dualbracket_sim::stack::{GT_DEPTH, GT_FOCUS_INDEX, GT_LOW_TEXTURE, GT_SHARP};
 use dualbracket_sim::{PreparedScene, SimConfig};

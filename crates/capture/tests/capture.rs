@@ -3,13 +3,13 @@
 //! every injected fault followed by a resume; end stop, hyperfocal stop, preconditions,
 //! backlash, reversed motors and coarse or missing focus reports.
 
-use dualbracket_core::source::LoadRequest;
 use std::collections::BTreeSet;
 use std::path::Path;
 
 use dualbracket_capture::executor::{manifest_focus_distances, LOG};
 use dualbracket_capture::plan::{snap_f_number, ApertureOrder};
 use dualbracket_capture::*;
+use dualbracket_core::LoadRequest;
 
 fn lens_profile(lens: &SimLens) -> LensProfile {
     LensProfile {

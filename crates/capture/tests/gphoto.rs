@@ -5,7 +5,6 @@
 //! body's own choices, fresh `manualfocusdrive` widgets, release-name detection, the new-file
 //! wait, and a tethered capture rendered by the simulator that opens as a stack.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
 use dualbracket_capture::gphoto::fake::{
@@ -16,6 +15,7 @@ use dualbracket_capture::gphoto::{
     ReleaseGeneration, WidgetLayer,
 };
 use dualbracket_capture::*;
+use dualbracket_core::LoadRequest;
 
 fn golden(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

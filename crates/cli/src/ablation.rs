@@ -8,10 +8,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Result;
-use dualbracket_core::focus_measure::Operator;
-use dualbracket_core::fusion::ApertureWeights;
-use dualbracket_core::source::{FrameSource, Subset};
-use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+use dualbracket_core::{
+    estimate_depth, ApertureWeights, DepthParams, FrameSource, NoProgress, Operator, Subset,
+};
 use dualbracket_io::Stack;
 use serde::Serialize;
 

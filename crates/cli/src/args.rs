@@ -5,8 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use dualbracket_core::fusion::ApertureWeights;
-use dualbracket_core::{DepthParams, DualParams, Method};
+use dualbracket_core::{ApertureWeights, DepthParams, DualParams, Method};
 
 #[derive(Parser)]
 #[command(
@@ -380,11 +379,9 @@ impl ParamArgs {
             .with_context(|| format!("unknown --method {:?} (known: dual, thesis)", self.method))?;
         let operator = match &self.operator {
             None => DepthParams::default().dual.operator,
-            Some(name) => {
-                dualbracket_core::focus_measure::Operator::from_name(name).with_context(|| {
-                    format!("unknown --operator {name:?} (known: lapm, glv, teng, sml)")
-                })?
-            }
+            Some(name) => dualbracket_core::Operator::from_name(name).with_context(|| {
+                format!("unknown --operator {name:?} (known: lapm, glv, teng, sml)")
+            })?,
         };
         if self.window % 2 == 0
             || self.window == 0
@@ -417,7 +414,7 @@ impl ParamArgs {
         Ok(DepthParams {
             method,
             normalise_luminance: !self.no_normalise,
-            focus: dualbracket_core::focus_measure::FocusMeasureParams {
+            focus: dualbracket_core::FocusMeasureParams {
                 window: self.window,
                 mean_window: self.mean_window,
             },
@@ -535,7 +532,7 @@ impl SimArgs {
 mod tests {
     use super::*;
     use clap::CommandFactory;
-    use dualbracket_core::pipeline::{DUAL_THRESHOLD, THESIS_THRESHOLD};
+    use dualbracket_core::{DUAL_THRESHOLD, THESIS_THRESHOLD};
 
     #[derive(Parser)]
     struct Params {

@@ -8,13 +8,12 @@
 //! and time per megapixel-frame, the ratios to both floors, and the stages of the median run
 //! as its summary lists them.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use dualbracket_core::buffers;
+use dualbracket_core::{buffers, LoadRequest};
 use rayon::prelude::*;
 
 /// One benchmark configuration.
@@ -368,10 +367,10 @@ fn render_tiled(stack: &Path, case: &Case) -> Result<()> {
 
 /// `src` repeated to `width`×`height`, every other copy mirrored so that the seams match.
 fn mirror_tile(
-    src: &dualbracket_core::image::RgbImage,
+    src: &dualbracket_core::RgbImage,
     width: usize,
     height: usize,
-) -> dualbracket_core::image::RgbImage {
+) -> dualbracket_core::RgbImage {
     let (sw, sh) = (src.width, src.height);
     let fold = |v: usize, n: usize| {
         let m = v % (2 * n);
@@ -391,7 +390,7 @@ fn mirror_tile(
                 row[3 * x..3 * x + 3].copy_from_slice(&src.data[i..i + 3]);
             }
         });
-    dualbracket_core::image::RgbImage::from_vec(width, height, data)
+    dualbracket_core::RgbImage::from_vec(width, height, data)
 }
 
 /// PSNR of `image` against the sharp ground truth, when it decodes and matches.

@@ -269,7 +269,7 @@ pub fn summarise(r: &DepthResult, times: &Times, wall_s: f64) -> Vec<String> {
         let last = a
             .last()
             .copied()
-            .unwrap_or(dualbracket_core::align::Similarity::IDENTITY);
+            .unwrap_or(dualbracket_core::Similarity::IDENTITY);
         l.push(format!(
             "alignment: last focus step scaled {:.5} and shifted ({:.2}, {:.2}) px relative to the first",
             last.scale, last.tx, last.ty

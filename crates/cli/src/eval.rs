@@ -1,16 +1,15 @@
 //! `dualbracket eval STACK OUT`: the metrics (docs/design.md#metrics) of the maps in OUT
 //! against the ground truth that a synthetic stack's `bracket.json` names, as JSON.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use dualbracket_core::image::{Plane, RgbImage};
 use dualbracket_core::metrics::{
     confidence_metrics, disparity_metrics, interpolate_table, metric_depth_errors, psnr_rgb,
     step_metrics, ConfidenceMetrics, DisparityMetrics, StepMetrics,
 };
 use dualbracket_core::optics::index_to_distance_m;
+use dualbracket_core::{LoadRequest, Plane, RgbImage};
 use dualbracket_io::decode::{decode_frame, read_png_gray8, read_tiff_f32};
 use dualbracket_io::Manifest;
 use serde::Serialize;

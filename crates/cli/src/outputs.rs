@@ -13,9 +13,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
-use dualbracket_core::image::Plane;
-use dualbracket_core::inspect::{BEYOND, NEARER};
-use dualbracket_core::{DepthResult, EarlyOutputs, Ready};
+use dualbracket_core::{DepthResult, EarlyOutputs, Plane, Ready, BEYOND, NEARER};
 use dualbracket_io::{write, write_glb_mesh, write_ply_point_cloud, Intrinsics};
 use rayon::prelude::*;
 

@@ -22,12 +22,10 @@
 //! stacks that came from a camera (not the third-party renders: [`RENDERED_STACKS`] and
 //! stacks with ground truth, such as those made from a light field).
 
-use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use dualbracket_core::focus_measure::{auto_radius, focus_measure, Operator};
-use dualbracket_core::image::{Luma, Plane};
+use dualbracket_core::{auto_radius, focus_measure, LoadRequest, Luma, Operator, Plane};
 use dualbracket_io::Stack;
 use dualbracket_sim::stats::{flat_noise_sigma, high_frequency_share, HIGH_FREQ_CUTOFF};
 use rayon::prelude::*;

@@ -10,10 +10,10 @@ use std::path::Path;
 use std::sync::Mutex;
 
 use anyhow::Result;
-use dualbracket_core::all_in_focus::grey_to_rgb;
-use dualbracket_core::image::{Frame, RgbImage};
-use dualbracket_core::source::{FrameSource, Hooked, LoadRequest};
-use dualbracket_core::{DepthParams, DepthResult, Method};
+use dualbracket_core::{
+    grey_to_rgb, DepthParams, DepthResult, Frame, FrameSource, Hooked, LoadRequest, Method,
+    RgbImage,
+};
 use dualbracket_io::{write, Stack};
 use dualbracket_report::sheet::{resize, tile_size};
 use dualbracket_report::{

@@ -80,12 +80,12 @@ fn a_coarser_measure_grid_keeps_depth_under_breathing() {
     let dir = tmp.path().join("stack");
     let stack = breathing_stack(&dir);
     let gt_index = dualbracket_io::decode::read_tiff_f32(&dir.join("gt_focus_index.tiff")).unwrap();
-    let plain = dualbracket_core::source::Subset {
+    let plain = dualbracket_core::Subset {
         inner: &stack,
         focus: (0..stack.n_focus).collect(),
         apertures: vec![0],
     };
-    let sources: [(&str, &dyn dualbracket_core::source::FrameSource); 2] =
+    let sources: [(&str, &dyn dualbracket_core::FrameSource); 2] =
         [("dual", &stack), ("plain", &plain)];
     for (what, source) in sources {
         let run = |stride| {
@@ -102,7 +102,7 @@ fn a_coarser_measure_grid_keeps_depth_under_breathing() {
             dualbracket_core::metrics::step_metrics(&r.focus_index, &gt_index, None, 0).mae_steps
         };
         let full = run(1);
-        assert!(full.alignment_px.unwrap() >= dualbracket_core::pipeline::MIN_ALIGN_PX);
+        assert!(full.alignment_px.unwrap() >= dualbracket_core::MIN_ALIGN_PX);
         for stride in [2usize, 3] {
             let coarse = run(stride);
             let (f, c) = (mae(&full), mae(&coarse));
@@ -142,7 +142,7 @@ fn held_steps_gather_what_every_new_peak_gathers() {
     let (w, h) = (stack.width, stack.height);
     let one_step = ((stack.n_apertures - 1) * 4 + 3) * w * h;
     for stride in [1usize, 2] {
-        let run_on = |source: &dyn dualbracket_core::source::FrameSource, budget| {
+        let run_on = |source: &dyn dualbracket_core::FrameSource, budget| {
             let params = DepthParams {
                 dual: DualParams {
                     measure_stride: Some(stride),
@@ -155,7 +155,7 @@ fn held_steps_gather_what_every_new_peak_gathers() {
         };
         let run = |budget| run_on(&stack, budget);
         let every = run(0);
-        assert!(every.alignment_px.unwrap() >= dualbracket_core::pipeline::MIN_ALIGN_PX);
+        assert!(every.alignment_px.unwrap() >= dualbracket_core::MIN_ALIGN_PX);
         // The sources spread over the steps and apertures, so that gathers overlap.
         let mut frames = every.source_frame.clone();
         frames.sort_unstable();
@@ -179,7 +179,7 @@ fn held_steps_gather_what_every_new_peak_gathers() {
                 every.all_in_focus.data == held.all_in_focus.data,
                 "{what}: colour"
             );
-            let bits = |p: &dualbracket_core::image::Plane| {
+            let bits = |p: &dualbracket_core::Plane| {
                 p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
             };
             assert_eq!(bits(&every.focus_index), bits(&held.focus_index), "{what}");

@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 
 use common::*;
-use dualbracket_core::image::RgbImage;
+use dualbracket_core::RgbImage;
 use dualbracket_io::write::{write_bytes, write_png_rgb8};
 
 fn frame(dir: &Path, name: &str, w: usize, h: usize, seed: u8) {

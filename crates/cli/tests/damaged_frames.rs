@@ -6,10 +6,10 @@
 
 mod common;
 
-use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
 use common::*;
+use dualbracket_core::LoadRequest;
 
 /// The entropy-coded data of a JPEG with one scan: (start, end before the end of image).
 fn scan_data(d: &[u8]) -> (usize, usize) {

@@ -6,11 +6,10 @@
 mod common;
 
 use common::*;
-use dualbracket_core::all_in_focus::luma_with_chroma;
-use dualbracket_core::inspect::{BEYOND, IN_RANGE, NEARER};
-use dualbracket_core::pipeline::Method;
-use dualbracket_core::source::LoadRequest;
-use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+use dualbracket_core::{
+    estimate_depth, luma_with_chroma, DepthParams, LoadRequest, Method, NoProgress, BEYOND,
+    IN_RANGE, NEARER,
+};
 use dualbracket_io::Stack;
 use dualbracket_sim::{SceneKind, SimConfig};
 

@@ -4,16 +4,14 @@
 //! median also runs on a smooth two-plane scene, closer to a measured map.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use dualbracket_core::align::{
-    downscale, warp, AlignParams, Resampler, Similarity, StepRegistration,
+use dualbracket_core::testing::{
+    box_mean, downscale, edge_aware_fill, fold_aperture_row, laplace_inpaint, rof_chambolle,
+    rof_weighted, warp, weighted_median, AlignParams, CurveTracker, Resampler, StepRegistration,
 };
-use dualbracket_core::focus_measure::{box_mean, focus_measure, Operator};
-use dualbracket_core::fusion::fold_aperture_row;
-use dualbracket_core::image::{Luma, Plane, RgbImage};
-use dualbracket_core::inpaint::{edge_aware_fill, laplace_inpaint, EdgeAwareParams, InpaintParams};
-use dualbracket_core::peak::CurveTracker;
-use dualbracket_core::refine::{weighted_median, MedianParams};
-use dualbracket_core::tv::{rof_chambolle, rof_weighted, RofParams};
+use dualbracket_core::{
+    focus_measure, EdgeAwareParams, InpaintParams, Luma, MedianParams, Operator, Plane, RgbImage,
+    RofParams, Similarity,
+};
 
 const W: usize = 720;
 const H: usize = 480;
@@ -81,7 +79,7 @@ fn smooth_scene() -> (Plane, RgbImage) {
 fn kernels(c: &mut Criterion) {
     let y = luma();
     let frame_luma = Luma::Plane(y.clone());
-    let radius = dualbracket_core::focus_measure::auto_radius(W, H);
+    let radius = dualbracket_core::auto_radius(W, H);
     c.bench_function("focus measure LAPM r3 720x480", |b| {
         // The output goes back to the pool as in the pipeline, so that the figure is the
         // kernel's, not the page faults of a fresh plane per call.
@@ -94,7 +92,7 @@ fn kernels(c: &mut Criterion) {
     let all_rows = vec![true; H];
     c.bench_function("colour response 720x480", |b| {
         b.iter(|| {
-            dualbracket_core::textureless::colour_response(black_box(&guide), H, 1.1, 1, &all_rows)
+            dualbracket_core::testing::colour_response(black_box(&guide), H, 1.1, 1, &all_rows)
         })
     });
     c.bench_function("box mean r3 720x480", |b| {

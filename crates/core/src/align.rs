@@ -508,6 +508,7 @@ fn lerp_rgb(p: &[f32], q: &[f32], fx: f32) -> [u8; 3] {
 }
 
 /// RGB version of [`warp`].
+#[cfg(test)]
 pub fn warp_rgb(frame: &RgbImage, s: &Similarity) -> RgbImage {
     let (w, h) = (frame.width, frame.height);
     let sampler = Resampler::new(w, h, s);
@@ -699,6 +700,7 @@ impl Pyramid {
 }
 
 /// Estimates S such that `moving`(S(x)) ≈ `reference`(x), starting from `init`.
+#[cfg(test)]
 pub fn estimate_similarity(
     reference: &Plane,
     moving: &Plane,

@@ -819,7 +819,7 @@ fn box_mean_running<R: FnMut(usize, &mut [f32])>(
 
 /// Where a measure is evaluated: the `stride` × `stride` blocks of a `width` × `height`
 /// frame (those at the right and bottom may be partial), each measured over the window of
-/// whole blocks about it ([`focus_measure_on_grid`]) and standing at its centre. Stride 1 is
+/// whole blocks about it (`focus_measure_on_grid`) and standing at its centre. Stride 1 is
 /// every pixel (docs/design.md#sample-grid).
 ///
 /// A wide focus window's measure is smooth at the scale of the window, so its curves and
@@ -854,7 +854,7 @@ impl SampleGrid {
         }
     }
 
-    /// The default grid of a window of radius `r`: a stride of one per [`RADIUS_PER_STRIDE`]
+    /// The default grid of a window of radius `r`: a stride of one per `RADIUS_PER_STRIDE`
     /// pixels of radius (every pixel below that), so that a window spans at least 16 blocks.
     pub fn for_radius(width: usize, height: usize, r: usize) -> Self {
         Self::new(width, height, r / RADIUS_PER_STRIDE)
@@ -1330,6 +1330,7 @@ pub fn single_curve_scale(op: Operator) -> f32 {
 
 /// Per-pixel response of `op` before aggregation. Rows run in parallel; each reads its three
 /// source rows (mirrored at the borders) as slices, so the inner loop has no index mapping.
+#[cfg(test)]
 pub fn pointwise_response(y: &Plane, op: Operator) -> Plane {
     let (w, h) = (y.width, y.height);
     if op == Operator::GrayLevelVariance {

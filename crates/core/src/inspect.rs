@@ -150,7 +150,7 @@ pub fn fit_curve(curve: &[f32], half: usize) -> GaussianFit {
     }
 }
 
-/// Valid-range flags of [`range_mask`].
+/// A pixel of [`DepthResult::range`](crate::DepthResult::range) in range.
 pub const IN_RANGE: u8 = 0;
 /// At or nearer than the nearest focus step: the focus curve's peak is not bracketed there.
 pub const NEARER: u8 = 1;
@@ -187,6 +187,7 @@ pub const END_MARGIN: f32 = 0.25;
 /// depth is within [`END_MARGIN`] of an end (the regularised map of a region past an end
 /// settles there). With focus distances and a [`FarLimit`], a final depth past the
 /// hyperfocal distance is beyond.
+#[cfg(test)]
 pub fn range_mask(
     initial: &Plane,
     final_index: &Plane,

@@ -2,10 +2,11 @@
 //! plain slices, with no file I/O (`dualbracket-io` reads stacks, `dualbracket-sim` renders
 //! them).
 //!
-//! The main types:
-//! - [`FrameSource`](source::FrameSource): the frames, frame (k, a) at focus step k (near →
-//!   far) and aperture a (widest → narrowest), each a [`Frame`](image::Frame) of luma (and
-//!   colour when asked for);
+//! The main types, all at the crate root:
+//! - [`FrameSource`]: the frames, frame (k, a) at focus step k (near → far) and aperture a
+//!   (widest → narrowest), each a [`Frame`] of [`Luma`] (a [`Plane`], or its 8-bit
+//!   [`LumaCodes`]) and colour ([`RgbImage`]) when asked for, as a [`LoadRequest`] says;
+//!   [`Subset`] and [`Hooked`] are sources made of another;
 //! - [`DepthParams`]: every parameter, with every default in one place
 //!   ([`DepthParams::default`] is the default method, [`DepthParams::thesis`] the thesis's);
 //!   the default method's own in [`DualParams`];
@@ -17,14 +18,27 @@
 //!   unreliable mask, the initial and inpainted maps, the all-in-focus image and its source
 //!   frames.
 //!
-//! Each stage is a module named after it (`focus_measure`, `peak`, `fusion`, `credibility`,
-//! `inpaint`, `tv`, `all_in_focus`, `align`, `textureless`, `refine`); [`pipeline`] runs them
-//! (docs/design.md in the repository gives the method as equations).
+//! Each stage is a private module named after it (`focus_measure`, `peak`, `fusion`,
+//! `credibility`, `inpaint`, `tv`, `all_in_focus`, `align`, `textureless`, `refine`), and
+//! `pipeline` runs them (docs/design.md in the repository gives the method as equations);
+//! the root re-exports what the other crates use of them: the parameter and report types
+//! that [`DepthParams`] and [`DepthResult`] hold, and a few kernels ([`focus_measure()`],
+//! [`grey_to_rgb`], [`luma_with_chroma`], [`fit_curve`]). Five modules stay public, as
+//! namespaces whose callers name them:
+//! - [`optics`]: the thin-lens formulas (focus index ↔ distance, hyperfocal distance, blur
+//!   diameter), shared by the simulator, the capture planner, the CLI and the report;
+//! - [`luminance`]: BT.601 luma and the luminance normalisation, which a decoder reproduces
+//!   to the bit;
+//! - [`buffers`]: the pool of frame buffers that the decoders and the pipeline recycle;
+//! - [`metrics`]: a result's errors against a ground truth (the CLI's `eval` and bench);
+//! - [`simd`]: the AVX2 dispatch behind the exported [`avx2_kernel!`] and its plain-kernel
+//!   switch.
 //!
 //! ```
-//! use dualbracket_core::image::{Frame, Plane};
-//! use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
-//! use dualbracket_core::{estimate_depth, DepthParams, NoProgress};
+//! use dualbracket_core::{
+//!     estimate_depth, DepthParams, Frame, FrameSource, LoadRequest, NoProgress, Plane,
+//!     SourceError,
+//! };
 //!
 //! /// Four focus steps × two apertures of a texture that is sharpest at step 2.
 //! struct Stack;
@@ -54,32 +68,48 @@
 
 #![warn(missing_docs)]
 
-pub mod align;
-pub mod all_in_focus;
+// The stages and the pipeline are private; what callers need of them is re-exported below.
+mod align;
+mod all_in_focus;
+mod credibility;
+mod focus_measure;
+mod fusion;
+mod image;
+mod inpaint;
+mod inspect;
+mod peak;
+mod pipeline;
+mod refine;
+mod source;
+mod stream;
+#[cfg(test)]
+mod test_rng;
+mod textureless;
+mod tv;
+
+// Public modules: namespaces that callers name as such.
 pub mod buffers;
-pub mod credibility;
-pub mod focus_measure;
-pub mod fusion;
-pub mod image;
-pub mod inpaint;
-pub mod inspect;
 pub mod luminance;
 pub mod metrics;
 pub mod optics;
-pub mod peak;
-pub mod pipeline;
-pub mod refine;
 pub mod simd;
-pub mod source;
-pub(crate) mod stream;
-#[cfg(test)]
-mod test_rng;
 #[doc(hidden)]
 pub mod testing;
-pub mod textureless;
-pub mod tv;
 
+pub use align::Similarity;
+pub use all_in_focus::{grey_to_rgb, luma_with_chroma};
+pub use focus_measure::{auto_radius, focus_measure, FocusMeasureParams, Operator, SampleGrid};
+pub use fusion::ApertureWeights;
+pub use image::{Frame, Luma, LumaCodes, Plane, RgbImage};
+pub use inpaint::{EdgeAwareParams, InpaintParams, InpaintReport};
+pub use inspect::{fit_curve, FocusSamples, BEYOND, IN_RANGE, NEARER};
 pub use pipeline::{
     estimate_depth, estimate_depth_with_outputs, DepthParams, DepthResult, DualParams,
-    EarlyOutputs, Method, NoProgress, PipelineError, Progress, Ready, WindowScale,
+    EarlyOutputs, Method, NoProgress, PipelineError, Progress, Ready, WindowScale, DUAL_THRESHOLD,
+    EDGE_RESPONSE_BUDGET, HELD_STEPS_BUDGET, IN_FLIGHT_BYTES, MIN_ALIGN_PX, THESIS_THRESHOLD,
+    UNRELIABLE_WEIGHT,
 };
+pub use refine::MedianParams;
+pub use source::{FrameSource, Hooked, LoadRequest, SourceError, Subset};
+pub use textureless::{EdgeParams, EdgeReport};
+pub use tv::{RofParams, RofReport};

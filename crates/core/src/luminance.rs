@@ -4,6 +4,10 @@
 //! scaled so that its mean equals the mean of the reference frame (focus step 0, widest
 //! aperture), undoing Av-mode exposure jitter.
 
+/// 8-bit codes to luma (`code / 255`, then a scale), as the decoders convert a grey file or
+/// a JPEG's Y.
+pub use crate::image::codes_to_luma;
+
 /// BT.601 luma weight of R (also JPEG's Y; the decoders use these three).
 pub const W_R: f32 = 0.299;
 /// BT.601 luma weight of G.

@@ -60,6 +60,7 @@ fn colour_weight(d2: u32, sigma: f32) -> f32 {
 }
 
 #[inline]
+#[cfg(test)]
 fn colour_d2(guide: &RgbImage, i: usize, j: usize) -> u32 {
     let (a, b) = (&guide.data[3 * i..3 * i + 3], &guide.data[3 * j..3 * j + 3]);
     (0..3)
@@ -74,6 +75,7 @@ fn colour_d2(guide: &RgbImage, i: usize, j: usize) -> u32 {
 /// whose samples ≤ v weigh at least half of the total; `None` if there is no weight. Sums are
 /// in f64, exact for f32 weights within [`MIN_WEIGHT`, 1], so the answer does not depend on
 /// the order of the samples. Plainly: sort, then scan.
+#[cfg(test)]
 fn median_by_sort(samples: &mut [(f32, f32)]) -> Option<f32> {
     let total: f64 = samples.iter().map(|s| s.1 as f64).sum();
     if !(total > 0.0) {
@@ -424,6 +426,7 @@ impl<'a> SampleBlock<'a> {
 }
 
 /// [`weighted_median`] written plainly (every sample, weights computed directly), for tests.
+#[cfg(test)]
 pub fn weighted_median_plain(
     values: &Plane,
     valid: &[bool],

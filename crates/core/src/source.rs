@@ -91,7 +91,7 @@ pub trait FrameSource: Sync {
 /// frame and the request, and loads the frame itself (or not).
 ///
 /// ```
-/// # use dualbracket_core::source::{FrameSource, Hooked, LoadRequest};
+/// # use dualbracket_core::{FrameSource, Hooked, LoadRequest};
 /// # fn f(stack: &dyn FrameSource) {
 /// // The frames with their luma as planes, whatever the caller asks.
 /// let planes = Hooked::new(stack, |inner, k, a, request: LoadRequest| {

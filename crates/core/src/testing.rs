@@ -1,7 +1,18 @@
-//! Test fixtures for the workspace's tests: a frame source made in memory from a function,
-//! with the options the pipeline's tests need. Not an API (hidden from the docs).
+//! For the workspace's tests and benches, not an API (hidden from the docs): a frame source
+//! made in memory from a function, with the options the pipeline's tests need, and the
+//! stages' kernels that the benches time and the tests call directly.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
+
+pub use crate::align::{downscale, warp, AlignParams, Resampler, StepRegistration};
+pub use crate::all_in_focus::source_step;
+pub use crate::focus_measure::box_mean;
+pub use crate::fusion::fold_aperture_row;
+pub use crate::inpaint::{edge_aware_fill, laplace_inpaint};
+pub use crate::peak::{CurveTracker, PeakTracker};
+pub use crate::refine::weighted_median;
+pub use crate::textureless::colour_response;
+pub use crate::tv::{rof_chambolle, rof_weighted};
 
 use crate::image::{Frame, LumaCodes, Plane, RgbImage};
 use crate::source::{FrameSource, Hooked, LoadRequest, SourceError};

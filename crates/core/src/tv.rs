@@ -37,7 +37,7 @@ impl RofParams {
     }
 
     /// The default method's: λ = 1/(2β), its fidelity weighted per pixel by the data
-    /// confidence ([`confidence_weights`], about 1 at a typical measured pixel) instead of by
+    /// confidence (`confidence_weights`, about 1 at a typical measured pixel) instead of by
     /// the sum of the aperture weights; τ, tolerance and cap as the thesis's.
     pub fn weighted(beta: f32) -> Self {
         RofParams {
@@ -86,6 +86,7 @@ pub struct RofReport {
 }
 
 /// Discrete isotropic total variation Σ |∇d| (forward differences).
+#[cfg(test)]
 pub fn total_variation(d: &Plane) -> f64 {
     let (w, h) = (d.width, d.height);
     let mut tv = 0f64;
@@ -109,6 +110,7 @@ pub fn total_variation(d: &Plane) -> f64 {
 }
 
 /// The ROF energy TV(d) + (1/2λ) Σ (u − d)².
+#[cfg(test)]
 pub fn rof_energy(d: &Plane, u: &Plane, lambda: f32) -> f64 {
     let fid: f64 = d
         .data
@@ -277,6 +279,7 @@ pub fn rof_chambolle(u: &Plane, params: &RofParams) -> (Plane, RofReport) {
 
 /// The weighted ROF energy TV(d) + Σ cᵢ (dᵢ − uᵢ)² / (2λ) (thesis eq. 29–31 with per-pixel
 /// weights; cᵢ ≡ 1 is [`rof_energy`]).
+#[cfg(test)]
 pub fn weighted_rof_energy(d: &Plane, u: &Plane, weights: &[f32], lambda: f32) -> f64 {
     let fid: f64 = d
         .data

@@ -2,9 +2,8 @@
 //! per region (a Gaussian-blurred noise texture, blur growing with |k − k₀| and with the
 //! aperture), independent of the simulator crate (a `TestStack`, the tests' shared source).
 
-use dualbracket_core::image::Plane;
 use dualbracket_core::testing::{grey, planes_only, TestStack};
-use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress};
+use dualbracket_core::{estimate_depth, DepthParams, DualParams, NoProgress, Plane};
 use std::sync::atomic::Ordering;
 
 /// The scene: a noise texture in focus at step K_LEFT on the left half and K_RIGHT on the
@@ -167,10 +166,7 @@ fn recovers_regions(params: &DepthParams) {
         // warping threshold (region-dependent blur changes bias it by a fraction of a pixel),
         // so the frames are left as they are.
         let px = r.alignment_px.unwrap();
-        assert!(
-            px < dualbracket_core::pipeline::MIN_ALIGN_PX,
-            "{px} px: {a:?}"
-        );
+        assert!(px < dualbracket_core::MIN_ALIGN_PX, "{px} px: {a:?}");
         assert!(r.rof_report.converged);
         return;
     }
@@ -178,7 +174,7 @@ fn recovers_regions(params: &DepthParams) {
         .focus_index
         .data
         .iter()
-        .map(|&d| dualbracket_core::all_in_focus::source_step(d, 10))
+        .map(|&d| dualbracket_core::testing::source_step(d, 10))
         .collect();
     needed.sort();
     needed.dedup();
@@ -266,7 +262,7 @@ fn edge_responses_kept_or_read_again_agree() {
         let base = DepthParams {
             credibility_threshold: 0.5,
             dual: DualParams {
-                operator: dualbracket_core::focus_measure::Operator::ModifiedLaplacian,
+                operator: dualbracket_core::Operator::ModifiedLaplacian,
                 ..DualParams::default()
             },
             ..DepthParams::default()
@@ -304,7 +300,7 @@ fn edge_responses_kept_or_read_again_agree() {
 #[test]
 fn peak_state_does_not_grow_with_the_number_of_frames() {
     // The memory design: per-aperture state is a fixed number of bytes per pixel.
-    use dualbracket_core::peak::PeakTracker;
+    use dualbracket_core::testing::PeakTracker;
     let t = PeakTracker::new(64, 40);
     let bytes = t.best.len() * 4
         + t.best_k.len() * 4
@@ -341,8 +337,7 @@ fn rejects_a_single_focus_step() {
 /// shared, not copied, unless the receiver still holds them when the run ends.
 #[test]
 fn parts_handed_over_early_are_the_result_s() {
-    use dualbracket_core::image::{Plane, RgbImage};
-    use dualbracket_core::{estimate_depth_with_outputs, EarlyOutputs, Ready};
+    use dualbracket_core::{estimate_depth_with_outputs, EarlyOutputs, Plane, Ready, RgbImage};
     use std::sync::{Arc, Mutex};
     /// What was handed over: copies of the contents, and (with `hold`) the shared parts
     /// themselves, kept past the run.

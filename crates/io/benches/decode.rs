@@ -4,8 +4,7 @@
 //! against (`dualbracket bench`).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use dualbracket_core::buffers;
-use dualbracket_core::source::LoadRequest;
+use dualbracket_core::{buffers, LoadRequest};
 use dualbracket_io::decode::decode_frame;
 
 fn decode(c: &mut Criterion) {

@@ -18,10 +18,8 @@ use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
-use dualbracket_core::buffers;
-use dualbracket_core::image::{codes_to_luma, Frame, LumaCodes, Plane, RgbImage};
-use dualbracket_core::luminance::{luma_rgb8, LumaSum, W_B, W_G, W_R};
-use dualbracket_core::source::LoadRequest;
+use dualbracket_core::luminance::{codes_to_luma, luma_rgb8, LumaSum, W_B, W_G, W_R};
+use dualbracket_core::{buffers, Frame, LoadRequest, LumaCodes, Plane, RgbImage};
 
 use crate::error::IoError;
 

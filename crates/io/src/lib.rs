@@ -5,7 +5,7 @@
 //! cloud and a GLB mesh cut at depth edges, [`export`]).
 //!
 //! ```no_run
-//! use dualbracket_core::source::{FrameSource, LoadRequest};
+//! use dualbracket_core::{FrameSource, LoadRequest};
 //! let stack = dualbracket_io::Stack::open(std::path::Path::new("my_stack"))?;
 //! for line in &stack.assumptions {
 //!     eprintln!("assumed: {line}");
@@ -40,7 +40,7 @@ pub use stack::{Stack, StackFrame, StackOrigin};
 /// The decoders on bytes, for the fuzz harness (`tests/differential_fuzz.rs`); not an API.
 #[doc(hidden)]
 pub mod fuzzing {
-    use dualbracket_core::source::LoadRequest;
+    use dualbracket_core::LoadRequest;
 
     /// Our own JPEG decoder's picture of `data`.
     pub struct Ours {

@@ -12,11 +12,10 @@
 //! `gt_focus_index.tiff` (disparity mapped linearly onto the slice index, extrapolated
 //! beyond the ends), `gt_sharp.png` (the centre view) and, written last, `bracket.json`.
 
-use dualbracket_core::source::LoadRequest;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::{LoadRequest, Plane, RgbImage};
 use rayon::prelude::*;
 
 use crate::decode::{decode_frame, read_pfm};

@@ -18,8 +18,7 @@ use std::fs;
 use std::path::{Component, Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use dualbracket_core::image::Frame;
-use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
+use dualbracket_core::{Frame, FrameSource, LoadRequest, SourceError};
 
 use crate::decode::{decode_frame, read_dimensions};
 use crate::error::IoError;

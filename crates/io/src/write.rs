@@ -6,7 +6,7 @@ use std::fs;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::{Plane, RgbImage};
 
 use crate::error::IoError;
 

@@ -3,10 +3,9 @@
 //! reported on the frame ([`DecodedFrame::corrupt`]) and by the stack per file
 //! ([`Stack::damaged_frames`]); a valid file never is, and decodes as before.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
-use dualbracket_core::image::RgbImage;
+use dualbracket_core::{LoadRequest, RgbImage};
 use dualbracket_io::{decode_frame, Stack};
 
 /// A simulator-like frame (smooth shading, texture, noise), written as the simulator writes

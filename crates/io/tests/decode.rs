@@ -1,10 +1,9 @@
 //! Decoders against files written by the crate's own writers (and the png/tiff encoders
 //! for layouts our writers do not produce), plus corrupt, truncated and foreign inputs.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
-use dualbracket_core::image::{Luma, Plane, RgbImage};
+use dualbracket_core::{LoadRequest, Luma, Plane, RgbImage};
 use dualbracket_io::write::{
     write_bytes, write_jpeg_rgb8, write_png_gray16, write_png_gray8, write_png_rgb8, write_tiff_f32,
 };

@@ -35,7 +35,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use dualbracket_core::source::LoadRequest;
+use dualbracket_core::LoadRequest;
 use dualbracket_io::decode::MAX_PIXELS;
 use dualbracket_io::fuzzing::{jpeg_frame, ours};
 use dualbracket_io::DecodedFrame;
@@ -373,7 +373,7 @@ fn jpeg_seeds() -> Vec<Seed> {
     };
     // As the simulator writes its frames.
     for (w, h) in [(48usize, 32usize), (61, 37)] {
-        let img = dualbracket_core::image::RgbImage::from_vec(w, h, picture(w, h, 5));
+        let img = dualbracket_core::RgbImage::from_vec(w, h, picture(w, h, 5));
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("sim.jpg");
         dualbracket_io::write::write_jpeg_rgb8(&p, &img, 95).unwrap();
@@ -1587,7 +1587,7 @@ struct FileSeed {
 }
 
 fn file_seeds() -> Vec<FileSeed> {
-    use dualbracket_core::image::{Plane, RgbImage};
+    use dualbracket_core::{Plane, RgbImage};
     let dir = tempfile::tempdir().unwrap();
     let mut seeds = Vec::new();
     let mut add = |name: &str, kind, data: Vec<u8>| {

@@ -2,8 +2,7 @@
 //! valid file with random corruption) into the decoders and the EXIF reader, and random
 //! JSON into the manifest parser and Stack::open.
 
-use dualbracket_core::image::RgbImage;
-use dualbracket_core::source::LoadRequest;
+use dualbracket_core::{LoadRequest, RgbImage};
 use dualbracket_io::stack::parse_manifest;
 use dualbracket_io::write::{write_jpeg_rgb8, write_png_rgb8, write_tiff_f32};
 use dualbracket_io::{decode_frame, read_dimensions, read_exif, read_pfm, Stack};
@@ -31,7 +30,7 @@ fn valid_files() -> Vec<Vec<u8>> {
     let p = tmp.path().join("a.png");
     write_png_rgb8(&p, &img).unwrap();
     let t = tmp.path().join("a.tif");
-    write_tiff_f32(&t, &dualbracket_core::image::Plane::new(24, 16, 0.25)).unwrap();
+    write_tiff_f32(&t, &dualbracket_core::Plane::new(24, 16, 0.25)).unwrap();
     [j, p, t]
         .iter()
         .map(|f| std::fs::read(f).unwrap())

@@ -2,10 +2,9 @@
 //! that disparity must reproduce the centre view), and on the HCI "antinous" scene (sign
 //! convention, whole conversion, and re-opening the result as a Stack).
 
-use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 
-use dualbracket_core::image::RgbImage;
+use dualbracket_core::{LoadRequest, RgbImage};
 use dualbracket_io::lightfield::{refocus_views, view_file_name};
 use dualbracket_io::write::write_png_rgb8;
 use dualbracket_io::{

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use dualbracket_core::source::{FrameSource, LoadRequest};
+use dualbracket_core::{FrameSource, LoadRequest};
 use dualbracket_io::{read_exif, read_pfm, Stack, StackOrigin};
 
 fn data_dir(name: &str) -> Option<PathBuf> {

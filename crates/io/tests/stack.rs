@@ -2,11 +2,9 @@
 //! manifest and folder (each must give the right IoError variant naming the file), and
 //! the no-manifest fallback including a Canon-style dual bracketing read from EXIF.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 
-use dualbracket_core::image::RgbImage;
-use dualbracket_core::source::FrameSource;
+use dualbracket_core::{FrameSource, LoadRequest, RgbImage};
 use dualbracket_io::write::{write_jpeg_rgb8, write_png_gray8, write_png_rgb8};
 use dualbracket_io::{read_exif, IoError, Stack, StackOrigin};
 

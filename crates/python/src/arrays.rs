@@ -10,8 +10,7 @@
 
 use std::path::PathBuf;
 
-use dualbracket_core::image::Frame;
-use dualbracket_core::source::{FrameSource, LoadRequest, SourceError};
+use dualbracket_core::{Frame, FrameSource, LoadRequest, SourceError};
 use dualbracket_io::{frame_from_samples, Samples};
 
 /// One frame's pixels, row-major and interleaved (`channels` per pixel).

@@ -12,9 +12,7 @@
 //! Plain Rust (no PyO3): the extension converts each Python value to a [`Value`] of the
 //! keyword's [`Kind`], so the mapping and its checks are tested by `cargo test`.
 
-use dualbracket_core::focus_measure::Operator;
-use dualbracket_core::fusion::ApertureWeights;
-use dualbracket_core::{DepthParams, Method};
+use dualbracket_core::{ApertureWeights, DepthParams, Method, Operator};
 
 /// A keyword's value, as the extension hands it over.
 #[derive(Clone, Debug, PartialEq)]

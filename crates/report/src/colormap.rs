@@ -1,7 +1,7 @@
 //! The "turbo" colour map (Mikhailov 2019, Google), evaluated with its published polynomial
 //! approximation, and mapping of a scalar plane to colours over a value range.
 
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::{Plane, RgbImage};
 
 /// Turbo colour of t ∈ [0, 1] (clamped), 8-bit RGB.
 pub fn turbo(t: f32) -> [u8; 3] {

@@ -1,7 +1,7 @@
 //! A 5×7 bitmap font (upper-case letters, digits and common punctuation; lower case is
 //! drawn as upper case) for labels on the contact sheet, drawn at an integer scale.
 
-use dualbracket_core::image::RgbImage;
+use dualbracket_core::RgbImage;
 
 /// Glyph rows, top to bottom, 5 bits each (bit 4 = leftmost column).
 fn glyph(c: char) -> [u8; 7] {

@@ -9,9 +9,7 @@
 //! both canvases) and writes the outcome as JSON into `<pre id="selftest-result">`, which the browser
 //! tests read.
 
-use dualbracket_core::image::{Plane, RgbImage};
-use dualbracket_core::inspect::{fit_curve, BEYOND, NEARER};
-use dualbracket_core::DepthResult;
+use dualbracket_core::{fit_curve, DepthResult, Plane, RgbImage, BEYOND, NEARER};
 use serde_json::{json, Value};
 
 use crate::colormap::{colorize, turbo};

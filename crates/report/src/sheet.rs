@@ -3,7 +3,7 @@
 //! the credibility map, the unreliable mask and the all-in-focus image (and the ground truth
 //! when the stack is synthetic), each tile labelled.
 
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::{Plane, RgbImage};
 
 use crate::colormap::{colorize, mask_image, turbo};
 use crate::font::{draw_text, text_height, text_width};

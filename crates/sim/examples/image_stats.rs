@@ -2,8 +2,9 @@
 //! of each image given (JPEG, PNG): `cargo run --release -p dualbracket-sim --example
 //! image_stats -- IMAGE...`.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::Path;
+
+use dualbracket_core::LoadRequest;
 
 fn main() {
     let paths: Vec<String> = std::env::args().skip(1).collect();

@@ -1,10 +1,9 @@
 //! Tests of the camera-realism features: texture families, the fine scene, demosaiced noise
 //! and the image statistics that measure them.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 
-use dualbracket_core::image::RgbImage;
+use dualbracket_core::{LoadRequest, RgbImage};
 
 use crate::camera::{EffectsConfig, SimConfig, DEMOSAIC_NOISE_VARIANCE};
 use crate::render::{bayer_demosaic_noisy, LinearImage, PreparedScene};

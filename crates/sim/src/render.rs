@@ -31,8 +31,7 @@
 //!
 //! Units: pixels for sizes and blur, metres for depth, [0, 1] for intensities.
 
-use dualbracket_core::image::RgbImage;
-use dualbracket_core::optics;
+use dualbracket_core::{optics, RgbImage};
 
 use crate::camera::SimConfig;
 use crate::error::SimError;

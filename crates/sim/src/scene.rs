@@ -25,7 +25,7 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::{Plane, RgbImage};
 
 use crate::camera::CameraConfig;
 use crate::error::SimError;

@@ -5,14 +5,12 @@
 //! (8-bit mask, 255 = low texture) — and `bracket.json` (docs/design.md#manifest), written last and
 //! atomically so that a partial stack never has a manifest naming a missing frame.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
 
-use dualbracket_core::image::{Plane, RgbImage};
-use dualbracket_core::optics;
+use dualbracket_core::{optics, LoadRequest, Plane, RgbImage};
 use dualbracket_io::write::{
     ensure_dir, write_jpeg_rgb8, write_json, write_png_gray8, write_png_rgb8, write_tiff_f32,
 };

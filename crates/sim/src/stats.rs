@@ -15,7 +15,7 @@
 //!   share unchanged). White noise has a flat spectrum over the square |f_x|, |f_y| ≤ ½, so
 //!   its share above 0.25 cycles/px is 1 − π·0.25² = 1 − π/16 ≈ 0.804.
 
-use dualbracket_core::image::RgbImage;
+use dualbracket_core::RgbImage;
 
 /// Side of the blocks the noise estimator ranks, pixels.
 pub const BLOCK: usize = 16;

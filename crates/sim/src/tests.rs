@@ -1,10 +1,9 @@
 //! Tests against known answers: the thin-lens PSF, focus selection, seams, occlusion,
 //! breathing, determinism and the files of a written stack.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 
-use dualbracket_core::optics;
+use dualbracket_core::{optics, LoadRequest};
 
 use crate::camera::{EffectsConfig, SimConfig};
 use crate::render::{

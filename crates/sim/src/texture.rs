@@ -18,9 +18,9 @@
 //! Photographs are decoded as 8-bit RGB and taken as v = code / 255, the simulator's
 //! colour convention (it is not gamma-aware: `Scene::reference_sharp` writes v·255 back).
 
-use dualbracket_core::source::LoadRequest;
 use std::path::{Path, PathBuf};
 
+use dualbracket_core::LoadRequest;
 use serde::{Deserialize, Serialize};
 
 use crate::error::SimError;

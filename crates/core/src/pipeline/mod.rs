@@ -182,7 +182,7 @@ pub struct DepthResult {
     /// frames are only warped when its own displacement reaches [`MIN_ALIGN_PX`].
     pub alignment_px: Option<f64>,
     /// Dual method: what the re-measurement of textureless regions' edges did
-    /// ([`crate::textureless`]); `None` when it did not run.
+    /// (docs/design.md#textureless); `None` when it did not run.
     pub edges: Option<EdgeReport>,
     /// (stage, seconds).
     pub timings: Vec<(String, f64)>,

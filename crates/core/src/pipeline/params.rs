@@ -111,14 +111,14 @@ pub struct DualParams {
     /// The edge-aware fill's controls (docs/design.md#fill).
     pub edge_aware: EdgeAwareParams,
     /// The data confidence's gain: κ = gain / (c + 0.05), capped at 1000
-    /// (docs/design.md#confidence; [`crate::credibility::data_confidence`]).
+    /// (docs/design.md#confidence; `credibility::data_confidence`).
     pub confidence_gain: f32,
     /// The confidence-weighted edge-aware fill; off, the thesis's Laplace fill.
     pub edge_aware_fill: bool,
     /// Frames above this many megapixels are regularised (median, fill, TV) at the largest
     /// working resolution within it, then resampled to full size; 0 = never.
     pub max_regularise_mp: f64,
-    /// The measured depth through the edge-aware weighted median ([`crate::refine`]) before
+    /// The measured depth through the edge-aware weighted median (`refine`) before
     /// the fill, against halos at occluding edges.
     pub edge_median: bool,
     /// The TV fidelity weighted per pixel by the data confidence (Chambolle–Pock); off, the
@@ -129,7 +129,7 @@ pub struct DualParams {
     /// 0 = off.
     pub texture_floor: f32,
     /// Measure the edges of textureless regions again, colour-guided, from the widest
-    /// apertures ([`crate::textureless`]), so that they are filled from their own outline
+    /// apertures (`textureless`), so that they are filled from their own outline
     /// rather than from their neighbours.
     pub region_edges: bool,
     /// The widest apertures' responses `region_edges` reads are made in the focus pass, on

@@ -6,7 +6,7 @@ use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyList, PyString, PyTuple};
 
-use dualbracket_core::image::{Plane, RgbImage};
+use dualbracket_core::{Plane, RgbImage};
 
 use crate::params::{self, Kind, ParamError, Value};
 

@@ -15,9 +15,9 @@ use pyo3::types::{PyDict, PyList};
 
 use dualbracket::depth::{run_depth, save_depth, summarise, DepthOptions};
 use dualbracket::outputs;
-use dualbracket_core::inspect::{BEYOND, NEARER};
-use dualbracket_core::source::FrameSource;
-use dualbracket_core::{estimate_depth, DepthParams, DepthResult as CoreResult, Method};
+use dualbracket_core::{
+    estimate_depth, DepthParams, DepthResult as CoreResult, FrameSource, Method, BEYOND, NEARER,
+};
 use dualbracket_io::Stack;
 
 use super::convert;

@@ -15,8 +15,7 @@ use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
 
-use dualbracket_core::source::{FrameSource, Hooked};
-use dualbracket_core::Progress;
+use dualbracket_core::{FrameSource, Hooked, Progress};
 
 /// Shortest time between two calls within a stage.
 const INTERVAL: Duration = Duration::from_millis(100);

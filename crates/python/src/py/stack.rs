@@ -1,13 +1,13 @@
 //! `open_stack`: the stack loader (bracket.json, else EXIF and file order) and what it
 //! assumed, as a `Stack` object that `depth()` also takes.
 
-use dualbracket_core::source::LoadRequest;
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
+use dualbracket_core::LoadRequest;
 use dualbracket_io::{Stack, StackOrigin};
 
 use super::convert;
@@ -142,7 +142,7 @@ impl PyStack {
             .map_err(|e| io_error(&e, e.to_string()))?;
         let rgb = frame
             .rgb
-            .unwrap_or_else(|| dualbracket_core::all_in_focus::grey_to_rgb(&frame.luma.plane()));
+            .unwrap_or_else(|| dualbracket_core::grey_to_rgb(&frame.luma.plane()));
         convert::rgb(py, &rgb)
     }
 
