@@ -154,6 +154,14 @@ fn cases() -> Vec<Case> {
             dual_with(|d| d.region_edges = false),
         ),
         with(
+            "dual without the thin-lens bound",
+            dual_with(|d| d.thin_lens_bound = false),
+        ),
+        with(
+            "dual with the joint thin-lens fit's depth",
+            dual_with(|d| d.joint_fit_depth = true),
+        ),
+        with(
             "dual with the Laplace fill",
             dual_with(|d| d.edge_aware_fill = false),
         ),

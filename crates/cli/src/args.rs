@@ -368,6 +368,15 @@ pub struct ParamArgs {
     /// filled from their neighbours' depth, as the thesis does).
     #[arg(long)]
     pub no_textureless_edges: bool,
+    /// Dual method: skip the thin-lens bound (a pixel whose widest aperture peaks well above
+    /// its narrowest is then ordinary data in the fill).
+    #[arg(long)]
+    pub no_thin_lens_bound: bool,
+    /// Dual method: take the measured pixels' depth from the joint thin-lens fit of every
+    /// aperture's peak (12 more bytes a pixel per aperture) rather than from the fused curve
+    /// alone.
+    #[arg(long)]
+    pub joint_fit_depth: bool,
     /// Dual method: TV fidelity weights, confidence (per pixel, Chambolle–Pock) or constant
     /// (the thesis's, Chambolle's projection).
     #[arg(long, default_value = "confidence")]
@@ -435,6 +444,8 @@ impl ParamArgs {
                 align: !self.no_align,
                 edge_median: !self.no_median,
                 region_edges: !self.no_textureless_edges,
+                thin_lens_bound: !self.no_thin_lens_bound,
+                joint_fit_depth: self.joint_fit_depth,
                 max_regularise_mp: self.regularise_mp,
                 weighted_rof: match self.tv_weights.as_str() {
                     "confidence" => true,

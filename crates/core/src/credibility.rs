@@ -148,16 +148,35 @@ pub fn curve_credibility(fit_sigma: f32, peak_ratio: f32, n_steps: usize, curve_
 
 /// The data confidence the default method's fill and TV weigh pixels by: none where
 /// unreliable, else `gain / (c + 0.05)` (capped at 1000), growing as the credibility `c`
-/// improves. Written into `out`, row by row across the cores.
-pub fn data_confidence(credibility: &Plane, unreliable: &[bool], gain: f32, out: &mut [f32]) {
+/// improves, and times [`BOUND_WEIGHT`](crate::joint_fit::BOUND_WEIGHT) where `faint` (the
+/// pixels that break the thin-lens bound, docs/design.md#thin-lens-bound). Written into
+/// `out`, row by row across the cores.
+pub fn data_confidence(
+    credibility: &Plane,
+    unreliable: &[bool],
+    faint: Option<&[bool]>,
+    gain: f32,
+    out: &mut [f32],
+) {
     use rayon::prelude::*;
     let w = credibility.width.max(1);
     out.par_chunks_mut(w)
         .zip(credibility.data.par_chunks(w))
         .zip(unreliable.par_chunks(w))
-        .for_each(|((out, cred), unrel)| {
-            for ((o, &c), &u) in out.iter_mut().zip(cred).zip(unrel) {
-                *o = if u { 0.0 } else { (gain / (c + 0.05)).min(1e3) };
+        .enumerate()
+        .for_each(|(y, ((out, cred), unrel))| {
+            let faint = faint.map(|f| &f[y * w..][..out.len()]);
+            for (x, ((o, &c), &u)) in out.iter_mut().zip(cred).zip(unrel).enumerate() {
+                *o = if u {
+                    0.0
+                } else {
+                    let weight = if faint.is_some_and(|f| f[x]) {
+                        crate::joint_fit::BOUND_WEIGHT
+                    } else {
+                        1.0
+                    };
+                    (gain / (c + 0.05)).min(1e3) * weight
+                };
             }
         });
 }

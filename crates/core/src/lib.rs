@@ -61,6 +61,7 @@ pub mod fusion;
 pub mod image;
 pub mod inpaint;
 pub mod inspect;
+pub mod joint_fit;
 pub mod luminance;
 pub mod metrics;
 pub mod optics;

@@ -47,6 +47,8 @@ pub use stats::{image_stats, rgb_image_stats, ImageStats};
 pub use texture::{PhotoTexture, TextureFamily};
 
 #[cfg(test)]
+mod joint_fit_tests;
+#[cfg(test)]
 mod realism_tests;
 #[cfg(test)]
 mod tests;

@@ -142,6 +142,17 @@ pub struct DualParams {
     /// colour of a pixel whose curve peaks again meanwhile is gathered once, not at every new
     /// peak. 0 gathers at every step.
     pub held_steps_budget: usize,
+    /// With several apertures, the thin-lens bound on each pixel's focus peaks
+    /// (docs/design.md#thin-lens-bound, [`crate::joint_fit::bound_mask`]): a pixel whose
+    /// widest aperture peaks well above its narrowest (its measure grows with the blur: a
+    /// nearby edge's blur spreading into its window) stays measured data, of the faintest
+    /// weight in the fill ([`crate::joint_fit::BOUND_WEIGHT`]).
+    pub thin_lens_bound: bool,
+    /// With several apertures, the depth of the measured pixels from the joint thin-lens fit
+    /// of every aperture's peak and the samples beside it (docs/design.md#joint-fit, 12 more
+    /// bytes a sample point per aperture), within 1.5 steps of the fused curve's; off, the
+    /// fused curve's windowed fit alone.
+    pub joint_fit_depth: bool,
 }
 
 /// The thesis's credibility threshold T (focus steps of aperture spread).
@@ -177,6 +188,8 @@ impl Default for DualParams {
             edge_response_budget: EDGE_RESPONSE_BUDGET,
             held_steps_budget: HELD_STEPS_BUDGET,
             texture_floor: 0.1,
+            thin_lens_bound: true,
+            joint_fit_depth: false,
         }
     }
 }

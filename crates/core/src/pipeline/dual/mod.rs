@@ -17,6 +17,7 @@ use crate::credibility::{
 };
 use crate::focus_measure::single_curve_scale;
 use crate::image::{Plane, RgbImage};
+use crate::joint_fit;
 use crate::source::FrameSource;
 use crate::textureless::EdgeReport;
 
@@ -98,8 +99,19 @@ pub(crate) fn dual_pipeline(
     ));
 
     let t = Instant::now();
-    let (initial, credibility) =
-        fit_and_credibility(&tracker, peaks, params, &scale, (w, h), (n, m));
+    let Fitted {
+        initial,
+        credibility,
+        faint,
+    } = fit_and_credibility(
+        &tracker,
+        peaks,
+        source.f_numbers().as_deref(),
+        params,
+        &scale,
+        (w, h),
+        (n, m),
+    );
     // A plain stack's source frames are its curves' peaks; the tracker is unmapped on a thread
     // of its own while the work below goes on (docs/performance.md#24mp).
     if source_frame.is_empty() {
@@ -128,9 +140,11 @@ pub(crate) fn dual_pipeline(
     data_confidence(
         &credibility,
         &unreliable,
+        faint.as_deref(),
         params.dual.confidence_gain,
         &mut confidence,
     );
+    drop(faint);
     let measured = Measured {
         initial,
         confidence,
@@ -324,17 +338,29 @@ fn regularise_measured(
     })
 }
 
-/// Per sample point, the fit of the fused curve (the depth, focus steps) and the credibility
-/// ([`dual_credibility`]), each pixel of a coarser grid taking its block's: the two full-size
-/// maps of a `w`×`h` frame.
+/// What [`fit_and_credibility`] makes: the two full-size maps of a `w`×`h` frame and, with
+/// the thin-lens bound, the pixels that break it.
+struct Fitted {
+    initial: Plane,
+    credibility: Plane,
+    /// The pixels the thin-lens bound makes the faintest data (docs/design.md#thin-lens-bound).
+    faint: Option<Vec<bool>>,
+}
+
+/// Per sample point, the fit of the fused curve (the depth, focus steps; with
+/// [`DualParams::joint_fit_depth`](crate::DualParams::joint_fit_depth) the joint thin-lens
+/// fit's where the pixel is measured data) and the credibility ([`dual_credibility`]), each
+/// pixel of a coarser grid taking its block's; then the thin-lens bound on the apertures'
+/// peaks. `f_numbers`: the stack's, where known.
 fn fit_and_credibility(
     tracker: &CurveTracker<FIT_HALF>,
     peaks: AperturePeaks,
+    f_numbers: Option<&[f64]>,
     params: &DepthParams,
     scale: &WindowScale,
     (w, h): (usize, usize),
     (n, m): (usize, usize),
-) -> (Plane, Plane) {
+) -> Fitted {
     let npx = w * h;
     let grid = scale.grid;
     let (gw, s) = (grid.cols(), grid.stride);
@@ -345,6 +371,15 @@ fn fit_and_credibility(
     // blocks from them.
     let (mut initial, mut credibility) = (buffers::take_f32(npx), buffers::take_f32(npx));
     let curve_scale = single_curve_scale(params.dual.operator);
+    let threshold = params.credibility_threshold;
+    // The joint thin-lens fit, where its windows were kept: its apertures' relative
+    // curvatures (from the f-numbers, else from the stack itself).
+    let joint = peaks.windows.as_ref().map(|windows| {
+        let kappa = joint_fit::kappa_from_f_numbers(f_numbers, m).unwrap_or_else(|| {
+            joint_fit::calibrate_kappa(&peaks.best, &peaks.k, &peaks.sum, windows, n)
+        });
+        (windows, kappa)
+    });
     #[derive(Default)]
     struct FitRows {
         means: Vec<f32>,
@@ -381,11 +416,24 @@ fn fit_and_credibility(
                     )
                 });
                 let own = || curve_credibility(fit_sigma, tracker.peak_ratio(i), n, curve_scale);
-                cred_row[x] = dual_credibility(apertures, m, own);
-                mean_row[x] = if params.gaussian_fit {
-                    fit_mean
-                } else {
-                    tracker.best_k[i] as f32
+                let credibility = dual_credibility(apertures, m, own);
+                cred_row[x] = credibility;
+                // Only where the pixel is measured data (the fill ignores the others' depth).
+                let joint_mean = joint
+                    .as_ref()
+                    .filter(|_| credibility <= threshold && params.gaussian_fit)
+                    .and_then(|(windows, kappa)| {
+                        joint_fit::fit_pixel(windows, &peaks.best, &peaks.k, kappa, i)
+                    })
+                    .map(|f| {
+                        f.depth
+                            .clamp(fit_mean - 1.5, fit_mean + 1.5)
+                            .clamp(0.0, (n - 1) as f32)
+                    });
+                mean_row[x] = match joint_mean {
+                    Some(depth) => depth,
+                    None if params.gaussian_fit => fit_mean,
+                    None => tracker.best_k[i] as f32,
                 };
             }
             if s > 1 {
@@ -398,8 +446,23 @@ fn fit_and_credibility(
                 }
             }
         });
-    (
-        Plane::from_vec(w, h, initial),
-        Plane::from_vec(w, h, credibility),
-    )
+    drop(joint);
+    // The thin-lens bound on each pixel's widest and narrowest peaks.
+    let faint = (params.dual.thin_lens_bound && m > 1).then(|| {
+        let (wide, narrow) = joint_fit::extreme_apertures(f_numbers, m);
+        let (best, sum, cred) = (&peaks.best, &peaks.sum, &credibility);
+        joint_fit::bound_mask(
+            npx,
+            |i| {
+                let g = grid.index(i % w, i / w);
+                (best[wide][g], best[narrow][g], sum[wide][g] / n as f32)
+            },
+            |i| cred[i] <= threshold,
+        )
+    });
+    Fitted {
+        initial: Plane::from_vec(w, h, initial),
+        credibility: Plane::from_vec(w, h, credibility),
+        faint,
+    }
 }

@@ -23,6 +23,7 @@ use crate::focus_measure::{
 use crate::fusion::{add_row, fold_aperture_row};
 use crate::image::{Frame, Plane, RgbImage};
 use crate::inspect::FocusSamples;
+use crate::joint_fit::{ApertureWindows, WindowRows};
 use crate::peak::{CurveRow, CurveTracker};
 use crate::source::FrameSource;
 use crate::textureless::wide_apertures;
@@ -238,6 +239,9 @@ pub(super) struct AperturePeaks {
     pub(super) best: Vec<Vec<f32>>,
     pub(super) k: Vec<Vec<u16>>,
     pub(super) sum: Vec<Vec<f32>>,
+    /// The samples beside each aperture's peak, for the joint thin-lens fit
+    /// ([`DualParams::joint_fit_depth`](crate::DualParams::joint_fit_depth) only).
+    pub(super) windows: Option<ApertureWindows>,
 }
 
 /// The state of the pass between frames.
@@ -407,6 +411,8 @@ impl DualPass {
                     .collect(),
                 k: (0..m).map(|_| buffers::filled(step_px, 0)).collect(),
                 sum: (0..m).map(|_| buffers::filled(step_px, 0f32)).collect(),
+                windows: (m > 1 && params.dual.joint_fit_depth)
+                    .then(|| ApertureWindows::new(m, step_px)),
             },
             samples: FocusSamples::new(w, h, n, m, params.inspect_samples),
             edge_sums,
@@ -527,6 +533,7 @@ impl DualPass {
             .registration
             .as_ref()
             .and_then(|r| r.grid_sampler.as_ref().or(r.sampler.as_ref()));
+        let windows = WindowRows::new(self.peaks.windows.as_mut(), a, gw);
         // Row-parallel: every row's state is its own.
         self.combined
             .par_chunks_mut(gw)
@@ -544,6 +551,7 @@ impl DualPass {
                         row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
                     );
                     add_row(ap_sum, row);
+                    windows.track(y, k, row, ap_k);
                 },
             );
     }
@@ -571,6 +579,7 @@ impl DualPass {
             ),
             None => (None, None),
         };
+        let windows = WindowRows::new(self.peaks.windows.as_mut(), a, gw);
         let fused = |(warped, scratch, peaked): &mut RowScratch,
                      j: usize,
                      ((comb, ap_best, ap_k), (best, best_a, ap_sum)): StepRows<'_>,
@@ -581,6 +590,7 @@ impl DualPass {
                 row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
             );
             add_row(ap_sum, row);
+            windows.track(j, k, row, ap_k);
             // The curve's update, the whole row at once (branch-free), with the points where
             // it peaks anew flagged.
             peaked.resize(gw, false);
