@@ -220,3 +220,58 @@ fn held_steps_gather_what_every_new_peak_gathers() {
         }
     }
 }
+
+/// A plain focus stack (8 steps, one aperture) rendered with `breathing` and copied into a
+/// folder without its manifest, its files named so that the file order is `far_to_near` or
+/// not; opened as a user's folder of frames is.
+fn unlabelled_plain_stack(root: &std::path::Path, breathing: f64, far_to_near: bool) -> Stack {
+    let mut config = dualbracket_sim::SimConfig::default();
+    config.camera.width = 360;
+    config.camera.height = 240;
+    config.bracket.n_focus = 8;
+    config.bracket.f_numbers = vec![8.0];
+    config.effects.breathing_factor = breathing;
+    let rendered = root.join("rendered");
+    dualbracket_sim::write_stack(&rendered, &config, None).unwrap();
+    let plain = root.join("plain");
+    std::fs::create_dir_all(&plain).unwrap();
+    for k in 0..8 {
+        let position = if far_to_near { 7 - k } else { k };
+        std::fs::copy(
+            rendered.join(format!("f{k:02}_a00.jpg")),
+            plain.join(format!("img_{position:02}.jpg")),
+        )
+        .unwrap();
+    }
+    Stack::open(&plain).unwrap()
+}
+
+#[test]
+fn an_unlabelled_stack_is_ordered_by_its_focus_breathing() {
+    for far_to_near in [true, false] {
+        let tmp = tempfile::tempdir().unwrap();
+        let stack = unlabelled_plain_stack(tmp.path(), 1.0, far_to_near);
+        let said = stack.assumptions.join("\n");
+        // Focus index 0 is the nearest step, the rendered f00, whatever the file order.
+        let nearest = if far_to_near { "img_07.jpg" } else { "img_00.jpg" };
+        assert_eq!(stack.frame(0, 0).unwrap().entry.file, nearest, "{said}");
+        let expected = if far_to_near {
+            "shot far → near: focus order reversed"
+        } else {
+            "shot near → far: file order kept"
+        };
+        assert!(said.contains(expected), "{said}");
+    }
+}
+
+#[test]
+fn an_unlabelled_stack_without_breathing_keeps_its_file_order_and_says_so() {
+    let tmp = tempfile::tempdir().unwrap();
+    let stack = unlabelled_plain_stack(tmp.path(), 0.0, true);
+    let said = stack.assumptions.join("\n");
+    assert_eq!(stack.frame(0, 0).unwrap().entry.file, "img_00.jpg", "{said}");
+    assert!(
+        said.contains("no focus breathing to tell the order by"),
+        "{said}"
+    );
+}

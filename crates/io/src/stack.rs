@@ -927,7 +927,10 @@ fn open_fallback(dir: &Path) -> Result<Stack, IoError> {
     let (n_focus, n_apertures, mut cell) = fallback_layout(&fnums, &mut assumptions);
     let distances = fallback_distances(dir, &files.names, &exifs, &mut assumptions)?;
     note_focal_length_txt(dir, &mut assumptions);
-    let step_dist = order_focus_steps(distances, n_focus, &mut cell, &mut assumptions);
+    let (step_dist, ordered) = order_focus_steps(distances, n_focus, &mut cell, &mut assumptions);
+    if !ordered {
+        order_by_breathing(&files, &fnums, n_focus, &mut cell, &mut assumptions);
+    }
     let f_numbers = aperture_f_numbers(&cell, &fnums, n_apertures);
     let (focal_length_mm, sensor_width_mm) = lens_from_exif(&exifs, &mut assumptions);
     note_orientation(&exifs, &mut assumptions);
@@ -1149,13 +1152,13 @@ fn per_step(values: &[f64], cell: &[(usize, usize)], n_focus: usize) -> Option<V
 /// Per-step focus distances (the frames of one step must agree), and the focus order:
 /// when the distances (or the unit-less side file) decrease in file order, `cell`'s focus
 /// indices are reversed so that focus_index 0 is the nearest. Returns the distances of the
-/// steps in focus_index order.
+/// steps in focus_index order, and whether the distances or the side file said the order.
 fn order_focus_steps(
     distances: FrameDistances,
     n_focus: usize,
     cell: &mut [(usize, usize)],
     notes: &mut Vec<String>,
-) -> Option<Vec<f64>> {
+) -> (Option<Vec<f64>>, bool) {
     let mut step_dist: Option<Vec<f64>> = None;
     if let Some(fd) = &distances.metres {
         match per_step(fd, cell, n_focus) {
@@ -1202,13 +1205,107 @@ fn order_focus_steps(
                 "focus distances are not monotonic in file order ({d:?}): file order kept"
             ));
         }
-    } else if step_order.is_none() {
-        notes.push(
-            "focus distances unknown: the first file is assumed to be the nearest focus step (if the stack was shot far → near, the focus index is reversed)"
-                .into(),
-        );
     }
-    step_dist
+    let ordered = step_dist.is_some() || step_order.is_some();
+    (step_dist, ordered)
+}
+
+/// Least relative change of the image scale between the first and the last focus step that
+/// tells the direction of the focus breathing (the default 18 mm lens's bracket: 7 %; the
+/// real stacks: 2 to 16 %; the registration resolves about 1e-4 of scale at this width).
+const BREATHING_MIN: f64 = 0.01;
+
+/// Widest frame the breathing is measured on: halved down to it.
+const BREATHING_WIDTH: usize = 320;
+
+/// The focus order of a stack whose focus distances are unknown, from its focus breathing:
+/// a lens that focuses by moving away from the sensor (most lenses for stills, phone and
+/// camera modules, the real stacks here) magnifies the image at near focus, so a stack
+/// whose image grows from the first file to the last was shot far → near and is reversed
+/// (`cell`'s focus indices), one whose image shrinks is kept. The scale is registered
+/// first → middle → last step (one frame each, the narrowest aperture, halved to
+/// [`BREATHING_WIDTH`]) and trusted only when both halves agree in direction and each
+/// changes it by more than half of [`BREATHING_MIN`]; otherwise, or when a frame does not
+/// decode, the file order is kept. Says what it found in `notes`.
+fn order_by_breathing(
+    files: &FallbackFiles,
+    fnums: &[Option<f64>],
+    n_focus: usize,
+    cell: &mut [(usize, usize)],
+    notes: &mut Vec<String>,
+) {
+    const UNKNOWN: &str = "focus distances unknown and no focus breathing to tell the order by: the first file is assumed to be the nearest focus step (if the stack was shot far → near, the focus index is reversed)";
+    let scales = (n_focus >= 3)
+        .then(|| breathing_scales(files, fnums, n_focus, cell))
+        .flatten();
+    let Some((first_half, second_half)) = scales else {
+        notes.push(UNKNOWN.into());
+        return;
+    };
+    let total = first_half * second_half;
+    let half_min = BREATHING_MIN / 2.0;
+    let percent = (total - 1.0) * 100.0;
+    if (total - 1.0).abs() < BREATHING_MIN
+        || (first_half - 1.0).abs() < half_min
+        || (second_half - 1.0).abs() < half_min
+        || (first_half > 1.0) != (second_half > 1.0)
+    {
+        notes.push(format!(
+            "{UNKNOWN}; the image scale changes by {percent:+.1} % from the first file to the last, {:+.1} % and {:+.1} % in each half",
+            (first_half - 1.0) * 100.0,
+            (second_half - 1.0) * 100.0
+        ));
+    } else if total > 1.0 {
+        for c in cell.iter_mut() {
+            c.0 = n_focus - 1 - c.0;
+        }
+        notes.push(format!(
+            "focus distances unknown: the image grows {percent:.1} % from the first file to the last (focus breathing: near focus magnifies), so the stack was shot far → near: focus order reversed so that focus_index 0 is the nearest"
+        ));
+    } else {
+        notes.push(format!(
+            "focus distances unknown: the image shrinks {:.1} % from the first file to the last (focus breathing: near focus magnifies), so the stack was shot near → far: file order kept",
+            -percent
+        ));
+    }
+}
+
+/// The image scale from the first focus step to the middle one and from the middle to the
+/// last ([`order_by_breathing`]); `None` where a frame does not decode.
+fn breathing_scales(
+    files: &FallbackFiles,
+    fnums: &[Option<f64>],
+    n_focus: usize,
+    cell: &[(usize, usize)],
+) -> Option<(f64, f64)> {
+    use dualbracket_core::align::{downscale, estimate_similarity, AlignParams, Similarity};
+    // Per step, the file of its narrowest aperture (the sharpest over the bracket).
+    let narrowest = |k: usize| {
+        (0..cell.len())
+            .filter(|&i| cell[i].0 == k)
+            .max_by(|&i, &j| {
+                let f = |i: usize| fnums[i].unwrap_or(0.0);
+                f(i).total_cmp(&f(j)).then(j.cmp(&i))
+            })
+    };
+    let levels = {
+        let mut l = 0;
+        while files.size.0 >> l > BREATHING_WIDTH {
+            l += 1;
+        }
+        l
+    };
+    let luma = |k: usize| -> Option<dualbracket_core::image::Plane> {
+        let frame = crate::decode::decode_frame(&files.paths[narrowest(k)?], false).ok()?;
+        Some(downscale(&frame.luma, levels))
+    };
+    let (first, middle, last) = (luma(0)?, luma(n_focus / 2)?, luma(n_focus - 1)?);
+    let params = AlignParams::default();
+    // x_moving = S(x_reference): S's scale > 1 where the moving frame's image is larger.
+    let grows = |reference: &dualbracket_core::image::Plane, moving| {
+        estimate_similarity(reference, moving, Similarity::IDENTITY, &params).scale
+    };
+    Some((grows(&first, &middle), grows(&middle, &last)))
 }
 
 /// Per-aperture f-numbers, when every aperture has them and its frames agree.

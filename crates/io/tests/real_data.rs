@@ -36,8 +36,15 @@ fn focus_stack_pcb() {
     let Some(s) = open("focus-stack-pcb", 10, 2048, 1536) else {
         return;
     };
-    assert_eq!(s.frame(0, 0).unwrap().entry.file, "pcb_000.JPG");
-    assert_eq!(s.frame(9, 0).unwrap().entry.file, "pcb_009.JPG");
+    // No focus distances: the order comes from the focus breathing. The image grows from the
+    // first file to the last (near focus magnifies), so the stack was shot far → near and is
+    // reversed; focus-stack's own depth map of it agrees (the switch's button is the nearest).
+    assert!(s
+        .assumptions
+        .iter()
+        .any(|a| a.contains("image grows") && a.contains("reversed")));
+    assert_eq!(s.frame(0, 0).unwrap().entry.file, "pcb_009.JPG");
+    assert_eq!(s.frame(9, 0).unwrap().entry.file, "pcb_000.JPG");
     let f = s.load(3, 0, false).unwrap();
     assert_eq!((f.luma.width, f.luma.height), (2048, 1536));
     assert!(f.rgb.is_none());
@@ -88,8 +95,13 @@ fn vdff_sim256_ignores_result_image() {
     let Some(s) = open("vdff-sim256", 30, 256, 256) else {
         return;
     };
+    // A simulation without focus breathing: the file order is kept, and the note says why.
     assert_eq!(s.frame(0, 0).unwrap().entry.file, "im_01.png");
     assert_eq!(s.frame(29, 0).unwrap().entry.file, "im_30.png");
+    assert!(s
+        .assumptions
+        .iter()
+        .any(|a| a.contains("no focus breathing")));
     assert!(s
         .assumptions
         .iter()
