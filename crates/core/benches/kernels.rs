@@ -5,12 +5,12 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dualbracket_core::testing::{
-    box_mean, downscale, edge_aware_fill, fold_aperture_row, laplace_inpaint, rof_chambolle,
-    rof_weighted, warp, weighted_median, AlignParams, CurveTracker, Resampler, StepRegistration,
+    box_mean, edge_aware_fill, fold_aperture_row, laplace_inpaint, rof_chambolle, rof_weighted,
+    warp, weighted_median, CurveTracker, Resampler, StepRegistration,
 };
 use dualbracket_core::{
-    focus_measure, EdgeAwareParams, InpaintParams, Luma, MedianParams, Operator, Plane, RgbImage,
-    RofParams, Similarity,
+    downscale, focus_measure, AlignParams, EdgeAwareParams, InpaintParams, Luma, MedianParams,
+    Operator, Plane, RgbImage, RofParams, Similarity,
 };
 
 const W: usize = 720;

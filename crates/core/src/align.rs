@@ -700,7 +700,6 @@ impl Pyramid {
 }
 
 /// Estimates S such that `moving`(S(x)) ≈ `reference`(x), starting from `init`.
-#[cfg(test)]
 pub fn estimate_similarity(
     reference: &Plane,
     moving: &Plane,

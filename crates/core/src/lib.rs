@@ -77,6 +77,7 @@ mod fusion;
 mod image;
 mod inpaint;
 mod inspect;
+mod joint_fit;
 mod peak;
 mod pipeline;
 mod refine;
@@ -96,7 +97,7 @@ pub mod simd;
 #[doc(hidden)]
 pub mod testing;
 
-pub use align::Similarity;
+pub use align::{downscale, estimate_similarity, AlignParams, Similarity};
 pub use all_in_focus::{grey_to_rgb, luma_with_chroma};
 pub use focus_measure::{auto_radius, focus_measure, FocusMeasureParams, Operator, SampleGrid};
 pub use fusion::ApertureWeights;

@@ -4,11 +4,14 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-pub use crate::align::{downscale, warp, AlignParams, Resampler, StepRegistration};
+pub use crate::align::{warp, Resampler, StepRegistration};
 pub use crate::all_in_focus::source_step;
 pub use crate::focus_measure::box_mean;
 pub use crate::fusion::fold_aperture_row;
 pub use crate::inpaint::{edge_aware_fill, laplace_inpaint};
+pub use crate::joint_fit::{
+    amplitude_violation, joint_fit, kappa_from_f_numbers, track_row, PeakSamples,
+};
 pub use crate::peak::{CurveTracker, PeakTracker};
 pub use crate::refine::weighted_median;
 pub use crate::textureless::colour_response;

@@ -21,6 +21,7 @@ use crate::focus_measure::{focus_measure_on_grid, magnification_exponent, Sample
 use crate::fusion::{add_row, fold_aperture_row};
 use crate::image::{Frame, Luma, Plane, RgbImage};
 use crate::inspect::FocusSamples;
+use crate::joint_fit::{ApertureWindows, WindowRows};
 use crate::peak::{CurveRow, CurveTracker};
 use crate::source::FrameSource;
 use crate::textureless::wide_apertures;
@@ -228,6 +229,9 @@ pub(super) struct AperturePeaks {
     pub(super) best: Vec<Vec<f32>>,
     pub(super) k: Vec<Vec<u16>>,
     pub(super) sum: Vec<Vec<f32>>,
+    /// The samples beside each aperture's peak, for the joint thin-lens fit
+    /// ([`DualParams::joint_fit_depth`](crate::DualParams::joint_fit_depth) only).
+    pub(super) windows: Option<ApertureWindows>,
 }
 
 /// The state of the pass between frames.
@@ -397,6 +401,8 @@ impl DualPass {
                     .collect(),
                 k: (0..m).map(|_| buffers::filled(step_px, 0)).collect(),
                 sum: (0..m).map(|_| buffers::filled(step_px, 0f32)).collect(),
+                windows: (m > 1 && params.dual.joint_fit_depth)
+                    .then(|| ApertureWindows::new(m, step_px)),
             },
             samples: FocusSamples::new(w, h, n, m, params.inspect_samples),
             edge_sums,
@@ -517,6 +523,7 @@ impl DualPass {
             .registration
             .as_ref()
             .and_then(|r| r.grid_sampler.as_ref().or(r.sampler.as_ref()));
+        let windows = WindowRows::new(self.peaks.windows.as_mut(), a, gw);
         // Row-parallel: every row's state is its own.
         self.combined
             .par_chunks_mut(gw)
@@ -534,6 +541,7 @@ impl DualPass {
                         row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
                     );
                     add_row(ap_sum, row);
+                    windows.track(y, k, row, ap_k);
                 },
             );
     }
@@ -561,6 +569,7 @@ impl DualPass {
             ),
             None => (None, None),
         };
+        let windows = WindowRows::new(self.peaks.windows.as_mut(), a, gw);
         let fused = |(warped, scratch, peaked): &mut RowScratch,
                      j: usize,
                      ((comb, ap_best, ap_k), (best, best_a, ap_sum)): StepRows<'_>,
@@ -571,6 +580,7 @@ impl DualPass {
                 row, wa, k as u16, a as u16, comb, ap_best, ap_k, best, best_a,
             );
             add_row(ap_sum, row);
+            windows.track(j, k, row, ap_k);
             // The curve's update, the whole row at once (branch-free), with the points where
             // it peaks anew flagged.
             peaked.resize(gw, false);
