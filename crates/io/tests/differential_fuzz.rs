@@ -4,7 +4,7 @@
 //! JPEG: the seeds are the workspace encoder's files (jpeg-encoder, as the simulator writes
 //! them, and at every sampling, restart interval, quality, progressive, optimised tables),
 //! libjpeg-turbo's when `cjpeg` is installed, and the JPEGs of `shared/data` (their first rows:
-//! the frame header lowered as `decode_frame_rows` lowers it). Each input is a seed with one
+//! the frame header lowered as `decode_frame` lowers it for the first rows). Each input is a seed with one
 //! to four mutations: bit flips, byte overwrites, random runs in the entropy-coded data,
 //! truncations (with and without an end of image after them), markers inserted, removed or
 //! renumbered, Huffman and quantisation tables, segment lengths, dimensions, sampling
@@ -240,7 +240,7 @@ struct Seed {
     name: String,
     data: Vec<u8>,
     /// The frame header's height was lowered (a real file's first rows): the scan goes on
-    /// past them, as in `decode_frame_rows`.
+    /// past them, as `decode_frame` reads the first rows.
     partial: bool,
 }
 
@@ -339,7 +339,7 @@ fn declared_size(data: &[u8]) -> Option<(usize, usize)> {
 }
 
 /// A real file's first rows: its frame header lowered to `rows`, the scan cut some way past
-/// them (with an end of image), as `decode_frame_rows` reads a file.
+/// them (with an end of image), as `decode_frame` reads a file's first rows.
 fn first_rows_of(data: &[u8], rows: usize) -> Option<Vec<u8>> {
     let (p, m) = sof(data)?;
     if !matches!(m, 0xC0 | 0xC1) {
@@ -2056,7 +2056,7 @@ fn jpeg_input(seeds: &[Seed], seed: u64, index: usize) -> (String, Vec<u8>, bool
     let other = &seeds[r.below(seeds.len())].data;
     let mut d = s.data.clone();
     let mut whole = !s.partial;
-    // A whole file sometimes read for its first rows, as decode_frame_rows reads it.
+    // A whole file sometimes read for its first rows, as decode_frame reads its first rows.
     if whole && r.chance(0.15) {
         if let Some((p, m)) = sof(&d) {
             if matches!(m, 0xC0 | 0xC1) && p + 7 <= d.len() {
