@@ -39,22 +39,30 @@ pub struct Row {
     pub seconds: f64,
 }
 
+/// Every case: the thesis's, then the default method's; no sampled focus surfaces.
 fn cases() -> Vec<Case> {
-    let thesis = DepthParams::thesis;
-    let dual = DepthParams::default;
-    // The default method with one of its own parameters changed.
-    let dual_with = |change: fn(&mut dualbracket_core::DualParams)| {
-        let mut p = dual();
-        change(&mut p.dual);
-        p
-    };
-    let with = |label, params| Case {
+    let mut v = thesis_cases();
+    v.extend(dual_cases());
+    for c in &mut v {
+        c.params.inspect_samples = 0;
+    }
+    v
+}
+
+/// A case on every frame.
+fn with(label: &'static str, params: DepthParams) -> Case {
+    Case {
         label,
         params,
         focus_every: 1,
         aperture_every: 1,
-    };
-    let mut v = vec![
+    }
+}
+
+/// The thesis method and its chapter-4 experiments.
+fn thesis_cases() -> Vec<Case> {
+    let thesis = DepthParams::thesis;
+    vec![
         with("thesis (docs/design.md#thesis)", thesis()),
         with("thesis, GLV window 5", {
             let mut p = thesis();
@@ -127,6 +135,19 @@ fn cases() -> Vec<Case> {
             focus_every: 2,
             aperture_every: 1,
         },
+    ]
+}
+
+/// The default method, and each of its improvements taken out.
+fn dual_cases() -> Vec<Case> {
+    let dual = DepthParams::default;
+    // The default method with one of its own parameters changed.
+    let dual_with = |change: fn(&mut dualbracket_core::DualParams)| {
+        let mut p = dual();
+        change(&mut p.dual);
+        p
+    };
+    let mut v = vec![
         with("dual (default: all improvements)", dual()),
         with("dual without alignment", dual_with(|d| d.align = false)),
         with(
@@ -201,9 +222,6 @@ fn cases() -> Vec<Case> {
         focus_every: 1,
         aperture_every: usize::MAX,
     });
-    for c in &mut v {
-        c.params.inspect_samples = 0;
-    }
     v
 }
 
