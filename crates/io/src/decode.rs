@@ -1317,7 +1317,9 @@ mod tests {
         }
         // The extremes of every channel.
         let corners: Vec<u8> = (0..64u32)
-            .flat_map(|i| [0u8, 1, 128, 254, 255].map(|v| v.wrapping_add((i as u8).wrapping_mul(37))))
+            .flat_map(|i| {
+                [0u8, 1, 128, 254, 255].map(|v| v.wrapping_add((i as u8).wrapping_mul(37)))
+            })
             .collect();
         let corners = &corners[..corners.len() / 3 * 3];
         let plain: Vec<f32> = corners
