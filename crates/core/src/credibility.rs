@@ -6,8 +6,9 @@
 //! - The default method's ([`dual_credibility`]): the apertures' peaks weighed by what each
 //!   sees ([`peak_contrast`], [`weighted_peak_spread`]), else the fused curve's own width
 //!   over contrast ([`curve_credibility`]); with fewer than three apertures, textureless
-//!   pixels are unreliable too ([`mark_textureless`]). From it, the data confidence the fill
-//!   and the TV weigh pixels by ([`data_confidence`]).
+//!   pixels are unreliable too ([`mark_textureless`]), and so are the pixels that break the
+//!   thin-lens bound with a depth no credible neighbour shares ([`isolate_faint`]). From it,
+//!   the data confidence the fill and the TV weigh pixels by ([`data_confidence`]).
 
 use crate::image::Plane;
 
@@ -270,5 +271,132 @@ mod weight_tests {
         // One aperture that sees and the rest nothing: no spread to speak of.
         let lone = [(16.0f32, 1.0f32), (3.0, 0.0), (30.0, 0.0)];
         assert_eq!(weighted_peak_spread(lone.into_iter()), None);
+    }
+}
+
+/// How far [`isolate_faint`] looks for a credible neighbour, in focus-window radii (the
+/// window and the blur beside an edge both scale with the frame; 3, 5 and 8 were measured,
+/// docs/robustness.md, change 7).
+pub const FAINT_CONTEXT_RADII: usize = 5;
+
+/// The depth difference (focus steps) within which a credible neighbour vouches for a faint
+/// pixel in [`isolate_faint`]: the gross error of docs/design.md#metrics.
+pub const FAINT_TOLERANCE_STEPS: f32 = 2.0;
+
+/// The pixels that break the thin-lens bound (`faint`, docs/design.md#thin-lens-bound)
+/// stay measured data of the faintest weight only where a credible pixel (neither faint nor
+/// unreliable) within `radius` px measured about the same depth (within `tolerance` steps):
+/// a background seen beside an occluder's blur, whose neighbours see it too. A faint pixel
+/// that no credible neighbour vouches for measured the blur of a nearby edge alone (often
+/// at an end of the bracket, far from every depth around it) and is made unreliable, to be
+/// filled. The neighbourhood is sampled every `radius / 6` px. Returns how many were.
+pub fn isolate_faint(
+    faint: &mut [bool],
+    unreliable: &mut [bool],
+    initial: &Plane,
+    radius: usize,
+    tolerance: f32,
+) -> usize {
+    use rayon::prelude::*;
+    let (w, h) = (initial.width, initial.height);
+    let step = (radius / 6).max(1);
+    let (f, u, d) = (&*faint, &*unreliable, &initial.data);
+    let vouched = |x: usize, y: usize| {
+        let depth = d[y * w + x];
+        let (y0, y1) = (y.saturating_sub(radius), (y + radius).min(h - 1));
+        let (x0, x1) = (x.saturating_sub(radius), (x + radius).min(w - 1));
+        (y0..=y1).step_by(step).any(|yy| {
+            (x0..=x1).step_by(step).any(|xx| {
+                let j = yy * w + xx;
+                !f[j] && !u[j] && (d[j] - depth).abs() <= tolerance
+            })
+        })
+    };
+    let isolated: Vec<usize> = (0..h)
+        .into_par_iter()
+        .flat_map_iter(|y| {
+            (0..w)
+                .filter(move |&x| f[y * w + x] && !u[y * w + x] && !vouched(x, y))
+                .map(move |x| y * w + x)
+        })
+        .collect();
+    for &i in &isolated {
+        faint[i] = false;
+        unreliable[i] = true;
+    }
+    isolated.len()
+}
+
+#[cfg(test)]
+mod isolate_faint_tests {
+    use super::*;
+
+    /// A 40 × 20 map at depth 10, credible, with a faint pixel at (20, 10) of depth `faint`,
+    /// and, where `ring`, the credible pixels within `gap` px of it made unreliable.
+    fn case(faint_depth: f32, gap: usize) -> (Vec<bool>, Vec<bool>, Plane) {
+        let (w, h) = (40, 20);
+        let mut initial = Plane::new(w, h, 10.0);
+        let mut faint = vec![false; w * h];
+        let mut unreliable = vec![false; w * h];
+        let i = 10 * w + 20;
+        initial.data[i] = faint_depth;
+        faint[i] = true;
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x.abs_diff(20), y.abs_diff(10));
+                if (dx, dy) != (0, 0) && dx.max(dy) <= gap {
+                    unreliable[y * w + x] = true;
+                }
+            }
+        }
+        (faint, unreliable, initial)
+    }
+
+    #[test]
+    fn a_faint_pixel_its_neighbours_agree_with_stays_faint() {
+        let (mut faint, mut unreliable, initial) = case(11.5, 0);
+        assert_eq!(
+            isolate_faint(&mut faint, &mut unreliable, &initial, 9, 2.0),
+            0
+        );
+        assert!(faint[10 * 40 + 20] && !unreliable[10 * 40 + 20]);
+    }
+
+    #[test]
+    fn a_faint_pixel_no_neighbour_agrees_with_is_unreliable() {
+        let (mut faint, mut unreliable, initial) = case(33.0, 0);
+        assert_eq!(
+            isolate_faint(&mut faint, &mut unreliable, &initial, 9, 2.0),
+            1
+        );
+        assert!(!faint[10 * 40 + 20] && unreliable[10 * 40 + 20]);
+    }
+
+    #[test]
+    fn only_credible_neighbours_within_the_radius_vouch() {
+        // Every pixel within 9 px unreliable: the agreeing ones beyond do not count...
+        let (mut faint, mut unreliable, initial) = case(10.0, 9);
+        assert_eq!(
+            isolate_faint(&mut faint, &mut unreliable, &initial, 9, 2.0),
+            1
+        );
+        // ...but one credible pixel at the window's edge does.
+        let (mut faint, mut unreliable, initial) = case(10.0, 9);
+        unreliable[(10 - 9) * 40 + 20 - 9] = false;
+        assert_eq!(
+            isolate_faint(&mut faint, &mut unreliable, &initial, 9, 2.0),
+            0
+        );
+        // Another faint pixel does not vouch (itself vouched for by the credible pixels
+        // beyond the ring, it stays faint).
+        let (mut faint, mut unreliable, initial) = case(10.0, 9);
+        let other = (10 - 9) * 40 + 20 - 9;
+        unreliable[other] = false;
+        faint[other] = true;
+        assert_eq!(
+            isolate_faint(&mut faint, &mut unreliable, &initial, 9, 2.0),
+            1
+        );
+        assert!(unreliable[10 * 40 + 20] && faint[other]);
     }
 }

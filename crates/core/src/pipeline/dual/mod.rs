@@ -12,8 +12,8 @@ use rayon::prelude::*;
 use crate::align::Similarity;
 use crate::buffers;
 use crate::credibility::{
-    curve_credibility, data_confidence, dual_credibility, mark_textureless, peak_contrast,
-    unreliable_mask,
+    curve_credibility, data_confidence, dual_credibility, isolate_faint, mark_textureless,
+    peak_contrast, unreliable_mask, FAINT_CONTEXT_RADII, FAINT_TOLERANCE_STEPS,
 };
 use crate::focus_measure::single_curve_scale;
 use crate::image::{Plane, RgbImage};
@@ -134,6 +134,17 @@ pub(crate) fn dual_pipeline(
             scale.factor,
             scale.working_radius,
             params.dual.texture_floor,
+        );
+    }
+    // The bound-breaking pixels that no credible neighbour vouches for are unreliable.
+    let mut faint = faint;
+    if let Some(faint) = faint.as_mut() {
+        isolate_faint(
+            faint,
+            &mut unreliable,
+            &initial,
+            FAINT_CONTEXT_RADII * scale.radius,
+            FAINT_TOLERANCE_STEPS,
         );
     }
     timings.push(("fit + credibility".to_string(), t.elapsed().as_secs_f64()));
