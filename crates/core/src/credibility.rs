@@ -382,7 +382,7 @@ mod isolate_faint_tests {
         );
         // ...but one credible pixel at the window's edge does.
         let (mut faint, mut unreliable, initial) = case(10.0, 9);
-        unreliable[(10 - 9) * 40 + 20 - 9] = false;
+        unreliable[40 + 11] = false; // (11, 1): the window's corner
         assert_eq!(
             isolate_faint(&mut faint, &mut unreliable, &initial, 9, 2.0),
             0
@@ -390,7 +390,7 @@ mod isolate_faint_tests {
         // Another faint pixel does not vouch (itself vouched for by the credible pixels
         // beyond the ring, it stays faint).
         let (mut faint, mut unreliable, initial) = case(10.0, 9);
-        let other = (10 - 9) * 40 + 20 - 9;
+        let other = 40 + 11; // (11, 1)
         unreliable[other] = false;
         faint[other] = true;
         assert_eq!(
