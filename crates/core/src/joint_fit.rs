@@ -18,7 +18,7 @@
 //! pooled with a prior noise level) and the residual itself. With one aperture and three
 //! samples the fit is exact and μ is the thesis's 3-point Gaussian (tested).
 //!
-//! A second, simpler consequence of the same optics ([`amplitude_violation`]): in focus every
+//! A second, simpler consequence of the same optics ([`bound_mask`]): in focus every
 //! aperture sees the same image, and out of focus a narrower aperture blurs less, so at
 //! every focus step F(k, a) ≤ F(k, a′) for N_a < N_a′ when the pixel's measure comes from
 //! its own texture (G falls with the blur). The apertures' peaks then satisfy
@@ -293,25 +293,6 @@ pub fn calibrate_kappa(
         .collect()
 }
 
-/// The thin-lens bound on the apertures' peaks (module docs), as a violation in ln F:
-/// max over a < a′ (a wider, by index: 0 = widest) of ln best_a − ln best_a′, at least 0.
-/// 0 for a pixel whose every aperture peaks no higher than the narrower ones.
-pub fn amplitude_violation(bests: impl Iterator<Item = f32>) -> f32 {
-    // Walk from the narrowest: the smallest peak among the narrower apertures so far.
-    let bests: Vec<f32> = bests.collect();
-    let mut narrower_min = f32::INFINITY;
-    let mut worst = 0f32;
-    for &b in bests.iter().rev() {
-        if b.is_finite() && b > 0.0 {
-            if narrower_min.is_finite() {
-                worst = worst.max((b / narrower_min).ln());
-            }
-            narrower_min = narrower_min.min(b);
-        }
-    }
-    worst
-}
-
 /// The fill weight of a pixel the thin-lens bound rejects ([`bound_mask`]), relative to
 /// the confidence its credibility gives it: the limit of a vanishing weight (the suite's
 /// maps are the same from 1e-4 to 1e-5). Such a pixel is measured data only where its
@@ -544,19 +525,6 @@ mod tests {
             kappa: 1.0,
         }];
         assert_eq!(joint_fit(&flat), None);
-    }
-
-    #[test]
-    fn the_peaks_of_narrower_apertures_bound_the_wider() {
-        // Thin lens: every narrower aperture peaks at least as high.
-        assert_eq!(amplitude_violation([1.0f32, 1.1, 1.2].into_iter()), 0.0);
-        assert_eq!(amplitude_violation([1.0f32, 1.0, 1.0].into_iter()), 0.0);
-        // A wide aperture 50 % above the narrowest: ln 1.5.
-        let v = amplitude_violation([1.5f32, 1.2, 1.0].into_iter());
-        assert!((v - 1.5f32.ln()).abs() < 1e-6, "{v}");
-        // Only the narrower ones count: the narrowest above a wider one is fine.
-        assert_eq!(amplitude_violation([1.0f32, 2.0].into_iter()), 0.0);
-        assert_eq!(amplitude_violation([f32::NAN, 1.0].into_iter()), 0.0);
     }
 
     #[test]

@@ -9,9 +9,7 @@ pub use crate::all_in_focus::source_step;
 pub use crate::focus_measure::box_mean;
 pub use crate::fusion::fold_aperture_row;
 pub use crate::inpaint::{edge_aware_fill, laplace_inpaint};
-pub use crate::joint_fit::{
-    amplitude_violation, joint_fit, kappa_from_f_numbers, track_row, PeakSamples,
-};
+pub use crate::joint_fit::{joint_fit, kappa_from_f_numbers, track_row, PeakSamples};
 pub use crate::peak::{CurveTracker, PeakTracker};
 pub use crate::refine::weighted_median;
 pub use crate::textureless::colour_response;

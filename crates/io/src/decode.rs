@@ -672,19 +672,8 @@ fn colour_jpeg_frame(width: usize, height: usize, rgb: Vec<u8>, y: Vec<u8>) -> F
 /// `channels` interleaved samples per pixel (1 grey, 2 grey + alpha, 3 RGB, 4 RGBA; alpha
 /// ignored), 8- or 16-bit codes or floats in [0, 1]. So pixels handed over in memory (the
 /// Python package's `depth_from_arrays`) give the pipeline the same luma and colour as the
-/// same pixels read from a PNG or TIFF file. `name` stands for the file in errors.
+/// same pixels read from a PNG or TIFF file. `path` names the file (or what stands for it) in errors.
 pub fn frame_from_samples(
-    name: &Path,
-    width: usize,
-    height: usize,
-    channels: usize,
-    samples: Samples,
-    want_rgb: bool,
-) -> Result<Frame, IoError> {
-    to_frame(name, width, height, channels, samples, want_rgb)
-}
-
-fn to_frame(
     path: &Path,
     width: usize,
     height: usize,
@@ -889,7 +878,9 @@ pub(crate) fn decode_jpeg(
                     None if keep_codes && luma_only && !want_rgb && img.pixels.len() >= w * h => {
                         coded_frame(w, h, img.pixels, None)
                     }
-                    _ => to_frame(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?,
+                    _ => {
+                        frame_from_samples(path, w, h, channels, Samples::U8(img.pixels), want_rgb)?
+                    }
                 };
                 return Ok(DecodedFrame {
                     frame,
@@ -923,7 +914,7 @@ pub(crate) fn decode_jpeg(
             ));
         }
         let channels = if luma_only { 1 } else { 3 };
-        let frame = to_frame(path, w, h, channels, Samples::U8(pixels), want_rgb)?;
+        let frame = frame_from_samples(path, w, h, channels, Samples::U8(pixels), want_rgb)?;
         Ok(DecodedFrame {
             frame,
             height: full_height.unwrap_or(h),
@@ -985,7 +976,7 @@ fn png_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> {
 
 fn decode_png(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
     let (w, h, channels, samples) = png_samples(path)?;
-    to_frame(path, w, h, channels, samples, want_rgb)
+    frame_from_samples(path, w, h, channels, samples, want_rgb)
 }
 
 /// Reads the first image of a TIFF into interleaved samples.
@@ -1040,7 +1031,7 @@ fn tiff_samples(path: &Path) -> Result<(usize, usize, usize, Samples), IoError> 
 
 fn decode_tiff(path: &Path, want_rgb: bool) -> Result<Frame, IoError> {
     let (w, h, channels, samples) = tiff_samples(path)?;
-    to_frame(path, w, h, channels, samples, want_rgb)
+    frame_from_samples(path, w, h, channels, samples, want_rgb)
 }
 
 /// Reads a single-channel floating-point TIFF (as written by `write_tiff_f32`).
@@ -1340,13 +1331,13 @@ mod tests {
         use dualbracket_core::luminance::mean_luma;
         for n in [1usize, 7, 9, 4096 * 2 + 3] {
             let grey: Vec<u8> = (0..n).map(|_| rnd()).collect();
-            let f = to_frame(p, n, 1, 1, Samples::U8(grey), false).unwrap();
+            let f = frame_from_samples(p, n, 1, 1, Samples::U8(grey), false).unwrap();
             assert_eq!(
                 f.luma_mean.map(f64::to_bits),
                 Some(mean_luma(&f.luma.plane().data).to_bits())
             );
             let rgb: Vec<u8> = (0..3 * n).map(|_| rnd()).collect();
-            let f = to_frame(p, n, 1, 3, Samples::U8(rgb), true).unwrap();
+            let f = frame_from_samples(p, n, 1, 3, Samples::U8(rgb), true).unwrap();
             assert_eq!(
                 f.luma_mean.map(f64::to_bits),
                 Some(mean_luma(&f.luma.plane().data).to_bits())
@@ -1429,9 +1420,9 @@ mod tests {
     #[test]
     fn luma_weights_and_16_bit_rounding() {
         let p = Path::new("x");
-        let f = to_frame(p, 1, 1, 3, Samples::U8(vec![255, 0, 0]), true).unwrap();
+        let f = frame_from_samples(p, 1, 1, 3, Samples::U8(vec![255, 0, 0]), true).unwrap();
         assert!((f.luma.plane().data[0] - 0.299).abs() < 1e-6);
-        let f = to_frame(
+        let f = frame_from_samples(
             p,
             2,
             1,

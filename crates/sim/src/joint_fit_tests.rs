@@ -3,9 +3,7 @@
 
 use dualbracket_core::luminance::luma_from_rgb8;
 use dualbracket_core::optics;
-use dualbracket_core::testing::{
-    amplitude_violation, joint_fit, kappa_from_f_numbers, track_row, PeakSamples,
-};
+use dualbracket_core::testing::{joint_fit, kappa_from_f_numbers, track_row, PeakSamples};
 use dualbracket_core::{focus_measure, Luma, Operator, Plane};
 
 use crate::rng::Rng;
@@ -148,4 +146,38 @@ fn a_flat_patch_beside_an_edge_breaks_the_thin_lens_bound() {
         .map(|c| c.iter().cloned().fold(0f32, f32::max));
     let v = amplitude_violation(bests);
     assert!(v > 0.3, "violation {v}");
+}
+
+/// The thin-lens bound on the apertures' peaks (core's `joint_fit` module docs), as a
+/// violation in ln F over every pair of apertures (the pipeline's `bound_mask` reads the
+/// widest and the narrowest only):
+/// max over a < a′ (a wider, by index: 0 = widest) of ln best_a − ln best_a′, at least 0.
+/// 0 for a pixel whose every aperture peaks no higher than the narrower ones.
+fn amplitude_violation(bests: impl Iterator<Item = f32>) -> f32 {
+    // Walk from the narrowest: the smallest peak among the narrower apertures so far.
+    let bests: Vec<f32> = bests.collect();
+    let mut narrower_min = f32::INFINITY;
+    let mut worst = 0f32;
+    for &b in bests.iter().rev() {
+        if b.is_finite() && b > 0.0 {
+            if narrower_min.is_finite() {
+                worst = worst.max((b / narrower_min).ln());
+            }
+            narrower_min = narrower_min.min(b);
+        }
+    }
+    worst
+}
+
+#[test]
+fn the_peaks_of_narrower_apertures_bound_the_wider() {
+    // Thin lens: every narrower aperture peaks at least as high.
+    assert_eq!(amplitude_violation([1.0f32, 1.1, 1.2].into_iter()), 0.0);
+    assert_eq!(amplitude_violation([1.0f32, 1.0, 1.0].into_iter()), 0.0);
+    // A wide aperture 50 % above the narrowest: ln 1.5.
+    let v = amplitude_violation([1.5f32, 1.2, 1.0].into_iter());
+    assert!((v - 1.5f32.ln()).abs() < 1e-6, "{v}");
+    // Only the narrower ones count: the narrowest above a wider one is fine.
+    assert_eq!(amplitude_violation([1.0f32, 2.0].into_iter()), 0.0);
+    assert_eq!(amplitude_violation([f32::NAN, 1.0].into_iter()), 0.0);
 }
