@@ -39,7 +39,7 @@ impl DepthRun {
         let mut v = self.result.timings.clone();
         v.push(("writing the outputs".into(), self.times.outputs_s));
         if let Some(s) = self.times.pictures_s {
-            v.push(("contact sheet + report pictures".into(), s));
+            v.push(("contact sheet + report page".into(), s));
         }
         v
     }
@@ -98,7 +98,7 @@ pub fn run_depth(
     let (notes, pictures, times) = std::thread::scope(|scope| -> Result<_> {
         // An earlier run's outputs (with --force) are removed while the last ones are written.
         let removing = force.then(|| scope.spawn(|| staging.remove_earlier()));
-        // The sheet and the report's pictures are made meanwhile too.
+        // The sheet and the report page (but its summary) are made meanwhile too.
         let pictures = sheet.then(|| {
             scope.spawn(|| {
                 let t = Instant::now();
@@ -123,7 +123,8 @@ pub fn run_depth(
         };
         Ok((notes, pictures.map(|(p, _)| p), times))
     })?;
-    // The summary counts everything but the page's own assembly (milliseconds) and the moves.
+    // The summary counts everything but the summary's own insertion into the page and the
+    // moves (milliseconds).
     let mut summary = summarise(&result, &times, t0.elapsed().as_secs_f64());
     summary.insert(0, format!("stack: {}", stack.dir.display()));
     if let Some(line) = damage {
@@ -131,7 +132,7 @@ pub fn run_depth(
     }
     summary.extend(notes);
     if let Some(pictures) = pictures {
-        write_report(staging.dir(), stack, &result, params, pictures, &summary)?;
+        write_report(staging.dir(), &pictures, &summary)?;
     }
     staging.commit()?;
     summary.push(format!("outputs in {}", out.display()));
@@ -177,7 +178,7 @@ pub fn save_depth(
             .unwrap_or(summary.len());
         summary.insert(at, pictures_line(t.elapsed().as_secs_f64()));
         summary.extend(notes.iter().cloned());
-        write_report(staging.dir(), stack, result, params, pictures, &summary)?;
+        write_report(staging.dir(), &pictures, &summary)?;
     }
     if force {
         staging.remove_earlier()?;
@@ -196,9 +197,9 @@ pub fn intrinsics_of(stack: &Stack) -> Option<dualbracket_io::Intrinsics> {
     )
 }
 
-/// The summary's line for the time the contact sheet and the report's pictures took.
+/// The summary's line for the time the contact sheet and the report page took.
 fn pictures_line(seconds: f64) -> String {
-    format!("  contact sheet + report pictures (beside the writing): {seconds:.2} s")
+    format!("  contact sheet + report page (beside the writing): {seconds:.2} s")
 }
 
 /// Where a run's time went besides the pipeline's own stages.
@@ -208,7 +209,7 @@ pub struct Times {
     pub depth_s: f64,
     /// Writing the contracted files.
     pub outputs_s: f64,
-    /// Making the contact sheet and the report's pictures (beside the files' writing).
+    /// Making the contact sheet and the report page (beside the files' writing).
     pub pictures_s: Option<f64>,
 }
 

@@ -17,7 +17,7 @@ use dualbracket_core::{
 use dualbracket_io::{write, Stack};
 use dualbracket_report::sheet::{resize, tile_size};
 use dualbracket_report::{
-    contact_sheet, report_html, report_maps, ReportContext, ReportMaps, SheetInput,
+    contact_sheet, report_html, report_maps, ReportContext, ReportPage, SheetInput,
 };
 
 use crate::depth::intrinsics_of;
@@ -173,13 +173,14 @@ pub fn report_context<'a>(
     }
 }
 
-/// The pictures once made: the sheet's PNG (already written) and the page's maps.
+/// The pictures once made: the contact sheet (already written) and the report page but for
+/// its summary.
 pub struct Pictures {
-    sheet_png: Vec<u8>,
-    maps: ReportMaps,
+    page: ReportPage,
 }
 
-/// Makes the contact sheet (written into `dir`) and the report's map pictures.
+/// Makes the contact sheet (written into `dir`) and the report page, all but the run's
+/// summary, which [`write_report`] puts in.
 pub fn make_pictures(
     dir: &Path,
     stack: &Stack,
@@ -188,28 +189,35 @@ pub fn make_pictures(
     params: &DepthParams,
 ) -> Result<Pictures> {
     let sheet_path = dir.join(CONTACT_SHEET);
-    let sheet = sheet_for(stack, &thumbnails.frames()?, r, params);
-    let sheet_png = write::png_rgb8_bytes(&sheet_path, &sheet)?;
-    write::write_bytes(&sheet_path, &sheet_png)?;
     let report = dir.join(REPORT);
     let encode = |img: &RgbImage| write::png_rgb8_bytes(&report, img).unwrap_or_default();
-    let maps = report_maps(r, &report_context(stack, params, &[]), &encode);
-    Ok(Pictures { sheet_png, maps })
+    let mut ctx = report_context(stack, params, &[]);
+    // The sheet on one core, the page's maps on the other.
+    let (sheet_png, maps) = rayon::join(
+        || -> Result<Vec<u8>> {
+            let sheet = sheet_for(stack, &thumbnails.frames()?, r, params);
+            let png = write::png_rgb8_bytes(&sheet_path, &sheet)?;
+            write::write_bytes(&sheet_path, &png)?;
+            Ok(png)
+        },
+        || report_maps(r, &ctx, &encode),
+    );
+    ctx.sheet_png = Some(sheet_png?);
+    Ok(Pictures {
+        page: ReportPage::new(r, &ctx, maps),
+    })
 }
 
-/// Writes `report.html` into `dir` with the run's final `summary`.
-pub fn write_report(
-    dir: &Path,
-    stack: &Stack,
-    r: &DepthResult,
-    params: &DepthParams,
-    pictures: Pictures,
-    summary: &[String],
-) -> Result<()> {
-    let mut ctx = report_context(stack, params, summary);
-    ctx.sheet_png = Some(pictures.sheet_png);
-    let html = report_html(r, &ctx, pictures.maps);
-    write::write_bytes(&dir.join(REPORT), html.as_bytes())?;
+/// Writes `report.html` into `dir`: the page [`make_pictures`] made, with the run's final
+/// `summary`.
+pub fn write_report(dir: &Path, pictures: &Pictures, summary: &[String]) -> Result<()> {
+    let path = dir.join(REPORT);
+    write::atomic_write(&path, |w| {
+        pictures
+            .page
+            .write(w, summary)
+            .map_err(|e| dualbracket_io::IoError::io(&path, e))
+    })?;
     Ok(())
 }
 

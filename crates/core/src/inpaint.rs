@@ -270,7 +270,7 @@ impl Default for EdgeAwareParams {
 
 /// Levels narrower than this are solved directly; wider ones start from the next coarser
 /// level's solution, so CG only has to remove fine-scale error (O(pixels) overall).
-const COARSEST_WIDTH: usize = 256;
+const COARSEST_WIDTH: usize = 64;
 
 /// Confidence-weighted, edge-aware fill (docs/design.md#fill): minimises
 /// Σ_i c_i (u_i − f_i)² + α Σ_{i~j} w_ij (u_i − u_j)², w_ij = exp(−‖I_i − I_j‖² / (3σ²)),
@@ -309,7 +309,8 @@ pub fn edge_aware_fill(
             },
         );
     }
-    let (x, iterations, rel) = solve_level(&f.data, confidence, &guide_f32, w, h, params, true);
+    let (wr, wd) = guide_links(&guide_f32, w, params);
+    let (x, iterations, rel) = solve_level(&f.data, confidence, &wr, &wd, w, h, params, true);
     let unknowns = confidence.iter().filter(|&&c| c <= 0.0).count();
     (
         Plane::from_vec(w, h, x),
@@ -321,12 +322,73 @@ pub fn edge_aware_fill(
     )
 }
 
-/// One level of the solve; with `multilevel` it starts from the 2×-coarser level's solution
-/// (the tests compare that against the plain one-level solve).
+/// The fill's link weights α·exp(−‖I_i − I_j‖² / (3σ²)) to the right (`wr`) and lower
+/// (`wd`) neighbour of each pixel of the guide (0 past the grid's edge).
+fn guide_links(guide: &[[f32; 3]], w: usize, params: &EdgeAwareParams) -> (Vec<f32>, Vec<f32>) {
+    let n = guide.len();
+    let inv = 1.0 / (3.0 * params.edge_sigma * params.edge_sigma) as f32;
+    let alpha = params.smoothness as f32;
+    let link = |i: usize, j: usize| -> f32 {
+        let d: f32 = (0..3).map(|c| (guide[i][c] - guide[j][c]).powi(2)).sum();
+        alpha * (-d * inv).exp()
+    };
+    let wr: Vec<f32> = (0..n)
+        .into_par_iter()
+        .map(|i| if i % w + 1 < w { link(i, i + 1) } else { 0.0 })
+        .collect();
+    let wd: Vec<f32> = (0..n)
+        .into_par_iter()
+        .map(|i| if i + w < n { link(i, i + w) } else { 0.0 })
+        .collect();
+    (wr, wd)
+}
+
+/// One 2×-coarser level of the fill's problem, each 2×2 block one unknown: its data weight
+/// the block's summed confidence and its value their weighted mean (so the data term keeps
+/// its strength per unit area), each link the mean of the two fine links that cross between
+/// the blocks (so the smoothness term keeps its strength per unit length, and an image edge
+/// the fine links stop at still stops the coarse ones). Returns (f, c, wr, wd).
+fn coarsen(f: &[f32], conf: &[f32], wr: &[f32], wd: &[f32], w: usize, h: usize) -> [Vec<f32>; 4] {
+    let (cw, ch) = (w / 2, h / 2);
+    let mut out = [
+        vec![0f32; cw * ch],
+        vec![0f32; cw * ch],
+        vec![0f32; cw * ch],
+        vec![0f32; cw * ch],
+    ];
+    let [cf, cc, cr, cd] = &mut out;
+    for y in 0..ch {
+        for x in 0..cw {
+            let (a, b) = (2 * y * w + 2 * x, (2 * y + 1) * w + 2 * x);
+            let idx = [a, a + 1, b, b + 1];
+            let c: f32 = idx.iter().map(|&i| conf[i]).sum();
+            let o = y * cw + x;
+            cf[o] = if c > 0.0 {
+                idx.iter().map(|&i| conf[i] * f[i]).sum::<f32>() / c
+            } else {
+                idx.iter().map(|&i| f[i]).sum::<f32>() / 4.0
+            };
+            cc[o] = c;
+            if x + 1 < cw {
+                cr[o] = 0.5 * (wr[a + 1] + wr[b + 1]);
+            }
+            if y + 1 < ch {
+                cd[o] = 0.5 * (wd[b] + wd[b + 1]);
+            }
+        }
+    }
+    out
+}
+
+/// One level of the solve of (diag(c) + L) u = c f, L the graph Laplacian of the links `wr`,
+/// `wd`; with `multilevel` it starts from the 2×-coarser level's solution (the tests compare
+/// that against the plain one-level solve). Returns (u, iterations, relative residual).
+#[allow(clippy::too_many_arguments)]
 fn solve_level(
     f: &[f32],
     conf: &[f32],
-    guide: &[[f32; 3]],
+    wr: &[f32],
+    wd: &[f32],
     w: usize,
     h: usize,
     params: &EdgeAwareParams,
@@ -347,31 +409,8 @@ fn solve_level(
     // Initial guess: the coarser level's solution, or the data where confident.
     let mut x: Vec<f32> = if multilevel && w > COARSEST_WIDTH && h >= 32 {
         let (cw, ch) = (w / 2, h / 2);
-        let mut cf = vec![0f32; cw * ch];
-        let mut cc = vec![0f32; cw * ch];
-        let mut cg = vec![[0f32; 3]; cw * ch];
-        for y in 0..ch {
-            for xx in 0..cw {
-                let idx = [
-                    2 * y * w + 2 * xx,
-                    2 * y * w + 2 * xx + 1,
-                    (2 * y + 1) * w + 2 * xx,
-                    (2 * y + 1) * w + 2 * xx + 1,
-                ];
-                let c: f32 = idx.iter().map(|&i| conf[i]).sum();
-                let o = y * cw + xx;
-                cf[o] = if c > 0.0 {
-                    idx.iter().map(|&i| conf[i] * f[i]).sum::<f32>() / c
-                } else {
-                    idx.iter().map(|&i| f[i]).sum::<f32>() / 4.0
-                };
-                cc[o] = c / 4.0;
-                for k in 0..3 {
-                    cg[o][k] = idx.iter().map(|&i| guide[i][k]).sum::<f32>() / 4.0;
-                }
-            }
-        }
-        let (coarse, _, _) = solve_level(&cf, &cc, &cg, cw, ch, params, true);
+        let [cf, cc, cr, cd] = coarsen(f, conf, wr, wd, w, h);
+        let (coarse, _, _) = solve_level(&cf, &cc, &cr, &cd, cw, ch, params, true);
         (0..n)
             .into_par_iter()
             .map(|i| coarse[((i / w) / 2).min(ch - 1) * cw + ((i % w) / 2).min(cw - 1)])
@@ -382,20 +421,6 @@ fn solve_level(
             .map(|i| if conf[i] > 0.0 { f[i] } else { mean })
             .collect()
     };
-    let inv = 1.0 / (3.0 * params.edge_sigma * params.edge_sigma) as f32;
-    let alpha = params.smoothness as f32;
-    let link = |i: usize, j: usize| -> f32 {
-        let d: f32 = (0..3).map(|c| (guide[i][c] - guide[j][c]).powi(2)).sum();
-        alpha * (-d * inv).exp()
-    };
-    let wr: Vec<f32> = (0..n)
-        .into_par_iter()
-        .map(|i| if i % w + 1 < w { link(i, i + 1) } else { 0.0 })
-        .collect();
-    let wd: Vec<f32> = (0..n)
-        .into_par_iter()
-        .map(|i| if i + w < n { link(i, i + w) } else { 0.0 })
-        .collect();
     let diag: Vec<f32> = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -820,7 +845,8 @@ mod edge_aware_tests {
         };
         let (multi, _) = edge_aware_fill(&f, &conf, &guide, &params);
         let g: Vec<[f32; 3]> = (0..w * h).map(|i| [guide.data[3 * i] as f32; 3]).collect();
-        let (single, _, _) = super::solve_level(&f.data, &conf, &g, w, h, &params, false);
+        let (wr, wd) = super::guide_links(&g, w, &params);
+        let (single, _, _) = super::solve_level(&f.data, &conf, &wr, &wd, w, h, &params, false);
         let worst = multi
             .data
             .iter()
@@ -828,5 +854,56 @@ mod edge_aware_tests {
             .map(|(a, b)| (a - b).abs())
             .fold(0f32, f32::max);
         assert!(worst < 2e-3, "{worst}");
+    }
+
+    #[test]
+    fn a_coarse_level_keeps_the_data_per_area_and_the_links_per_length() {
+        // 4×4 grid: confidence 0.5 everywhere, values 1..16, links 0.3 right and 0.7 down,
+        // except the right links crossing between columns 1 and 2 of row 0 (cut: 0) .
+        let (w, h) = (4, 4);
+        let f: Vec<f32> = (1..=16).map(|v| v as f32).collect();
+        let conf = vec![0.5f32; 16];
+        let wr: Vec<f32> = (0..16)
+            .map(|i| match (i % w, i / w) {
+                (3, _) => 0.0,
+                (1, 0) => 0.0,
+                _ => 0.3,
+            })
+            .collect();
+        let wd: Vec<f32> = (0..16).map(|i| if i / w < 3 { 0.7 } else { 0.0 }).collect();
+        let [cf, cc, cr, cd] = super::coarsen(&f, &conf, &wr, &wd, w, h);
+        // Block (0,0) holds 1, 2, 5, 6; block (1,0) 3, 4, 7, 8.
+        assert_eq!(cf, vec![3.5, 5.5, 11.5, 13.5]);
+        assert_eq!(cc, vec![2.0; 4]);
+        // Between blocks (0,0) and (1,0): fine links (1,0) = 0 and (1,1) = 0.3.
+        assert_eq!(cr, vec![0.15, 0.0, 0.3, 0.0]);
+        assert_eq!(cd, vec![0.7, 0.7, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn the_coarse_start_leaves_the_full_level_less_to_do() {
+        // A 512×256 grid known on 40-px squares every 128 px (faint at their rims), with an
+        // image edge: the full level from the coarse levels' solution against from the plain
+        // start.
+        let (w, h) = (512, 256);
+        let f: Vec<f32> = (0..w * h)
+            .map(|i| ((i % w) as f32 / 40.0).cos() * 4.0 + (i / w) as f32 / 50.0)
+            .collect();
+        let conf: Vec<f32> = (0..w * h)
+            .map(|i| match ((i % w) % 128, (i / w) % 128) {
+                (4..=35, 4..=35) => 1.0,
+                (0..=39, 0..=39) => 1e-4,
+                _ => 0.0,
+            })
+            .collect();
+        let g: Vec<[f32; 3]> = (0..w * h)
+            .map(|i| [if i % w < 200 { 40.0 } else { 200.0 }; 3])
+            .collect();
+        let params = EdgeAwareParams::default();
+        let (wr, wd) = super::guide_links(&g, w, &params);
+        let (_, multi, _) = super::solve_level(&f, &conf, &wr, &wd, w, h, &params, true);
+        let (_, single, _) = super::solve_level(&f, &conf, &wr, &wd, w, h, &params, false);
+        // 241 against 744 when written.
+        assert!(2 * multi < single, "{multi} against {single}");
     }
 }

@@ -158,53 +158,107 @@ pub fn report_maps(
 
 /// Renders the page from the result, its context and its map pictures ([`report_maps`]).
 pub fn report_html(r: &DepthResult, ctx: &ReportContext, maps: ReportMaps) -> String {
-    let (w, h) = (r.width, r.height);
-    let layers = maps.layers;
-    let data = json!({
-        "title": ctx.title,
-        "method": ctx.method,
-        "width": w,
-        "height": h,
-        "n_focus": r.n_focus,
-        "n_apertures": r.n_apertures,
-        "f_numbers": ctx.f_numbers,
-        "focus_distances_m": ctx.focus_distances_m,
-        "frame_names": ctx.frame_names,
-        "credibility_threshold": ctx.credibility_threshold,
-        "weights": r.aperture_weights,
-        "layers": layers,
-        "samples": samples_json(r, ctx),
-        "mesh": mesh_json(r, ctx),
-    });
-    let mut html = String::with_capacity(1 << 20);
-    html.push_str("<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n<meta name=\"viewport\" content=\"width=device-width,initial-scale=1\">\n<title>");
-    html.push_str(&escape(&ctx.title));
-    html.push_str("</title>\n<style>");
-    html.push_str(include_str!("assets/report.css"));
-    html.push_str("</style></head><body>\n<h1>");
-    html.push_str(&escape(&ctx.title));
-    html.push_str("</h1>\n");
-    html.push_str(include_str!("assets/report_body.html"));
-    if let Some(sheet) = &ctx.sheet_png {
-        html.push_str(
-            "<section><h2>Input frames and maps</h2><img id=\"sheet\" alt=\"contact sheet\" src=\"",
+    ReportPage::new(r, ctx, maps).html(&ctx.summary)
+}
+
+/// The page rendered but for the run's summary: everything that costs (the maps, the
+/// contact sheet's data URI, the pixel inspector's focus curves and fits, the mesh, the
+/// JSON) is done here, so that it can run beside the outputs' writing and the summary
+/// (which counts it) is put in last.
+pub struct ReportPage {
+    /// Up to the summary's `<pre>`.
+    head: String,
+    /// From the end of the summary's `<pre>` on.
+    tail: String,
+}
+
+impl ReportPage {
+    /// Renders the page from the result, its context (its `summary` is not read) and its map
+    /// pictures ([`report_maps`]).
+    pub fn new(r: &DepthResult, ctx: &ReportContext, maps: ReportMaps) -> ReportPage {
+        let (w, h) = (r.width, r.height);
+        let layers = maps.layers;
+        let ((sj, mj), sheet_uri) = rayon::join(
+            || (samples_json(r, ctx), mesh_json(r, ctx)),
+            || ctx.sheet_png.as_deref().map(data_uri),
         );
-        html.push_str(&data_uri(sheet));
-        html.push_str("\"></section>\n");
+        let data = json!({
+            "title": ctx.title,
+            "method": ctx.method,
+            "width": w,
+            "height": h,
+            "n_focus": r.n_focus,
+            "n_apertures": r.n_apertures,
+            "f_numbers": ctx.f_numbers,
+            "focus_distances_m": ctx.focus_distances_m,
+            "frame_names": ctx.frame_names,
+            "credibility_threshold": ctx.credibility_threshold,
+            "weights": r.aperture_weights,
+            "layers": layers,
+            "samples": sj,
+            "mesh": mj,
+        });
+        let mut head = String::with_capacity(1 << 20);
+        head.push_str("<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n<meta name=\"viewport\" content=\"width=device-width,initial-scale=1\">\n<title>");
+        head.push_str(&escape(&ctx.title));
+        head.push_str("</title>\n<style>");
+        head.push_str(include_str!("assets/report.css"));
+        head.push_str("</style></head><body>\n<h1>");
+        head.push_str(&escape(&ctx.title));
+        head.push_str("</h1>\n");
+        head.push_str(include_str!("assets/report_body.html"));
+        if let Some(sheet_uri) = sheet_uri {
+            head.push_str(
+                "<section><h2>Input frames and maps</h2><img id=\"sheet\" alt=\"contact sheet\" src=\"",
+            );
+            head.push_str(&sheet_uri);
+            head.push_str("\"></section>\n");
+        }
+        head.push_str("<section><h2>Run</h2><pre id=\"summary\">");
+        let mut tail = String::with_capacity(1 << 20);
+        tail.push_str("</pre></section>\n<pre id=\"selftest-result\" hidden></pre>\n");
+        // JSON inside a script element: only "</" could end it early.
+        tail.push_str("<script type=\"application/json\" id=\"data\">");
+        tail.push_str(&script_json(&data));
+        tail.push_str("</script>\n<script>");
+        tail.push_str(include_str!("assets/report.js"));
+        tail.push_str("</script>\n</body></html>\n");
+        ReportPage { head, tail }
     }
-    html.push_str("<section><h2>Run</h2><pre id=\"summary\">");
-    for l in &ctx.summary {
-        html.push_str(&escape(l));
-        html.push('\n');
+
+    /// The whole page, with `summary` (one line each) in its place.
+    pub fn html(&self, summary: &[String]) -> String {
+        let mut html = Vec::with_capacity(self.head.len() + self.tail.len() + 4096);
+        self.write(&mut html, summary)
+            .expect("writing into memory does not fail");
+        String::from_utf8(html).expect("the page's pieces are UTF-8")
     }
-    html.push_str("</pre></section>\n<pre id=\"selftest-result\" hidden></pre>\n");
-    // JSON inside a script element: only "</" could end it early.
-    html.push_str("<script type=\"application/json\" id=\"data\">");
-    html.push_str(&data.to_string().replace("</", "<\\/"));
-    html.push_str("</script>\n<script>");
-    html.push_str(include_str!("assets/report.js"));
-    html.push_str("</script>\n</body></html>\n");
-    html
+
+    /// Writes the whole page into `out`, with `summary` (one line each) in its place.
+    pub fn write(&self, out: &mut dyn std::io::Write, summary: &[String]) -> std::io::Result<()> {
+        out.write_all(self.head.as_bytes())?;
+        for l in summary {
+            out.write_all(escape(l).as_bytes())?;
+            out.write_all(b"\n")?;
+        }
+        out.write_all(self.tail.as_bytes())
+    }
+}
+
+/// `value` as compact JSON (`value.to_string()`) that a script element can hold ("</"
+/// written "<\/"), an object's members serialised across the cores: the page's JSON is
+/// megabytes of data URIs and numbers.
+fn script_json(value: &Value) -> String {
+    let escape = |s: String| s.replace("</", "<\\/");
+    let Value::Object(map) = value else {
+        return escape(value.to_string());
+    };
+    let members: Vec<(&String, &Value)> = map.iter().collect();
+    let parts: Vec<String> = members
+        .into_par_iter()
+        .map(|(k, v)| escape(format!("{}:{v}", Value::String(k.clone()))))
+        .collect();
+    format!("{{{}}}", parts.join(","))
 }
 
 /// Colours of the range classes (in range, nearer, beyond).
@@ -303,59 +357,69 @@ fn samples_json(r: &DepthResult, ctx: &ReportContext) -> Value {
     let s = &r.samples;
     let (n, m) = (s.n_focus, s.n_apertures);
     let half = if ctx.method == "thesis" { 1 } else { 2 };
+    // Each sampled pixel's scale, quantised curve, fits and values, across the cores (the
+    // fits are most of the page's own cost); gathered in order.
+    let per_sample: Vec<(Value, Vec<u8>, Value, Value)> = (0..s.len())
+        .into_par_iter()
+        .map(|i| {
+            let vals = &s.values[i * n * m..(i + 1) * n * m];
+            let max = vals
+                .iter()
+                .copied()
+                .filter(|v| v.is_finite())
+                .fold(0f32, f32::max);
+            let inv = if max > 0.0 { 255.0 / max } else { 0.0 };
+            let q: Vec<u8> = vals
+                .iter()
+                .map(|&v| (v.max(0.0) * inv).round().min(255.0) as u8)
+                .collect();
+            let mut f: Vec<Value> = (0..m)
+                .map(|a| {
+                    let g = fit_curve(&s.curve(i, a), half);
+                    json!([
+                        round3(g.mean),
+                        round3(g.sigma),
+                        round3(g.amplitude / max.max(1e-30))
+                    ])
+                })
+                .collect();
+            if ctx.method != "thesis" {
+                let comb = s.combined_curve(i, &r.aperture_weights);
+                let cmax = comb.iter().copied().fold(0f32, f32::max).max(1e-30);
+                let g = fit_curve(&comb, half);
+                f.push(json!([
+                    round3(g.mean),
+                    round3(g.sigma),
+                    round3(g.amplitude / cmax)
+                ]));
+            }
+            let (x, y) = s.pixel(i);
+            let p = y * r.width + x;
+            let frame = r.source_frame.get(p).copied().unwrap_or(0) as usize;
+            let at = json!([
+                round3(r.initial.data[p]),
+                round3(r.inpainted.data[p]),
+                round3(r.focus_index.data[p]),
+                round3(r.credibility.data[p]),
+                r.unreliable[p] as u8,
+                r.range[p],
+                frame,
+                r.depth_m
+                    .as_ref()
+                    .map_or(Value::Null, |d| round3(d.data[p])),
+            ]);
+            (json!(max), q, Value::Array(f), at)
+        })
+        .collect();
     let mut scale = Vec::with_capacity(s.len());
     let mut q = Vec::with_capacity(s.values.len());
     let mut fits = Vec::with_capacity(s.len());
     let mut at = Vec::with_capacity(s.len());
-    for i in 0..s.len() {
-        let vals = &s.values[i * n * m..(i + 1) * n * m];
-        let max = vals
-            .iter()
-            .copied()
-            .filter(|v| v.is_finite())
-            .fold(0f32, f32::max);
-        scale.push(json!(max));
-        let inv = if max > 0.0 { 255.0 / max } else { 0.0 };
-        q.extend(
-            vals.iter()
-                .map(|&v| (v.max(0.0) * inv).round().min(255.0) as u8),
-        );
-        let mut f: Vec<Value> = (0..m)
-            .map(|a| {
-                let g = fit_curve(&s.curve(i, a), half);
-                json!([
-                    round3(g.mean),
-                    round3(g.sigma),
-                    round3(g.amplitude / max.max(1e-30))
-                ])
-            })
-            .collect();
-        if ctx.method != "thesis" {
-            let comb = s.combined_curve(i, &r.aperture_weights);
-            let cmax = comb.iter().copied().fold(0f32, f32::max).max(1e-30);
-            let g = fit_curve(&comb, half);
-            f.push(json!([
-                round3(g.mean),
-                round3(g.sigma),
-                round3(g.amplitude / cmax)
-            ]));
-        }
-        fits.push(Value::Array(f));
-        let (x, y) = s.pixel(i);
-        let p = y * r.width + x;
-        let frame = r.source_frame.get(p).copied().unwrap_or(0) as usize;
-        at.push(json!([
-            round3(r.initial.data[p]),
-            round3(r.inpainted.data[p]),
-            round3(r.focus_index.data[p]),
-            round3(r.credibility.data[p]),
-            r.unreliable[p] as u8,
-            r.range[p],
-            frame,
-            r.depth_m
-                .as_ref()
-                .map_or(Value::Null, |d| round3(d.data[p])),
-        ]));
+    for (sc, qs, f, a) in per_sample {
+        scale.push(sc);
+        q.extend_from_slice(&qs);
+        fits.push(f);
+        at.push(a);
     }
     json!({
         "stride": s.stride,
@@ -473,5 +537,19 @@ mod tests {
             escape("<a href=\"x\">&</a>"),
             "&lt;a href=&quot;x&quot;&gt;&amp;&lt;/a&gt;"
         );
+    }
+
+    #[test]
+    fn script_json_is_the_compact_json_with_its_end_tags_broken() {
+        let v = json!({
+            "title": "a \"quoted\" </script> title\n",
+            "b": [1.5, null, {"x": "</", "y": [true, 2]}],
+            "a": {"nested": "é ✓"},
+            "layers": [],
+        });
+        let plain = v.to_string().replace("</", "<\\/");
+        assert_eq!(script_json(&v), plain);
+        assert!(!script_json(&v).contains("</"));
+        assert_eq!(script_json(&json!([1, "</"])), "[1,\"<\\/\"]");
     }
 }

@@ -10,5 +10,5 @@ pub mod html;
 pub mod sheet;
 
 pub use colormap::{colorize, turbo};
-pub use html::{report_html, report_maps, ReportContext, ReportMaps};
+pub use html::{report_html, report_maps, ReportContext, ReportMaps, ReportPage};
 pub use sheet::{contact_sheet, SheetInput};
