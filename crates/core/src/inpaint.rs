@@ -439,8 +439,8 @@ fn solve_level(
         w,
         h,
         diag: &diag,
-        wr: &wr,
-        wd: &wd,
+        wr,
+        wd,
     };
     let mut r = vec![0f32; n];
     r.par_chunks_mut(w)
