@@ -1,7 +1,10 @@
 //! The "turbo" colour map (Mikhailov 2019, Google), evaluated with its published polynomial
 //! approximation, and mapping of a scalar plane to colours over a value range.
 
+use std::sync::OnceLock;
+
 use dualbracket_core::{Plane, RgbImage};
+use rayon::prelude::*;
 
 /// Turbo colour of t ∈ [0, 1] (clamped), 8-bit RGB.
 pub fn turbo(t: f32) -> [u8; 3] {
@@ -35,18 +38,44 @@ pub fn turbo(t: f32) -> [u8; 3] {
     [q(r), q(g), q(b)]
 }
 
-/// Colours `plane` linearly between `lo` and `hi`; non-finite values become black.
+/// Entries of the table [`colorize`] reads: t is rounded to 1/(N − 1), a colour within one
+/// level of the polynomial's (the polynomial costs tens of nanoseconds a pixel, and the
+/// report colours eight maps).
+const TURBO_TABLE: usize = 4096;
+
+fn turbo_table() -> &'static [[u8; 3]] {
+    static TABLE: OnceLock<Vec<[u8; 3]>> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..TURBO_TABLE)
+            .map(|i| turbo(i as f32 / (TURBO_TABLE - 1) as f32))
+            .collect()
+    })
+}
+
+/// Colours `plane` linearly between `lo` and `hi` (turbo, through a table of
+/// [`TURBO_TABLE`] colours); non-finite values become black.
 pub fn colorize(plane: &Plane, lo: f32, hi: f32) -> RgbImage {
     let mut out = RgbImage::new(plane.width, plane.height);
     let span = if hi > lo { hi - lo } else { 1.0 };
-    for (i, &v) in plane.data.iter().enumerate() {
-        let c = if v.is_finite() {
-            turbo((v - lo) / span)
-        } else {
-            [0, 0, 0]
-        };
-        out.data[3 * i..3 * i + 3].copy_from_slice(&c);
-    }
+    let table = turbo_table();
+    let scale = (TURBO_TABLE - 1) as f32 / span;
+    let w = plane.width.max(1);
+    out.data
+        .par_chunks_mut(3 * w)
+        .zip(plane.data.par_chunks(w))
+        .for_each(|(row, values)| {
+            for (px, &v) in row.chunks_exact_mut(3).zip(values) {
+                let c = if v.is_finite() {
+                    let i = ((v - lo) * scale)
+                        .round()
+                        .clamp(0.0, (TURBO_TABLE - 1) as f32);
+                    table[i as usize]
+                } else {
+                    [0, 0, 0]
+                };
+                px.copy_from_slice(&c);
+            }
+        });
     out
 }
 
@@ -83,5 +112,32 @@ mod tests {
         assert_eq!(c.pixel(0, 0), turbo(0.0));
         assert_eq!(c.pixel(1, 0), turbo(1.0));
         assert_eq!(c.pixel(2, 0), [0, 0, 0]);
+    }
+
+    #[test]
+    fn the_table_is_within_one_level_of_the_polynomial() {
+        let n = 100_003;
+        let p = Plane::from_vec(
+            n,
+            1,
+            (0..n)
+                .map(|i| i as f32 / (n - 1) as f32 * 7.0 - 1.0)
+                .collect(),
+        );
+        let c = colorize(&p, -1.0, 6.0);
+        for (i, &v) in p.data.iter().enumerate() {
+            let exact = turbo((v + 1.0) / 7.0);
+            let got = c.pixel(i, 0);
+            for k in 0..3 {
+                assert!(
+                    (got[k] as i32 - exact[k] as i32).abs() <= 1,
+                    "{v}: {got:?} against {exact:?}"
+                );
+            }
+        }
+        // Out of range clamps to the ends, as the polynomial does.
+        let ends = colorize(&Plane::from_vec(2, 1, vec![-5.0, 50.0]), 0.0, 1.0);
+        assert_eq!(ends.pixel(0, 0), turbo(0.0));
+        assert_eq!(ends.pixel(1, 0), turbo(1.0));
     }
 }

@@ -499,24 +499,37 @@ pub fn escape(s: &str) -> String {
 /// Standard base64 (RFC 4648) with padding.
 pub fn base64(data: &[u8]) -> String {
     const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut s = String::with_capacity(data.len().div_ceil(3) * 4);
-    for c in data.chunks(3) {
-        let b = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
-        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
-        s.push(T[(n >> 18) as usize & 63] as char);
-        s.push(T[(n >> 12) as usize & 63] as char);
-        s.push(if c.len() > 1 {
-            T[(n >> 6) as usize & 63] as char
-        } else {
-            '='
+    let mut out = vec![0u8; data.len().div_ceil(3) * 4];
+    // Whole 3-byte groups into 4 characters each, in pieces across the cores (the page holds
+    // megabytes of PNGs); then the padded tail.
+    const GROUPS: usize = 16 * 1024;
+    let whole = data.len() / 3;
+    out[..whole * 4]
+        .par_chunks_mut(4 * GROUPS)
+        .zip(data[..whole * 3].par_chunks(3 * GROUPS))
+        .for_each(|(o, d)| {
+            for (o, c) in o.chunks_exact_mut(4).zip(d.chunks_exact(3)) {
+                let n = (c[0] as u32) << 16 | (c[1] as u32) << 8 | c[2] as u32;
+                o[0] = T[(n >> 18) as usize & 63];
+                o[1] = T[(n >> 12) as usize & 63];
+                o[2] = T[(n >> 6) as usize & 63];
+                o[3] = T[n as usize & 63];
+            }
         });
-        s.push(if c.len() > 2 {
-            T[n as usize & 63] as char
+    let rest = &data[whole * 3..];
+    if !rest.is_empty() {
+        let n = (rest[0] as u32) << 16 | (*rest.get(1).unwrap_or(&0) as u32) << 8;
+        let o = &mut out[whole * 4..];
+        o[0] = T[(n >> 18) as usize & 63];
+        o[1] = T[(n >> 12) as usize & 63];
+        o[2] = if rest.len() > 1 {
+            T[(n >> 6) as usize & 63]
         } else {
-            '='
-        });
+            b'='
+        };
+        o[3] = b'=';
     }
-    s
+    String::from_utf8(out).expect("base64 is ASCII")
 }
 
 #[cfg(test)]
@@ -529,6 +542,30 @@ mod tests {
         assert_eq!(base64(b"f"), "Zg==");
         assert_eq!(base64(b"fo"), "Zm8=");
         assert_eq!(base64(b"foobar"), "Zm9vYmFy");
+        assert_eq!(base64(b"fooba"), "Zm9vYmE=");
+        assert_eq!(base64(&[0xff, 0xfe, 0xfd, 0x00]), "//79AA==");
+    }
+
+    #[test]
+    fn base64_in_pieces_equals_the_one_group_at_a_time_encoding() {
+        // Longer than one piece (16 Ki groups), and every tail length.
+        const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+        for len in [3 * 16 * 1024 * 2 + 1, 100_000, 100_001, 100_002] {
+            let data: Vec<u8> = (0..len).map(|i| (i * 7 + i / 251) as u8).collect();
+            let mut plain = String::new();
+            for c in data.chunks(3) {
+                let b = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
+                let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+                for (j, shift) in [18, 12, 6, 0].into_iter().enumerate() {
+                    plain.push(if j <= c.len() {
+                        T[(n >> shift) as usize & 63] as char
+                    } else {
+                        '='
+                    });
+                }
+            }
+            assert_eq!(base64(&data), plain, "{len}");
+        }
     }
 
     #[test]
