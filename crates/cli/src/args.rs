@@ -183,9 +183,38 @@ pub enum Command {
         d_min: Option<f64>,
         #[arg(long, allow_hyphen_values = true)]
         d_max: Option<f64>,
+        #[command(flatten)]
+        camera: LightfieldCamera,
         #[arg(long)]
         force: bool,
     },
+}
+
+/// `dualbracket lightfield`'s camera model: the refocused frames given a camera's noise,
+/// exposure jitter and JPEG (`dualbracket_sim::apply_camera_to_stack`, the suite's
+/// camera-like light-field cells).
+#[derive(Args, Clone, Copy, Debug, Default)]
+pub struct LightfieldCamera {
+    /// Demosaiced sensor noise of this σ at mid-grey, in /255 (signal-dependent, as
+    /// `simulate --noise`); 0: none.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub noise: f64,
+    /// Per-frame exposure gain 1 + N(0, JITTER), e.g. 0.03 for 3 %.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub jitter: f64,
+    /// Write the frames as JPEG of this quality (1–100) rather than lossless PNG.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=100))]
+    pub jpeg: Option<u8>,
+    /// Seed of the noise and the jitter.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+impl LightfieldCamera {
+    /// Whether any effect is asked for.
+    pub fn any(&self) -> bool {
+        self.noise != 0.0 || self.jitter != 0.0 || self.jpeg.is_some()
+    }
 }
 
 /// `dualbracket import-ml` flags, onto [`dualbracket_capture::ImportOptions`].

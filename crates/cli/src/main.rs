@@ -136,8 +136,18 @@ fn run(cli: Cli) -> Result<()> {
             radii,
             d_min,
             d_max,
+            camera,
             force,
-        } => lightfield(&lf_dir, &out, slices, &radii, (d_min, d_max), force, quiet),
+        } => lightfield(
+            &lf_dir,
+            &out,
+            slices,
+            &radii,
+            (d_min, d_max),
+            camera,
+            force,
+            quiet,
+        ),
     }
 }
 
@@ -324,12 +334,14 @@ fn eval_command(
 }
 
 /// `dualbracket lightfield`: a focus × aperture stack refocused from a 4D light field.
+#[allow(clippy::too_many_arguments)]
 fn lightfield(
     lf_dir: &Path,
     out: &Path,
     slices: usize,
     radii: &[String],
     (d_min, d_max): (Option<f64>, Option<f64>),
+    camera: args::LightfieldCamera,
     force: bool,
     quiet: bool,
 ) -> Result<()> {
@@ -356,10 +368,37 @@ fn lightfield(
         aperture_radii: radii,
         ..Default::default()
     };
+    if !(camera.noise.is_finite() && camera.noise >= 0.0) {
+        bail!("--noise must be a non-negative number (σ in /255 at mid-grey)");
+    }
+    if !(camera.jitter.is_finite() && camera.jitter >= 0.0) {
+        bail!("--jitter must be a non-negative number (e.g. 0.03 for 3 %)");
+    }
     dualbracket_io::lightfield::lightfield_to_stack(lf_dir, out, &opts)?;
+    if camera.any() {
+        dualbracket_sim::apply_camera_to_stack(
+            out,
+            camera.noise,
+            camera.jitter,
+            camera.jpeg,
+            camera.seed,
+        )?;
+    }
     if !quiet {
+        let effects = if camera.any() {
+            format!(
+                " (camera: noise σ {}/255, jitter {}, {})",
+                camera.noise,
+                camera.jitter,
+                camera
+                    .jpeg
+                    .map_or("lossless PNG".to_string(), |q| format!("JPEG q{q}"))
+            )
+        } else {
+            String::new()
+        };
         eprintln!(
-            "wrote a {slices}-slice light-field stack to {}",
+            "wrote a {slices}-slice light-field stack to {}{effects}",
             out.display()
         );
     }

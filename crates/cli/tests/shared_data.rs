@@ -96,3 +96,63 @@ fn depth_runs_on_a_light_field_stack_and_eval_scores_disparity() {
     // The thesis baseline (measured 0.53 px²; far below a random map's).
     assert!(thesis_mse < 1.0, "thesis disparity MSE {thesis_mse}");
 }
+
+#[test]
+fn lightfield_takes_the_camera_model() {
+    let Some(data) = shared_data() else {
+        eprintln!("skipped: ../shared/data is absent");
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let lf = data.join("hci-antinous-lightfield");
+    let make = |name: &str, extra: &[&str]| {
+        let dir = tmp.path().join(name);
+        let mut args = vec!["lightfield", s(&lf), "--out", s(&dir), "--slices", "6"];
+        args.extend_from_slice(extra);
+        run_ok(&args);
+        dir
+    };
+    let camera = ["--noise", "1.5", "--jitter", "0.03", "--jpeg", "92"];
+    let clean = make("clean", &[]);
+    let cam = make("cam", &camera);
+    let again = make("again", &camera);
+    let other = make("other", &[&camera[..], &["--seed", "2"]].concat());
+    let manifest =
+        |dir: &std::path::Path| std::fs::read_to_string(dir.join("bracket.json")).unwrap();
+    // JPEG frames named in the manifest, the clean stack's PNGs gone from it.
+    assert!(manifest(&clean).contains("f00_a00.png"));
+    assert!(manifest(&cam).contains("f00_a00.jpg") && !manifest(&cam).contains("f00_a00.png"));
+    assert!(!cam.join("f00_a00.png").exists());
+    // Deterministic in the seed, and the seed matters.
+    let bytes = |dir: &std::path::Path| std::fs::read(dir.join("f03_a01.jpg")).unwrap();
+    assert_eq!(bytes(&cam), bytes(&again));
+    assert_ne!(bytes(&cam), bytes(&other));
+    // Noisier than the clean frame: the same frame's luma differs from it by about the
+    // asked σ (1.5/255 at mid-grey, less in this frame's darker parts) and JPEG's error
+    // (0.95/255 when written), not by nothing.
+    let luma = |path: &std::path::Path| -> Vec<f64> {
+        let frame = dualbracket_io::decode_frame(path, dualbracket_core::LoadRequest::new(false))
+            .unwrap()
+            .frame;
+        let (w, h) = frame.luma.size();
+        let mut row = vec![0f32; w];
+        let mut v = Vec::with_capacity(w * h);
+        for y in 0..h {
+            frame.luma.row_into(y, &mut row);
+            v.extend(row.iter().map(|&x| x as f64 * 255.0));
+        }
+        v
+    };
+    let (a, b) = (
+        luma(&clean.join("f03_a01.png")),
+        luma(&cam.join("f03_a01.jpg")),
+    );
+    let rms = (a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.len() as f64).sqrt();
+    eprintln!("camera-like light field: RMS difference to the clean frame {rms:.2}/255");
+    assert!(rms > 0.5 && rms < 6.0, "RMS difference {rms}");
+    // Bad values are refused.
+    let bad = tmp.path().join("bad");
+    let out = run(&["lightfield", s(&lf), "--out", s(&bad), "--noise", "-1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--noise"));
+}
