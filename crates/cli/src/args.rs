@@ -355,7 +355,7 @@ pub struct ParamArgs {
     /// Mean filter over the focus measure (odd; 1 = off).
     #[arg(long, default_value_t = 3)]
     pub mean_window: usize,
-    /// Credibility threshold T, focus steps (default: 1 for thesis, 2.5 for dual).
+    /// Credibility threshold T, focus steps (default: 1 for thesis, 2.75 for dual).
     #[arg(long)]
     pub threshold: Option<f32>,
     /// Fidelity trade-off beta: lambda = 1/(2 beta sum W_a) for thesis, 1/(2 beta) for dual

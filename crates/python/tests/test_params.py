@@ -8,9 +8,9 @@ import dualbracket
 def test_defaults_are_the_cores():
     dual, thesis = dualbracket.default_params("dual"), dualbracket.default_params("thesis")
     # The thesis method (docs/design.md#thesis): T = 1 focus step, beta = 1, windows 3x3, W_a = 1/a for the thesis;
-    # the dual method's threshold is 2.5 steps (pipeline.rs DUAL_THRESHOLD).
+    # the dual method's threshold is 2.75 steps (pipeline/params.rs DUAL_THRESHOLD).
     assert thesis["credibility_threshold"] == 1.0
-    assert dual["credibility_threshold"] == 2.5
+    assert dual["credibility_threshold"] == 2.75
     assert thesis["beta"] == 1.0 and thesis["window"] == 3 and thesis["mean_window"] == 3
     assert thesis["weights"] == "thesis" and dual["operator"] == "teng"
     assert dual["lambda_"] is None and dual["radius"] is None

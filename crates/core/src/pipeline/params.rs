@@ -159,7 +159,8 @@ pub struct DualParams {
 pub const THESIS_THRESHOLD: f32 = 1.0;
 /// The dual method's credibility threshold (focus steps of its credibility: the
 /// contrast-weighted spread of the apertures' peaks, or the fit width over contrast).
-pub const DUAL_THRESHOLD: f32 = 2.5;
+/// 2.75 since the fill's coarse levels were corrected (docs/robustness.md, change 9).
+pub const DUAL_THRESHOLD: f32 = 2.75;
 
 /// Default [`DualParams::edge_response_budget`]: 47 MB for 34 steps of 720×480; at 1440×960
 /// the responses would cost more in fresh pages than decoding the frames again
