@@ -131,17 +131,12 @@ fn lightfield_takes_the_camera_model() {
     // asked σ (1.5/255 at mid-grey, less in this frame's darker parts) and JPEG's error
     // (0.95/255 when written), not by nothing.
     let luma = |path: &std::path::Path| -> Vec<f64> {
-        let frame = dualbracket_io::decode_frame(path, dualbracket_core::LoadRequest::new(false))
-            .unwrap()
-            .frame;
-        let (w, h) = frame.luma.size();
-        let mut row = vec![0f32; w];
-        let mut v = Vec::with_capacity(w * h);
-        for y in 0..h {
-            frame.luma.row_into(y, &mut row);
-            v.extend(row.iter().map(|&x| x as f64 * 255.0));
-        }
-        v
+        let mut frame =
+            dualbracket_io::decode_frame(path, dualbracket_core::LoadRequest::new(false))
+                .unwrap()
+                .frame;
+        let plane = frame.luma.make_plane();
+        plane.data.iter().map(|&x| x as f64 * 255.0).collect()
     };
     let (a, b) = (
         luma(&clean.join("f03_a01.png")),
