@@ -115,6 +115,52 @@ pub fn weighted_peak_spread(peaks: impl Iterator<Item = (f32, f32)> + Clone) -> 
     Some((ss / denom).sqrt() as f32)
 }
 
+/// How far focus breathing lowers the weight of a narrow aperture's peak: the exponent q of
+/// (N_min / N_a)^q at full breathing ([`breathing_contrast_factors`]).
+pub const BREATHING_APERTURE_EXPONENT: f64 = 1.5;
+
+/// The breathing (largest |1 − s_k| over the steps' registered scales) at which
+/// [`BREATHING_APERTURE_EXPONENT`] applies in full; less breathing lowers it in proportion.
+pub const BREATHING_FULL: f64 = 0.05;
+
+/// Fewer apertures than this keep equal optics ([`breathing_contrast_factors`]): with three
+/// or four, lowering the narrow ones leaves many pixels under 1.5 effective apertures, judged
+/// by the fused curve alone, and the suite's three-aperture cells lose (docs/robustness.md,
+/// change 10).
+pub const BREATHING_MIN_APERTURES: usize = 5;
+
+/// Per aperture, the factor on its peak's contrast γ_a in [`weighted_peak_spread`] under
+/// focus breathing (docs/design.md#credibility): (N_min / N_a)^(q·g/2), so that its weight
+/// γ_a² falls as (N_min / N_a)^(q·g), with q = [`BREATHING_APERTURE_EXPONENT`] and
+/// g = min(1, `breathing` / [`BREATHING_FULL`]), from [`BREATHING_MIN_APERTURES`] apertures
+/// on.
+///
+/// Why: breathing measures each step at another scale, and how a windowed measure answers a
+/// change of scale depends on the texture (as m⁻² where it is smooth, hardly or the other way
+/// where its detail is at the pixel's size), so after registration every curve carries a
+/// trend of its own across the bracket (about ±15 % per pixel at 7 % breathing). A narrow
+/// aperture's curve varies little more than that with focus (its blur changes as 1/N per
+/// step), so its argmax follows the trend, and its agreement with the others proves less the
+/// narrower it is. All ones without breathing, or when the f-numbers are not known.
+pub fn breathing_contrast_factors(f_numbers: Option<&[f64]>, m: usize, breathing: f64) -> Vec<f32> {
+    let g = (breathing.abs() / BREATHING_FULL).min(1.0);
+    match f_numbers {
+        Some(f)
+            if f.len() == m
+                && m >= BREATHING_MIN_APERTURES
+                && g > 0.0
+                && f.iter().all(|&n| n.is_finite() && n > 0.0) =>
+        {
+            let n_min = f.iter().cloned().fold(f64::INFINITY, f64::min);
+            let q = BREATHING_APERTURE_EXPONENT * g;
+            f.iter()
+                .map(|&n| (n_min / n).powf(q / 2.0) as f32)
+                .collect()
+        }
+        _ => vec![1.0; m],
+    }
+}
+
 /// The default method's credibility of one pixel (focus steps, lower is better): with three
 /// or more apertures the contrast-weighted spread of their peaks `(k_a, contrast_a)`
 /// ([`weighted_peak_spread`]); with fewer, or where fewer than about 1.5 apertures see
@@ -271,6 +317,69 @@ mod weight_tests {
         // One aperture that sees and the rest nothing: no spread to speak of.
         let lone = [(16.0f32, 1.0f32), (3.0, 0.0), (30.0, 0.0)];
         assert_eq!(weighted_peak_spread(lone.into_iter()), None);
+    }
+
+    const CANON: [f64; 10] = [3.5, 4.5, 5.6, 6.3, 8.0, 10.0, 13.0, 14.0, 18.0, 22.0];
+
+    /// The breathing factors: ones without breathing, without f-numbers or with fewer than
+    /// five apertures; at full breathing the weight (the factor squared) is (N_min/N)^q,
+    /// falling with N; half the breathing gives half the exponent.
+    #[test]
+    fn breathing_lowers_the_narrow_apertures_weight_as_their_f_number_grows() {
+        let f = &CANON[..];
+        assert_eq!(breathing_contrast_factors(Some(f), 10, 0.0), vec![1.0; 10]);
+        assert_eq!(breathing_contrast_factors(None, 10, 0.07), vec![1.0; 10]);
+        let three = [3.5, 8.0, 22.0];
+        assert_eq!(
+            breathing_contrast_factors(Some(&three), 3, 0.07),
+            vec![1.0; 3]
+        );
+        let full = breathing_contrast_factors(Some(f), 10, 0.07);
+        for (c, n) in full.iter().zip(f) {
+            let want = (3.5 / n).powf(BREATHING_APERTURE_EXPONENT);
+            assert!(
+                ((c * c) as f64 - want).abs() < 1e-6,
+                "{n}: {} against {want}",
+                c * c
+            );
+        }
+        assert_eq!(full[0], 1.0);
+        assert!(full.windows(2).all(|p| p[1] < p[0]), "{full:?}");
+        let half = breathing_contrast_factors(Some(f), 10, BREATHING_FULL / 2.0);
+        let want = (3.5f64 / 22.0).powf(BREATHING_APERTURE_EXPONENT / 2.0);
+        assert!(((half[9] * half[9]) as f64 - want).abs() < 1e-6);
+        // Breathing either way (a stack shot far to near magnifies) counts alike.
+        assert_eq!(breathing_contrast_factors(Some(f), 10, -0.07), full);
+    }
+
+    /// A breathing stack's pixel: the five wide apertures agree on step 16, the five narrow
+    /// ones (f/10 to f/22), whose curves are flat but for the trend breathing left, read the
+    /// far end with a fifth to a quarter of the widest's contrast. With equal optics the
+    /// spread (4.9 steps) condemns the pixel at the default threshold T = 2.75; with the
+    /// breathing factors (2.55) it is credible.
+    #[test]
+    fn under_breathing_a_trend_in_the_narrow_apertures_does_not_condemn_a_pixel() {
+        let ks = [
+            16.0f32, 16.0, 17.0, 16.0, 15.0, 33.0, 33.0, 32.0, 33.0, 33.0,
+        ];
+        let contrasts = [1.2f32, 1.0, 0.8, 0.7, 0.55, 0.3, 0.25, 0.25, 0.2, 0.2];
+        let spread = |factors: &[f32]| {
+            weighted_peak_spread(
+                ks.iter()
+                    .zip(&contrasts)
+                    .zip(factors)
+                    .map(|((&k, &c), &f)| (k, f * c)),
+            )
+            .expect("enough apertures")
+        };
+        let equal = spread(&[1.0; 10]);
+        let weighted = spread(&breathing_contrast_factors(Some(&CANON), 10, 0.07));
+        let t = crate::DepthParams::default().credibility_threshold;
+        assert!(equal > t, "equal optics {equal} against T = {t}");
+        assert!(
+            weighted < t,
+            "with the breathing factors {weighted} against T = {t}"
+        );
     }
 }
 

@@ -12,8 +12,9 @@ use rayon::prelude::*;
 use crate::align::Similarity;
 use crate::buffers;
 use crate::credibility::{
-    curve_credibility, data_confidence, dual_credibility, isolate_faint, mark_textureless,
-    peak_contrast, unreliable_mask, FAINT_CONTEXT_RADII, FAINT_TOLERANCE_STEPS,
+    breathing_contrast_factors, curve_credibility, data_confidence, dual_credibility,
+    isolate_faint, mark_textureless, peak_contrast, unreliable_mask, FAINT_CONTEXT_RADII,
+    FAINT_TOLERANCE_STEPS,
 };
 use crate::focus_measure::single_curve_scale;
 use crate::image::{Plane, RgbImage};
@@ -108,6 +109,7 @@ pub(crate) fn dual_pipeline(
         &tracker,
         peaks,
         source.f_numbers().as_deref(),
+        breathing(alignment.as_ref().map(|(a, _)| &a[..])),
         params,
         &scale,
         (w, h),
@@ -359,6 +361,14 @@ struct Fitted {
     faint: Option<Vec<bool>>,
 }
 
+/// How much the stack breathes: the largest |1 − s_k| over the steps' registered scales (0
+/// without registration).
+fn breathing(alignment: Option<&[Similarity]>) -> f64 {
+    alignment.map_or(0.0, |a| {
+        a.iter().map(|s| (1.0 - s.scale).abs()).fold(0.0, f64::max)
+    })
+}
+
 /// Per sample point, the fit of the fused curve (the depth, focus steps; with
 /// [`DualParams::joint_fit_depth`](crate::DualParams::joint_fit_depth) the joint thin-lens
 /// fit's where the pixel is measured data) and the credibility ([`dual_credibility`]), each
@@ -368,6 +378,7 @@ fn fit_and_credibility(
     tracker: &CurveTracker<FIT_HALF>,
     peaks: AperturePeaks,
     f_numbers: Option<&[f64]>,
+    breathing: f64,
     params: &DepthParams,
     scale: &WindowScale,
     (w, h): (usize, usize),
@@ -392,6 +403,8 @@ fn fit_and_credibility(
         });
         (windows, kappa)
     });
+    // Under focus breathing a narrow aperture's peak weighs less (breathing_contrast_factors).
+    let contrast_factor = breathing_contrast_factors(f_numbers, m, breathing);
     #[derive(Default)]
     struct FitRows {
         means: Vec<f32>,
@@ -424,7 +437,7 @@ fn fit_and_credibility(
                 let apertures = (0..m).map(|a| {
                     (
                         peaks.k[a][i] as f32,
-                        peak_contrast(peaks.best[a][i], peaks.sum[a][i], n),
+                        contrast_factor[a] * peak_contrast(peaks.best[a][i], peaks.sum[a][i], n),
                     )
                 });
                 let own = || curve_credibility(fit_sigma, tracker.peak_ratio(i), n, curve_scale);
