@@ -51,6 +51,38 @@ mod tests {
     use super::*;
 
     #[test]
+    fn an_end_of_bracket_peak_needs_a_credible_curve_too() {
+        // Ten apertures agreeing on step 33 of 34 with good contrast: a spread near 0.
+        let agree: Vec<(f32, f32)> = (0..10).map(|_| (33.0, 2.0)).collect();
+        let spread = weighted_peak_spread(agree.iter().copied()).unwrap();
+        assert!(spread < 0.01, "{spread}");
+        // Inside the bracket the spread decides; at an end the fused curve's own credibility
+        // (here a wide, flat curve: 4.0) counts when it is the worse.
+        assert_eq!(
+            dual_credibility(agree.iter().copied(), 10, false, || 4.0),
+            spread
+        );
+        assert_eq!(
+            dual_credibility(agree.iter().copied(), 10, true, || 4.0),
+            4.0
+        );
+        // A credible curve at the end keeps the spread.
+        assert_eq!(
+            dual_credibility(agree.iter().copied(), 10, true, || 0.0),
+            spread
+        );
+        // Fewer than three apertures: the curve alone, at an end or not.
+        assert_eq!(
+            dual_credibility(agree[..2].iter().copied(), 2, false, || 1.5),
+            1.5
+        );
+        assert_eq!(
+            dual_credibility(agree[..2].iter().copied(), 2, true, || 1.5),
+            1.5
+        );
+    }
+
+    #[test]
     fn sample_std_of_known_values() {
         // {2, 4, 4, 4, 5, 5, 7, 9}: sample std = sqrt(32/7).
         let mus: Vec<Plane> = [2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]
@@ -164,15 +196,24 @@ pub fn breathing_contrast_factors(f_numbers: Option<&[f64]>, m: usize, breathing
 /// The default method's credibility of one pixel (focus steps, lower is better): with three
 /// or more apertures the contrast-weighted spread of their peaks `(k_a, contrast_a)`
 /// ([`weighted_peak_spread`]); with fewer, or where fewer than about 1.5 apertures see
-/// anything, the fused curve's own (`own`, see [`curve_credibility`]).
+/// anything, the fused curve's own (`own`, see [`curve_credibility`]). Where the fused curve
+/// peaks at an end of the bracket (`at_end`) the apertures' argmaxes are clamped there alike
+/// (a curve still rising at the end, the blur of a nearby edge spreading into a flat patch,
+/// peaks at the end at every aperture), so their agreement proves nothing: the fused curve
+/// must be credible too, and the larger of the two counts (docs/design.md#credibility).
 #[inline]
 pub fn dual_credibility(
     peaks: impl Iterator<Item = (f32, f32)> + Clone,
     n_apertures: usize,
+    at_end: bool,
     own: impl FnOnce() -> f32,
 ) -> f32 {
     if n_apertures >= 3 {
-        weighted_peak_spread(peaks).unwrap_or_else(own)
+        match weighted_peak_spread(peaks) {
+            Some(spread) if at_end => spread.max(own()),
+            Some(spread) => spread,
+            None => own(),
+        }
     } else {
         own()
     }

@@ -594,9 +594,11 @@ mod tests {
         for (a, b) in fast.data.iter().zip(&direct.data) {
             assert!((a * 25.0 - b).abs() < 1e-4, "{a} {b}");
         }
-        assert_eq!(auto_radius(720, 480), 3);
+        assert_eq!(auto_radius(720, 480), 5);
+        assert_eq!(auto_radius(240, 160), 2);
+        assert_eq!(auto_radius(360, 240), 3);
         assert_eq!(auto_radius(96, 64), 2);
-        assert_eq!(auto_radius(4080, 3072), 19);
+        assert_eq!(auto_radius(4080, 3072), 32);
     }
 
     #[test]
@@ -1294,12 +1296,16 @@ impl Operator {
     }
 }
 
-/// Window radius that scales with resolution (docs/design.md#focus-measure): about 1/160
+/// Window radius that scales with resolution (docs/design.md#focus-measure): about 1/96
 /// of the shorter side, at least 2 (a 5×5 window), so that the window covers a similar
-/// share of the blur at any size.
+/// share of the blur at any size. 1/96 rather than 1/160 with the end-of-bracket rule
+/// (docs/robustness.md, change 11).
 pub fn auto_radius(width: usize, height: usize) -> usize {
-    (width.min(height) as f64 / 160.0).round().max(2.0) as usize
+    (width.min(height) as f64 / RADIUS_DIVISOR).round().max(2.0) as usize
 }
+
+/// The shorter side over the window radius ([`auto_radius`]).
+pub const RADIUS_DIVISOR: f64 = 96.0;
 
 /// How `op`'s windowed measure of a texture scales with the image's magnification m
 /// (docs/design.md#magnification): as m^−p. A derivative of an image shrunk by m grows by

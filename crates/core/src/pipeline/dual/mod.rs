@@ -441,7 +441,8 @@ fn fit_and_credibility(
                     )
                 });
                 let own = || curve_credibility(fit_sigma, tracker.peak_ratio(i), n, curve_scale);
-                let credibility = dual_credibility(apertures, m, own);
+                let k = tracker.best_k[i] as usize;
+                let credibility = dual_credibility(apertures, m, k == 0 || k + 1 == n, own);
                 cred_row[x] = credibility;
                 // Only where the pixel is measured data (the fill ignores the others' depth).
                 let joint_mean = joint
