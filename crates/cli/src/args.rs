@@ -341,12 +341,13 @@ pub struct ParamArgs {
     /// Dual method: focus operator (lapm, glv, teng, sml; default: the core's).
     #[arg(long)]
     pub operator: Option<String>,
-    /// Dual method: focus-measure window radius in px (default: scales with the frame size).
+    /// Dual method: focus-measure window radius in px (default: 1/96 of the shorter side, at
+    /// least 2: 5 at 720x480, 42 at 24 MP).
     #[arg(long)]
     pub radius: Option<usize>,
     /// Dual method: follow the focus curves per block of N x N pixels, each pixel taking its
-    /// block's depth and source frame (default: 1 up to a radius of 15 px, 2 from 16, 3 from
-    /// 24, so 3 at 24 MP).
+    /// block's depth and source frame (default: the radius over 8, at least 1: 1 up to a
+    /// radius of 15 px, 2 from 16, 3 from 24, 5 at 24 MP).
     #[arg(long)]
     pub measure_stride: Option<usize>,
     /// Gray-level-variance window (odd).

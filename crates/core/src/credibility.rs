@@ -175,6 +175,43 @@ pub const BREATHING_MIN_APERTURES: usize = 5;
 /// step), so its argmax follows the trend, and its agreement with the others proves less the
 /// narrower it is. All ones without breathing, or when the f-numbers are not known.
 pub fn breathing_contrast_factors(f_numbers: Option<&[f64]>, m: usize, breathing: f64) -> Vec<f32> {
+    breathing_factors(f_numbers, m, breathing, BREATHING_APERTURE_EXPONENT / 2.0)
+}
+
+/// The exponent q of (N_min / N_a)^q on the fused curve's weights at full breathing
+/// ([`breathing_fused_weights`]).
+pub const BREATHING_FUSED_EXPONENT: f64 = 2.0;
+
+/// The fused curve's weights W_a under focus breathing (docs/design.md#combined-curve):
+/// `weights` times (N_min / N_a)^(q·g), q = [`BREATHING_FUSED_EXPONENT`], g as in
+/// [`breathing_contrast_factors`] (and, as there, unchanged with fewer than
+/// [`BREATHING_MIN_APERTURES`] apertures or without f-numbers). The narrow apertures' curves
+/// carry breathing's trend into the fused curve as they do into their own argmax. The pass
+/// fixes the weights before its first frame, so `breathing` is the lens model's prediction
+/// (focal length and focus distances), not the registration's.
+pub fn breathing_fused_weights(
+    weights: &[f32],
+    f_numbers: Option<&[f64]>,
+    breathing: f64,
+) -> Vec<f32> {
+    let f = breathing_factors(
+        f_numbers,
+        weights.len(),
+        breathing,
+        BREATHING_FUSED_EXPONENT,
+    );
+    weights.iter().zip(f).map(|(w, f)| w * f).collect()
+}
+
+/// (N_min / N_a)^(exponent·g), g = min(1, |`breathing`| / [`BREATHING_FULL`]), per aperture;
+/// all ones without breathing, without f-numbers or with fewer than
+/// [`BREATHING_MIN_APERTURES`].
+fn breathing_factors(
+    f_numbers: Option<&[f64]>,
+    m: usize,
+    breathing: f64,
+    exponent: f64,
+) -> Vec<f32> {
     let g = (breathing.abs() / BREATHING_FULL).min(1.0);
     match f_numbers {
         Some(f)
@@ -184,9 +221,8 @@ pub fn breathing_contrast_factors(f_numbers: Option<&[f64]>, m: usize, breathing
                 && f.iter().all(|&n| n.is_finite() && n > 0.0) =>
         {
             let n_min = f.iter().cloned().fold(f64::INFINITY, f64::min);
-            let q = BREATHING_APERTURE_EXPONENT * g;
             f.iter()
-                .map(|&n| (n_min / n).powf(q / 2.0) as f32)
+                .map(|&n| (n_min / n).powf(exponent * g) as f32)
                 .collect()
         }
         _ => vec![1.0; m],
@@ -391,6 +427,28 @@ mod weight_tests {
         assert!(((half[9] * half[9]) as f64 - want).abs() < 1e-6);
         // Breathing either way (a stack shot far to near magnifies) counts alike.
         assert_eq!(breathing_contrast_factors(Some(f), 10, -0.07), full);
+    }
+
+    /// The fused curve's weights: the given ones without breathing or with three apertures;
+    /// at full breathing times (N_min/N)², so that they fall faster than the thesis's 1/a.
+    #[test]
+    fn breathing_lowers_the_narrow_apertures_share_of_the_fused_curve() {
+        let thesis: Vec<f32> = (1..=10).map(|a| 1.0 / a as f32).collect();
+        assert_eq!(breathing_fused_weights(&thesis, Some(&CANON), 0.0), thesis);
+        assert_eq!(breathing_fused_weights(&thesis, None, 0.07), thesis);
+        let three = [1.0f32, 0.5, 1.0 / 3.0];
+        assert_eq!(
+            breathing_fused_weights(&three, Some(&[3.5, 8.0, 22.0]), 0.07),
+            three.to_vec()
+        );
+        let w = breathing_fused_weights(&thesis, Some(&CANON), 0.07);
+        for ((wa, ta), n) in w.iter().zip(&thesis).zip(&CANON) {
+            let want = ta * (3.5 / n).powf(BREATHING_FUSED_EXPONENT) as f32;
+            assert!((wa - want).abs() < 1e-6, "{n}: {wa} against {want}");
+        }
+        assert_eq!(w[0], 1.0);
+        // f/22 against f/3.5: 1/10 · (3.5/22)² of the widest's weight, 0.25 % of it.
+        assert!((w[9] - 0.1 * (3.5f32 / 22.0).powi(2)).abs() < 1e-6);
     }
 
     /// A breathing stack's pixel: the five wide apertures agree on step 16, the five narrow

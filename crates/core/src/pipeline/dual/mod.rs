@@ -77,6 +77,7 @@ pub(crate) fn dual_pipeline(
         align_s,
         step_warps,
         edge_responses,
+        weights: aperture_weights,
     } = pass.finish(&exposure_factors);
     let aif = Arc::new(aif);
     progress.ready(Ready::AllInFocus {
@@ -198,7 +199,7 @@ pub(crate) fn dual_pipeline(
         all_in_focus: unshare(aif),
         source_frame,
         exposure_factors,
-        aperture_weights: params.weights.weights(m),
+        aperture_weights,
         samples,
         inpaint_report: reg.inpaint_report,
         rof_report: reg.rof_report,

@@ -17,8 +17,9 @@ use crate::align::{
 };
 use crate::all_in_focus::{compose_row, gather_colour, grey_to_rgb, HeldColour};
 use crate::buffers;
+use crate::credibility::breathing_fused_weights;
 use crate::focus_measure::{focus_measure_on_grid, magnification_exponent, SampleGrid};
-use crate::fusion::{add_row, fold_aperture_row};
+use crate::fusion::{add_row, fold_aperture_row, ApertureWeights};
 use crate::image::{Frame, Luma, Plane, RgbImage};
 use crate::inspect::FocusSamples;
 use crate::joint_fit::{ApertureWindows, WindowRows};
@@ -286,6 +287,8 @@ pub(super) struct PassOutput {
     pub(super) step_warps: Vec<Option<Similarity>>,
     /// The summed colour responses per focus step, when made in the pass.
     pub(super) edge_responses: Option<Vec<Plane>>,
+    /// The fused curve's aperture weights W_a (see DualPass::new).
+    pub(super) weights: Vec<f32>,
 }
 
 impl PassOutput {
@@ -312,13 +315,28 @@ impl DualPass {
         let grid = scale.grid;
         let (gw, gh, gpx) = (grid.cols(), grid.rows(), grid.len());
         let levels = levels_for(w, ALIGN_MAX_WIDTH);
+        // The lens model's breathing, where focal length and focus distances are known: the
+        // registration's seed, and what the fused curve's weights are set by before the
+        // first frame (breathing_fused_weights).
+        let lens_scales = match (source.focal_length_m(), source.focus_distances_m()) {
+            (Some(f), Some(d)) if d.len() == n && d.iter().all(|&s| s > f) => {
+                Some(lens_model_scales(f, &d))
+            }
+            _ => None,
+        };
+        let predicted_breathing = lens_scales.as_ref().map_or(0.0, |s| {
+            s.iter().map(|s| (1.0 - s).abs()).fold(0.0, f64::max)
+        });
+        let weights = match params.weights {
+            ApertureWeights::Thesis => breathing_fused_weights(
+                &params.weights.weights(m),
+                source.f_numbers().as_deref(),
+                predicted_breathing,
+            ),
+            _ => params.weights.weights(m),
+        };
         let registration = params.dual.align.then(|| {
-            let seed = match (source.focal_length_m(), source.focus_distances_m()) {
-                (Some(f), Some(d)) if d.len() == n && d.iter().all(|&s| s > f) => {
-                    Some(lens_model_scales(f, &d))
-                }
-                _ => None,
-            };
+            let seed = lens_scales.clone();
             let (cx, cy) = crate::align::centre(w, h);
             Registration {
                 steps: StepRegistration::new(seed, AlignParams::default()),
@@ -380,7 +398,7 @@ impl DualPass {
             n,
             m,
             grid,
-            weights: params.weights.weights(m),
+            weights,
             magnification: magnification_exponent(params.dual.operator),
             registration,
             state,
@@ -663,6 +681,7 @@ impl DualPass {
             align_s: 0.0,
             step_warps: Vec::new(),
             edge_responses: self.edge_sums.is_some().then_some(self.edge_responses),
+            weights: self.weights,
         };
         if let Some(r) = self.registration {
             out.alignment = Some((r.alignment, r.largest_px));
