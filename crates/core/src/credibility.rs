@@ -161,6 +161,15 @@ pub const BREATHING_FULL: f64 = 0.05;
 /// change 10).
 pub const BREATHING_MIN_APERTURES: usize = 5;
 
+/// How much a stack breathes, from its steps' scales relative to step 0 (registered, or the
+/// lens model's): the largest |1 − s_k|, 0 for none.
+pub fn breathing_of(scales: impl IntoIterator<Item = f64>) -> f64 {
+    scales
+        .into_iter()
+        .map(|s| (1.0 - s).abs())
+        .fold(0.0, f64::max)
+}
+
 /// Per aperture, the factor on its peak's contrast γ_a in [`weighted_peak_spread`] under
 /// focus breathing (docs/design.md#credibility): (N_min / N_a)^(q·g/2), so that its weight
 /// γ_a² falls as (N_min / N_a)^(q·g), with q = [`BREATHING_APERTURE_EXPONENT`] and

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::align::Similarity;
 use crate::buffers;
 use crate::credibility::{
-    breathing_contrast_factors, curve_credibility, data_confidence, dual_credibility,
+    breathing_contrast_factors, breathing_of, curve_credibility, data_confidence, dual_credibility,
     isolate_faint, mark_textureless, peak_contrast, unreliable_mask, FAINT_CONTEXT_RADII,
     FAINT_TOLERANCE_STEPS,
 };
@@ -365,9 +365,7 @@ struct Fitted {
 /// How much the stack breathes: the largest |1 − s_k| over the steps' registered scales (0
 /// without registration).
 fn breathing(alignment: Option<&[Similarity]>) -> f64 {
-    alignment.map_or(0.0, |a| {
-        a.iter().map(|s| (1.0 - s.scale).abs()).fold(0.0, f64::max)
-    })
+    alignment.map_or(0.0, |a| breathing_of(a.iter().map(|s| s.scale)))
 }
 
 /// Per sample point, the fit of the fused curve (the depth, focus steps; with

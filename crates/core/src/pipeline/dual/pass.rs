@@ -17,7 +17,7 @@ use crate::align::{
 };
 use crate::all_in_focus::{compose_row, gather_colour, grey_to_rgb, HeldColour};
 use crate::buffers;
-use crate::credibility::breathing_fused_weights;
+use crate::credibility::{breathing_fused_weights, breathing_of};
 use crate::focus_measure::{focus_measure_on_grid, magnification_exponent, SampleGrid};
 use crate::fusion::{add_row, fold_aperture_row, ApertureWeights};
 use crate::image::{Frame, Luma, Plane, RgbImage};
@@ -324,9 +324,9 @@ impl DualPass {
             }
             _ => None,
         };
-        let predicted_breathing = lens_scales.as_ref().map_or(0.0, |s| {
-            s.iter().map(|s| (1.0 - s).abs()).fold(0.0, f64::max)
-        });
+        let predicted_breathing = lens_scales
+            .as_ref()
+            .map_or(0.0, |s| breathing_of(s.iter().copied()));
         let weights = match params.weights {
             ApertureWeights::Thesis => breathing_fused_weights(
                 &params.weights.weights(m),
@@ -336,7 +336,7 @@ impl DualPass {
             _ => params.weights.weights(m),
         };
         let registration = params.dual.align.then(|| {
-            let seed = lens_scales.clone();
+            let seed = lens_scales;
             let (cx, cy) = crate::align::centre(w, h);
             Registration {
                 steps: StepRegistration::new(seed, AlignParams::default()),
